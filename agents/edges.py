@@ -1,0 +1,51 @@
+"""Sums over edge lists, shared by the consensus filters and the flocking control."""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+
+class Groups:
+    """The runs of equal values in a sorted `dst` array, found once and summed over many times.
+
+    Within a run the rows are added in their order, so two callers that list the same edges
+    in the same order (the reference simulation and a sensor node) get the same
+    floating-point result.
+    """
+
+    def __init__(self, dst: IntArray, n: int) -> None:
+        self.dst = dst
+        self.n = n
+        self.starts = np.flatnonzero(np.r_[True, dst[1:] != dst[:-1]]) if len(dst) else dst
+        self.heads = dst[self.starts]
+
+    def sum(self, values: FloatArray) -> FloatArray:
+        """Row sums of `values` (one row per edge) grouped by dst; shape (n, ...)."""
+        out = np.zeros((self.n, *values.shape[1:]))
+        if len(self.dst):
+            out[self.heads] = np.add.reduceat(values, self.starts, axis=0)
+        return out
+
+
+def sum_by_dst(dst: IntArray, values: FloatArray, n: int) -> FloatArray:
+    """Row sums of `values` grouped by `dst` (sorted ascending); shape (n, ...)."""
+    return Groups(dst, n).sum(values)
+
+
+def ranges(sorted_ids: IntArray, ids: IntArray) -> tuple[IntArray, IntArray]:
+    """Start and count of each id's block in a sorted id array."""
+    lo = np.searchsorted(sorted_ids, ids, side="left")
+    hi = np.searchsorted(sorted_ids, ids, side="right")
+    return lo.astype(np.int64), (hi - lo).astype(np.int64)
+
+
+def expand(starts: IntArray, counts: IntArray) -> tuple[IntArray, IntArray]:
+    """For blocks (start, count): (block index, position) of every element, block by block."""
+    block = np.repeat(np.arange(len(counts)), counts)
+    offsets = np.cumsum(counts) - counts
+    pos = starts[block] + (np.arange(int(counts.sum())) - offsets[block])
+    return block, pos

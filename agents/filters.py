@@ -1,0 +1,109 @@
+"""One tick of each spatial filter, as state that advances one consensus round at a time.
+
+The reference simulation holds the whole swarm's entries and takes the neighbours' values from
+its own arrays; a sensor node holds its own entries and takes them from the frames it received.
+Both drive the same classes, which is what makes the emulator equal the reference.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from agents.consensus import (
+    consensus_step,
+    design1_weights,
+    design2_self_weights,
+    design2_weights,
+    metropolis_weights,
+    ratio_estimate,
+    self_weights,
+)
+from agents.edges import Groups
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+BoolArray = NDArray[np.bool_]
+
+
+class PaperConsensus:
+    """CF1 under both weight designs, each followed by its CF2 (eqs 7-27), over entries.
+
+    Entries are (sensor, cell) observations; edge-entry e carries entry src's value to entry
+    dst[e] (sorted). The edge set is fixed for the tick (the links heard in the beacon round);
+    a round whose frame on a link is lost leaves that link's terms out. The four filters are
+    advanced together as the columns of `state`: x of design 1, its y, x of design 2, its y.
+    """
+
+    COLUMNS = ("x1", "y1", "x2", "y2")
+
+    def __init__(
+        self,
+        value: FloatArray,
+        variance: FloatArray,
+        degree: FloatArray,
+        dst: IntArray,
+        v_src: FloatArray,
+        deg_src: FloatArray,
+        c1w: float,
+        c2w: float,
+    ) -> None:
+        n = len(value)
+        self.groups = Groups(dst, n)
+        # design 1: eqs 14-16
+        w1 = design1_weights(variance[dst], v_src, c1w)
+        w1_self = self_weights(dst, w1, n)
+        # design 2: eqs 20-22
+        w2_self = design2_self_weights(variance, c2w)
+        w2 = design2_weights(w2_self[dst], degree[dst])
+        # CF2 (eq 27) for both, with y_i(0) = w_ii of its CF1 design (eq 26)
+        wm = metropolis_weights(degree[dst], deg_src)
+        self.weights = np.column_stack([w1, wm, w2, wm])
+        self.state = np.column_stack([value, w1_self, value, w2_self])
+
+    def step(self, keep: BoolArray | None, state_src: FloatArray) -> None:
+        """One iteration l -> l+1 of eqs 7 and 26 for both designs.
+
+        `keep` marks the edge-entries whose link was heard this round (None: all), and
+        `state_src` holds the kept edge-entries' source state, one row each.
+        """
+        groups, w = self.groups, self.weights
+        if keep is not None:
+            groups, w = Groups(self.groups.dst[keep], self.groups.n), w[keep]
+        self.state = consensus_step(self.state, groups, state_src, w)
+
+    def results(self) -> tuple[tuple[FloatArray, FloatArray], tuple[FloatArray, FloatArray]]:
+        """((E, W) of design 1, (E, W) of design 2): x(L) and y(L) of Algorithm 1, step 2."""
+        s = self.state
+        return (s[:, 0], s[:, 1]), (s[:, 2], s[:, 3])
+
+
+class RatioConsensus:
+    """Ratio consensus (SPEC 2.7): Metropolis average consensus on a = w m and on b = w.
+
+    w = 1/V for an observer, 0 for a non-observer, which relays. `state` is (rows, cells, 2)
+    holding (a, b); rows are sensors (or one sensor), edges are sensor links (sorted by dst)
+    with Metropolis weights on the sensors' radio degrees. a_i / b_i converges to the exact
+    weighted average of eq 8.
+    """
+
+    def __init__(self, state: FloatArray, dst: IntArray, weight: FloatArray) -> None:
+        self.state = state
+        self.groups = Groups(dst, len(state))
+        self.weight = weight
+
+    @staticmethod
+    def mass(value: FloatArray, variance: FloatArray) -> FloatArray:
+        """(a, b) = (m / V, 1 / V) of a set of readings, as the last axis."""
+        return np.stack([value / variance, 1.0 / variance], axis=-1)
+
+    def step(self, keep: BoolArray | None, state_src: FloatArray) -> None:
+        """One iteration; `keep` marks the links heard, `state_src` their sources' state."""
+        groups, w = self.groups, self.weight
+        if keep is not None:
+            groups, w = Groups(self.groups.dst[keep], self.groups.n), w[keep]
+        self.state = consensus_step(self.state, groups, state_src, w)
+
+    def results(self) -> tuple[FloatArray, FloatArray]:
+        """(E, W) = (a / b, b): the spatial estimate and its confidence (NaN, 0 without mass)."""
+        return ratio_estimate(self.state[..., 0], self.state[..., 1]), self.state[..., 1]

@@ -1,0 +1,127 @@
+"""Olfati-Saber flocking with leader and local-centroid tracking (eqs 33-40), sans-IO.
+
+The control works over a directed edge list src -> dst (dst hears src), in 2-D or 3-D. The
+reference simulation passes the whole swarm; a sensor node passes itself as row 0 and its
+neighbours after it, and reads its own control from row 0. Both sum over edges in the same
+order, so they compute the same control to the last bit.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from agents.edges import sum_by_dst
+from protocol.scenario import Scenario
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+
+def sigma_norm(z: FloatArray, eps: float) -> FloatArray:
+    """||z||_sigma = (sqrt(1 + eps ||z||^2) - 1) / eps, over the last axis (eq 33)."""
+    norm = (np.sqrt(1.0 + eps * np.sum(z * z, axis=-1)) - 1.0) / eps
+    return np.asarray(norm, dtype=np.float64)
+
+
+def sigma_norm_scalar(x: float, eps: float) -> float:
+    """The sigma-norm of a length x (d_alpha = ||d||_sigma, r_alpha = ||r||_sigma)."""
+    return (math.sqrt(1.0 + eps * x * x) - 1.0) / eps
+
+
+def bump(z: FloatArray, h: float) -> FloatArray:
+    """rho_h(z): 1 on [0, h), a cosine fall to 0 on [h, 1), 0 beyond (eq 36)."""
+    z = np.asarray(z, dtype=np.float64)
+    fall = 0.5 * (1.0 + np.cos(np.pi * (z - h) / (1.0 - h)))
+    return np.where(z < h, 1.0, np.where(z < 1.0, fall, 0.0))
+
+
+def sigmoid_phi(z: FloatArray, a: float, b: float) -> FloatArray:
+    """phi(z) = 0.5 [(a+b) sigma_1(z+c) + (a-b)], sigma_1(z) = z/sqrt(1+z^2) (eq 35)."""
+    c = abs(a - b) / math.sqrt(4.0 * a * b)
+    zc = z + c
+    return 0.5 * ((a + b) * zc / np.sqrt(1.0 + zc * zc) + (a - b))
+
+
+@dataclass(frozen=True)
+class FlockingParams:
+    """Everything eq 40 needs, resolved from a scenario."""
+
+    eps: float
+    a: float
+    b: float
+    h: float
+    r_alpha: float
+    d_alpha: float
+    c1_alpha: float
+    c2_alpha: float
+    c1_t: float
+    c2_t: float
+    c1_mc: float
+    c2_mc: float
+
+    @classmethod
+    def from_scenario(cls, scenario: Scenario) -> FlockingParams:
+        f = scenario.flocking
+        c1a, c2a, c1t, c2t, c1mc, c2mc = f.gains
+        return cls(
+            eps=f.eps,
+            a=f.a,
+            b=f.b,
+            h=f.h,
+            r_alpha=sigma_norm_scalar(scenario.sensors.comm_range, f.eps),
+            d_alpha=sigma_norm_scalar(scenario.lattice_distance, f.eps),
+            c1_alpha=c1a,
+            c2_alpha=c2a,
+            c1_t=c1t,
+            c2_t=c2t,
+            c1_mc=c1mc,
+            c2_mc=c2mc,
+        )
+
+
+def phi_alpha(z: FloatArray, params: FlockingParams) -> FloatArray:
+    """phi_alpha(z) = rho_h(z / r_alpha) phi(z - d_alpha) (eq 35)."""
+    return bump(z / params.r_alpha, params.h) * sigmoid_phi(z - params.d_alpha, params.a, params.b)
+
+
+def flocking_control(
+    q: FloatArray,
+    p: FloatArray,
+    src: IntArray,
+    dst: IntArray,
+    q_t: FloatArray,
+    p_t: FloatArray,
+    params: FlockingParams,
+    n_out: int | None = None,
+) -> FloatArray:
+    """u_i = f_i^alpha + f_i^t (eq 40) for rows 0..n_out-1 of q, p.
+
+    `src`, `dst` list who hears whom (dst's neighbours N_i are the srcs of its edges), sorted
+    by (dst, src); every dst must be < n_out.
+    """
+    n = len(q) if n_out is None else n_out
+    diff_q = q[src] - q[dst]
+    # eq 37: n_ij; eq 38: a_ij; eq 34: the gradient and velocity-consensus terms
+    n_ij = diff_q / np.sqrt(1.0 + params.eps * np.sum(diff_q * diff_q, axis=1))[:, None]
+    z = sigma_norm(diff_q, params.eps)
+    a_ij = bump(z / params.r_alpha, params.h)
+    grad = phi_alpha(z, params)[:, None] * n_ij
+    cons = a_ij[:, None] * (p[src] - p[dst])
+    f_alpha = params.c1_alpha * sum_by_dst(dst, grad, n) + params.c2_alpha * sum_by_dst(
+        dst, cons, n
+    )
+    # eq 39: the local centroid of N_i u {i}
+    count = 1.0 + sum_by_dst(dst, np.ones(len(dst)), n)[:, None]
+    q_bar = (q[:n] + sum_by_dst(dst, q[src], n)) / count
+    p_bar = (p[:n] + sum_by_dst(dst, p[src], n)) / count
+    f_t = (
+        -params.c1_t * (q[:n] - q_t)
+        - params.c2_t * (p[:n] - p_t)
+        - params.c1_mc * (q_bar - q_t)
+        - params.c2_mc * (p_bar - p_t)
+    )
+    return np.asarray(f_alpha + f_t, dtype=np.float64)

@@ -1,0 +1,55 @@
+"""Temporal fusion of the spatial estimates (eqs 28-30) and the normal-average baseline.
+
+Maps are flat arrays: a node holds (C,) for its own map, the reference (n * C,) for the whole
+swarm, and both update them through the same methods, indexed by cell (or sensor * C + cell).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+
+def _ratio(num: FloatArray, den: FloatArray) -> FloatArray:
+    out = np.full(num.shape, np.nan)
+    np.divide(num, den, out=out, where=den > 0)
+    return out
+
+
+class TemporalFusion:
+    """Both temporal updates of one consensus filter, over a flat map of `size` cells.
+
+    Weighted average (eqs 28-30): W_bar(t) = sum of W(s) so far (eq 28), and
+    E_bar(t) = (W_bar(t-1) E_bar(t-1) + W(t) E(t)) / (W_bar(t-1) + W(t)) (eq 30), kept as the
+    running sums sum W E and sum W, whose ratio is eq 30 and whose first value is eq 29.
+    Normal average: the plain running mean of the spatial estimates. A cell without a spatial
+    estimate this tick is left out of both.
+    """
+
+    def __init__(self, size: int) -> None:
+        self.weighted_num = np.zeros(size)
+        self.weighted_den = np.zeros(size)
+        self.normal_sum = np.zeros(size)
+        self.normal_count = np.zeros(size)
+
+    def update(self, index: IntArray, estimate: FloatArray, weight: FloatArray) -> None:
+        """Fuse spatial estimates E(t) with confidences W(t) at distinct flat indices."""
+        self.weighted_num[index] += weight * estimate
+        self.weighted_den[index] += weight
+        self.normal_sum[index] += estimate
+        self.normal_count[index] += 1.0
+
+    def weighted(self) -> FloatArray:
+        """E_bar of eq 30; NaN where no estimate was ever made."""
+        return _ratio(self.weighted_num, self.weighted_den)
+
+    def normal(self) -> FloatArray:
+        """Running mean of the spatial estimates; NaN where none was made."""
+        return _ratio(self.normal_sum, self.normal_count)
+
+    def confidence(self) -> FloatArray:
+        """W_bar of eq 28, the confidence map (fig 9)."""
+        return self.weighted_den.copy()

@@ -1,0 +1,262 @@
+"""The reference simulation: the whole swarm, synchronous and vectorised, as the oracle.
+
+Each tick does what the emulator does, in the same order and with the same functions:
+1. the leader's state from the coverage path; every sensor's readings (eqs 3-5);
+2. the beacon round: every sensor is heard by those within r whose delivery is not lost;
+3. the flocking control from what was heard (eq 40);
+4. L consensus rounds of CF1/CF2 under both designs and of the ratio filter, each round's
+   frames subject to loss;
+5. temporal fusion of every filter (eqs 28-30, and the normal average);
+6. the world integrates (eq 31).
+The fusion centre folds in every reading (not through the radio). Loss is off unless
+`with_loss`: then the scenario's loss model decides each delivery from (seed, tick, round, link).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from agents.cellgraph import build_cell_graph
+from agents.consensus import metropolis_weights
+from agents.coverage import CoveragePath, mission_ticks
+from agents.filters import PaperConsensus, RatioConsensus
+from agents.flocking import FlockingParams, flocking_control
+from agents.fusion import TemporalFusion
+from broker_sim import metrics
+from broker_sim.centralized import CentralizedFusion
+from broker_sim.dynamics import initial_state, integrate
+from broker_sim.geometry import directed_edges
+from broker_sim.loss import LossModel
+from broker_sim.sensing import Readings, Sensing
+from protocol.scenario import Scenario
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+FILTERS = ("design1", "design2", "ratio")
+UPDATES = ("weighted", "normal")
+VARIANTS = tuple(f"{f}-{u}" for f in FILTERS for u in UPDATES)
+
+
+@dataclass
+class TickMetrics:
+    """Per-tick metrics (SPEC 2.12), one row per recorded tick."""
+
+    tick: list[int] = field(default_factory=list)
+    rmse: dict[str, list[FloatArray]] = field(default_factory=lambda: {v: [] for v in VARIANTS})
+    centralized_rmse: list[float] = field(default_factory=list)
+    coverage: list[float] = field(default_factory=list)
+    largest_component: list[float] = field(default_factory=list)
+    algebraic_connectivity: list[float] = field(default_factory=list)
+    min_distance: list[float] = field(default_factory=list)
+    tracking_error: list[float] = field(default_factory=list)
+    lattice_energy: list[float] = field(default_factory=list)
+
+
+@dataclass
+class ReferenceResult:
+    """What a reference mission returns. Maps are (n, C); NaN where a sensor knows nothing."""
+
+    scenario: Scenario
+    ticks: int
+    truth: FloatArray
+    centralized: FloatArray
+    centralized_confidence: FloatArray
+    observed: NDArray[np.bool_]
+    maps: dict[str, FloatArray]
+    confidence: dict[str, FloatArray]
+    metrics: TickMetrics
+    trajectory: FloatArray
+    leader: FloatArray
+    frames_sent: int = 0
+    frames_lost: int = 0
+
+
+@dataclass
+class _Link:
+    src: IntArray
+    dst: IntArray
+    dist: FloatArray
+
+
+class ReferenceSimulation:
+    """Steps a mission tick by tick; `run()` does the whole of it."""
+
+    def __init__(self, scenario: Scenario, *, with_loss: bool = False) -> None:
+        self.scenario = scenario
+        self.n = scenario.sensors.count
+        self.sensing = Sensing(scenario)
+        self.path = CoveragePath(scenario)
+        self.params = FlockingParams.from_scenario(scenario)
+        self.loss = LossModel(scenario.radio.loss, scenario.seed, scenario.sensors.comm_range)
+        self.with_loss = with_loss
+        self.q, self.p = initial_state(scenario)
+        c = scenario.grid.n_cells
+        self.centre = CentralizedFusion(c)
+        self.fusion = {f: TemporalFusion(self.n * c) for f in FILTERS}
+        self.tick = 0
+        self.frames_sent = 0
+        self.frames_lost = 0
+
+    def _heard(self, tick: int, round_: int, links: _Link) -> NDArray[np.bool_] | None:
+        self.frames_sent += len(links.src)
+        if not self.with_loss:
+            return None
+        ok = self.loss.delivered(tick, round_, links.src, links.dst, links.dist)
+        self.frames_lost += int((~ok).sum())
+        return ok
+
+    def step(self) -> tuple[Readings, _Link]:
+        sc, t, n, c = self.scenario, self.tick, self.n, self.scenario.grid.n_cells
+        q_t, p_t = self.path.leader(t)
+        readings = self.sensing.read(self.q, t)
+        self.centre.add(readings.cell, readings.value, readings.variance)
+        src, dst = directed_edges(self.q, sc.sensors.comm_range)
+        geo = _Link(src, dst, np.linalg.norm(self.q[src] - self.q[dst], axis=1))
+        heard = self._heard(t, 0, geo)
+        links = geo if heard is None else _Link(src[heard], dst[heard], geo.dist[heard])
+        u = flocking_control(self.q, self.p, links.src, links.dst, q_t, p_t, self.params)
+
+        # paper filters over the observation entries
+        graph = build_cell_graph(links.src, links.dst, readings.sensor, readings.cell)
+        paper = PaperConsensus(
+            readings.value,
+            readings.variance,
+            graph.degree,
+            graph.dst,
+            readings.variance[graph.src],
+            graph.degree[graph.src],
+            sc.c1w,
+            sc.c2w,
+        )
+        # ratio filter over (sensor, active cell), every sensor relaying
+        active, col = np.unique(readings.cell, return_inverse=True)
+        mass = np.zeros((n, len(active), 2))
+        mass[readings.sensor, col] = RatioConsensus.mass(readings.value, readings.variance)
+        radio_degree = np.bincount(links.dst, minlength=n).astype(np.float64)
+        ratio = RatioConsensus(
+            mass, links.dst, metropolis_weights(radio_degree[links.dst], radio_degree[links.src])
+        )
+        for round_ in range(1, sc.consensus.iterations + 1):
+            ok = self._heard(t, round_, links)
+            if ok is None:
+                paper.step(None, paper.state[graph.src])
+                ratio.step(None, ratio.state[links.src])
+            else:
+                kept = ok[graph.link]
+                paper.step(kept, paper.state[graph.src[kept]])
+                ratio.step(ok, ratio.state[links.src[ok]])
+
+        flat = readings.sensor * c + readings.cell
+        (e1, w1), (e2, w2) = paper.results()
+        self.fusion["design1"].update(flat, e1, w1)
+        self.fusion["design2"].update(flat, e2, w2)
+        e_r, w_r = ratio.results()
+        has = w_r > 0
+        rows, cols = np.nonzero(has)
+        self.fusion["ratio"].update(rows * c + active[cols], e_r[has], w_r[has])
+
+        self.q, self.p = integrate(self.q, self.p, u, sc.dt)
+        self.tick += 1
+        return readings, geo
+
+    def maps(self) -> dict[str, FloatArray]:
+        shape = (self.n, self.scenario.grid.n_cells)
+        out = {}
+        for f in FILTERS:
+            out[f"{f}-weighted"] = self.fusion[f].weighted().reshape(shape)
+            out[f"{f}-normal"] = self.fusion[f].normal().reshape(shape)
+        return out
+
+    def confidences(self) -> dict[str, FloatArray]:
+        shape = (self.n, self.scenario.grid.n_cells)
+        out = {}
+        for f in FILTERS:
+            conf = self.fusion[f].confidence().reshape(shape)
+            out[f"{f}-weighted"] = conf
+            out[f"{f}-normal"] = self.fusion[f].normal_count.reshape(shape).copy()
+        return out
+
+    def record(self, rec: TickMetrics, geo: _Link, q_before: FloatArray) -> None:
+        c = self.scenario.grid.n_cells
+        observed = self.centre.observed
+        truth = self.sensing.truth[observed]
+        rec.tick.append(self.tick - 1)
+        for f in FILTERS:
+            tf = self.fusion[f]
+            for update, (num, den) in (
+                ("weighted", (tf.weighted_num, tf.weighted_den)),
+                ("normal", (tf.normal_sum, tf.normal_count)),
+            ):
+                n_o = num.reshape(-1, c)[:, observed]
+                d_o = den.reshape(-1, c)[:, observed]
+                est = np.divide(n_o, d_o, out=np.zeros_like(n_o), where=d_o > 0)
+                rec.rmse[f"{f}-{update}"].append(np.sqrt(np.mean((est - truth) ** 2, axis=1)))
+        rec.centralized_rmse.append(
+            float(metrics.map_rmse(self.centre.estimate(), self.sensing.truth, observed))
+        )
+        rec.coverage.append(metrics.coverage(observed))
+        once = geo.src < geo.dst
+        i, j = geo.src[once], geo.dst[once]
+        rec.largest_component.append(metrics.largest_component_fraction(self.n, i, j))
+        rec.algebraic_connectivity.append(metrics.algebraic_connectivity(self.n, i, j))
+        rec.min_distance.append(float(geo.dist.min()) if len(geo.dist) else float("inf"))
+        q_t, _ = self.path.leader(self.tick - 1)
+        rec.tracking_error.append(metrics.tracking_error(q_before, q_t))
+        rec.lattice_energy.append(
+            metrics.lattice_deviation_energy(q_before, i, j, self.scenario.lattice_distance)
+        )
+
+    def run(
+        self,
+        ticks: int | None = None,
+        *,
+        metrics_every: int = 1,
+        progress: Callable[[int, int], None] | None = None,
+    ) -> ReferenceResult:
+        total = mission_ticks(self.scenario) if ticks is None else ticks
+        rec = TickMetrics()
+        traj = np.zeros((total + 1, self.n, self.scenario.sensors.dims))
+        leader = np.zeros((total, self.scenario.sensors.dims))
+        traj[0] = self.q
+        for k in range(total):
+            q_before = self.q
+            leader[k] = self.path.leader(self.tick)[0]
+            _, geo = self.step()
+            traj[k + 1] = self.q
+            if metrics_every > 0 and (k % metrics_every == 0 or k == total - 1):
+                self.record(rec, geo, q_before)
+            if progress is not None:
+                progress(k + 1, total)
+        return ReferenceResult(
+            scenario=self.scenario,
+            ticks=total,
+            truth=self.sensing.truth,
+            centralized=self.centre.estimate(),
+            centralized_confidence=self.centre.information.copy(),
+            observed=self.centre.observed.copy(),
+            maps=self.maps(),
+            confidence=self.confidences(),
+            metrics=rec,
+            trajectory=traj,
+            leader=leader,
+            frames_sent=self.frames_sent,
+            frames_lost=self.frames_lost,
+        )
+
+
+def run_reference(
+    scenario: Scenario,
+    *,
+    with_loss: bool = False,
+    ticks: int | None = None,
+    metrics_every: int = 1,
+    progress: Callable[[int, int], None] | None = None,
+) -> ReferenceResult:
+    """Run a whole mission in the reference simulation."""
+    sim = ReferenceSimulation(scenario, with_loss=with_loss)
+    return sim.run(ticks, metrics_every=metrics_every, progress=progress)
