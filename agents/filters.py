@@ -29,13 +29,12 @@ BoolArray = NDArray[np.bool_]
 class PaperConsensus:
     """CF1 under both weight designs, each followed by its CF2 (eqs 7-27), over entries.
 
-    Entries are (sensor, cell) observations; edge-entry e carries entry src's value to entry
-    dst[e] (sorted). The edge set is fixed for the tick (the links heard in the beacon round);
-    a round whose frame on a link is lost leaves that link's terms out. The four filters are
-    advanced together as the columns of `state`: x of design 1, its y, x of design 2, its y.
+    Entries are the tick's (sensor, cell) observations of the sensors this instance updates;
+    edge-entry e carries a neighbour's entry to entry dst[e] (sorted by dst, then by source
+    sensor). The edge set is fixed for the tick (the links heard in the beacon round); a round
+    whose frame on a link is lost leaves that link's terms out. The four filters advance
+    together as the columns of `state`: x of design 1, its y, x of design 2, its y.
     """
-
-    COLUMNS = ("x1", "y1", "x2", "y2")
 
     def __init__(
         self,
@@ -44,33 +43,34 @@ class PaperConsensus:
         degree: FloatArray,
         dst: IntArray,
         v_src: FloatArray,
-        deg_src: FloatArray,
         c1w: float,
         c2w: float,
     ) -> None:
         n = len(value)
-        self.groups = Groups(dst, n)
-        # design 1: eqs 14-16
-        w1 = design1_weights(variance[dst], v_src, c1w)
-        w1_self = self_weights(dst, w1, n)
+        self.dst, self.n, self.degree = dst, n, degree
+        # design 1: eqs 14-16, over all the links heard in the beacon round
+        self.w1 = design1_weights(variance[dst], v_src, c1w)
+        w1_self = self_weights(dst, self.w1, n)
         # design 2: eqs 20-22
         w2_self = design2_self_weights(variance, c2w)
-        w2 = design2_weights(w2_self[dst], degree[dst])
-        # CF2 (eq 27) for both, with y_i(0) = w_ii of its CF1 design (eq 26)
-        wm = metropolis_weights(degree[dst], deg_src)
-        self.weights = np.column_stack([w1, wm, w2, wm])
+        self.w2 = design2_weights(w2_self[dst], degree[dst])
+        # CF2 starts from y_i(0) = w_ii of its CF1 design (eq 26)
         self.state = np.column_stack([value, w1_self, value, w2_self])
 
-    def step(self, keep: BoolArray | None, state_src: FloatArray) -> None:
+    def step(self, keep: BoolArray | None, state_src: FloatArray, deg_src: FloatArray) -> None:
         """One iteration l -> l+1 of eqs 7 and 26 for both designs.
 
-        `keep` marks the edge-entries whose link was heard this round (None: all), and
-        `state_src` holds the kept edge-entries' source state, one row each.
+        `keep` marks the edge-entries whose link was heard this round (None: all);
+        `state_src` and `deg_src` hold, one row each, the kept edge-entries' source state and
+        per-cell degree |N_j^k| (a sensor learns its neighbours' degrees from their frames,
+        so the Metropolis weights of eq 27 are formed per round from what arrived).
         """
-        groups, w = self.groups, self.weights
+        dst, w1, w2 = self.dst, self.w1, self.w2
         if keep is not None:
-            groups, w = Groups(self.groups.dst[keep], self.groups.n), w[keep]
-        self.state = consensus_step(self.state, groups, state_src, w)
+            dst, w1, w2 = dst[keep], w1[keep], w2[keep]
+        wm = metropolis_weights(self.degree[dst], deg_src)
+        weights = np.column_stack([w1, wm, w2, wm])
+        self.state = consensus_step(self.state, Groups(dst, self.n), state_src, weights)
 
     def results(self) -> tuple[tuple[FloatArray, FloatArray], tuple[FloatArray, FloatArray]]:
         """((E, W) of design 1, (E, W) of design 2): x(L) and y(L) of Algorithm 1, step 2."""
@@ -87,22 +87,21 @@ class RatioConsensus:
     weighted average of eq 8.
     """
 
-    def __init__(self, state: FloatArray, dst: IntArray, weight: FloatArray) -> None:
+    def __init__(self, state: FloatArray, dst: IntArray, degree: FloatArray) -> None:
         self.state = state
-        self.groups = Groups(dst, len(state))
-        self.weight = weight
+        self.dst, self.degree = dst, degree
 
     @staticmethod
     def mass(value: FloatArray, variance: FloatArray) -> FloatArray:
         """(a, b) = (m / V, 1 / V) of a set of readings, as the last axis."""
         return np.stack([value / variance, 1.0 / variance], axis=-1)
 
-    def step(self, keep: BoolArray | None, state_src: FloatArray) -> None:
-        """One iteration; `keep` marks the links heard, `state_src` their sources' state."""
-        groups, w = self.groups, self.weight
-        if keep is not None:
-            groups, w = Groups(self.groups.dst[keep], self.groups.n), w[keep]
-        self.state = consensus_step(self.state, groups, state_src, w)
+    def step(self, keep: BoolArray | None, state_src: FloatArray, deg_src: FloatArray) -> None:
+        """One iteration over the links heard (`keep`; None: all), given their sources'
+        state and radio degree |N_j| (eq 27), one row each."""
+        dst = self.dst if keep is None else self.dst[keep]
+        w = metropolis_weights(self.degree[dst], deg_src)
+        self.state = consensus_step(self.state, Groups(dst, len(self.state)), state_src, w)
 
     def results(self) -> tuple[FloatArray, FloatArray]:
         """(E, W) = (a / b, b): the spatial estimate and its confidence (NaN, 0 without mass)."""

@@ -12,6 +12,10 @@ from numpy.typing import NDArray
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
+FILTERS = ("design1", "design2", "ratio")
+UPDATES = ("weighted", "normal")
+VARIANTS = tuple(f"{f}-{u}" for f in FILTERS for u in UPDATES)
+
 
 def _ratio(num: FloatArray, den: FloatArray) -> FloatArray:
     out = np.full(num.shape, np.nan)

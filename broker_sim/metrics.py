@@ -6,6 +6,9 @@ no knowledge is no map, and a filter is not rewarded for knowing fewer cells.
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -98,3 +101,26 @@ def min_distance(q: FloatArray, r: float) -> float:
 def tracking_error(q: FloatArray, q_t: FloatArray) -> float:
     """||mean(q) - q_t||."""
     return float(np.linalg.norm(q.mean(axis=0) - q_t))
+
+
+@dataclass(frozen=True)
+class Formation:
+    """The flock's shape at one instant: connectivity, spacing, tracking (SPEC 2.12)."""
+
+    largest_component: float
+    algebraic_connectivity: float
+    min_distance: float
+    tracking_error: float
+    lattice_energy: float
+
+
+def formation(q: FloatArray, q_t: FloatArray, r: float, d: float) -> Formation:
+    """Every formation metric of positions q (communication range r, lattice distance d)."""
+    i, j = pairs_within(q, r)
+    return Formation(
+        largest_component=largest_component_fraction(len(q), i, j),
+        algebraic_connectivity=algebraic_connectivity(len(q), i, j),
+        min_distance=float(np.min(np.linalg.norm(q[j] - q[i], axis=1))) if len(i) else math.inf,
+        tracking_error=tracking_error(q, q_t),
+        lattice_energy=lattice_deviation_energy(q, i, j, d),
+    )

@@ -21,11 +21,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agents.cellgraph import build_cell_graph
-from agents.consensus import metropolis_weights
 from agents.coverage import CoveragePath, mission_ticks
 from agents.filters import PaperConsensus, RatioConsensus
 from agents.flocking import FlockingParams, flocking_control
-from agents.fusion import TemporalFusion
+from agents.fusion import FILTERS, VARIANTS, TemporalFusion
 from broker_sim import metrics
 from broker_sim.centralized import CentralizedFusion
 from broker_sim.dynamics import initial_state, integrate
@@ -36,10 +35,6 @@ from protocol.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
-
-FILTERS = ("design1", "design2", "ratio")
-UPDATES = ("weighted", "normal")
-VARIANTS = tuple(f"{f}-{u}" for f in FILTERS for u in UPDATES)
 
 
 @dataclass
@@ -118,6 +113,7 @@ class ReferenceSimulation:
         src, dst = directed_edges(self.q, sc.sensors.comm_range)
         geo = _Link(src, dst, np.linalg.norm(self.q[src] - self.q[dst], axis=1))
         heard = self._heard(t, 0, geo)
+        heard_index = np.flatnonzero(heard) if heard is not None else np.arange(len(src))
         links = geo if heard is None else _Link(src[heard], dst[heard], geo.dist[heard])
         u = flocking_control(self.q, self.p, links.src, links.dst, q_t, p_t, self.params)
 
@@ -129,7 +125,6 @@ class ReferenceSimulation:
             graph.degree,
             graph.dst,
             readings.variance[graph.src],
-            graph.degree[graph.src],
             sc.c1w,
             sc.c2w,
         )
@@ -138,18 +133,17 @@ class ReferenceSimulation:
         mass = np.zeros((n, len(active), 2))
         mass[readings.sensor, col] = RatioConsensus.mass(readings.value, readings.variance)
         radio_degree = np.bincount(links.dst, minlength=n).astype(np.float64)
-        ratio = RatioConsensus(
-            mass, links.dst, metropolis_weights(radio_degree[links.dst], radio_degree[links.src])
-        )
+        ratio = RatioConsensus(mass, links.dst, radio_degree)
         for round_ in range(1, sc.consensus.iterations + 1):
-            ok = self._heard(t, round_, links)
-            if ok is None:
-                paper.step(None, paper.state[graph.src])
-                ratio.step(None, ratio.state[links.src])
-            else:
-                kept = ok[graph.link]
-                paper.step(kept, paper.state[graph.src[kept]])
-                ratio.step(ok, ratio.state[links.src[ok]])
+            # every sensor transmits to all in range; only links heard at the beacon count
+            ok_geo = self._heard(t, round_, geo)
+            ok = None if ok_geo is None else ok_geo[heard_index]
+            kept_e = graph.src if ok is None else graph.src[ok[graph.link]]
+            kept_l = links.src if ok is None else links.src[ok]
+            paper.step(
+                None if ok is None else ok[graph.link], paper.state[kept_e], graph.degree[kept_e]
+            )
+            ratio.step(ok, ratio.state[kept_l], radio_degree[kept_l])
 
         flat = readings.sensor * c + readings.cell
         (e1, w1), (e2, w2) = paper.results()
@@ -181,7 +175,7 @@ class ReferenceSimulation:
             out[f"{f}-normal"] = self.fusion[f].normal_count.reshape(shape).copy()
         return out
 
-    def record(self, rec: TickMetrics, geo: _Link, q_before: FloatArray) -> None:
+    def record(self, rec: TickMetrics, q_before: FloatArray) -> None:
         c = self.scenario.grid.n_cells
         observed = self.centre.observed
         truth = self.sensing.truth[observed]
@@ -200,16 +194,14 @@ class ReferenceSimulation:
             float(metrics.map_rmse(self.centre.estimate(), self.sensing.truth, observed))
         )
         rec.coverage.append(metrics.coverage(observed))
-        once = geo.src < geo.dst
-        i, j = geo.src[once], geo.dst[once]
-        rec.largest_component.append(metrics.largest_component_fraction(self.n, i, j))
-        rec.algebraic_connectivity.append(metrics.algebraic_connectivity(self.n, i, j))
-        rec.min_distance.append(float(geo.dist.min()) if len(geo.dist) else float("inf"))
         q_t, _ = self.path.leader(self.tick - 1)
-        rec.tracking_error.append(metrics.tracking_error(q_before, q_t))
-        rec.lattice_energy.append(
-            metrics.lattice_deviation_energy(q_before, i, j, self.scenario.lattice_distance)
-        )
+        sc = self.scenario
+        shape = metrics.formation(q_before, q_t, sc.sensors.comm_range, sc.lattice_distance)
+        rec.largest_component.append(shape.largest_component)
+        rec.algebraic_connectivity.append(shape.algebraic_connectivity)
+        rec.min_distance.append(shape.min_distance)
+        rec.tracking_error.append(shape.tracking_error)
+        rec.lattice_energy.append(shape.lattice_energy)
 
     def run(
         self,
@@ -226,10 +218,10 @@ class ReferenceSimulation:
         for k in range(total):
             q_before = self.q
             leader[k] = self.path.leader(self.tick)[0]
-            _, geo = self.step()
+            self.step()
             traj[k + 1] = self.q
             if metrics_every > 0 and (k % metrics_every == 0 or k == total - 1):
-                self.record(rec, geo, q_before)
+                self.record(rec, q_before)
             if progress is not None:
                 progress(k + 1, total)
         return ReferenceResult(

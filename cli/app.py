@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import logging
+from typing import Annotated
+
 import typer
 
-from cli import reproduce
+from cli import parts, reproduce, run
 
 app = typer.Typer(
     name="coopsense",
@@ -12,7 +15,22 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
 )
+
+
+@app.callback()
+def _root(
+    verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Log at INFO level.")] = False,
+) -> None:
+    """Cooperative sensing by a mobile sensor swarm over Eclipse Zenoh (La & Sheng)."""
+    logging.basicConfig(
+        level=logging.INFO if verbose else logging.WARNING,
+        format="%(asctime)s %(name)s %(levelname)s %(message)s",
+    )
+
+
+run.register(app)
 reproduce.register(app)
+parts.register(app)
 
 
 def main() -> None:

@@ -218,6 +218,27 @@ class RadioSpec(_Model):
     jitter_ms: Annotated[float, Field(ge=0, le=60_000)] = 0.0
 
 
+class EmulatorSpec(_Model):
+    """How the distributed emulator paces itself (SPEC 3.2). The reference ignores this."""
+
+    timing: Literal["lockstep", "realtime"] = Field(
+        "lockstep", description="lockstep: wait for every live sensor; realtime: wall clock"
+    )
+    round_timeout: Annotated[float, Field(gt=0, le=3600)] = Field(
+        10.0, description="seconds a sensor waits for one round's delivered frames"
+    )
+    control_timeout: Annotated[float, Field(gt=0, le=3600)] = Field(
+        10.0, description="seconds the world waits for the sensors' controls of a tick"
+    )
+    start_timeout: Annotated[float, Field(gt=0, le=3600)] = Field(
+        60.0, description="seconds the world waits for every sensor, radio and fusion centre"
+    )
+    tick_rate: PositiveFloat = Field(10.0, description="realtime: world ticks per second")
+    time_scale: PositiveFloat = Field(
+        1.0, description="realtime: simulated seconds per wall second is tick_rate*dt*scale"
+    )
+
+
 class Scenario(_Model):
     """A whole mission. The defaults are the paper scenario."""
 
@@ -237,6 +258,7 @@ class Scenario(_Model):
     coverage: CoverageSpec = Field(default_factory=CoverageSpec)
     consensus: ConsensusSpec = Field(default_factory=ConsensusSpec)
     radio: RadioSpec = Field(default_factory=RadioSpec)
+    emulator: EmulatorSpec = Field(default_factory=EmulatorSpec)
 
     @property
     def c1w_bound(self) -> float:

@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from broker_sim.reference import VARIANTS, ReferenceResult, run_reference
+from agents.fusion import VARIANTS
+from broker_sim.reference import ReferenceResult, run_reference
 from protocol.scenario import Scenario
 
 

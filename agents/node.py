@@ -1,0 +1,287 @@
+"""One sensor, sans-IO: messages in, messages out; no zenoh, no asyncio, no clock.
+
+A tick runs as a fixed sequence of phases, each ended by the bundle of frames the radio
+delivered for it (or by a timeout, which is an empty bundle):
+
+    IDLE --TickMsg--> BEACON --bundle(t, 0)--> ROUND 1 ... --bundle(t, L)--> IDLE
+              emits Beacon         emits ControlMsg and RoundFrame(1)      fuses over time
+
+The beacon bundle decides the tick's neighbours N_i(t) (eq 6 as the radio enforces it), the
+flocking control (eq 40) and the consensus graphs; each round bundle advances every filter by
+one iteration with the frames that arrived. A frame of another tick or round is stale: it is
+counted and ignored, never mixed into the current round. A TickMsg that arrives while a tick is
+still running waits its turn. The arithmetic is the reference simulation's, called on this
+sensor's own rows, so in lockstep the two agree to the last bit.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass
+from enum import Enum
+
+import numpy as np
+from numpy.typing import NDArray
+
+from agents.cellgraph import build_cell_graph
+from agents.coverage import CoveragePath
+from agents.filters import PaperConsensus, RatioConsensus
+from agents.flocking import FlockingParams, flocking_control
+from agents.fusion import FILTERS, VARIANTS, TemporalFusion
+from protocol.messages import Beacon, ControlMsg, MapReply, Message, RoundFrame, TickMsg, f64, i32
+from protocol.scenario import Scenario
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+
+class Phase(Enum):
+    IDLE = "idle"
+    BEACON = "beacon"
+    ROUND = "round"
+
+
+@dataclass
+class _TickState:
+    """What a tick needs between its rounds."""
+
+    msg: TickMsg
+    neighbours: IntArray  # sorted ids heard at the beacon round
+    edge_sensor: IntArray  # per paper edge-entry: the neighbour it comes from
+    edge_cell: IntArray  # per paper edge-entry: the cell
+    paper: PaperConsensus
+    ratio: RatioConsensus
+    degree: float
+
+
+class SensorNode:
+    """The state machine of sensor `sensor_id`: feed it `on_tick`, `on_bundle`, `on_timeout`."""
+
+    def __init__(self, scenario: Scenario, sensor_id: int, incarnation: int = 0) -> None:
+        self.scenario = scenario
+        self.id = sensor_id
+        self.incarnation = incarnation
+        self.n_cells = scenario.grid.n_cells
+        self.rounds = scenario.consensus.iterations
+        self.path = CoveragePath(scenario)
+        self.params = FlockingParams.from_scenario(scenario)
+        self.fusion = {f: TemporalFusion(self.n_cells) for f in FILTERS}
+        self.phase = Phase.IDLE
+        self.tick = -1
+        self.round = 0
+        self.completed_tick = -1
+        self.pending: dict[int, TickMsg] = {}
+        self.current: _TickState | None = None
+        self.counts: Counter[str] = Counter()
+        self.neighbours: list[int] = []
+
+    # -- inputs -----------------------------------------------------------------------------
+
+    def on_tick(self, msg: TickMsg) -> list[Message]:
+        """A new tick from the world: start it now, or queue it behind the running one."""
+        if msg.sensor != self.id or msg.tick <= self.completed_tick or msg.tick in self.pending:
+            self.counts["stale-tick"] += 1
+            return []
+        if self.phase is not Phase.IDLE:
+            self.pending[msg.tick] = msg
+            return []
+        return self._start(msg)
+
+    def on_bundle(self, tick: int, round_: int, frames: list[Message]) -> list[Message]:
+        """The frames delivered for (tick, round); an empty list is a round nobody was heard."""
+        if self.phase is Phase.IDLE or (tick, round_) != (self.tick, self.round):
+            self.counts["stale-bundle"] += 1
+            return []
+        fresh: dict[int, Beacon | RoundFrame] = {}
+        for f in frames:
+            if isinstance(f, Beacon):
+                ok = round_ == 0
+            elif isinstance(f, RoundFrame):
+                ok = f.round == round_
+            else:
+                ok = False
+            if not ok or f.sender == self.id or f.tick != tick:  # type: ignore[attr-defined]
+                self.counts["stale-frame"] += 1
+                continue
+            assert isinstance(f, (Beacon, RoundFrame))  # ok implies it
+            fresh.setdefault(f.sender, f)  # a duplicate changes nothing
+        self.counts["frames-in"] += len(fresh)
+        if round_ == 0:
+            beacons = [b for b in fresh.values() if isinstance(b, Beacon)]
+            return self._after_beacons(beacons)
+        state = self.current
+        assert state is not None
+        known = set(state.neighbours.tolist())
+        rounds = [f for s, f in fresh.items() if isinstance(f, RoundFrame) and s in known]
+        return self._after_round(rounds)
+
+    def on_timeout(self) -> list[Message]:
+        """The bundle of the current phase did not come in time: go on without it."""
+        if self.phase is Phase.IDLE:
+            return []
+        self.counts["timeouts"] += 1
+        return self.on_bundle(self.tick, self.round, [])
+
+    # -- phases -----------------------------------------------------------------------------
+
+    def _start(self, msg: TickMsg) -> list[Message]:
+        self.phase, self.tick, self.round = Phase.BEACON, msg.tick, 0
+        self.current = None
+        self._msg = msg
+        self.counts["frames-out"] += 1
+        return [
+            Beacon(
+                sender=self.id,
+                incarnation=self.incarnation,
+                tick=msg.tick,
+                q=msg.q,
+                p=msg.p,
+                cells=msg.cells,
+                variances=msg.variances,
+            )
+        ]
+
+    def _after_beacons(self, beacons: list[Beacon]) -> list[Message]:
+        msg, sc = self._msg, self.scenario
+        beacons.sort(key=lambda b: b.sender)
+        nbrs = np.array([b.sender for b in beacons], dtype=np.int64)
+        k = len(nbrs)
+        self.neighbours = nbrs.tolist()
+        # eq 40 on row 0 (me) with my neighbours after me, as the reference does for row i
+        q = np.vstack([msg.q] + [b.q for b in beacons])
+        p = np.vstack([msg.p] + [b.p for b in beacons])
+        q_t, p_t = self.path.leader(msg.tick)
+        src, dst = np.arange(1, k + 1), np.zeros(k, dtype=np.int64)
+        u = flocking_control(q, p, src, dst, q_t, p_t, self.params, n_out=1)[0]
+
+        # the paper filters' graph over my cells and my neighbours' (agents.cellgraph)
+        ids = np.r_[nbrs, self.id]
+        order = np.argsort(ids, kind="stable")
+        blocks = [*[(b.cells, b.variances) for b in beacons], (msg.cells, msg.variances)]
+        entry_sensor = np.concatenate(
+            [np.full(len(blocks[o][0]), ids[o], dtype=np.int64) for o in order]
+        )
+        entry_cell = np.concatenate([blocks[o][0].astype(np.int64) for o in order])
+        entry_var = np.concatenate([blocks[o][1] for o in order])
+        graph = build_cell_graph(
+            nbrs, np.full(k, self.id, dtype=np.int64), entry_sensor, entry_cell
+        )
+        mine = int(np.searchsorted(entry_sensor, self.id))
+        own_n = len(msg.cells)
+        paper = PaperConsensus(
+            msg.values,
+            msg.variances,
+            graph.degree[mine : mine + own_n],
+            graph.dst - mine,
+            entry_var[graph.src],
+            sc.c1w,
+            sc.c2w,
+        )
+        mass = np.zeros((1, self.n_cells, 2))
+        mass[0, msg.cells] = RatioConsensus.mass(msg.values, msg.variances)
+        ratio = RatioConsensus(mass, np.zeros(k, dtype=np.int64), np.array([float(k)]))
+        self.current = _TickState(
+            msg=msg,
+            neighbours=nbrs,
+            edge_sensor=entry_sensor[graph.src],
+            edge_cell=entry_cell[graph.src],
+            paper=paper,
+            ratio=ratio,
+            degree=float(k),
+        )
+        self.phase, self.round = Phase.ROUND, 1
+        self.counts["frames-out"] += 1
+        control = ControlMsg(sender=self.id, incarnation=self.incarnation, tick=msg.tick, u=f64(u))
+        return [control, self._round_frame()]
+
+    def _after_round(self, frames: list[RoundFrame]) -> list[Message]:
+        st = self.current
+        assert st is not None
+        c = self.n_cells
+        frames.sort(key=lambda f: f.sender)
+        # paper filters: find each edge-entry's source row among the frames that arrived
+        if frames:
+            keys = np.concatenate([f.sender * c + f.paper_cells.astype(np.int64) for f in frames])
+            rows = np.concatenate([f.paper_state for f in frames])
+            degs = np.concatenate([f.paper_degree for f in frames])
+        else:
+            keys, rows, degs = np.zeros(0, np.int64), np.zeros((0, 4)), np.zeros(0)
+        want = st.edge_sensor * c + st.edge_cell
+        pos = np.minimum(np.searchsorted(keys, want), max(len(keys) - 1, 0))
+        keep = (keys[pos] == want) if len(keys) else np.zeros(len(want), dtype=bool)
+        st.paper.step(keep, rows[pos[keep]], degs[pos[keep]])
+        # ratio filter: one dense row per neighbour heard, in id order like the reference
+        heard = {f.sender: f for f in frames}
+        keep_l = np.array([int(s) in heard for s in st.neighbours], dtype=bool)
+        src_state = np.zeros((int(keep_l.sum()), c, 2))
+        for row, f in enumerate(heard[int(s)] for s in st.neighbours[keep_l]):
+            src_state[row, f.ratio_cells] = f.ratio_state
+        deg_src = np.array([float(heard[int(s)].degree) for s in st.neighbours[keep_l]])
+        st.ratio.step(keep_l, src_state, deg_src)
+        if self.round < self.rounds:
+            self.round += 1
+            self.counts["frames-out"] += 1
+            return [self._round_frame()]
+        return self._finish()
+
+    def _finish(self) -> list[Message]:
+        st = self.current
+        assert st is not None
+        cells = st.msg.cells.astype(np.int64)
+        (e1, w1), (e2, w2) = st.paper.results()
+        self.fusion["design1"].update(cells, e1, w1)
+        self.fusion["design2"].update(cells, e2, w2)
+        e_r, w_r = st.ratio.results()
+        has = np.flatnonzero(w_r[0] > 0)
+        self.fusion["ratio"].update(has, e_r[0, has], w_r[0, has])
+        self.completed_tick = self.tick
+        self.phase, self.current = Phase.IDLE, None
+        self.counts["ticks"] += 1
+        nxt = self.pending.pop(self.tick + 1, None)
+        for stale in [t for t in self.pending if t <= self.tick]:
+            del self.pending[stale]
+        return self._start(nxt) if nxt is not None else []
+
+    def _round_frame(self) -> RoundFrame:
+        st = self.current
+        assert st is not None
+        b = st.ratio.state[0, :, 1]
+        held = np.flatnonzero(b > 0)
+        return RoundFrame(
+            sender=self.id,
+            incarnation=self.incarnation,
+            tick=self.tick,
+            round=self.round,
+            degree=int(st.degree),
+            paper_cells=st.msg.cells,
+            paper_degree=f64(st.paper.degree),
+            paper_state=f64(st.paper.state),
+            ratio_cells=i32(held),
+            ratio_state=f64(st.ratio.state[0, held]),
+        )
+
+    # -- outputs on demand --------------------------------------------------------------------
+
+    def maps(self) -> dict[str, tuple[FloatArray, FloatArray]]:
+        """(estimate, confidence) of every variant; NaN where nothing is known."""
+        out = {}
+        for f in FILTERS:
+            tf = self.fusion[f]
+            out[f"{f}-weighted"] = (tf.weighted(), tf.confidence())
+            out[f"{f}-normal"] = (tf.normal(), tf.normal_count.copy())
+        return out
+
+    def map_reply(self) -> MapReply:
+        maps = self.maps()
+        est = np.vstack([maps[v][0] for v in VARIANTS])
+        conf = np.vstack([maps[v][1] for v in VARIANTS])
+        known = ~np.isnan(est)
+        return MapReply(
+            source=f"sensor/{self.id}",
+            tick=max(self.completed_tick, 0),
+            variants=list(VARIANTS),
+            estimate=f64(np.where(known, est, 0.0)),
+            confidence=f64(conf),
+            known=f64(known),
+            counts=dict(self.counts),
+        )

@@ -1,0 +1,133 @@
+"""The radio medium, sans-IO: who hears whom, what is lost, and the counts.
+
+A frame a sensor transmits at (tick, round) reaches every other live sensor within range r of
+the sender's true position at that tick (the world's WorldState), unless the loss model drops
+that delivery. Range and loss are decided exactly as in the reference simulation (the same
+neighbour search, the same `LossModel`), so the two lose the same frames. Latency, jitter and
+partitions are applied by the shell that carries the frames.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from broker_sim.geometry import directed_edges
+from broker_sim.loss import LossModel
+from protocol.messages import RxBundle, WorldState, i32
+from protocol.scenario import Scenario
+
+IntArray = NDArray[np.int64]
+
+
+@dataclass
+class Delivery:
+    """One (tick, round)'s deliveries: receiver -> [(sender, frame bytes)], sorted by sender."""
+
+    tick: int
+    round: int
+    to: dict[int, list[tuple[int, bytes]]] = field(default_factory=dict)
+
+
+class RadioModel:
+    """Collects frames per (tick, round) and decides their deliveries."""
+
+    def __init__(self, scenario: Scenario, *, keep_ticks: int = 4) -> None:
+        self.scenario = scenario
+        self.r = scenario.sensors.comm_range
+        self.loss = LossModel(scenario.radio.loss, scenario.seed, self.r)
+        self.positions: dict[int, WorldState] = {}
+        self.frames: dict[tuple[int, int], dict[int, bytes]] = {}
+        self.keep_ticks = keep_ticks
+        self.delivered: Counter[int] = Counter()  # per receiver
+        self.dropped: Counter[int] = Counter()  # per receiver
+        self.sent: Counter[int] = Counter()  # per sender
+        self.counts: Counter[str] = Counter()
+        self.partition: dict[int, int] | None = None
+
+    def on_state(self, state: WorldState) -> None:
+        self.positions[state.tick] = state
+        for old in [t for t in self.positions if t < state.tick - self.keep_ticks]:
+            del self.positions[old]
+
+    def expected(self, tick: int) -> set[int]:
+        state = self.positions.get(tick)
+        return set() if state is None else set(state.ids.tolist())
+
+    def on_frame(self, sender: int, tick: int, round_: int, raw: bytes) -> None:
+        """A transmitted frame; its sender was already checked against the key it came on.
+
+        A frame may arrive before the world's state of its tick (they travel on different
+        keys), so it is held; one of a tick long gone, or of a sensor not alive at its tick,
+        is counted and dropped.
+        """
+        latest = max(self.positions, default=-1)
+        known = tick in self.positions
+        if known and sender not in self.expected(tick):
+            self.counts["frame-of-no-live-sensor"] += 1
+            return
+        if not latest - self.keep_ticks <= tick <= latest + 2:
+            self.counts["frame-out-of-window"] += 1
+            return
+        slot = self.frames.setdefault((tick, round_), {})
+        if sender in slot:
+            self.counts["duplicate-frame"] += 1
+            return
+        slot[sender] = raw
+        self.sent[sender] += 1
+
+    def complete(self, tick: int, round_: int) -> bool:
+        """Every live sensor has transmitted for (tick, round)."""
+        return self.expected(tick) <= set(self.frames.get((tick, round_), {}))
+
+    def deliver(self, tick: int, round_: int) -> Delivery:
+        """Decide and forget (tick, round): the frames each live receiver gets."""
+        slot = self.frames.pop((tick, round_), {})
+        out = Delivery(tick, round_, {int(i): [] for i in self.expected(tick)})
+        state = self.positions.get(tick)
+        if state is None or not slot:
+            return out
+        ids = state.ids.astype(np.int64)
+        src, dst = directed_edges(state.q, self.r)
+        src_id, dst_id = ids[src], ids[dst]
+        sending = np.isin(src_id, np.fromiter(slot, dtype=np.int64, count=len(slot)))
+        src, dst, src_id, dst_id = src[sending], dst[sending], src_id[sending], dst_id[sending]
+        dist = np.linalg.norm(state.q[src] - state.q[dst], axis=1)
+        ok = self.loss.delivered(tick, round_, src_id, dst_id, dist)
+        if self.partition is not None:
+            part = self.partition
+            ok &= np.array(
+                [
+                    part.get(a, -1) == part.get(b, -1)
+                    for a, b in zip(src_id.tolist(), dst_id.tolist(), strict=True)
+                ],
+                dtype=bool,
+            )
+        for s, d, good in zip(src_id.tolist(), dst_id.tolist(), ok.tolist(), strict=True):
+            if good:
+                out.to[d].append((s, slot[s]))
+                self.delivered[d] += 1
+            else:
+                self.dropped[d] += 1
+        for frames in out.to.values():
+            frames.sort(key=lambda sf: sf[0])
+        for old in [k for k in self.frames if k[0] < tick - self.keep_ticks]:
+            del self.frames[old]
+        return out
+
+
+def bundle(receiver: int, tick: int, round_: int, frames: list[tuple[int, bytes]]) -> RxBundle:
+    """The RxBundle that carries one receiver's deliveries."""
+    blob = b"".join(raw for _, raw in frames)
+    offsets = np.cumsum([0] + [len(raw) for _, raw in frames]).astype("<i8")
+    return RxBundle(
+        receiver=receiver,
+        tick=tick,
+        round=round_,
+        senders=i32([s for s, _ in frames]),
+        offsets=offsets,
+        frames=np.frombuffer(blob, dtype=np.uint8).copy(),
+    )

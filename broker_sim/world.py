@@ -1,0 +1,156 @@
+"""The asyncio shell around `WorldModel`: publishes ticks, gathers controls, steps physics.
+
+Lockstep (SPEC 3.2): the world waits until every live sensor, the radio and the fusion centre
+hold a liveliness token (at most `start_timeout`), then for each tick publishes the true
+positions (world/state), every reading (fusion/readings) and each sensor's own tick, and steps
+once every live sensor's control has come or `control_timeout` has passed (the laggards are
+counted in `model.late` and keep their last control). A sensor whose token disappears is no
+longer waited for. When the mission ends it publishes a final state and answers history
+queries until stopped.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import time
+
+import numpy as np
+
+from broker_sim.world_model import WorldModel
+from protocol.bus import Bus, InboxClosed, IncomingQuery, LivelinessEvent, Received
+from protocol.codec import encode
+from protocol.inbound import RejectLog, accept
+from protocol.keys import KeyError_, Keys
+from protocol.messages import Context, ControlMsg, HistoryReply, WorldState, f64, i32
+from protocol.scenario import Scenario
+
+log = logging.getLogger("coopsense.world")
+
+
+class StartTimeoutError(RuntimeError):
+    """Not every part of the swarm came alive in time."""
+
+
+class WorldActor:
+    def __init__(self, bus: Bus, scenario: Scenario, swarm: str) -> None:
+        self.bus, self.scenario = bus, scenario
+        self.keys = Keys(swarm)
+        self.model = WorldModel(scenario)
+        self.ctx = Context(scenario.sensors.count, scenario.grid.n_cells, scenario.sensors.dims)
+        self.rejects = RejectLog("world")
+        self.controls = bus.subscribe(self.keys.control("*"))
+        self.alive = bus.watch_liveliness(self.keys.alive("*", "*"))
+        self.history_queries = bus.queryable(self.keys.world_history)
+        self.tick_pubs = [bus.publisher(self.keys.tick(i), block=True) for i in range(self.model.n)]
+        self.state_pub = bus.publisher(self.keys.world_state, block=True)
+        self.readings_pub = bus.publisher(self.keys.fusion_readings, block=True)
+        self.present: set[str] = set()
+        self.wall_seconds = 0.0
+        self.done = asyncio.Event()
+
+    async def run(self) -> None:
+        token = self.bus.token(self.keys.alive("world", 0))
+        serving = asyncio.create_task(self._serve_history())
+        try:
+            await self._wait_for_swarm()
+            started = time.monotonic()
+            while not self.model.finished:
+                await self._tick()
+                self.wall_seconds = time.monotonic() - started
+            m = self.model
+            live = m.live_ids
+            final = WorldState(tick=m.tick, ids=i32(live), q=f64(m.q[live]), final=True)
+            self.state_pub.put(encode(final))
+            self.done.set()
+            await serving
+        finally:
+            serving.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await serving
+            token.undeclare()
+
+    def stop(self) -> None:
+        for inbox in (self.controls, self.alive, self.history_queries):
+            inbox.close()
+
+    def _needed(self) -> set[str]:
+        return {"radio/0", "fusion/0"} | {f"sensor/{i}" for i in range(self.model.n)}
+
+    def _on_liveliness(self, events: list[LivelinessEvent]) -> None:
+        prefix = self.keys.alive("", "").rstrip("/")
+        for ev in events:
+            who = ev.key.removeprefix(prefix + "/")
+            if ev.alive:
+                self.present.add(who)
+            else:
+                self.present.discard(who)
+                role, _, ident = who.partition("/")
+                if role == "sensor" and ident.isdigit() and int(ident) < self.model.n:
+                    self.model.live[int(ident)] = False
+                    log.warning("sensor %s is gone; no longer waiting for it", ident)
+
+    async def _wait_for_swarm(self) -> None:
+        deadline = time.monotonic() + self.scenario.emulator.start_timeout
+        while not self._needed() <= self.present:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                missing = sorted(self._needed() - self.present)
+                raise StartTimeoutError(
+                    f"not alive after the start timeout: {', '.join(missing[:10])}"
+                )
+            with contextlib.suppress(TimeoutError):
+                self._on_liveliness(await asyncio.wait_for(self.alive.get_batch(), remaining))
+
+    async def _tick(self) -> None:
+        m = self.model
+        self._on_liveliness(self.alive.get_nowait_all())
+        ticks, state, readings = m.begin_tick()
+        self.state_pub.put(encode(state))
+        self.readings_pub.put(encode(readings))
+        for msg in ticks:
+            self.tick_pubs[msg.sensor].put(encode(msg))
+        deadline = time.monotonic() + self.scenario.emulator.control_timeout
+        while not m.ready():
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                log.warning("tick %d: no control from sensors %s", m.tick, m.missing()[:10])
+                break
+            try:
+                items = await asyncio.wait_for(self.controls.get_batch(), remaining)
+            except TimeoutError:
+                continue
+            except InboxClosed:
+                return
+            for item in items:
+                self._on_control(item)
+            self._on_liveliness(self.alive.get_nowait_all())
+        m.end_tick()
+
+    def _on_control(self, item: Received) -> None:
+        try:
+            kind, ident = self.keys.sensor_of(item.key)
+        except KeyError_ as err:
+            self.rejects.reject("bad-key", str(err), item.key)
+            return
+        msg = accept(item.payload, ControlMsg, self.ctx, self.rejects, key=item.key, sender=ident)
+        if msg is not None and kind == "control":
+            self.model.on_control(msg)
+
+    def history(self) -> HistoryReply:
+        m = self.model
+        return HistoryReply(
+            ticks=m.tick,
+            n=m.n,
+            dims=self.scenario.sensors.dims,
+            trajectory=f64([q.ravel() for q in m.trajectory]),
+            leader=f64(m.leader).reshape(m.tick, self.scenario.sensors.dims),
+            late=np.array([m.late[i] for i in range(m.n)], dtype="<i8"),
+            wall_seconds=self.wall_seconds,
+        )
+
+    async def _serve_history(self) -> None:
+        query: IncomingQuery
+        async for query in self.history_queries:
+            query.reply(encode(self.history()))

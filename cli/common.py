@@ -1,0 +1,160 @@
+"""Options and plumbing shared by the commands.
+
+The connection options follow zenoh-python's examples: -e/--connect, -l/--listen, --mode,
+-c/--config for a zenoh JSON5 file and --cfg KEY=VALUE overrides on top of it.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import signal
+import sys
+from collections.abc import Callable, Coroutine
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import typer
+from pydantic import ValidationError
+
+from protocol.bus import BusConfig
+from protocol.keys import KeyError_, check_swarm
+from protocol.scenario import Scenario, ScenarioError, load_scenario, parse_scenario
+
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+
+Connect = Annotated[
+    list[str] | None,
+    typer.Option("-e", "--connect", help="Zenoh endpoint to connect to, e.g. tcp/10.0.0.1:7447."),
+]
+Listen = Annotated[
+    list[str] | None,
+    typer.Option("-l", "--listen", help="Zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7447."),
+]
+Mode = Annotated[
+    Literal["peer", "client", "router"],
+    typer.Option("--mode", help="Zenoh session mode."),
+]
+ZenohConfig = Annotated[
+    Path | None, typer.Option("-c", "--config", help="A zenoh JSON5 configuration file.")
+]
+Cfg = Annotated[
+    list[str] | None,
+    typer.Option("--cfg", help="Zenoh config override KEY=JSON5VALUE, after --config."),
+]
+User = Annotated[str | None, typer.Option("--user", help="Zenoh user name (usrpwd auth).")]
+Password = Annotated[
+    str | None,
+    typer.Option("--password", envvar="COOPSENSE_PASSWORD", help="Zenoh password."),
+]
+Swarm = Annotated[str, typer.Option("--swarm", help="Name of the swarm (its key prefix).")]
+ScenarioFile = Annotated[
+    Path | None, typer.Option("--scenario", "-s", help="Scenario file (.toml or .json).")
+]
+Seed = Annotated[int | None, typer.Option("--seed", help="Override the scenario's seed.")]
+
+
+def fail(message: str, code: int = EXIT_USAGE) -> typer.Exit:
+    typer.echo(f"coopsense: {message}", err=True)
+    return typer.Exit(code)
+
+
+def bus_config(
+    mode: str,
+    connect: list[str] | None,
+    listen: list[str] | None,
+    config: Path | None,
+    cfg: list[str] | None,
+    user: str | None = None,
+    password: str | None = None,
+) -> BusConfig:
+    try:
+        return BusConfig(
+            mode=mode,
+            connect=connect or [],
+            listen=listen or [],
+            config_file=config,
+            overrides=cfg or [],
+            user=user,
+            password=password,
+        )
+    except ValidationError as err:
+        lines = "; ".join(e["msg"].removeprefix("Value error, ") for e in err.errors())
+        raise fail(f"bad connection options: {lines}") from None
+
+
+def scenario_from(path: Path | None, seed: int | None = None, **overrides: Any) -> Scenario:
+    """The scenario file (or the paper scenario), with command-line overrides applied."""
+    try:
+        base = load_scenario(path) if path is not None else Scenario()
+        data = base.model_dump(mode="json")
+        if seed is not None:
+            data["seed"] = seed
+        for dotted, value in overrides.items():
+            if value is None:
+                continue
+            node = data
+            *parents, leaf = dotted.split(".")
+            for part in parents:
+                node = node.setdefault(part, {})
+            node[leaf] = value
+        return parse_scenario(data, source="the scenario with its command-line options")
+    except ScenarioError as err:
+        raise fail(str(err)) from None
+
+
+def swarm_name(name: str) -> str:
+    try:
+        return check_swarm(name)
+    except KeyError_ as err:
+        raise fail(str(err)) from None
+
+
+def parse_ids(spec: str, n: int) -> list[int]:
+    """'0-9,12,15-16' -> [0, ..., 9, 12, 15, 16], each below n."""
+    ids: list[int] = []
+    try:
+        for part in spec.split(","):
+            lo, _, hi = part.strip().partition("-")
+            a, b = int(lo), int(hi) if hi else int(lo)
+            if a > b:
+                raise ValueError(part)
+            ids.extend(range(a, b + 1))
+    except ValueError:
+        raise fail(f"--ids {spec!r}: use ranges like 0-9,12") from None
+    bad = [i for i in ids if not 0 <= i < n]
+    if bad:
+        raise fail(f"--ids: sensor {bad[0]} does not exist (the scenario has {n})")
+    if len(set(ids)) != len(ids):
+        raise fail(f"--ids {spec!r} names a sensor twice")
+    return ids
+
+
+def run_until_signal(main: Callable[[asyncio.Event], Coroutine[Any, Any, int]]) -> int:
+    """Run `main(stop)`; SIGINT or SIGTERM sets `stop`, a second one interrupts outright."""
+
+    async def runner() -> int:
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        interrupted = []
+
+        def on_signal() -> None:
+            interrupted.append(True)
+            if stop.is_set():
+                raise KeyboardInterrupt
+            stop.set()
+
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            with contextlib.suppress(NotImplementedError, RuntimeError):
+                loop.add_signal_handler(sig, on_signal)
+        code = await main(stop)
+        return EXIT_INTERRUPTED if interrupted else code
+
+    try:
+        return asyncio.run(runner())
+    except KeyboardInterrupt:
+        return EXIT_INTERRUPTED
+
+
+def echo_err(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)

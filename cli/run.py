@@ -1,0 +1,225 @@
+"""`coopsense run`: the whole mission over Zenoh, with a summary table and figures.
+
+With no arguments it runs the paper scenario in lockstep: an embedded router on a free loopback
+port, the world, radio and fusion centre in one worker process, the sensors over `--procs`
+worker processes. Exit codes: 0 done, 1 a part failed, 2 bad input, 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import time
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import numpy as np
+import typer
+from rich.console import Console
+
+from agents.fusion import VARIANTS
+from broker_sim import metrics
+from broker_sim.field import cell_centres, field_values
+from cli import figures
+from cli.common import (
+    EXIT_FAILED,
+    EXIT_INTERRUPTED,
+    ScenarioFile,
+    Seed,
+    fail,
+    run_until_signal,
+    scenario_from,
+    swarm_name,
+)
+from cli.orchestrate import EmulatorResult, MissionFailedError, run_emulated
+from cli.progress import ProgressBar
+from cli.summary import CENTRALIZED, json_safe, map_stats, pairs_table, variants_table
+
+DEFAULT_OUT = Path("out/run")
+SHOWN_SENSOR = 0
+
+
+def report_of(result: EmulatorResult, out: Path) -> dict[str, Any]:
+    """Every figure of SPEC 2.12 for the run, as plain JSON values."""
+    sc = result.scenario
+    truth = field_values(sc.field, cell_centres(sc.grid))
+    observed = result.centralized_confidence > 0
+    bar = (
+        float(metrics.map_rmse(result.centralized, truth, observed)),
+        float(metrics.max_error(result.centralized, truth, observed)),
+    )
+    variants = {v: map_stats(result.maps[v], truth, observed, bar) for v in VARIANTS}
+    variants[CENTRALIZED] = map_stats(result.centralized, truth, observed, bar)
+    r, d = sc.sensors.comm_range, sc.lattice_distance
+    shapes = [
+        metrics.formation(result.trajectory[t], result.leader[t], r, d) for t in range(result.ticks)
+    ]
+    radio = result.radio
+    report: dict[str, Any] = json_safe(
+        {
+            "scenario": {
+                "name": sc.name,
+                "seed": sc.seed,
+                "sensors": sc.sensors.count,
+                "cells": sc.grid.n_cells,
+                "ticks": result.ticks,
+                "timing": sc.emulator.timing,
+                "loss": sc.radio.loss.model_dump(),
+            },
+            "default_variant": f"{sc.consensus.default_variant}-weighted",
+            "variants": variants,
+            "swarm": {
+                "coverage": metrics.coverage(observed),
+                "min_largest_component_fraction": min(
+                    (s.largest_component for s in shapes), default=None
+                ),
+                "min_algebraic_connectivity": min(
+                    (s.algebraic_connectivity for s in shapes), default=None
+                ),
+                "min_inter_sensor_distance": min((s.min_distance for s in shapes), default=None),
+                "final_lattice_energy": shapes[-1].lattice_energy if shapes else None,
+                "max_tracking_error_after_100_ticks": max(
+                    (s.tracking_error for s in shapes[100:]), default=None
+                ),
+            },
+            "radio": {
+                "frames_sent": int(radio.sent.sum()),
+                "frames_delivered": int(radio.delivered.sum()),
+                "frames_dropped": int(radio.dropped.sum()),
+                "rejected": radio.rejected,
+            },
+            "late_controls": int(result.late.sum()),
+            "processes": {"sensor_processes": result.procs},
+            "wall_seconds": result.wall_seconds,
+            "ticks_per_second": result.ticks_per_second,
+            "out": str(out),
+        }
+    )
+    return report
+
+
+def write_figures(result: EmulatorResult, out: Path) -> list[Path]:
+    sc, i = result.scenario, SHOWN_SENSOR
+    grid = sc.grid
+    truth = field_values(sc.field, cell_centres(grid))
+    default = f"{sc.consensus.default_variant}-weighted"
+    shown = {
+        f"{default}, sensor {i}": result.maps[default][i],
+        f"design2-weighted (paper), sensor {i}": result.maps["design2-weighted"][i],
+        "centralized fusion": result.centralized,
+    }
+    written = figures.truth_and_maps(out / "truth_and_maps.png", grid, truth, shown)
+    written += figures.error_surfaces(out / "error.png", grid, truth, shown, kind="heatmap")
+    written += figures.confidence_maps(
+        out / "confidence.png",
+        grid,
+        {
+            f"{default}, sensor {i}": result.confidence[default][i],
+            "centralized fusion: sum of 1/V": result.centralized_confidence,
+        },
+    )
+    written += figures.trajectories(
+        out / "trajectories.png", grid, truth, result.trajectory, result.leader
+    )
+    return written
+
+
+def print_report(report: dict[str, Any], console: Console) -> None:
+    console.print(
+        variants_table(
+            report["variants"], "Map error (per-sensor mean, worst; /C: over centralized)"
+        )
+    )
+    swarm = [[k.replace("_", " "), _fmt(v)] for k, v in report["swarm"].items()]
+    radio = report["radio"]
+    swarm += [
+        [
+            "frames sent / delivered / dropped",
+            f"{radio['frames_sent']} / {radio['frames_delivered']} / {radio['frames_dropped']}",
+        ],
+        ["messages rejected", str(sum(radio["rejected"].values()))],
+        ["ticks per second", _fmt(report["ticks_per_second"])],
+    ]
+    console.print(pairs_table(swarm, "Swarm and radio"))
+    console.print(f"default map: {report['default_variant']}; outputs in {report['out']}")
+
+
+def _fmt(x: object) -> str:
+    return "n/a" if x is None else f"{x:.4g}" if isinstance(x, float) else str(x)
+
+
+def register(app: typer.Typer) -> None:
+    @app.command()
+    def run(
+        scenario: ScenarioFile = None,
+        seed: Seed = None,
+        sensors: Annotated[
+            int | None, typer.Option("--sensors", "-n", help="Number of sensors.")
+        ] = None,
+        ticks: Annotated[
+            int | None, typer.Option("--ticks", help="Mission length in ticks.")
+        ] = None,
+        loss: Annotated[
+            float | None, typer.Option("--loss", help="Loss probability p of the radio.")
+        ] = None,
+        loss_model: Annotated[
+            Literal["none", "bernoulli", "distance", "gilbert_elliott"] | None,
+            typer.Option("--loss-model", help="Loss model (default bernoulli when --loss)."),
+        ] = None,
+        variant: Annotated[
+            Literal["design1", "design2", "ratio"] | None,
+            typer.Option("--variant", help="The filter whose map is the answer."),
+        ] = None,
+        procs: Annotated[int, typer.Option("--procs", min=1, help="Sensor worker processes.")] = 2,
+        out: Annotated[
+            Path, typer.Option("--out", help="Folder for figures and metrics.json.")
+        ] = DEFAULT_OUT,
+        swarm: Annotated[str, typer.Option("--swarm", help="Swarm name (key prefix).")] = "run",
+        as_json: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
+        quiet: Annotated[
+            bool, typer.Option("--quiet", "-q", help="No progress bar or table.")
+        ] = False,
+    ) -> None:
+        """Run the mission over Zenoh: router, world, radio, fusion centre and sensors."""
+        model = loss_model or ("bernoulli" if loss is not None else None)
+        sc = scenario_from(
+            scenario,
+            seed,
+            **{
+                "sensors.count": sensors,
+                "ticks": ticks,
+                "radio.loss.model": model,
+                "radio.loss.p": loss,
+                "consensus.default_variant": variant,
+            },
+        )
+        name = swarm_name(swarm)
+        started = time.monotonic()
+        with ProgressBar("mission", quiet=quiet or as_json) as bar:
+
+            async def mission(stop: asyncio.Event) -> int:
+                holder.append(
+                    await run_emulated(sc, procs=procs, swarm=name, progress=bar, stop=stop)
+                )
+                return 0
+
+            holder: list[EmulatorResult] = []
+            try:
+                code = run_until_signal(mission)
+            except MissionFailedError as err:
+                raise fail(f"the mission failed: {err}", EXIT_FAILED) from None
+        if code == EXIT_INTERRUPTED or not holder:
+            raise fail("interrupted; every worker was stopped", EXIT_INTERRUPTED)
+        result = holder[0]
+        out.mkdir(parents=True, exist_ok=True)
+        report = report_of(result, out)
+        report["figures"] = [p.name for p in write_figures(result, out)]
+        report["command_seconds"] = time.monotonic() - started
+        arrays: dict[str, Any] = {v.replace("-", "_"): m for v, m in result.maps.items()}
+        arrays |= {"centralized": result.centralized, "trajectory": result.trajectory}
+        np.savez_compressed(out / "maps.npz", **arrays)
+        (out / "metrics.json").write_text(json.dumps(report, indent=2, allow_nan=False) + "\n")
+        if as_json:
+            typer.echo(json.dumps(report, indent=2, allow_nan=False))
+        elif not quiet:
+            print_report(report, Console())

@@ -1,0 +1,369 @@
+"""The messages of the wire contract: pydantic models, each with a kind and a schema version.
+
+Array fields are numpy arrays, declared with `Arr(dtype, ndim)`; they travel as raw
+little-endian bytes (see `protocol.codec`), never as JSON. Every message is validated where it is
+built and where it is decoded: array dtypes and ranks, finite floats, and consistent lengths.
+`check(ctx)` adds what only the swarm knows: sensor ids below n, cell indices below C, the
+motion's dimension.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Annotated, Any, ClassVar, Self, get_args, get_origin, get_type_hints
+
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+
+@dataclass(frozen=True)
+class Arr:
+    """Marks an array field: its little-endian dtype and its rank."""
+
+    dtype: str
+    ndim: int
+
+
+F64 = Annotated[NDArray[np.float64], Arr("<f8", 1)]
+F64x2 = Annotated[NDArray[np.float64], Arr("<f8", 2)]
+I32 = Annotated[NDArray[np.int32], Arr("<i4", 1)]
+I64 = Annotated[NDArray[np.int64], Arr("<i8", 1)]
+U8 = Annotated[NDArray[np.uint8], Arr("|u1", 1)]
+
+NonNegInt = Annotated[int, Field(ge=0, lt=2**62)]
+
+
+class Rejected(ValueError):  # noqa: N818 - a verdict on a message, not a program error
+    """A message that is dropped; `reason` is the counter it is counted under."""
+
+    def __init__(self, reason: str, detail: str = "") -> None:
+        super().__init__(f"{reason}: {detail}" if detail else reason)
+        self.reason = reason
+
+
+@dataclass(frozen=True)
+class Context:
+    """What a receiver knows about the swarm, to check a message's ranges against."""
+
+    n_sensors: int
+    n_cells: int
+    dims: int
+
+
+class Message(BaseModel):
+    """Base of every message. Subclasses set KIND (unique) and VERSION (their schema)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", arbitrary_types_allowed=True)
+    KIND: ClassVar[int] = 0
+    VERSION: ClassVar[int] = 1
+    ARRAYS: ClassVar[dict[str, Arr]] = {}
+
+    @classmethod
+    def __pydantic_init_subclass__(cls, **kwargs: Any) -> None:
+        hints = get_type_hints(cls, include_extras=True)
+        arrays: dict[str, Arr] = {}
+        for name in cls.model_fields:
+            hint = hints.get(name)
+            if get_origin(hint) is Annotated:
+                marks = [a for a in get_args(hint)[1:] if isinstance(a, Arr)]
+                if marks:
+                    arrays[name] = marks[0]
+        cls.ARRAYS = arrays
+
+    @model_validator(mode="after")
+    def _arrays_well_formed(self) -> Self:
+        for name, spec in self.ARRAYS.items():
+            value = getattr(self, name)
+            if not isinstance(value, np.ndarray):
+                raise ValueError(f"{name} must be a numpy array")
+            if value.ndim != spec.ndim or value.dtype != np.dtype(spec.dtype):
+                raise ValueError(f"{name} must be {spec.dtype} of rank {spec.ndim}")
+            if value.dtype.kind == "f" and not np.isfinite(value).all():
+                raise ValueError(f"{name} holds a NaN or an infinity")
+        return self
+
+    def check(self, ctx: Context) -> None:
+        """Raise Rejected('out-of-range') if an id or index is outside the swarm."""
+
+    @staticmethod
+    def _ids_in(name: str, ids: NDArray[Any] | int, bound: int) -> None:
+        arr = np.asarray(ids)
+        if arr.size and (arr.min() < 0 or arr.max() >= bound):
+            raise Rejected("out-of-range", f"{name} outside [0, {bound})")
+
+
+def f64(values: Any) -> NDArray[np.float64]:
+    return np.ascontiguousarray(values, dtype="<f8")
+
+
+def i32(values: Any) -> NDArray[np.int32]:
+    return np.ascontiguousarray(values, dtype="<i4")
+
+
+def _same_length(*arrays: NDArray[Any]) -> None:
+    if len({len(a) for a in arrays}) > 1:
+        raise ValueError("arrays of one message must have equal lengths")
+
+
+def _increasing(name: str, cells: NDArray[Any]) -> None:
+    if len(cells) > 1 and not (np.diff(cells) > 0).all():
+        raise ValueError(f"{name} must be strictly increasing")
+
+
+class _FromSensor(Message):
+    sender: NonNegInt
+    incarnation: NonNegInt = 0
+
+    def check(self, ctx: Context) -> None:
+        self._ids_in("sender", self.sender, ctx.n_sensors)
+
+
+class TickMsg(Message):
+    """World -> sensor i: its true state at the start of tick t and its readings (eqs 3-5)."""
+
+    KIND = 1
+    sensor: NonNegInt
+    tick: NonNegInt
+    q: F64
+    p: F64
+    cells: I32
+    values: F64
+    variances: F64
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Self:
+        _same_length(self.cells, self.values, self.variances)
+        _same_length(self.q, self.p)
+        _increasing("cells", self.cells)
+        if (self.variances <= 0).any():
+            raise ValueError("variances must be positive")
+        return self
+
+    def check(self, ctx: Context) -> None:
+        self._ids_in("sensor", self.sensor, ctx.n_sensors)
+        self._ids_in("cells", self.cells, ctx.n_cells)
+        if len(self.q) != ctx.dims:
+            raise Rejected("out-of-range", f"q has {len(self.q)} dims, swarm has {ctx.dims}")
+
+
+class ControlMsg(_FromSensor):
+    """Sensor i -> world: the control u_i (eq 40) for tick t, held until the next one."""
+
+    KIND = 2
+    tick: NonNegInt
+    u: F64
+
+    def check(self, ctx: Context) -> None:
+        super().check(ctx)
+        if len(self.u) != ctx.dims:
+            raise Rejected("out-of-range", f"u has {len(self.u)} dims, swarm has {ctx.dims}")
+
+
+class Beacon(_FromSensor):
+    """Round 0 of a tick: who I am, where I am, what I observe and how well (eq 5)."""
+
+    KIND = 3
+    tick: NonNegInt
+    q: F64
+    p: F64
+    cells: I32
+    variances: F64
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Self:
+        _same_length(self.cells, self.variances)
+        _same_length(self.q, self.p)
+        _increasing("cells", self.cells)
+        if (self.variances <= 0).any():
+            raise ValueError("variances must be positive")
+        return self
+
+    def check(self, ctx: Context) -> None:
+        super().check(ctx)
+        self._ids_in("cells", self.cells, ctx.n_cells)
+        if len(self.q) != ctx.dims:
+            raise Rejected("out-of-range", f"q has {len(self.q)} dims, swarm has {ctx.dims}")
+
+
+class RoundFrame(_FromSensor):
+    """Round l >= 1 of a tick: my consensus state after l - 1 iterations.
+
+    `degree` is |N_j| (beacons I heard); `paper_*` are my observed cells with their per-cell
+    degree |N_j^k| and the state (x1, y1, x2, y2) of the paper's filters; `ratio_*` are the
+    cells where I hold ratio-filter mass, with (a, b).
+    """
+
+    KIND = 4
+    tick: NonNegInt
+    round: Annotated[int, Field(ge=1, le=1000)]
+    degree: NonNegInt
+    paper_cells: I32
+    paper_degree: F64
+    paper_state: F64x2
+    ratio_cells: I32
+    ratio_state: F64x2
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Self:
+        _same_length(self.paper_cells, self.paper_degree, self.paper_state)
+        _same_length(self.ratio_cells, self.ratio_state)
+        _increasing("paper_cells", self.paper_cells)
+        _increasing("ratio_cells", self.ratio_cells)
+        if self.paper_state.shape[1:] != (4,) or self.ratio_state.shape[1:] != (2,):
+            raise ValueError("paper_state is (k, 4) and ratio_state is (k, 2)")
+        return self
+
+    def check(self, ctx: Context) -> None:
+        super().check(ctx)
+        self._ids_in("paper_cells", self.paper_cells, ctx.n_cells)
+        self._ids_in("ratio_cells", self.ratio_cells, ctx.n_cells)
+
+
+class RxBundle(Message):
+    """Radio -> sensor i, lockstep: every frame of (tick, round) delivered to it, maybe none.
+
+    `frames` is the frames' bytes end to end, `offsets` their k + 1 boundaries, `senders` who
+    sent each (the receiver checks each decoded frame against it).
+    """
+
+    KIND = 5
+    receiver: NonNegInt
+    tick: NonNegInt
+    round: Annotated[int, Field(ge=0, le=1000)]
+    senders: I32
+    offsets: I64
+    frames: U8
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Self:
+        off = self.offsets
+        if len(off) != len(self.senders) + 1 or off[0] != 0 or off[-1] != len(self.frames):
+            raise ValueError("offsets must run from 0 to len(frames), one more than senders")
+        if (np.diff(off) < 0).any():
+            raise ValueError("offsets must not decrease")
+        return self
+
+    def check(self, ctx: Context) -> None:
+        self._ids_in("receiver", self.receiver, ctx.n_sensors)
+        self._ids_in("senders", self.senders, ctx.n_sensors)
+
+    def split(self) -> list[tuple[int, bytes]]:
+        raw = self.frames.tobytes()
+        off = self.offsets.tolist()
+        return [(int(s), raw[off[k] : off[k + 1]]) for k, s in enumerate(self.senders.tolist())]
+
+
+class WorldState(Message):
+    """World -> radio and watchers: positions of the live sensors at the start of a tick."""
+
+    KIND = 6
+    tick: NonNegInt
+    ids: I32
+    q: F64x2
+    final: bool = False
+
+    def check(self, ctx: Context) -> None:
+        self._ids_in("ids", self.ids, ctx.n_sensors)
+        if len(self.ids) != len(self.q) or self.q.shape[1:] != (ctx.dims,):
+            raise Rejected("out-of-range", "positions do not match ids and dims")
+
+
+class ReadingsMsg(Message):
+    """World -> fusion centre: every reading of one tick (not through the radio)."""
+
+    KIND = 7
+    tick: NonNegInt
+    sensors: I32
+    cells: I32
+    values: F64
+    variances: F64
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Self:
+        _same_length(self.sensors, self.cells, self.values, self.variances)
+        if (self.variances <= 0).any():
+            raise ValueError("variances must be positive")
+        return self
+
+    def check(self, ctx: Context) -> None:
+        self._ids_in("sensors", self.sensors, ctx.n_sensors)
+        self._ids_in("cells", self.cells, ctx.n_cells)
+
+
+class MapReply(Message):
+    """A sensor's (or the fusion centre's) maps: one row per variant; NaN-free (see `known`)."""
+
+    KIND = 8
+    source: str
+    tick: NonNegInt
+    variants: list[str]
+    estimate: F64x2
+    confidence: F64x2
+    known: F64x2
+    counts: dict[str, int] = Field(default_factory=dict)
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Self:
+        shape = (len(self.variants), self.estimate.shape[1] if self.estimate.ndim == 2 else 0)
+        if not (self.estimate.shape == self.confidence.shape == self.known.shape == shape):
+            raise ValueError("estimate, confidence and known must be (variants, cells)")
+        return self
+
+
+class Stop(Message):
+    """End the mission: everyone who hears it finishes what it is doing and exits."""
+
+    KIND = 9
+    reason: Annotated[str, Field(max_length=200)] = "stop"
+
+
+class HistoryReply(Message):
+    """World -> whoever asks: the mission so far. trajectory is (ticks + 1, n * dims)."""
+
+    KIND = 10
+    ticks: NonNegInt
+    n: NonNegInt
+    dims: Annotated[int, Field(ge=2, le=3)]
+    trajectory: F64x2
+    leader: F64x2
+    late: I64
+    wall_seconds: Annotated[float, Field(ge=0, allow_inf_nan=False)]
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Self:
+        if self.trajectory.shape != (self.ticks + 1, self.n * self.dims):
+            raise ValueError("trajectory must be (ticks + 1, n * dims)")
+        if self.leader.shape != (self.ticks, self.dims) or len(self.late) != self.n:
+            raise ValueError("leader must be (ticks, dims) and late one per sensor")
+        return self
+
+
+class RadioStats(Message):
+    """Radio -> whoever asks: frames per sensor, and what was rejected, by reason."""
+
+    KIND = 11
+    sent: I64
+    delivered: I64
+    dropped: I64
+    rejected: dict[str, int]
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Self:
+        _same_length(self.sent, self.delivered, self.dropped)
+        return self
+
+
+ALL_MESSAGES: tuple[type[Message], ...] = (
+    TickMsg,
+    ControlMsg,
+    Beacon,
+    RoundFrame,
+    RxBundle,
+    WorldState,
+    ReadingsMsg,
+    MapReply,
+    Stop,
+    HistoryReply,
+    RadioStats,
+)

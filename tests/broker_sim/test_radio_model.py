@@ -1,0 +1,93 @@
+import numpy as np
+
+from broker_sim.radio_model import RadioModel, bundle
+from protocol.messages import WorldState, f64, i32
+from protocol.scenario import Scenario
+
+
+def scenario(loss: dict[str, object] | None = None) -> Scenario:
+    return Scenario.model_validate({"sensors": {"count": 60}, "radio": {"loss": loss or {}}})
+
+
+def positions(seed: int, n: int = 60) -> np.ndarray:
+    return np.random.default_rng(seed).uniform(-3, 3, size=(n, 2))
+
+
+def run_round(
+    radio: RadioModel, q: np.ndarray, tick: int, round_: int = 0
+) -> dict[int, list[tuple[int, bytes]]]:
+    ids = np.arange(len(q))
+    radio.on_state(WorldState(tick=tick, ids=i32(ids), q=f64(q)))
+    for s in ids.tolist():
+        radio.on_frame(s, tick, round_, f"frame {s}".encode())
+    assert radio.complete(tick, round_)
+    return radio.deliver(tick, round_).to
+
+
+def test_the_radio_never_delivers_beyond_range_and_misses_no_one_within() -> None:
+    radio = RadioModel(scenario())
+    r = radio.r
+    delivered = 0
+    for tick in range(20):
+        q = positions(tick)
+        to = run_round(radio, q, tick)
+        for receiver, frames in to.items():
+            senders = [s for s, _ in frames]
+            assert receiver not in senders
+            assert senders == sorted(senders)
+            for s, raw in frames:
+                assert np.linalg.norm(q[s] - q[receiver]) <= r
+                assert raw == f"frame {s}".encode()
+            within = {
+                j
+                for j in range(len(q))
+                if j != receiver and np.linalg.norm(q[j] - q[receiver]) <= r
+            }
+            assert set(senders) == within
+            delivered += len(senders)
+    assert delivered > 1000
+    assert sum(radio.dropped.values()) == 0
+
+
+def test_bernoulli_drop_rate_is_as_configured() -> None:
+    radio = RadioModel(scenario({"model": "bernoulli", "p": 0.3}))
+    for tick in range(40):
+        run_round(radio, positions(tick), tick)
+    dropped, delivered = sum(radio.dropped.values()), sum(radio.delivered.values())
+    attempts = dropped + delivered
+    # binomial sd sqrt(p(1-p)/N) with N ~ 10^4: 5 sd is the tolerance
+    assert attempts > 5000
+    assert abs(dropped / attempts - 0.3) < 5 * np.sqrt(0.21 / attempts)
+
+
+def test_the_radio_is_reproducible() -> None:
+    sc = scenario({"model": "gilbert_elliott"})
+    a, b = RadioModel(sc), RadioModel(sc)
+    for tick in range(10):
+        assert run_round(a, positions(tick), tick, 1) == run_round(b, positions(tick), tick, 1)
+    assert sum(a.dropped.values()) > 0
+
+
+def test_a_frame_before_its_state_is_held_and_a_stale_one_refused() -> None:
+    radio = RadioModel(scenario())
+    q = positions(0)
+    radio.on_state(WorldState(tick=5, ids=i32(np.arange(60)), q=f64(q)))
+    radio.on_frame(0, 6, 0, b"early")  # its tick's state is on the way
+    radio.on_frame(0, 0, 0, b"stale")
+    radio.on_frame(0, 5, 0, b"first")
+    radio.on_frame(0, 5, 0, b"again")
+    assert (6, 0) in radio.frames
+    assert radio.counts == {"frame-out-of-window": 1, "duplicate-frame": 1}
+
+
+def test_partitions_cut_links_between_groups() -> None:
+    radio = RadioModel(scenario())
+    radio.partition = {i: i % 2 for i in range(60)}
+    for receiver, frames in run_round(radio, positions(1), 0).items():
+        assert all(s % 2 == receiver % 2 for s, _ in frames)
+    assert sum(radio.dropped.values()) > 0
+
+
+def test_bundle_splits_back_into_its_frames() -> None:
+    msg = bundle(3, 7, 2, [(1, b"ab"), (4, b""), (9, b"xyz")])
+    assert msg.split() == [(1, b"ab"), (4, b""), (9, b"xyz")]

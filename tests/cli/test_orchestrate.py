@@ -1,0 +1,70 @@
+"""The emulator over real Zenoh sessions on loopback, against the reference simulation."""
+
+import asyncio
+
+import numpy as np
+import pytest
+
+from agents.fusion import VARIANTS
+from broker_sim.reference import run_reference
+from cli.orchestrate import EmulatorResult, run_emulated, split_ids
+from protocol.scenario import Scenario
+
+pytestmark = pytest.mark.slow
+
+
+def small(loss: dict[str, object] | None = None) -> Scenario:
+    return Scenario.model_validate(
+        {
+            "seed": 2,
+            "ticks": 40,
+            "sensors": {"count": 8},
+            "radio": {"loss": loss or {}},
+            "emulator": {"round_timeout": 20, "control_timeout": 20},
+        }
+    )
+
+
+def emulate(sc: Scenario, procs: int) -> EmulatorResult:
+    return asyncio.run(asyncio.wait_for(run_emulated(sc, procs=procs, swarm=f"t{procs}"), 120))
+
+
+def assert_equals_reference(result: EmulatorResult, sc: Scenario) -> None:
+    ref = run_reference(sc, with_loss=True, metrics_every=0)
+    assert result.ticks == ref.ticks
+    assert np.allclose(result.trajectory, ref.trajectory, rtol=0, atol=1e-9)
+    for v in VARIANTS:
+        assert np.allclose(result.maps[v], ref.maps[v], rtol=1e-9, atol=1e-9, equal_nan=True), v
+    assert np.allclose(result.centralized, ref.centralized, rtol=1e-12, equal_nan=True)
+
+
+def test_split_ids_covers_every_sensor_once() -> None:
+    assert split_ids(8, 3) == [[0, 1, 2], [3, 4, 5], [6, 7]]
+    assert split_ids(2, 5) == [[0], [1]]
+
+
+def test_lockstep_equals_the_reference_in_one_process_and_in_three() -> None:
+    sc = small()
+    one, three = emulate(sc, 1), emulate(sc, 3)
+    assert one.procs == 1
+    assert three.procs == 3
+    assert_equals_reference(one, sc)
+    assert_equals_reference(three, sc)
+    for v in VARIANTS:
+        assert np.array_equal(one.maps[v], three.maps[v], equal_nan=True)
+    assert int(one.radio.delivered.sum()) > 0
+
+
+def test_lockstep_equals_the_reference_under_a_loss_pattern() -> None:
+    sc = small({"model": "bernoulli", "p": 0.3})
+    result = emulate(sc, 2)
+    dropped, delivered = int(result.radio.dropped.sum()), int(result.radio.delivered.sum())
+    assert 0.2 < dropped / (dropped + delivered) < 0.4
+    assert_equals_reference(result, sc)
+
+
+def test_a_sensor_takes_in_only_frames_the_radio_delivered_to_it() -> None:
+    result = emulate(small(), 2)
+    for i, counts in enumerate(result.sensor_counts):
+        assert counts["frames-in"] == int(result.radio.delivered[i]) > 0
+        assert not any(k.startswith("rejected") for k in counts)
