@@ -49,6 +49,7 @@ class WorldActor:
         self.present: set[str] = set()
         self.wall_seconds = 0.0
         self.done = asyncio.Event()
+        self.stopped = False
 
     async def run(self) -> None:
         token = self.bus.token(self.keys.alive("world", 0))
@@ -56,9 +57,11 @@ class WorldActor:
         try:
             await self._wait_for_swarm()
             started = time.monotonic()
-            while not self.model.finished:
+            while not self.model.finished and not self.stopped:
                 await self._tick()
                 self.wall_seconds = time.monotonic() - started
+            if self.stopped:
+                return
             m = self.model
             live = m.live_ids
             final = WorldState(tick=m.tick, ids=i32(live), q=f64(m.q[live]), final=True)
@@ -72,6 +75,7 @@ class WorldActor:
             token.undeclare()
 
     def stop(self) -> None:
+        self.stopped = True
         for inbox in (self.controls, self.alive, self.history_queries):
             inbox.close()
 

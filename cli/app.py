@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from cli import parts, reproduce, run
+from cli import bench, parts, reproduce, run
 
 app = typer.Typer(
     name="coopsense",
@@ -31,6 +31,7 @@ def _root(
 run.register(app)
 reproduce.register(app)
 parts.register(app)
+bench.register(app)
 
 
 def main() -> None:

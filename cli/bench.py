@@ -1,0 +1,65 @@
+"""`coopsense bench`: benchmarks that print their figures (they assert nothing)."""
+
+from __future__ import annotations
+
+import json
+from typing import Annotated, Any, Literal
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from cli.summary import json_safe
+
+Which = Literal["all", "reference", "lockstep", "bus"]
+
+
+def _table(title: str, rows: list[dict[str, Any]]) -> Table:
+    table = Table(title=title)
+    for col in rows[0]:
+        table.add_column(col, justify="right")
+    for row in rows:
+        table.add_row(*(f"{v:.4g}" if isinstance(v, float) else str(v) for v in row.values()))
+    return table
+
+
+def register(app: typer.Typer) -> None:
+    @app.command()
+    def bench(
+        which: Annotated[Which, typer.Argument(help="Which benchmark to run.")] = "all",
+        ticks: Annotated[int, typer.Option("--ticks", min=1, help="Lockstep ticks.")] = 200,
+        procs: Annotated[int, typer.Option("--procs", min=1, help="Sensor processes.")] = 2,
+        as_json: Annotated[bool, typer.Option("--json", help="Print JSON only.")] = False,
+    ) -> None:
+        """Measure the reference simulation, the lockstep emulator and the bus."""
+        console = Console()
+        report: dict[str, Any] = {}
+        if which in ("all", "reference"):
+            from cli.bench_reference import bench_reference
+
+            report["reference"] = ref = bench_reference()
+            if not as_json:
+                console.print(_table("Reference: default mission", [ref["default_mission"]]))
+                console.print(_table("Reference: scaling (no per-tick metrics)", ref["scaling"]))
+                console.print(_table("Reference: growth exponents (y ~ x^k)", ref["growth"]))
+        if which in ("all", "lockstep"):
+            from cli.bench_lockstep import bench_lockstep
+
+            report["lockstep"] = lock = bench_lockstep(ticks, procs)
+            if not as_json:
+                traffic = lock.pop("traffic_per_tick")
+                console.print(_table("Lockstep over Zenoh vs reference", [lock]))
+                console.print(
+                    _table(
+                        "Traffic per tick", [{"kind": k, "value": v} for k, v in traffic.items()]
+                    )
+                )
+                lock["traffic_per_tick"] = traffic
+        if which in ("all", "bus"):
+            from cli.bench_bus import bench_bus
+
+            report["bus"] = rows = bench_bus()
+            if not as_json:
+                console.print(_table("Bus into asyncio vs raw zenoh-python", rows))
+        if as_json:
+            typer.echo(json.dumps(json_safe(report), indent=2, allow_nan=False))

@@ -1,0 +1,95 @@
+"""`coopsense run` end to end, as a user runs it: outputs, bad input, Ctrl-C."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from agents.fusion import VARIANTS
+from cli.app import app
+
+pytestmark = pytest.mark.slow
+
+SMALL = {"seed": 1, "ticks": 30, "sensors": {"count": 6}}
+
+
+def workers_of(swarm: str) -> list[str]:
+    """Pids of the `coopsense world` and `coopsense agents` processes of a swarm."""
+    out = subprocess.run(
+        ["pgrep", "-f", "--", f"cli (world|agents) .*--swarm {swarm}"],
+        capture_output=True, text=True, check=False,
+    )
+    return out.stdout.split()
+
+
+def test_run_writes_its_summary_figures_and_maps(tmp_path: Path) -> None:
+    scenario = tmp_path / "small.json"
+    scenario.write_text(json.dumps(SMALL))
+    out = tmp_path / "out"
+    result = CliRunner().invoke(
+        app, ["run", "--scenario", str(scenario), "--out", str(out), "--json", "--procs", "2",
+              "--swarm", "e2e", "--loss", "0.2"],
+    )
+    assert result.exit_code == 0, result.output
+    printed = json.loads(result.stdout)
+    saved = json.loads((out / "metrics.json").read_text())
+    assert printed["variants"] == saved["variants"]
+    assert set(saved["variants"]) == {*VARIANTS, "centralized"}
+    assert saved["scenario"]["ticks"] == 30
+    assert saved["radio"]["frames_delivered"] > 0
+    assert saved["radio"]["frames_dropped"] > 0
+    assert saved["ticks_per_second"] > 0
+    assert 0 < saved["swarm"]["coverage"] <= 1
+    for name in saved["figures"]:
+        assert (out / name).read_bytes()[:4] == b"\x89PNG"
+    assert (out / "maps.npz").stat().st_size > 0
+    assert workers_of("e2e") == []
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--sensors", "0"], "sensors.count"),
+        (["--loss", "1.5"], "radio.loss.p"),
+        (["--swarm", "a/b"], "swarm name"),
+        (["--scenario", "/nonexistent.toml"], "cannot read"),
+    ],
+)
+def test_bad_input_exits_2_with_a_clear_message(args: list[str], message: str) -> None:
+    result = CliRunner().invoke(app, ["run", *args])
+    assert result.exit_code == 2
+    assert message in result.stderr
+
+
+def test_ctrl_c_stops_every_worker_and_exits_130(tmp_path: Path) -> None:
+    scenario = tmp_path / "long.json"
+    scenario.write_text(json.dumps({**SMALL, "ticks": 100_000}))
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "cli", "run", "--scenario", str(scenario), "--out", str(tmp_path),
+         "--swarm", "ctrlc", "--quiet"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+    )
+    try:
+        deadline = time.monotonic() + 60
+        while len(workers_of("ctrlc")) < 3 and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert len(workers_of("ctrlc")) == 3, "the workers never started"
+        time.sleep(1.0)  # let the mission get going before interrupting it
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130, err
+    deadline = time.monotonic() + 10
+    while workers_of("ctrlc") and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert workers_of("ctrlc") == [], "a worker outlived the interrupted run"
+    assert os.path.exists(tmp_path)
