@@ -4,15 +4,19 @@ One `Bus` per process wraps one zenoh session and turns zenoh's callbacks into a
 `Inbox` queues. Zenoh 1.x has no asyncio API and runs callbacks on its own threads, so every
 callback here only converts the sample to plain Python values and appends it to a deque; the
 event loop is woken at most once per burst (SPEC 3.3: ~485k msg/s that way, ~33k with one
-``call_soon_threadsafe`` per message). Nothing here calls zenoh or blocks inside a callback.
+``call_soon_threadsafe`` per message), and under sustained load at most once per millisecond.
+Nothing here calls zenoh or blocks inside a callback.
 
 What is reliable and what may be lost:
 
-- Zenoh's defaults are reliability RELIABLE and congestion control DROP: over TCP nothing is lost
-  in transit, but a publisher whose transmit queue is full drops the message instead of
-  blocking (``publisher(key, block=True)`` blocks instead, and then blocks the event loop too).
+- Zenoh's defaults are reliability RELIABLE and congestion control DROP: links do not lose
+  messages, but one that finds a transmit queue full (the publisher's, or the router's towards
+  a slow subscriber) is dropped after about a millisecond. ``publisher(key, block=True)`` waits
+  instead, which blocks the event loop while it waits.
 - A subscription made just before a put may miss it: declarations take a round trip to the
-  router. ``Publisher.wait_matched`` waits until some subscriber matches.
+  router. ``Publisher.wait_matched`` waits until some subscriber matches, which is necessary
+  but was seen not to be sufficient on an overloaded machine (the first put after it lost, in
+  1 of 40 fresh session pairs): a first message that matters needs an acknowledgement.
 - An `Inbox` is bounded: when full it sheds the *oldest* item and counts it in ``shed``.
 - After `Bus.close` every put raises `BusClosedError`, inboxes are closed (items already queued can
   still be drained, then `InboxClosed` is raised) and late zenoh callbacks are ignored.
@@ -41,8 +45,6 @@ T = TypeVar("T")
 _ENDPOINT = re.compile(r"(?P<proto>[a-z][a-z0-9-]*)/(?P<addr>\S+)")
 _HOST_PORT_PROTOS = frozenset({"tcp", "udp", "tls", "quic", "ws"})
 _CLOSE_TIMEOUT = 5.0
-COALESCE_MIN = 32
-COALESCE_DELAY = 0.001
 
 
 class BusError(RuntimeError):
@@ -163,15 +165,24 @@ class Inbox(Generic[T]):
     """A bounded queue filled from another thread (zenoh's) and drained by one asyncio task.
 
     `push` never blocks: beyond ``maxlen`` waiting items the oldest is shed and counted in
-    ``shed``. ``received`` counts every pushed item (shed ones included) and ``wakeups`` the
-    loop wake-ups scheduled: one per burst, not one per item. A cancelled ``get`` takes nothing,
-    so ``asyncio.wait_for(inbox.get(), t)`` is safe. After `close`, queued items can still be
-    drained; an empty closed inbox raises `InboxClosed`.
+    ``shed``. ``received`` counts every pushed item (shed ones included), ``taken`` those handed
+    to the consumer, ``wakeups`` the loop wake-ups that push scheduled: one per burst, not one
+    per item. A cancelled ``get`` takes nothing, so ``asyncio.wait_for(inbox.get(), t)`` is
+    safe. After `close`, queued items can still be drained; then `InboxClosed` is raised.
+
+    Under sustained load (a take of at least ``coalesce_min`` items) the next wake-up is
+    deferred by ``coalesce_delay`` seconds, so that the feeding thread runs undisturbed and the
+    consumer takes big batches; light traffic is delivered at once. Waking the loop is what
+    costs: each wake-up makes zenoh's callback thread and the loop contend for the GIL.
 
     There is no lock: deque appends and pops are atomic, and zenoh runs each subscriber's
-    callback on a single thread, which is then the only writer of the counters. With several
-    feeding threads no item or wake-up is lost, but the counters may miss a few increments.
+    callback on a single thread, the only writer of ``received``. With several feeding threads
+    no item or wake-up is lost, but ``received`` may miss increments. ``shed`` is derived from
+    the other counters, so it is exact whenever no push is under way.
     """
+
+    coalesce_min = 32
+    coalesce_delay = 0.001
 
     def __init__(
         self,
@@ -184,11 +195,11 @@ class Inbox(Generic[T]):
             raise ValueError(f"maxlen must be >= 1, got {maxlen}")
         self.maxlen = maxlen
         self.received = 0
-        self.shed = 0
+        self.taken = 0
         self.wakeups = 0
         self._loop = loop or asyncio.get_running_loop()
-        # Unbounded on purpose: push sheds by itself, so that it can count what it sheds.
-        self._items: deque[T] = deque()
+        # The deque sheds its oldest by itself, inside one atomic append.
+        self._items: deque[T] = deque(maxlen=maxlen)
         self._wake_pending = False
         self._ready = asyncio.Event()
         self._closed = False
@@ -198,19 +209,17 @@ class Inbox(Generic[T]):
     def closed(self) -> bool:
         return self._closed
 
+    @property
+    def shed(self) -> int:
+        """Items dropped, oldest first, because ``maxlen`` were already waiting."""
+        return max(0, self.received - self.taken - len(self._items))
+
     def push(self, item: T) -> None:
         """Add an item from any thread; never blocks. Ignored once the inbox is closed."""
         if self._closed:
             return
-        items = self._items
-        items.append(item)
+        self._items.append(item)
         self.received += 1
-        if len(items) > self.maxlen:
-            try:
-                items.popleft()
-                self.shed += 1
-            except IndexError:
-                pass  # the consumer emptied it meanwhile
         # Appending before reading the flag is what makes a lost wake-up impossible: _wake
         # clears the flag before it wakes the consumer, who then looks at the deque again.
         if not self._wake_pending:
@@ -236,6 +245,7 @@ class Inbox(Generic[T]):
     async def get(self) -> T:
         """The oldest item, waiting for one."""
         await self._wait()
+        self.taken += 1
         return self._items.popleft()
 
     async def get_batch(self, max_items: int | None = None) -> list[T]:
@@ -249,17 +259,15 @@ class Inbox(Generic[T]):
 
     def _take(self, max_items: int | None) -> list[T]:
         count = len(self._items) if max_items is None else min(max_items, len(self._items))
-        if count >= COALESCE_MIN and not self._wake_pending and not self._closed:
+        if count >= self.coalesce_min and not self._wake_pending and not self._closed:
+            # Claiming the flag silences push's wake-ups until this timer has fired.
             self._wake_pending = True
-            self._loop.call_later(COALESCE_DELAY, self._wake)
-        taken: list[T] = []
-        append, popleft = taken.append, self._items.popleft
-        try:
-            for _ in range(count):
-                append(popleft())
-        except IndexError:
-            pass  # a shedding push took the oldest meanwhile
-        return taken
+            self._loop.call_later(self.coalesce_delay, self._wake)
+        self.taken += count
+        popleft = self._items.popleft
+        # Only this thread pops, and a push at maxlen sheds one as it adds one, so at least
+        # ``count`` items stay there.
+        return [popleft() for _ in range(count)]
 
     def __len__(self) -> int:
         return len(self._items)
@@ -361,6 +369,7 @@ class IncomingQuery:
         try:
             self._query.reply(self._reply_key(key), payload)
         except zenoh.ZError as exc:
+            self.drop()  # a querier must not wait on a reply that will never come
             raise BusError(f"reply to {self.key!r}: {exc}") from exc
         if final:
             self.drop()
@@ -372,7 +381,8 @@ class IncomingQuery:
             self._query.reply_err(payload)
         except zenoh.ZError as exc:
             raise BusError(f"error reply to {self.key!r}: {exc}") from exc
-        self.drop()
+        finally:
+            self.drop()
 
     def drop(self) -> None:
         """Finalise without (further) replies; harmless if already done."""
@@ -410,12 +420,12 @@ class Publisher:
         self.published = 0
 
     def put(self, payload: bytes) -> None:
-        """Publish; raises `BusClosedError` after the bus is closed."""
+        """Publish; raises `BusClosedError` once `Bus.close` has begun."""
+        if self._bus.closed:
+            raise BusClosedError(f"put on {self.key!r} after close")
         try:
             self._put(payload)
         except zenoh.ZError as exc:
-            if self._bus.closed:
-                raise BusClosedError(f"put on {self.key!r} after close") from exc
             raise BusError(f"put on {self.key!r}: {exc}") from exc
         self.published += 1
 
@@ -549,10 +559,6 @@ class Bus:
         return self._closing is not None
 
     @property
-    def zid(self) -> str:
-        return str(self._session.zid())
-
-    @property
     def published(self) -> dict[str, int]:
         """Messages published so far, per key (a snapshot)."""
         return {key: pub.published for key, pub in self._publishers.items()}
@@ -673,8 +679,9 @@ class Bus:
     ) -> list[Received]:
         """Query ``selector``; the replies that arrived within ``timeout`` seconds.
 
-        An empty list means nobody answered in time. Raises `QueryError` if any reply was an
-        error. Zenoh consolidates replies on the same key (the latest wins).
+        An empty list means nobody answered in time: zenoh's own "Timeout" error is not raised.
+        Raises `QueryError` if a queryable replied with an error. Zenoh consolidates replies on
+        the same key (the latest wins).
         """
         if self._closing is not None:
             raise BusClosedError(f"get {selector!r} after close")
@@ -688,7 +695,11 @@ class Bus:
             if sample is not None:
                 replies.append(Received(str(sample.key_expr), sample.payload.to_bytes()))
             elif error is not None:
-                errors.append(error.payload.to_bytes())
+                message = error.payload.to_bytes()
+                # Zenoh reports a timeout as this error, from no replier or from the queryable's
+                # side; a queryable replying exactly b"Timeout" is taken for one too.
+                if message != b"Timeout":
+                    errors.append(message)
 
         def on_finalised() -> None:
             # Zenoh calls this once the query is finalised, after the last reply callback.
@@ -772,7 +783,10 @@ class Router:
     """
 
     def __init__(self, config: BusConfig | None = None) -> None:
-        self.config = config or BusConfig(mode="router", listen=[free_tcp_endpoint()])
+        # Nothing to scout for on explicit endpoints: skip zenoh's 500 ms scouting delay.
+        self.config = config or BusConfig(
+            mode="router", listen=[free_tcp_endpoint()], overrides=["scouting/delay=0"]
+        )
         if self.config.mode != "router":
             raise ValueError(f"a Router needs mode='router', got {self.config.mode!r}")
         self._session: _Closable | None = _open_session(self.config)
