@@ -63,9 +63,9 @@ class SensorActor:
         while True:
             waiting = self.node.phase is not Phase.IDLE
             try:
-                items = await asyncio.wait_for(
-                    self.inbox.get_batch(), self.round_timeout if waiting else _IDLE_POLL
-                )
+                # asyncio.timeout, not wait_for: no task per message (get_batch is cancel-safe)
+                async with asyncio.timeout(self.round_timeout if waiting else _IDLE_POLL):
+                    items = await self.inbox.get_batch()
             except TimeoutError:
                 if waiting:
                     self._send(self.node.on_timeout())

@@ -20,11 +20,23 @@ class Groups:
     def __init__(self, dst: IntArray, n: int) -> None:
         self.dst = dst
         self.n = n
-        self.starts = np.flatnonzero(np.r_[True, dst[1:] != dst[:-1]]) if len(dst) else dst
+        if len(dst):
+            change = np.empty(len(dst), dtype=bool)
+            change[0] = True
+            np.not_equal(dst[1:], dst[:-1], out=change[1:])
+            self.starts = np.flatnonzero(change)
+        else:
+            self.starts = dst
         self.heads = dst[self.starts]
+        # every row 0..n-1 heads a run: the sums need no scattering into zeros
+        self.dense = (
+            n > 0 and len(self.heads) == n and self.heads[0] == 0 and self.heads[-1] == n - 1
+        )
 
     def sum(self, values: FloatArray) -> FloatArray:
         """Row sums of `values` (one row per edge) grouped by dst; shape (n, ...)."""
+        if self.dense and values.dtype == np.float64:
+            return np.add.reduceat(values, self.starts, axis=0)
         out = np.zeros((self.n, *values.shape[1:]))
         if len(self.dst):
             out[self.heads] = np.add.reduceat(values, self.starts, axis=0)

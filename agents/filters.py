@@ -56,6 +56,12 @@ class PaperConsensus:
         self.w2 = design2_weights(w2_self[dst], degree[dst])
         # CF2 starts from y_i(0) = w_ii of its CF1 design (eq 26)
         self.state = np.column_stack([value, w1_self, value, w2_self])
+        # what a round with every link heard reuses: its groups, degrees and design weights
+        self._all = Groups(dst, n)
+        self._deg_dst = degree[dst]
+        self._weights = np.zeros((len(dst), 4))
+        self._weights[:, 0] = self.w1
+        self._weights[:, 2] = self.w2
 
     def step(self, keep: BoolArray | None, state_src: FloatArray, deg_src: FloatArray) -> None:
         """One iteration l -> l+1 of eqs 7 and 26 for both designs.
@@ -65,12 +71,16 @@ class PaperConsensus:
         per-cell degree |N_j^k| (a sensor learns its neighbours' degrees from their frames,
         so the Metropolis weights of eq 27 are formed per round from what arrived).
         """
-        dst, w1, w2 = self.dst, self.w1, self.w2
-        if keep is not None:
-            dst, w1, w2 = dst[keep], w1[keep], w2[keep]
-        wm = metropolis_weights(self.degree[dst], deg_src)
-        weights = np.column_stack([w1, wm, w2, wm])
-        self.state = consensus_step(self.state, Groups(dst, self.n), state_src, weights)
+        if keep is None or keep.all():
+            groups, deg_dst, weights = self._all, self._deg_dst, self._weights.copy()
+        else:
+            dst = self.dst[keep]
+            groups, deg_dst, weights = Groups(dst, self.n), self.degree[dst], self._weights[keep]
+        # the columns (w1, wm, w2, wm), as np.column_stack would lay them out
+        wm = metropolis_weights(deg_dst, deg_src)
+        weights[:, 1] = wm
+        weights[:, 3] = wm
+        self.state = consensus_step(self.state, groups, state_src, weights)
 
     def results(self) -> tuple[tuple[FloatArray, FloatArray], tuple[FloatArray, FloatArray]]:
         """((E, W) of design 1, (E, W) of design 2): x(L) and y(L) of Algorithm 1, step 2."""
@@ -90,6 +100,9 @@ class RatioConsensus:
     def __init__(self, state: FloatArray, dst: IntArray, degree: FloatArray) -> None:
         self.state = state
         self.dst, self.degree = dst, degree
+        # what a round with every link heard reuses
+        self._all = Groups(dst, len(state))
+        self._deg_dst = degree[dst]
 
     @staticmethod
     def mass(value: FloatArray, variance: FloatArray) -> FloatArray:
@@ -99,9 +112,13 @@ class RatioConsensus:
     def step(self, keep: BoolArray | None, state_src: FloatArray, deg_src: FloatArray) -> None:
         """One iteration over the links heard (`keep`; None: all), given their sources'
         state and radio degree |N_j| (eq 27), one row each."""
-        dst = self.dst if keep is None else self.dst[keep]
-        w = metropolis_weights(self.degree[dst], deg_src)
-        self.state = consensus_step(self.state, Groups(dst, len(self.state)), state_src, w)
+        if keep is None or keep.all():
+            groups, deg_dst = self._all, self._deg_dst
+        else:
+            dst = self.dst[keep]
+            groups, deg_dst = Groups(dst, len(self.state)), self.degree[dst]
+        w = metropolis_weights(deg_dst, deg_src)
+        self.state = consensus_step(self.state, groups, state_src, w)
 
     def results(self) -> tuple[FloatArray, FloatArray]:
         """(E, W) = (a / b, b): the spatial estimate and its confidence (NaN, 0 without mass)."""

@@ -15,6 +15,9 @@ IntArray = NDArray[np.int64]
 FILTERS = ("design1", "design2", "ratio")
 UPDATES = ("weighted", "normal")
 VARIANTS = tuple(f"{f}-{u}" for f in FILTERS for u in UPDATES)
+# The streaming running-sums filter (agents.streaming) needs no temporal update: its mass
+# already holds every measurement made.
+STREAM = "stream"
 
 
 def _ratio(num: FloatArray, den: FloatArray) -> FloatArray:

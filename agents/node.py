@@ -23,7 +23,7 @@ from enum import Enum
 import numpy as np
 from numpy.typing import NDArray
 
-from agents.cellgraph import build_cell_graph
+from agents.cellgraph import local_cell_graph
 from agents.coverage import CoveragePath
 from agents.filters import PaperConsensus, RatioConsensus
 from agents.flocking import FlockingParams, flocking_control
@@ -33,6 +33,7 @@ from protocol.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
+BoolArray = NDArray[np.bool_]
 
 
 class Phase(Enum):
@@ -52,6 +53,14 @@ class _TickState:
     paper: PaperConsensus
     ratio: RatioConsensus
     degree: float
+    # Where each paper edge-entry's source row is when every neighbour's frame lists the cells
+    # of its beacon (as a sensor's frames do): `edge_row[e]`, the neighbour's index in
+    # `neighbours`, and `edge_pos[e]`, the row in those neighbours' frames laid end to end.
+    row_of: dict[int, int]  # neighbour id -> its index in `neighbours`
+    beacon_cells: list[bytes]  # per neighbour: the cells of its beacon, as bytes
+    beacon_sizes: list[int]  # per neighbour: how many cells its beacon lists
+    edge_row: IntArray
+    edge_pos: IntArray
 
 
 class SensorNode:
@@ -148,32 +157,26 @@ class SensorNode:
         k = len(nbrs)
         self.neighbours = nbrs.tolist()
         # eq 40 on row 0 (me) with my neighbours after me, as the reference does for row i
-        q = np.vstack([msg.q] + [b.q for b in beacons])
-        p = np.vstack([msg.p] + [b.p for b in beacons])
+        q = np.array([msg.q, *[b.q for b in beacons]], dtype=np.float64).reshape(k + 1, -1)
+        p = np.array([msg.p, *[b.p for b in beacons]], dtype=np.float64).reshape(k + 1, -1)
         q_t, p_t = self.path.leader(msg.tick)
         src, dst = np.arange(1, k + 1), np.zeros(k, dtype=np.int64)
         u = flocking_control(q, p, src, dst, q_t, p_t, self.params, n_out=1)[0]
 
-        # the paper filters' graph over my cells and my neighbours' (agents.cellgraph)
-        ids = np.r_[nbrs, self.id]
-        order = np.argsort(ids, kind="stable")
-        blocks = [*[(b.cells, b.variances) for b in beacons], (msg.cells, msg.variances)]
-        entry_sensor = np.concatenate(
-            [np.full(len(blocks[o][0]), ids[o], dtype=np.int64) for o in order]
-        )
-        entry_cell = np.concatenate([blocks[o][0].astype(np.int64) for o in order])
-        entry_var = np.concatenate([blocks[o][1] for o in order])
-        graph = build_cell_graph(
-            nbrs, np.full(k, self.id, dtype=np.int64), entry_sensor, entry_cell
-        )
-        mine = int(np.searchsorted(entry_sensor, self.id))
-        own_n = len(msg.cells)
+        # the paper filters' graph into my cells from my neighbours' (agents.cellgraph); each
+        # edge-entry's source is at `graph.pos` among my neighbours' cells laid end to end
+        graph = local_cell_graph(msg.cells, [b.cells for b in beacons])
+        if beacons:
+            nbr_cells = np.concatenate([b.cells for b in beacons]).astype(np.int64)
+            nbr_vars = np.concatenate([b.variances for b in beacons])
+        else:
+            nbr_cells, nbr_vars = np.zeros(0, dtype=np.int64), np.zeros(0)
         paper = PaperConsensus(
             msg.values,
             msg.variances,
-            graph.degree[mine : mine + own_n],
-            graph.dst - mine,
-            entry_var[graph.src],
+            graph.degree,
+            graph.dst,
+            nbr_vars[graph.pos],
             sc.c1w,
             sc.c2w,
         )
@@ -183,11 +186,16 @@ class SensorNode:
         self.current = _TickState(
             msg=msg,
             neighbours=nbrs,
-            edge_sensor=entry_sensor[graph.src],
-            edge_cell=entry_cell[graph.src],
+            edge_sensor=nbrs[graph.row],
+            edge_cell=nbr_cells[graph.pos],
             paper=paper,
             ratio=ratio,
             degree=float(k),
+            row_of={s: r for r, s in enumerate(self.neighbours)},
+            beacon_cells=[b.cells.tobytes() for b in beacons],
+            beacon_sizes=[len(b.cells) for b in beacons],
+            edge_row=graph.row,
+            edge_pos=graph.pos,
         )
         self.phase, self.round = Phase.ROUND, 1
         self.counts["frames-out"] += 1
@@ -197,9 +205,61 @@ class SensorNode:
     def _after_round(self, frames: list[RoundFrame]) -> list[Message]:
         st = self.current
         assert st is not None
-        c = self.n_cells
         frames.sort(key=lambda f: f.sender)
-        # paper filters: find each edge-entry's source row among the frames that arrived
+        rows = [st.row_of[f.sender] for f in frames]  # every frame is a neighbour's
+        self._paper_round(st, frames, rows)
+        # ratio filter: one dense row per neighbour heard, in id order like the reference
+        k = len(st.neighbours)
+        keep_l: BoolArray | None = None
+        if len(frames) < k:
+            keep_l = np.zeros(k, dtype=bool)
+            keep_l[rows] = True
+        src_state = np.zeros((len(frames), self.n_cells, 2))
+        for row, f in enumerate(frames):
+            src_state[row, f.ratio_cells] = f.ratio_state
+        deg_src = np.array([float(f.degree) for f in frames])
+        st.ratio.step(keep_l, src_state, deg_src)
+        if self.round < self.rounds:
+            self.round += 1
+            self.counts["frames-out"] += 1
+            return [self._round_frame()]
+        return self._finish()
+
+    def _paper_round(self, st: _TickState, frames: list[RoundFrame], rows: list[int]) -> None:
+        """Advance the paper filters with the frames heard (sorted by sender, at `rows`)."""
+        if not all(
+            f.paper_cells.tobytes() == st.beacon_cells[r] for f, r in zip(frames, rows, strict=True)
+        ):
+            self._paper_round_by_search(st, frames)
+            return
+        # every frame lists its beacon's cells: the source rows are where the beacons put them
+        k = len(st.neighbours)
+        if len(frames) == k:
+            if k == 0:
+                st.paper.step(None, np.zeros((0, 4)), np.zeros(0))
+                return
+            states = np.concatenate([f.paper_state for f in frames])
+            degs = np.concatenate([f.paper_degree for f in frames])
+            st.paper.step(None, states[st.edge_pos], degs[st.edge_pos])
+            return
+        heard = np.zeros(k, dtype=bool)
+        heard[rows] = True
+        keep = heard[st.edge_row]
+        by_row = dict(zip(rows, frames, strict=True))
+        sizes = st.beacon_sizes
+        # a neighbour not heard fills its place with zeros that no kept edge-entry reads
+        states = np.concatenate(
+            [by_row[r].paper_state if r in by_row else np.zeros((sizes[r], 4)) for r in range(k)]
+        )
+        degs = np.concatenate(
+            [by_row[r].paper_degree if r in by_row else np.zeros(sizes[r]) for r in range(k)]
+        )
+        pos = st.edge_pos[keep]
+        st.paper.step(keep, states[pos], degs[pos])
+
+    def _paper_round_by_search(self, st: _TickState, frames: list[RoundFrame]) -> None:
+        """The general case: find each edge-entry's source row among the frames that came."""
+        c = self.n_cells
         if frames:
             keys = np.concatenate([f.sender * c + f.paper_cells.astype(np.int64) for f in frames])
             rows = np.concatenate([f.paper_state for f in frames])
@@ -210,19 +270,6 @@ class SensorNode:
         pos = np.minimum(np.searchsorted(keys, want), max(len(keys) - 1, 0))
         keep = (keys[pos] == want) if len(keys) else np.zeros(len(want), dtype=bool)
         st.paper.step(keep, rows[pos[keep]], degs[pos[keep]])
-        # ratio filter: one dense row per neighbour heard, in id order like the reference
-        heard = {f.sender: f for f in frames}
-        keep_l = np.array([int(s) in heard for s in st.neighbours], dtype=bool)
-        src_state = np.zeros((int(keep_l.sum()), c, 2))
-        for row, f in enumerate(heard[int(s)] for s in st.neighbours[keep_l]):
-            src_state[row, f.ratio_cells] = f.ratio_state
-        deg_src = np.array([float(heard[int(s)].degree) for s in st.neighbours[keep_l]])
-        st.ratio.step(keep_l, src_state, deg_src)
-        if self.round < self.rounds:
-            self.round += 1
-            self.counts["frames-out"] += 1
-            return [self._round_frame()]
-        return self._finish()
 
     def _finish(self) -> list[Message]:
         st = self.current

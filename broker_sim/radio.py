@@ -47,7 +47,8 @@ class RadioActor:
         try:
             while True:
                 try:
-                    items = await asyncio.wait_for(self.inbox.get_batch(), _POLL)
+                    async with asyncio.timeout(_POLL):  # no task per batch, unlike wait_for
+                        items = await self.inbox.get_batch()
                 except TimeoutError:
                     items = []
                 except InboxClosed:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections import Counter
 from dataclasses import dataclass, field
+from itertools import accumulate
 
 import numpy as np
 from numpy.typing import NDArray
@@ -21,6 +22,7 @@ from protocol.messages import RxBundle, WorldState, i32
 from protocol.scenario import Scenario
 
 IntArray = NDArray[np.int64]
+FloatArray = NDArray[np.float64]
 
 
 @dataclass
@@ -30,6 +32,25 @@ class Delivery:
     tick: int
     round: int
     to: dict[int, list[tuple[int, bytes]]] = field(default_factory=dict)
+
+
+@dataclass
+class _TickView:
+    """One tick's WorldState with the ids alive at it and, once asked for, every directed
+    link within range (sender id, receiver id, distance), sorted by (receiver, sender): the
+    same for all the tick's rounds, so found once."""
+
+    state: WorldState
+    ids: set[int]
+    _links: tuple[IntArray, IntArray, FloatArray] | None = None
+
+    def links(self, r: float) -> tuple[IntArray, IntArray, FloatArray]:
+        if self._links is None:
+            q = self.state.q
+            ids = self.state.ids.astype(np.int64)
+            src, dst = directed_edges(q, r)
+            self._links = (ids[src], ids[dst], np.linalg.norm(q[src] - q[dst], axis=1))
+        return self._links
 
 
 class RadioModel:
@@ -47,15 +68,28 @@ class RadioModel:
         self.sent: Counter[int] = Counter()  # per sender
         self.counts: Counter[str] = Counter()
         self.partition: dict[int, int] | None = None
+        self._views: dict[int, _TickView] = {}
 
     def on_state(self, state: WorldState) -> None:
         self.positions[state.tick] = state
         for old in [t for t in self.positions if t < state.tick - self.keep_ticks]:
             del self.positions[old]
+        for old in [t for t in self._views if t not in self.positions]:
+            del self._views[old]
+
+    def _view(self, tick: int) -> _TickView | None:
+        """What the tick's rounds share, worked out once from its WorldState."""
+        state = self.positions.get(tick)
+        if state is None:
+            return None
+        view = self._views.get(tick)
+        if view is None or view.state is not state:
+            view = self._views[tick] = _TickView(state, set(state.ids.tolist()))
+        return view
 
     def expected(self, tick: int) -> set[int]:
-        state = self.positions.get(tick)
-        return set() if state is None else set(state.ids.tolist())
+        view = self._view(tick)
+        return set() if view is None else set(view.ids)
 
     def on_frame(self, sender: int, tick: int, round_: int, raw: bytes) -> None:
         """A transmitted frame; its sender was already checked against the key it came on.
@@ -81,21 +115,21 @@ class RadioModel:
 
     def complete(self, tick: int, round_: int) -> bool:
         """Every live sensor has transmitted for (tick, round)."""
-        return self.expected(tick) <= set(self.frames.get((tick, round_), {}))
+        view = self._view(tick)
+        return view is None or view.ids <= self.frames.get((tick, round_), {}).keys()
 
     def deliver(self, tick: int, round_: int) -> Delivery:
         """Decide and forget (tick, round): the frames each live receiver gets."""
         slot = self.frames.pop((tick, round_), {})
+        view = self._view(tick)
         out = Delivery(tick, round_, {int(i): [] for i in self.expected(tick)})
-        state = self.positions.get(tick)
-        if state is None or not slot:
+        if view is None or not slot:
             return out
-        ids = state.ids.astype(np.int64)
-        src, dst = directed_edges(state.q, self.r)
-        src_id, dst_id = ids[src], ids[dst]
-        sending = np.isin(src_id, np.fromiter(slot, dtype=np.int64, count=len(slot)))
-        src, dst, src_id, dst_id = src[sending], dst[sending], src_id[sending], dst_id[sending]
-        dist = np.linalg.norm(state.q[src] - state.q[dst], axis=1)
+        # the tick's links in range are found once for all its rounds
+        src_id, dst_id, dist = view.links(self.r)
+        if not view.ids <= slot.keys():  # someone alive did not send
+            sending = np.isin(src_id, np.fromiter(slot, dtype=np.int64, count=len(slot)))
+            src_id, dst_id, dist = src_id[sending], dst_id[sending], dist[sending]
         ok = self.loss.delivered(tick, round_, src_id, dst_id, dist)
         if self.partition is not None:
             part = self.partition
@@ -122,12 +156,12 @@ class RadioModel:
 def bundle(receiver: int, tick: int, round_: int, frames: list[tuple[int, bytes]]) -> RxBundle:
     """The RxBundle that carries one receiver's deliveries."""
     blob = b"".join(raw for _, raw in frames)
-    offsets = np.cumsum([0] + [len(raw) for _, raw in frames]).astype("<i8")
+    offsets = np.fromiter(accumulate((len(raw) for _, raw in frames), initial=0), dtype="<i8")
     return RxBundle(
         receiver=receiver,
         tick=tick,
         round=round_,
         senders=i32([s for s, _ in frames]),
         offsets=offsets,
-        frames=np.frombuffer(blob, dtype=np.uint8).copy(),
+        frames=np.frombuffer(blob, dtype=np.uint8),  # read-only, like the bytes under it
     )

@@ -72,10 +72,15 @@ class Sensing:
         order = np.lexsort((cell, sensor))
         return sensor[order], cell[order], dist_sq[order]
 
-    def read(self, q: FloatArray, tick: int, ids: IntArray | None = None) -> Readings:
-        """m = F^k + n, n ~ N(0, V) (eq 3), for sensors at positions q (rows) with these ids."""
+    def read(
+        self, q: FloatArray, tick: int, ids: IntArray | None = None, *, sensing: bool = True
+    ) -> Readings:
+        """m = F^k + n, n ~ N(0, V) (eq 3), for sensors at positions q (rows) with these ids.
+
+        With `sensing` off (the quiet ticks at the end of a mission) nobody observes anything.
+        """
         s = self.scenario.sensors
-        row, cell, dist_sq = self.observed(q)
+        row, cell, dist_sq = self.observed(q if sensing else q[:0])
         sensor = row if ids is None else np.asarray(ids, dtype=np.int64)[row]
         variance = measurement_variance(dist_sq, s.sensing_range, s.c_v)
         noise = normal(self.scenario.seed, Stream.NOISE, tick, sensor, cell)

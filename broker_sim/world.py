@@ -122,7 +122,8 @@ class WorldActor:
                 log.warning("tick %d: no control from sensors %s", m.tick, m.missing()[:10])
                 break
             try:
-                items = await asyncio.wait_for(self.controls.get_batch(), remaining)
+                async with asyncio.timeout(remaining):  # no task per batch, unlike wait_for
+                    items = await self.controls.get_batch()
             except TimeoutError:
                 continue
             except InboxClosed:

@@ -9,6 +9,9 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from cli.bench_bus import bench_bus
+from cli.bench_lockstep import bench_lockstep
+from cli.bench_reference import bench_reference
 from cli.summary import json_safe
 
 Which = Literal["all", "reference", "lockstep", "bus"]
@@ -35,16 +38,12 @@ def register(app: typer.Typer) -> None:
         console = Console()
         report: dict[str, Any] = {}
         if which in ("all", "reference"):
-            from cli.bench_reference import bench_reference
-
             report["reference"] = ref = bench_reference()
             if not as_json:
                 console.print(_table("Reference: default mission", [ref["default_mission"]]))
                 console.print(_table("Reference: scaling (no per-tick metrics)", ref["scaling"]))
                 console.print(_table("Reference: growth exponents (y ~ x^k)", ref["growth"]))
         if which in ("all", "lockstep"):
-            from cli.bench_lockstep import bench_lockstep
-
             report["lockstep"] = lock = bench_lockstep(ticks, procs)
             if not as_json:
                 traffic = lock.pop("traffic_per_tick")
@@ -56,8 +55,6 @@ def register(app: typer.Typer) -> None:
                 )
                 lock["traffic_per_tick"] = traffic
         if which in ("all", "bus"):
-            from cli.bench_bus import bench_bus
-
             report["bus"] = rows = bench_bus()
             if not as_json:
                 console.print(_table("Bus into asyncio vs raw zenoh-python", rows))

@@ -6,6 +6,14 @@ The JSON holds {"s": scalar fields, "a": [[name, shape], ...]}; each array follo
 order as little-endian bytes of the dtype its field declares. `decode` never trusts the sender:
 every length is checked against the bytes present and the hard limits before anything is read,
 and a message that fails is raised as `Rejected` with the reason it is counted under.
+
+A frame that is broadcast (`Message.SHARED`: beacons and round frames) reaches every
+neighbour, and a process that hosts several of them would decode the same bytes once per
+receiver. So the decoder keeps the messages it accepted from the last few hundred such frames,
+keyed by their exact bytes, and hands the same (immutable: frozen, with read-only arrays)
+message out again. Decoding is a pure function of the bytes and the limits, so this changes no
+verdict; whatever depends on the receiver (`check(ctx)`, the sender against the key) is still
+checked per delivery by the caller.
 """
 
 from __future__ import annotations
@@ -13,6 +21,7 @@ from __future__ import annotations
 import json
 import math
 import struct
+import threading
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
@@ -41,18 +50,31 @@ class Limits:
 DEFAULT_LIMITS = Limits()
 
 
+# accepted SHARED messages by their bytes (default limits only); oldest out first
+_SHARED_CACHE_SIZE = 512
+_shared: dict[bytes, Message] = {}
+_shared_lock = threading.Lock()
+
+
 def encode(msg: Message) -> bytes:
     """Bytes of a message (see the module docstring for the layout)."""
-    scalars = msg.model_dump(mode="json", exclude=set(msg.ARRAYS))
-    arrays = [(name, getattr(msg, name)) for name in msg.ARRAYS]
+    cls = type(msg)
+    scalars = msg.model_dump(mode="json", exclude=set(cls.ARRAYS))
+    arrays = [
+        np.ascontiguousarray(getattr(msg, name), dtype=spec.np_dtype)
+        for name, spec in cls.ARRAYS.items()
+    ]
     header = json.dumps(
-        {"s": scalars, "a": [[name, list(a.shape)] for name, a in arrays]},
+        {
+            "s": scalars,
+            "a": [[name, list(a.shape)] for name, a in zip(cls.ARRAYS, arrays, strict=True)],
+        },
         separators=(",", ":"),
         allow_nan=False,
     ).encode()
-    parts = [_HEAD.pack(MAGIC, FORMAT, msg.KIND, msg.VERSION, 0, len(header)), header]
-    parts += [np.ascontiguousarray(a, dtype=msg.ARRAYS[name].dtype).tobytes() for name, a in arrays]
-    return b"".join(parts)
+    # a C-contiguous array joins as its raw bytes, as tobytes() would give them
+    parts: list[Any] = [_HEAD.pack(MAGIC, FORMAT, cls.KIND, cls.VERSION, 0, len(header)), header]
+    return b"".join(parts + arrays)
 
 
 def peek_kind(data: bytes) -> int | None:
@@ -81,18 +103,24 @@ def decode(
         raise Rejected("unexpected-kind", cls.__name__)
     if schema != cls.VERSION:
         raise Rejected("wrong-version", f"{cls.__name__} schema {schema}, expected {cls.VERSION}")
+    shared = cls.SHARED and limits is DEFAULT_LIMITS and type(data) is bytes
+    if shared:
+        seen = _shared.get(data)
+        if seen is not None:
+            assert isinstance(seen, allowed)
+            return seen
     if hlen > limits.max_header_bytes or _HEAD.size + hlen > len(data):
         raise Rejected("truncated" if hlen <= limits.max_header_bytes else "oversized", "header")
-    fields = _parse_header(data[_HEAD.size : _HEAD.size + hlen], cls, limits)
+    fields, shapes = _parse_header(data[_HEAD.size : _HEAD.size + hlen], cls, limits)
     offset = _HEAD.size + hlen
-    for name, shape in fields.pop("__arrays__"):
-        dtype = np.dtype(cls.ARRAYS[name].dtype)
-        nbytes = math.prod(shape) * dtype.itemsize
+    for (name, spec), shape in zip(cls.ARRAYS.items(), shapes, strict=True):
+        dtype = spec.np_dtype
+        count = math.prod(shape)
+        nbytes = count * dtype.itemsize
         if offset + nbytes > len(data):
             raise Rejected("truncated", f"array {name}")
-        fields[name] = np.frombuffer(
-            data, dtype=dtype, count=math.prod(shape), offset=offset
-        ).reshape(shape)
+        arr = np.frombuffer(data, dtype=dtype, count=count, offset=offset)
+        fields[name] = arr.reshape(shape) if len(shape) > 1 else arr
         offset += nbytes
     if offset != len(data):
         raise Rejected("malformed", "trailing bytes")
@@ -103,12 +131,21 @@ def decode(
         reason = "non-finite" if "NaN" in first["msg"] else "invalid"
         raise Rejected(reason, f"{'.'.join(map(str, first['loc']))}: {first['msg']}") from None
     assert isinstance(msg, allowed)
+    if shared:
+        with _shared_lock:
+            if len(_shared) >= _SHARED_CACHE_SIZE:
+                del _shared[next(iter(_shared))]
+            _shared[data] = msg
     return msg
 
 
-def _parse_header(raw: bytes, cls: type[Message], limits: Limits) -> dict[str, Any]:
+def _parse_header(
+    raw: bytes, cls: type[Message], limits: Limits
+) -> tuple[dict[str, Any], list[tuple[int, ...]]]:
     try:
-        head = json.loads(raw)
+        # json.loads(bytes) would sniff the encoding first; a header that opens with '{"' can
+        # only be UTF-8 to it, so decode it as json.loads would and skip the sniffing
+        head = json.loads(raw.decode("utf-8", "surrogatepass") if raw[:2] == b'{"' else raw)
     except (UnicodeDecodeError, json.JSONDecodeError):
         raise Rejected("malformed", "header is not JSON") from None
     if not isinstance(head, dict) or not isinstance(head.get("s"), dict):
@@ -116,24 +153,30 @@ def _parse_header(raw: bytes, cls: type[Message], limits: Limits) -> dict[str, A
     arrays = head.get("a")
     if not isinstance(arrays, list) or len(arrays) != len(cls.ARRAYS):
         raise Rejected("malformed", "array list does not match the message")
-    parsed: list[tuple[str, tuple[int, ...]]] = []
+    shapes: list[tuple[int, ...]] = []
     for entry, (name, spec) in zip(arrays, cls.ARRAYS.items(), strict=True):
         ok = (
             isinstance(entry, list)
             and len(entry) == 2
             and entry[0] == name
-            and isinstance(entry[1], list)
-            and len(entry[1]) == spec.ndim
-            and all(isinstance(d, int) and not isinstance(d, bool) and d >= 0 for d in entry[1])
+            and isinstance(dims := entry[1], list)
+            and len(dims) == spec.ndim
         )
+        if ok:
+            for d in dims:  # JSON gives exact ints and bools: `type(d) is int` excludes bools
+                if type(d) is not int or d < 0:
+                    ok = False
+                    break
         if not ok:
             raise Rejected("malformed", f"bad descriptor for array {name}")
-        shape = tuple(entry[1])
+        shape = tuple(dims)
         if math.prod(shape) > limits.max_array_items:
             raise Rejected("oversized", f"array {name}")
-        parsed.append((name, shape))
+        shapes.append(shape)
     fields: dict[str, Any] = dict(head["s"])
-    if set(fields) & set(cls.ARRAYS):
+    if not fields.keys().isdisjoint(cls.ARRAYS):
         raise Rejected("malformed", "array sent as a scalar")
-    fields["__arrays__"] = parsed
-    return fields
+    # a scalar of this name has always been dropped (the decoder once kept the array list
+    # under it in this dict); keep it so, so that no verdict changes
+    fields.pop("__arrays__", None)
+    return fields, shapes

@@ -9,7 +9,7 @@ motion's dimension.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Annotated, Any, ClassVar, Self, get_args, get_origin, get_type_hints
 
 import numpy as np
@@ -23,6 +23,12 @@ class Arr:
 
     dtype: str
     ndim: int
+    np_dtype: np.dtype[Any] = field(init=False, repr=False, compare=False)
+    floating: bool = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "np_dtype", np.dtype(self.dtype))
+        object.__setattr__(self, "floating", self.np_dtype.kind == "f")
 
 
 F64 = Annotated[NDArray[np.float64], Arr("<f8", 1)]
@@ -58,6 +64,9 @@ class Message(BaseModel):
     KIND: ClassVar[int] = 0
     VERSION: ClassVar[int] = 1
     ARRAYS: ClassVar[dict[str, Arr]] = {}
+    # True for frames broadcast to many receivers: `codec.decode` may then hand every
+    # receiver in a process the one message it validated from the same bytes.
+    SHARED: ClassVar[bool] = False
 
     @classmethod
     def __pydantic_init_subclass__(cls, **kwargs: Any) -> None:
@@ -73,24 +82,52 @@ class Message(BaseModel):
 
     @model_validator(mode="after")
     def _arrays_well_formed(self) -> Self:
+        values = self.__dict__
         for name, spec in self.ARRAYS.items():
-            value = getattr(self, name)
+            value = values[name]
             if not isinstance(value, np.ndarray):
                 raise ValueError(f"{name} must be a numpy array")
-            if value.ndim != spec.ndim or value.dtype != np.dtype(spec.dtype):
+            if value.ndim != spec.ndim or value.dtype != spec.np_dtype:
                 raise ValueError(f"{name} must be {spec.dtype} of rank {spec.ndim}")
-            if value.dtype.kind == "f" and not np.isfinite(value).all():
+            if spec.floating and not _all_finite(value):
                 raise ValueError(f"{name} holds a NaN or an infinity")
+        self._invariants()
         return self
+
+    def _invariants(self) -> None:
+        """Raise ValueError if the fields do not fit together; runs after the array checks."""
 
     def check(self, ctx: Context) -> None:
         """Raise Rejected('out-of-range') if an id or index is outside the swarm."""
 
     @staticmethod
     def _ids_in(name: str, ids: NDArray[Any] | int, bound: int) -> None:
+        if type(ids) is int:
+            if ids < 0 or ids >= bound:
+                raise Rejected("out-of-range", f"{name} outside [0, {bound})")
+            return
         arr = np.asarray(ids)
-        if arr.size and (arr.min() < 0 or arr.max() >= bound):
+        if not arr.size:
+            return
+        unsigned = _UNSIGNED.get(arr.dtype)
+        if unsigned is not None and 0 <= bound <= 2 ** (8 * arr.dtype.itemsize - 1):
+            # seen as unsigned, a negative id is at least 2**(bits-1), so one max says both
+            bad = bool(np.maximum.reduce(arr.view(unsigned), axis=None) >= bound)
+        else:
+            bad = bool(arr.min() < 0 or arr.max() >= bound)
+        if bad:
             raise Rejected("out-of-range", f"{name} outside [0, {bound})")
+
+
+_UNSIGNED: dict[np.dtype[Any], np.dtype[Any]] = {
+    np.dtype(np.int32): np.dtype(np.uint32),
+    np.dtype(np.int64): np.dtype(np.uint64),
+}
+
+
+def _all_finite(a: NDArray[Any]) -> bool:
+    """No NaN or infinity in a float array (flat, `all` takes its quicker path)."""
+    return bool(np.isfinite(a.ravel()).all())
 
 
 def f64(values: Any) -> NDArray[np.float64]:
@@ -107,7 +144,8 @@ def _same_length(*arrays: NDArray[Any]) -> None:
 
 
 def _increasing(name: str, cells: NDArray[Any]) -> None:
-    if len(cells) > 1 and not (np.diff(cells) > 0).all():
+    # the smallest step, as np.diff computes steps (in the array's dtype)
+    if len(cells) > 1 and np.minimum.reduce(cells[1:] - cells[:-1]) <= 0:
         raise ValueError(f"{name} must be strictly increasing")
 
 
@@ -131,14 +169,12 @@ class TickMsg(Message):
     values: F64
     variances: F64
 
-    @model_validator(mode="after")
-    def _consistent(self) -> Self:
+    def _invariants(self) -> None:
         _same_length(self.cells, self.values, self.variances)
         _same_length(self.q, self.p)
         _increasing("cells", self.cells)
         if (self.variances <= 0).any():
             raise ValueError("variances must be positive")
-        return self
 
     def check(self, ctx: Context) -> None:
         self._ids_in("sensor", self.sensor, ctx.n_sensors)
@@ -164,20 +200,19 @@ class Beacon(_FromSensor):
     """Round 0 of a tick: who I am, where I am, what I observe and how well (eq 5)."""
 
     KIND = 3
+    SHARED = True
     tick: NonNegInt
     q: F64
     p: F64
     cells: I32
     variances: F64
 
-    @model_validator(mode="after")
-    def _consistent(self) -> Self:
+    def _invariants(self) -> None:
         _same_length(self.cells, self.variances)
         _same_length(self.q, self.p)
         _increasing("cells", self.cells)
         if (self.variances <= 0).any():
             raise ValueError("variances must be positive")
-        return self
 
     def check(self, ctx: Context) -> None:
         super().check(ctx)
@@ -195,6 +230,7 @@ class RoundFrame(_FromSensor):
     """
 
     KIND = 4
+    SHARED = True
     tick: NonNegInt
     round: Annotated[int, Field(ge=1, le=1000)]
     degree: NonNegInt
@@ -204,15 +240,13 @@ class RoundFrame(_FromSensor):
     ratio_cells: I32
     ratio_state: F64x2
 
-    @model_validator(mode="after")
-    def _consistent(self) -> Self:
+    def _invariants(self) -> None:
         _same_length(self.paper_cells, self.paper_degree, self.paper_state)
         _same_length(self.ratio_cells, self.ratio_state)
         _increasing("paper_cells", self.paper_cells)
         _increasing("ratio_cells", self.ratio_cells)
         if self.paper_state.shape[1:] != (4,) or self.ratio_state.shape[1:] != (2,):
             raise ValueError("paper_state is (k, 4) and ratio_state is (k, 2)")
-        return self
 
     def check(self, ctx: Context) -> None:
         super().check(ctx)
@@ -235,14 +269,13 @@ class RxBundle(Message):
     offsets: I64
     frames: U8
 
-    @model_validator(mode="after")
-    def _consistent(self) -> Self:
+    def _invariants(self) -> None:
         off = self.offsets
         if len(off) != len(self.senders) + 1 or off[0] != 0 or off[-1] != len(self.frames):
             raise ValueError("offsets must run from 0 to len(frames), one more than senders")
-        if (np.diff(off) < 0).any():
+        # the smallest step, as np.diff computes steps
+        if len(off) > 1 and np.minimum.reduce(off[1:] - off[:-1]) < 0:
             raise ValueError("offsets must not decrease")
-        return self
 
     def check(self, ctx: Context) -> None:
         self._ids_in("receiver", self.receiver, ctx.n_sensors)
@@ -279,12 +312,10 @@ class ReadingsMsg(Message):
     values: F64
     variances: F64
 
-    @model_validator(mode="after")
-    def _consistent(self) -> Self:
+    def _invariants(self) -> None:
         _same_length(self.sensors, self.cells, self.values, self.variances)
         if (self.variances <= 0).any():
             raise ValueError("variances must be positive")
-        return self
 
     def check(self, ctx: Context) -> None:
         self._ids_in("sensors", self.sensors, ctx.n_sensors)
@@ -303,12 +334,10 @@ class MapReply(Message):
     known: F64x2
     counts: dict[str, int] = Field(default_factory=dict)
 
-    @model_validator(mode="after")
-    def _consistent(self) -> Self:
+    def _invariants(self) -> None:
         shape = (len(self.variants), self.estimate.shape[1] if self.estimate.ndim == 2 else 0)
         if not (self.estimate.shape == self.confidence.shape == self.known.shape == shape):
             raise ValueError("estimate, confidence and known must be (variants, cells)")
-        return self
 
 
 class Stop(Message):
@@ -330,13 +359,11 @@ class HistoryReply(Message):
     late: I64
     wall_seconds: Annotated[float, Field(ge=0, allow_inf_nan=False)]
 
-    @model_validator(mode="after")
-    def _consistent(self) -> Self:
+    def _invariants(self) -> None:
         if self.trajectory.shape != (self.ticks + 1, self.n * self.dims):
             raise ValueError("trajectory must be (ticks + 1, n * dims)")
         if self.leader.shape != (self.ticks, self.dims) or len(self.late) != self.n:
             raise ValueError("leader must be (ticks, dims) and late one per sensor")
-        return self
 
 
 class RadioStats(Message):
@@ -348,10 +375,8 @@ class RadioStats(Message):
     dropped: I64
     rejected: dict[str, int]
 
-    @model_validator(mode="after")
-    def _consistent(self) -> Self:
+    def _invariants(self) -> None:
         _same_length(self.sent, self.delivered, self.dropped)
-        return self
 
 
 ALL_MESSAGES: tuple[type[Message], ...] = (

@@ -189,6 +189,16 @@ class ConsensusSpec(_Model):
     default_variant: ConsensusVariant = Field(
         "ratio", description="the filter whose map is the product's answer"
     )
+    link_hold_ticks: Annotated[int, Field(ge=1, le=1000)] = Field(
+        5,
+        description="streaming filter: a sensor keeps sending to a neighbour whose beacon it "
+        "missed for up to this many ticks, if that link lost frames lately and the "
+        "neighbour's last beacon puts it well within range (a lost beacon then does not kill "
+        "the link and strand what is in flight on it)",
+    )
+    quiet_ticks: Annotated[int, Field(ge=0)] = Field(
+        0, description="last ticks of the mission with sensing off, so the consensus settles"
+    )
 
 
 class LossSpec(_Model):

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from agents.fusion import VARIANTS
+from agents.fusion import STREAM, VARIANTS
 from broker_sim.reference import ReferenceResult, run_reference
 from protocol.scenario import Scenario
 
@@ -68,8 +68,8 @@ def test_ratio_filter_mean_rmse_is_within_1_5x_of_centralized(paper_run: Referen
 
 def test_every_variant_has_a_map_for_every_sensor(paper_run: ReferenceResult) -> None:
     n, c = paper_run.scenario.sensors.count, paper_run.scenario.grid.n_cells
-    assert set(paper_run.maps) == set(VARIANTS)
-    for v in VARIANTS:
+    assert set(paper_run.maps) == {*VARIANTS, STREAM}
+    for v in (*VARIANTS, STREAM):
         assert paper_run.maps[v].shape == (n, c)
         assert paper_run.confidence[v].shape == (n, c)
         assert np.isfinite(final_rmse(paper_run, v)).all()

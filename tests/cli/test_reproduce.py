@@ -14,7 +14,7 @@ import typer
 from rich.console import Console
 from typer.testing import CliRunner, Result
 
-from agents.fusion import VARIANTS
+from agents.fusion import STREAM, VARIANTS
 from broker_sim.geometry import directed_edges
 from broker_sim.metrics import largest_component_fraction
 from cli.progress import ProgressBar
@@ -107,7 +107,7 @@ def test_metrics_hold_every_variant_with_finite_numbers(small_run: tuple[Result,
     _, out = small_run
     metrics = json.loads((out / "metrics.json").read_text(encoding="utf-8"))
     variants = metrics["variants"]
-    assert set(variants) == {*VARIANTS, "centralized"}
+    assert set(variants) == {*VARIANTS, STREAM, "centralized"}
     for name, stats in variants.items():
         for key, value in stats.items():
             assert isinstance(value, float | int), (name, key, value)

@@ -23,7 +23,9 @@ def workers_of(swarm: str) -> list[str]:
     """Pids of the `coopsense world` and `coopsense agents` processes of a swarm."""
     out = subprocess.run(
         ["pgrep", "-f", "--", f"cli (world|agents) .*--swarm {swarm}"],
-        capture_output=True, text=True, check=False,
+        capture_output=True,
+        text=True,
+        check=False,
     )
     return out.stdout.split()
 
@@ -33,8 +35,21 @@ def test_run_writes_its_summary_figures_and_maps(tmp_path: Path) -> None:
     scenario.write_text(json.dumps(SMALL))
     out = tmp_path / "out"
     result = CliRunner().invoke(
-        app, ["run", "--scenario", str(scenario), "--out", str(out), "--json", "--procs", "2",
-              "--swarm", "e2e", "--loss", "0.2"],
+        app,
+        [
+            "run",
+            "--scenario",
+            str(scenario),
+            "--out",
+            str(out),
+            "--json",
+            "--procs",
+            "2",
+            "--swarm",
+            "e2e",
+            "--loss",
+            "0.2",
+        ],
     )
     assert result.exit_code == 0, result.output
     printed = json.loads(result.stdout)
@@ -71,9 +86,21 @@ def test_ctrl_c_stops_every_worker_and_exits_130(tmp_path: Path) -> None:
     scenario = tmp_path / "long.json"
     scenario.write_text(json.dumps({**SMALL, "ticks": 100_000}))
     proc = subprocess.Popen(
-        [sys.executable, "-m", "cli", "run", "--scenario", str(scenario), "--out", str(tmp_path),
-         "--swarm", "ctrlc", "--quiet"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        [
+            sys.executable,
+            "-m",
+            "cli",
+            "run",
+            "--scenario",
+            str(scenario),
+            "--out",
+            str(tmp_path),
+            "--swarm",
+            "ctrlc",
+            "--quiet",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
     )
     try:
         deadline = time.monotonic() + 60

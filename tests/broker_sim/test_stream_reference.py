@@ -1,0 +1,75 @@
+"""The streaming running-sums filter over the whole paper mission (SPEC 2.8)."""
+
+import numpy as np
+import pytest
+
+from agents.fusion import STREAM
+from broker_sim.reference import ReferenceResult, run_reference
+from protocol.scenario import Scenario
+
+pytestmark = pytest.mark.slow
+
+
+def mission(loss: dict[str, object], quiet: int = 40) -> ReferenceResult:
+    sc = Scenario.model_validate({"consensus": {"quiet_ticks": quiet}, "radio": {"loss": loss}})
+    return run_reference(sc, with_loss=True, metrics_every=25)
+
+
+@pytest.fixture(scope="module")
+def clean() -> ReferenceResult:
+    return mission({"model": "none"})
+
+
+@pytest.fixture(scope="module")
+def bernoulli() -> ReferenceResult:
+    return mission({"model": "bernoulli", "p": 0.3})
+
+
+@pytest.fixture(scope="module")
+def bursty() -> ReferenceResult:
+    return mission({"model": "gilbert_elliott", "p_good_to_bad": 0.1, "p_bad_to_good": 0.3})
+
+
+def ratio_to_centralized(r: ReferenceResult, variant: str) -> np.ndarray:
+    return r.metrics.rmse[variant][-1] / r.metrics.centralized_rmse[-1]
+
+
+def test_without_loss_every_sensor_ends_on_the_centralized_map(clean: ReferenceResult) -> None:
+    est = clean.maps[STREAM]
+    scale = np.nanmax(np.abs(clean.centralized))
+    assert np.all(np.abs(est - clean.centralized) <= 1e-9 * scale)
+    assert clean.metrics.stranded_fraction[-1] == 0.0
+
+
+@pytest.mark.parametrize("run", ["clean", "bernoulli", "bursty"])
+def test_mass_is_conserved_at_every_checkpoint(run: str, request: pytest.FixtureRequest) -> None:
+    result: ReferenceResult = request.getfixturevalue(run)
+    assert len(result.metrics.stream_mass_error) > 10
+    assert max(result.metrics.stream_mass_error) < 1e-9
+
+
+def test_at_30_percent_loss_every_sensor_is_within_1_percent_of_centralized(
+    bernoulli: ReferenceResult,
+) -> None:
+    assert bernoulli.frames_lost > 0.25 * bernoulli.frames_sent
+    assert np.all(ratio_to_centralized(bernoulli, STREAM) < 1.01)
+    assert bernoulli.metrics.stranded_fraction[-1] < 0.1
+
+
+@pytest.mark.xfail(strict=True, reason="measured 1.026x with 56% stranded: bursts outlast the hold")
+def test_under_bursty_loss_every_sensor_is_within_1_percent_of_centralized(
+    bursty: ReferenceResult,
+) -> None:
+    assert bursty.frames_lost > 0.15 * bursty.frames_sent
+    assert np.all(ratio_to_centralized(bursty, STREAM) < 1.01)
+
+
+def test_the_paper_filters_and_the_per_tick_ratio_drift_under_loss(
+    clean: ReferenceResult, bernoulli: ReferenceResult
+) -> None:
+    for variant in ("design2-weighted", "ratio-weighted"):
+        assert (
+            ratio_to_centralized(bernoulli, variant).mean()
+            > ratio_to_centralized(clean, variant).mean()
+        )
+    assert ratio_to_centralized(bernoulli, "ratio-weighted").mean() > 1.5
