@@ -11,13 +11,13 @@ queue never sheds them (Zenoh may still lose them on a broken link).
 from __future__ import annotations
 
 import asyncio
-import contextlib
 
 from agents.node import Phase, SensorNode
 from protocol.bus import Bus, Inbox, InboxClosed, IncomingQuery, Received
 from protocol.codec import encode
 from protocol.inbound import RejectLog, accept
 from protocol.keys import KeyError_, Keys
+from protocol.lifecycle import presence
 from protocol.messages import Beacon, Context, ControlMsg, Message, RoundFrame, RxBundle, TickMsg
 from protocol.scenario import Scenario
 
@@ -45,15 +45,8 @@ class SensorActor:
 
     async def run(self) -> None:
         """Serve until the inbox is closed (by `stop`) or the task is cancelled."""
-        token = self.bus.token(self.keys.alive("sensor", self.id))
-        serving = asyncio.create_task(self._serve_queries())
-        try:
+        async with presence(self.bus, self.keys.alive("sensor", self.id), self._serve_queries()):
             await self._loop()
-        finally:
-            serving.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await serving
-            token.undeclare()
 
     def stop(self) -> None:
         self.inbox.close()

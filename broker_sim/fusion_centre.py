@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import asyncio
-import contextlib
-
 import numpy as np
 
 from broker_sim.centralized import CentralizedFusion
@@ -12,6 +9,7 @@ from protocol.bus import Bus, InboxClosed, IncomingQuery
 from protocol.codec import encode
 from protocol.inbound import RejectLog, accept
 from protocol.keys import Keys
+from protocol.lifecycle import presence
 from protocol.messages import Context, MapReply, ReadingsMsg, f64
 from protocol.scenario import Scenario
 
@@ -28,9 +26,7 @@ class FusionCentreActor:
         self.last_tick = 0
 
     async def run(self) -> None:
-        token = self.bus.token(self.keys.alive("fusion", 0))
-        serving = asyncio.create_task(self._serve())
-        try:
+        async with presence(self.bus, self.keys.alive("fusion", 0), self._serve()):
             while True:
                 try:
                     items = await self.readings.get_batch()
@@ -41,11 +37,6 @@ class FusionCentreActor:
                     if msg is not None:
                         self.centre.add(msg.cells.astype(np.int64), msg.values, msg.variances)
                         self.last_tick = msg.tick
-        finally:
-            serving.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await serving
-            token.undeclare()
 
     def stop(self) -> None:
         self.readings.close()

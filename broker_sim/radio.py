@@ -10,7 +10,6 @@ sender differs from the sensor id in its key is dropped as impersonation.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import time
 
 import numpy as np
@@ -20,6 +19,7 @@ from protocol.bus import Bus, InboxClosed, IncomingQuery, Received
 from protocol.codec import encode
 from protocol.inbound import RejectLog, accept
 from protocol.keys import KeyError_, Keys
+from protocol.lifecycle import presence
 from protocol.messages import Beacon, Context, RadioStats, RoundFrame, WorldState
 from protocol.scenario import Scenario
 
@@ -42,9 +42,7 @@ class RadioActor:
         self.round_timeout = scenario.emulator.round_timeout
 
     async def run(self) -> None:
-        token = self.bus.token(self.keys.alive("radio", 0))
-        serving = asyncio.create_task(self._serve_stats())
-        try:
+        async with presence(self.bus, self.keys.alive("radio", 0), self._serve_stats()):
             while True:
                 try:
                     async with asyncio.timeout(_POLL):  # no task per batch, unlike wait_for
@@ -56,11 +54,6 @@ class RadioActor:
                 for item in items:
                     self._on_item(item)
                 self._deliver_ready()
-        finally:
-            serving.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await serving
-            token.undeclare()
 
     def stop(self) -> None:
         self.inbox.close()

@@ -23,6 +23,7 @@ from protocol.bus import Bus, InboxClosed, IncomingQuery, LivelinessEvent, Recei
 from protocol.codec import encode
 from protocol.inbound import RejectLog, accept
 from protocol.keys import KeyError_, Keys
+from protocol.lifecycle import presence
 from protocol.messages import Context, ControlMsg, HistoryReply, WorldState, f64, i32
 from protocol.scenario import Scenario
 
@@ -49,33 +50,26 @@ class WorldActor:
         self.present: set[str] = set()
         self.wall_seconds = 0.0
         self.done = asyncio.Event()
-        self.stopped = False
+        self.stopped = asyncio.Event()
 
     async def run(self) -> None:
-        token = self.bus.token(self.keys.alive("world", 0))
-        serving = asyncio.create_task(self._serve_history())
-        try:
+        async with presence(self.bus, self.keys.alive("world", 0), self._serve_history()):
             await self._wait_for_swarm()
             started = time.monotonic()
-            while not self.model.finished and not self.stopped:
+            while not self.model.finished and not self.stopped.is_set():
                 await self._tick()
                 self.wall_seconds = time.monotonic() - started
-            if self.stopped:
+            if self.stopped.is_set():
                 return
             m = self.model
             live = m.live_ids
             final = WorldState(tick=m.tick, ids=i32(live), q=f64(m.q[live]), final=True)
             self.state_pub.put(encode(final))
             self.done.set()
-            await serving
-        finally:
-            serving.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await serving
-            token.undeclare()
+            await self.stopped.wait()  # answering history queries meanwhile
 
     def stop(self) -> None:
-        self.stopped = True
+        self.stopped.set()
         for inbox in (self.controls, self.alive, self.history_queries):
             inbox.close()
 

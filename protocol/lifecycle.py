@@ -1,0 +1,67 @@
+"""How every part of the swarm lives on a bus: present while it serves, stopped all together.
+
+`presence` holds a liveliness token and runs the part's query servers for as long as its main
+loop runs, and takes both down however the loop ends. `run_parts` runs the parts of one process
+until a Stop arrives on admin/stop, `stop` is set, or a part fails; then it stops every part and
+waits for them a bounded time. Its exit code is 0 after a stop and 1 after a failure.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+from collections.abc import AsyncIterator, Coroutine, Sequence
+from typing import Any, Protocol
+
+from protocol.bus import Bus
+from protocol.keys import Keys
+
+log = logging.getLogger("coopsense.parts")
+STOP_GRACE = 5.0
+
+
+class Part(Protocol):
+    """Anything `run_parts` can run: a main loop and a way to end it."""
+
+    async def run(self) -> None: ...
+
+    def stop(self) -> None: ...
+
+
+@contextlib.asynccontextmanager
+async def presence(
+    bus: Bus, alive_key: str, *servers: Coroutine[Any, Any, None]
+) -> AsyncIterator[None]:
+    """A liveliness token on `alive_key` and the `servers` running, for the block's duration."""
+    token = bus.token(alive_key)
+    tasks = [asyncio.create_task(s) for s in servers]
+    try:
+        yield
+    finally:
+        for t in tasks:
+            t.cancel()
+        for t in tasks:
+            with contextlib.suppress(asyncio.CancelledError):
+                await t
+        token.undeclare()
+
+
+async def run_parts(bus: Bus, swarm: str, parts: Sequence[Part], stop: asyncio.Event) -> int:
+    """Run `parts` until stopped or one fails; see the module docstring."""
+    stop_inbox = bus.subscribe(Keys(swarm).stop, maxlen=16)
+    tasks = {asyncio.create_task(p.run(), name=type(p).__name__): p for p in parts}
+    watchers = [asyncio.create_task(stop_inbox.get()), asyncio.create_task(stop.wait())]
+    done, _ = await asyncio.wait([*tasks, *watchers], return_when=asyncio.FIRST_COMPLETED)
+    failed = [t for t in tasks if t in done and t.exception() is not None]
+    for t in failed:
+        log.error("%s failed: %r", t.get_name(), t.exception())
+    for p in parts:
+        p.stop()
+    for w in watchers:
+        w.cancel()
+    with contextlib.suppress(TimeoutError):
+        await asyncio.wait_for(
+            asyncio.gather(*tasks, *watchers, return_exceptions=True), STOP_GRACE
+        )
+    return 1 if failed else 0
