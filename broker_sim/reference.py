@@ -86,7 +86,7 @@ class _Link:
 class ReferenceSimulation:
     """Steps a mission tick by tick; `run()` does the whole of it."""
 
-    def __init__(self, scenario: Scenario, *, with_loss: bool = False) -> None:
+    def __init__(self, scenario: Scenario, *, with_loss: bool = False, stream: bool = True) -> None:
         self.scenario = scenario
         self.n = scenario.sensors.count
         self.sensing = Sensing(scenario)
@@ -99,15 +99,7 @@ class ReferenceSimulation:
         c = scenario.grid.n_cells
         self.centre = CentralizedFusion(c)
         self.fusion = {f: TemporalFusion(self.n * c) for f in FILTERS}
-        self.stream = RunningSumSwarm(self.n, c)
-        # last tick each sensor (row) heard each other (column), from any frame
-        self.last_heard = np.full((self.n, self.n), -(2**40), dtype=np.int64)
-        # what each sensor (row) last heard of each other's state in a beacon, and when
-        self.beacon_q = np.zeros((self.n, self.n, scenario.sensors.dims))
-        self.beacon_p = np.zeros((self.n, self.n, scenario.sensors.dims))
-        self.beacon_tick = np.full((self.n, self.n), -(2**40), dtype=np.int64)
-        # last tick a sensor (row) missed a round frame of a neighbour (column) it had heard
-        self.last_missed = np.full((self.n, self.n), -(2**40), dtype=np.int64)
+        self.stream = RunningSumSwarm(self.n, c, scenario.sensors.dims) if stream else None
         self.tick = 0
         self.frames_sent = 0
         self.frames_lost = 0
@@ -125,36 +117,16 @@ class ReferenceSimulation:
         q_t, p_t = self.path.leader(t)
         readings = self.sensing.read(self.q, t, sensing=t < self.quiet_from)
         self.centre.add(readings.cell, readings.value, readings.variance)
-        self.stream.inject(readings.sensor, readings.cell, readings.value, readings.variance)
+        if self.stream is not None:
+            self.stream.inject(readings.sensor, readings.cell, readings.value, readings.variance)
         src, dst = directed_edges(self.q, sc.sensors.comm_range)
         geo = _Link(src, dst, np.linalg.norm(self.q[src] - self.q[dst], axis=1))
         heard = self._heard(t, 0, geo)
         heard_index = np.flatnonzero(heard) if heard is not None else np.arange(len(src))
         links = geo if heard is None else _Link(src[heard], dst[heard], geo.dist[heard])
         u = flocking_control(self.q, self.p, links.src, links.dst, q_t, p_t, self.params)
-        self.last_heard[links.dst, links.src] = t
-        self.beacon_q[links.dst, links.src] = self.q[links.src]
-        self.beacon_p[links.dst, links.src] = self.p[links.src]
-        self.beacon_tick[links.dst, links.src] = t
-        hearer, heard_from = receivers(
-            t,
-            self.q,
-            self.last_heard,
-            self.last_missed,
-            self.beacon_q,
-            self.beacon_p,
-            self.beacon_tick,
-            sc,
-        )
-        self.stream.relink(heard_from, hearer)
-        # a link held over from an earlier tick may be out of range now: never delivered
-        geo_keys, want = geo.dst * n + geo.src, self.stream.dst * n + self.stream.src
-        stream_geo = np.minimum(np.searchsorted(geo_keys, want), max(len(geo_keys) - 1, 0))
-        in_range = geo_keys[stream_geo] == want if len(geo_keys) else np.zeros(len(want), bool)
-        # and the frames each sender j expects back from its receivers i (i -> j)
-        back = self.stream.src * n + self.stream.dst
-        back_geo = np.minimum(np.searchsorted(geo_keys, back), max(len(geo_keys) - 1, 0))
-        back_in_range = geo_keys[back_geo] == back if len(geo_keys) else np.zeros(len(back), bool)
+        if self.stream is not None:
+            self.stream.begin_tick(t, self.q, self.p, links.src, links.dst, geo.src, geo.dst, sc)
 
         # paper filters over the observation entries
         graph = build_cell_graph(links.src, links.dst, readings.sensor, readings.cell)
@@ -177,11 +149,8 @@ class ReferenceSimulation:
             # every sensor transmits to all in range; only links heard at the beacon count
             ok_geo = self._heard(t, round_, geo)
             ok = None if ok_geo is None else ok_geo[heard_index]
-            self.stream.round(in_range if ok_geo is None else in_range & ok_geo[stream_geo])
-            got = slice(None) if ok_geo is None else ok_geo
-            self.last_heard[geo.dst[got], geo.src[got]] = t
-            heard_back = back_in_range if ok_geo is None else back_in_range & ok_geo[back_geo]
-            self.last_missed[self.stream.src[~heard_back], self.stream.dst[~heard_back]] = t
+            if self.stream is not None:
+                self.stream.round_on_radio(t, ok_geo, geo.src, geo.dst)
             kept_e = graph.src if ok is None else graph.src[ok[graph.link]]
             kept_l = links.src if ok is None else links.src[ok]
             paper.step(
@@ -204,7 +173,7 @@ class ReferenceSimulation:
 
     def maps(self) -> dict[str, FloatArray]:
         shape = (self.n, self.scenario.grid.n_cells)
-        out = {STREAM: self.stream.estimate()[0]}
+        out = {} if self.stream is None else {STREAM: self.stream.estimate()[0]}
         for f in FILTERS:
             out[f"{f}-weighted"] = self.fusion[f].weighted().reshape(shape)
             out[f"{f}-normal"] = self.fusion[f].normal().reshape(shape)
@@ -212,7 +181,7 @@ class ReferenceSimulation:
 
     def confidences(self) -> dict[str, FloatArray]:
         shape = (self.n, self.scenario.grid.n_cells)
-        out = {STREAM: self.stream.estimate()[1]}
+        out = {} if self.stream is None else {STREAM: self.stream.estimate()[1]}
         for f in FILTERS:
             conf = self.fusion[f].confidence().reshape(shape)
             out[f"{f}-weighted"] = conf
@@ -234,12 +203,12 @@ class ReferenceSimulation:
                 d_o = den.reshape(-1, c)[:, observed]
                 est = np.divide(n_o, d_o, out=np.zeros_like(n_o), where=d_o > 0)
                 rec.rmse[f"{f}-{update}"].append(np.sqrt(np.mean((est - truth) ** 2, axis=1)))
-        est, _ = self.stream.estimate()
-        est = np.where(np.isnan(est[:, observed]), 0.0, est[:, observed])
-        rec.rmse[STREAM].append(np.sqrt(np.mean((est - truth) ** 2, axis=1)))
-        rec.stream_mass_error.append(self.stream.mass_error())
-        z_in = self.stream.injected[1]
-        rec.stranded_fraction.append(float(self.stream.stranded[1] / z_in) if z_in > 0 else 0.0)
+        if self.stream is not None:
+            est, _ = self.stream.estimate()
+            est = np.where(np.isnan(est[:, observed]), 0.0, est[:, observed])
+            rec.rmse[STREAM].append(np.sqrt(np.mean((est - truth) ** 2, axis=1)))
+            rec.stream_mass_error.append(self.stream.mass_error())
+            rec.stranded_fraction.append(self.stream.stranded_fraction())
         rec.centralized_rmse.append(
             float(metrics.map_rmse(self.centre.estimate(), self.sensing.truth, observed))
         )
@@ -291,38 +260,15 @@ class ReferenceSimulation:
         )
 
 
-def receivers(
-    t: int,
-    q: FloatArray,
-    last_heard: NDArray[np.int64],
-    last_missed: NDArray[np.int64],
-    beacon_q: FloatArray,
-    beacon_p: FloatArray,
-    beacon_tick: NDArray[np.int64],
-    sc: Scenario,
-) -> tuple[IntArray, IntArray]:
-    """(hearer j, sender i) pairs: i is in j's D_j this tick (see agents.streaming)."""
-    hold, r = sc.consensus.link_hold_ticks, sc.sensors.comm_range
-    now = beacon_tick == t
-    # held over a lost beacon only on a link seen to lose frames lately, and only while the
-    # neighbour is, by its last beacon, still well within range
-    recent = (last_heard >= t - hold + 1) & (last_missed >= t - hold)
-    guess = beacon_q + beacon_p * (sc.dt * (t - beacon_tick))[..., None]
-    near = np.linalg.norm(guess - q[:, None, :], axis=-1) <= 0.9 * r
-    np.fill_diagonal(now, 0)
-    np.fill_diagonal(recent, 0)
-    hearer, heard_from = np.nonzero(now | (recent & near))
-    return hearer.astype(np.int64), heard_from.astype(np.int64)
-
-
 def run_reference(
     scenario: Scenario,
     *,
     with_loss: bool = False,
+    stream: bool = True,
     ticks: int | None = None,
     metrics_every: int = 1,
     progress: Callable[[int, int], None] | None = None,
 ) -> ReferenceResult:
     """Run a whole mission in the reference simulation."""
-    sim = ReferenceSimulation(scenario, with_loss=with_loss)
+    sim = ReferenceSimulation(scenario, with_loss=with_loss, stream=stream)
     return sim.run(ticks, metrics_every=metrics_every, progress=progress)

@@ -13,6 +13,7 @@ from numpy.typing import NDArray
 
 from agents.edges import Groups
 from agents.streaming import credit, split
+from protocol.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -22,8 +23,20 @@ BoolArray = NDArray[np.bool_]
 class RunningSumSwarm:
     """Mass, running sums and per-link rho/baseline of every sensor."""
 
-    def __init__(self, n: int, n_cells: int) -> None:
+    def __init__(self, n: int, n_cells: int, dims: int) -> None:
         self.n, self.c = n, n_cells
+        # last tick each sensor (row) heard each other (column), from any frame; last tick it
+        # missed a frame it expected from it; and what it last heard of its state in a beacon
+        never = -(2**40)
+        self.last_heard = np.full((n, n), never, dtype=np.int64)
+        self.last_missed = np.full((n, n), never, dtype=np.int64)
+        self.beacon_tick = np.full((n, n), never, dtype=np.int64)
+        self.beacon_q = np.zeros((n, n, dims))
+        self.beacon_p = np.zeros((n, n, dims))
+        self._geo_index = np.zeros(0, dtype=np.int64)
+        self._in_range = np.zeros(0, dtype=bool)
+        self._back_index = np.zeros(0, dtype=np.int64)
+        self._back_in_range = np.zeros(0, dtype=bool)
         self.mass = np.zeros((n, n_cells, 2))
         self.sigma = np.zeros((n, n_cells, 2))
         self.injected = np.zeros(2)
@@ -63,6 +76,69 @@ class RunningSumSwarm:
         self.src, self.dst, self.rho = new_src, new_dst, rho
         self.out_degree = np.bincount(new_src, minlength=self.n).astype(np.float64)
 
+    def begin_tick(
+        self,
+        t: int,
+        q: FloatArray,
+        p: FloatArray,
+        heard_src: IntArray,
+        heard_dst: IntArray,
+        geo_src: IntArray,
+        geo_dst: IntArray,
+        sc: Scenario,
+    ) -> None:
+        """After the beacon round: note who heard whom, then choose every D_j and relink.
+
+        `heard_*` are the beacon deliveries, `geo_*` every pair in range (sorted by dst, src).
+        """
+        self.last_heard[heard_dst, heard_src] = t
+        self.beacon_q[heard_dst, heard_src] = q[heard_src]
+        self.beacon_p[heard_dst, heard_src] = p[heard_src]
+        self.beacon_tick[heard_dst, heard_src] = t
+        hearer, heard_from = self.receivers(t, q, sc)
+        self.relink(heard_from, hearer)
+        # a link held over from an earlier tick may be out of range now: never delivered
+        self._geo_index, self._in_range = _lookup(geo_src, geo_dst, self.src, self.dst, self.n)
+        # and the frames each sender j expects back from its receivers i (i -> j)
+        self._back_index, self._back_in_range = _lookup(
+            geo_src, geo_dst, self.dst, self.src, self.n
+        )
+
+    def receivers(self, t: int, q: FloatArray, sc: Scenario) -> tuple[IntArray, IntArray]:
+        """(hearer j, sender i) pairs: i is in D_j this tick.
+
+        i is in D_j if j heard i's beacon this tick; or, over a lost beacon, for up to
+        `link_hold_ticks`, if that link lost frames lately and i's last beacon, dead-reckoned,
+        puts it within 0.9 r of j (a hold on a clean link would strand shares sent to a
+        sensor that has really left).
+        """
+        hold, r = sc.consensus.link_hold_ticks, sc.sensors.comm_range
+        now = self.beacon_tick == t
+        recent = (self.last_heard >= t - hold + 1) & (self.last_missed >= t - hold)
+        guess = self.beacon_q + self.beacon_p * (sc.dt * (t - self.beacon_tick))[..., None]
+        near = np.linalg.norm(guess - q[:, None, :], axis=-1) <= 0.9 * r
+        np.fill_diagonal(now, 0)
+        np.fill_diagonal(recent, 0)
+        hearer, heard_from = np.nonzero(now | (recent & near))
+        return hearer.astype(np.int64), heard_from.astype(np.int64)
+
+    def round_on_radio(
+        self, t: int, ok_geo: BoolArray | None, geo_src: IntArray, geo_dst: IntArray
+    ) -> None:
+        """One round, its frames delivered on the in-range pairs `ok_geo` says (None: all)."""
+        delivered = self._in_range if ok_geo is None else self._in_range & ok_geo[self._geo_index]
+        self.round(delivered)
+        got = slice(None) if ok_geo is None else ok_geo
+        self.last_heard[geo_dst[got], geo_src[got]] = t
+        back = self._back_in_range
+        heard_back = back if ok_geo is None else back & ok_geo[self._back_index]
+        self.last_missed[self.src[~heard_back], self.dst[~heard_back]] = t
+
+    def stranded_fraction(self) -> float:
+        """Share of the information injected so far that was stranded on dead links."""
+        z_in = self.injected[1]
+        return float(self.stranded[1] / z_in) if z_in > 0 else 0.0
+
     def round(self, delivered: BoolArray | None) -> None:
         """Every sensor splits and sends; `delivered[k]`: link k's frame arrived (None: all)."""
         kept, share = split(self.mass, self.out_degree)
@@ -92,3 +168,15 @@ class RunningSumSwarm:
         out = np.full(y.shape, np.nan)
         np.divide(y, z, out=out, where=z > 0)
         return out, z.copy()
+
+
+def _lookup(
+    geo_src: IntArray, geo_dst: IntArray, src: IntArray, dst: IntArray, n: int
+) -> tuple[IntArray, BoolArray]:
+    """Index of each pair (src, dst) among the in-range pairs (sorted by dst, src), and
+    whether it is there at all."""
+    keys, want = geo_dst * n + geo_src, dst * n + src
+    if not len(keys):
+        return np.zeros(len(want), dtype=np.int64), np.zeros(len(want), dtype=bool)
+    index = np.minimum(np.searchsorted(keys, want), len(keys) - 1)
+    return index.astype(np.int64), np.asarray(keys[index] == want, dtype=bool)

@@ -1,5 +1,8 @@
 """Benchmark of the reference simulation: wall time and peak memory against n and cells.
 
+Everything is measured without the streaming filter (`stream=False`) except the one default
+mission timed with it, which shows what that filter costs.
+
 The default mission is timed whole (the target is 3 s on a 2-core machine). The scaling grid
 runs `ticks` ticks for each n and grid size, on an area scaled so that the flock's density and
 the path's line spacing stay those of the paper scenario; memory is tracemalloc's peak (numpy
@@ -17,9 +20,11 @@ from broker_sim.reference import run_reference
 from protocol.scenario import Scenario
 
 
-def _timed(scenario: Scenario, ticks: int | None, metrics_every: int) -> tuple[float, int]:
+def _timed(
+    scenario: Scenario, ticks: int | None, metrics_every: int, *, stream: bool = False
+) -> tuple[float, int]:
     start = time.perf_counter()
-    result = run_reference(scenario, ticks=ticks, metrics_every=metrics_every)
+    result = run_reference(scenario, ticks=ticks, metrics_every=metrics_every, stream=stream)
     return time.perf_counter() - start, result.ticks
 
 
@@ -27,7 +32,7 @@ def _peak_mib(scenario: Scenario, ticks: int, metrics_every: int) -> float:
     """Peak traced memory of a short run (tracing slows numpy down, so it is not timed)."""
     tracemalloc.start()
     try:
-        run_reference(scenario, ticks=ticks, metrics_every=metrics_every)
+        run_reference(scenario, ticks=ticks, metrics_every=metrics_every, stream=False)
         return tracemalloc.get_traced_memory()[1] / 2**20
     finally:
         tracemalloc.stop()
@@ -67,6 +72,7 @@ def bench_reference(
     """Figures of the default mission and of the scaling grid (rows of dicts)."""
     whole, whole_ticks = _timed(Scenario(), None, 1)
     bare, _ = _timed(Scenario(), None, 0)
+    streaming, _ = _timed(Scenario(), None, 1, stream=True)
     rows = []
     for n in sizes:
         for side in cells:
@@ -99,6 +105,7 @@ def bench_reference(
             "ticks": whole_ticks,
             "seconds_with_metrics": whole,
             "seconds_without_metrics": bare,
+            "seconds_with_stream_filter": streaming,
             "peak_mib_first_50_ticks": _peak_mib(Scenario(), 50, 1),
             "target_seconds": 3.0,
         },
