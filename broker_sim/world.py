@@ -28,6 +28,7 @@ from protocol.messages import Context, ControlMsg, HistoryReply, WorldState, f64
 from protocol.scenario import Scenario
 
 log = logging.getLogger("coopsense.world")
+_RESEND = 1.0  # seconds before a silent sensor's tick is sent again
 
 
 class StartTimeoutError(RuntimeError):
@@ -51,6 +52,7 @@ class WorldActor:
         self.wall_seconds = 0.0
         self.done = asyncio.Event()
         self.stopped = asyncio.Event()
+        self.counts_resent = 0
 
     async def run(self) -> None:
         async with presence(self.bus, self.keys.alive("world", 0), self._serve_history()):
@@ -107,16 +109,25 @@ class WorldActor:
         ticks, state, readings = m.begin_tick()
         self.state_pub.put(encode(state))
         self.readings_pub.put(encode(readings))
-        for msg in ticks:
-            self.tick_pubs[msg.sensor].put(encode(msg))
+        sent = {msg.sensor: encode(msg) for msg in ticks}
+        for sensor, data in sent.items():
+            self.tick_pubs[sensor].put(data)
         deadline = time.monotonic() + self.scenario.emulator.control_timeout
+        resend_at = time.monotonic() + _RESEND
         while not m.ready():
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
+            now = time.monotonic()
+            if now >= deadline:
                 log.warning("tick %d: no control from sensors %s", m.tick, m.missing()[:10])
                 break
+            if now >= resend_at:
+                # a tick lost on the way (a first put can be, under load) would cost the whole
+                # timeout; a sensor that already has it counts the copy as stale and ignores it
+                for sensor in m.missing():
+                    self.tick_pubs[sensor].put(sent[sensor])
+                    self.counts_resent += 1
+                resend_at = now + _RESEND
             try:
-                async with asyncio.timeout(remaining):  # no task per batch, unlike wait_for
+                async with asyncio.timeout(min(deadline, resend_at) - now):
                     items = await self.controls.get_batch()
             except TimeoutError:
                 continue
