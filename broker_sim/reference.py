@@ -30,7 +30,7 @@ from broker_sim.centralized import CentralizedFusion
 from broker_sim.dynamics import initial_state, integrate
 from broker_sim.geometry import directed_edges
 from broker_sim.loss import LossModel
-from broker_sim.sensing import Readings, Sensing
+from broker_sim.sensing import Sensing
 from broker_sim.stream_reference import RunningSumSwarm
 from protocol.scenario import Scenario
 
@@ -112,7 +112,8 @@ class ReferenceSimulation:
         self.frames_lost += int((~ok).sum())
         return ok
 
-    def step(self) -> tuple[Readings, _Link]:
+    def step(self) -> None:
+        """One tick of the mission (see the module docstring for its order)."""
         sc, t, n, c = self.scenario, self.tick, self.n, self.scenario.grid.n_cells
         q_t, p_t = self.path.leader(t)
         readings = self.sensing.read(self.q, t, sensing=t < self.quiet_from)
@@ -169,7 +170,6 @@ class ReferenceSimulation:
 
         self.q, self.p = integrate(self.q, self.p, u, sc.dt)
         self.tick += 1
-        return readings, geo
 
     def maps(self) -> dict[str, FloatArray]:
         shape = (self.n, self.scenario.grid.n_cells)
