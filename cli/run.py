@@ -33,7 +33,7 @@ from cli.common import (
 )
 from cli.orchestrate import EmulatorResult, MissionFailedError, run_emulated
 from cli.progress import ProgressBar
-from cli.summary import CENTRALIZED, json_safe, map_stats, pairs_table, variants_table
+from cli.summary import CENTRALIZED, fmt, json_safe, map_stats, pairs_table, variants_table
 
 DEFAULT_OUT = Path("out/run")
 SHOWN_SENSOR = 0
@@ -130,7 +130,7 @@ def print_report(report: dict[str, Any], console: Console) -> None:
             report["variants"], "Map error (per-sensor mean, worst; /C: over centralized)"
         )
     )
-    swarm = [[k.replace("_", " "), _fmt(v)] for k, v in report["swarm"].items()]
+    swarm = [[k.replace("_", " "), fmt(v)] for k, v in report["swarm"].items()]
     radio = report["radio"]
     swarm += [
         [
@@ -138,14 +138,10 @@ def print_report(report: dict[str, Any], console: Console) -> None:
             f"{radio['frames_sent']} / {radio['frames_delivered']} / {radio['frames_dropped']}",
         ],
         ["messages rejected", str(sum(radio["rejected"].values()))],
-        ["ticks per second", _fmt(report["ticks_per_second"])],
+        ["ticks per second", fmt(report["ticks_per_second"])],
     ]
     console.print(pairs_table(swarm, "Swarm and radio"))
     console.print(f"default map: {report['default_variant']}; outputs in {report['out']}")
-
-
-def _fmt(x: object) -> str:
-    return "n/a" if x is None else f"{x:.4g}" if isinstance(x, float) else str(x)
 
 
 def register(app: typer.Typer) -> None:

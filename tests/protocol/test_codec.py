@@ -22,10 +22,10 @@ from protocol.messages import (
 CTX = Context(n_sensors=20, n_cells=625, dims=2)
 
 
-def round_frame(sender: int = 3, k: int = 5, r: int = 7) -> RoundFrame:
+def round_frame(sender: int = 3, k: int = 5, r: int = 7, tick: int = 11) -> RoundFrame:
     return RoundFrame(
         sender=sender,
-        tick=11,
+        tick=tick,
         round=2,
         degree=4,
         paper_cells=i32(np.arange(k) * 3),

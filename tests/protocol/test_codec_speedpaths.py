@@ -33,22 +33,9 @@ from protocol.messages import (
 )
 from protocol.scenario import Scenario
 from tests.lockstep_inprocess import run_lockstep_inprocess
+from tests.protocol.test_codec import round_frame
 
 CTX = Context(n_sensors=20, n_cells=625, dims=2)
-
-
-def round_frame(sender: int = 3, k: int = 5, r: int = 7, tick: int = 11) -> RoundFrame:
-    return RoundFrame(
-        sender=sender,
-        tick=tick,
-        round=2,
-        degree=4,
-        paper_cells=i32(np.arange(k) * 3),
-        paper_degree=f64(np.ones(k)),
-        paper_state=f64(np.arange(4 * k).reshape(k, 4) / 7),
-        ratio_cells=i32(np.arange(r)),
-        ratio_state=f64(np.ones((r, 2))),
-    )
 
 
 def reason(data: bytes, limits: Limits = DEFAULT_LIMITS) -> str | None:
