@@ -6,11 +6,22 @@ every inbound message is validated at the edge and a bad one is counted, never r
 whose bundle does not come within `round_timeout` goes on without it (counted in
 `node.counts["timeouts"]`); outbound frames use blocking publishers, so the local transmit
 queue never sheds them (Zenoh may still lose them on a broken link).
+
+Real time: the actor keeps the clock. A tick's L + 1 phases each last an equal share of 90% of
+`emulator.tick_seconds` from the moment its TickMsg came (the rest is slack before the next
+tick); a phase ends at its deadline, or sooner once every neighbour it expects has been heard.
+The node then gets whatever arrived for that (tick, round), plus every frame that came too
+late for its own round (the node counts those as stale and lets only the streaming filter
+take them). A TickMsg that
+comes while the previous tick is still running ends that tick at once with what it has: the
+sensor never blocks on a neighbour, nor falls behind the world.
 """
 
 from __future__ import annotations
 
 import asyncio
+import time
+from collections import defaultdict
 
 from agents.node import Phase, SensorNode
 from protocol.bus import Bus, Inbox, InboxClosed, IncomingQuery, Received
@@ -22,6 +33,7 @@ from protocol.messages import Beacon, Context, ControlMsg, Message, RoundFrame, 
 from protocol.scenario import Scenario
 
 _IDLE_POLL = 1.0
+_BUSY_SHARE = 0.9  # real time: the share of a tick its phases take
 
 
 class SensorActor:
@@ -42,6 +54,12 @@ class SensorActor:
         self.inbox: Inbox[Received] = bus.subscribe(self.keys.tick(sensor_id))
         bus.subscribe(self.keys.rx(sensor_id), into=self.inbox)
         self.queries = bus.queryable(self.keys.agent_map(sensor_id))
+        self.realtime = scenario.emulator.timing == "realtime"
+        rounds = scenario.consensus.iterations
+        self.phase_seconds = _BUSY_SHARE * scenario.emulator.tick_seconds / (rounds + 1)
+        self.phase_end = 0.0
+        # real time: frames by the (tick, round) they were sent for, until their phase ends
+        self.waiting: defaultdict[tuple[int, int], list[Message]] = defaultdict(list)
 
     async def run(self) -> None:
         """Serve until the inbox is closed (by `stop`) or the task is cancelled."""
@@ -53,6 +71,9 @@ class SensorActor:
         self.queries.close()
 
     async def _loop(self) -> None:
+        if self.realtime:
+            await self._loop_on_clock()
+            return
         while True:
             waiting = self.node.phase is not Phase.IDLE
             try:
@@ -67,6 +88,63 @@ class SensorActor:
                 return
             for item in items:
                 self._send(self._handle(item))
+
+    async def _loop_on_clock(self) -> None:
+        while True:
+            busy = self.node.phase is not Phase.IDLE
+            wait = max(self.phase_end - time.monotonic(), 0.0) if busy else _IDLE_POLL
+            try:
+                async with asyncio.timeout(wait):
+                    items = await self.inbox.get_batch()
+            except TimeoutError:
+                items = []
+            except InboxClosed:
+                return
+            for item in items:
+                self._send(self._handle(item))
+            if self.node.phase is Phase.IDLE and self.waiting:
+                self._take_late()
+            now = time.monotonic()
+            if self.node.phase is not Phase.IDLE and (now >= self.phase_end or self._all_heard()):
+                if now > self.phase_end + self.phase_seconds / 2:
+                    self.node.counts["phase-overrun"] += 1  # this process is too busy
+                self._send(self._end_phase())
+                self.phase_end += self.phase_seconds
+
+    def _all_heard(self) -> bool:
+        """Every neighbour the current phase expects has been heard (none expected: no)."""
+        expected = self.node.expected()
+        if not expected:
+            return False
+        slot = self.waiting.get((self.node.tick, self.node.round), [])
+        return expected <= {f.sender for f in slot}  # type: ignore[attr-defined]
+
+    def _end_phase(self) -> list[Message]:
+        """Hand the node the current phase's frames and every late one."""
+        now = (self.node.tick, self.node.round)
+        frames: list[Message] = []
+        for slot in sorted(k for k in self.waiting if k <= now):
+            frames += self.waiting.pop(slot)
+        for old in [k for k in self.waiting if k[0] < now[0] - 2]:
+            del self.waiting[old]  # from a tick long gone, and not even late any more
+        return self.node.on_bundle(now[0], now[1], frames)
+
+    def _take_late(self) -> None:
+        """Between ticks: frames of ticks done go to the node at once (the streaming filter
+        credits them), so what was sent in a mission's last rounds is not left in flight."""
+        done = self.node.completed_tick
+        for slot in sorted(k for k in self.waiting if k[0] <= done):
+            self.node.on_bundle(*slot, self.waiting.pop(slot))
+
+    def _start_on_clock(self, tick: TickMsg) -> list[Message]:
+        out: list[Message] = []
+        while self.node.phase is not Phase.IDLE:  # a tick overtaken: end it with what came
+            self.node.counts["overtaken-phases"] += 1
+            out += self._end_phase()
+        out += self.node.on_tick(tick)
+        if self.node.tick == tick.tick and self.node.phase is not Phase.IDLE:
+            self.phase_end = time.monotonic() + self.phase_seconds
+        return out
 
     def _handle(self, item: Received) -> list[Message]:
         try:
@@ -86,6 +164,8 @@ class SensorActor:
         if tick.sensor != self.id:
             self.rejects.reject("impersonation", f"tick for sensor {tick.sensor}", item.key)
             return []
+        if self.realtime:
+            return self._start_on_clock(tick)
         return self.node.on_tick(tick)
 
     def _on_bundle(self, item: Received) -> list[Message]:
@@ -102,6 +182,9 @@ class SensorActor:
             )
             if frame is not None:
                 frames.append(frame)
+        if self.realtime:
+            self.waiting[(bundle.tick, bundle.round)] += frames
+            return []
         return self.node.on_bundle(bundle.tick, bundle.round, frames)
 
     def _send(self, messages: list[Message]) -> None:

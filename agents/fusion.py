@@ -18,6 +18,12 @@ VARIANTS = tuple(f"{f}-{u}" for f in FILTERS for u in UPDATES)
 # The streaming running-sums filter (agents.streaming) needs no temporal update: its mass
 # already holds every measurement made.
 STREAM = "stream"
+MAPS = (*VARIANTS, STREAM)  # every map a sensor holds
+
+
+def answer_map(default_variant: str) -> str:
+    """The map named by `consensus.default_variant`: a filter's weighted update, or stream."""
+    return STREAM if default_variant == STREAM else f"{default_variant}-weighted"
 
 
 def _ratio(num: FloatArray, den: FloatArray) -> FloatArray:

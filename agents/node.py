@@ -27,8 +27,19 @@ from agents.cellgraph import local_cell_graph
 from agents.coverage import CoveragePath
 from agents.filters import PaperConsensus, RatioConsensus
 from agents.flocking import FlockingParams, flocking_control
-from agents.fusion import FILTERS, VARIANTS, TemporalFusion
-from protocol.messages import Beacon, ControlMsg, MapReply, Message, RoundFrame, TickMsg, f64, i32
+from agents.fusion import FILTERS, STREAM, VARIANTS, TemporalFusion
+from agents.streaming import LinkMemory, RunningSumSensor, StreamFrame, epoch_of
+from protocol.messages import (
+    Beacon,
+    ControlMsg,
+    MapReply,
+    Message,
+    RoundFrame,
+    TickMsg,
+    f64,
+    i32,
+    i64,
+)
 from protocol.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
@@ -83,6 +94,10 @@ class SensorNode:
         self.current: _TickState | None = None
         self.counts: Counter[str] = Counter()
         self.neighbours: list[int] = []
+        # the streaming filter (SPEC 2.8): its mass, sums and links, and whom it sends to
+        self.stream = RunningSumSensor(self.n_cells)
+        self.memory = LinkMemory(1, scenario.sensors.count, scenario.sensors.dims)
+        self.receivers = np.zeros(0, dtype=np.int64)
 
     # -- inputs -----------------------------------------------------------------------------
 
@@ -100,8 +115,10 @@ class SensorNode:
         """The frames delivered for (tick, round); an empty list is a round nobody was heard."""
         if self.phase is Phase.IDLE or (tick, round_) != (self.tick, self.round):
             self.counts["stale-bundle"] += 1
+            self._take_late([f for f in frames if isinstance(f, (Beacon, RoundFrame))])
             return []
         fresh: dict[int, Beacon | RoundFrame] = {}
+        late: list[Beacon | RoundFrame] = []
         for f in frames:
             if isinstance(f, Beacon):
                 ok = round_ == 0
@@ -111,18 +128,22 @@ class SensorNode:
                 ok = False
             if not ok or f.sender == self.id or f.tick != tick:  # type: ignore[attr-defined]
                 self.counts["stale-frame"] += 1
+                if isinstance(f, (Beacon, RoundFrame)) and f.sender != self.id:
+                    late.append(f)
                 continue
             assert isinstance(f, (Beacon, RoundFrame))  # ok implies it
             fresh.setdefault(f.sender, f)  # a duplicate changes nothing
         self.counts["frames-in"] += len(fresh)
+        self._take_late(late)
         if round_ == 0:
             beacons = [b for b in fresh.values() if isinstance(b, Beacon)]
             return self._after_beacons(beacons)
         state = self.current
         assert state is not None
+        heard = [f for f in fresh.values() if isinstance(f, RoundFrame)]
+        self._stream_round(heard)
         known = set(state.neighbours.tolist())
-        rounds = [f for s, f in fresh.items() if isinstance(f, RoundFrame) and s in known]
-        return self._after_round(rounds)
+        return self._after_round([f for f in heard if f.sender in known])
 
     def on_timeout(self) -> list[Message]:
         """The bundle of the current phase did not come in time: go on without it."""
@@ -131,12 +152,19 @@ class SensorNode:
         self.counts["timeouts"] += 1
         return self.on_bundle(self.tick, self.round, [])
 
+    def expected(self) -> set[int]:
+        """Whom the current consensus round should hear from: the neighbours of the beacon
+        round. The beacon round itself expects no one: it is what finds the neighbours, and
+        ending it once last tick's were heard would shut out a sensor that just came in range."""
+        return set(self.neighbours) if self.phase is Phase.ROUND else set()
+
     # -- phases -----------------------------------------------------------------------------
 
     def _start(self, msg: TickMsg) -> list[Message]:
         self.phase, self.tick, self.round = Phase.BEACON, msg.tick, 0
         self.current = None
         self._msg = msg
+        self.stream.inject(msg.cells.astype(np.int64), msg.values, msg.variances)
         self.counts["frames-out"] += 1
         return [
             Beacon(
@@ -156,6 +184,8 @@ class SensorNode:
         nbrs = np.array([b.sender for b in beacons], dtype=np.int64)
         k = len(nbrs)
         self.neighbours = nbrs.tolist()
+        self.counts["neighbours"] = k  # a gauge, for `coopsense watch`
+        self._choose_receivers(msg, beacons)
         # eq 40 on row 0 (me) with my neighbours after me, as the reference does for row i
         q = np.array([msg.q, *[b.q for b in beacons]], dtype=np.float64).reshape(k + 1, -1)
         p = np.array([msg.p, *[b.p for b in beacons]], dtype=np.float64).reshape(k + 1, -1)
@@ -224,6 +254,82 @@ class SensorNode:
             self.counts["frames-out"] += 1
             return [self._round_frame()]
         return self._finish()
+
+    def _choose_receivers(self, msg: TickMsg, beacons: list[Beacon]) -> None:
+        """D_i for this tick (`LinkMemory.receivers`), from the beacons just heard."""
+        t, sc = msg.tick, self.scenario
+        if beacons:
+            senders = np.array([b.sender for b in beacons], dtype=np.int64)
+            q = np.array([b.q for b in beacons], dtype=np.float64)
+            p = np.array([b.p for b in beacons], dtype=np.float64)
+            self.memory.note_beacons(t, np.zeros_like(senders), senders, q, p)
+        hold, r = sc.consensus.link_hold_ticks, sc.sensors.comm_range
+        me = np.array([self.id], dtype=np.int64)
+        late = sc.emulator.timing == "realtime"
+        chosen = self.memory.receivers(
+            t, msg.q.reshape(1, -1), me, hold, r, sc.dt, late_beacons=late
+        )[0]
+        self.receivers = np.flatnonzero(chosen).astype(np.int64)
+        self.counts["receivers"] = len(self.receivers)
+
+    def _stream_round(self, heard: list[RoundFrame]) -> None:
+        """Credit this round's frames (from anyone in range, not only N_i) and note who was
+        heard and which of my receivers was not."""
+        t = self.tick
+        senders = np.array([f.sender for f in heard], dtype=np.int64)
+        self.memory.last_heard[0, senders] = t
+        heard_ids = set(senders.tolist())
+        missing = [i for i in self.receivers.tolist() if i not in heard_ids]
+        self.memory.last_missed[0, missing] = t
+        self.stream.receive(self.id, {f.sender: self._stream_frame(f) for f in heard})
+
+    def _take_late(self, frames: list[Beacon | RoundFrame]) -> None:
+        """Frames of a phase gone by (real time only): too late for the per-tick filters, but
+        their senders were heard, a beacon still tells where its sender was, and a running sum
+        newer than the last one taken from its sender still carries what was missed."""
+        mem = self.memory
+        for f in frames:
+            mem.last_heard[0, f.sender] = max(int(mem.last_heard[0, f.sender]), f.tick)
+            if isinstance(f, Beacon) and f.tick > mem.beacon_tick[0, f.sender]:
+                one = np.array([f.sender], dtype=np.int64)
+                mem.note_beacons(f.tick, np.zeros(1, dtype=np.int64), one, f.q[None], f.p[None])
+        # each sender's frames in the order it sent them: the one that no longer names me
+        # must not come before the ones that still did
+        by_sender: dict[int, list[RoundFrame]] = {}
+        for f in frames:
+            if isinstance(f, RoundFrame):
+                by_sender.setdefault(f.sender, []).append(f)
+        queues = [sorted(fs, key=lambda f: (f.tick, f.round)) for fs in by_sender.values()]
+        for k in range(max(map(len, queues), default=0)):
+            batch = {q[k].sender: self._stream_frame(q[k]) for q in queues if k < len(q)}
+            before = self.stream.stale
+            self.stream.receive(self.id, batch)
+            self.counts["late-credited"] += len(batch) - (self.stream.stale - before)
+
+    def _stream_frame(self, f: RoundFrame) -> StreamFrame:
+        """The dense view `RunningSumSensor.receive` takes, with only my baseline in it."""
+        c = self.n_cells
+        cells = f.stream_cells.astype(np.int64)
+        sigma = np.zeros((c, 2))
+        sigma[cells] = f.stream_sigma
+        at = np.flatnonzero(f.stream_baseline_of == self.id)
+        if len(at):
+            m = len(cells)
+            baselines = np.zeros((1, c, 2))
+            baselines[0, cells] = f.stream_baselines[at[0] * m : (at[0] + 1) * m]
+            baseline_of = np.array([self.id], dtype=np.int64)
+        else:
+            baselines, baseline_of = np.zeros((0, c, 2)), np.zeros(0, dtype=np.int64)
+        return StreamFrame(
+            seq=epoch_of(f.tick, f.round),
+            sigma=sigma,
+            receivers=f.stream_receivers.astype(np.int64),
+            epochs=f.stream_epochs.astype(np.int64),
+            baseline_of=baseline_of,
+            baselines=baselines,
+            acks_to=f.stream_acks_to.astype(np.int64),
+            acks_epoch=f.stream_acks_epoch.astype(np.int64),
+        )
 
     def _paper_round(self, st: _TickState, frames: list[RoundFrame], rows: list[int]) -> None:
         """Advance the paper filters with the frames heard (sorted by sender, at `rows`)."""
@@ -294,6 +400,9 @@ class SensorNode:
         assert st is not None
         b = st.ratio.state[0, :, 1]
         held = np.flatnonzero(b > 0)
+        sf = self.stream.send(self.tick, self.round, self.receivers)
+        # sigma's information only grows, so every baseline is zero off sigma's cells
+        cells = np.flatnonzero(sf.sigma[:, 1] > 0)
         return RoundFrame(
             sender=self.id,
             incarnation=self.incarnation,
@@ -305,6 +414,14 @@ class SensorNode:
             paper_state=f64(st.paper.state),
             ratio_cells=i32(held),
             ratio_state=f64(st.ratio.state[0, held]),
+            stream_cells=i32(cells),
+            stream_sigma=f64(sf.sigma[cells]),
+            stream_receivers=i32(sf.receivers),
+            stream_epochs=i64(sf.epochs),
+            stream_baseline_of=i32(sf.baseline_of),
+            stream_baselines=f64(sf.baselines[:, cells].reshape(-1, 2)),
+            stream_acks_to=i32(sf.acks_to),
+            stream_acks_epoch=i64(sf.acks_epoch),
         )
 
     # -- outputs on demand --------------------------------------------------------------------
@@ -316,19 +433,22 @@ class SensorNode:
             tf = self.fusion[f]
             out[f"{f}-weighted"] = (tf.weighted(), tf.confidence())
             out[f"{f}-normal"] = (tf.normal(), tf.normal_count.copy())
+        out[STREAM] = self.stream.estimate()
         return out
 
     def map_reply(self) -> MapReply:
         maps = self.maps()
-        est = np.vstack([maps[v][0] for v in VARIANTS])
-        conf = np.vstack([maps[v][1] for v in VARIANTS])
+        names = [*VARIANTS, STREAM]
+        est = np.vstack([maps[v][0] for v in names])
+        conf = np.vstack([maps[v][1] for v in names])
         known = ~np.isnan(est)
         return MapReply(
             source=f"sensor/{self.id}",
             tick=max(self.completed_tick, 0),
-            variants=list(VARIANTS),
+            variants=names,
             estimate=f64(np.where(known, est, 0.0)),
             confidence=f64(conf),
             known=f64(known),
             counts=dict(self.counts),
+            books=self.stream.books(),
         )

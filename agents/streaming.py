@@ -29,6 +29,7 @@ from agents.edges import Groups
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
+BoolArray = NDArray[np.bool_]
 
 
 def split(mass: FloatArray, out_degree: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -44,8 +45,65 @@ def credit(mass: FloatArray, groups: Groups, sigma_src: FloatArray, rho: FloatAr
 
 
 def epoch_of(tick: int, round_: int) -> int:
-    """A link's epoch: the (tick, round) it was born in, as one sortable number."""
+    """A (tick, round) as one sortable number: a link's epoch, a frame's sequence number."""
     return tick * 1024 + round_
+
+
+_NEVER = -(2**40)
+
+
+class LinkMemory:
+    """What hearers (rows) remember of every sensor (columns), to choose whom they send to.
+
+    The reference keeps one row per sensor, a sensor node just its own; both choose with
+    `receivers`, so they choose alike.
+    """
+
+    def __init__(self, rows: int, n: int, dims: int) -> None:
+        self.last_heard = np.full((rows, n), _NEVER, dtype=np.int64)  # any frame, last tick
+        self.last_missed = np.full((rows, n), _NEVER, dtype=np.int64)  # an expected frame lost
+        self.beacon_tick = np.full((rows, n), _NEVER, dtype=np.int64)
+        self.beacon_q = np.zeros((rows, n, dims))
+        self.beacon_p = np.zeros((rows, n, dims))
+
+    def note_beacons(
+        self, t: int, rows: IntArray, cols: IntArray, q: FloatArray, p: FloatArray
+    ) -> None:
+        """Row `rows[k]` heard the beacon of `cols[k]`, which put it at q[k] moving at p[k]."""
+        self.last_heard[rows, cols] = t
+        self.beacon_q[rows, cols] = q
+        self.beacon_p[rows, cols] = p
+        self.beacon_tick[rows, cols] = t
+
+    def receivers(
+        self,
+        t: int,
+        q: FloatArray,
+        me: IntArray,
+        hold: int,
+        r: float,
+        dt: float,
+        *,
+        late_beacons: bool = False,
+    ) -> BoolArray:
+        """(rows, n): column i is in the row's D this tick; `me[row]` is the row's own column.
+
+        i is in D if its beacon was heard this tick; or, over a lost beacon, for up to `hold`
+        ticks, if that link lost frames lately and i's last beacon, dead-reckoned, puts it
+        within 0.9 r of the hearer at q[row] (a hold on a clean link would strand shares sent
+        to a sensor that has really left). With `late_beacons` (real time) a beacon of the
+        tick before, heard in time or late, also counts if it puts i within 0.9 r: a sensor
+        whose beacons are always a little late is not shut out of the consensus.
+        """
+        now = self.beacon_tick == t
+        recent = (self.last_heard >= t - hold + 1) & (self.last_missed >= t - hold)
+        if late_beacons:
+            recent |= self.beacon_tick >= t - 1
+        guess = self.beacon_q + self.beacon_p * (dt * (t - self.beacon_tick))[..., None]
+        near = np.linalg.norm(guess - q[:, None, :], axis=-1) <= 0.9 * r
+        chosen = now | (recent & near)
+        chosen[np.arange(len(me)), me] = False
+        return np.asarray(chosen, dtype=bool)
 
 
 @dataclass
@@ -65,6 +123,7 @@ class _Incoming:
 class StreamFrame:
     """What one round's frame carries for this filter (see protocol.messages.RoundFrame)."""
 
+    seq: int  # epoch_of(tick, round) of the frame: a late one is older than one credited
     sigma: FloatArray  # (C, 2)
     receivers: IntArray
     epochs: IntArray
@@ -83,7 +142,15 @@ class RunningSumSensor:
     sigma: FloatArray = field(init=False)
     out: dict[int, _Outgoing] = field(default_factory=dict)
     into: dict[int, _Incoming] = field(default_factory=dict)
+    seen: dict[int, int] = field(default_factory=dict)  # per sender: newest frame's seq
     waiting_baseline: int = 0
+    stale: int = 0
+    links_born: int = 0
+    links_died: int = 0
+    # the books, as (y, z) totals: injected = held + sent - credited over the whole swarm
+    injected: FloatArray = field(default_factory=lambda: np.zeros(2))
+    sent: FloatArray = field(default_factory=lambda: np.zeros(2))
+    credited: FloatArray = field(default_factory=lambda: np.zeros(2))
 
     def __post_init__(self) -> None:
         self.mass = np.zeros((self.n_cells, 2))
@@ -93,19 +160,24 @@ class RunningSumSensor:
         """Fold own measurements in: (m / V, 1 / V) per observed cell."""
         self.mass[cells, 0] += value / variance
         self.mass[cells, 1] += 1.0 / variance
+        self.injected += [float(np.sum(value / variance)), float(np.sum(1.0 / variance))]
 
     def send(self, tick: int, round_: int, receivers: IntArray) -> StreamFrame:
         """Split the mass over `receivers` (sorted ids) and return this round's frame."""
         current = set(receivers.tolist())
         for gone in [i for i in self.out if i not in current]:
             del self.out[gone]
+            self.links_died += 1
         for i in receivers.tolist():
             if i not in self.out:
                 self.out[i] = _Outgoing(epoch_of(tick, round_), self.sigma.copy())
+                self.links_born += 1
         kept, share = split(self.mass[None], np.array([float(len(receivers))]))
         self.mass, self.sigma = kept[0], self.sigma + share[0]
+        self.sent += len(receivers) * share[0].sum(axis=0)
         pending = [i for i in receivers.tolist() if not self.out[i].acked]
         return StreamFrame(
+            seq=epoch_of(tick, round_),
             sigma=self.sigma,
             receivers=receivers,
             epochs=np.array([self.out[i].epoch for i in receivers.tolist()], dtype=np.int64),
@@ -118,10 +190,18 @@ class RunningSumSensor:
         )
 
     def receive(self, me: int, frames: dict[int, StreamFrame]) -> None:
-        """Credit every frame of this round that names me; forget links that no longer do."""
+        """Credit every frame that names me; forget links that no longer do.
+
+        A frame no newer than one already taken from its sender (late, or a duplicate) is
+        counted in `stale` and changes nothing: its sigma is already covered.
+        """
         senders, rhos, sigmas = [], [], []
         for j in sorted(frames):
             f = frames[j]
+            if f.seq <= self.seen.get(j, -1):
+                self.stale += 1
+                continue
+            self.seen[j] = f.seq
             self._note_acks(j, f, me)
             where = np.flatnonzero(f.receivers == me)
             if not len(where):
@@ -142,7 +222,32 @@ class RunningSumSensor:
             link.rho = f.sigma.copy()
         if senders:
             groups = Groups(np.zeros(len(senders), dtype=np.int64), 1)
-            self.mass = credit(self.mass[None], groups, np.array(sigmas), np.array(rhos))[0]
+            sigma_src, rho = np.array(sigmas), np.array(rhos)
+            self.mass = credit(self.mass[None], groups, sigma_src, rho)[0]
+            self.credited += (sigma_src - rho).sum(axis=(0, 1))
+
+    def forget(self, j: int) -> None:
+        """Sensor j is gone (or reborn as a new incarnation): drop both links with it."""
+        self.out.pop(j, None)
+        self.into.pop(j, None)
+        self.seen.pop(j, None)
+
+    def books(self) -> dict[str, float]:
+        """This sensor's share of the swarm's books (see `RunningSumSwarm.mass_error`)."""
+        held = self.mass.sum(axis=0)
+        return {
+            "links_born": float(self.links_born),
+            "links_died": float(self.links_died),
+            "waiting_baseline": float(self.waiting_baseline),
+            "injected_y": float(self.injected[0]),
+            "injected_z": float(self.injected[1]),
+            "held_y": float(held[0]),
+            "held_z": float(held[1]),
+            "sent_y": float(self.sent[0]),
+            "sent_z": float(self.sent[1]),
+            "credited_y": float(self.credited[0]),
+            "credited_z": float(self.credited[1]),
+        }
 
     def _note_acks(self, j: int, f: StreamFrame, me: int) -> None:
         link = self.out.get(j)

@@ -3,14 +3,24 @@
 Lockstep: a (tick, round) is delivered as soon as every sensor alive at that tick has sent its
 frame, or `round_timeout` after its first frame if someone never does (counted as
 "late-round"). Every live receiver gets a bundle, empty or not, so no one waits for a round
-that will not come. Each frame is fully validated before it is forwarded, and a frame whose
-sender differs from the sensor id in its key is dropped as impersonation.
+that will not come.
+
+Real time: each frame is routed as it comes and reaches each receiver after its own delay
+(`RadioModel.route`); the frames due together for one receiver and (tick, round) travel as one
+bundle. Nothing waits for anyone; a frame that comes before the world's state of its tick is
+held until that state comes (or its tick leaves the window).
+
+Each frame is fully validated before it is forwarded, and a frame whose sender differs from the
+sensor id in its key is dropped as impersonation.
 """
 
 from __future__ import annotations
 
 import asyncio
+import heapq
+import itertools
 import time
+from collections import defaultdict
 
 import numpy as np
 
@@ -40,12 +50,21 @@ class RadioActor:
         self.rx_pubs = [bus.publisher(self.keys.rx(i), block=True) for i in range(self.n)]
         self.first_seen: dict[tuple[int, int], float] = {}
         self.round_timeout = scenario.emulator.round_timeout
+        self.realtime = scenario.emulator.timing == "realtime"
+        # real time: deliveries waiting out their delay (due, order, receiver, tick, round,
+        # sender, frame), and frames whose tick's state has not come yet
+        self.due: list[tuple[float, int, int, int, int, int, bytes]] = []
+        self.order = itertools.count()
+        self.held: list[tuple[int, int, int, bytes]] = []
 
     async def run(self) -> None:
         async with presence(self.bus, self.keys.alive("radio", 0), self._serve_stats()):
             while True:
+                wait = _POLL
+                if self.due:
+                    wait = min(wait, max(self.due[0][0] - time.monotonic(), 0.0))
                 try:
-                    async with asyncio.timeout(_POLL):  # no task per batch, unlike wait_for
+                    async with asyncio.timeout(wait):  # no task per batch, unlike wait_for
                         items = await self.inbox.get_batch()
                 except TimeoutError:
                     items = []
@@ -53,7 +72,10 @@ class RadioActor:
                     return
                 for item in items:
                     self._on_item(item)
-                self._deliver_ready()
+                if self.realtime:
+                    self._send_due()
+                else:
+                    self._deliver_ready()
 
     def stop(self) -> None:
         self.inbox.close()
@@ -64,6 +86,10 @@ class RadioActor:
             state = accept(item.payload, WorldState, self.ctx, self.rejects, key=item.key)
             if state is not None:
                 self.model.on_state(state)
+                if self.realtime:
+                    held, self.held = self.held, []
+                    for waiting in held:
+                        self._route(*waiting)
             return
         try:
             kind, ident = self.keys.sensor_of(item.key)
@@ -76,8 +102,30 @@ class RadioActor:
         if not isinstance(frame, (Beacon, RoundFrame)) or kind != "tx":
             return
         round_ = frame.round if isinstance(frame, RoundFrame) else 0
+        if self.realtime:
+            self._route(ident, frame.tick, round_, item.payload)
+            return
         self.model.on_frame(ident, frame.tick, round_, item.payload)
         self.first_seen.setdefault((frame.tick, round_), time.monotonic())
+
+    def _route(self, sender: int, tick: int, round_: int, raw: bytes) -> None:
+        routes = self.model.route(sender, tick, round_)
+        if routes is None:
+            self.held.append((sender, tick, round_, raw))
+            return
+        now = time.monotonic()
+        for receiver, delay in routes:
+            entry = (now + delay, next(self.order), receiver, tick, round_, sender, raw)
+            heapq.heappush(self.due, entry)
+
+    def _send_due(self) -> None:
+        now = time.monotonic()
+        ready: defaultdict[tuple[int, int, int], list[tuple[int, bytes]]] = defaultdict(list)
+        while self.due and self.due[0][0] <= now:
+            _, _, receiver, tick, round_, sender, raw = heapq.heappop(self.due)
+            ready[(receiver, tick, round_)].append((sender, raw))
+        for (receiver, tick, round_), frames in ready.items():
+            self.rx_pubs[receiver].put(encode(bundle(receiver, tick, round_, frames)))
 
     def _deliver_ready(self) -> None:
         now = time.monotonic()

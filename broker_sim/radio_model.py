@@ -3,8 +3,11 @@
 A frame a sensor transmits at (tick, round) reaches every other live sensor within range r of
 the sender's true position at that tick (the world's WorldState), unless the loss model drops
 that delivery. Range and loss are decided exactly as in the reference simulation (the same
-neighbour search, the same `LossModel`), so the two lose the same frames. Latency, jitter and
-partitions are applied by the shell that carries the frames.
+neighbour search, the same `LossModel`), so the two lose the same frames.
+
+Two ways to use it: lockstep collects a (tick, round)'s frames and `deliver`s them at once;
+real time `route`s each frame as it comes, with a delay per delivery (latency +- jitter) that
+the shell waits out.
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ from numpy.typing import NDArray
 
 from broker_sim.geometry import directed_edges
 from broker_sim.loss import LossModel
+from broker_sim.streams import Stream, uniform
 from protocol.messages import RxBundle, WorldState, i32
 from protocol.scenario import Scenario
 
@@ -130,16 +134,7 @@ class RadioModel:
         if not view.ids <= slot.keys():  # someone alive did not send
             sending = np.isin(src_id, np.fromiter(slot, dtype=np.int64, count=len(slot)))
             src_id, dst_id, dist = src_id[sending], dst_id[sending], dist[sending]
-        ok = self.loss.delivered(tick, round_, src_id, dst_id, dist)
-        if self.partition is not None:
-            part = self.partition
-            ok &= np.array(
-                [
-                    part.get(a, -1) == part.get(b, -1)
-                    for a, b in zip(src_id.tolist(), dst_id.tolist(), strict=True)
-                ],
-                dtype=bool,
-            )
+        ok = self._allowed(tick, round_, src_id, dst_id, dist)
         for s, d, good in zip(src_id.tolist(), dst_id.tolist(), ok.tolist(), strict=True):
             if good:
                 out.to[d].append((s, slot[s]))
@@ -151,6 +146,55 @@ class RadioModel:
         for old in [k for k in self.frames if k[0] < tick - self.keep_ticks]:
             del self.frames[old]
         return out
+
+    def _allowed(
+        self, tick: int, round_: int, src: IntArray, dst: IntArray, dist: FloatArray
+    ) -> NDArray[np.bool_]:
+        """Which deliveries the loss model and the partition let through."""
+        ok = self.loss.delivered(tick, round_, src, dst, dist)
+        if self.partition is not None:
+            part = self.partition
+            ok &= np.array(
+                [
+                    part.get(a, -1) == part.get(b, -1)
+                    for a, b in zip(src.tolist(), dst.tolist(), strict=True)
+                ],
+                dtype=bool,
+            )
+        return ok
+
+    def route(self, sender: int, tick: int, round_: int) -> list[tuple[int, float]] | None:
+        """Real time: who gets this frame, each after how many seconds; None while the world's
+        state of `tick` has not come (the caller holds the frame and asks again)."""
+        latest = max(self.positions, default=-1)
+        if not latest - self.keep_ticks <= tick <= latest + 2:
+            self.counts["frame-out-of-window"] += 1
+            return []
+        view = self._view(tick)
+        if view is None:
+            return None
+        if sender not in view.ids:
+            self.counts["frame-of-no-live-sensor"] += 1
+            return []
+        seen = self.frames.setdefault((tick, round_), {})
+        if sender in seen:
+            self.counts["duplicate-frame"] += 1
+            return []
+        seen[sender] = b""  # remembered, not kept: a routed frame is not delivered again
+        for old in [k for k in self.frames if k[0] < tick - self.keep_ticks]:
+            del self.frames[old]
+        self.sent[sender] += 1
+        src_id, dst_id, dist = view.links(self.r)
+        mine = src_id == sender
+        src_id, dst_id, dist = src_id[mine], dst_id[mine], dist[mine]
+        ok = self._allowed(tick, round_, src_id, dst_id, dist)
+        for d, good in zip(dst_id.tolist(), ok.tolist(), strict=True):
+            (self.delivered if good else self.dropped)[d] += 1
+        spec = self.scenario.radio
+        src_ok, dst_ok = src_id[ok], dst_id[ok]
+        u = uniform(self.scenario.seed, Stream.JITTER, tick, round_, src_ok, dst_ok)
+        delay = np.maximum(spec.latency_ms + spec.jitter_ms * (2.0 * u - 1.0), 0.0) / 1000.0
+        return list(zip(dst_ok.tolist(), delay.tolist(), strict=True))
 
 
 def bundle(receiver: int, tick: int, round_: int, frames: list[tuple[int, bytes]]) -> RxBundle:

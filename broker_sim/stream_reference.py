@@ -12,7 +12,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agents.edges import Groups
-from agents.streaming import credit, split
+from agents.streaming import LinkMemory, credit, split
 from protocol.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
@@ -25,14 +25,8 @@ class RunningSumSwarm:
 
     def __init__(self, n: int, n_cells: int, dims: int) -> None:
         self.n, self.c = n, n_cells
-        # last tick each sensor (row) heard each other (column), from any frame; last tick it
-        # missed a frame it expected from it; and what it last heard of its state in a beacon
-        never = -(2**40)
-        self.last_heard = np.full((n, n), never, dtype=np.int64)
-        self.last_missed = np.full((n, n), never, dtype=np.int64)
-        self.beacon_tick = np.full((n, n), never, dtype=np.int64)
-        self.beacon_q = np.zeros((n, n, dims))
-        self.beacon_p = np.zeros((n, n, dims))
+        # who heard whom lately, and where their beacons put them (rows: hearers)
+        self.memory = LinkMemory(n, n, dims)
         self._geo_index = np.zeros(0, dtype=np.int64)
         self._in_range = np.zeros(0, dtype=bool)
         self._back_index = np.zeros(0, dtype=np.int64)
@@ -91,10 +85,7 @@ class RunningSumSwarm:
 
         `heard_*` are the beacon deliveries, `geo_*` every pair in range (sorted by dst, src).
         """
-        self.last_heard[heard_dst, heard_src] = t
-        self.beacon_q[heard_dst, heard_src] = q[heard_src]
-        self.beacon_p[heard_dst, heard_src] = p[heard_src]
-        self.beacon_tick[heard_dst, heard_src] = t
+        self.memory.note_beacons(t, heard_dst, heard_src, q[heard_src], p[heard_src])
         hearer, heard_from = self.receivers(t, q, sc)
         self.relink(heard_from, hearer)
         # a link held over from an earlier tick may be out of range now: never delivered
@@ -105,21 +96,10 @@ class RunningSumSwarm:
         )
 
     def receivers(self, t: int, q: FloatArray, sc: Scenario) -> tuple[IntArray, IntArray]:
-        """(hearer j, sender i) pairs: i is in D_j this tick.
-
-        i is in D_j if j heard i's beacon this tick; or, over a lost beacon, for up to
-        `link_hold_ticks`, if that link lost frames lately and i's last beacon, dead-reckoned,
-        puts it within 0.9 r of j (a hold on a clean link would strand shares sent to a
-        sensor that has really left).
-        """
+        """(hearer j, sender i) pairs: i is in D_j this tick (`LinkMemory.receivers`)."""
         hold, r = sc.consensus.link_hold_ticks, sc.sensors.comm_range
-        now = self.beacon_tick == t
-        recent = (self.last_heard >= t - hold + 1) & (self.last_missed >= t - hold)
-        guess = self.beacon_q + self.beacon_p * (sc.dt * (t - self.beacon_tick))[..., None]
-        near = np.linalg.norm(guess - q[:, None, :], axis=-1) <= 0.9 * r
-        np.fill_diagonal(now, 0)
-        np.fill_diagonal(recent, 0)
-        hearer, heard_from = np.nonzero(now | (recent & near))
+        chosen = self.memory.receivers(t, q, np.arange(self.n), hold, r, sc.dt)
+        hearer, heard_from = np.nonzero(chosen)
         return hearer.astype(np.int64), heard_from.astype(np.int64)
 
     def round_on_radio(
@@ -129,10 +109,10 @@ class RunningSumSwarm:
         delivered = self._in_range if ok_geo is None else self._in_range & ok_geo[self._geo_index]
         self.round(delivered)
         got = slice(None) if ok_geo is None else ok_geo
-        self.last_heard[geo_dst[got], geo_src[got]] = t
+        self.memory.last_heard[geo_dst[got], geo_src[got]] = t
         back = self._back_in_range
         heard_back = back if ok_geo is None else back & ok_geo[self._back_index]
-        self.last_missed[self.src[~heard_back], self.dst[~heard_back]] = t
+        self.memory.last_missed[self.src[~heard_back], self.dst[~heard_back]] = t
 
     def stranded_fraction(self) -> float:
         """Share of the information injected so far that was stranded on dead links."""

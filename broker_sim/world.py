@@ -5,8 +5,14 @@ hold a liveliness token (at most `start_timeout`), then for each tick publishes 
 positions (world/state), every reading (fusion/readings) and each sensor's own tick, and steps
 once every live sensor's control has come or `control_timeout` has passed (the laggards are
 counted in `model.late` and keep their last control). A sensor whose token disappears is no
-longer waited for. When the mission ends it publishes a final state and answers history
-queries until stopped.
+longer waited for.
+
+Real time: the same start, then a tick every `emulator.tick_seconds` of wall clock, whoever has
+answered: the controls that came in the tick's time are applied, the others hold their last
+value (counted in `model.late`). A world that falls behind starts the next tick at once and
+counts the overrun; the achieved rate is in the history's `wall_seconds`.
+
+When the mission ends it publishes a final state and answers history queries until stopped.
 """
 
 from __future__ import annotations
@@ -58,8 +64,12 @@ class WorldActor:
         async with presence(self.bus, self.keys.alive("world", 0), self._serve_history()):
             await self._wait_for_swarm()
             started = time.monotonic()
+            realtime = self.scenario.emulator.timing == "realtime"
             while not self.model.finished and not self.stopped.is_set():
-                await self._tick()
+                if realtime:
+                    await self._tick_on_clock(started)
+                else:
+                    await self._tick()
                 self.wall_seconds = time.monotonic() - started
             if self.stopped.is_set():
                 return
@@ -103,15 +113,40 @@ class WorldActor:
             with contextlib.suppress(TimeoutError):
                 self._on_liveliness(await asyncio.wait_for(self.alive.get_batch(), remaining))
 
-    async def _tick(self) -> None:
-        m = self.model
+    def _open_tick(self) -> dict[int, bytes]:
+        """Publish the current tick: the state, the readings, each sensor's own tick."""
         self._on_liveliness(self.alive.get_nowait_all())
-        ticks, state, readings = m.begin_tick()
+        ticks, state, readings = self.model.begin_tick()
         self.state_pub.put(encode(state))
         self.readings_pub.put(encode(readings))
         sent = {msg.sensor: encode(msg) for msg in ticks}
         for sensor, data in sent.items():
             self.tick_pubs[sensor].put(data)
+        return sent
+
+    async def _tick_on_clock(self, started: float) -> None:
+        m = self.model
+        self._open_tick()
+        end = started + (m.tick + 1) * self.scenario.emulator.tick_seconds
+        while (now := time.monotonic()) < end:
+            try:
+                async with asyncio.timeout(end - now):
+                    items = await self.controls.get_batch()
+            except TimeoutError:
+                break
+            except InboxClosed:
+                return
+            for item in items:
+                self._on_control(item)
+        for item in self.controls.get_nowait_all():
+            self._on_control(item)
+        if time.monotonic() > end + self.scenario.emulator.tick_seconds:
+            m.counts["overrun"] += 1
+        m.end_tick()
+
+    async def _tick(self) -> None:
+        m = self.model
+        sent = self._open_tick()
         deadline = time.monotonic() + self.scenario.emulator.control_timeout
         resend_at = time.monotonic() + _RESEND
         while not m.ready():

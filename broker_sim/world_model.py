@@ -32,6 +32,7 @@ class WorldModel:
         self.sensing = Sensing(scenario)
         self.path = CoveragePath(scenario)
         self.total_ticks = mission_ticks(scenario)
+        self.quiet_from = self.total_ticks - scenario.consensus.quiet_ticks
         self.q, self.p = initial_state(scenario)
         self.u = np.zeros_like(self.q)
         self.live = np.ones(self.n, dtype=bool)
@@ -53,7 +54,9 @@ class WorldModel:
     def begin_tick(self) -> tuple[list[TickMsg], WorldState, ReadingsMsg]:
         """Messages that open the current tick."""
         ids = self.live_ids
-        readings = self.sensing.read(self.q[ids], self.tick, ids)
+        readings = self.sensing.read(
+            self.q[ids], self.tick, ids, sensing=self.tick < self.quiet_from
+        )
         ticks = []
         for i in ids.tolist():
             mine = readings.of(i)

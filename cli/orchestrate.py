@@ -26,7 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agents.coverage import mission_ticks
-from agents.fusion import VARIANTS
+from agents.fusion import MAPS
 from protocol.bus import Bus, BusConfig, Router
 from protocol.codec import decode, encode
 from protocol.keys import Keys
@@ -58,6 +58,7 @@ class EmulatorResult:
     wall_seconds: float
     procs: int
     sensor_counts: list[dict[str, int]] = field(default_factory=list)
+    sensor_books: list[dict[str, float]] = field(default_factory=list)
 
     @property
     def ticks_per_second(self) -> float:
@@ -220,7 +221,7 @@ def _assemble(
     procs: int,
 ) -> EmulatorResult:
     maps, confidence = {}, {}
-    for v in VARIANTS:
+    for v in MAPS:
         rows = [r.variants.index(v) for r in replies]
         est = np.array([r.estimate[k] for r, k in zip(replies, rows, strict=True)])
         known = np.array([r.known[k] for r, k in zip(replies, rows, strict=True)]) > 0
@@ -242,4 +243,5 @@ def _assemble(
         wall_seconds=history.wall_seconds,
         procs=procs,
         sensor_counts=[dict(r.counts) for r in replies],
+        sensor_books=[dict(r.books) for r in replies],
     )

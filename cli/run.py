@@ -17,7 +17,7 @@ import numpy as np
 import typer
 from rich.console import Console
 
-from agents.fusion import VARIANTS
+from agents.fusion import MAPS, answer_map
 from broker_sim import metrics
 from broker_sim.field import cell_centres, field_values
 from cli import figures
@@ -48,7 +48,7 @@ def report_of(result: EmulatorResult, out: Path) -> dict[str, Any]:
         float(metrics.map_rmse(result.centralized, truth, observed)),
         float(metrics.max_error(result.centralized, truth, observed)),
     )
-    variants = {v: map_stats(result.maps[v], truth, observed, bar) for v in VARIANTS}
+    variants = {v: map_stats(result.maps[v], truth, observed, bar) for v in MAPS}
     variants[CENTRALIZED] = map_stats(result.centralized, truth, observed, bar)
     r, d = sc.sensors.comm_range, sc.lattice_distance
     shapes = [
@@ -66,7 +66,7 @@ def report_of(result: EmulatorResult, out: Path) -> dict[str, Any]:
                 "timing": sc.emulator.timing,
                 "loss": sc.radio.loss.model_dump(),
             },
-            "default_variant": f"{sc.consensus.default_variant}-weighted",
+            "default_variant": answer_map(sc.consensus.default_variant),
             "variants": variants,
             "swarm": {
                 "coverage": metrics.coverage(observed),
@@ -102,7 +102,7 @@ def write_figures(result: EmulatorResult, out: Path) -> list[Path]:
     sc, i = result.scenario, SHOWN_SENSOR
     grid = sc.grid
     truth = field_values(sc.field, cell_centres(grid))
-    default = f"{sc.consensus.default_variant}-weighted"
+    default = answer_map(sc.consensus.default_variant)
     shown = {
         f"{default}, sensor {i}": result.maps[default][i],
         f"design2-weighted (paper), sensor {i}": result.maps["design2-weighted"][i],
@@ -163,7 +163,7 @@ def register(app: typer.Typer) -> None:
             typer.Option("--loss-model", help="Loss model (default bernoulli when --loss)."),
         ] = None,
         variant: Annotated[
-            Literal["design1", "design2", "ratio"] | None,
+            Literal["design1", "design2", "ratio", "stream"] | None,
             typer.Option("--variant", help="The filter whose map is the answer."),
         ] = None,
         procs: Annotated[int, typer.Option("--procs", min=1, help="Sensor worker processes.")] = 2,

@@ -138,6 +138,14 @@ def i32(values: Any) -> NDArray[np.int32]:
     return np.ascontiguousarray(values, dtype="<i4")
 
 
+def i64(values: Any) -> NDArray[np.int64]:
+    return np.ascontiguousarray(values, dtype="<i8")
+
+
+def _rows(width: int) -> NDArray[np.float64]:
+    return np.zeros((0, width), dtype="<f8")
+
+
 def _same_length(*arrays: NDArray[Any]) -> None:
     if len({len(a) for a in arrays}) > 1:
         raise ValueError("arrays of one message must have equal lengths")
@@ -227,9 +235,16 @@ class RoundFrame(_FromSensor):
     `degree` is |N_j| (beacons I heard); `paper_*` are my observed cells with their per-cell
     degree |N_j^k| and the state (x1, y1, x2, y2) of the paper's filters; `ratio_*` are the
     cells where I hold ratio-filter mass, with (a, b).
+
+    `stream_*` is the streaming filter (agents.streaming.StreamFrame): my running sum sigma
+    on `stream_cells` (every cell where it is not zero), the receivers it is meant for with
+    each link's epoch, the baselines of links not yet acknowledged (one block of
+    len(stream_cells) rows per entry of `stream_baseline_of`, on the same cells), and my
+    acknowledgements of the links into me.
     """
 
     KIND = 4
+    VERSION = 2
     SHARED = True
     tick: NonNegInt
     round: Annotated[int, Field(ge=1, le=1000)]
@@ -239,19 +254,46 @@ class RoundFrame(_FromSensor):
     paper_state: F64x2
     ratio_cells: I32
     ratio_state: F64x2
+    # empty by default: a frame of a sensor that has nothing to stream yet
+    stream_cells: I32 = Field(default_factory=lambda: i32([]))
+    stream_sigma: F64x2 = Field(default_factory=lambda: _rows(2))
+    stream_receivers: I32 = Field(default_factory=lambda: i32([]))
+    stream_epochs: I64 = Field(default_factory=lambda: i64([]))
+    stream_baseline_of: I32 = Field(default_factory=lambda: i32([]))
+    stream_baselines: F64x2 = Field(default_factory=lambda: _rows(2))
+    stream_acks_to: I32 = Field(default_factory=lambda: i32([]))
+    stream_acks_epoch: I64 = Field(default_factory=lambda: i64([]))
 
     def _invariants(self) -> None:
         _same_length(self.paper_cells, self.paper_degree, self.paper_state)
         _same_length(self.ratio_cells, self.ratio_state)
-        _increasing("paper_cells", self.paper_cells)
-        _increasing("ratio_cells", self.ratio_cells)
+        _same_length(self.stream_cells, self.stream_sigma)
+        _same_length(self.stream_receivers, self.stream_epochs)
+        _same_length(self.stream_acks_to, self.stream_acks_epoch)
+        for name in ("paper_cells", "ratio_cells", "stream_cells", "stream_receivers"):
+            _increasing(name, getattr(self, name))
+        _increasing("stream_baseline_of", self.stream_baseline_of)
+        _increasing("stream_acks_to", self.stream_acks_to)
         if self.paper_state.shape[1:] != (4,) or self.ratio_state.shape[1:] != (2,):
             raise ValueError("paper_state is (k, 4) and ratio_state is (k, 2)")
+        if self.stream_sigma.shape[1:] != (2,) or self.stream_baselines.shape[1:] != (2,):
+            raise ValueError("stream_sigma and stream_baselines are (k, 2)")
+        if len(self.stream_baselines) != len(self.stream_baseline_of) * len(self.stream_cells):
+            raise ValueError("stream_baselines must hold one block of stream_cells per baseline")
+        if len(self.stream_baseline_of) and not set(self.stream_baseline_of.tolist()) <= set(
+            self.stream_receivers.tolist()
+        ):
+            raise ValueError("a baseline is attached only for a receiver")
+        if len(self.stream_epochs) and self.stream_epochs.min() < 0:
+            raise ValueError("stream_epochs must be non-negative")
 
     def check(self, ctx: Context) -> None:
         super().check(ctx)
         self._ids_in("paper_cells", self.paper_cells, ctx.n_cells)
         self._ids_in("ratio_cells", self.ratio_cells, ctx.n_cells)
+        self._ids_in("stream_cells", self.stream_cells, ctx.n_cells)
+        self._ids_in("stream_receivers", self.stream_receivers, ctx.n_sensors)
+        self._ids_in("stream_acks_to", self.stream_acks_to, ctx.n_sensors)
 
 
 class RxBundle(Message):
@@ -333,6 +375,8 @@ class MapReply(Message):
     confidence: F64x2
     known: F64x2
     counts: dict[str, int] = Field(default_factory=dict)
+    # a sensor's share of the streaming filter's books (agents.streaming.RunningSumSensor)
+    books: dict[str, float] = Field(default_factory=dict)
 
     def _invariants(self) -> None:
         shape = (len(self.variants), self.estimate.shape[1] if self.estimate.ndim == 2 else 0)

@@ -170,7 +170,7 @@ class CoverageSpec(_Model):
     )
 
 
-ConsensusVariant = Literal["design1", "design2", "ratio"]
+ConsensusVariant = Literal["design1", "design2", "ratio", "stream"]
 TemporalUpdate = Literal["weighted", "normal"]
 
 
@@ -187,7 +187,9 @@ class ConsensusSpec(_Model):
     c1w: PositiveFloat | None = Field(None, description="c_1^w of design 1 (eq 16), bound (19)")
     c2w: PositiveFloat | None = Field(None, description="c_2^w of design 2 (eq 22), bound (24)")
     default_variant: ConsensusVariant = Field(
-        "ratio", description="the filter whose map is the product's answer"
+        "stream",
+        description="the filter whose map is the product's answer (its weighted update; "
+        "stream: the streaming running-sums filter, SPEC 2.8)",
     )
     link_hold_ticks: Annotated[int, Field(ge=1, le=1000)] = Field(
         5,
@@ -224,8 +226,14 @@ class RadioSpec(_Model):
     """The simulated medium between sensors."""
 
     loss: LossSpec = Field(default_factory=LossSpec)
-    latency_ms: Annotated[float, Field(ge=0, le=60_000)] = 0.0
-    jitter_ms: Annotated[float, Field(ge=0, le=60_000)] = 0.0
+    latency_ms: Annotated[float, Field(ge=0, le=60_000)] = Field(
+        0.0, description="realtime: delay of every delivery (lockstep ignores it)"
+    )
+    jitter_ms: Annotated[float, Field(ge=0, le=60_000)] = Field(
+        0.0,
+        description="realtime: each delivery's delay is latency +- jitter, uniform, drawn "
+        "from (seed, tick, round, link), and never below 0",
+    )
 
 
 class EmulatorSpec(_Model):
@@ -243,10 +251,20 @@ class EmulatorSpec(_Model):
     start_timeout: Annotated[float, Field(gt=0, le=3600)] = Field(
         60.0, description="seconds the world waits for every sensor, radio and fusion centre"
     )
-    tick_rate: PositiveFloat = Field(10.0, description="realtime: world ticks per second")
-    time_scale: PositiveFloat = Field(
-        1.0, description="realtime: simulated seconds per wall second is tick_rate*dt*scale"
+    tick_rate: PositiveFloat = Field(
+        10.0, description="realtime: world ticks per wall second at time_scale 1"
     )
+    time_scale: PositiveFloat = Field(
+        1.0,
+        description="realtime: speed-up of the wall clock; a tick lasts "
+        "1 / (tick_rate * time_scale) wall seconds, and its L + 1 phases (beacon, rounds) "
+        "equal shares of that",
+    )
+
+    @property
+    def tick_seconds(self) -> float:
+        """Real time: the wall-clock length of one tick."""
+        return 1.0 / (self.tick_rate * self.time_scale)
 
 
 class Scenario(_Model):

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from agents.fusion import VARIANTS
+from agents.fusion import STREAM, VARIANTS
 from agents.node import Phase, SensorNode
 from broker_sim.reference import run_reference
 from protocol.messages import Beacon, ControlMsg, RoundFrame, TickMsg, f64, i32
@@ -18,18 +18,34 @@ def small(**extra: object) -> Scenario:
     [{"model": "none"}, {"model": "bernoulli", "p": 0.3}, {"model": "gilbert_elliott"}],
 )
 def test_nodes_in_lockstep_equal_the_reference_bit_for_bit(loss: dict[str, object]) -> None:
-    sc = small(radio={"loss": loss})
+    sc = small(radio={"loss": loss}, consensus={"quiet_ticks": 10})
     nodes, world, radio = run_lockstep_inprocess(sc, sc.ticks or 0)
     ref = run_reference(sc, with_loss=True, metrics_every=0)
     assert sum(radio.delivered.values()) > 0
     if loss["model"] != "none":
         assert sum(radio.dropped.values()) == ref.frames_lost > 0
     assert np.array_equal(np.array(world.trajectory), ref.trajectory)
-    for v in VARIANTS:
+    assert sum(n.counts["receivers"] for n in nodes) > 0  # the streaming filter had links
+    for v in (*VARIANTS, STREAM):
         mine = np.array([n.maps()[v][0] for n in nodes])
         assert np.array_equal(mine, ref.maps[v], equal_nan=True), v
         conf = np.array([n.maps()[v][1] for n in nodes])
         assert np.array_equal(conf, ref.confidence[v]), v
+
+
+def test_the_nodes_books_balance_injected_equals_held_plus_sent_minus_credited() -> None:
+    sc = small(radio={"loss": {"model": "bernoulli", "p": 0.3}})
+    nodes, _, radio = run_lockstep_inprocess(sc, sc.ticks or 0)
+    assert sum(radio.dropped.values()) > 0
+    books = [n.stream.books() for n in nodes]
+    for part in ("y", "z"):
+        injected = sum(b[f"injected_{part}"] for b in books)
+        held = sum(b[f"held_{part}"] for b in books)
+        sent = sum(b[f"sent_{part}"] for b in books)
+        credited = sum(b[f"credited_{part}"] for b in books)
+        assert part == "y" or credited > 0  # y is signed, as the field is
+        scale = sum(abs(b[f"injected_{part}"]) for b in books)
+        assert abs(held + sent - credited - injected) <= 1e-9 * scale
 
 
 def tick_msg(tick: int, sensor: int = 0) -> TickMsg:

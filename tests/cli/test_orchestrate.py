@@ -5,7 +5,7 @@ import asyncio
 import numpy as np
 import pytest
 
-from agents.fusion import VARIANTS
+from agents.fusion import MAPS
 from broker_sim.reference import run_reference
 from cli.orchestrate import EmulatorResult, run_emulated, split_ids
 from protocol.scenario import Scenario
@@ -33,7 +33,7 @@ def assert_equals_reference(result: EmulatorResult, sc: Scenario) -> None:
     ref = run_reference(sc, with_loss=True, metrics_every=0)
     assert result.ticks == ref.ticks
     assert np.allclose(result.trajectory, ref.trajectory, rtol=0, atol=1e-9)
-    for v in VARIANTS:
+    for v in MAPS:
         assert np.allclose(result.maps[v], ref.maps[v], rtol=1e-9, atol=1e-9, equal_nan=True), v
     assert np.allclose(result.centralized, ref.centralized, rtol=1e-12, equal_nan=True)
 
@@ -50,7 +50,7 @@ def test_lockstep_equals_the_reference_in_one_process_and_in_three() -> None:
     assert three.procs == 3
     assert_equals_reference(one, sc)
     assert_equals_reference(three, sc)
-    for v in VARIANTS:
+    for v in MAPS:
         assert np.array_equal(one.maps[v], three.maps[v], equal_nan=True)
     assert int(one.radio.delivered.sum()) > 0
 

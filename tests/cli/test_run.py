@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from agents.fusion import VARIANTS
+from agents.fusion import MAPS
 from cli.app import app
 
 pytestmark = pytest.mark.slow
@@ -55,7 +55,7 @@ def test_run_writes_its_summary_figures_and_maps(tmp_path: Path) -> None:
     printed = json.loads(result.stdout)
     saved = json.loads((out / "metrics.json").read_text())
     assert printed["variants"] == saved["variants"]
-    assert set(saved["variants"]) == {*VARIANTS, "centralized"}
+    assert set(saved["variants"]) == {*MAPS, "centralized"}
     assert saved["scenario"]["ticks"] == 30
     assert saved["radio"]["frames_delivered"] > 0
     assert saved["radio"]["frames_dropped"] > 0
