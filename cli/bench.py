@@ -11,10 +11,11 @@ from rich.table import Table
 
 from cli.bench_bus import bench_bus
 from cli.bench_lockstep import bench_lockstep
+from cli.bench_realtime import bench_realtime
 from cli.bench_reference import bench_reference
 from cli.summary import json_safe
 
-Which = Literal["all", "reference", "lockstep", "bus"]
+Which = Literal["all", "reference", "lockstep", "bus", "realtime"]
 
 
 def _table(title: str, rows: list[dict[str, Any]]) -> Table:
@@ -32,9 +33,18 @@ def register(app: typer.Typer) -> None:
         which: Annotated[Which, typer.Argument(help="Which benchmark to run.")] = "all",
         ticks: Annotated[int, typer.Option("--ticks", min=1, help="Lockstep ticks.")] = 200,
         procs: Annotated[int, typer.Option("--procs", min=1, help="Sensor processes.")] = 2,
+        sizes: Annotated[
+            str, typer.Option("--sizes", help="Real time: swarm sizes, e.g. 10,20,40.")
+        ] = "10,20,40,80,120,160,200",
         as_json: Annotated[bool, typer.Option("--json", help="Print JSON only.")] = False,
     ) -> None:
-        """Measure the reference simulation, the lockstep emulator and the bus."""
+        """Measure the reference simulation, the lockstep and real-time emulators, the bus."""
+        try:
+            chosen = tuple(int(x) for x in sizes.split(",") if x.strip())
+        except ValueError:
+            raise typer.BadParameter(f"--sizes {sizes!r}: give sizes like 10,20,40") from None
+        if not chosen or min(chosen) < 1:
+            raise typer.BadParameter(f"--sizes {sizes!r}: every size must be at least 1")
         console = Console()
         report: dict[str, Any] = {}
         if which in ("all", "reference"):
@@ -58,5 +68,11 @@ def register(app: typer.Typer) -> None:
             report["bus"] = rows = bench_bus()
             if not as_json:
                 console.print(_table("Bus into asyncio vs raw zenoh-python", rows))
+        if which in ("all", "realtime"):
+            report["realtime"] = rt = bench_realtime(chosen, min(ticks, 60), procs)
+            if not as_json:
+                console.print(_table("Real time: n against the wall clock", rt["curve"]))
+                summary = {k: v for k, v in rt.items() if k != "curve"}
+                console.print(_table("Real time: summary", [summary]))
         if as_json:
             typer.echo(json.dumps(json_safe(report), indent=2, allow_nan=False))
