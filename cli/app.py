@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from cli import bench, parts, reproduce, run
+from cli import bench, map_fetch, parts, reproduce, run, watch
 
 app = typer.Typer(
     name="coopsense",
@@ -32,6 +32,8 @@ run.register(app)
 reproduce.register(app)
 parts.register(app)
 bench.register(app)
+watch.register(app)
+map_fetch.register(app)
 
 
 def main() -> None:

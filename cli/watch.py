@@ -1,0 +1,255 @@
+"""`coopsense watch`: a live table of a running swarm, one row per sensor.
+
+Every `--interval` seconds it asks every sensor for its maps, the fusion centre for the
+centralized map and the radio for its counts (each query bounded by `--timeout`), follows the
+liveliness tokens, and redraws the table until Ctrl-C. `--once` prints one table (or, with
+`--json`, one JSON document) and exits; `--json` alone prints one JSON document per line per
+refresh. On a terminal the table is redrawn in place (rich Live); on a pipe each refresh is
+printed after the last.
+
+Columns: the sensor's last completed tick, its neighbour count (a gauge the sensor reports;
+"-" until it does), the fraction of the centre's known cells it knows, its map error (RMSE of
+its map for the scenario's default variant against the centralized map over the cells the
+centre knows, an unknown cell counting as 0, as in `coopsense run`), its disagreement (RMSE of
+its map against the mean of all sensors' maps, over the cells it knows), the frames it took in
+and sent, the deliveries to it that the radio dropped, the messages it refused (its stale-*
+and rejected-* counts), and whether its liveliness token is present.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import time
+from typing import Annotated
+
+import typer
+from rich import box
+from rich.console import Console, Group
+from rich.live import Live
+from rich.table import Table
+from rich.text import Text
+
+from cli.common import (
+    EXIT_FAILED,
+    EXIT_OK,
+    Cfg,
+    Connect,
+    Listen,
+    Mode,
+    Password,
+    ScenarioFile,
+    Seed,
+    Swarm,
+    User,
+    ZenohConfig,
+    bus_config,
+    fail,
+    run_until_signal,
+    scenario_from,
+    swarm_name,
+)
+from cli.snapshot import Presence, Snapshot, take_snapshot
+from protocol.bus import Bus, BusConfig, BusError
+from protocol.keys import Keys
+from protocol.scenario import Scenario
+
+# A first look waits this long at most for the liveliness tokens zenoh reports as history.
+SETTLE = 1.0
+# Reasons a reply is refused that mean the scenario given is not the swarm's.
+MISMATCH = frozenset({"wrong-grid", "wrong-swarm-size", "bad-key"})
+
+
+class SwarmUnreachableError(RuntimeError):
+    """Nothing of the swarm answered: no token, no reply."""
+
+
+def _num(x: float | int | None, spec: str = ".2g") -> str:
+    if x is None:
+        return "-"
+    return format(x, spec) if isinstance(x, float) else str(x)
+
+
+def render(snap: Snapshot) -> Table:
+    """The snapshot as a rich table."""
+    table = Table(
+        title=f"swarm {snap.swarm}: {snap.variant or 'no'} maps of {snap.n} sensors",
+        box=box.SIMPLE_HEAD,
+        caption=_caption(snap),
+        pad_edge=False,
+        collapse_padding=True,
+        show_edge=False,
+    )
+    # short headers, so that the table fits 80 columns
+    for name in ("id", "alive", "tick", "nbrs", "known", "map err", "disagree"):
+        table.add_column(name, justify="left" if name == "alive" else "right")
+    for name in ("in", "out", "drops", "refused"):
+        table.add_column(name, justify="right")
+    for r in snap.rows:
+        table.add_row(
+            str(r.id),
+            Text("alive", style="green") if r.alive else Text("gone", style="red"),
+            _num(r.tick),
+            _num(r.neighbours),
+            _num(r.known, ".0%"),
+            _num(r.map_error),
+            _num(r.disagreement),
+            _num(r.frames_in),
+            _num(r.frames_out),
+            _num(r.dropped),
+            _num(r.refused),
+        )
+    return table
+
+
+def _caption(snap: Snapshot) -> str:
+    parts = ", ".join(f"{p} {'up' if up else 'down'}" for p, up in snap.parts.items())
+    centre = (
+        f"centre at tick {snap.fusion_tick} knows {snap.fusion_known} cells"
+        if snap.fusion_tick is not None
+        else "no centralized map"
+    )
+    text = f"{parts}; {centre}"
+    bad = sum(snap.malformed.values())
+    if bad:
+        reasons = ", ".join(f"{k} {v}" for k, v in sorted(snap.malformed.items()))
+        text += f"; {bad} malformed replies skipped ({reasons})"
+        if MISMATCH & snap.malformed.keys():
+            text += "; is --scenario the one the swarm runs?"
+    return text
+
+
+def _status(interval: float) -> Text:
+    return Text(
+        f"updated {time.strftime('%H:%M:%S')}, every {interval:g} s; Ctrl-C to stop", style="dim"
+    )
+
+
+async def _next(
+    bus: Bus,
+    keys: Keys,
+    scenario: Scenario,
+    presence: Presence,
+    timeout: float,  # noqa: ASYNC109 - every query's own bound
+    interval: float,
+    stop: asyncio.Event,
+) -> Snapshot | None:
+    """The next snapshot, `interval` seconds on; None once `stop` is set."""
+    with contextlib.suppress(TimeoutError):
+        await asyncio.wait_for(stop.wait(), interval)
+    if stop.is_set():
+        return None
+    query = asyncio.create_task(take_snapshot(bus, keys, scenario, presence, timeout))
+    stopped = asyncio.create_task(stop.wait())
+    await asyncio.wait([query, stopped], return_when=asyncio.FIRST_COMPLETED)
+    stopped.cancel()
+    if not query.done():
+        query.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await query
+        return None
+    return query.result()
+
+
+async def watch_swarm(
+    config: BusConfig,
+    scenario: Scenario,
+    swarm: str,
+    *,
+    interval: float,
+    timeout: float,  # noqa: ASYNC109 - every query's own bound
+    once: bool,
+    as_json: bool,
+    stop: asyncio.Event,
+    console: Console | None = None,
+) -> int:
+    """Show the swarm until `stop` (or once); raises SwarmUnreachableError if nothing answers."""
+    keys = Keys(swarm)
+    out = console or Console()
+    async with await Bus.open(config) as bus:
+        presence = Presence(bus, keys)
+        snap = await take_snapshot(
+            bus, keys, scenario, presence, timeout, settle=min(timeout, SETTLE)
+        )
+        if not snap.answered:
+            where = ", ".join(config.connect) or "the zenoh network"
+            raise SwarmUnreachableError(
+                f"no part of swarm {swarm!r} answered within {timeout:g} s on {where} "
+                "(is it running, with this --swarm name?)"
+            )
+        if once:
+            if as_json:
+                typer.echo(json.dumps(snap.to_json(), indent=2, allow_nan=False))
+            else:
+                out.print(render(snap))
+            return EXIT_OK
+        if as_json or not out.is_terminal:
+            current: Snapshot | None = snap
+            while current is not None:
+                if as_json:
+                    typer.echo(json.dumps(current.to_json(), allow_nan=False))
+                else:
+                    out.print(render(current))
+                current = await _next(bus, keys, scenario, presence, timeout, interval, stop)
+            return EXIT_OK
+        with Live(Group(render(snap), _status(interval)), console=out, auto_refresh=False) as live:
+            while True:
+                nxt = await _next(bus, keys, scenario, presence, timeout, interval, stop)
+                if nxt is None:
+                    return EXIT_OK
+                live.update(Group(render(nxt), _status(interval)), refresh=True)
+
+
+def register(app: typer.Typer) -> None:
+    @app.command()
+    def watch(
+        connect: Connect = None,
+        listen: Listen = None,
+        mode: Mode = "client",
+        config: ZenohConfig = None,
+        cfg: Cfg = None,
+        user: User = None,
+        password: Password = None,
+        scenario: ScenarioFile = None,
+        seed: Seed = None,
+        swarm: Swarm = "default",
+        interval: Annotated[
+            float, typer.Option("--interval", help="Seconds between refreshes.")
+        ] = 1.0,
+        timeout: Annotated[
+            float, typer.Option("--timeout", help="Seconds each query waits for its answers.")
+        ] = 2.0,
+        once: Annotated[bool, typer.Option("--once", help="Print one table and exit.")] = False,
+        as_json: Annotated[
+            bool, typer.Option("--json", help="JSON instead of a table (one line per refresh).")
+        ] = False,
+    ) -> None:
+        """Watch a running swarm: per sensor its tick, neighbours, map error, frames, drops."""
+        if not interval > 0:
+            raise fail(f"--interval {interval:g}: must be a positive number of seconds")
+        if not timeout > 0:
+            raise fail(f"--timeout {timeout:g}: must be a positive number of seconds")
+        sc = scenario_from(scenario, seed)
+        name = swarm_name(swarm)
+        conf = bus_config(mode, connect, listen, config, cfg, user, password)
+
+        async def main(stop: asyncio.Event) -> int:
+            return await watch_swarm(
+                conf,
+                sc,
+                name,
+                interval=interval,
+                timeout=timeout,
+                once=once,
+                as_json=as_json,
+                stop=stop,
+            )
+
+        try:
+            code = run_until_signal(main)
+        except BusError as err:
+            raise fail(f"cannot reach the swarm: {err}", EXIT_FAILED) from None
+        except SwarmUnreachableError as err:
+            raise fail(str(err), EXIT_FAILED) from None
+        raise typer.Exit(code)
