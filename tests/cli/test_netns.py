@@ -1,0 +1,178 @@
+"""One mission over three hosts: network namespaces joined by veth pairs (see tests/netns.py).
+
+Host A runs `coopsense router` and `coopsense world` (world, radio, fusion centre); B and C each
+run `coopsense agents` for half of the sensors and reach A only over their veth link, at the
+endpoint a second machine would use. A follower inside A watches the mission end, fetches every
+map and the radio's counts over Zenoh, and stops the swarm.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from numpy.typing import NDArray
+
+from agents.coverage import mission_ticks
+from agents.fusion import VARIANTS
+from broker_sim.reference import run_reference
+from protocol.scenario import load_scenario
+from tests.netns import HOST_ADDR, Hosts, NetnsUnavailableError
+
+pytestmark = [pytest.mark.netns, pytest.mark.slow, pytest.mark.timeout(240)]
+
+PORT = 7447
+# 6 sensors mowing a 4 x 4 area on a 9 x 9 grid: 70 ticks, a few seconds.
+SCENARIO = {
+    "name": "netns",
+    "seed": 3,
+    "field": {
+        "components": [{"weight": 12.0, "mean": [0.5, 0.3], "cov": [[1.0, 0.1], [0.1, 1.0]]}]
+    },
+    "grid": {"x_min": -2, "x_max": 2, "y_min": -2, "y_max": 2, "cells_x": 9, "cells_y": 9},
+    "sensors": {"count": 6, "start_corner": [-2.0, -2.0]},
+    "coverage": {"speed": 2.0, "line_spacing": 2.0, "settle_ticks": 10},
+    "emulator": {"start_timeout": 30, "round_timeout": 10, "control_timeout": 10},
+}
+FloatArray = NDArray[np.float64]
+GROUPS = {"b": "0-2", "c": "3-5"}  # half of the sensors on each of B and C
+
+
+@pytest.fixture
+def hosts(tmp_path: Path) -> Iterator[Hosts]:
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    try:
+        made = Hosts.create(logs)
+    except NetnsUnavailableError as err:
+        pytest.skip(f"network namespaces cannot be used here: {err}")
+    names = list(made.names.values())
+    try:
+        yield made
+    finally:
+        made.close()
+    left = subprocess.run(
+        ["ip", "netns", "list"], capture_output=True, text=True, timeout=10, check=False
+    )
+    assert not [n for n in names if n in left.stdout.split()], "a namespace outlived the test"
+
+
+def wait_for(done: Callable[[], bool], timeout: float, what: str, hosts: Hosts) -> None:
+    deadline = time.monotonic() + timeout
+    while not done():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout} s waiting for {what}\n{hosts.logs()}")
+        time.sleep(0.05)
+
+
+def known_or_nan(reply: dict[str, Any], row: int) -> FloatArray:
+    """One map of a MapReply (as the follower prints it), NaN where it knows nothing."""
+    known = np.array(reply["known"][row]) > 0
+    return np.where(known, np.array(reply["estimate"][row], dtype=np.float64), np.nan)
+
+
+def default_map(variant: str) -> str:
+    """The map that `consensus.default_variant` names (as `coopsense run` reports it)."""
+    return variant if variant == "stream" else f"{variant}-weighted"
+
+
+def test_a_mission_spread_over_three_hosts(hosts: Hosts, tmp_path: Path) -> None:
+    scenario = tmp_path / "netns.json"
+    scenario.write_text(json.dumps(SCENARIO))
+    sc = load_scenario(scenario)
+    total, n = mission_ticks(sc), sc.sensors.count
+    endpoint = f"tcp/{HOST_ADDR['a']}:{PORT}"
+    common = ["-e", endpoint, "--scenario", str(scenario), "--swarm", f"netns-{os.getpid()}"]
+
+    router = hosts.python("a", "router", "-m", "cli", "router", "-l", endpoint)
+    wait_for(
+        lambda: "router listening" in hosts.log("router") or router.poll() is not None,
+        20,
+        "the router in A",
+        hosts,
+    )
+    assert router.poll() is None, hosts.logs()
+
+    ready, out = tmp_path / "ready", tmp_path / "result.json"
+    watch = ["--timeout", "60", "--ready", str(ready), "--out", str(out)]
+    follower = hosts.python("a", "follower", "-m", "tests.netns", "follow", *common, *watch)
+    wait_for(lambda: ready.exists() or follower.poll() is not None, 20, "the follower in A", hosts)
+    assert ready.exists(), hosts.logs()
+
+    world = hosts.python("a", "world", "-m", "cli", "world", *common)
+    agents = {
+        host: hosts.python(host, f"agents-{host}", "-m", "cli", "agents", "--ids", ids, *common)
+        for host, ids in GROUPS.items()
+    }
+
+    # Each part runs in the namespace it was put in, and only there.
+    wait_for(
+        lambda: all(p.pid in hosts.pids(h) for h, p in agents.items()),
+        10,
+        "the sensors' processes to show up in B and C",
+        hosts,
+    )
+    in_a = hosts.pids("a")
+    assert {router.pid, follower.pid, world.pid} <= in_a
+    assert agents["b"].pid not in in_a | hosts.pids("c")
+    assert agents["c"].pid not in in_a | hosts.pids("b")
+
+    parts = ["follower", "world", "agents-b", "agents-c"]
+    codes = hosts.wait_all(parts, timeout=90)
+    assert codes == dict.fromkeys(parts, 0), hosts.logs()
+    assert router.poll() is None, "the router died during the mission\n" + hosts.logs()
+
+    result = json.loads(out.read_text())
+    assert result["final"], hosts.logs()
+    assert result["last_tick"] == total
+    assert result["states"] >= total
+
+    # Every sensor answered with its maps of the last tick, finite where it knows a cell.
+    sensors = {int(i): m for i, m in result["sensors"].items()}
+    assert sorted(sensors) == list(range(n))
+    names = sensors[0]["variants"]
+    assert set(VARIANTS) <= set(names), names
+    for i, reply in sensors.items():
+        assert reply["tick"] >= total - 1, f"sensor {i} answered for tick {reply['tick']}"
+        assert reply["variants"] == names
+        est, known = np.array(reply["estimate"]), np.array(reply["known"]) > 0
+        assert np.isfinite(est[known]).all(), f"sensor {i} has non-finite known cells"
+    maps = {  # variant -> (sensors, cells), NaN where a sensor knows nothing
+        v: np.array([known_or_nan(sensors[i], k) for i in range(n)]) for k, v in enumerate(names)
+    }
+
+    # The product's map at every sensor is close to the fusion centre's.
+    (fusion,) = result["fusion"]
+    assert fusion["tick"] >= total - 1
+    central = known_or_nan(fusion, 0)
+    assert not np.isnan(central).any(), "the mission should observe every cell"
+    answer = default_map(str(sc.consensus.default_variant))
+    assert not np.isnan(maps[answer]).any(), f"a sensor's {answer} map has unknown cells"
+    gap = np.abs(maps[answer] - central).max()
+    assert gap <= 0.05 * np.abs(central).max(), f"{answer} is {gap} from the centralized map"
+
+    # Spreading the swarm over three hosts changes nothing: lockstep equals the reference.
+    ref = run_reference(sc, with_loss=True, metrics_every=0)
+    for v in sorted(set(names) & set(ref.maps)):
+        assert np.allclose(maps[v], ref.maps[v], rtol=1e-9, atol=1e-9, equal_nan=True), v
+    assert np.allclose(central, ref.centralized, rtol=1e-12, equal_nan=True)
+
+    # Frames flowed from the sensors in B and C to the radio in A and back, over the veth links:
+    # every sensor sent frames, and took in exactly those the radio delivered to it.
+    assert "radio" in result, "the radio did not answer with its counts"
+    sent, delivered = result["radio"]["sent"], result["radio"]["delivered"]
+    assert all(s > 0 for s in sent), sent
+    assert all(d > 0 for d in delivered), delivered
+    for i, reply in sensors.items():
+        assert reply["counts"]["frames-in"] == delivered[i]
+    for host in GROUPS:
+        received, transmitted = hosts.link_bytes(host, "eth0")
+        assert received > 10_000, f"{host} received only {received} bytes"
+        assert transmitted > 10_000, f"{host} sent only {transmitted} bytes"
