@@ -166,6 +166,19 @@ def register(app: typer.Typer) -> None:
             Literal["design1", "design2", "ratio", "stream"] | None,
             typer.Option("--variant", help="The filter whose map is the answer."),
         ] = None,
+        timing: Annotated[
+            Literal["lockstep", "realtime"] | None,
+            typer.Option("--timing", help="lockstep, or realtime on the wall clock."),
+        ] = None,
+        tick_rate: Annotated[
+            float | None, typer.Option("--tick-rate", help="Real time: ticks per second.")
+        ] = None,
+        latency_ms: Annotated[
+            float | None, typer.Option("--latency-ms", help="Real time: radio delay (ms).")
+        ] = None,
+        jitter_ms: Annotated[
+            float | None, typer.Option("--jitter-ms", help="Real time: +- on the delay (ms).")
+        ] = None,
         procs: Annotated[int, typer.Option("--procs", min=1, help="Sensor worker processes.")] = 2,
         out: Annotated[
             Path, typer.Option("--out", help="Folder for figures and metrics.json.")
@@ -187,6 +200,10 @@ def register(app: typer.Typer) -> None:
                 "radio.loss.model": model,
                 "radio.loss.p": loss,
                 "consensus.default_variant": variant,
+                "emulator.timing": timing,
+                "emulator.tick_rate": tick_rate,
+                "radio.latency_ms": latency_ms,
+                "radio.jitter_ms": jitter_ms,
             },
         )
         name = swarm_name(swarm)
