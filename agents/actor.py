@@ -59,7 +59,7 @@ class SensorActor:
         self.phase_seconds = _BUSY_SHARE * scenario.emulator.tick_seconds / (rounds + 1)
         self.phase_end = 0.0
         # real time: frames by the (tick, round) they were sent for, until their phase ends
-        self.waiting: defaultdict[tuple[int, int], list[Message]] = defaultdict(list)
+        self.waiting: defaultdict[tuple[int, int], list[RxBundle]] = defaultdict(list)
 
     async def run(self) -> None:
         """Serve until the inbox is closed (by `stop`) or the task is cancelled."""
@@ -100,8 +100,14 @@ class SensorActor:
                 items = []
             except InboxClosed:
                 return
-            for item in items:
-                self._send(self._handle(item))
+            # a process that fell behind sheds load: of the ticks waiting, only the newest
+            # runs; the older ones give the node their readings and nothing else
+            last_tick = max(
+                (k for k, item in enumerate(items) if item.key.rsplit("/", 2)[-2] == "tick"),
+                default=-1,
+            )
+            for k, item in enumerate(items):
+                self._send(self._handle(item, skip=k < last_tick))
             if self.node.phase is Phase.IDLE and self.waiting:
                 self._take_late()
             now = time.monotonic()
@@ -116,17 +122,28 @@ class SensorActor:
         expected = self.node.expected()
         if not expected:
             return False
-        slot = self.waiting.get((self.node.tick, self.node.round), [])
-        return expected <= {f.sender for f in slot}  # type: ignore[attr-defined]
+        heard = {
+            s
+            for bundle in self.waiting.get((self.node.tick, self.node.round), [])
+            for s in bundle.senders.tolist()
+        }
+        return expected <= heard
+
+    def _frames(self, slots: list[tuple[int, int]]) -> list[Message]:
+        """The frames of these waiting slots, decoded and checked now (not when they came:
+        a bundle that is shed is never decoded)."""
+        frames: list[Message] = []
+        for slot in slots:
+            for bundle in self.waiting.pop(slot):
+                frames += self._open(bundle)
+        return frames
 
     def _end_phase(self) -> list[Message]:
         """Hand the node the current phase's frames and every late one."""
         now = (self.node.tick, self.node.round)
-        frames: list[Message] = []
-        for slot in sorted(k for k in self.waiting if k <= now):
-            frames += self.waiting.pop(slot)
-        for old in [k for k in self.waiting if k[0] < now[0] - 2]:
-            del self.waiting[old]  # from a tick long gone, and not even late any more
+        for old in [k for k in self.waiting if k[0] < now[0] - 1]:
+            self.node.counts["shed-bundles"] += len(self.waiting.pop(old))
+        frames = self._frames(sorted(k for k in self.waiting if k <= now))
         return self.node.on_bundle(now[0], now[1], frames)
 
     def _take_late(self) -> None:
@@ -134,7 +151,7 @@ class SensorActor:
         credits them), so what was sent in a mission's last rounds is not left in flight."""
         done = self.node.completed_tick
         for slot in sorted(k for k in self.waiting if k[0] <= done):
-            self.node.on_bundle(*slot, self.waiting.pop(slot))
+            self.node.on_bundle(*slot, self._frames([slot]))
 
     def _start_on_clock(self, tick: TickMsg) -> list[Message]:
         out: list[Message] = []
@@ -146,7 +163,7 @@ class SensorActor:
             self.phase_end = time.monotonic() + self.phase_seconds
         return out
 
-    def _handle(self, item: Received) -> list[Message]:
+    def _handle(self, item: Received, *, skip: bool = False) -> list[Message]:
         try:
             kind, ident = self.keys.sensor_of(item.key)
         except KeyError_ as err:
@@ -155,9 +172,9 @@ class SensorActor:
         if ident != self.id:
             self.rejects.reject("not-mine", f"key of sensor {ident}", item.key)
             return []
-        return self._on_tick(item) if kind == "tick" else self._on_bundle(item)
+        return self._on_tick(item, skip) if kind == "tick" else self._on_bundle(item)
 
-    def _on_tick(self, item: Received) -> list[Message]:
+    def _on_tick(self, item: Received, skip: bool = False) -> list[Message]:
         tick = accept(item.payload, TickMsg, self.ctx, self.rejects, key=item.key)
         if tick is None:
             return []
@@ -165,6 +182,9 @@ class SensorActor:
             self.rejects.reject("impersonation", f"tick for sensor {tick.sensor}", item.key)
             return []
         if self.realtime:
+            if skip:
+                self.node.skip_tick(tick)
+                return []
             return self._start_on_clock(tick)
         return self.node.on_tick(tick)
 
@@ -175,17 +195,22 @@ class SensorActor:
         if bundle.receiver != self.id:
             self.rejects.reject("impersonation", f"bundle for {bundle.receiver}", item.key)
             return []
+        if self.realtime:
+            self.waiting[(bundle.tick, bundle.round)].append(bundle)
+            return []
+        return self.node.on_bundle(bundle.tick, bundle.round, self._open(bundle))
+
+    def _open(self, bundle: RxBundle) -> list[Message]:
+        """The bundle's frames, each checked against the sender the radio names for it."""
         frames: list[Message] = []
+        key = self.keys.rx(self.id)
         for sender, raw in bundle.split():
             frame = accept(
-                raw, (Beacon, RoundFrame), self.ctx, self.rejects, key=item.key, sender=sender
+                raw, (Beacon, RoundFrame), self.ctx, self.rejects, key=key, sender=sender
             )
             if frame is not None:
                 frames.append(frame)
-        if self.realtime:
-            self.waiting[(bundle.tick, bundle.round)] += frames
-            return []
-        return self.node.on_bundle(bundle.tick, bundle.round, frames)
+        return frames
 
     def _send(self, messages: list[Message]) -> None:
         for msg in messages:

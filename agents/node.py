@@ -111,6 +111,15 @@ class SensorNode:
             return []
         return self._start(msg)
 
+    def skip_tick(self, msg: TickMsg) -> None:
+        """Real time, when this sensor's process fell behind: a tick it will not run. Its
+        readings still go into the streaming filter; the per-tick filters never see them."""
+        if msg.sensor != self.id or msg.tick <= self.completed_tick:
+            self.counts["stale-tick"] += 1
+            return
+        self.stream.inject(msg.cells.astype(np.int64), msg.values, msg.variances)
+        self.counts["skipped-ticks"] += 1
+
     def on_bundle(self, tick: int, round_: int, frames: list[Message]) -> list[Message]:
         """The frames delivered for (tick, round); an empty list is a round nobody was heard."""
         if self.phase is Phase.IDLE or (tick, round_) != (self.tick, self.round):
@@ -189,8 +198,11 @@ class SensorNode:
         # eq 40 on row 0 (me) with my neighbours after me, as the reference does for row i
         q = np.array([msg.q, *[b.q for b in beacons]], dtype=np.float64).reshape(k + 1, -1)
         p = np.array([msg.p, *[b.p for b in beacons]], dtype=np.float64).reshape(k + 1, -1)
+        if sc.emulator.timing == "realtime":
+            q, p = self._with_late_beacons(msg, nbrs, q, p)
         q_t, p_t = self.path.leader(msg.tick)
-        src, dst = np.arange(1, k + 1), np.zeros(k, dtype=np.int64)
+        m = len(q) - 1
+        src, dst = np.arange(1, m + 1), np.zeros(m, dtype=np.int64)
         u = flocking_control(q, p, src, dst, q_t, p_t, self.params, n_out=1)[0]
 
         # the paper filters' graph into my cells from my neighbours' (agents.cellgraph); each
@@ -255,6 +267,23 @@ class SensorNode:
             return [self._round_frame()]
         return self._finish()
 
+    def _with_late_beacons(
+        self, msg: TickMsg, heard: IntArray, q: FloatArray, p: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
+        """Real time: the flock also keeps the sensors whose beacon of the tick before came
+        (in time or late) but whose beacon of this tick has not, each dead-reckoned one tick
+        on and kept if that puts it within range. Without them, a radio slower than the beacon
+        phase would leave every sensor alone, and the flock would fall apart."""
+        mem, t, sc = self.memory, msg.tick, self.scenario
+        late = np.flatnonzero(mem.beacon_tick[0] == t - 1)
+        late = late[(late != self.id) & ~np.isin(late, heard)]
+        if not len(late):
+            return q, p
+        guess = mem.beacon_q[0, late] + mem.beacon_p[0, late] * sc.dt
+        near = np.linalg.norm(guess - msg.q, axis=1) <= sc.sensors.comm_range
+        self.counts["late-beacon-neighbours"] += int(near.sum())
+        return np.vstack([q, guess[near]]), np.vstack([p, mem.beacon_p[0, late[near]]])
+
     def _choose_receivers(self, msg: TickMsg, beacons: list[Beacon]) -> None:
         """D_i for this tick (`LinkMemory.receivers`), from the beacons just heard."""
         t, sc = msg.tick, self.scenario
@@ -281,7 +310,7 @@ class SensorNode:
         heard_ids = set(senders.tolist())
         missing = [i for i in self.receivers.tolist() if i not in heard_ids]
         self.memory.last_missed[0, missing] = t
-        self.stream.receive(self.id, {f.sender: self._stream_frame(f) for f in heard})
+        self.stream.receive(self.id, {f.sender: self._stream_frame(f) for f in heard}, t)
 
     def _take_late(self, frames: list[Beacon | RoundFrame]) -> None:
         """Frames of a phase gone by (real time only): too late for the per-tick filters, but
@@ -303,7 +332,7 @@ class SensorNode:
         for k in range(max(map(len, queues), default=0)):
             batch = {q[k].sender: self._stream_frame(q[k]) for q in queues if k < len(q)}
             before = self.stream.stale
-            self.stream.receive(self.id, batch)
+            self.stream.receive(self.id, batch, self.tick)
             self.counts["late-credited"] += len(batch) - (self.stream.stale - before)
 
     def _stream_frame(self, f: RoundFrame) -> StreamFrame:
@@ -329,7 +358,27 @@ class SensorNode:
             baselines=baselines,
             acks_to=f.stream_acks_to.astype(np.int64),
             acks_epoch=f.stream_acks_epoch.astype(np.int64),
+            seen_from=f.stream_seen_from.astype(np.int64),
+            seen_seq=f.stream_seen_seq.astype(np.int64),
+            closed_to=f.stream_closed_to.astype(np.int64),
+            closed_epoch=f.stream_closed_epoch.astype(np.int64),
+            closed_rho=self._closed_rho(f),
+            reclaimed_to=f.stream_reclaimed_to.astype(np.int64),
+            reclaimed_epoch=f.stream_reclaimed_epoch.astype(np.int64),
         )
+
+    def _closed_rho(self, f: RoundFrame) -> list[FloatArray]:
+        """The frame's closed-link reports, dense; only those meant for me are filled in."""
+        out: list[FloatArray] = []
+        at = 0
+        sizes = f.stream_closed_sizes.tolist()
+        for to, size in zip(f.stream_closed_to.tolist(), sizes, strict=True):
+            rho = np.zeros((self.n_cells, 2))
+            if to == self.id:
+                rho[f.stream_closed_cells[at : at + size]] = f.stream_closed_rho[at : at + size]
+            out.append(rho)
+            at += size
+        return out
 
     def _paper_round(self, st: _TickState, frames: list[RoundFrame], rows: list[int]) -> None:
         """Advance the paper filters with the frames heard (sorted by sender, at `rows`)."""
@@ -403,6 +452,8 @@ class SensorNode:
         sf = self.stream.send(self.tick, self.round, self.receivers)
         # sigma's information only grows, so every baseline is zero off sigma's cells
         cells = np.flatnonzero(sf.sigma[:, 1] > 0)
+        closed_cells = [np.flatnonzero(rho[:, 1] > 0) for rho in sf.closed_rho]
+        closed_rho = [rho[c] for rho, c in zip(sf.closed_rho, closed_cells, strict=True)]
         return RoundFrame(
             sender=self.id,
             incarnation=self.incarnation,
@@ -422,6 +473,15 @@ class SensorNode:
             stream_baselines=f64(sf.baselines[:, cells].reshape(-1, 2)),
             stream_acks_to=i32(sf.acks_to),
             stream_acks_epoch=i64(sf.acks_epoch),
+            stream_seen_from=i32(sf.seen_from),
+            stream_seen_seq=i64(sf.seen_seq),
+            stream_closed_to=i32(sf.closed_to),
+            stream_closed_epoch=i64(sf.closed_epoch),
+            stream_closed_sizes=i32([len(c) for c in closed_cells]),
+            stream_closed_cells=i32(np.concatenate([np.zeros(0, np.int64), *closed_cells])),
+            stream_closed_rho=f64(np.concatenate([np.zeros((0, 2)), *closed_rho])),
+            stream_reclaimed_to=i32(sf.reclaimed_to),
+            stream_reclaimed_epoch=i64(sf.reclaimed_epoch),
         )
 
     # -- outputs on demand --------------------------------------------------------------------

@@ -10,8 +10,17 @@ the next one carries the difference (Hadjicostis, Dominguez-Garcia, Vaidya, IEEE
 Links come and go as the sensors move. A link j -> i is born when i joins D_j; its baseline is
 j's sigma just before the first share it owes i, and j sends that baseline (tagged with the
 link's epoch) until i acknowledges the epoch. A frame names its receivers, so i credits nothing
-once it is no longer one: what was in flight is stranded on the dead link, which leaves every
-estimate unbiased but less informed. Nothing is ever counted twice and nothing is created:
+once it is no longer one: what was in flight is stranded on the dead link.
+
+Stranded mass is taken back by a handshake. When i leaves D_j, j keeps the link's final sigma
+(that of the last frame naming i) and the sequence number of the first frame that did not. The
+first frame of j's that i takes at or after that number closes the link at i for good (frames
+are taken in sequence order only), and i then reports the link's final rho in its frames until
+j acknowledges; every frame also says, per sender, the newest sequence number taken from it.
+j takes back sigma_final - rho on the report, or sigma_final - baseline when i's frame shows it
+has taken j's frames past the close without reporting the link (it never held it). Nothing is
+counted twice: i never credits a closed link again, and j takes back a link once. What stays
+stranded is what was on a link whose ends never hear each other again:
 total injected = mass held + in flight on live links + stranded on dead ones.
 
 y_i / z_i then tracks the inverse-variance mean over every measurement the sensor's part of
@@ -50,6 +59,7 @@ def epoch_of(tick: int, round_: int) -> int:
 
 
 _NEVER = -(2**40)
+ACK_TICKS = 5  # ticks a sender keeps acknowledging a link it took back
 
 
 class LinkMemory:
@@ -120,6 +130,15 @@ class _Incoming:
 
 
 @dataclass
+class _Closing:
+    """A dead link j -> i at j, until its uncredited rest is taken back."""
+
+    sigma: FloatArray  # j's sigma in the last frame that named i
+    baseline: FloatArray
+    closed_seq: int  # seq of j's first frame that did not name i
+
+
+@dataclass
 class StreamFrame:
     """What one round's frame carries for this filter (see protocol.messages.RoundFrame)."""
 
@@ -131,6 +150,14 @@ class StreamFrame:
     baselines: FloatArray  # (k, C, 2)
     acks_to: IntArray  # senders whose link epoch I hold
     acks_epoch: IntArray
+    # the close handshake (see the module docstring)
+    seen_from: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    seen_seq: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    closed_to: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    closed_epoch: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    closed_rho: list[FloatArray] = field(default_factory=list)  # each (C, 2)
+    reclaimed_to: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    reclaimed_epoch: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
 
 @dataclass
@@ -143,6 +170,11 @@ class RunningSumSensor:
     out: dict[int, _Outgoing] = field(default_factory=dict)
     into: dict[int, _Incoming] = field(default_factory=dict)
     seen: dict[int, int] = field(default_factory=dict)  # per sender: newest frame's seq
+    # the close handshake: my dead out-links by (receiver, epoch); my dead in-links' final rho
+    # by (sender, epoch), reported until acknowledged; acknowledgements I send, by the tick
+    closing: dict[int, dict[int, _Closing]] = field(default_factory=dict)
+    closed: dict[tuple[int, int], FloatArray] = field(default_factory=dict)
+    reclaim_acks: dict[tuple[int, int], int] = field(default_factory=dict)
     waiting_baseline: int = 0
     stale: int = 0
     links_born: int = 0
@@ -150,7 +182,8 @@ class RunningSumSensor:
     # the books, as (y, z) totals: injected = held + sent - credited over the whole swarm
     injected: FloatArray = field(default_factory=lambda: np.zeros(2))
     sent: FloatArray = field(default_factory=lambda: np.zeros(2))
-    credited: FloatArray = field(default_factory=lambda: np.zeros(2))
+    credited: FloatArray = field(default_factory=lambda: np.zeros(2))  # reclaimed included
+    reclaimed: FloatArray = field(default_factory=lambda: np.zeros(2))
 
     def __post_init__(self) -> None:
         self.mass = np.zeros((self.n_cells, 2))
@@ -166,7 +199,10 @@ class RunningSumSensor:
         """Split the mass over `receivers` (sorted ids) and return this round's frame."""
         current = set(receivers.tolist())
         for gone in [i for i in self.out if i not in current]:
-            del self.out[gone]
+            link = self.out.pop(gone)
+            self.closing.setdefault(gone, {})[link.epoch] = _Closing(
+                self.sigma.copy(), link.baseline, epoch_of(tick, round_)
+            )
             self.links_died += 1
         for i in receivers.tolist():
             if i not in self.out:
@@ -175,6 +211,8 @@ class RunningSumSensor:
         kept, share = split(self.mass[None], np.array([float(len(receivers))]))
         self.mass, self.sigma = kept[0], self.sigma + share[0]
         self.sent += len(receivers) * share[0].sum(axis=0)
+        for key in [k for k, at in self.reclaim_acks.items() if at < tick - ACK_TICKS]:
+            del self.reclaim_acks[key]
         pending = [i for i in receivers.tolist() if not self.out[i].acked]
         return StreamFrame(
             seq=epoch_of(tick, round_),
@@ -187,33 +225,48 @@ class RunningSumSensor:
             ),
             acks_to=np.array(sorted(self.into), dtype=np.int64),
             acks_epoch=np.array([self.into[j].epoch for j in sorted(self.into)], dtype=np.int64),
+            seen_from=np.array(sorted(self.seen), dtype=np.int64),
+            seen_seq=np.array([self.seen[j] for j in sorted(self.seen)], dtype=np.int64),
+            closed_to=np.array([j for j, _ in sorted(self.closed)], dtype=np.int64),
+            closed_epoch=np.array([e for _, e in sorted(self.closed)], dtype=np.int64),
+            closed_rho=[self.closed[k] for k in sorted(self.closed)],
+            reclaimed_to=np.array([i for i, _ in sorted(self.reclaim_acks)], dtype=np.int64),
+            reclaimed_epoch=np.array([e for _, e in sorted(self.reclaim_acks)], dtype=np.int64),
         )
 
-    def receive(self, me: int, frames: dict[int, StreamFrame]) -> None:
-        """Credit every frame that names me; forget links that no longer do.
+    def receive(self, me: int, frames: dict[int, StreamFrame], tick: int = 0) -> None:
+        """Credit every frame that names me, close links that no longer do, and take back
+        the rest of my own dead links that these frames settle (`tick`: now, for the acks).
 
         A frame no newer than one already taken from its sender (late, or a duplicate) is
         counted in `stale` and changes nothing: its sigma is already covered.
         """
         senders, rhos, sigmas = [], [], []
+        taken: list[tuple[int, StreamFrame]] = []
         for j in sorted(frames):
             f = frames[j]
             if f.seq <= self.seen.get(j, -1):
                 self.stale += 1
                 continue
             self.seen[j] = f.seq
+            taken.append((j, f))
             self._note_acks(j, f, me)
+            for e in f.reclaimed_epoch[f.reclaimed_to == me].tolist():
+                self.closed.pop((j, int(e)), None)
             where = np.flatnonzero(f.receivers == me)
-            if not len(where):
-                self.into.pop(j, None)  # I am no longer j's receiver: that link is dead
-                continue
-            epoch = int(f.epochs[where[0]])
             link = self.into.get(j)
-            if link is None or link.epoch != epoch:
+            epoch = int(f.epochs[where[0]]) if len(where) else -1
+            if link is not None and link.epoch != epoch:
+                # j no longer sends to me on that link: it is closed here for good
+                self.closed[(j, link.epoch)] = link.rho
+                del self.into[j]
+                link = None
+            if not len(where):
+                continue
+            if link is None:
                 at = np.flatnonzero(f.baseline_of == me)
                 if not len(at):
                     self.waiting_baseline += 1  # a newer link whose baseline has not come yet
-                    self.into.pop(j, None)
                     continue
                 link = self.into[j] = _Incoming(epoch, f.baselines[at[0]].copy())
             senders.append(j)
@@ -225,6 +278,35 @@ class RunningSumSensor:
             sigma_src, rho = np.array(sigmas), np.array(rhos)
             self.mass = credit(self.mass[None], groups, sigma_src, rho)[0]
             self.credited += (sigma_src - rho).sum(axis=(0, 1))
+        self._reclaim(me, taken, tick)
+
+    def _reclaim(self, me: int, frames: list[tuple[int, StreamFrame]], tick: int) -> None:
+        """Take back what my dead links to these frames' senders still carried."""
+        amounts = []
+        for i, f in frames:  # sorted by sender, then (below) by epoch
+            mine = self.closing.get(i, {})
+            pairs = zip(f.closed_to.tolist(), f.closed_epoch.tolist(), strict=True)
+            reported = {int(e): f.closed_rho[k] for k, (to, e) in enumerate(pairs) if to == me}
+            at = np.flatnonzero(f.seen_from == me)
+            seen = int(f.seen_seq[at[0]]) if len(at) else -1
+            for e in reported:
+                if e not in mine:
+                    self.reclaim_acks[(i, e)] = tick  # taken back already: say so again
+            for e in sorted(mine):
+                c, rho = mine[e], reported.get(e)
+                if rho is None and seen < c.closed_seq:
+                    continue  # i may still hold that link: wait
+                amounts.append(c.sigma - (c.baseline if rho is None else rho))
+                del mine[e]
+                self.reclaim_acks[(i, e)] = tick
+            if not mine:
+                self.closing.pop(i, None)
+        if amounts:
+            back = np.array(amounts)
+            self.mass = self.mass + Groups(np.zeros(len(back), dtype=np.int64), 1).sum(back)[0]
+            total = back.sum(axis=(0, 1))
+            self.credited += total
+            self.reclaimed += total
 
     def forget(self, j: int) -> None:
         """Sensor j is gone (or reborn as a new incarnation): drop both links with it."""
@@ -247,6 +329,8 @@ class RunningSumSensor:
             "sent_z": float(self.sent[1]),
             "credited_y": float(self.credited[0]),
             "credited_z": float(self.credited[1]),
+            "reclaimed_z": float(self.reclaimed[1]),
+            "closing": float(sum(map(len, self.closing.values()))),
         }
 
     def _note_acks(self, j: int, f: StreamFrame, me: int) -> None:

@@ -151,7 +151,7 @@ class ReferenceSimulation:
             ok_geo = self._heard(t, round_, geo)
             ok = None if ok_geo is None else ok_geo[heard_index]
             if self.stream is not None:
-                self.stream.round_on_radio(t, ok_geo, geo.src, geo.dst)
+                self.stream.round_on_radio(t, ok_geo, geo.src, geo.dst, round_)
             kept_e = graph.src if ok is None else graph.src[ok[graph.link]]
             kept_l = links.src if ok is None else links.src[ok]
             paper.step(

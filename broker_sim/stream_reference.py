@@ -3,7 +3,10 @@
 The reference simulation's copy of what every sensor does, vectorised over links: the same
 split and credit functions, link by link in the same order, so the emulator's sensors compute
 the same numbers. Because it sees every link at once it can also keep the books the sensors
-cannot: mass in flight on live links and mass stranded on links that died.
+cannot: mass in flight on live links and mass stranded on links that died. It also plays the
+close handshake (agents.streaming): a dead link's rest goes back to its sender once the receiver
+has heard a frame of the sender's after the close, and the sender then hears one of the
+receiver's; the reference knows the amount at once, the handshake only decides when.
 """
 
 from __future__ import annotations
@@ -12,7 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agents.edges import Groups
-from agents.streaming import LinkMemory, credit, split
+from agents.streaming import LinkMemory, credit, epoch_of, split
 from protocol.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
@@ -41,6 +44,11 @@ class RunningSumSwarm:
         # rho of link k: what its receiver has credited so far, starting at the baseline
         self.rho = np.zeros((0, n_cells, 2))
         self.out_degree = np.zeros(n)
+        # dead links not yet taken back, in (sender, receiver, close) order: the amount each
+        # still carried, and the seq of the round the receiver first heard the sender after
+        # the close (None: not yet)
+        self.closing: list[tuple[int, int, FloatArray, int | None]] = []
+        self.reclaimed = np.zeros(2)
 
     def inject(self, sensor: IntArray, cell: IntArray, value: FloatArray, var: FloatArray) -> None:
         flat, size = sensor * self.c + cell, self.n * self.c
@@ -66,7 +74,10 @@ class RunningSumSwarm:
                 kept.add(was)
         for key, was in old.items():
             if was not in kept:  # died: what it carried and was not credited is stranded
-                self.stranded += (self.sigma[key[0]] - self.rho[was]).sum(axis=0)
+                rest = self.sigma[key[0]] - self.rho[was]
+                self.stranded += rest.sum(axis=0)
+                self.closing.append((key[0], key[1], rest, None))
+        self.closing.sort(key=lambda c: (c[0], c[1]))  # stable: a pair's closes stay in order
         self.src, self.dst, self.rho = new_src, new_dst, rho
         self.out_degree = np.bincount(new_src, minlength=self.n).astype(np.float64)
 
@@ -103,16 +114,52 @@ class RunningSumSwarm:
         return hearer.astype(np.int64), heard_from.astype(np.int64)
 
     def round_on_radio(
-        self, t: int, ok_geo: BoolArray | None, geo_src: IntArray, geo_dst: IntArray
+        self,
+        t: int,
+        ok_geo: BoolArray | None,
+        geo_src: IntArray,
+        geo_dst: IntArray,
+        round_: int = 1,
     ) -> None:
         """One round, its frames delivered on the in-range pairs `ok_geo` says (None: all)."""
         delivered = self._in_range if ok_geo is None else self._in_range & ok_geo[self._geo_index]
         self.round(delivered)
+        self._handshake(epoch_of(t, round_), ok_geo, geo_src, geo_dst)
         got = slice(None) if ok_geo is None else ok_geo
         self.memory.last_heard[geo_dst[got], geo_src[got]] = t
         back = self._back_in_range
         heard_back = back if ok_geo is None else back & ok_geo[self._back_index]
         self.memory.last_missed[self.src[~heard_back], self.dst[~heard_back]] = t
+
+    def _handshake(
+        self, seq: int, ok_geo: BoolArray | None, geo_src: IntArray, geo_dst: IntArray
+    ) -> None:
+        """Take back the dead links this round settles, then note which were noticed."""
+        if not self.closing:
+            return
+        j = np.array([c[0] for c in self.closing], dtype=np.int64)
+        i = np.array([c[1] for c in self.closing], dtype=np.int64)
+
+        def heard(src: IntArray, dst: IntArray) -> BoolArray:
+            index, in_range = _lookup(geo_src, geo_dst, src, dst, self.n)
+            return in_range if ok_geo is None else in_range & ok_geo[index]
+
+        back, forth = heard(i, j), heard(j, i)
+        settled = [
+            k for k, c in enumerate(self.closing) if c[3] is not None and c[3] < seq and back[k]
+        ]
+        if settled:
+            amounts = np.array([self.closing[k][2] for k in settled])
+            self.mass = self.mass + Groups(j[settled], self.n).sum(amounts)
+            total = amounts.sum(axis=(0, 1))
+            self.stranded -= total
+            self.reclaimed += total
+        gone = set(settled)
+        self.closing = [
+            (a, b, rest, seq if noticed is None and forth[k] else noticed)
+            for k, (a, b, rest, noticed) in enumerate(self.closing)
+            if k not in gone
+        ]
 
     def stranded_fraction(self) -> float:
         """Share of the information injected so far that was stranded on dead links."""

@@ -20,10 +20,12 @@ Which = Literal["all", "reference", "lockstep", "bus", "realtime"]
 
 def _table(title: str, rows: list[dict[str, Any]]) -> Table:
     table = Table(title=title)
-    for col in rows[0]:
+    columns = list(dict.fromkeys(col for row in rows for col in row))  # a failed row has fewer
+    for col in columns:
         table.add_column(col, justify="right")
     for row in rows:
-        table.add_row(*(f"{v:.4g}" if isinstance(v, float) else str(v) for v in row.values()))
+        cells = (row.get(col, "-") for col in columns)
+        table.add_row(*(f"{v:.4g}" if isinstance(v, float) else str(v) for v in cells))
     return table
 
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import resource
+import sys
 import threading
 from pathlib import Path
 from typing import Any
@@ -27,7 +28,7 @@ import numpy as np
 from agents.fusion import STREAM
 from broker_sim.field import cell_centres, field_values
 from cli.bench_reference import _slope, scaled_scenario
-from cli.orchestrate import EmulatorResult, run_emulated
+from cli.orchestrate import EmulatorResult, MissionFailedError, run_emulated
 from protocol.scenario import Scenario
 
 HOLDS_RATE = 0.95
@@ -99,7 +100,10 @@ def _one(n: int, ticks: int, procs: int, cells_per_axis: int) -> dict[str, Any]:
     swarm = f"bench-rt-{n}"
     cpu_before = _cpu_seconds()
     with _RssSampler(f"--swarm\0{swarm}\0", "\0agents\0") as rss:
-        result = asyncio.run(run_emulated(sc, procs=procs, swarm=swarm))
+        try:
+            result = asyncio.run(run_emulated(sc, procs=procs, swarm=swarm))
+        except MissionFailedError as err:  # a size too large to finish is a result too
+            return {"sensors": n, "cells": sc.grid.n_cells, "failed": str(err), "holds": False}
     cpu = _cpu_seconds() - cpu_before
     phases = n * result.ticks * (sc.consensus.iterations + 1)
     count = {

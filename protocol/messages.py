@@ -240,7 +240,10 @@ class RoundFrame(_FromSensor):
     on `stream_cells` (every cell where it is not zero), the receivers it is meant for with
     each link's epoch, the baselines of links not yet acknowledged (one block of
     len(stream_cells) rows per entry of `stream_baseline_of`, on the same cells), and my
-    acknowledgements of the links into me.
+    acknowledgements of the links into me; then the close handshake: per sender, the newest
+    sequence number I took from it; the final rho of my dead in-links (one block of
+    `stream_closed_sizes[k]` cells each, in `stream_closed_cells` / `stream_closed_rho`); and
+    the dead out-links I took back.
     """
 
     KIND = 4
@@ -263,6 +266,15 @@ class RoundFrame(_FromSensor):
     stream_baselines: F64x2 = Field(default_factory=lambda: _rows(2))
     stream_acks_to: I32 = Field(default_factory=lambda: i32([]))
     stream_acks_epoch: I64 = Field(default_factory=lambda: i64([]))
+    stream_seen_from: I32 = Field(default_factory=lambda: i32([]))
+    stream_seen_seq: I64 = Field(default_factory=lambda: i64([]))
+    stream_closed_to: I32 = Field(default_factory=lambda: i32([]))
+    stream_closed_epoch: I64 = Field(default_factory=lambda: i64([]))
+    stream_closed_sizes: I32 = Field(default_factory=lambda: i32([]))
+    stream_closed_cells: I32 = Field(default_factory=lambda: i32([]))
+    stream_closed_rho: F64x2 = Field(default_factory=lambda: _rows(2))
+    stream_reclaimed_to: I32 = Field(default_factory=lambda: i32([]))
+    stream_reclaimed_epoch: I64 = Field(default_factory=lambda: i64([]))
 
     def _invariants(self) -> None:
         _same_length(self.paper_cells, self.paper_degree, self.paper_state)
@@ -286,6 +298,16 @@ class RoundFrame(_FromSensor):
             raise ValueError("a baseline is attached only for a receiver")
         if len(self.stream_epochs) and self.stream_epochs.min() < 0:
             raise ValueError("stream_epochs must be non-negative")
+        _same_length(self.stream_seen_from, self.stream_seen_seq)
+        _increasing("stream_seen_from", self.stream_seen_from)
+        _same_length(self.stream_closed_to, self.stream_closed_epoch, self.stream_closed_sizes)
+        _same_length(self.stream_closed_cells, self.stream_closed_rho)
+        _same_length(self.stream_reclaimed_to, self.stream_reclaimed_epoch)
+        sizes = self.stream_closed_sizes
+        if len(sizes) and (sizes.min() < 0 or int(sizes.sum()) != len(self.stream_closed_cells)):
+            raise ValueError("stream_closed_sizes must split stream_closed_cells into blocks")
+        if self.stream_closed_rho.shape[1:] != (2,):
+            raise ValueError("stream_closed_rho is (k, 2)")
 
     def check(self, ctx: Context) -> None:
         super().check(ctx)
@@ -294,6 +316,10 @@ class RoundFrame(_FromSensor):
         self._ids_in("stream_cells", self.stream_cells, ctx.n_cells)
         self._ids_in("stream_receivers", self.stream_receivers, ctx.n_sensors)
         self._ids_in("stream_acks_to", self.stream_acks_to, ctx.n_sensors)
+        self._ids_in("stream_seen_from", self.stream_seen_from, ctx.n_sensors)
+        self._ids_in("stream_closed_to", self.stream_closed_to, ctx.n_sensors)
+        self._ids_in("stream_closed_cells", self.stream_closed_cells, ctx.n_cells)
+        self._ids_in("stream_reclaimed_to", self.stream_reclaimed_to, ctx.n_sensors)
 
 
 class RxBundle(Message):

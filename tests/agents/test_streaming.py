@@ -30,7 +30,7 @@ def exchange(
     for i, s in enumerate(sensors):
         # all are in radio range of each other; `links` says whom each one sends to
         heard = {j: f for j, f in frames.items() if j != i and (j, i) not in lost}
-        s.receive(i, heard)
+        s.receive(i, heard, tick)
     return frames
 
 
@@ -72,15 +72,40 @@ def test_baselines_travel_until_acknowledged() -> None:
     assert third[0].baseline_of.tolist() == []
 
 
-def test_a_dead_link_strands_only_what_was_not_credited_and_a_reborn_one_starts_afresh() -> None:
+def test_a_dead_links_rest_goes_back_to_its_sender_once_and_a_reborn_one_starts_afresh() -> None:
     a, b = swarm(2)
     start = total([a, b])
     exchange([a, b], 0, 1, {0: [1], 1: [0]})
     exchange([a, b], 0, 2, {0: [1], 1: [0]}, lost={(0, 1)})
     stranded = a.sigma - b.into[0].rho
+    assert stranded[0, 1] > 0
     exchange([a, b], 1, 1, {1: [0]})  # a no longer sends to b: its frame does not name b
     assert 0 not in b.into
+    assert list(b.closed) == [(0, 1)]  # b reports the link's final rho ...
     assert np.allclose(total([a, b]) + stranded, start)
+    exchange([a, b], 1, 2, {1: [0]})  # ... a hears the report and takes the rest back
+    assert not a.closing
+    assert np.allclose(a.reclaimed, stranded.sum(axis=0))
+    assert np.allclose(total([a, b]), start, rtol=1e-12)
+    exchange([a, b], 1, 3, {1: [0]})  # a's acknowledgement ends b's report
+    assert not b.closed
+    exchange([a, b], 1, 4, {1: [0]})
+    assert np.allclose(a.reclaimed, stranded.sum(axis=0))  # taken back once, not twice
     exchange([a, b], 2, 1, {0: [1], 1: [0]})  # reborn: a fresh epoch and baseline
-    assert b.into[0].epoch != 0
-    assert np.allclose(total([a, b]) + stranded, start)
+    assert b.into[0].epoch != 1
+    assert np.allclose(total([a, b]), start, rtol=1e-12)
+
+
+def test_a_link_whose_receiver_never_heard_it_goes_back_whole() -> None:
+    a, b = swarm(2)
+    start = total([a, b])
+    for r in (1, 2, 3):  # a sends to b, and b hears none of it
+        exchange([a, b], 0, r, {0: [1]}, lost={(0, 1)})
+    assert 0 not in b.into
+    exchange([a, b], 1, 1, {})  # a drops the link; b now hears a's frames again
+    assert a.closing
+    assert not b.closed
+    assert not np.allclose(total([a, b]), start)
+    exchange([a, b], 1, 2, {})  # b's frame shows it took a's frames past the close
+    assert not a.closing
+    assert np.allclose(total([a, b]), start, rtol=1e-12)

@@ -53,15 +53,25 @@ def test_at_30_percent_loss_every_sensor_is_within_1_percent_of_centralized(
 ) -> None:
     assert bernoulli.frames_lost > 0.25 * bernoulli.frames_sent
     assert np.all(ratio_to_centralized(bernoulli, STREAM) < 1.01)
-    assert bernoulli.metrics.stranded_fraction[-1] < 0.1
 
 
-@pytest.mark.xfail(strict=True, reason="measured 1.026x with 56% stranded: bursts outlast the hold")
 def test_under_bursty_loss_every_sensor_is_within_1_percent_of_centralized(
     bursty: ReferenceResult,
 ) -> None:
     assert bursty.frames_lost > 0.15 * bursty.frames_sent
     assert np.all(ratio_to_centralized(bursty, STREAM) < 1.01)
+    assert bursty.metrics.stranded_fraction[-1] < 0.01
+
+
+@pytest.mark.parametrize("run", ["bernoulli", "bursty"])
+def test_dead_links_are_taken_back_so_little_stays_stranded(
+    run: str, request: pytest.FixtureRequest
+) -> None:
+    result: ReferenceResult = request.getfixturevalue(run)
+    stranded = np.array(result.metrics.stranded_fraction)
+    # links did die (something was stranded on the way), and their rest came back
+    assert stranded.max() > 0
+    assert stranded[-1] < 0.01
 
 
 def test_the_paper_filters_and_the_per_tick_ratio_drift_under_loss(

@@ -5,7 +5,7 @@ import asyncio
 import numpy as np
 import pytest
 
-from agents.fusion import MAPS
+from agents.fusion import MAPS, STREAM
 from broker_sim.reference import run_reference
 from cli.orchestrate import EmulatorResult, run_emulated, split_ids
 from protocol.scenario import Scenario
@@ -14,11 +14,13 @@ pytestmark = pytest.mark.slow
 
 
 def small(loss: dict[str, object] | None = None) -> Scenario:
+    # 40 ticks of mission and 20 quiet ones, for the streaming filter to settle
     return Scenario.model_validate(
         {
             "seed": 2,
-            "ticks": 40,
+            "ticks": 60,
             "sensors": {"count": 8},
+            "consensus": {"quiet_ticks": 20},
             "radio": {"loss": loss or {}},
             "emulator": {"round_timeout": 20, "control_timeout": 20},
         }
@@ -53,6 +55,11 @@ def test_lockstep_equals_the_reference_in_one_process_and_in_three() -> None:
     for v in MAPS:
         assert np.array_equal(one.maps[v], three.maps[v], equal_nan=True)
     assert int(one.radio.delivered.sum()) > 0
+    # settled, every sensor's streaming map is the fusion centre's
+    scale = np.nanmax(np.abs(one.centralized))
+    for row in one.maps[STREAM]:
+        assert np.array_equal(np.isnan(row), np.isnan(one.centralized))
+        assert np.nanmax(np.abs(row - one.centralized)) <= 1e-9 * scale
 
 
 def test_lockstep_equals_the_reference_under_a_loss_pattern() -> None:

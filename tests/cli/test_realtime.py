@@ -69,7 +69,7 @@ def test_without_loss_the_world_keeps_the_clock_and_every_map_ends_on_the_centre
     assert int(result.radio.delivered.sum()) > 0
     ratio = rmse_over_centre(result, STREAM)
     assert np.all(np.abs(ratio - 1.0) <= 1e-3), ratio
-    assert book_error(result) < 1e-9
+    assert book_error(result) < 1e-9, book_error(result)
 
 
 @pytest.mark.parametrize(
@@ -88,7 +88,7 @@ def test_under_loss_every_map_stays_within_1_percent_and_the_paper_filters_drift
     assert 0.15 < dropped / (dropped + delivered) < 0.4
     ratio = rmse_over_centre(result, STREAM)
     assert np.all(np.abs(ratio - 1.0) <= 1e-2), ratio
-    assert book_error(result) < 1e-9
+    assert book_error(result) < 1e-9, book_error(result)
     # the paper's filters, in the same run, stray far further from the centre's map
     paper = rmse_over_centre(result, "design2-weighted")
     assert np.abs(paper - 1.0).max() > 5 * np.abs(ratio - 1.0).max()
@@ -97,10 +97,11 @@ def test_under_loss_every_map_stays_within_1_percent_and_the_paper_filters_drift
 def test_frames_later_than_their_round_are_counted_stale_and_credited_only_by_the_stream() -> None:
     # a phase lasts 0.9 / 6 of a 100 ms tick = 15 ms; most deliveries take 20 +- 10 ms
     result = emulate(realtime({"latency_ms": 20, "jitter_ms": 10}), "rt-late")
-    assert counted(result, "stale-frame") > 0.3 * counted(result, "frames-in")
+    stale, fresh = counted(result, "stale-frame"), counted(result, "frames-in")
+    assert stale > 0.3 * fresh, (stale, fresh)
     assert counted(result, "late-credited") > 0
     for variant, maps in result.maps.items():
         assert np.all(np.isfinite(maps[~np.isnan(maps)])), variant
     ratio = rmse_over_centre(result, STREAM)
     assert np.all(np.abs(ratio - 1.0) <= 1e-2), ratio
-    assert book_error(result) < 1e-9
+    assert book_error(result) < 1e-9, book_error(result)
