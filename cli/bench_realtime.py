@@ -133,19 +133,20 @@ def bench_realtime(
     procs: int = 2,
     cells_per_axis: int = 25,
 ) -> dict[str, Any]:
-    rows = [_one(n, ticks, procs, cells_per_axis) for n in sizes]
-    held = [r["sensors"] for r in rows if r["holds"]]
-    ns = [float(r["sensors"]) for r in rows]
-    mem = [r["sensor_procs_rss_mib"] for r in rows]
-    per_sensor_mib = _slope_linear(ns, mem)
+    rows = []
+    for n in sizes:
+        rows.append(_one(n, ticks, procs, cells_per_axis))
+        print(f"bench realtime: {rows[-1]}", file=sys.stderr, flush=True)
+    done = [r for r in rows if "failed" not in r]
+    held = [r["sensors"] for r in done if r["holds"]]
+    ns = [float(r["sensors"]) for r in done]
+    cpu = [r["cpu_ms_per_sensor_tick"] * r["sensors"] for r in done]
     return {
         "curve": rows,
         "largest_holding_real_time": max(held, default=0),
         "target_sensors": 200,
-        "rss_mib_per_sensor": per_sensor_mib,
-        "cpu_growth_exponent": _slope(
-            ns, [r["cpu_ms_per_sensor_tick"] * r["sensors"] for r in rows]
-        ),
+        "rss_mib_per_sensor": _slope_linear(ns, [r["sensor_procs_rss_mib"] for r in done]),
+        "cpu_growth_exponent": _slope(ns, cpu) if len(ns) > 1 else 0.0,
     }
 
 
