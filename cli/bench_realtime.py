@@ -4,47 +4,51 @@ For each swarm size n it runs `ticks` real-time ticks at `emulator.tick_rate` (1
 time scale 1) over Zenoh, on the paper scenario grown to n sensors (`scaled_scenario`, the grid
 kept at `cells_per_axis` squared), and reports the achieved tick rate, the share of phases that
 ended late because their process was too busy, the share of frames that came too late for their
-round, the CPU the worker processes used per sensor (as a share of one core) and their resident
-memory. A size holds real time when the world kept at least 95% of its rate and fewer than 5% of
-the sensors' phases overran.
+round, the share of ticks sensors skipped to catch up, the CPU all worker processes (world,
+radio, fusion centre and sensors) used and its cost per sensor tick, and the sensor processes'
+resident memory. A size holds real time when the world kept at least 95% of its rate and fewer
+than 5% of the sensors' phases overran.
 
-CPU is read from the kernel's accounting of the reaped workers (RUSAGE_CHILDREN); memory is the
-peak resident set of the sensor processes, sampled from /proc while the mission runs, and the
-memory per sensor is the slope of that total against n (the interpreters' own share drops out).
+CPU is sampled from /proc between the mission's first and last tick, so the workers' start-up
+(imports, connecting) is left out; memory is the peak resident set of the sensor processes, and
+the memory per sensor is the slope of that total against n (the interpreters' share drops out).
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
-import resource
+import os
 import sys
 import threading
+import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from agents.fusion import STREAM
-from broker_sim.field import cell_centres, field_values
 from cli.bench_reference import _slope, scaled_scenario
-from cli.orchestrate import EmulatorResult, MissionFailedError, run_emulated
+from cli.orchestrate import MissionFailedError, run_emulated
 from protocol.scenario import Scenario
 
 HOLDS_RATE = 0.95
 HOLDS_OVERRUN = 0.05
 
 
-class _RssSampler:
-    """Peak summed resident memory of the processes whose command line names the swarm."""
+class _ProcSampler:
+    """Samples /proc for the worker processes whose command line names the swarm: each one's
+    peak resident memory, and the CPU time of all of them over time."""
 
-    def __init__(self, marker: str, role: str) -> None:
-        self.marker, self.role = marker.encode(), role.encode()
+    def __init__(self, marker: str) -> None:
+        self.marker = marker.encode()
         self.peak: dict[int, int] = {}
+        self.sensor_pids: set[int] = set()
+        self.cpu: list[tuple[float, float]] = []  # (monotonic time, CPU seconds of all)
+        self._hz = os.sysconf("SC_CLK_TCK")
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
 
-    def __enter__(self) -> _RssSampler:
+    def __enter__(self) -> _ProcSampler:
         self._thread.start()
         return self
 
@@ -53,39 +57,35 @@ class _RssSampler:
         self._thread.join()
 
     def _run(self) -> None:
-        while not self._stop.wait(0.25):
+        while not self._stop.wait(0.2):
+            total = 0.0
             for proc in Path("/proc").iterdir():
-                if not proc.name.isdigit():
-                    continue
-                with contextlib.suppress(OSError):
-                    cmd = (proc / "cmdline").read_bytes()
-                    if self.marker not in cmd or self.role not in cmd:
-                        continue
-                    for line in (proc / "status").read_text().splitlines():
-                        if line.startswith("VmRSS:"):
-                            rss = int(line.split()[1]) * 1024
-                            pid = int(proc.name)
-                            self.peak[pid] = max(self.peak.get(pid, 0), rss)
+                if proc.name.isdigit():
+                    with contextlib.suppress(OSError, ValueError, IndexError):
+                        total += self._sample(proc)
+            self.cpu.append((time.monotonic(), total))
+
+    def _sample(self, proc: Path) -> float:
+        cmd = (proc / "cmdline").read_bytes()
+        if self.marker not in cmd:
+            return 0.0
+        pid = int(proc.name)
+        if b"\0agents\0" in cmd:
+            self.sensor_pids.add(pid)
+        for line in (proc / "status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                self.peak[pid] = max(self.peak.get(pid, 0), int(line.split()[1]) * 1024)
+        fields = (proc / "stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / self._hz  # utime + stime
+
+    def cpu_between(self, start: float, end: float) -> float:
+        """CPU seconds all workers used from `start` to `end` (nearest samples inside)."""
+        inside = [c for t, c in self.cpu if start <= t <= end]
+        return inside[-1] - inside[0] if len(inside) > 1 else 0.0
 
     @property
-    def total_mib(self) -> float:
-        return sum(self.peak.values()) / 2**20
-
-
-def _cpu_seconds() -> float:
-    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return usage.ru_utime + usage.ru_stime
-
-
-def _stream_ratio(result: EmulatorResult) -> float:
-    """The worst sensor's stream-map RMSE over the fusion centre's."""
-    sc = result.scenario
-    truth = field_values(sc.field, cell_centres(sc.grid))
-    seen = result.centralized_confidence > 0
-    maps = np.where(np.isnan(result.maps[STREAM]), 0.0, result.maps[STREAM])
-    mine = np.sqrt(np.mean((maps[:, seen] - truth[seen]) ** 2, axis=1))
-    centre = np.sqrt(np.mean((result.centralized[seen] - truth[seen]) ** 2))
-    return float(mine.max() / centre)
+    def sensor_rss_mib(self) -> float:
+        return sum(v for pid, v in self.peak.items() if pid in self.sensor_pids) / 2**20
 
 
 def _one(n: int, ticks: int, procs: int, cells_per_axis: int) -> dict[str, Any]:
@@ -98,20 +98,26 @@ def _one(n: int, ticks: int, procs: int, cells_per_axis: int) -> dict[str, Any]:
         }
     )
     swarm = f"bench-rt-{n}"
-    cpu_before = _cpu_seconds()
-    with _RssSampler(f"--swarm\0{swarm}\0", "\0agents\0") as rss:
+    window: list[float] = []  # wall time of the first tick, then of the last
+
+    def on_tick(tick: int, total: int) -> None:
+        if (tick >= 1 and not window) or tick >= total:
+            window.append(time.monotonic())
+
+    with _ProcSampler(f"--swarm\0{swarm}\0") as seen:
         try:
-            result = asyncio.run(run_emulated(sc, procs=procs, swarm=swarm))
+            result = asyncio.run(run_emulated(sc, procs=procs, swarm=swarm, progress=on_tick))
         except MissionFailedError as err:  # a size too large to finish is a result too
             return {"sensors": n, "cells": sc.grid.n_cells, "failed": str(err), "holds": False}
-    cpu = _cpu_seconds() - cpu_before
-    phases = n * result.ticks * (sc.consensus.iterations + 1)
+    seconds = window[-1] - window[0] if len(window) > 1 else 0.0
+    cpu = seen.cpu_between(window[0], window[-1]) if seconds > 0 else 0.0
+    sensor_ticks = n * seconds / sc.emulator.tick_seconds
     count = {
         k: sum(c.get(k, 0) for c in result.sensor_counts)
-        for k in ("phase-overrun", "stale-frame", "frames-in")
+        for k in ("phase-overrun", "stale-frame", "frames-in", "skipped-ticks")
     }
     rate = result.ticks_per_second
-    overrun = count["phase-overrun"] / phases
+    overrun = count["phase-overrun"] / (n * result.ticks * (sc.consensus.iterations + 1))
     return {
         "sensors": n,
         "cells": sc.grid.n_cells,
@@ -119,10 +125,10 @@ def _one(n: int, ticks: int, procs: int, cells_per_axis: int) -> dict[str, Any]:
         "achieved_ticks_per_s": rate,
         "phases_overrun": overrun,
         "frames_late": count["stale-frame"] / max(1, count["stale-frame"] + count["frames-in"]),
-        "cpu_core_share_per_sensor": cpu / result.wall_seconds / n,
-        "cpu_ms_per_sensor_tick": 1000 * cpu / (n * result.ticks),
-        "sensor_procs_rss_mib": rss.total_mib,
-        "worst_stream_over_centre": _stream_ratio(result),
+        "ticks_skipped": count["skipped-ticks"] / (n * result.ticks),
+        "workers_cpu_cores": cpu / seconds if seconds > 0 else 0.0,
+        "cpu_ms_per_sensor_tick": 1000 * cpu / sensor_ticks if sensor_ticks > 0 else 0.0,
+        "sensor_procs_rss_mib": seen.sensor_rss_mib,
         "holds": rate >= HOLDS_RATE * sc.emulator.tick_rate and overrun < HOLDS_OVERRUN,
     }
 
@@ -140,13 +146,13 @@ def bench_realtime(
     done = [r for r in rows if "failed" not in r]
     held = [r["sensors"] for r in done if r["holds"]]
     ns = [float(r["sensors"]) for r in done]
-    cpu = [r["cpu_ms_per_sensor_tick"] * r["sensors"] for r in done]
+    cpu = [r["workers_cpu_cores"] for r in done]
     return {
         "curve": rows,
         "largest_holding_real_time": max(held, default=0),
         "target_sensors": 200,
         "rss_mib_per_sensor": _slope_linear(ns, [r["sensor_procs_rss_mib"] for r in done]),
-        "cpu_growth_exponent": _slope(ns, cpu) if len(ns) > 1 else 0.0,
+        "workers_cpu_growth_exponent": _slope(ns, cpu) if len(ns) > 1 and min(cpu) > 0 else 0.0,
     }
 
 

@@ -1,7 +1,8 @@
 """Run a whole emulated mission from one process: router, parts in workers, results back.
 
 `run_emulated` starts an embedded router on a free loopback port, the world (with radio and
-fusion centre) in one worker process and the sensors spread over `procs` worker processes -
+fusion centre; in real time the radio apart) in one worker process and the sensors spread over
+`procs` worker processes -
 each started as the same `coopsense world` / `coopsense agents` command a user would type on
 another machine - follows the world's ticks, then fetches every sensor's maps, the centralized
 map, the world's history and the radio's counts over Zenoh, and stops everything. No child is
@@ -182,7 +183,13 @@ async def run_emulated(
         workers: dict[str, subprocess.Popen[bytes]] = {}
         bus = await Bus.open(BusConfig(mode="client", connect=[router.endpoint]))
         try:
-            workers["world"] = _spawn(["world", *common], logs, "world")
+            if scenario.emulator.timing == "realtime":
+                # the radio gets a process of its own: its work would make the clock slip
+                world_roles = ["--role", "world", "--role", "fusion"]
+                workers["world"] = _spawn(["world", *world_roles, *common], logs, "world")
+                workers["radio"] = _spawn(["world", "--role", "radio", *common], logs, "radio")
+            else:
+                workers["world"] = _spawn(["world", *common], logs, "world")
             for k, ids in enumerate(groups):
                 spec = f"{ids[0]}-{ids[-1]}"
                 workers[f"sensors-{k}"] = _spawn(
