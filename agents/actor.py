@@ -28,11 +28,12 @@ from protocol.bus import Bus, Inbox, InboxClosed, IncomingQuery, Received
 from protocol.codec import encode
 from protocol.inbound import RejectLog, accept
 from protocol.keys import KeyError_, Keys
-from protocol.lifecycle import presence
+from protocol.lifecycle import Presence, presence
 from protocol.messages import Beacon, Context, ControlMsg, Message, RoundFrame, RxBundle, TickMsg
 from protocol.scenario import Scenario
 
 _IDLE_POLL = 1.0
+_PAUSE = "\0pause"  # not a key: the wake-up `pause` pushes into the inbox
 _BUSY_SHARE = 0.9  # real time: the share of a tick its phases take
 
 
@@ -40,12 +41,20 @@ class SensorActor:
     """Sensor `sensor_id` of swarm `swarm`, on a shared bus."""
 
     def __init__(
-        self, bus: Bus, scenario: Scenario, swarm: str, sensor_id: int, incarnation: int = 0
+        self,
+        bus: Bus,
+        scenario: Scenario,
+        swarm: str,
+        sensor_id: int,
+        incarnation: int = 0,
+        checkpoint: bytes | None = None,
     ) -> None:
         self.bus = bus
         self.keys = Keys(swarm)
         self.id = sensor_id
         self.node = SensorNode(scenario, sensor_id, incarnation)
+        if checkpoint is not None:
+            self.node.restore(checkpoint)
         self.ctx = Context(scenario.sensors.count, scenario.grid.n_cells, scenario.sensors.dims)
         self.rejects = RejectLog(f"sensor {sensor_id}")
         self.round_timeout = scenario.emulator.round_timeout
@@ -55,6 +64,8 @@ class SensorActor:
         bus.subscribe(self.keys.rx(sensor_id), into=self.inbox)
         self.queries = bus.queryable(self.keys.agent_map(sensor_id))
         self.realtime = scenario.emulator.timing == "realtime"
+        self.presence: Presence | None = None
+        self.pause_for = 0.0
         rounds = scenario.consensus.iterations
         self.phase_seconds = _BUSY_SHARE * scenario.emulator.tick_seconds / (rounds + 1)
         self.phase_end = 0.0
@@ -63,8 +74,26 @@ class SensorActor:
 
     async def run(self) -> None:
         """Serve until the inbox is closed (by `stop`) or the task is cancelled."""
-        async with presence(self.bus, self.keys.alive("sensor", self.id), self._serve_queries()):
+        alive = self.keys.alive("sensor", self.id)
+        async with presence(self.bus, alive, self._serve_queries()) as self.presence:
             await self._loop()
+
+    def pause(self, seconds: float) -> None:
+        """Freeze for `seconds`, as a stopped process would: no frames, no token (the swarm
+        sees this sensor gone); then drop what came meanwhile and wait for the next tick."""
+        self.pause_for = seconds
+        self.inbox.push(Received(_PAUSE, b""))  # wakes the loop now
+
+    async def _paused(self) -> None:
+        seconds, self.pause_for = self.pause_for, 0.0
+        if self.presence is not None:
+            self.presence.withdraw()
+        await asyncio.sleep(seconds)
+        self.node.counts["dropped-while-paused"] += len(self.inbox.get_nowait_all())
+        self.waiting.clear()
+        self.node.resync()
+        if self.presence is not None:
+            self.presence.restore()
 
     def stop(self) -> None:
         self.inbox.close()
@@ -86,6 +115,9 @@ class SensorActor:
                 continue
             except InboxClosed:
                 return
+            if self.pause_for:
+                await self._paused()
+                continue
             for item in items:
                 self._send(self._handle(item))
 
@@ -100,6 +132,9 @@ class SensorActor:
                 items = []
             except InboxClosed:
                 return
+            if self.pause_for:
+                await self._paused()
+                continue
             # a process that fell behind sheds load: of the ticks waiting, only the newest
             # runs; the older ones give the node their readings and nothing else
             last_tick = max(
@@ -164,6 +199,8 @@ class SensorActor:
         return out
 
     def _handle(self, item: Received, *, skip: bool = False) -> list[Message]:
+        if item.key == _PAUSE:
+            return []
         try:
             kind, ident = self.keys.sensor_of(item.key)
         except KeyError_ as err:

@@ -16,6 +16,8 @@ sensor's own rows, so in lockstep the two agree to the last bit.
 
 from __future__ import annotations
 
+import io
+import zipfile
 from collections import Counter
 from dataclasses import dataclass
 from enum import Enum
@@ -45,6 +47,9 @@ from protocol.scenario import Scenario
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 BoolArray = NDArray[np.bool_]
+
+
+_LATE_BEACON_TICKS = 2  # real time: how old a late beacon may be and still place a neighbour
 
 
 class Phase(Enum):
@@ -98,6 +103,8 @@ class SensorNode:
         self.stream = RunningSumSensor(self.n_cells)
         self.memory = LinkMemory(1, scenario.sensors.count, scenario.sensors.dims)
         self.receivers = np.zeros(0, dtype=np.int64)
+        self.incarnations: dict[int, int] = {}  # per sender: the newest incarnation heard
+        self.counts["incarnation"] = incarnation  # a gauge
 
     # -- inputs -----------------------------------------------------------------------------
 
@@ -124,11 +131,12 @@ class SensorNode:
         """The frames delivered for (tick, round); an empty list is a round nobody was heard."""
         if self.phase is Phase.IDLE or (tick, round_) != (self.tick, self.round):
             self.counts["stale-bundle"] += 1
-            self._take_late([f for f in frames if isinstance(f, (Beacon, RoundFrame))])
+            current = self._current_incarnations(frames)
+            self._take_late([f for f in current if isinstance(f, (Beacon, RoundFrame))])
             return []
         fresh: dict[int, Beacon | RoundFrame] = {}
         late: list[Beacon | RoundFrame] = []
-        for f in frames:
+        for f in self._current_incarnations(frames):
             if isinstance(f, Beacon):
                 ok = round_ == 0
             elif isinstance(f, RoundFrame):
@@ -160,6 +168,66 @@ class SensorNode:
             return []
         self.counts["timeouts"] += 1
         return self.on_bundle(self.tick, self.round, [])
+
+    def _current_incarnations(self, frames: list[Message]) -> list[Message]:
+        """Drop frames of an incarnation older than one heard from the same sender; on a
+        newer one, forget the links with the old: a restarted sensor starts them afresh."""
+        out = []
+        for f in frames:
+            if not isinstance(f, (Beacon, RoundFrame)):
+                out.append(f)
+                continue
+            known = self.incarnations.get(f.sender, 0)
+            if f.incarnation < known:
+                self.counts["old-incarnation"] += 1
+                continue
+            if f.incarnation > known:
+                self.incarnations[f.sender] = f.incarnation
+                self.stream.forget(f.sender)
+            out.append(f)
+        return out
+
+    def checkpoint(self) -> bytes:
+        """What a restart restores (`restore`): every filter's temporal fusion, as npz bytes.
+
+        The streaming filter's mass is not in it: the neighbours hold what it had shared, and
+        restoring it would count that twice; a restarted sensor's stream map refills from them.
+        """
+        arrays: dict[str, FloatArray] = {"completed_tick": np.array([self.completed_tick])}
+        for name, tf in self.fusion.items():
+            for part in ("weighted_num", "weighted_den", "normal_sum", "normal_count"):
+                arrays[f"{name}.{part}"] = getattr(tf, part)
+        buffer = io.BytesIO()
+        np.savez(buffer, **arrays)  # type: ignore[arg-type]
+        return buffer.getvalue()
+
+    def restore(self, data: bytes) -> int:
+        """Take a `checkpoint` back; returns the tick it was taken at. Raises ValueError on a
+        checkpoint of another grid or a damaged one."""
+        names = [
+            (name, part)
+            for name in self.fusion
+            for part in ("weighted_num", "weighted_den", "normal_sum", "normal_count")
+        ]
+        try:
+            with np.load(io.BytesIO(data), allow_pickle=False) as saved:
+                arrays = {key: np.asarray(saved[f"{key[0]}.{key[1]}"]) for key in names}
+                tick = int(np.asarray(saved["completed_tick"]).ravel()[0])
+        except (OSError, KeyError, EOFError, IndexError, ValueError, zipfile.BadZipFile) as err:
+            raise ValueError(f"not a checkpoint: {err}") from None
+        for (name, part), value in arrays.items():
+            if value.shape != (self.n_cells,) or value.dtype != np.float64:
+                raise ValueError(f"{name}.{part} does not fit this sensor")
+            if not np.isfinite(value).all():
+                raise ValueError(f"{name}.{part} holds a NaN or an infinity")
+        for (name, part), value in arrays.items():
+            setattr(self.fusion[name], part, value.copy())
+        return tick
+
+    def resync(self) -> None:
+        """After a pause: drop the tick in hand and any queued, and wait for the next."""
+        self.phase, self.current, self.pending = Phase.IDLE, None, {}
+        self.counts["resyncs"] += 1
 
     def expected(self) -> set[int]:
         """Whom the current consensus round should hear from: the neighbours of the beacon
@@ -270,16 +338,18 @@ class SensorNode:
     def _with_late_beacons(
         self, msg: TickMsg, heard: IntArray, q: FloatArray, p: FloatArray
     ) -> tuple[FloatArray, FloatArray]:
-        """Real time: the flock also keeps the sensors whose beacon of the tick before came
-        (in time or late) but whose beacon of this tick has not, each dead-reckoned one tick
-        on and kept if that puts it within range. Without them, a radio slower than the beacon
-        phase would leave every sensor alone, and the flock would fall apart."""
+        """Real time: the flock also keeps the sensors whose beacon of one of the last
+        _LATE_BEACON_TICKS ticks came (in time or late) but whose beacon of this tick has not,
+        each dead-reckoned to now and kept if that puts it within range. Without them, a
+        radio slower than the beacon phase would leave every sensor alone, and the flock
+        would fall apart."""
         mem, t, sc = self.memory, msg.tick, self.scenario
-        late = np.flatnonzero(mem.beacon_tick[0] == t - 1)
+        late = np.flatnonzero(mem.beacon_tick[0] >= t - _LATE_BEACON_TICKS)
         late = late[(late != self.id) & ~np.isin(late, heard)]
         if not len(late):
             return q, p
-        guess = mem.beacon_q[0, late] + mem.beacon_p[0, late] * sc.dt
+        ago = (t - mem.beacon_tick[0, late]).astype(np.float64)[:, None]
+        guess = mem.beacon_q[0, late] + mem.beacon_p[0, late] * (sc.dt * ago)
         near = np.linalg.norm(guess - msg.q, axis=1) <= sc.sensors.comm_range
         self.counts["late-beacon-neighbours"] += int(near.sum())
         return np.vstack([q, guess[near]]), np.vstack([p, mem.beacon_p[0, late[near]]])
@@ -511,4 +581,5 @@ class SensorNode:
             known=f64(known),
             counts=dict(self.counts),
             books=self.stream.books(),
+            links=self.stream.link_books(),
         )

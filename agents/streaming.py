@@ -30,6 +30,7 @@ the swarm has made: the centralized estimate (SPEC 2.6).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -101,14 +102,14 @@ class LinkMemory:
         i is in D if its beacon was heard this tick; or, over a lost beacon, for up to `hold`
         ticks, if that link lost frames lately and i's last beacon, dead-reckoned, puts it
         within 0.9 r of the hearer at q[row] (a hold on a clean link would strand shares sent
-        to a sensor that has really left). With `late_beacons` (real time) a beacon of the
-        tick before, heard in time or late, also counts if it puts i within 0.9 r: a sensor
-        whose beacons are always a little late is not shut out of the consensus.
+        to a sensor that has really left). With `late_beacons` (real time) a beacon of one of
+        the two ticks before, heard in time or late, also counts if it puts i within 0.9 r: a
+        sensor whose beacons are always late is not shut out of the consensus.
         """
         now = self.beacon_tick == t
         recent = (self.last_heard >= t - hold + 1) & (self.last_missed >= t - hold)
         if late_beacons:
-            recent |= self.beacon_tick >= t - 1
+            recent |= self.beacon_tick >= t - 2
         guess = self.beacon_q + self.beacon_p * (dt * (t - self.beacon_tick))[..., None]
         near = np.linalg.norm(guess - q[:, None, :], axis=-1) <= 0.9 * r
         chosen = now | (recent & near)
@@ -333,6 +334,22 @@ class RunningSumSensor:
             "closing": float(sum(map(len, self.closing.values()))),
         }
 
+    def link_books(self) -> dict[str, list[list[float]]]:
+        """Both ends' view of every link this sensor is on, as information (z) totals, for
+        `swarm_mass_error` to match up across the swarm."""
+        z = float(self.sigma[:, 1].sum())
+        return {
+            "sigma": [[z]],
+            "out": [[i, o.epoch, float(o.baseline[:, 1].sum())] for i, o in self.out.items()],
+            "closing": [
+                [i, e, float(c.sigma[:, 1].sum()), float(c.baseline[:, 1].sum())]
+                for i, by_epoch in self.closing.items()
+                for e, c in by_epoch.items()
+            ],
+            "into": [[j, link.epoch, float(link.rho[:, 1].sum())] for j, link in self.into.items()],
+            "closed": [[j, e, float(rho[:, 1].sum())] for (j, e), rho in self.closed.items()],
+        }
+
     def _note_acks(self, j: int, f: StreamFrame, me: int) -> None:
         link = self.out.get(j)
         if link is None or link.acked:
@@ -347,3 +364,31 @@ class RunningSumSensor:
         out = np.full(self.n_cells, np.nan)
         np.divide(y, z, out=out, where=z > 0)
         return out, z.copy()
+
+
+def swarm_mass_error(
+    held: dict[int, float], injected: dict[int, float], links: dict[int, dict[str, Any]]
+) -> float:
+    """|held + in flight - injected| of the information (z) over the whole swarm, relative to
+    what was injected, from each sensor's `link_books` (a run with no crash: every sensor that
+    ever held mass reports).
+
+    In flight on a live link j -> i is sigma_j - rho_ij (sigma_j - baseline while i has not
+    taken it up); on a dead one not yet taken back, j's final sigma on it minus what i credited
+    on it (its report, or its live rho if it has not noticed, or the baseline if it never held
+    it). A frame counted twice, or a share created, shows here; the local books cannot see it.
+    """
+    rho_into: dict[tuple[int, int, int], float] = {}
+    for i, book in links.items():
+        for j, epoch, rho in [*book["into"], *book["closed"]]:
+            rho_into[(int(j), i, int(epoch))] = rho
+    in_flight = 0.0
+    for j, book in links.items():
+        sigma = book["sigma"][0][0]
+        for i, epoch, baseline in book["out"]:
+            in_flight += sigma - rho_into.get((j, int(i), int(epoch)), baseline)
+        for i, epoch, final, baseline in book["closing"]:
+            in_flight += final - rho_into.get((j, int(i), int(epoch)), baseline)
+    total_in = sum(injected.values())
+    books = sum(held.values()) + in_flight
+    return abs(books - total_in) / total_in if total_in > 0 else 0.0

@@ -30,7 +30,7 @@ from protocol.codec import encode
 from protocol.inbound import RejectLog, accept
 from protocol.keys import KeyError_, Keys
 from protocol.lifecycle import presence
-from protocol.messages import Beacon, Context, RadioStats, RoundFrame, WorldState
+from protocol.messages import Beacon, Context, Fault, RadioStats, RoundFrame, WorldState
 from protocol.scenario import Scenario
 
 _POLL = 0.05
@@ -46,7 +46,9 @@ class RadioActor:
         self.rejects = RejectLog("radio")
         self.inbox = bus.subscribe(self.keys.tx("*"))
         bus.subscribe(self.keys.world_state, into=self.inbox)
+        bus.subscribe(self.keys.fault, into=self.inbox)
         self.stats_queries = bus.queryable(self.keys.radio_stats)
+        self.alive = bus.watch_liveliness(self.keys.alive("sensor", "*"))
         self.rx_pubs = [bus.publisher(self.keys.rx(i), block=True) for i in range(self.n)]
         self.first_seen: dict[tuple[int, int], float] = {}
         self.round_timeout = scenario.emulator.round_timeout
@@ -56,6 +58,7 @@ class RadioActor:
         self.due: list[tuple[float, int, int, int, int, int, bytes]] = []
         self.order = itertools.count()
         self.held: list[tuple[int, int, int, bytes]] = []
+        self.pending_faults: list[Fault] = []
 
     async def run(self) -> None:
         async with presence(self.bus, self.keys.alive("radio", 0), self._serve_stats()):
@@ -72,6 +75,7 @@ class RadioActor:
                     return
                 for item in items:
                     self._on_item(item)
+                self._on_liveliness()
                 if self.realtime:
                     self._send_due()
                 else:
@@ -80,12 +84,27 @@ class RadioActor:
     def stop(self) -> None:
         self.inbox.close()
         self.stats_queries.close()
+        self.alive.close()
+
+    def _on_liveliness(self) -> None:
+        """A sensor whose token went (crashed, paused) is not waited for in lockstep."""
+        for ev in self.alive.get_nowait_all():
+            ident = ev.key.rsplit("/", 1)[-1]
+            if ident.isdigit():
+                (self.model.gone.discard if ev.alive else self.model.gone.add)(int(ident))
 
     def _on_item(self, item: Received) -> None:
+        if item.key == self.keys.fault:
+            fault = accept(item.payload, Fault, self.ctx, self.rejects, key=item.key)
+            if fault is not None:
+                self.pending_faults.append(fault)
+                self._apply_due()
+            return
         if item.key == self.keys.world_state:
             state = accept(item.payload, WorldState, self.ctx, self.rejects, key=item.key)
             if state is not None:
                 self.model.on_state(state)
+                self._apply_due()
                 if self.realtime:
                     held, self.held = self.held, []
                     for waiting in held:
@@ -107,6 +126,14 @@ class RadioActor:
             return
         self.model.on_frame(ident, frame.tick, round_, item.payload)
         self.first_seen.setdefault((frame.tick, round_), time.monotonic())
+
+    def _apply_due(self) -> None:
+        """Apply the faults whose tick has come (the world's latest state says where we are)."""
+        now = max(self.model.positions, default=-1)
+        due = [f for f in self.pending_faults if f.at_tick is None or f.at_tick <= now]
+        self.pending_faults = [f for f in self.pending_faults if f not in due]
+        for fault in due:
+            self.model.apply(fault)
 
     def _route(self, sender: int, tick: int, round_: int, raw: bytes) -> None:
         routes = self.model.route(sender, tick, round_)

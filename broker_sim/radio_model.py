@@ -22,8 +22,8 @@ from numpy.typing import NDArray
 from broker_sim.geometry import directed_edges
 from broker_sim.loss import LossModel
 from broker_sim.streams import Stream, uniform
-from protocol.messages import RxBundle, WorldState, i32
-from protocol.scenario import Scenario
+from protocol.messages import Fault, RxBundle, WorldState, i32
+from protocol.scenario import LossSpec, Scenario
 
 IntArray = NDArray[np.int64]
 FloatArray = NDArray[np.float64]
@@ -72,6 +72,9 @@ class RadioModel:
         self.sent: Counter[int] = Counter()  # per sender
         self.counts: Counter[str] = Counter()
         self.partition: dict[int, int] | None = None
+        self.gone: set[int] = set()  # sensors whose token went: not waited for
+        self.latency_ms = scenario.radio.latency_ms
+        self.jitter_ms = scenario.radio.jitter_ms
         self._views: dict[int, _TickView] = {}
 
     def on_state(self, state: WorldState) -> None:
@@ -118,9 +121,9 @@ class RadioModel:
         self.sent[sender] += 1
 
     def complete(self, tick: int, round_: int) -> bool:
-        """Every live sensor has transmitted for (tick, round)."""
+        """Every sensor alive at the tick (and not gone since) has transmitted for it."""
         view = self._view(tick)
-        return view is None or view.ids <= self.frames.get((tick, round_), {}).keys()
+        return view is None or view.ids - self.gone <= self.frames.get((tick, round_), {}).keys()
 
     def deliver(self, tick: int, round_: int) -> Delivery:
         """Decide and forget (tick, round): the frames each live receiver gets."""
@@ -154,9 +157,10 @@ class RadioModel:
         ok = self.loss.delivered(tick, round_, src, dst, dist)
         if self.partition is not None:
             part = self.partition
+            # a sensor in no group is a group of its own
             ok &= np.array(
                 [
-                    part.get(a, -1) == part.get(b, -1)
+                    part.get(a, -1 - a) == part.get(b, -1 - b)
                     for a, b in zip(src.tolist(), dst.tolist(), strict=True)
                 ],
                 dtype=bool,
@@ -190,11 +194,25 @@ class RadioModel:
         ok = self._allowed(tick, round_, src_id, dst_id, dist)
         for d, good in zip(dst_id.tolist(), ok.tolist(), strict=True):
             (self.delivered if good else self.dropped)[d] += 1
-        spec = self.scenario.radio
         src_ok, dst_ok = src_id[ok], dst_id[ok]
         u = uniform(self.scenario.seed, Stream.JITTER, tick, round_, src_ok, dst_ok)
-        delay = np.maximum(spec.latency_ms + spec.jitter_ms * (2.0 * u - 1.0), 0.0) / 1000.0
+        delay = np.maximum(self.latency_ms + self.jitter_ms * (2.0 * u - 1.0), 0.0) / 1000.0
         return list(zip(dst_ok.tolist(), delay.tolist(), strict=True))
+
+    def apply(self, fault: Fault) -> None:
+        """A radio fault: a new loss model, latency, a partition or its end."""
+        if fault.kind == "loss" and fault.loss is not None:
+            spec = LossSpec.model_validate(fault.loss)
+            self.loss = LossModel(spec, self.scenario.seed, self.r)
+        elif fault.kind == "latency":
+            self.latency_ms, self.jitter_ms = fault.latency_ms, fault.jitter_ms
+        elif fault.kind == "partition":
+            self.partition = {i: g for g, members in enumerate(fault.groups) for i in members}
+        elif fault.kind == "heal":
+            self.partition = None
+        else:
+            return
+        self.counts[f"fault-{fault.kind}"] += 1
 
 
 def bundle(receiver: int, tick: int, round_: int, frames: list[tuple[int, bytes]]) -> RxBundle:

@@ -21,6 +21,7 @@ import asyncio
 import contextlib
 import logging
 import time
+from typing import Any
 
 import numpy as np
 
@@ -30,11 +31,12 @@ from protocol.codec import encode
 from protocol.inbound import RejectLog, accept
 from protocol.keys import KeyError_, Keys
 from protocol.lifecycle import presence
-from protocol.messages import Context, ControlMsg, HistoryReply, WorldState, f64, i32
+from protocol.messages import Context, ControlMsg, Fault, HistoryReply, WorldState, f64, i32
 from protocol.scenario import Scenario
 
 log = logging.getLogger("coopsense.world")
 _RESEND = 1.0  # seconds before a silent sensor's tick is sent again
+_LIVELINESS_POLL = 0.1
 
 
 class StartTimeoutError(RuntimeError):
@@ -51,6 +53,11 @@ class WorldActor:
         self.controls = bus.subscribe(self.keys.control("*"))
         self.alive = bus.watch_liveliness(self.keys.alive("*", "*"))
         self.history_queries = bus.queryable(self.keys.world_history)
+        self.faults_in = bus.subscribe(self.keys.fault)
+        self.faults: list[dict[str, Any]] = []
+        self.pending_faults: list[Fault] = []
+        self.rejoining: set[int] = set()  # sensors back, to tick again from the next tick
+        self.started = time.monotonic()
         self.tick_pubs = [bus.publisher(self.keys.tick(i), block=True) for i in range(self.model.n)]
         self.state_pub = bus.publisher(self.keys.world_state, block=True)
         self.readings_pub = bus.publisher(self.keys.fusion_readings, block=True)
@@ -63,7 +70,7 @@ class WorldActor:
     async def run(self) -> None:
         async with presence(self.bus, self.keys.alive("world", 0), self._serve_history()):
             await self._wait_for_swarm()
-            started = time.monotonic()
+            started = self.started = time.monotonic()
             realtime = self.scenario.emulator.timing == "realtime"
             while not self.model.finished and not self.stopped.is_set():
                 if realtime:
@@ -82,7 +89,7 @@ class WorldActor:
 
     def stop(self) -> None:
         self.stopped.set()
-        for inbox in (self.controls, self.alive, self.history_queries):
+        for inbox in (self.controls, self.alive, self.history_queries, self.faults_in):
             inbox.close()
 
     def _needed(self) -> set[str]:
@@ -92,13 +99,17 @@ class WorldActor:
         prefix = self.keys.alive("", "").rstrip("/")
         for ev in events:
             who = ev.key.removeprefix(prefix + "/")
+            role, _, ident = who.partition("/")
+            is_sensor = role == "sensor" and ident.isdigit() and int(ident) < self.model.n
             if ev.alive:
                 self.present.add(who)
+                if is_sensor and not self.model.live[int(ident)]:
+                    self.rejoining.add(int(ident))  # back (restarted): from the next tick
             else:
                 self.present.discard(who)
-                role, _, ident = who.partition("/")
-                if role == "sensor" and ident.isdigit() and int(ident) < self.model.n:
+                if is_sensor:
                     self.model.live[int(ident)] = False
+                    self._note("gone", int(ident))
                     log.warning("sensor %s is gone; no longer waiting for it", ident)
 
     async def _wait_for_swarm(self) -> None:
@@ -113,9 +124,41 @@ class WorldActor:
             with contextlib.suppress(TimeoutError):
                 self._on_liveliness(await asyncio.wait_for(self.alive.get_batch(), remaining))
 
+    def _note(self, what: str, sensor: int) -> None:
+        """A sensor's token went or came: logged with the faults, as what the swarm saw."""
+        at = {"tick": self.model.tick, "wall": time.monotonic() - self.started}
+        self.faults.append({**at, "kind": what, "sensors": [sensor]})
+
+    def _take_faults(self) -> None:
+        """Faults heard so far; those due at this tick take effect (kill, restart) and are
+        logged with the tick and the wall time."""
+        for item in self.faults_in.get_nowait_all():
+            fault = accept(item.payload, Fault, self.ctx, self.rejects, key=item.key)
+            if fault is not None:
+                self.pending_faults.append(fault)
+        m = self.model
+        due = [f for f in self.pending_faults if f.at_tick is None or f.at_tick <= m.tick]
+        self.pending_faults = [f for f in self.pending_faults if f not in due]
+        for fault in due:
+            for i in fault.sensors:
+                if fault.kind == "kill":
+                    m.live[i] = False
+                elif fault.kind == "restart" and f"sensor/{i}" in self.present:
+                    self.rejoining.add(i)  # else its token, when it comes, brings it back
+            at = {"tick": m.tick, "wall": time.monotonic() - self.started}
+            self.faults.append({**at, **fault.model_dump(mode="json")})
+            log.warning("fault at tick %d: %s", m.tick, fault.kind)
+
     def _open_tick(self) -> dict[int, bytes]:
         """Publish the current tick: the state, the readings, each sensor's own tick."""
+        self._take_faults()
         self._on_liveliness(self.alive.get_nowait_all())
+        for i in sorted(self.rejoining):
+            if not self.model.live[i]:
+                self.model.live[i] = True
+                self._note("back", i)
+                log.warning("sensor %d is back", i)
+        self.rejoining.clear()
         ticks, state, readings = self.model.begin_tick()
         self.state_pub.put(encode(state))
         self.readings_pub.put(encode(readings))
@@ -162,10 +205,12 @@ class WorldActor:
                     self.counts_resent += 1
                 resend_at = now + _RESEND
             try:
-                async with asyncio.timeout(min(deadline, resend_at) - now):
+                # woken at least every _LIVELINESS_POLL: a sensor that is gone (crashed,
+                # paused) must stop being waited for even when no control comes at all
+                async with asyncio.timeout(min(deadline, resend_at, now + _LIVELINESS_POLL) - now):
                     items = await self.controls.get_batch()
             except TimeoutError:
-                continue
+                items = []
             except InboxClosed:
                 return
             for item in items:
@@ -193,6 +238,7 @@ class WorldActor:
             leader=f64(m.leader).reshape(m.tick, self.scenario.sensors.dims),
             late=np.array([m.late[i] for i in range(m.n)], dtype="<i8"),
             wall_seconds=self.wall_seconds,
+            faults=self.faults,
         )
 
     async def _serve_history(self) -> None:

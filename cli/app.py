@@ -7,7 +7,17 @@ from typing import Annotated
 
 import typer
 
-from cli import bench, map_fetch, parts, reproduce, run, watch
+from cli import (
+    access_cmd,
+    bench,
+    fault,
+    map_fetch,
+    parts,
+    reliability_cmd,
+    reproduce,
+    run,
+    watch,
+)
 
 app = typer.Typer(
     name="coopsense",
@@ -34,6 +44,9 @@ parts.register(app)
 bench.register(app)
 watch.register(app)
 map_fetch.register(app)
+fault.register(app)
+reliability_cmd.register(app)
+access_cmd.register(app)
 
 
 def main() -> None:

@@ -19,19 +19,22 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Coroutine, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from agents.coverage import mission_ticks
 from agents.fusion import MAPS
-from protocol.bus import Bus, BusConfig, Router
+from agents.streaming import swarm_mass_error
+from protocol.access import ADMIN, BROKER, AccessPlan, router_settings, write_users
+from protocol.bus import Bus, BusConfig, Router, free_tcp_endpoint
 from protocol.codec import decode, encode
 from protocol.keys import Keys
-from protocol.messages import HistoryReply, MapReply, RadioStats, Stop, WorldState
+from protocol.messages import Fault, HistoryReply, MapReply, RadioStats, Stop, WorldState
 from protocol.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
@@ -60,6 +63,19 @@ class EmulatorResult:
     procs: int
     sensor_counts: list[dict[str, int]] = field(default_factory=list)
     sensor_books: list[dict[str, float]] = field(default_factory=list)
+    snapshots: dict[int, list[MapReply]] = field(default_factory=dict)  # by tick
+    faults: list[dict[str, Any]] = field(default_factory=list)  # as the world logged them
+    alive_at_end: list[int] = field(default_factory=list)
+    sensor_links: dict[int, dict[str, Any]] = field(default_factory=dict)
+
+    def mass_error(self) -> float:
+        """The streaming filter's swarm-wide books (`agents.streaming.swarm_mass_error`)."""
+        books = {i: b for i, b in enumerate(self.sensor_books) if b}
+        return swarm_mass_error(
+            {i: b["held_z"] for i, b in books.items()},
+            {i: b["injected_z"] for i, b in books.items()},
+            self.sensor_links,
+        )
 
     @property
     def ticks_per_second(self) -> float:
@@ -72,8 +88,12 @@ def split_ids(n: int, procs: int) -> list[list[int]]:
     return [list(chunk) for chunk in np.array_split(np.arange(n), procs)]
 
 
-def _spawn(args: list[str], log_dir: Path, name: str) -> subprocess.Popen[bytes]:
+def _spawn(
+    args: list[str], log_dir: Path, name: str, password: str | None = None
+) -> subprocess.Popen[bytes]:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
+    if password is not None:  # by the environment: a command line is visible to everyone
+        env["COOPSENSE_PASSWORD"] = password
     with (log_dir / f"{name}.log").open("wb") as log:  # the child keeps its own descriptor
         return subprocess.Popen(  # noqa: S603 - our own interpreter running our own CLI
             [sys.executable, "-m", "cli", *args],
@@ -104,23 +124,34 @@ def _reap(workers: dict[str, subprocess.Popen[bytes]], grace: float) -> dict[str
     return {name: p.returncode for name, p in workers.items()}
 
 
-async def _fetch_maps(bus: Bus, keys: Keys, scenario: Scenario, last_tick: int) -> list[MapReply]:
-    """Every sensor's maps once it has finished the last tick (bounded retries)."""
-    n = scenario.sensors.count
+async def _fetch_maps(
+    bus: Bus, keys: Keys, ids: Sequence[int], last_tick: int
+) -> dict[int, MapReply]:
+    """The maps of sensors `ids` (those alive at the end) once each has finished the last
+    tick (bounded retries)."""
     deadline = time.monotonic() + _QUERY_TIMEOUT
     got: dict[int, MapReply] = {}
-    while len(got) < n and time.monotonic() < deadline:
+    while len(got) < len(ids) and time.monotonic() < deadline:
         for reply in await bus.get(keys.agent_map("*"), timeout=_QUERY_TIMEOUT):
             msg = decode(reply.payload, MapReply)
             _, ident = keys.sensor_of(reply.key)
-            if msg.tick >= last_tick:
+            if msg.tick >= last_tick and ident in ids:
                 got[ident] = msg
-        if len(got) < n:
+        if len(got) < len(ids):
             await asyncio.sleep(0.05)
-    if len(got) < n:
-        missing = sorted(set(range(n)) - set(got))
+    if len(got) < len(ids):
+        missing = sorted(set(ids) - set(got))
         raise MissionFailedError(f"no final map from sensors {missing[:10]}")
-    return [got[i] for i in range(n)]
+    return got
+
+
+async def _maps_now(bus: Bus, keys: Keys) -> list[MapReply]:
+    """Every sensor's maps as they are now (those that answer in time), by sensor id."""
+    got = []
+    for reply in await bus.get(keys.agent_map("*"), timeout=_QUERY_TIMEOUT):
+        with contextlib.suppress(Exception):
+            got.append(decode(reply.payload, MapReply))
+    return sorted(got, key=lambda r: r.source)
 
 
 async def _fetch_one(bus: Bus, selector: str, check: Callable[[bytes], bool]) -> bytes:
@@ -140,8 +171,15 @@ async def _follow(
     workers: dict[str, subprocess.Popen[bytes]],
     progress: Callable[[int, int], None] | None,
     stop: asyncio.Event,
-) -> None:
+    faults: Sequence[Fault] = (),
+    snapshot_ticks: Sequence[int] = (),
+    snapshots: dict[int, list[MapReply]] | None = None,
+) -> list[int]:
+    """Follow the world's ticks to the end and return the ids alive then; send each fault a
+    little before its tick (each part applies it at that tick) and take every sensor's maps as
+    soon as the world reaches each snapshot tick."""
     states = bus.subscribe(keys.world_state, maxlen=1024)
+    to_send, to_take = list(faults), sorted(snapshot_ticks)
     while True:
         for name, proc in workers.items():
             if proc.poll() is not None:
@@ -156,8 +194,15 @@ async def _follow(
             state = decode(item.payload, WorldState)
             if progress is not None:
                 progress(min(state.tick, total), total)
+            # a fault goes out two ticks before it is due (or at once), so it is there in time
+            due = [f for f in to_send if f.at_tick is None or state.tick >= f.at_tick - 2]
+            for fault in due:
+                bus.put(keys.fault, encode(fault))
+            to_send = [f for f in to_send if f not in due]
+            while to_take and state.tick >= to_take[0] and snapshots is not None:
+                snapshots[to_take.pop(0)] = await _maps_now(bus, keys)
             if state.final:
-                return
+                return [int(i) for i in state.ids]
 
 
 async def run_emulated(
@@ -168,35 +213,70 @@ async def run_emulated(
     progress: Callable[[int, int], None] | None = None,
     stop: asyncio.Event | None = None,
     log_dir: Path | None = None,
+    faults: Sequence[Fault] = (),
+    snapshot_ticks: Sequence[int] = (),
+    during: Callable[[str, AccessPlan | None], Coroutine[Any, Any, Any]] | None = None,
+    secure: bool = False,
 ) -> EmulatorResult:
-    """Run the mission over Zenoh in worker processes; raises MissionFailedError on failure."""
+    """Run the mission over Zenoh in worker processes; raises MissionFailedError on failure.
+
+    `faults` are injected as the mission runs, each shortly before its `at_tick` (None: at
+    the start); `snapshot_ticks` are the ticks at which every sensor's maps are taken;
+    `during(endpoint, plan)` runs beside the mission (a test's traffic, say) and is cancelled
+    at its end. With `secure` the router requires a user and password of every session and
+    enforces `protocol.access`'s rules (the plan is handed to `during`).
+    """
     stop = stop or asyncio.Event()
     keys = Keys(swarm)
     total = mission_ticks(scenario)
     groups = split_ids(scenario.sensors.count, procs)
-    with tempfile.TemporaryDirectory(prefix="coopsense-") as tmp, Router() as router:
-        logs = log_dir or Path(tmp)
+    plan = AccessPlan.create(swarm, groups) if secure else None
+    with tempfile.TemporaryDirectory(prefix="coopsense-") as tmp:
+        tmp_dir = Path(tmp)
+        settings = ["scouting/delay=0"]
+        if plan is not None:
+            settings += router_settings(plan, write_users(plan, tmp_dir / "users.txt"))
+        router = Router(BusConfig(mode="router", listen=[free_tcp_endpoint()], overrides=settings))
+        logs = log_dir or tmp_dir
         logs.mkdir(parents=True, exist_ok=True)
-        scenario_file = Path(tmp) / "scenario.json"
+        scenario_file = tmp_dir / "scenario.json"
         scenario_file.write_text(json.dumps(scenario.model_dump(mode="json")))
         common = ["-e", router.endpoint, "--scenario", str(scenario_file), "--swarm", swarm]
         workers: dict[str, subprocess.Popen[bytes]] = {}
-        bus = await Bus.open(BusConfig(mode="client", connect=[router.endpoint]))
+
+        def spawn(name: str, args: list[str], user: str) -> None:
+            login = [] if plan is None else ["--user", user]
+            secret = None if plan is None else plan.passwords[user]
+            workers[name] = _spawn([*args, *login, *common], logs, name, secret)
+
+        admin = {} if plan is None else {"user": ADMIN, "password": plan.passwords[ADMIN]}
+        try:
+            bus = await Bus.open(BusConfig(mode="client", connect=[router.endpoint], **admin))
+        except BaseException:
+            router.close()
+            raise
         try:
             if scenario.emulator.timing == "realtime":
                 # the radio gets a process of its own: its work would make the clock slip
-                world_roles = ["--role", "world", "--role", "fusion"]
-                workers["world"] = _spawn(["world", *world_roles, *common], logs, "world")
-                workers["radio"] = _spawn(["world", "--role", "radio", *common], logs, "radio")
+                spawn("world", ["world", "--role", "world", "--role", "fusion"], BROKER)
+                spawn("radio", ["world", "--role", "radio"], BROKER)
             else:
-                workers["world"] = _spawn(["world", *common], logs, "world")
+                spawn("world", ["world"], BROKER)
             for k, ids in enumerate(groups):
                 spec = f"{ids[0]}-{ids[-1]}"
-                workers[f"sensors-{k}"] = _spawn(
-                    ["agents", "--ids", spec, *common], logs, f"sensors-{k}"
+                spawn(f"sensors-{k}", ["agents", "--ids", spec], f"sensors-{k}")
+            snapshots: dict[int, list[MapReply]] = {}
+            beside = asyncio.create_task(during(router.endpoint, plan)) if during else None
+            try:
+                alive = await _follow(
+                    bus, keys, total, workers, progress, stop, faults, snapshot_ticks, snapshots
                 )
-            await _follow(bus, keys, total, workers, progress, stop)
-            replies = await _fetch_maps(bus, keys, scenario, total - 1)
+            finally:
+                if beside is not None:
+                    beside.cancel()
+                    with contextlib.suppress(asyncio.CancelledError):
+                        await beside
+            replies = await _fetch_maps(bus, keys, alive, total - 1)
             fusion = decode(
                 await _fetch_one(
                     bus, keys.fusion_map, lambda b: decode(b, MapReply).tick >= total - 1
@@ -213,27 +293,34 @@ async def run_emulated(
                 await asyncio.sleep(0.05)
             await bus.close()
             codes = _reap(workers, grace=10.0)
+            router.close()
     bad = {name: code for name, code in codes.items() if code not in (0, None)}
     if bad:
         raise MissionFailedError(f"workers exited badly: {bad}")
-    return _assemble(scenario, replies, fusion, history, radio, len(groups))
+    result = _assemble(scenario, replies, fusion, history, radio, len(groups))
+    result.snapshots = snapshots
+    result.faults = list(history.faults)
+    return result
 
 
 def _assemble(
     scenario: Scenario,
-    replies: list[MapReply],
+    replies: dict[int, MapReply],
     fusion: MapReply,
     history: HistoryReply,
     radio: RadioStats,
     procs: int,
 ) -> EmulatorResult:
+    """The result; a sensor not alive at the end has NaN maps, no counts and no books."""
+    n, c = scenario.sensors.count, scenario.grid.n_cells
     maps, confidence = {}, {}
     for v in MAPS:
-        rows = [r.variants.index(v) for r in replies]
-        est = np.array([r.estimate[k] for r, k in zip(replies, rows, strict=True)])
-        known = np.array([r.known[k] for r, k in zip(replies, rows, strict=True)]) > 0
-        maps[v] = np.where(known, est, np.nan)
-        confidence[v] = np.array([r.confidence[k] for r, k in zip(replies, rows, strict=True)])
+        maps[v] = np.full((n, c), np.nan)
+        confidence[v] = np.zeros((n, c))
+        for i, r in replies.items():
+            k = r.variants.index(v)
+            maps[v][i] = np.where(r.known[k] > 0, r.estimate[k], np.nan)
+            confidence[v][i] = r.confidence[k]
     dims = history.dims
     central = np.where(fusion.known[0] > 0, fusion.estimate[0], np.nan)
     return EmulatorResult(
@@ -249,6 +336,8 @@ def _assemble(
         radio=radio,
         wall_seconds=history.wall_seconds,
         procs=procs,
-        sensor_counts=[dict(r.counts) for r in replies],
-        sensor_books=[dict(r.books) for r in replies],
+        sensor_counts=[dict(replies[i].counts) if i in replies else {} for i in range(n)],
+        sensor_books=[dict(replies[i].books) if i in replies else {} for i in range(n)],
+        sensor_links={i: dict(r.links) for i, r in replies.items()},
+        alive_at_end=sorted(replies),
     )

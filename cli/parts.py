@@ -7,6 +7,7 @@ on one machine or many; all of them must be given the same scenario and swarm na
 from __future__ import annotations
 
 import asyncio
+from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -99,13 +100,22 @@ def register(app: typer.Typer) -> None:
         scenario: ScenarioFile = None,
         seed: Seed = None,
         swarm: Swarm = "default",
+        checkpoint_dir: Annotated[
+            Path | None,
+            typer.Option(
+                "--checkpoint-dir",
+                help="Where the sensors' checkpoints go (default: coopsense-SWARM-checkpoints "
+                "in the temporary folder).",
+            ),
+        ] = None,
     ) -> None:
         """Run a batch of sensor actors in this process."""
         sc = scenario_from(scenario, seed)
         chosen = parse_ids(ids, sc.sensors.count)
         conf = bus_config(mode, connect, listen, config, cfg, user, password)
+        name = swarm_name(swarm)
         raise typer.Exit(
-            _serve(lambda stop: run_sensors(conf, sc, swarm_name(swarm), chosen, stop))
+            _serve(lambda stop: run_sensors(conf, sc, name, chosen, stop, checkpoint_dir))
         )
 
 

@@ -12,6 +12,7 @@
     coopsense/<swarm>/agent/<i>/map        queryable: sensor i's fused maps and confidences
     coopsense/<swarm>/alive/<role>/<id>    liveliness tokens (role: world, radio, fusion, sensor)
     coopsense/<swarm>/admin/stop           anyone -> everyone: end the mission
+    coopsense/<swarm>/admin/fault          anyone -> world, radio, sensor hosts: a Fault
 
 A sensor uses only the keys that carry its own id, so it can run in any process on any machine.
 """
@@ -86,6 +87,10 @@ class Keys:
     @property
     def stop(self) -> str:
         return f"{self.prefix}/admin/stop"
+
+    @property
+    def fault(self) -> str:
+        return f"{self.prefix}/admin/fault"
 
     def sensor_of(self, key: str) -> tuple[SensorKeyKind, int]:
         """(kind, sensor id) of a per-sensor key; raises KeyError_ for anything else."""

@@ -14,7 +14,7 @@ import logging
 from collections.abc import AsyncIterator, Coroutine, Sequence
 from typing import Any, Protocol
 
-from protocol.bus import Bus
+from protocol.bus import Bus, Token
 from protocol.keys import Keys
 
 log = logging.getLogger("coopsense.parts")
@@ -29,22 +29,39 @@ class Part(Protocol):
     def stop(self) -> None: ...
 
 
+class Presence:
+    """A part's liveliness token, which a paused part withdraws (as its lease would lapse)."""
+
+    def __init__(self, bus: Bus, key: str) -> None:
+        self.bus, self.key = bus, key
+        self._token: Token | None = bus.token(key)
+
+    def withdraw(self) -> None:
+        if self._token is not None:
+            self._token.undeclare()
+            self._token = None
+
+    def restore(self) -> None:
+        if self._token is None:
+            self._token = self.bus.token(self.key)
+
+
 @contextlib.asynccontextmanager
 async def presence(
     bus: Bus, alive_key: str, *servers: Coroutine[Any, Any, None]
-) -> AsyncIterator[None]:
+) -> AsyncIterator[Presence]:
     """A liveliness token on `alive_key` and the `servers` running, for the block's duration."""
-    token = bus.token(alive_key)
+    here = Presence(bus, alive_key)
     tasks = [asyncio.create_task(s) for s in servers]
     try:
-        yield
+        yield here
     finally:
         for t in tasks:
             t.cancel()
         for t in tasks:
             with contextlib.suppress(asyncio.CancelledError):
                 await t
-        token.undeclare()
+        here.withdraw()
 
 
 async def run_parts(bus: Bus, swarm: str, parts: Sequence[Part], stop: asyncio.Event) -> int:

@@ -10,7 +10,7 @@ motion's dimension.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Annotated, Any, ClassVar, Self, get_args, get_origin, get_type_hints
+from typing import Annotated, Any, ClassVar, Literal, Self, get_args, get_origin, get_type_hints
 
 import numpy as np
 from numpy.typing import NDArray
@@ -401,8 +401,10 @@ class MapReply(Message):
     confidence: F64x2
     known: F64x2
     counts: dict[str, int] = Field(default_factory=dict)
-    # a sensor's share of the streaming filter's books (agents.streaming.RunningSumSensor)
+    # a sensor's share of the streaming filter's books, and its links' ends
+    # (agents.streaming.RunningSumSensor.books and .link_books)
     books: dict[str, float] = Field(default_factory=dict)
+    links: dict[str, list[list[float]]] = Field(default_factory=dict)
 
     def _invariants(self) -> None:
         shape = (len(self.variants), self.estimate.shape[1] if self.estimate.ndim == 2 else 0)
@@ -417,8 +419,57 @@ class Stop(Message):
     reason: Annotated[str, Field(max_length=200)] = "stop"
 
 
+FaultKind = Literal["kill", "restart", "pause", "loss", "latency", "partition", "heal"]
+
+
+class Fault(Message):
+    """Anyone -> the swarm, on admin/fault: a fault to inject now.
+
+    kill / restart / pause name `sensors` (pause for `seconds`) and are applied by the process
+    that runs them; loss (`loss`, a LossSpec as a dict), latency (`latency_ms` +- `jitter_ms`),
+    partition (`groups`: sensors in different groups hear nothing of each other; a sensor in
+    no group hears no one) and heal (no partition) by the radio; the world takes a killed
+    sensor out of the mission and a restarted one back in. `at_tick` applies it from that
+    tick on (so a lockstep run with faults is still reproducible), or at once if it is None or
+    past. The world logs every fault, with the tick and wall time it took effect, in the
+    mission's history.
+    """
+
+    KIND = 12
+    kind: FaultKind
+    sensors: list[Annotated[int, Field(ge=0, lt=2**31)]] = Field(default_factory=list)
+    seconds: Annotated[float, Field(ge=0, le=3600, allow_inf_nan=False)] = 0.0
+    loss: dict[str, Any] | None = None
+    latency_ms: Annotated[float, Field(ge=0, le=60_000, allow_inf_nan=False)] = 0.0
+    jitter_ms: Annotated[float, Field(ge=0, le=60_000, allow_inf_nan=False)] = 0.0
+    groups: list[list[Annotated[int, Field(ge=0, lt=2**31)]]] = Field(default_factory=list)
+    at_tick: NonNegInt | None = None
+    note: Annotated[str, Field(max_length=200)] = ""
+
+    def _invariants(self) -> None:
+        if self.kind in ("kill", "restart", "pause") and not self.sensors:
+            raise ValueError(f"a {self.kind} fault names at least one sensor")
+        if self.kind == "loss":
+            if self.loss is None:
+                raise ValueError("a loss fault gives the loss model")
+            from protocol.scenario import LossSpec  # noqa: PLC0415 - scenario imports no message
+
+            LossSpec.model_validate(self.loss)
+        if self.kind == "partition" and len(self.groups) < 2:
+            raise ValueError("a partition has at least two groups")
+        members = [i for g in self.groups for i in g]
+        if len(members) != len(set(members)):
+            raise ValueError("a sensor is in one group at most")
+
+    def check(self, ctx: Context) -> None:
+        for i in [*self.sensors, *(i for g in self.groups for i in g)]:
+            self._ids_in("sensor", i, ctx.n_sensors)
+
+
 class HistoryReply(Message):
-    """World -> whoever asks: the mission so far. trajectory is (ticks + 1, n * dims)."""
+    """World -> whoever asks: the mission so far. trajectory is (ticks + 1, n * dims);
+    `faults` the faults it heard, each with the tick and wall time (s from the start) it came
+    at."""
 
     KIND = 10
     ticks: NonNegInt
@@ -428,6 +479,7 @@ class HistoryReply(Message):
     leader: F64x2
     late: I64
     wall_seconds: Annotated[float, Field(ge=0, allow_inf_nan=False)]
+    faults: list[dict[str, Any]] = Field(default_factory=list)
 
     def _invariants(self) -> None:
         if self.trajectory.shape != (self.ticks + 1, self.n * self.dims):
@@ -461,4 +513,5 @@ ALL_MESSAGES: tuple[type[Message], ...] = (
     Stop,
     HistoryReply,
     RadioStats,
+    Fault,
 )

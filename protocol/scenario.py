@@ -251,6 +251,9 @@ class EmulatorSpec(_Model):
     start_timeout: Annotated[float, Field(gt=0, le=3600)] = Field(
         60.0, description="seconds the world waits for every sensor, radio and fusion centre"
     )
+    checkpoint_every: Annotated[int, Field(ge=1, le=1_000_000)] = Field(
+        20, description="ticks between a sensor's checkpoints (what a restart restores)"
+    )
     tick_rate: PositiveFloat = Field(
         10.0, description="realtime: world ticks per wall second at time_scale 1"
     )

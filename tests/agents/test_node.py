@@ -3,6 +3,7 @@ import pytest
 
 from agents.fusion import STREAM, VARIANTS
 from agents.node import Phase, SensorNode
+from agents.streaming import swarm_mass_error
 from broker_sim.reference import run_reference
 from protocol.messages import Beacon, ControlMsg, RoundFrame, TickMsg, f64, i32
 from protocol.scenario import Scenario
@@ -33,19 +34,50 @@ def test_nodes_in_lockstep_equal_the_reference_bit_for_bit(loss: dict[str, objec
         assert np.array_equal(conf, ref.confidence[v]), v
 
 
-def test_the_nodes_books_balance_injected_equals_held_plus_sent_minus_credited() -> None:
-    sc = small(radio={"loss": {"model": "bernoulli", "p": 0.3}})
+@pytest.mark.parametrize(
+    "loss", [{"model": "bernoulli", "p": 0.3}, {"model": "gilbert_elliott"}], ids=["30%", "ge"]
+)
+def test_mass_held_plus_in_flight_equals_mass_injected_across_the_swarm(
+    loss: dict[str, object],
+) -> None:
+    sc = small(radio={"loss": loss})
     nodes, _, radio = run_lockstep_inprocess(sc, sc.ticks or 0)
     assert sum(radio.dropped.values()) > 0
-    books = [n.stream.books() for n in nodes]
-    for part in ("y", "z"):
-        injected = sum(b[f"injected_{part}"] for b in books)
-        held = sum(b[f"held_{part}"] for b in books)
-        sent = sum(b[f"sent_{part}"] for b in books)
-        credited = sum(b[f"credited_{part}"] for b in books)
-        assert part == "y" or credited > 0  # y is signed, as the field is
-        scale = sum(abs(b[f"injected_{part}"]) for b in books)
-        assert abs(held + sent - credited - injected) <= 1e-9 * scale
+    books = {n.id: n.stream.books() for n in nodes}
+    assert sum(b["links_died"] for b in books.values()) > 0  # links came and went
+    assert sum(b["reclaimed_z"] for b in books.values()) > 0  # and their rest came back
+    error = swarm_mass_error(
+        {i: b["held_z"] for i, b in books.items()},
+        {i: b["injected_z"] for i, b in books.items()},
+        {n.id: n.stream.link_books() for n in nodes},
+    )
+    assert error < 1e-9
+
+
+def test_the_swarm_books_catch_a_credit_counted_twice_which_local_books_cannot() -> None:
+    sc = small()
+    nodes, _, _ = run_lockstep_inprocess(sc, 20)
+
+    def errors() -> tuple[float, float]:
+        books = {n.id: n.stream.books() for n in nodes}
+        swarm = swarm_mass_error(
+            {i: b["held_z"] for i, b in books.items()},
+            {i: b["injected_z"] for i, b in books.items()},
+            {n.id: n.stream.link_books() for n in nodes},
+        )
+        local = sum(b["held_z"] + b["sent_z"] - b["credited_z"] for b in books.values())
+        return swarm, abs(local - sum(b["injected_z"] for b in books.values()))
+
+    assert max(errors()) < 1e-6
+    # a buggy receiver credits again what it already took on one of its links
+    receiver = next(n for n in nodes if n.stream.into)
+    link = next(iter(receiver.stream.into.values()))
+    again = link.rho.copy()
+    receiver.stream.mass += again
+    receiver.stream.credited += again.sum(axis=0)
+    swarm, local = errors()
+    assert local < 1e-6  # the local books still balance ...
+    assert swarm > 1e-3  # ... the swarm's do not
 
 
 def tick_msg(tick: int, sensor: int = 0) -> TickMsg:
@@ -124,3 +156,45 @@ def test_timeouts_move_the_tick_on() -> None:
         node.on_timeout()
     assert node.phase is Phase.IDLE
     assert node.counts["timeouts"] == node.rounds + 1
+
+
+def beacon_from(sender: int, tick: int, incarnation: int) -> Beacon:
+    return Beacon(
+        sender=sender,
+        incarnation=incarnation,
+        tick=tick,
+        q=f64([0.1, 0]),
+        p=f64([0, 0]),
+        cells=i32([5]),
+        variances=f64([0.5]),
+    )
+
+
+def test_frames_of_an_old_incarnation_are_dropped_once_a_newer_one_is_heard() -> None:
+    node = SensorNode(small(), 0)
+    node.on_tick(tick_msg(0))
+    node.on_bundle(0, 0, [beacon_from(1, 0, incarnation=1)])
+    assert node.neighbours == [1]
+    for round_ in range(1, node.rounds + 1):
+        node.on_bundle(0, round_, [])
+    node.on_tick(tick_msg(1))
+    node.on_bundle(1, 0, [beacon_from(1, 1, incarnation=0)])  # the one before the restart
+    assert node.neighbours == []
+    assert node.counts["old-incarnation"] == 1
+
+
+def test_a_checkpoint_restores_every_filters_map_and_refuses_a_foreign_one() -> None:
+    node = SensorNode(small(), 0)
+    node.on_tick(tick_msg(0))
+    for round_ in range(node.rounds + 1):
+        node.on_bundle(0, round_, [])
+    saved = node.checkpoint()
+    reborn = SensorNode(small(), 0, incarnation=1)
+    assert reborn.restore(saved) == 0
+    for variant in VARIANTS:
+        assert np.array_equal(reborn.maps()[variant][0], node.maps()[variant][0], equal_nan=True)
+    other_grid = SensorNode(small(grid={"cells_x": 10, "cells_y": 10}), 0)
+    with pytest.raises(ValueError, match="does not fit"):
+        other_grid.restore(saved)
+    with pytest.raises(ValueError, match="not a checkpoint"):
+        reborn.restore(b"not an npz")

@@ -49,13 +49,6 @@ def rmse_over_centre(result: EmulatorResult, variant: str) -> NDArray[np.float64
     return rmse(result.maps[variant]) / rmse(result.centralized)
 
 
-def book_error(result: EmulatorResult) -> float:
-    """|held + sent - credited - injected| over the swarm, relative to the information injected."""
-    total = {k: sum(b[k] for b in result.sensor_books) for k in result.sensor_books[0]}
-    books = total["held_z"] + total["sent_z"] - total["credited_z"]
-    return abs(books - total["injected_z"]) / total["injected_z"]
-
-
 def counted(result: EmulatorResult, key: str) -> int:
     return sum(c.get(key, 0) for c in result.sensor_counts)
 
@@ -69,7 +62,7 @@ def test_without_loss_the_world_keeps_the_clock_and_every_map_ends_on_the_centre
     assert int(result.radio.delivered.sum()) > 0
     ratio = rmse_over_centre(result, STREAM)
     assert np.all(np.abs(ratio - 1.0) <= 1e-3), ratio
-    assert book_error(result) < 1e-9, book_error(result)
+    assert result.mass_error() < 1e-9, result.mass_error()
 
 
 @pytest.mark.parametrize(
@@ -88,7 +81,7 @@ def test_under_loss_every_map_stays_within_1_percent_and_the_paper_filters_drift
     assert 0.15 < dropped / (dropped + delivered) < 0.4
     ratio = rmse_over_centre(result, STREAM)
     assert np.all(np.abs(ratio - 1.0) <= 1e-2), ratio
-    assert book_error(result) < 1e-9, book_error(result)
+    assert result.mass_error() < 1e-9, result.mass_error()
     # the paper's filters, in the same run, stray far further from the centre's map
     paper = rmse_over_centre(result, "design2-weighted")
     assert np.abs(paper - 1.0).max() > 5 * np.abs(ratio - 1.0).max()
@@ -104,4 +97,4 @@ def test_frames_later_than_their_round_are_counted_stale_and_credited_only_by_th
         assert np.all(np.isfinite(maps[~np.isnan(maps)])), variant
     ratio = rmse_over_centre(result, STREAM)
     assert np.all(np.abs(ratio - 1.0) <= 1e-2), ratio
-    assert book_error(result) < 1e-9, book_error(result)
+    assert result.mass_error() < 1e-9, result.mass_error()

@@ -1,0 +1,126 @@
+"""`coopsense fault KIND`: inject a fault into a running swarm (admin/fault).
+
+    coopsense fault kill --sensors 3,4          crash-stop (the process running them applies it)
+    coopsense fault restart --sensors 3         back as a new incarnation, checkpoint restored
+    coopsense fault pause --sensors 3 --seconds 6
+    coopsense fault loss --loss-model bernoulli --p 0.5
+    coopsense fault latency --latency-ms 50 --jitter-ms 40
+    coopsense fault partition --group 0-9 --group 10-19
+    coopsense fault heal
+
+The fault is checked here against the scenario (sensor ids, the loss model) before it is
+sent, so a bad one is refused with exit 2 and nothing reaches the swarm. Delivery is Zenoh's
+best effort to whoever is subscribed now; the world logs each fault it hears in the mission's
+history (`coopsense watch` and the run's metrics show it).
+"""
+
+from __future__ import annotations
+
+import asyncio
+from typing import Annotated, Any, Literal
+
+import typer
+from pydantic import ValidationError
+
+from cli.common import (
+    Cfg,
+    Connect,
+    Mode,
+    Password,
+    ScenarioFile,
+    Seed,
+    Swarm,
+    User,
+    ZenohConfig,
+    bus_config,
+    fail,
+    parse_ids,
+    scenario_from,
+    swarm_name,
+)
+from protocol.bus import Bus, BusError
+from protocol.codec import encode
+from protocol.keys import Keys
+from protocol.messages import Context, Fault, FaultKind, Rejected
+
+_SETTLE = 0.3  # seconds the session stays open after the put, for it to leave
+
+
+def build_fault(kind: FaultKind, n: int, **given: Any) -> Fault:
+    """The Fault, checked against a swarm of n sensors; raises ValueError with the reason."""
+    try:
+        fault = Fault(kind=kind, **{k: v for k, v in given.items() if v is not None})
+        fault.check(Context(n, 1, 2))
+    except ValidationError as err:
+        lines = "; ".join(e["msg"].removeprefix("Value error, ") for e in err.errors())
+        raise ValueError(lines) from None
+    except Rejected as err:
+        raise ValueError(str(err)) from None
+    return fault
+
+
+def register(app: typer.Typer) -> None:
+    @app.command()
+    def fault(
+        kind: Annotated[FaultKind, typer.Argument(help="The fault to inject.")],
+        sensors: Annotated[
+            str | None, typer.Option("--sensors", help="kill/restart/pause: ids, e.g. 0-3,7.")
+        ] = None,
+        seconds: Annotated[float | None, typer.Option("--seconds", help="pause: how long.")] = None,
+        loss_model: Annotated[
+            Literal["none", "bernoulli", "distance", "gilbert_elliott"] | None,
+            typer.Option("--loss-model", help="loss: the model."),
+        ] = None,
+        p: Annotated[float | None, typer.Option("--p", help="loss: its probability.")] = None,
+        latency_ms: Annotated[
+            float | None, typer.Option("--latency-ms", help="latency: delay (ms).")
+        ] = None,
+        jitter_ms: Annotated[
+            float | None, typer.Option("--jitter-ms", help="latency: +- on the delay (ms).")
+        ] = None,
+        group: Annotated[
+            list[str] | None,
+            typer.Option("--group", help="partition: one group of ids (give two or more)."),
+        ] = None,
+        connect: Connect = None,
+        mode: Mode = "client",
+        config: ZenohConfig = None,
+        cfg: Cfg = None,
+        user: User = None,
+        password: Password = None,
+        scenario: ScenarioFile = None,
+        seed: Seed = None,
+        swarm: Swarm = "default",
+    ) -> None:
+        """Inject a fault into a running swarm."""
+        sc = scenario_from(scenario, seed)
+        n = sc.sensors.count
+        loss = None
+        if kind == "loss":
+            loss = {"model": loss_model or "bernoulli", **({"p": p} if p is not None else {})}
+        try:
+            msg = build_fault(
+                kind,
+                n,
+                sensors=parse_ids(sensors, n) if sensors else None,
+                seconds=seconds,
+                loss=loss,
+                latency_ms=latency_ms,
+                jitter_ms=jitter_ms,
+                groups=[parse_ids(g, n) for g in group] if group else None,
+            )
+        except ValueError as err:
+            raise fail(f"bad fault: {err}") from None
+        conf = bus_config(mode, connect, None, config, cfg, user, password)
+        key = Keys(swarm_name(swarm)).fault
+
+        async def send() -> None:
+            async with await Bus.open(conf) as bus:
+                bus.put(key, encode(msg))
+                await asyncio.sleep(_SETTLE)
+
+        try:
+            asyncio.run(send())
+        except BusError as err:
+            raise fail(f"cannot reach the swarm: {err}", 1) from None
+        typer.echo(f"sent {kind} to swarm {swarm}", err=True)

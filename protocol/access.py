@@ -1,0 +1,158 @@
+"""Who may say what on a swarm's keys: Zenoh user/password authentication and ACL rules.
+
+An `AccessPlan` names one user per part of the swarm: `broker` (world, radio and fusion
+centre), `admin` (the operator's tools: run, watch, map, fault, stop) and one `sensors-<k>` per
+batch of sensors, each with a random password. `router_settings` turns it into the router's
+zenoh settings: a usrpwd dictionary (a session without a valid user and password cannot even
+connect) and an `access_control` block that denies by default and lets a sensor batch
+
+- put only on its own sensors' radio/tx/<i> and world/control/<i>,
+- subscribe to (and be sent) only their world/tick/<i>, radio/rx/<i>, and admin/stop and
+  admin/fault,
+- serve only their agent/<i>/map queries, and hold only their alive/sensor/<i> tokens,
+
+while broker and admin may use every key of the swarm. So a process running sensors can
+neither forge another sensor's frames nor read its traffic; the ACL is applied by the router,
+before any of our code sees a message.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import secrets
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from protocol.keys import Keys
+
+ALL_MESSAGES = [
+    "put",
+    "delete",
+    "declare_subscriber",
+    "query",
+    "declare_queryable",
+    "reply",
+    "liveliness_token",
+    "declare_liveliness_subscriber",
+    "liveliness_query",
+]
+BROKER, ADMIN = "broker", "admin"
+
+
+@dataclass
+class AccessPlan:
+    """The users of one swarm: user name -> password, and each sensor batch's ids."""
+
+    swarm: str
+    passwords: dict[str, str] = field(default_factory=dict)
+    batches: dict[str, list[int]] = field(default_factory=dict)
+
+    @classmethod
+    def create(cls, swarm: str, batches: list[list[int]]) -> AccessPlan:
+        plan = cls(Keys(swarm).swarm)
+        for user in (BROKER, ADMIN):
+            plan.passwords[user] = secrets.token_urlsafe(18)
+        for k, ids in enumerate(batches):
+            user = f"sensors-{k}"
+            plan.passwords[user] = secrets.token_urlsafe(18)
+            plan.batches[user] = list(ids)
+        return plan
+
+    def batch_user(self, ids: list[int]) -> str:
+        """The user of the batch running exactly these sensors."""
+        for user, mine in self.batches.items():
+            if mine == list(ids):
+                return user
+        raise KeyError(f"no batch runs sensors {ids}")
+
+
+def acl(plan: AccessPlan) -> dict[str, Any]:
+    """The router's `access_control` block for the plan (see the module docstring)."""
+    keys = Keys(plan.swarm)
+    rules: list[dict[str, Any]] = [
+        _rule("trusted", ALL_MESSAGES, ["ingress", "egress"], [f"{keys.prefix}/**"])
+    ]
+    subjects = [{"id": "trusted", "usernames": [BROKER, ADMIN]}]
+    policies = [{"rules": ["trusted"], "subjects": ["trusted"]}]
+    for user, ids in plan.batches.items():
+        admin_in = [keys.stop, keys.fault]
+        mine = [
+            _rule(f"{user}-send", ["put"], ["ingress"], _each(ids, keys.tx, keys.control)),
+            # a declared publisher sends only once it knows someone subscribes, and the radio
+            # and the world subscribe with wildcards: the sensor must be told of those
+            _rule(
+                f"{user}-matched",
+                ["declare_subscriber"],
+                ["egress"],
+                [keys.tx("*"), keys.control("*"), *_each(ids, keys.tx, keys.control)],
+            ),
+            _rule(
+                f"{user}-listen",
+                ["declare_subscriber"],
+                ["ingress"],
+                [*_each(ids, keys.tick, keys.rx), *admin_in],
+            ),
+            _rule(
+                f"{user}-hear", ["put"], ["egress"], [*_each(ids, keys.tick, keys.rx), *admin_in]
+            ),
+            _rule(f"{user}-serve", ["declare_queryable"], ["ingress"], _each(ids, keys.agent_map)),
+            # asked for its maps, also by a query for every sensor's; it answers for its own
+            _rule(
+                f"{user}-asked",
+                ["query"],
+                ["egress"],
+                [keys.agent_map("*"), *_each(ids, keys.agent_map)],
+            ),
+            _rule(f"{user}-answer", ["reply"], ["ingress"], _each(ids, keys.agent_map)),
+            _rule(
+                f"{user}-alive",
+                ["liveliness_token"],
+                ["ingress"],
+                [keys.alive("sensor", i) for i in ids],
+            ),
+        ]
+        rules += mine
+        subjects.append({"id": user, "usernames": [user]})
+        policies.append({"rules": [r["id"] for r in mine], "subjects": [user]})
+    return {
+        "enabled": True,
+        "default_permission": "deny",
+        "rules": rules,
+        "subjects": subjects,
+        "policies": policies,
+    }
+
+
+def _rule(
+    ident: str, messages: list[str], flows: list[str], key_exprs: list[str]
+) -> dict[str, Any]:
+    return {
+        "id": ident,
+        "permission": "allow",
+        "messages": messages,
+        "flows": flows,
+        "key_exprs": key_exprs,
+    }
+
+
+def _each(ids: list[int], *builders: Any) -> list[str]:
+    return [build(i) for build in builders for i in ids]
+
+
+def write_users(plan: AccessPlan, path: Path) -> Path:
+    """The usrpwd dictionary (user:password lines), readable by its owner only."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as out:
+        out.writelines(f"{user}:{password}\n" for user, password in plan.passwords.items())
+    return path
+
+
+def router_settings(plan: AccessPlan, users_file: Path) -> list[str]:
+    """`--cfg`-style KEY=VALUE settings that make a router enforce the plan."""
+    return [
+        f"transport/auth/usrpwd/dictionary_file={json.dumps(str(users_file))}",
+        f"access_control={json.dumps(acl(plan))}",
+    ]

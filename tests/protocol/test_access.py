@@ -1,0 +1,107 @@
+"""Access control over real Zenoh sessions on loopback: the router enforces protocol.access."""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import AsyncIterator
+from pathlib import Path
+
+import pytest
+import pytest_asyncio
+
+from protocol.access import AccessPlan, acl, router_settings, write_users
+from protocol.bus import Bus, BusConfig, BusError, Router, free_tcp_endpoint
+from protocol.keys import Keys
+
+KEYS = Keys("acl")
+SETTLE = 0.5  # declarations reach the router; then puts are sent and we look
+
+
+@pytest_asyncio.fixture
+async def swarm(tmp_path: Path) -> AsyncIterator[tuple[AccessPlan, str]]:
+    plan = AccessPlan.create("acl", [[0, 1], [2, 3]])
+    settings = ["scouting/delay=0", *router_settings(plan, write_users(plan, tmp_path / "u"))]
+    with Router(BusConfig(mode="router", listen=[free_tcp_endpoint()], overrides=settings)) as r:
+        yield plan, r.endpoint
+
+
+async def login(plan: AccessPlan, endpoint: str, user: str, password: str | None = None) -> Bus:
+    secret = plan.passwords[user] if password is None else password
+    return await Bus.open(BusConfig(mode="client", connect=[endpoint], user=user, password=secret))
+
+
+@pytest.mark.asyncio
+async def test_a_sensor_batch_sends_only_on_its_own_sensors_keys(
+    swarm: tuple[AccessPlan, str],
+) -> None:
+    plan, endpoint = swarm
+    async with await login(plan, endpoint, "broker") as broker:
+        radio = broker.subscribe(KEYS.tx("*"))
+        world = broker.subscribe(KEYS.control("*"))
+        async with await login(plan, endpoint, "sensors-0") as batch:
+            await asyncio.sleep(SETTLE)
+            for i in range(4):
+                batch.put(KEYS.tx(i), b"frame")
+                batch.put(KEYS.control(i), b"control")
+            await asyncio.sleep(SETTLE)
+    assert sorted(item.key for item in radio.get_nowait_all()) == [KEYS.tx(0), KEYS.tx(1)]
+    assert sorted(item.key for item in world.get_nowait_all()) == [
+        KEYS.control(0),
+        KEYS.control(1),
+    ]
+
+
+@pytest.mark.asyncio
+async def test_a_sensor_batch_hears_only_its_own_sensors_traffic(
+    swarm: tuple[AccessPlan, str],
+) -> None:
+    plan, endpoint = swarm
+    async with (
+        await login(plan, endpoint, "broker") as broker,
+        await login(plan, endpoint, "sensors-0") as batch,
+    ):
+        heard = batch.subscribe(KEYS.rx("*"))
+        for i in range(4):
+            batch.subscribe(KEYS.rx(i), into=heard)
+            batch.subscribe(KEYS.tick(i), into=heard)
+        await asyncio.sleep(SETTLE)
+        for i in range(4):
+            broker.put(KEYS.rx(i), b"bundle")
+            broker.put(KEYS.tick(i), b"tick")
+        await asyncio.sleep(SETTLE)
+        keys = sorted({item.key for item in heard.get_nowait_all()})  # two subscriptions match rx/0
+    assert keys == sorted([KEYS.rx(0), KEYS.rx(1), KEYS.tick(0), KEYS.tick(1)])
+
+
+@pytest.mark.asyncio
+@pytest.mark.parametrize("who", ["nobody", "wrong password", "unknown user"])
+async def test_a_stranger_cannot_even_connect(swarm: tuple[AccessPlan, str], who: str) -> None:
+    _, endpoint = swarm
+    config = {
+        "nobody": BusConfig(mode="client", connect=[endpoint]),
+        "wrong password": BusConfig(
+            mode="client", connect=[endpoint], user="sensors-0", password="guess"
+        ),
+        "unknown user": BusConfig(mode="client", connect=[endpoint], user="eve", password="x"),
+    }[who]
+    with pytest.raises(BusError):
+        await Bus.open(config)
+
+
+def test_the_rules_deny_by_default_and_name_every_batch() -> None:
+    plan = AccessPlan.create("acl", [[0, 1], [2, 3]])
+    block = acl(plan)
+    assert block["default_permission"] == "deny"
+    users = {u for s in block["subjects"] for u in s["usernames"]}
+    assert users == {"broker", "admin", "sensors-0", "sensors-1"}
+    sends = next(r for r in block["rules"] if r["id"] == "sensors-1-send")
+    assert sorted(sends["key_exprs"]) == sorted(
+        [KEYS.tx(2), KEYS.tx(3), KEYS.control(2), KEYS.control(3)]
+    )
+
+
+def test_the_users_file_is_readable_by_its_owner_only(tmp_path: Path) -> None:
+    plan = AccessPlan.create("acl", [[0]])
+    path = write_users(plan, tmp_path / "users.txt")
+    assert path.stat().st_mode & 0o077 == 0
+    assert len(path.read_text().splitlines()) == 3
