@@ -66,6 +66,7 @@ class SensorActor:
         self.realtime = scenario.emulator.timing == "realtime"
         self.presence: Presence | None = None
         self.pause_for = 0.0
+        self.stopping = False
         rounds = scenario.consensus.iterations
         self.phase_seconds = _BUSY_SHARE * scenario.emulator.tick_seconds / (rounds + 1)
         self.phase_end = 0.0
@@ -96,6 +97,9 @@ class SensorActor:
             self.presence.restore()
 
     def stop(self) -> None:
+        """End the loop now: what is still queued is not worked through (under overload it
+        could take longer than anyone waits for a stop)."""
+        self.stopping = True
         self.inbox.close()
         self.queries.close()
 
@@ -103,7 +107,7 @@ class SensorActor:
         if self.realtime:
             await self._loop_on_clock()
             return
-        while True:
+        while not self.stopping:
             waiting = self.node.phase is not Phase.IDLE
             try:
                 # asyncio.timeout, not wait_for: no task per message (get_batch is cancel-safe)
@@ -119,10 +123,12 @@ class SensorActor:
                 await self._paused()
                 continue
             for item in items:
+                if self.stopping:
+                    return
                 self._send(self._handle(item))
 
     async def _loop_on_clock(self) -> None:
-        while True:
+        while not self.stopping:
             busy = self.node.phase is not Phase.IDLE
             wait = max(self.phase_end - time.monotonic(), 0.0) if busy else _IDLE_POLL
             try:
@@ -142,6 +148,8 @@ class SensorActor:
                 default=-1,
             )
             for k, item in enumerate(items):
+                if self.stopping:
+                    return
                 self._send(self._handle(item, skip=k < last_tick))
             if self.node.phase is Phase.IDLE and self.waiting:
                 self._take_late()
