@@ -5,7 +5,9 @@
 writes, readable by their owner only: `users.txt` (the usrpwd dictionary), `router.json5`
 (the router's zenoh config: that dictionary and the ACL rules) and `credentials.txt` (each
 part's user and password). Start the router with `-c lab-secrets/router.json5`, and every
-part with `--user` and its password in COOPSENSE_PASSWORD.
+part with `--user` and its password in COOPSENSE_PASSWORD. With `--tls-host` the router also
+encrypts: it listens on tls/ endpoints with a certificate signed by a new authority, and the parts
+take `-c lab-secrets/client.json5`, which makes them trust that authority only.
 """
 
 from __future__ import annotations
@@ -13,12 +15,12 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
 from cli.common import ScenarioFile, Seed, Swarm, fail, parse_ids, scenario_from, swarm_name
-from protocol.access import ADMIN, BROKER, AccessPlan, acl, write_users
+from protocol.access import ADMIN, BROKER, AccessPlan, TlsError, acl, make_tls, write_users
 
 
 def _private(path: Path, text: str) -> None:
@@ -34,6 +36,14 @@ def register(app: typer.Typer) -> None:
             list[str], typer.Option("--batch", help="The ids one sensor process runs (repeat).")
         ],
         out: Annotated[Path, typer.Option("--out", help="Folder for the files.")],
+        tls_host: Annotated[
+            list[str] | None,
+            typer.Option(
+                "--tls-host",
+                help="Encrypt too: a name or address the router is reached at (repeat); makes a "
+                "certificate authority and the router's certificate (needs openssl).",
+            ),
+        ] = None,
         swarm: Swarm = "default",
         scenario: ScenarioFile = None,
         seed: Seed = None,
@@ -53,10 +63,23 @@ def register(app: typer.Typer) -> None:
         plan = AccessPlan.create(name, batches)
         out.mkdir(parents=True, exist_ok=True)
         users = write_users(plan, out / "users.txt")
-        router = {
-            "transport": {"auth": {"usrpwd": {"dictionary_file": str(users.resolve())}}},
-            "access_control": acl(plan),
-        }
+        transport: dict[str, Any] = {"auth": {"usrpwd": {"dictionary_file": str(users.resolve())}}}
+        if tls_host:
+            try:
+                tls = make_tls(out / "tls", tls_host)
+            except TlsError as err:
+                raise fail(str(err), 1) from None
+            transport["link"] = {
+                "tls": {
+                    "listen_private_key": str(tls.key.resolve()),
+                    "listen_certificate": str(tls.cert.resolve()),
+                }
+            }
+            client = {
+                "transport": {"link": {"tls": {"root_ca_certificate": str(tls.ca.resolve())}}}
+            }
+            _private(out / "client.json5", json.dumps(client, indent=2) + "\n")
+        router = {"transport": transport, "access_control": acl(plan)}
         _private(out / "router.json5", json.dumps(router, indent=2) + "\n")
         lines = [
             f"{ADMIN}  {plan.passwords[ADMIN]}  coopsense watch / map / fault / stop",
@@ -67,4 +90,7 @@ def register(app: typer.Typer) -> None:
             ),
         ]
         _private(out / "credentials.txt", "\n".join(lines) + "\n")
-        typer.echo(f"wrote {out}/users.txt, router.json5 and credentials.txt", err=True)
+        made = "users.txt, router.json5, credentials.txt" + (
+            ", client.json5, tls/" if tls_host else ""
+        )
+        typer.echo(f"wrote {made} in {out}", err=True)

@@ -30,7 +30,14 @@ from numpy.typing import NDArray
 from agents.coverage import mission_ticks
 from agents.fusion import MAPS
 from agents.streaming import swarm_mass_error
-from protocol.access import ADMIN, BROKER, AccessPlan, router_settings, write_users
+from protocol.access import (
+    ADMIN,
+    BROKER,
+    AccessPlan,
+    make_tls,
+    router_settings,
+    write_users,
+)
 from protocol.bus import Bus, BusConfig, Router, free_tcp_endpoint
 from protocol.codec import decode, encode
 from protocol.keys import Keys
@@ -223,8 +230,9 @@ async def run_emulated(
     `faults` are injected as the mission runs, each shortly before its `at_tick` (None: at
     the start); `snapshot_ticks` are the ticks at which every sensor's maps are taken;
     `during(endpoint, plan)` runs beside the mission (a test's traffic, say) and is cancelled
-    at its end. With `secure` the router requires a user and password of every session and
-    enforces `protocol.access`'s rules (the plan is handed to `during`).
+    at its end. With `secure` the router listens on TLS only (a certificate authority made for
+    the run), requires a user and password of every session and enforces `protocol.access`'s
+    rules (the plan, with the settings a client needs, is handed to `during`).
     """
     stop = stop or asyncio.Event()
     keys = Keys(swarm)
@@ -234,9 +242,15 @@ async def run_emulated(
     with tempfile.TemporaryDirectory(prefix="coopsense-") as tmp:
         tmp_dir = Path(tmp)
         settings = ["scouting/delay=0"]
+        listen = free_tcp_endpoint()
         if plan is not None:
+            # authenticated, ruled and encrypted: tls/ with a certificate authority of our own
+            tls = make_tls(tmp_dir / "tls", ["localhost", "127.0.0.1"])
+            listen = "tls/localhost:" + listen.rsplit(":", 1)[1]
             settings += router_settings(plan, write_users(plan, tmp_dir / "users.txt"))
-        router = Router(BusConfig(mode="router", listen=[free_tcp_endpoint()], overrides=settings))
+            settings += tls.router_settings()
+            plan.client_settings = tls.client_settings()
+        router = Router(BusConfig(mode="router", listen=[listen], overrides=settings))
         logs = log_dir or tmp_dir
         logs.mkdir(parents=True, exist_ok=True)
         scenario_file = tmp_dir / "scenario.json"
@@ -246,10 +260,18 @@ async def run_emulated(
 
         def spawn(name: str, args: list[str], user: str) -> None:
             login = [] if plan is None else ["--user", user]
+            for setting in [] if plan is None else plan.client_settings:
+                login += ["--cfg", setting]
             secret = None if plan is None else plan.passwords[user]
             workers[name] = _spawn([*args, *login, *common], logs, name, secret)
 
-        admin = {} if plan is None else {"user": ADMIN, "password": plan.passwords[ADMIN]}
+        admin: dict[str, Any] = {}
+        if plan is not None:
+            admin = {
+                "user": ADMIN,
+                "password": plan.passwords[ADMIN],
+                "overrides": plan.client_settings,
+            }
         try:
             bus = await Bus.open(BusConfig(mode="client", connect=[router.endpoint], **admin))
         except BaseException:

@@ -383,8 +383,9 @@ def bad_traffic() -> Check:
 def strangers() -> Check:
     check = Check(
         "strangers and forgers",
-        "a swarm behind user/password and ACL rules (lockstep); during the mission a session "
-        "without credentials, one with a wrong password, and sensor batch 0's own user "
+        "a swarm behind TLS, user/password and ACL rules (lockstep); during the mission a "
+        "session without credentials, one with a wrong password, one that does not trust the "
+        "router's certificate, and sensor batch 0's own user "
         "forging frames and controls of batch 1's sensors and listening to their traffic",
         "the strangers cannot connect; nothing forged reaches anyone (no frame counted, "
         "accepted or rejected, the maps equal the reference's bit for bit); nothing is heard",
@@ -396,14 +397,20 @@ def strangers() -> Check:
     async def intrude(endpoint: str, plan: AccessPlan | None) -> None:
         assert plan is not None
         await asyncio.sleep(2.0)  # the mission is under way
-        for name, login in (("no credentials", {}), ("wrong password", _wrong(plan))):
+        tls = {"overrides": plan.client_settings}
+        good = {"user": "sensors-0", "password": plan.passwords["sensors-0"]}
+        strangers: list[tuple[str, dict[str, Any]]] = [
+            ("no credentials", tls),
+            ("wrong password", {**tls, **_wrong(plan)}),
+            ("no trust in the router's certificate", good),
+        ]
+        for name, login in strangers:
             try:
                 async with await Bus.open(BusConfig(mode="client", connect=[endpoint], **login)):
                     tries[f"{name}: connected"] += 1
             except BusError:
                 tries[f"{name}: refused"] += 1
-        user = "sensors-0"  # runs sensors 0-4; the forgeries are for sensor 7
-        login = {"user": user, "password": plan.passwords[user]}
+        login = {**tls, **good}  # sensor batch 0 runs sensors 0-4; the forgeries are for 7
         keys = Keys("rel-acl")
         async with await Bus.open(BusConfig(mode="client", connect=[endpoint], **login)) as bus:
             ears = bus.subscribe(keys.rx(7))
@@ -433,6 +440,7 @@ def strangers() -> Check:
     check.held = (
         tries["no credentials: refused"] == 1
         and tries["wrong password: refused"] == 1
+        and tries["no trust in the router's certificate: refused"] == 1
         and counted_anywhere == 0
         and not heard
         and same

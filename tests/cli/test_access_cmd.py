@@ -41,6 +41,33 @@ def test_the_files_close_a_router_to_strangers_and_open_it_to_the_parts(tmp_path
         assert not asyncio.run(connect(None))
 
 
+def test_with_tls_only_a_part_that_trusts_the_swarms_authority_connects(tmp_path: Path) -> None:
+    out = tmp_path / "secrets"
+    args = ["access", "--batch", "0-19", "--tls-host", "localhost", "--out", str(out)]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    passwords = dict(
+        line.split()[:2] for line in (out / "credentials.txt").read_text().splitlines()
+    )
+    port = free_tcp_endpoint().rsplit(":", 1)[1]
+    endpoint = f"tls/localhost:{port}"
+    router = BusConfig(mode="router", listen=[endpoint], config_file=out / "router.json5")
+
+    async def connect(trusting: bool) -> bool:
+        login: dict[str, str | Path] = {"user": "broker", "password": passwords["broker"]}
+        if trusting:
+            login["config_file"] = out / "client.json5"
+        try:
+            async with await Bus.open(BusConfig(mode="client", connect=[endpoint], **login)):
+                return True
+        except BusError:
+            return False
+
+    with Router(router):
+        assert asyncio.run(connect(trusting=True))
+        assert not asyncio.run(connect(trusting=False))
+
+
 @pytest.mark.parametrize(
     ("batches", "message"),
     [(["0-9"], "no batch runs sensors"), (["0-12", "10-19"], "in two batches")],
