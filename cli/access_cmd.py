@@ -51,7 +51,7 @@ def register(app: typer.Typer) -> None:
         """Write the users, passwords and ACL rules that close a swarm to strangers."""
         sc = scenario_from(scenario, seed)
         name = swarm_name(swarm)
-        batches = [parse_ids(b, sc.sensors.count) for b in batch]
+        batches = [parse_ids(b, sc.sensors.count, "--batch") for b in batch]
         every = [i for b in batches for i in b]
         if len(every) != len(set(every)):
             raise fail("--batch: a sensor is in two batches")

@@ -110,8 +110,8 @@ def swarm_name(name: str) -> str:
         raise fail(str(err)) from None
 
 
-def parse_ids(spec: str, n: int) -> list[int]:
-    """'0-9,12,15-16' -> [0, ..., 9, 12, 15, 16], each below n."""
+def parse_ids(spec: str, n: int, option: str = "--ids") -> list[int]:
+    """'0-9,12,15-16' -> [0, ..., 9, 12, 15, 16], each below n (`option` names it in errors)."""
     ids: list[int] = []
     try:
         for part in spec.split(","):
@@ -121,12 +121,12 @@ def parse_ids(spec: str, n: int) -> list[int]:
                 raise ValueError(part)
             ids.extend(range(a, b + 1))
     except ValueError:
-        raise fail(f"--ids {spec!r}: use ranges like 0-9,12") from None
+        raise fail(f"{option} {spec!r}: use ranges like 0-9,12") from None
     bad = [i for i in ids if not 0 <= i < n]
     if bad:
-        raise fail(f"--ids: sensor {bad[0]} does not exist (the scenario has {n})")
+        raise fail(f"{option}: sensor {bad[0]} does not exist (the scenario has {n})")
     if len(set(ids)) != len(ids):
-        raise fail(f"--ids {spec!r} names a sensor twice")
+        raise fail(f"{option} {spec!r} names a sensor twice")
     return ids
 
 

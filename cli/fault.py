@@ -102,12 +102,12 @@ def register(app: typer.Typer) -> None:
             msg = build_fault(
                 kind,
                 n,
-                sensors=parse_ids(sensors, n) if sensors else None,
+                sensors=parse_ids(sensors, n, "--sensors") if sensors else None,
                 seconds=seconds,
                 loss=loss,
                 latency_ms=latency_ms,
                 jitter_ms=jitter_ms,
-                groups=[parse_ids(g, n) for g in group] if group else None,
+                groups=[parse_ids(g, n, "--group") for g in group] if group else None,
             )
         except ValueError as err:
             raise fail(f"bad fault: {err}") from None
