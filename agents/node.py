@@ -49,6 +49,7 @@ IntArray = NDArray[np.int64]
 BoolArray = NDArray[np.bool_]
 
 
+_NOT_MINE = np.zeros((0, 2))  # a closed-link report for another sensor
 _LATE_BEACON_TICKS = 2  # real time: how old a late beacon may be and still place a neighbour
 
 
@@ -348,8 +349,7 @@ class SensorNode:
         late = late[(late != self.id) & ~np.isin(late, heard)]
         if not len(late):
             return q, p
-        ago = (t - mem.beacon_tick[0, late]).astype(np.float64)[:, None]
-        guess = mem.beacon_q[0, late] + mem.beacon_p[0, late] * (sc.dt * ago)
+        guess = mem.guess(t, sc.dt)[0, late]
         near = np.linalg.norm(guess - msg.q, axis=1) <= sc.sensors.comm_range
         self.counts["late-beacon-neighbours"] += int(near.sum())
         return np.vstack([q, guess[near]]), np.vstack([p, mem.beacon_p[0, late[near]]])
@@ -438,13 +438,15 @@ class SensorNode:
         )
 
     def _closed_rho(self, f: RoundFrame) -> list[FloatArray]:
-        """The frame's closed-link reports, dense; only those meant for me are filled in."""
+        """The frame's closed-link reports: those meant for me dense, the others empty (no
+        one reads them; most frames' reports are for other sensors)."""
         out: list[FloatArray] = []
         at = 0
         sizes = f.stream_closed_sizes.tolist()
         for to, size in zip(f.stream_closed_to.tolist(), sizes, strict=True):
-            rho = np.zeros((self.n_cells, 2))
+            rho = _NOT_MINE
             if to == self.id:
+                rho = np.zeros((self.n_cells, 2))
                 rho[f.stream_closed_cells[at : at + size]] = f.stream_closed_rho[at : at + size]
             out.append(rho)
             at += size

@@ -86,6 +86,10 @@ class LinkMemory:
         self.beacon_p[rows, cols] = p
         self.beacon_tick[rows, cols] = t
 
+    def guess(self, t: int, dt: float) -> FloatArray:
+        """(rows, n, dims): where each sensor's last beacon, dead-reckoned, puts it at tick t."""
+        return self.beacon_q + self.beacon_p * (dt * (t - self.beacon_tick))[..., None]
+
     def receivers(
         self,
         t: int,
@@ -110,8 +114,7 @@ class LinkMemory:
         recent = (self.last_heard >= t - hold + 1) & (self.last_missed >= t - hold)
         if late_beacons:
             recent |= self.beacon_tick >= t - 2
-        guess = self.beacon_q + self.beacon_p * (dt * (t - self.beacon_tick))[..., None]
-        near = np.linalg.norm(guess - q[:, None, :], axis=-1) <= 0.9 * r
+        near = np.linalg.norm(self.guess(t, dt) - q[:, None, :], axis=-1) <= 0.9 * r
         chosen = now | (recent & near)
         chosen[np.arange(len(me)), me] = False
         return np.asarray(chosen, dtype=bool)
@@ -156,7 +159,7 @@ class StreamFrame:
     seen_seq: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     closed_to: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     closed_epoch: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
-    closed_rho: list[FloatArray] = field(default_factory=list)  # each (C, 2)
+    closed_rho: list[FloatArray] = field(default_factory=list)  # (C, 2) where closed_to is me
     reclaimed_to: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     reclaimed_epoch: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
@@ -366,12 +369,10 @@ class RunningSumSensor:
         return out, z.copy()
 
 
-def swarm_mass_error(
-    held: dict[int, float], injected: dict[int, float], links: dict[int, dict[str, Any]]
-) -> float:
+def swarm_mass_error(books: dict[int, dict[str, float]], links: dict[int, dict[str, Any]]) -> float:
     """|held + in flight - injected| of the information (z) over the whole swarm, relative to
-    what was injected, from each sensor's `link_books` (a run with no crash: every sensor that
-    ever held mass reports).
+    what was injected, from each sensor's `books` and `link_books` (a run with no crash: every
+    sensor that ever held mass reports).
 
     In flight on a live link j -> i is sigma_j - rho_ij (sigma_j - baseline while i has not
     taken it up); on a dead one not yet taken back, j's final sigma on it minus what i credited
@@ -389,6 +390,6 @@ def swarm_mass_error(
             in_flight += sigma - rho_into.get((j, int(i), int(epoch)), baseline)
         for i, epoch, final, baseline in book["closing"]:
             in_flight += final - rho_into.get((j, int(i), int(epoch)), baseline)
-    total_in = sum(injected.values())
-    books = sum(held.values()) + in_flight
-    return abs(books - total_in) / total_in if total_in > 0 else 0.0
+    total_in = sum(b["injected_z"] for b in books.values())
+    balance = sum(b["held_z"] for b in books.values()) + in_flight
+    return abs(balance - total_in) / total_in if total_in > 0 else 0.0

@@ -105,13 +105,11 @@ class RadioModel:
         keys), so it is held; one of a tick long gone, or of a sensor not alive at its tick,
         is counted and dropped.
         """
-        latest = max(self.positions, default=-1)
         known = tick in self.positions
         if known and sender not in self.expected(tick):
             self.counts["frame-of-no-live-sensor"] += 1
             return
-        if not latest - self.keep_ticks <= tick <= latest + 2:
-            self.counts["frame-out-of-window"] += 1
+        if not self._in_window(tick):
             return
         slot = self.frames.setdefault((tick, round_), {})
         if sender in slot:
@@ -119,6 +117,14 @@ class RadioModel:
             return
         slot[sender] = raw
         self.sent[sender] += 1
+
+    def _in_window(self, tick: int) -> bool:
+        """A frame's tick is among the last `keep_ticks` or at most two ahead (else counted)."""
+        latest = max(self.positions, default=-1)
+        if latest - self.keep_ticks <= tick <= latest + 2:
+            return True
+        self.counts["frame-out-of-window"] += 1
+        return False
 
     def complete(self, tick: int, round_: int) -> bool:
         """Every sensor alive at the tick (and not gone since) has transmitted for it."""
@@ -170,9 +176,7 @@ class RadioModel:
     def route(self, sender: int, tick: int, round_: int) -> list[tuple[int, float]] | None:
         """Real time: who gets this frame, each after how many seconds; None while the world's
         state of `tick` has not come (the caller holds the frame and asks again)."""
-        latest = max(self.positions, default=-1)
-        if not latest - self.keep_ticks <= tick <= latest + 2:
-            self.counts["frame-out-of-window"] += 1
+        if not self._in_window(tick):
             return []
         view = self._view(tick)
         if view is None:

@@ -78,11 +78,7 @@ class EmulatorResult:
     def mass_error(self) -> float:
         """The streaming filter's swarm-wide books (`agents.streaming.swarm_mass_error`)."""
         books = {i: b for i, b in enumerate(self.sensor_books) if b}
-        return swarm_mass_error(
-            {i: b["held_z"] for i, b in books.items()},
-            {i: b["injected_z"] for i, b in books.items()},
-            self.sensor_links,
-        )
+        return swarm_mass_error(books, self.sensor_links)
 
     @property
     def ticks_per_second(self) -> float:

@@ -46,11 +46,7 @@ def test_mass_held_plus_in_flight_equals_mass_injected_across_the_swarm(
     books = {n.id: n.stream.books() for n in nodes}
     assert sum(b["links_died"] for b in books.values()) > 0  # links came and went
     assert sum(b["reclaimed_z"] for b in books.values()) > 0  # and their rest came back
-    error = swarm_mass_error(
-        {i: b["held_z"] for i, b in books.items()},
-        {i: b["injected_z"] for i, b in books.items()},
-        {n.id: n.stream.link_books() for n in nodes},
-    )
+    error = swarm_mass_error(books, {n.id: n.stream.link_books() for n in nodes})
     assert error < 1e-9
 
 
@@ -60,11 +56,7 @@ def test_the_swarm_books_catch_a_credit_counted_twice_which_local_books_cannot()
 
     def errors() -> tuple[float, float]:
         books = {n.id: n.stream.books() for n in nodes}
-        swarm = swarm_mass_error(
-            {i: b["held_z"] for i, b in books.items()},
-            {i: b["injected_z"] for i, b in books.items()},
-            {n.id: n.stream.link_books() for n in nodes},
-        )
+        swarm = swarm_mass_error(books, {n.id: n.stream.link_books() for n in nodes})
         local = sum(b["held_z"] + b["sent_z"] - b["credited_z"] for b in books.values())
         return swarm, abs(local - sum(b["injected_z"] for b in books.values()))
 

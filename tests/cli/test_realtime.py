@@ -10,6 +10,7 @@ import pytest
 from numpy.typing import NDArray
 
 from agents.fusion import STREAM
+from broker_sim import metrics
 from broker_sim.field import cell_centres, field_values
 from cli.orchestrate import EmulatorResult, run_emulated
 from protocol.scenario import Scenario
@@ -41,12 +42,8 @@ def rmse_over_centre(result: EmulatorResult, variant: str) -> NDArray[np.float64
     sc = result.scenario
     truth = field_values(sc.field, cell_centres(sc.grid))
     seen = result.centralized_confidence > 0
-
-    def rmse(m: NDArray[np.float64]) -> NDArray[np.float64]:
-        m = np.where(np.isnan(m), 0.0, m)
-        return np.asarray(np.sqrt(np.mean((m[..., seen] - truth[seen]) ** 2, axis=-1)))
-
-    return rmse(result.maps[variant]) / rmse(result.centralized)
+    mine = metrics.map_rmse(result.maps[variant], truth, seen)
+    return mine / metrics.map_rmse(result.centralized, truth, seen)
 
 
 def counted(result: EmulatorResult, key: str) -> int:
