@@ -1,44 +1,73 @@
-"""The asyncio shell around one `SensorNode`: bytes from Zenoh in, bytes to Zenoh out.
+"""The asyncio shell around one `SensorNode`: its ticks and bundles in, its messages out.
 
-The actor uses only its own keys (tick/<i>, rx/<i> in; tx/<i>, control/<i> out; agent/<i>/map
-and alive/sensor/<i>), so it runs unchanged in any process on any machine. What it guarantees:
-every inbound message is validated at the edge and a bad one is counted, never raised; a round
-whose bundle does not come within `round_timeout` goes on without it (counted in
-`node.counts["timeouts"]`); outbound frames use blocking publishers, so the local transmit
-queue never sheds them (Zenoh may still lose them on a broken link).
+An actor is one sensor: its own task, its own liveliness token (alive/sensor/<i>) and map
+queryable (agent/<i>/map), its own timeouts and phase clock. Its traffic goes through the host
+that runs it (`agents.host`), which takes the host's messages off Zenoh, checks them, hands each
+actor its own (`take_tick`, `take_bundle`), and sends what the actors say (`post`) in one
+message per kind a loop turn. What it guarantees: every frame is checked before the node sees
+it and a bad one is counted, never raised; a round whose bundle does not come within
+`round_timeout` goes on without it (counted in `node.counts["timeouts"]`).
 
-Real time: the actor keeps the clock. A tick's L + 1 phases each last an equal share of 90% of
-`emulator.tick_seconds` from the moment its TickMsg came (the rest is slack before the next
-tick); a phase ends at its deadline, or sooner once every neighbour it expects has been heard.
-The node then gets whatever arrived for that (tick, round), plus every frame that came too
-late for its own round (the node counts those as stale and lets only the streaming filter
-take them). A TickMsg that
-comes while the previous tick is still running ends that tick at once with what it has: the
-sensor never blocks on a neighbour, nor falls behind the world.
+Real time: a `PhaseClock` keeps the schedule of each tick's phases and holds the bundles until
+their phase ends (the host puts them there); the actor only sleeps until the clock's deadline
+or the next tick. A
+TickMsg that comes while the previous tick is still running ends that tick at once with what
+it has: the sensor never blocks on a neighbour, nor falls behind the world.
 """
 
 from __future__ import annotations
 
 import asyncio
 import time
-from collections import defaultdict
+from collections.abc import Callable
+from dataclasses import dataclass, field
 
-from agents.node import Phase, SensorNode
-from protocol.bus import Bus, Inbox, InboxClosed, IncomingQuery, Received
+from agents.node import Frame, Phase, SensorNode
+from agents.phase_clock import PhaseClock
+from protocol.bus import Bus, Inbox, InboxClosed, IncomingQuery
 from protocol.codec import encode
-from protocol.inbound import RejectLog, accept
-from protocol.keys import KeyError_, Keys
+from protocol.frames import TickMsg, WireMessage
+from protocol.inbound import RejectLog
+from protocol.keys import Keys
 from protocol.lifecycle import Presence, presence
-from protocol.messages import Beacon, Context, ControlMsg, Message, RoundFrame, RxBundle, TickMsg
 from protocol.scenario import Scenario
 
 _IDLE_POLL = 1.0
-_PAUSE = "\0pause"  # not a key: the wake-up `pause` pushes into the inbox
 _BUSY_SHARE = 0.9  # real time: the share of a tick its phases take
+Post = Callable[[int, list[WireMessage]], None]
+
+
+@dataclass
+class Heard:
+    """What the radio delivered to one sensor for one (tick, round), checked by its host."""
+
+    tick: int
+    round: int
+    frames: list[Frame] = field(default_factory=list)
+
+
+@dataclass
+class Ticked:
+    """A tick for this sensor, and when its host took it: every sensor of a host starts the
+    tick's phases at that same moment, so they end them together and their frames leave in
+    one message."""
+
+    msg: TickMsg
+    at: float
+
+
+@dataclass
+class _Pause:
+    seconds: float
+
+
+Item = Ticked | Heard | _Pause
 
 
 class SensorActor:
-    """Sensor `sensor_id` of swarm `swarm`, on a shared bus."""
+    """Sensor `sensor_id` of swarm `swarm`: its messages come from its host through
+    `take_tick` / `take_bundle`, and go back through `post(sensor_id, messages)`; its
+    `rejects` count what its host refused of this sensor's traffic."""
 
     def __init__(
         self,
@@ -46,6 +75,7 @@ class SensorActor:
         scenario: Scenario,
         swarm: str,
         sensor_id: int,
+        post: Post,
         incarnation: int = 0,
         checkpoint: bytes | None = None,
     ) -> None:
@@ -55,46 +85,36 @@ class SensorActor:
         self.node = SensorNode(scenario, sensor_id, incarnation)
         if checkpoint is not None:
             self.node.restore(checkpoint)
-        self.ctx = Context(scenario.sensors.count, scenario.grid.n_cells, scenario.sensors.dims)
+        self.post = post
         self.rejects = RejectLog(f"sensor {sensor_id}")
         self.round_timeout = scenario.emulator.round_timeout
-        self.tx = bus.publisher(self.keys.tx(sensor_id), block=True)
-        self.control = bus.publisher(self.keys.control(sensor_id), block=True)
-        self.inbox: Inbox[Received] = bus.subscribe(self.keys.tick(sensor_id))
-        bus.subscribe(self.keys.rx(sensor_id), into=self.inbox)
+        self.inbox: Inbox[Item] = Inbox()
         self.queries = bus.queryable(self.keys.agent_map(sensor_id))
         self.realtime = scenario.emulator.timing == "realtime"
         self.presence: Presence | None = None
-        self.pause_for = 0.0
         self.stopping = False
         rounds = scenario.consensus.iterations
-        self.phase_seconds = _BUSY_SHARE * scenario.emulator.tick_seconds / (rounds + 1)
-        self.phase_end = 0.0
-        # real time: frames by the (tick, round) they were sent for, until their phase ends
-        self.waiting: defaultdict[tuple[int, int], list[RxBundle]] = defaultdict(list)
+        phase = _BUSY_SHARE * scenario.emulator.tick_seconds / (rounds + 1)
+        self.clock: PhaseClock[Heard] = PhaseClock(phase)
 
-    async def run(self) -> None:
-        """Serve until the inbox is closed (by `stop`) or the task is cancelled."""
-        alive = self.keys.alive("sensor", self.id)
-        async with presence(self.bus, alive, self._serve_queries()) as self.presence:
-            await self._loop()
+    # -- what the host hands over ------------------------------------------------------------
+
+    def take_tick(self, tick: TickMsg, at: float) -> None:
+        self.inbox.push(Ticked(tick, at))
+
+    def take_bundle(self, heard: Heard) -> None:
+        """Lockstep: the bundle ends the phase it is for, so it wakes the actor. Real time: it
+        waits in the clock for its phase to end, which only the clock's deadline does: no
+        wake-up per bundle."""
+        if self.realtime:
+            self.clock.hold(heard)
+        else:
+            self.inbox.push(heard)
 
     def pause(self, seconds: float) -> None:
         """Freeze for `seconds`, as a stopped process would: no frames, no token (the swarm
         sees this sensor gone); then drop what came meanwhile and wait for the next tick."""
-        self.pause_for = seconds
-        self.inbox.push(Received(_PAUSE, b""))  # wakes the loop now
-
-    async def _paused(self) -> None:
-        seconds, self.pause_for = self.pause_for, 0.0
-        if self.presence is not None:
-            self.presence.withdraw()
-        await asyncio.sleep(seconds)
-        self.node.counts["dropped-while-paused"] += len(self.inbox.get_nowait_all())
-        self.waiting.clear()
-        self.node.resync()
-        if self.presence is not None:
-            self.presence.restore()
+        self.inbox.push(_Pause(seconds))
 
     def stop(self) -> None:
         """End the loop now: what is still queued is not worked through (under overload it
@@ -103,10 +123,15 @@ class SensorActor:
         self.inbox.close()
         self.queries.close()
 
+    # -- the loop -----------------------------------------------------------------------------
+
+    async def run(self) -> None:
+        """Serve until stopped or the task is cancelled."""
+        alive = self.keys.alive("sensor", self.id)
+        async with presence(self.bus, alive, self._serve_queries()) as self.presence:
+            await (self._loop_on_clock() if self.realtime else self._loop())
+
     async def _loop(self) -> None:
-        if self.realtime:
-            await self._loop_on_clock()
-            return
         while not self.stopping:
             waiting = self.node.phase is not Phase.IDLE
             try:
@@ -119,147 +144,85 @@ class SensorActor:
                 continue
             except InboxClosed:
                 return
-            if self.pause_for:
-                await self._paused()
-                continue
             for item in items:
                 if self.stopping:
                     return
-                self._send(self._handle(item))
+                if isinstance(item, _Pause):
+                    await self._paused(item.seconds)
+                    break
+                if isinstance(item, Ticked):
+                    self._send(self.node.on_tick(item.msg))
+                else:
+                    self._send(self.node.on_bundle(item.tick, item.round, item.frames))
 
     async def _loop_on_clock(self) -> None:
+        clock, node = self.clock, self.node
         while not self.stopping:
-            busy = self.node.phase is not Phase.IDLE
-            wait = max(self.phase_end - time.monotonic(), 0.0) if busy else _IDLE_POLL
             try:
-                async with asyncio.timeout(wait):
+                async with asyncio.timeout(clock.wait_for(time.monotonic(), _IDLE_POLL)):
                     items = await self.inbox.get_batch()
             except TimeoutError:
                 items = []
             except InboxClosed:
                 return
-            if self.pause_for:
-                await self._paused()
-                continue
             # a process that fell behind sheds load: of the ticks waiting, only the newest
             # runs; the older ones give the node their readings and nothing else
-            last_tick = max(
-                (k for k, item in enumerate(items) if item.key.rsplit("/", 2)[-2] == "tick"),
-                default=-1,
-            )
+            ticks = [k for k, item in enumerate(items) if isinstance(item, Ticked)]
             for k, item in enumerate(items):
                 if self.stopping:
                     return
-                self._send(self._handle(item, skip=k < last_tick))
-            if self.node.phase is Phase.IDLE and self.waiting:
-                self._take_late()
-            now = time.monotonic()
-            if self.node.phase is not Phase.IDLE and (now >= self.phase_end or self._all_heard()):
-                if now > self.phase_end + self.phase_seconds / 2:
-                    self.node.counts["phase-overrun"] += 1  # this process is too busy
+                if isinstance(item, _Pause):
+                    await self._paused(item.seconds)
+                    break
+                if not isinstance(item, Ticked):  # bundles go to the clock, not through here
+                    continue
+                if k < ticks[-1]:
+                    node.skip_tick(item.msg)
+                else:
+                    self._send(self._start_on_clock(item))
+            if node.phase is Phase.IDLE:
+                for slot, bundles in clock.late(node.completed_tick):
+                    node.on_bundle(*slot, self._open_all(bundles))
+            if node.phase is not Phase.IDLE and clock.phase_over(time.monotonic()):
                 self._send(self._end_phase())
-                self.phase_end += self.phase_seconds
 
-    def _all_heard(self) -> bool:
-        """Every neighbour the current phase expects has been heard (none expected: no)."""
-        expected = self.node.expected()
-        if not expected:
-            return False
-        heard = {
-            s
-            for bundle in self.waiting.get((self.node.tick, self.node.round), [])
-            for s in bundle.senders.tolist()
-        }
-        return expected <= heard
+    async def _paused(self, seconds: float) -> None:
+        if self.presence is not None:
+            self.presence.withdraw()
+        await asyncio.sleep(seconds)
+        dropped = len(self.inbox.get_nowait_all()) + self.clock.clear()
+        self.node.counts["dropped-while-paused"] += dropped
+        self.node.resync()
+        if self.presence is not None:
+            self.presence.restore()
 
-    def _frames(self, slots: list[tuple[int, int]]) -> list[Message]:
-        """The frames of these waiting slots, decoded and checked now (not when they came:
-        a bundle that is shed is never decoded)."""
-        frames: list[Message] = []
-        for slot in slots:
-            for bundle in self.waiting.pop(slot):
-                frames += self._open(bundle)
-        return frames
-
-    def _end_phase(self) -> list[Message]:
+    def _end_phase(self) -> list[WireMessage]:
         """Hand the node the current phase's frames and every late one."""
-        now = (self.node.tick, self.node.round)
-        for old in [k for k in self.waiting if k[0] < now[0] - 1]:
-            self.node.counts["shed-bundles"] += len(self.waiting.pop(old))
-        frames = self._frames(sorted(k for k in self.waiting if k <= now))
-        return self.node.on_bundle(now[0], now[1], frames)
+        node = self.node
+        slot = (node.tick, node.round)
+        frames = self._open_all(self.clock.end_phase(time.monotonic(), slot))
+        out = node.on_bundle(*slot, frames)
+        if node.phase is Phase.IDLE:
+            self.clock.idle()
+        return out
 
-    def _take_late(self) -> None:
-        """Between ticks: frames of ticks done go to the node at once (the streaming filter
-        credits them), so what was sent in a mission's last rounds is not left in flight."""
-        done = self.node.completed_tick
-        for slot in sorted(k for k in self.waiting if k[0] <= done):
-            self.node.on_bundle(*slot, self._frames([slot]))
-
-    def _start_on_clock(self, tick: TickMsg) -> list[Message]:
-        out: list[Message] = []
+    def _start_on_clock(self, tick: Ticked) -> list[WireMessage]:
+        out: list[WireMessage] = []
         while self.node.phase is not Phase.IDLE:  # a tick overtaken: end it with what came
             self.node.counts["overtaken-phases"] += 1
             out += self._end_phase()
-        out += self.node.on_tick(tick)
-        if self.node.tick == tick.tick and self.node.phase is not Phase.IDLE:
-            self.phase_end = time.monotonic() + self.phase_seconds
+        out += self.node.on_tick(tick.msg)
+        if self.node.tick == tick.msg.tick and self.node.phase is not Phase.IDLE:
+            self.clock.start(tick.at)
         return out
 
-    def _handle(self, item: Received, *, skip: bool = False) -> list[Message]:
-        if item.key == _PAUSE:
-            return []
-        try:
-            kind, ident = self.keys.sensor_of(item.key)
-        except KeyError_ as err:
-            self.rejects.reject("bad-key", str(err), item.key)
-            return []
-        if ident != self.id:
-            self.rejects.reject("not-mine", f"key of sensor {ident}", item.key)
-            return []
-        return self._on_tick(item, skip) if kind == "tick" else self._on_bundle(item)
+    @staticmethod
+    def _open_all(bundles: list[Heard]) -> list[Frame]:
+        return [f for heard in bundles for f in heard.frames]
 
-    def _on_tick(self, item: Received, skip: bool = False) -> list[Message]:
-        tick = accept(item.payload, TickMsg, self.ctx, self.rejects, key=item.key)
-        if tick is None:
-            return []
-        if tick.sensor != self.id:
-            self.rejects.reject("impersonation", f"tick for sensor {tick.sensor}", item.key)
-            return []
-        if self.realtime:
-            if skip:
-                self.node.skip_tick(tick)
-                return []
-            return self._start_on_clock(tick)
-        return self.node.on_tick(tick)
-
-    def _on_bundle(self, item: Received) -> list[Message]:
-        bundle = accept(item.payload, RxBundle, self.ctx, self.rejects, key=item.key)
-        if bundle is None:
-            return []
-        if bundle.receiver != self.id:
-            self.rejects.reject("impersonation", f"bundle for {bundle.receiver}", item.key)
-            return []
-        if self.realtime:
-            self.waiting[(bundle.tick, bundle.round)].append(bundle)
-            return []
-        return self.node.on_bundle(bundle.tick, bundle.round, self._open(bundle))
-
-    def _open(self, bundle: RxBundle) -> list[Message]:
-        """The bundle's frames, each checked against the sender the radio names for it."""
-        frames: list[Message] = []
-        key = self.keys.rx(self.id)
-        for sender, raw in bundle.split():
-            frame = accept(
-                raw, (Beacon, RoundFrame), self.ctx, self.rejects, key=key, sender=sender
-            )
-            if frame is not None:
-                frames.append(frame)
-        return frames
-
-    def _send(self, messages: list[Message]) -> None:
-        for msg in messages:
-            (self.control if isinstance(msg, ControlMsg) else self.tx).put(encode(msg))
+    def _send(self, messages: list[WireMessage]) -> None:
+        if messages:
+            self.post(self.id, messages)
 
     async def _serve_queries(self) -> None:
         query: IncomingQuery
@@ -267,6 +230,7 @@ class SensorActor:
             reply = self.node.map_reply()
             counts = {
                 **reply.counts,
+                **self.clock.counts,
                 **{f"rejected-{k}": v for k, v in self.rejects.counts.items()},
             }
             query.reply(encode(reply.model_copy(update={"counts": counts})))

@@ -8,6 +8,7 @@ message is ever sent.
 
 from __future__ import annotations
 
+import bisect
 import math
 from functools import cached_property
 
@@ -42,6 +43,7 @@ class CoveragePath:
         self.seg_len = np.hypot(seg[:, 0], seg[:, 1])
         self.seg_dir = seg / np.where(self.seg_len > 0, self.seg_len, 1.0)[:, None]
         self.arc = np.r_[0.0, np.cumsum(self.seg_len)]
+        self._arc = self.arc.tolist()  # for bisect: a leader is asked for every tick
 
     @cached_property
     def length(self) -> float:
@@ -59,7 +61,8 @@ class CoveragePath:
     def leader(self, tick: int) -> tuple[FloatArray, FloatArray]:
         """(q_t, p_t) at the start of a tick, in the scenario's dimension (height 0 in 3-D)."""
         s = min(tick * self.dt * self.speed, self.length)
-        k = int(np.clip(np.searchsorted(self.arc, s, side="right") - 1, 0, len(self.seg_len) - 1))
+        # np.searchsorted(arc, s, side="right") - 1, clipped to a segment: bisect on a list
+        k = min(max(bisect.bisect_right(self._arc, s) - 1, 0), len(self.seg_len) - 1)
         q2 = self.waypoints[k] + (s - self.arc[k]) * self.seg_dir[k]
         p2 = self.speed * self.seg_dir[k] if s < self.length else np.zeros(2)
         q, p = np.zeros(self.dims), np.zeros(self.dims)

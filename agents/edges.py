@@ -1,9 +1,14 @@
-"""Sums over edge lists, shared by the consensus filters and the flocking control."""
+"""Sums over edge lists, shared by the consensus filters and the flocking control, and the one
+order in which the streaming filter adds up what it credits."""
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+
 import numpy as np
 from numpy.typing import NDArray
+
+from agents.rows import put_rows, take_rows
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -61,3 +66,34 @@ def expand(starts: IntArray, counts: IntArray) -> tuple[IntArray, IntArray]:
     offsets = np.cumsum(counts) - counts
     pos = starts[block] + (np.arange(int(counts.sum())) - offsets[block])
     return block, pos
+
+
+def add_in_order(out: FloatArray, segments: Iterable[tuple[IntArray | slice, FloatArray]]) -> None:
+    """out[index] += values for each (index, values) segment in turn, no index twice within one.
+
+    This is the one order in which the streaming filter sums credits (and reclaims): each
+    element of `out` receives its terms one at a time, left to right, starting from what it
+    holds. A sensor node passes one segment per sender heard, in sender order; the reference
+    passes `by_rank` slices of its links, whose k-th slice holds the k-th sender of every
+    receiver. Floating-point addition is not associative, so both sides must add in the same
+    order to agree to the last bit (np.add.reduceat does not promise one).
+    """
+    rows = out.ndim == 2 and out.shape[1] == 2 and out.flags.c_contiguous
+    for index, values in segments:
+        if rows and not isinstance(index, slice):  # a sensor's (C, 2) sums: the quick path
+            put_rows(out, index, take_rows(out, index) + values)
+        else:
+            out[index] += values
+
+
+def by_rank(dst: IntArray) -> list[IntArray]:
+    """Positions of a sorted `dst` array by rank within their run: slice k holds the k-th
+    element of every run (so no dst value twice in a slice), in dst order."""
+    groups = Groups(dst, 0)
+    if not len(dst):
+        return []
+    starts = np.repeat(groups.starts, np.diff(np.append(groups.starts, len(dst))))
+    rank = np.arange(len(dst)) - starts
+    order = np.argsort(rank, kind="stable")
+    bounds = np.searchsorted(rank[order], np.arange(int(rank.max()) + 2))
+    return [order[bounds[k] : bounds[k + 1]] for k in range(len(bounds) - 1)]

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from agents.edges import sum_by_dst
+from agents.edges import Groups
 from protocol.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
@@ -111,13 +111,12 @@ def flocking_control(
     a_ij = bump(z / params.r_alpha, params.h)
     grad = phi_alpha(z, params)[:, None] * n_ij
     cons = a_ij[:, None] * (p[src] - p[dst])
-    f_alpha = params.c1_alpha * sum_by_dst(dst, grad, n) + params.c2_alpha * sum_by_dst(
-        dst, cons, n
-    )
+    by_dst = Groups(dst, n)  # the runs of dst, found once for the five sums
+    f_alpha = params.c1_alpha * by_dst.sum(grad) + params.c2_alpha * by_dst.sum(cons)
     # eq 39: the local centroid of N_i u {i}
-    count = 1.0 + sum_by_dst(dst, np.ones(len(dst)), n)[:, None]
-    q_bar = (q[:n] + sum_by_dst(dst, q[src], n)) / count
-    p_bar = (p[:n] + sum_by_dst(dst, p[src], n)) / count
+    count = 1.0 + by_dst.sum(np.ones(len(dst)))[:, None]
+    q_bar = (q[:n] + by_dst.sum(q[src])) / count
+    p_bar = (p[:n] + by_dst.sum(p[src])) / count
     f_t = (
         -params.c1_t * (q[:n] - q_t)
         - params.c2_t * (p[:n] - p_t)

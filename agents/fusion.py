@@ -6,24 +6,37 @@ swarm, and both update them through the same methods, indexed by cell (or sensor
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+from typing import Any
+
 import numpy as np
 from numpy.typing import NDArray
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
+Index = NDArray[np.integer[Any]]  # cell indices, of any integer dtype
 
+# The per-tick filters, each fused over time by `TemporalFusion` in both updates.
 FILTERS = ("design1", "design2", "ratio")
 UPDATES = ("weighted", "normal")
 VARIANTS = tuple(f"{f}-{u}" for f in FILTERS for u in UPDATES)
 # The streaming running-sums filter (agents.streaming) needs no temporal update: its mass
 # already holds every measurement made.
 STREAM = "stream"
-MAPS = (*VARIANTS, STREAM)  # every map a sensor holds
+MAPS = (*VARIANTS, STREAM)  # every map a sensor can hold
 
 
-def answer_map(default_variant: str) -> str:
-    """The map named by `consensus.default_variant`: a filter's weighted update, or stream."""
-    return STREAM if default_variant == STREAM else f"{default_variant}-weighted"
+def maps_of(filters: Iterable[str]) -> tuple[str, ...]:
+    """The maps that the filters `filters` (scenario.consensus.maps) produce, in a fixed order:
+    stream first, then each per-tick filter's weighted and normal update."""
+    chosen = set(filters)
+    per_tick = [f"{f}-{u}" for f in ("ratio", "design1", "design2") if f in chosen for u in UPDATES]
+    return (STREAM, *per_tick) if STREAM in chosen else tuple(per_tick)
+
+
+def answer_map(filter_name: str) -> str:
+    """The map of filter `filter_name` that is the answer: its weighted update, or stream."""
+    return STREAM if filter_name == STREAM else f"{filter_name}-weighted"
 
 
 def _ratio(num: FloatArray, den: FloatArray) -> FloatArray:
@@ -48,7 +61,7 @@ class TemporalFusion:
         self.normal_sum = np.zeros(size)
         self.normal_count = np.zeros(size)
 
-    def update(self, index: IntArray, estimate: FloatArray, weight: FloatArray) -> None:
+    def update(self, index: Index, estimate: FloatArray, weight: FloatArray) -> None:
         """Fuse spatial estimates E(t) with confidences W(t) at distinct flat indices."""
         self.weighted_num[index] += weight * estimate
         self.weighted_den[index] += weight

@@ -1,11 +1,21 @@
-"""A process full of sensors: one bus, many actors, one stop (see `protocol.lifecycle`).
+"""A process full of sensors: one bus, many actors, their traffic in one message per phase.
 
-`SensorHost` runs the actors and applies the faults that name them (admin/fault): kill is a
-crash-stop (the actor and all it held are gone; its token goes with it), restart brings a
-killed sensor back as a new incarnation with its last checkpoint restored, pause freezes one
-(`SensorActor.pause`). Every `emulator.checkpoint_every` ticks each sensor's checkpoint is
-written to `checkpoint_dir` (write to a temporary file, then rename: a crash mid-write leaves
-the previous checkpoint whole). A fault for sensors this process does not run is ignored.
+`SensorHost` is the sensors' way onto Zenoh. It is named by the ids it runs (`keys.spec_of`)
+and speaks on that name's keys: the world's ticks for its sensors come in one `Batch`
+(world/tick/<host>), the radio's deliveries for one (tick, round) in one `Delivery`
+(radio/rx/<host>); what its actors say in one loop turn goes out as one Batch of frames
+(radio/tx/<host>) and one of controls (world/control/<host>). The messages of a swarm per
+phase are then a few per host, not a few per sensor: on this 2-core machine a message costs
+about as much CPU as a sensor's whole round, and counting per sensor set the emulator's speed.
+Every message is checked where it comes in; frames heard by several of its sensors are
+checked once (`SharedFrames`).
+
+It applies the faults that name its sensors (admin/fault): kill is a crash-stop (the actor
+and all it held are gone; its token goes with it), restart brings a killed sensor back as a
+new incarnation with its last checkpoint restored, pause freezes one (`SensorActor.pause`).
+Every `emulator.checkpoint_every` ticks each sensor's checkpoint is written to
+`checkpoint_dir` (write to a temporary file, then rename: a crash mid-write leaves the previous
+checkpoint whole). A fault for sensors this process does not run is ignored.
 """
 
 from __future__ import annotations
@@ -15,22 +25,26 @@ import contextlib
 import logging
 import os
 import tempfile
+import time
 from pathlib import Path
 
-from agents.actor import SensorActor
-from protocol.bus import Bus, BusConfig
-from protocol.inbound import RejectLog, accept
-from protocol.keys import Keys
-from protocol.lifecycle import run_parts
-from protocol.messages import Context, Fault
+from agents.actor import Heard, SensorActor
+from protocol.bus import Bus, BusConfig, InboxClosed, IncomingQuery, Received
+from protocol.checks import Context
+from protocol.codec import encode
+from protocol.frames import Batch, ControlMsg, Delivery, TickMsg, WireMessage, batch
+from protocol.inbound import RejectLog, SharedFrames, accept
+from protocol.keys import KeyError_, Keys, spec_of
+from protocol.lifecycle import presence, run_parts
+from protocol.messages import Fault, HostStats
 from protocol.scenario import Scenario
 
 log = logging.getLogger("coopsense.sensors")
-_CHECK_EVERY = 0.5  # seconds between looks at whether a checkpoint is due
+_CHECK_EVERY = 0.5  # seconds between looks at faults due and checkpoints
 
 
 class SensorHost:
-    """The sensors `ids` of one process, with their faults and checkpoints."""
+    """The sensors `ids` of one process, with their traffic, faults and checkpoints."""
 
     def __init__(
         self,
@@ -42,39 +56,124 @@ class SensorHost:
     ) -> None:
         self.bus, self.scenario, self.swarm = bus, scenario, swarm
         self.keys = Keys(swarm)
-        self.ids = list(ids)
+        self.ids = sorted(ids)
+        self.name = spec_of(self.ids)
         self.every = scenario.emulator.checkpoint_every
         self.dir = checkpoint_dir or Path(tempfile.gettempdir()) / f"coopsense-{swarm}-checkpoints"
         self.dir.mkdir(parents=True, exist_ok=True)
         self.ctx = Context(scenario.sensors.count, scenario.grid.n_cells, scenario.sensors.dims)
-        self.rejects = RejectLog("sensor host")
-        self.faults = bus.subscribe(self.keys.fault)
+        self.shared = SharedFrames(self.ctx)  # frames checked once for all these sensors
+        self.rejects = RejectLog(f"sensor host {self.name}")
+        self.inbox = bus.subscribe(self.keys.tick(self.name))
+        bus.subscribe(self.keys.rx(self.name), into=self.inbox)
+        bus.subscribe(self.keys.fault, into=self.inbox)
+        self.tx = bus.publisher(self.keys.tx(self.name), block=True)
+        self.control = bus.publisher(self.keys.control(self.name), block=True)
+        self.stats_queries = bus.queryable(self.keys.host_stats(self.name))
         self.actors: dict[int, SensorActor] = {}
         self.tasks: dict[int, asyncio.Task[None]] = {}
         self.incarnation = dict.fromkeys(self.ids, 0)
         self.saved_tick = dict.fromkeys(self.ids, -1)
         self.stopping = False
         self.pending: list[Fault] = []
+        self.outbox: list[tuple[int, WireMessage]] = []
+        self._flush_due = False
+
+    # -- the actors' traffic ------------------------------------------------------------------
+
+    def post(self, sensor: int, messages: list[WireMessage]) -> None:
+        """What an actor says; sent with everything else said in this loop turn."""
+        self.outbox += [(sensor, m) for m in messages]
+        if not self._flush_due:
+            self._flush_due = True
+            asyncio.get_running_loop().call_soon(self._flush)
+
+    def _flush(self) -> None:
+        self._flush_due = False
+        out, self.outbox = self.outbox, []
+        frames = [(i, m.encode()) for i, m in out if not isinstance(m, ControlMsg)]
+        controls = [(i, m.encode()) for i, m in out if isinstance(m, ControlMsg)]
+        with contextlib.suppress(Exception):  # a bus closing under us: the mission is over
+            if frames:
+                self.tx.put(batch(frames))
+            if controls:
+                self.control.put(batch(controls))
+
+    def _on_item(self, item: Received) -> None:
+        if item.key == self.keys.fault:
+            fault = accept(item.payload, Fault, self.ctx, self.rejects, key=item.key)
+            if fault is not None:
+                self.pending.append(fault)
+            return
+        if item.key == self.keys.tick(self.name):
+            self._on_ticks(item)
+        else:
+            self._on_delivery(item)
+
+    def _on_ticks(self, item: Received) -> None:
+        ticks = accept(item.payload, Batch, self.ctx, self.rejects, key=item.key)
+        if ticks is None:
+            return
+        now = time.monotonic()
+        for sensor, raw in ticks.messages():
+            tick = accept(raw, TickMsg, self.ctx, self.rejects, key=item.key)
+            if tick is None:
+                continue
+            if tick.sensor != sensor:
+                self.rejects.reject("impersonation", f"tick of {tick.sensor} as {sensor}", item.key)
+                continue
+            actor = self.actors.get(sensor)
+            if actor is None:
+                if sensor not in self.incarnation:
+                    self.rejects.reject("not-mine", f"a tick for sensor {sensor}", item.key)
+                continue
+            actor.take_tick(tick, now)
+
+    def _on_delivery(self, item: Received) -> None:
+        got = accept(item.payload, Delivery, self.ctx, self.rejects, key=item.key)
+        if got is None:
+            return
+        take = self.shared.take
+        for receiver, frames in got.bundles():
+            actor = self.actors.get(receiver)
+            if actor is None:
+                if receiver not in self.incarnation:
+                    self.rejects.reject("not-mine", f"frames for sensor {receiver}", item.key)
+                continue
+            # each checked as it comes, once for all the sensors here that hear it
+            checked = [take(raw, s, actor.rejects, item.key) for s, raw in frames]
+            actor.take_bundle(Heard(got.tick, got.round, [f for f in checked if f is not None]))
+
+    # -- the host's own loop ------------------------------------------------------------------
 
     def _start(self, i: int, checkpoint: bytes | None = None) -> None:
+        def make(restored: bytes | None) -> SensorActor:
+            return SensorActor(
+                self.bus, self.scenario, self.swarm, i, self.post, self.incarnation[i],
+                restored,
+            )  # fmt: skip
+
         try:
-            actor = SensorActor(
-                self.bus, self.scenario, self.swarm, i, self.incarnation[i], checkpoint
-            )
+            actor = make(checkpoint)
         except ValueError as err:  # a damaged checkpoint: start afresh rather than not at all
             log.error("sensor %d: checkpoint not restored: %s", i, err)
-            actor = SensorActor(self.bus, self.scenario, self.swarm, i, self.incarnation[i])
+            actor = make(None)
         self.actors[i] = actor
         self.tasks[i] = asyncio.create_task(actor.run(), name=f"sensor-{i}")
 
     async def run(self) -> None:
-        for i in self.ids:
-            self._start(i)
-        faults = asyncio.create_task(self.faults.get_batch())
+        alive = self.keys.alive("host", self.name)
+        async with presence(self.bus, alive, self._serve_stats()):
+            for i in self.ids:
+                self._start(i)
+            await self._loop()
+
+    async def _loop(self) -> None:
+        wait = asyncio.create_task(self.inbox.get_batch())
         try:
             while not self.stopping:
                 done, _ = await asyncio.wait(
-                    [faults, *self.tasks.values()],
+                    [wait, *self.tasks.values()],
                     timeout=_CHECK_EVERY,
                     return_when=asyncio.FIRST_COMPLETED,
                 )
@@ -83,27 +182,39 @@ class SensorHost:
                         del self.tasks[i]
                         if task.exception() is not None:
                             raise RuntimeError(f"sensor {i} failed") from task.exception()
-                if faults in done:
-                    if faults.exception() is not None:
-                        return  # the fault inbox was closed: we are stopping
-                    for item in faults.result():
-                        fault = accept(item.payload, Fault, self.ctx, self.rejects, key=item.key)
-                        if fault is not None:
-                            self.pending.append(fault)
-                    faults = asyncio.create_task(self.faults.get_batch())
+                if wait in done:
+                    if isinstance(wait.exception(), InboxClosed):
+                        return  # we are stopping
+                    for item in wait.result():
+                        self._on_item(item)
+                    wait = asyncio.create_task(self.inbox.get_batch())
                 await self._apply_due()
                 self._checkpoint_due()
         finally:
-            faults.cancel()
+            wait.cancel()
             with contextlib.suppress(asyncio.CancelledError, Exception):
-                await faults
+                await wait
             for actor in self.actors.values():
                 actor.stop()
             await asyncio.gather(*self.tasks.values(), return_exceptions=True)
 
     def stop(self) -> None:
         self.stopping = True
-        self.faults.close()
+        self.inbox.close()
+        self.stats_queries.close()
+
+    async def _serve_stats(self) -> None:
+        query: IncomingQuery
+        async for query in self.stats_queries:
+            stats = HostStats(
+                host=self.name,
+                rejected=dict(self.rejects.counts),
+                published_bytes=self.tx.bytes + self.control.bytes,
+                published=self.tx.published + self.control.published,
+            )
+            query.reply(encode(stats))
+
+    # -- faults and checkpoints ---------------------------------------------------------------
 
     async def _apply_due(self) -> None:
         """Apply the faults that are due. A kill or pause `at_tick` T waits until the sensor
@@ -176,3 +287,6 @@ async def run_sensors(
     async with await Bus.open(config) as bus:
         host = SensorHost(bus, scenario, swarm, ids, checkpoint_dir)
         return await run_parts(bus, swarm, [host], stop or asyncio.Event())
+
+
+__all__ = ["KeyError_", "SensorHost", "run_sensors"]

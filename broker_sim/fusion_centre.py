@@ -6,11 +6,12 @@ import numpy as np
 
 from broker_sim.centralized import CentralizedFusion
 from protocol.bus import Bus, InboxClosed, IncomingQuery
+from protocol.checks import Context
 from protocol.codec import encode
 from protocol.inbound import RejectLog, accept
 from protocol.keys import Keys
 from protocol.lifecycle import presence
-from protocol.messages import Context, MapReply, ReadingsMsg, f64
+from protocol.messages import MapReply, ReadingsMsg, f64
 from protocol.scenario import Scenario
 
 

@@ -1,17 +1,22 @@
-"""The radio's shell: frames in on radio/tx/*, bundles out on radio/rx/<i>.
+"""The radio's shell: hosts' frames in on radio/tx/<host>, deliveries out on radio/rx/<host>.
+
+Frames come in per host (a `Batch` of its sensors' frames); each frame is checked in full
+(`protocol.frames`) before it takes its sender's slot, and one whose sender is not a sensor of
+the host it came from is dropped as impersonation. What is delivered goes out per host too: a
+`Delivery` holds the frames a host's sensors hear, each once, and which of its sensors hears
+which; the bytes are the ones checked, never decoded into objects or encoded again. The radio
+learns the hosts from their liveliness tokens (alive/host/<host>), and the sensors gone from
+theirs.
 
 Lockstep: a (tick, round) is delivered as soon as every sensor alive at that tick has sent its
 frame, or `round_timeout` after its first frame if someone never does (counted as
-"late-round"). Every live receiver gets a bundle, empty or not, so no one waits for a round
+"late-round"). Every live receiver gets its share, empty or not, so no one waits for a round
 that will not come.
 
 Real time: each frame is routed as it comes and reaches each receiver after its own delay
-(`RadioModel.route`); the frames due together for one receiver and (tick, round) travel as one
-bundle. Nothing waits for anyone; a frame that comes before the world's state of its tick is
+(`RadioModel.route`); the frames due together for one host and (tick, round) travel as one
+Delivery. Nothing waits for anyone; a frame that comes before the world's state of its tick is
 held until that state comes (or its tick leaves the window).
-
-Each frame is fully validated before it is forwarded, and a frame whose sender differs from the
-sensor id in its key is dropped as impersonation.
 """
 
 from __future__ import annotations
@@ -24,16 +29,21 @@ from collections import defaultdict
 
 import numpy as np
 
-from broker_sim.radio_model import RadioModel, bundle
-from protocol.bus import Bus, InboxClosed, IncomingQuery, Received
+from broker_sim.radio_model import RadioModel
+from protocol.bus import Bus, InboxClosed, IncomingQuery, LivelinessEvent, Publisher, Received
+from protocol.checks import Context
 from protocol.codec import encode
+from protocol.frames import Batch, Beacon, RoundFrame, deliveries
 from protocol.inbound import RejectLog, accept
-from protocol.keys import KeyError_, Keys
+from protocol.keys import KeyError_, Keys, ids_of
 from protocol.lifecycle import presence
-from protocol.messages import Beacon, Context, Fault, RadioStats, RoundFrame, WorldState
+from protocol.messages import Fault, RadioStats, WorldState
 from protocol.scenario import Scenario
 
 _POLL = 0.05
+Due = tuple[
+    float, int, int, int, int, int, bytes
+]  # (at, order, receiver, tick, round, sender, frame)
 
 
 class RadioActor:
@@ -48,14 +58,15 @@ class RadioActor:
         bus.subscribe(self.keys.world_state, into=self.inbox)
         bus.subscribe(self.keys.fault, into=self.inbox)
         self.stats_queries = bus.queryable(self.keys.radio_stats)
-        self.alive = bus.watch_liveliness(self.keys.alive("sensor", "*"))
-        self.rx_pubs = [bus.publisher(self.keys.rx(i), block=True) for i in range(self.n)]
+        self.alive = bus.watch_liveliness(self.keys.alive("*", "*"))
+        self.hosts: dict[str, list[int]] = {}  # live hosts, by name
+        self.rx_pubs: dict[str, Publisher] = {}
         self.first_seen: dict[tuple[int, int], float] = {}
         self.round_timeout = scenario.emulator.round_timeout
         self.realtime = scenario.emulator.timing == "realtime"
-        # real time: deliveries waiting out their delay (due, order, receiver, tick, round,
-        # sender, frame), and frames whose tick's state has not come yet
-        self.due: list[tuple[float, int, int, int, int, int, bytes]] = []
+        # real time: deliveries waiting out their delay, and frames whose tick's state has not
+        # come yet (sender, tick, round, frame)
+        self.due: list[Due] = []
         self.order = itertools.count()
         self.held: list[tuple[int, int, int, bytes]] = []
         self.pending_faults: list[Fault] = []
@@ -73,9 +84,9 @@ class RadioActor:
                     items = []
                 except InboxClosed:
                     return
+                self._on_liveliness(self.alive.get_nowait_all())
                 for item in items:
                     self._on_item(item)
-                self._on_liveliness()
                 if self.realtime:
                     self._send_due()
                 else:
@@ -86,12 +97,23 @@ class RadioActor:
         self.stats_queries.close()
         self.alive.close()
 
-    def _on_liveliness(self) -> None:
-        """A sensor whose token went (crashed, paused) is not waited for in lockstep."""
-        for ev in self.alive.get_nowait_all():
-            ident = ev.key.rsplit("/", 1)[-1]
-            if ident.isdigit():
+    def _on_liveliness(self, events: list[LivelinessEvent]) -> None:
+        """Hosts come and go; a sensor whose token went (crashed, paused) is not waited for in
+        lockstep."""
+        alive = self.keys.alive("", "").rstrip("/") + "/"
+        for ev in events:
+            role, _, ident = ev.key.removeprefix(alive).partition("/")
+            if role == "sensor" and ident.isdigit():
                 (self.model.gone.discard if ev.alive else self.model.gone.add)(int(ident))
+            elif role == "host":
+                try:
+                    ids = ids_of(ident)
+                except KeyError_:
+                    continue
+                if ev.alive:
+                    self.hosts[ident] = ids
+                else:
+                    self.hosts.pop(ident, None)
 
     def _on_item(self, item: Received) -> None:
         if item.key == self.keys.fault:
@@ -111,21 +133,30 @@ class RadioActor:
                         self._route(*waiting)
             return
         try:
-            kind, ident = self.keys.sensor_of(item.key)
+            _, _, ids = self.keys.host_of(item.key)  # radio/tx/* only: kind is tx
         except KeyError_ as err:
             self.rejects.reject("bad-key", str(err), item.key)
             return
-        frame = accept(
-            item.payload, (Beacon, RoundFrame), self.ctx, self.rejects, key=item.key, sender=ident
-        )
-        if not isinstance(frame, (Beacon, RoundFrame)) or kind != "tx":
-            return
-        round_ = frame.round if isinstance(frame, RoundFrame) else 0
-        if self.realtime:
-            self._route(ident, frame.tick, round_, item.payload)
-            return
-        self.model.on_frame(ident, frame.tick, round_, item.payload)
-        self.first_seen.setdefault((frame.tick, round_), time.monotonic())
+        frames = accept(item.payload, Batch, self.ctx, self.rejects, key=item.key)
+        if frames is not None:
+            self._on_frames(frames, set(ids), item.key)
+
+    def _on_frames(self, frames: Batch, mine: set[int], key: str) -> None:
+        for sender, raw in frames.messages():
+            if sender not in mine:
+                self.rejects.reject("impersonation", f"a frame of {sender}", key)
+                continue
+            frame = accept(
+                raw, (Beacon, RoundFrame), self.ctx, self.rejects, key=key, sender=sender
+            )
+            if frame is None:
+                continue
+            data = bytes(raw)
+            if self.realtime:
+                self._route(sender, frame.tick, frame.round, data)
+            else:
+                self.model.on_frame(sender, frame.tick, frame.round, data)
+                self.first_seen.setdefault((frame.tick, frame.round), time.monotonic())
 
     def _apply_due(self) -> None:
         """Apply the faults whose tick has come (the world's latest state says where we are)."""
@@ -147,12 +178,12 @@ class RadioActor:
 
     def _send_due(self) -> None:
         now = time.monotonic()
-        ready: defaultdict[tuple[int, int, int], list[tuple[int, bytes]]] = defaultdict(list)
+        ready: defaultdict[tuple[int, int], dict[int, list[tuple[int, bytes]]]] = defaultdict(dict)
         while self.due and self.due[0][0] <= now:
             _, _, receiver, tick, round_, sender, raw = heapq.heappop(self.due)
-            ready[(receiver, tick, round_)].append((sender, raw))
-        for (receiver, tick, round_), frames in ready.items():
-            self.rx_pubs[receiver].put(encode(bundle(receiver, tick, round_, frames)))
+            ready[(tick, round_)].setdefault(receiver, []).append((sender, raw))
+        for (tick, round_), to in ready.items():
+            self._publish(tick, round_, to)
 
     def _deliver_ready(self) -> None:
         now = time.monotonic()
@@ -165,10 +196,20 @@ class RadioActor:
                 continue
             if late and not self.model.complete(tick, round_):
                 self.model.counts["late-round"] += 1
-            delivery = self.model.deliver(tick, round_)
             self.first_seen.pop(slot, None)
-            for receiver, frames in delivery.to.items():
-                self.rx_pubs[receiver].put(encode(bundle(receiver, tick, round_, frames)))
+            self._publish(tick, round_, self.model.deliver(tick, round_).to)
+
+    def _publish(self, tick: int, round_: int, to: dict[int, list[tuple[int, bytes]]]) -> None:
+        """One Delivery per live host with a receiver in `to` (receiver -> its frames)."""
+        for name, ids in self.hosts.items():
+            mine = {r: to[r] for r in ids if r in to}
+            if not mine:
+                continue
+            pub = self.rx_pubs.get(name)
+            if pub is None:
+                pub = self.rx_pubs[name] = self.bus.publisher(self.keys.rx(name), block=True)
+            for raw in deliveries(tick, round_, mine):
+                pub.put(raw)
 
     def stats(self) -> RadioStats:
         def per_sensor(counter: dict[int, int]) -> np.ndarray:
@@ -179,6 +220,7 @@ class RadioActor:
             delivered=per_sensor(self.model.delivered),
             dropped=per_sensor(self.model.dropped),
             rejected=dict(self.rejects.counts + self.model.counts),
+            published_bytes=sum(pub.bytes for pub in self.rx_pubs.values()),
         )
 
     async def _serve_stats(self) -> None:

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 from collections import Counter
 from dataclasses import dataclass, field
-from itertools import accumulate
 
 import numpy as np
 from numpy.typing import NDArray
@@ -22,7 +21,7 @@ from numpy.typing import NDArray
 from broker_sim.geometry import directed_edges
 from broker_sim.loss import LossModel
 from broker_sim.streams import Stream, uniform
-from protocol.messages import Fault, RxBundle, WorldState, i32
+from protocol.messages import Fault, WorldState
 from protocol.scenario import LossSpec, Scenario
 
 IntArray = NDArray[np.int64]
@@ -217,17 +216,3 @@ class RadioModel:
         else:
             return
         self.counts[f"fault-{fault.kind}"] += 1
-
-
-def bundle(receiver: int, tick: int, round_: int, frames: list[tuple[int, bytes]]) -> RxBundle:
-    """The RxBundle that carries one receiver's deliveries."""
-    blob = b"".join(raw for _, raw in frames)
-    offsets = np.fromiter(accumulate((len(raw) for _, raw in frames), initial=0), dtype="<i8")
-    return RxBundle(
-        receiver=receiver,
-        tick=tick,
-        round=round_,
-        senders=i32([s for s, _ in frames]),
-        offsets=offsets,
-        frames=np.frombuffer(blob, dtype=np.uint8),  # read-only, like the bytes under it
-    )

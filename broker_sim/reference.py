@@ -4,9 +4,9 @@ Each tick does what the emulator does, in the same order and with the same funct
 1. the leader's state from the coverage path; every sensor's readings (eqs 3-5);
 2. the beacon round: every sensor is heard by those within r whose delivery is not lost;
 3. the flocking control from what was heard (eq 40);
-4. L consensus rounds of CF1/CF2 under both designs and of the ratio filter, each round's
-   frames subject to loss;
-5. temporal fusion of every filter (eqs 28-30, and the normal average);
+4. L consensus rounds of the filters that run (scenario.consensus.maps: the streaming filter,
+   CF1/CF2 under both designs, the per-tick ratio filter), each round's frames subject to loss;
+5. temporal fusion of every per-tick filter (eqs 28-30, and the normal average);
 6. the world integrates (eq 31).
 The fusion centre folds in every reading (not through the radio). Loss is off unless
 `with_loss`: then the scenario's loss model decides each delivery from (seed, tick, round, link).
@@ -14,23 +14,23 @@ The fusion centre folds in every reading (not through the radio). Loss is off un
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
 
-from agents.cellgraph import build_cell_graph
+from agents.cellgraph import CellGraph, build_cell_graph
 from agents.coverage import CoveragePath, mission_ticks
 from agents.filters import PaperConsensus, RatioConsensus
 from agents.flocking import FlockingParams, flocking_control
-from agents.fusion import FILTERS, STREAM, VARIANTS, TemporalFusion
+from agents.fusion import STREAM, TemporalFusion, maps_of
 from broker_sim import metrics
 from broker_sim.centralized import CentralizedFusion
 from broker_sim.dynamics import initial_state, integrate
 from broker_sim.geometry import directed_edges
 from broker_sim.loss import LossModel
-from broker_sim.sensing import Sensing
+from broker_sim.sensing import Readings, Sensing
 from broker_sim.stream_reference import RunningSumSwarm
 from protocol.scenario import Scenario
 
@@ -43,9 +43,7 @@ class TickMetrics:
     """Per-tick metrics (SPEC 2.12), one row per recorded tick."""
 
     tick: list[int] = field(default_factory=list)
-    rmse: dict[str, list[FloatArray]] = field(
-        default_factory=lambda: {v: [] for v in (*VARIANTS, STREAM)}
-    )
+    rmse: dict[str, list[FloatArray]] = field(default_factory=dict)  # by map
     stream_mass_error: list[float] = field(default_factory=list)
     stranded_fraction: list[float] = field(default_factory=list)
     centralized_rmse: list[float] = field(default_factory=list)
@@ -84,9 +82,12 @@ class _Link:
 
 
 class ReferenceSimulation:
-    """Steps a mission tick by tick; `run()` does the whole of it."""
+    """Steps a mission tick by tick; `run()` does the whole of it. `filters` are the filters
+    that run (None: the scenario's `consensus.maps`)."""
 
-    def __init__(self, scenario: Scenario, *, with_loss: bool = False, stream: bool = True) -> None:
+    def __init__(
+        self, scenario: Scenario, *, with_loss: bool = False, filters: Sequence[str] | None = None
+    ) -> None:
         self.scenario = scenario
         self.n = scenario.sensors.count
         self.sensing = Sensing(scenario)
@@ -98,8 +99,17 @@ class ReferenceSimulation:
         self.q, self.p = initial_state(scenario)
         c = scenario.grid.n_cells
         self.centre = CentralizedFusion(c)
-        self.fusion = {f: TemporalFusion(self.n * c) for f in FILTERS}
-        self.stream = RunningSumSwarm(self.n, c, scenario.sensors.dims) if stream else None
+        chosen = scenario.consensus.maps if filters is None else tuple(filters)
+        self.map_names = maps_of(chosen)
+        self.paper = "design1" in chosen or "design2" in chosen
+        self.ratio = "ratio" in chosen
+        per_tick = [f for f in ("design1", "design2") if self.paper] + ["ratio"] * self.ratio
+        self.fusion = {f: TemporalFusion(self.n * c) for f in per_tick}
+        self.stream = (
+            RunningSumSwarm(self.n, c, scenario.sensors.dims, scenario)
+            if STREAM in chosen
+            else None
+        )
         self.tick = 0
         self.frames_sent = 0
         self.frames_lost = 0
@@ -114,7 +124,7 @@ class ReferenceSimulation:
 
     def step(self) -> None:
         """One tick of the mission (see the module docstring for its order)."""
-        sc, t, n, c = self.scenario, self.tick, self.n, self.scenario.grid.n_cells
+        sc, t, c = self.scenario, self.tick, self.scenario.grid.n_cells
         q_t, p_t = self.path.leader(t)
         readings = self.sensing.read(self.q, t, sensing=t < self.quiet_from)
         self.centre.add(readings.cell, readings.value, readings.variance)
@@ -129,7 +139,43 @@ class ReferenceSimulation:
         if self.stream is not None:
             self.stream.begin_tick(t, self.q, self.p, links.src, links.dst, geo.src, geo.dst, sc)
 
-        # paper filters over the observation entries
+        paper = self._paper_filters(readings, links) if self.paper else None
+        ratio = self._ratio_filter(readings, links) if self.ratio else None
+        for round_ in range(1, sc.consensus.iterations + 1):
+            # every sensor transmits to all in range; only links heard at the beacon count
+            ok_geo = self._heard(t, round_, geo)
+            ok = None if ok_geo is None else ok_geo[heard_index]
+            if self.stream is not None:
+                self.stream.round_on_radio(t, ok_geo, geo.src, geo.dst, round_)
+            if paper is not None:
+                graph, cf = paper
+                kept_e = graph.src if ok is None else graph.src[ok[graph.link]]
+                cf.step(
+                    None if ok is None else ok[graph.link], cf.state[kept_e], graph.degree[kept_e]
+                )
+            if ratio is not None:
+                rc, _, degree = ratio
+                kept_l = links.src if ok is None else links.src[ok]
+                rc.step(ok, rc.state[kept_l], degree[kept_l])
+
+        flat = readings.sensor * c + readings.cell
+        if paper is not None:
+            (e1, w1), (e2, w2) = paper[1].results()
+            self.fusion["design1"].update(flat, e1, w1)
+            self.fusion["design2"].update(flat, e2, w2)
+        if ratio is not None:
+            rc, active, _ = ratio
+            e_r, w_r = rc.results()
+            has = w_r > 0
+            rows, cols = np.nonzero(has)
+            self.fusion["ratio"].update(rows * c + active[cols], e_r[has], w_r[has])
+
+        self.q, self.p = integrate(self.q, self.p, u, sc.dt)
+        self.tick += 1
+
+    def _paper_filters(self, readings: Readings, links: _Link) -> tuple[CellGraph, PaperConsensus]:
+        """CF1/CF2 under both designs over the observation entries (one tick)."""
+        sc = self.scenario
         graph = build_cell_graph(links.src, links.dst, readings.sensor, readings.cell)
         paper = PaperConsensus(
             readings.value,
@@ -140,61 +186,40 @@ class ReferenceSimulation:
             sc.c1w,
             sc.c2w,
         )
-        # ratio filter over (sensor, active cell), every sensor relaying
+        return graph, paper
+
+    def _ratio_filter(
+        self, readings: Readings, links: _Link
+    ) -> tuple[RatioConsensus, IntArray, FloatArray]:
+        """The per-tick ratio filter over (sensor, active cell), every sensor relaying."""
         active, col = np.unique(readings.cell, return_inverse=True)
-        mass = np.zeros((n, len(active), 2))
+        mass = np.zeros((self.n, len(active), 2))
         mass[readings.sensor, col] = RatioConsensus.mass(readings.value, readings.variance)
-        radio_degree = np.bincount(links.dst, minlength=n).astype(np.float64)
-        ratio = RatioConsensus(mass, links.dst, radio_degree)
-        for round_ in range(1, sc.consensus.iterations + 1):
-            # every sensor transmits to all in range; only links heard at the beacon count
-            ok_geo = self._heard(t, round_, geo)
-            ok = None if ok_geo is None else ok_geo[heard_index]
-            if self.stream is not None:
-                self.stream.round_on_radio(t, ok_geo, geo.src, geo.dst, round_)
-            kept_e = graph.src if ok is None else graph.src[ok[graph.link]]
-            kept_l = links.src if ok is None else links.src[ok]
-            paper.step(
-                None if ok is None else ok[graph.link], paper.state[kept_e], graph.degree[kept_e]
-            )
-            ratio.step(ok, ratio.state[kept_l], radio_degree[kept_l])
-
-        flat = readings.sensor * c + readings.cell
-        (e1, w1), (e2, w2) = paper.results()
-        self.fusion["design1"].update(flat, e1, w1)
-        self.fusion["design2"].update(flat, e2, w2)
-        e_r, w_r = ratio.results()
-        has = w_r > 0
-        rows, cols = np.nonzero(has)
-        self.fusion["ratio"].update(rows * c + active[cols], e_r[has], w_r[has])
-
-        self.q, self.p = integrate(self.q, self.p, u, sc.dt)
-        self.tick += 1
+        radio_degree = np.bincount(links.dst, minlength=self.n).astype(np.float64)
+        return RatioConsensus(mass, links.dst, radio_degree), active, radio_degree
 
     def maps(self) -> dict[str, FloatArray]:
         shape = (self.n, self.scenario.grid.n_cells)
         out = {} if self.stream is None else {STREAM: self.stream.estimate()[0]}
-        for f in FILTERS:
-            out[f"{f}-weighted"] = self.fusion[f].weighted().reshape(shape)
-            out[f"{f}-normal"] = self.fusion[f].normal().reshape(shape)
-        return out
+        for f, tf in self.fusion.items():
+            out[f"{f}-weighted"] = tf.weighted().reshape(shape)
+            out[f"{f}-normal"] = tf.normal().reshape(shape)
+        return {v: out[v] for v in self.map_names}
 
     def confidences(self) -> dict[str, FloatArray]:
         shape = (self.n, self.scenario.grid.n_cells)
         out = {} if self.stream is None else {STREAM: self.stream.estimate()[1]}
-        for f in FILTERS:
-            conf = self.fusion[f].confidence().reshape(shape)
-            out[f"{f}-weighted"] = conf
-            out[f"{f}-normal"] = self.fusion[f].normal_count.reshape(shape).copy()
-        return out
+        for f, tf in self.fusion.items():
+            out[f"{f}-weighted"] = tf.confidence().reshape(shape)
+            out[f"{f}-normal"] = tf.normal_count.reshape(shape).copy()
+        return {v: out[v] for v in self.map_names}
 
     def record(self, rec: TickMetrics, q_before: FloatArray) -> None:
         c = self.scenario.grid.n_cells
         observed = self.centre.observed
         truth = self.sensing.truth[observed]
         rec.tick.append(self.tick - 1)
-        for f in FILTERS:
-            tf = self.fusion[f]
+        for f, tf in self.fusion.items():
             for update, (num, den) in (
                 ("weighted", (tf.weighted_num, tf.weighted_den)),
                 ("normal", (tf.normal_sum, tf.normal_count)),
@@ -202,11 +227,12 @@ class ReferenceSimulation:
                 n_o = num.reshape(-1, c)[:, observed]
                 d_o = den.reshape(-1, c)[:, observed]
                 est = np.divide(n_o, d_o, out=np.zeros_like(n_o), where=d_o > 0)
-                rec.rmse[f"{f}-{update}"].append(np.sqrt(np.mean((est - truth) ** 2, axis=1)))
+                rmse = np.sqrt(np.mean((est - truth) ** 2, axis=1))
+                rec.rmse.setdefault(f"{f}-{update}", []).append(rmse)
         if self.stream is not None:
             est, _ = self.stream.estimate()
             est = np.where(np.isnan(est[:, observed]), 0.0, est[:, observed])
-            rec.rmse[STREAM].append(np.sqrt(np.mean((est - truth) ** 2, axis=1)))
+            rec.rmse.setdefault(STREAM, []).append(np.sqrt(np.mean((est - truth) ** 2, axis=1)))
             rec.stream_mass_error.append(self.stream.mass_error())
             rec.stranded_fraction.append(self.stream.stranded_fraction())
         rec.centralized_rmse.append(
@@ -264,11 +290,11 @@ def run_reference(
     scenario: Scenario,
     *,
     with_loss: bool = False,
-    stream: bool = True,
+    filters: Sequence[str] | None = None,
     ticks: int | None = None,
     metrics_every: int = 1,
     progress: Callable[[int, int], None] | None = None,
 ) -> ReferenceResult:
-    """Run a whole mission in the reference simulation."""
-    sim = ReferenceSimulation(scenario, with_loss=with_loss, stream=stream)
+    """Run a whole mission in the reference simulation (`filters`: see ReferenceSimulation)."""
+    sim = ReferenceSimulation(scenario, with_loss=with_loss, filters=filters)
     return sim.run(ticks, metrics_every=metrics_every, progress=progress)

@@ -1,9 +1,11 @@
 """The streaming running-sums filter (agents.streaming) for the whole swarm at once.
 
 The reference simulation's copy of what every sensor does, vectorised over links: the same
-split and credit functions, link by link in the same order, so the emulator's sensors compute
-the same numbers. Because it sees every link at once it can also keep the books the sensors
-cannot: mass in flight on live links and mass stranded on links that died. It also plays the
+push rule, split and credit order (agents.push, agents.edges.add_in_order), so the emulator's
+sensors compute the same numbers. (Which cells a frame carries is the sensors' business: a
+frame that arrives brings its receiver level with its sender on every cell, here as there.)
+Because it sees every link at once it can also keep the books the sensors cannot: mass in
+flight on live links and mass stranded on links that died. It also plays the
 close handshake (agents.streaming): a dead link's rest goes back to its sender once the receiver
 has heard a frame of the sender's after the close, and the sender then hears one of the
 receiver's; the reference knows the amount at once, the handshake only decides when.
@@ -14,8 +16,10 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from agents.edges import Groups
-from agents.streaming import LinkMemory, credit, epoch_of, split
+from agents.edges import add_in_order, by_rank
+from agents.link_memory import LinkMemory
+from agents.push import push_cells, refresh_phase
+from agents.streaming import epoch_of, split
 from protocol.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
@@ -26,8 +30,17 @@ BoolArray = NDArray[np.bool_]
 class RunningSumSwarm:
     """Mass, running sums and per-link rho/baseline of every sensor."""
 
-    def __init__(self, n: int, n_cells: int, dims: int) -> None:
+    def __init__(self, n: int, n_cells: int, dims: int, scenario: Scenario) -> None:
         self.n, self.c = n, n_cells
+        cons = scenario.consensus
+        self.rounds, self.tolerance, self.refresh = (
+            cons.iterations,
+            cons.push_tolerance,
+            cons.push_refresh,
+        )
+        self.phase = refresh_phase(np.arange(n, dtype=np.int64), n_cells, self.refresh)
+        self.last_pushed = np.full((n, n_cells), np.nan)  # each cell's estimate at its last push
+        self.pushed = 0  # cell-pushes so far, over all sensors
         # who heard whom lately, and where their beacons put them (rows: hearers)
         self.memory = LinkMemory(n, n, dims)
         self._geo_index = np.zeros(0, dtype=np.int64)
@@ -123,7 +136,7 @@ class RunningSumSwarm:
     ) -> None:
         """One round, its frames delivered on the in-range pairs `ok_geo` says (None: all)."""
         delivered = self._in_range if ok_geo is None else self._in_range & ok_geo[self._geo_index]
-        self.round(delivered)
+        self.round(delivered, t * self.rounds + round_ - 1)
         self._handshake(epoch_of(t, round_), ok_geo, geo_src, geo_dst)
         got = slice(None) if ok_geo is None else ok_geo
         self.memory.last_heard[geo_dst[got], geo_src[got]] = t
@@ -150,7 +163,10 @@ class RunningSumSwarm:
         ]
         if settled:
             amounts = np.array([self.closing[k][2] for k in settled])
-            self.mass = self.mass + Groups(j[settled], self.n).sum(amounts)
+            returned = np.zeros_like(self.mass)
+            senders = j[settled]
+            add_in_order(returned, ((senders[s], amounts[s]) for s in by_rank(senders)))
+            self.mass = self.mass + returned
             total = amounts.sum(axis=(0, 1))
             self.stranded -= total
             self.reclaimed += total
@@ -166,13 +182,24 @@ class RunningSumSwarm:
         z_in = self.injected[1]
         return float(self.stranded[1] / z_in) if z_in > 0 else 0.0
 
-    def round(self, delivered: BoolArray | None) -> None:
-        """Every sensor splits and sends; `delivered[k]`: link k's frame arrived (None: all)."""
-        kept, share = split(self.mass, self.out_degree)
+    def round(self, delivered: BoolArray | None, counter: int) -> None:
+        """Every sensor splits the cells it pushes (agents.push) and sends; `delivered[k]`:
+        link k's frame arrived (None: all); `counter`: the round's number in the mission."""
+        sends = self.out_degree > 0
+        push, est = push_cells(
+            self.mass, self.last_pushed, sends, counter, self.phase, self.tolerance, self.refresh
+        )
+        kept, share = split(self.mass, self.out_degree, push)
         self.mass, self.sigma = kept, self.sigma + share
+        self.last_pushed = np.where(push, est, self.last_pushed)
+        self.pushed += int(push.sum())
         ok = np.ones(len(self.src), dtype=bool) if delivered is None else delivered
-        sigma_src = self.sigma[self.src[ok]]
-        self.mass = credit(self.mass, Groups(self.dst[ok], self.n), sigma_src, self.rho[ok])
+        src, dst = self.src[ok], self.dst[ok]
+        sigma_src = self.sigma[src]
+        diff = sigma_src - self.rho[ok]
+        total = np.zeros_like(self.mass)
+        add_in_order(total, ((dst[s], diff[s]) for s in by_rank(dst)))
+        self.mass = self.mass + total
         self.rho[ok] = sigma_src
 
     def in_flight(self) -> FloatArray:

@@ -1,11 +1,12 @@
 """The asyncio shell around `WorldModel`: publishes ticks, gathers controls, steps physics.
 
-Lockstep (SPEC 3.2): the world waits until every live sensor, the radio and the fusion centre
-hold a liveliness token (at most `start_timeout`), then for each tick publishes the true
-positions (world/state), every reading (fusion/readings) and each sensor's own tick, and steps
-once every live sensor's control has come or `control_timeout` has passed (the laggards are
-counted in `model.late` and keep their last control). A sensor whose token disappears is no
-longer waited for.
+Lockstep: the world waits until every sensor, the radio and the fusion centre hold a
+liveliness token, and every sensor's host too (at most `start_timeout`), then for each tick
+publishes the true positions (world/state), every reading (fusion/readings) and, in one `Batch`
+per host (world/tick/<host>), each of its sensors' own tick; it steps once every live
+sensor's control has come (in its host's Batch on world/control/<host>) or `control_timeout`
+has passed (the laggards are counted in `model.late` and keep their last control). A sensor
+whose token disappears is no longer waited for.
 
 Real time: the same start, then a tick every `emulator.tick_seconds` of wall clock, whoever has
 answered: the controls that came in the tick's time are applied, the others hold their last
@@ -26,12 +27,14 @@ from typing import Any
 import numpy as np
 
 from broker_sim.world_model import WorldModel
-from protocol.bus import Bus, InboxClosed, IncomingQuery, LivelinessEvent, Received
+from protocol.bus import Bus, InboxClosed, IncomingQuery, LivelinessEvent, Publisher, Received
+from protocol.checks import Context
 from protocol.codec import encode
+from protocol.frames import Batch, ControlMsg, batch
 from protocol.inbound import RejectLog, accept
-from protocol.keys import KeyError_, Keys
+from protocol.keys import KeyError_, Keys, ids_of
 from protocol.lifecycle import presence
-from protocol.messages import Context, ControlMsg, Fault, HistoryReply, WorldState, f64, i32
+from protocol.messages import Fault, HistoryReply, WorldState, f64, i32
 from protocol.scenario import Scenario
 
 log = logging.getLogger("coopsense.world")
@@ -58,11 +61,13 @@ class WorldActor:
         self.pending_faults: list[Fault] = []
         self.rejoining: set[int] = set()  # sensors back, to tick again from the next tick
         self.started = time.monotonic()
-        self.tick_pubs = [bus.publisher(self.keys.tick(i), block=True) for i in range(self.model.n)]
+        self.hosts: dict[str, list[int]] = {}  # live hosts, by name
+        self.tick_pubs: dict[str, Publisher] = {}
         self.state_pub = bus.publisher(self.keys.world_state, block=True)
         self.readings_pub = bus.publisher(self.keys.fusion_readings, block=True)
         self.present: set[str] = set()
         self.wall_seconds = 0.0
+        self.published_bytes = 0  # by the world during the mission (ticks, states, readings)
         self.done = asyncio.Event()
         self.stopped = asyncio.Event()
         self.counts_resent = 0
@@ -78,6 +83,7 @@ class WorldActor:
                 else:
                     await self._tick()
                 self.wall_seconds = time.monotonic() - started
+                self.published_bytes = self._published()
             if self.stopped.is_set():
                 return
             m = self.model
@@ -87,6 +93,10 @@ class WorldActor:
             self.done.set()
             await self.stopped.wait()  # answering history queries meanwhile
 
+    def _published(self) -> int:
+        pubs = [*self.tick_pubs.values(), self.state_pub, self.readings_pub]
+        return sum(pub.bytes for pub in pubs)
+
     def stop(self) -> None:
         self.stopped.set()
         for inbox in (self.controls, self.alive, self.history_queries, self.faults_in):
@@ -95,11 +105,16 @@ class WorldActor:
     def _needed(self) -> set[str]:
         return {"radio/0", "fusion/0"} | {f"sensor/{i}" for i in range(self.model.n)}
 
+    def _hosted(self) -> set[int]:
+        return {i for ids in self.hosts.values() for i in ids}
+
     def _on_liveliness(self, events: list[LivelinessEvent]) -> None:
         prefix = self.keys.alive("", "").rstrip("/")
         for ev in events:
             who = ev.key.removeprefix(prefix + "/")
             role, _, ident = who.partition("/")
+            if role == "host":
+                self._on_host(ident, alive=ev.alive)
             is_sensor = role == "sensor" and ident.isdigit() and int(ident) < self.model.n
             if ev.alive:
                 self.present.add(who)
@@ -112,9 +127,20 @@ class WorldActor:
                     self._note("gone", int(ident))
                     log.warning("sensor %s is gone; no longer waiting for it", ident)
 
+    def _on_host(self, name: str, *, alive: bool) -> None:
+        try:
+            ids = ids_of(name)
+        except KeyError_:
+            return
+        if alive:
+            self.hosts[name] = [i for i in ids if i < self.model.n]
+        else:
+            self.hosts.pop(name, None)
+
     async def _wait_for_swarm(self) -> None:
         deadline = time.monotonic() + self.scenario.emulator.start_timeout
-        while not self._needed() <= self.present:
+        everyone = set(range(self.model.n))
+        while not (self._needed() <= self.present and everyone <= self._hosted()):
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 missing = sorted(self._needed() - self.present)
@@ -150,7 +176,7 @@ class WorldActor:
             log.warning("fault at tick %d: %s", m.tick, fault.kind)
 
     def _open_tick(self) -> dict[int, bytes]:
-        """Publish the current tick: the state, the readings, each sensor's own tick."""
+        """Publish the current tick: the state, the readings, each host's sensors' ticks."""
         self._take_faults()
         self._on_liveliness(self.alive.get_nowait_all())
         for i in sorted(self.rejoining):
@@ -162,10 +188,20 @@ class WorldActor:
         ticks, state, readings = self.model.begin_tick()
         self.state_pub.put(encode(state))
         self.readings_pub.put(encode(readings))
-        sent = {msg.sensor: encode(msg) for msg in ticks}
-        for sensor, data in sent.items():
-            self.tick_pubs[sensor].put(data)
+        sent = {msg.sensor: msg.encode() for msg in ticks}
+        self._send_ticks(sent)
         return sent
+
+    def _send_ticks(self, ticks: dict[int, bytes]) -> None:
+        """Each host gets one Batch with the ticks of its sensors among `ticks`."""
+        for name, ids in self.hosts.items():
+            mine = [(i, ticks[i]) for i in ids if i in ticks]
+            if not mine:
+                continue
+            pub = self.tick_pubs.get(name)
+            if pub is None:
+                pub = self.tick_pubs[name] = self.bus.publisher(self.keys.tick(name), block=True)
+            pub.put(batch(mine))
 
     async def _tick_on_clock(self, started: float) -> None:
         m = self.model
@@ -200,9 +236,8 @@ class WorldActor:
             if now >= resend_at:
                 # a tick lost on the way (a first put can be, under load) would cost the whole
                 # timeout; a sensor that already has it counts the copy as stale and ignores it
-                for sensor in m.missing():
-                    self.tick_pubs[sensor].put(sent[sensor])
-                    self.counts_resent += 1
+                self._send_ticks({i: sent[i] for i in m.missing() if i in sent})
+                self.counts_resent += len(m.missing())
                 resend_at = now + _RESEND
             try:
                 # woken at least every _LIVELINESS_POLL: a sensor that is gone (crashed,
@@ -220,13 +255,21 @@ class WorldActor:
 
     def _on_control(self, item: Received) -> None:
         try:
-            kind, ident = self.keys.sensor_of(item.key)
+            _, _, ids = self.keys.host_of(item.key)  # world/control/* only: kind is control
         except KeyError_ as err:
             self.rejects.reject("bad-key", str(err), item.key)
             return
-        msg = accept(item.payload, ControlMsg, self.ctx, self.rejects, key=item.key, sender=ident)
-        if msg is not None and kind == "control":
-            self.model.on_control(msg)
+        controls = accept(item.payload, Batch, self.ctx, self.rejects, key=item.key)
+        if controls is None:
+            return
+        mine = set(ids)
+        for sender, raw in controls.messages():
+            if sender not in mine:
+                self.rejects.reject("impersonation", f"a control of {sender}", item.key)
+                continue
+            msg = accept(raw, ControlMsg, self.ctx, self.rejects, key=item.key, sender=sender)
+            if msg is not None:
+                self.model.on_control(msg)
 
     def history(self) -> HistoryReply:
         m = self.model
@@ -239,6 +282,7 @@ class WorldActor:
             late=np.array([m.late[i] for i in range(m.n)], dtype="<i8"),
             wall_seconds=self.wall_seconds,
             faults=self.faults,
+            published_bytes=self.published_bytes,
         )
 
     async def _serve_history(self) -> None:

@@ -17,7 +17,8 @@ from numpy.typing import NDArray
 from agents.coverage import CoveragePath, mission_ticks
 from broker_sim.dynamics import initial_state, integrate
 from broker_sim.sensing import Sensing
-from protocol.messages import ControlMsg, ReadingsMsg, TickMsg, WorldState, f64, i32
+from protocol.frames import ControlMsg, TickMsg
+from protocol.messages import ReadingsMsg, WorldState, f64, i32
 from protocol.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
@@ -60,17 +61,14 @@ class WorldModel:
         ticks = []
         for i in ids.tolist():
             mine = readings.of(i)
-            ticks.append(
-                TickMsg(
-                    sensor=i,
-                    tick=self.tick,
-                    q=f64(self.q[i]),
-                    p=f64(self.p[i]),
-                    cells=i32(mine.cell),
-                    values=f64(mine.value),
-                    variances=f64(mine.variance),
-                )
-            )
+            blocks = {
+                "q": self.q[i],
+                "p": self.p[i],
+                "cells": mine.cell,
+                "values": mine.value,
+                "variances": mine.variance,
+            }
+            ticks.append(TickMsg(i, self.tick, blocks))
         state = WorldState(tick=self.tick, ids=i32(ids), q=f64(self.q[ids]))
         report = ReadingsMsg(
             tick=self.tick,

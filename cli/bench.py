@@ -10,12 +10,14 @@ from rich.console import Console
 from rich.table import Table
 
 from cli.bench_bus import bench_bus
+from cli.bench_codec import bench_codec
 from cli.bench_lockstep import bench_lockstep
 from cli.bench_realtime import bench_realtime
 from cli.bench_reference import bench_reference
+from cli.bench_traffic import bench_traffic
 from cli.summary import json_safe
 
-Which = Literal["all", "reference", "lockstep", "bus", "realtime"]
+Which = Literal["all", "reference", "lockstep", "codec", "traffic", "bus", "realtime"]
 
 
 def _table(title: str, rows: list[dict[str, Any]]) -> Table:
@@ -38,9 +40,13 @@ def register(app: typer.Typer) -> None:
         sizes: Annotated[
             str, typer.Option("--sizes", help="Real time: swarm sizes, e.g. 10,20,40.")
         ] = "10,20,40,80,120,160,200",
+        hog: Annotated[
+            bool,
+            typer.Option("--hog", help="Real time: keep one core busy all along (overload)."),
+        ] = False,
         as_json: Annotated[bool, typer.Option("--json", help="Print JSON only.")] = False,
     ) -> None:
-        """Measure the reference simulation, the lockstep and real-time emulators, the bus."""
+        """Measure the reference simulation, the emulators, the per-frame codec, the bus."""
         try:
             chosen = tuple(int(x) for x in sizes.split(",") if x.strip())
         except ValueError:
@@ -66,12 +72,26 @@ def register(app: typer.Typer) -> None:
                     )
                 )
                 lock["traffic_per_tick"] = traffic
+        if which in ("all", "codec"):
+            report["codec"] = codec = bench_codec()
+            if not as_json:
+                console.print(_table("Per frame of the paper mission (us)", codec["rows"]))
+        if which in ("all", "traffic"):
+            report["traffic"] = traffic = bench_traffic()
+            if not as_json:
+                rows = [
+                    {"kind": k, "bytes": v} for k, v in traffic["paper_mission_per_tick"].items()
+                ]
+                console.print(_table("Paper mission: bytes per tick", rows))
+                console.print(
+                    _table("Large grid (100 sensors, 100 x 100)", [traffic["large_grid"]])
+                )
         if which in ("all", "bus"):
             report["bus"] = rows = bench_bus()
             if not as_json:
                 console.print(_table("Bus into asyncio vs raw zenoh-python", rows))
         if which in ("all", "realtime"):
-            report["realtime"] = rt = bench_realtime(chosen, min(ticks, 60), procs)
+            report["realtime"] = rt = bench_realtime(chosen, min(ticks, 60), procs, hog=hog)
             if not as_json:
                 console.print(_table("Real time: n against the wall clock", rt["curve"]))
                 summary = {k: v for k, v in rt.items() if k != "curve"}

@@ -3,8 +3,9 @@
 Runs the same scenario (the paper's, for `ticks` ticks) in the reference simulation and over
 Zenoh (embedded router, world/radio/fusion in one worker, sensors over `procs` workers) and
 reports both rates and their ratio. Frames and bytes per tick come from the sans-IO twin of the
-emulator on the same scenario, which sends exactly the emulator's messages through the same
-codec (counting them on the wire would load the machine being measured).
+emulator on the same scenario (`broker_sim.lockstep`), which sends exactly the emulator's
+messages in the same wire format (counting them on the wire would load the machine being
+measured).
 """
 
 from __future__ import annotations
@@ -14,49 +15,22 @@ import time
 from collections import Counter
 from typing import Any
 
-from agents.node import SensorNode
-from broker_sim.radio_model import RadioModel, bundle
+from broker_sim.lockstep import run_lockstep_inprocess
 from broker_sim.reference import run_reference
-from broker_sim.world_model import WorldModel
 from cli.orchestrate import run_emulated
-from protocol.codec import decode, encode
-from protocol.messages import Beacon, ControlMsg, Message, RoundFrame
 from protocol.scenario import Scenario
 
 
 def traffic_per_tick(scenario: Scenario, ticks: int) -> dict[str, float]:
-    """Messages and bytes per tick by kind, from a sans-IO lockstep run."""
-    world, radio = WorldModel(scenario), RadioModel(scenario)
-    nodes = [SensorNode(scenario, i) for i in range(scenario.sensors.count)]
+    """Messages and bytes per tick by key kind, from a sans-IO lockstep run."""
     count: Counter[str] = Counter()
     size: Counter[str] = Counter()
 
-    def tally(kind: str, data: bytes) -> bytes:
+    def tally(kind: str, data: bytes) -> None:
         count[kind] += 1
         size[kind] += len(data)
-        return data
 
-    for tick in range(ticks):
-        tick_msgs, state, readings = world.begin_tick()
-        tally("world/state", encode(state))
-        tally("fusion/readings", encode(readings))
-        radio.on_state(state)
-        out: list[Message] = []
-        for m in tick_msgs:
-            tally("world/tick", encode(m))
-            out += nodes[m.sensor].on_tick(m)
-        for round_ in range(scenario.consensus.iterations + 1):
-            for msg in out:
-                if isinstance(msg, ControlMsg):
-                    world.on_control(decode(tally("world/control", encode(msg)), ControlMsg))
-                elif isinstance(msg, (Beacon, RoundFrame)):
-                    radio.on_frame(msg.sender, msg.tick, round_, tally("radio/tx", encode(msg)))
-            out = []
-            for receiver, frames in sorted(radio.deliver(tick, round_).to.items()):
-                tally("radio/rx", encode(bundle(receiver, tick, round_, frames)))
-                got: list[Message] = [decode(raw, (Beacon, RoundFrame)) for _, raw in frames]
-                out += nodes[receiver].on_bundle(tick, round_, got)
-        world.end_tick()
+    run_lockstep_inprocess(scenario, ticks, tally)
     row: dict[str, float] = {}
     for kind in sorted(count):
         row[f"{kind} msgs"] = count[kind] / ticks

@@ -6,8 +6,11 @@ kept at `cells_per_axis` squared), and reports the achieved tick rate, the share
 ended late because their process was too busy, the share of frames that came too late for their
 round, the share of ticks sensors skipped to catch up, the CPU all worker processes (world,
 radio, fusion centre and sensors) used and its cost per sensor tick, and the sensor processes'
-resident memory. A size holds real time when the world kept at least 95% of its rate and fewer
-than 5% of the sensors' phases overran.
+resident memory; and, after the mission's last third without sensing, how far the worst
+sensor's streaming map is from the fusion centre's (RMSE over the centre's) and the swarm's
+books. A size holds real time when the world kept at least 95% of its rate, fewer than 5% of
+the sensors' phases overran and fewer than 5% of their ticks were skipped. `hog` runs it on an
+overloaded machine: a busy loop holds one of the cores.
 
 CPU is sampled from /proc between the mission's first and last tick, so the workers' start-up
 (imports, connecting) is left out; memory is the peak resident set of the sensor processes, and
@@ -19,20 +22,26 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import os
+import subprocess
 import sys
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from agents.fusion import STREAM
+from broker_sim import metrics
+from broker_sim.field import cell_centres, field_values
 from cli.bench_reference import _slope, scaled_scenario
 from cli.orchestrate import MissionFailedError, run_emulated
 from protocol.scenario import Scenario
 
 HOLDS_RATE = 0.95
 HOLDS_OVERRUN = 0.05
+HOLDS_SKIPPED = 0.05
 
 
 class _ProcSampler:
@@ -89,11 +98,13 @@ class _ProcSampler:
 
 
 def _one(n: int, ticks: int, procs: int, cells_per_axis: int) -> dict[str, Any]:
-    base = scaled_scenario(n, cells_per_axis)
+    base = scaled_scenario(n, cells_per_axis).model_dump()
     sc = Scenario.model_validate(
         {
-            **base.model_dump(),
+            **base,
             "ticks": ticks,
+            # the last third without sensing: the maps settle, and are compared then
+            "consensus": {**base["consensus"], "quiet_ticks": ticks // 3},
             "emulator": {"timing": "realtime", "tick_rate": 10.0, "start_timeout": 300.0},
         }
     )
@@ -112,25 +123,45 @@ def _one(n: int, ticks: int, procs: int, cells_per_axis: int) -> dict[str, Any]:
     seconds = window[-1] - window[0] if len(window) > 1 else 0.0
     cpu = seen.cpu_between(window[0], window[-1]) if seconds > 0 else 0.0
     sensor_ticks = n * seconds / sc.emulator.tick_seconds
-    count = {
-        k: sum(c.get(k, 0) for c in result.sensor_counts)
-        for k in ("phase-overrun", "stale-frame", "frames-in", "skipped-ticks")
-    }
+    held = result.realtime()
+    truth = field_values(sc.field, cell_centres(sc.grid))
+    observed = result.centralized_confidence > 0
+    bar = metrics.map_rmse(result.centralized, truth, observed)
+    alive = result.alive_at_end
+    ratio = metrics.map_rmse(result.maps[STREAM][alive], truth, observed) / bar
     rate = result.ticks_per_second
-    overrun = count["phase-overrun"] / (n * result.ticks * (sc.consensus.iterations + 1))
+    overrun = held["phase_overrun_fraction"]
     return {
         "sensors": n,
         "cells": sc.grid.n_cells,
         "target_ticks_per_s": sc.emulator.tick_rate,
         "achieved_ticks_per_s": rate,
         "phases_overrun": overrun,
-        "frames_late": count["stale-frame"] / max(1, count["stale-frame"] + count["frames-in"]),
-        "ticks_skipped": count["skipped-ticks"] / (n * result.ticks),
+        "frames_late": held["late_frame_fraction"],
+        "ticks_skipped": held["skipped_tick_fraction"],
+        "stream_rmse_over_centre_worst": float(np.max(ratio)) if len(alive) else None,
+        "books": result.mass_error(),
         "workers_cpu_cores": cpu / seconds if seconds > 0 else 0.0,
         "cpu_ms_per_sensor_tick": 1000 * cpu / sensor_ticks if sensor_ticks > 0 else 0.0,
         "sensor_procs_rss_mib": seen.sensor_rss_mib,
-        "holds": rate >= HOLDS_RATE * sc.emulator.tick_rate and overrun < HOLDS_OVERRUN,
+        "holds": rate >= HOLDS_RATE * sc.emulator.tick_rate
+        and overrun < HOLDS_OVERRUN
+        and held["skipped_tick_fraction"] < HOLDS_SKIPPED,
     }
+
+
+@contextlib.contextmanager
+def _hogging(on: bool) -> Iterator[None]:
+    """A busy loop on one core for the block's duration (when `on`): an overloaded machine."""
+    if not on:
+        yield
+        return
+    hog = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    try:
+        yield
+    finally:
+        hog.kill()
+        hog.wait()
 
 
 def bench_realtime(
@@ -138,10 +169,15 @@ def bench_realtime(
     ticks: int = 60,
     procs: int = 2,
     cells_per_axis: int = 25,
+    *,
+    hog: bool = False,
 ) -> dict[str, Any]:
+    """The curve of n against the wall clock (see the module docstring); with `hog`, a busy
+    loop holds one core all along."""
     rows = []
     for n in sizes:
-        rows.append(_one(n, ticks, procs, cells_per_axis))
+        with _hogging(hog):
+            rows.append(_one(n, ticks, procs, cells_per_axis))
         print(f"bench realtime: {rows[-1]}", file=sys.stderr, flush=True)
     done = [r for r in rows if "failed" not in r]
     held = [r["sensors"] for r in done if r["holds"]]
@@ -151,6 +187,7 @@ def bench_realtime(
         "curve": rows,
         "largest_holding_real_time": max(held, default=0),
         "target_sensors": 200,
+        "hogged_core": hog,
         "rss_mib_per_sensor": _slope_linear(ns, [r["sensor_procs_rss_mib"] for r in done]),
         "workers_cpu_growth_exponent": _slope(ns, cpu) if len(ns) > 1 and min(cpu) > 0 else 0.0,
     }

@@ -1,7 +1,8 @@
 """Benchmark of the reference simulation: wall time and peak memory against n and cells.
 
-Everything is measured without the streaming filter (`stream=False`) except the one default
-mission timed with it, which shows what that filter costs.
+The default mission is timed with the maps a user gets by default (the streaming filter alone)
+and with every map; the scaling grid runs the per-tick filters only (the streaming filter's
+per-link state is dense in the reference, which the scaling issue takes on).
 
 The default mission is timed whole (the target is 3 s on a 2-core machine). The scaling grid
 runs `ticks` ticks for each n and grid size, on an area scaled so that the flock's density and
@@ -19,12 +20,17 @@ from typing import Any
 from broker_sim.reference import run_reference
 from protocol.scenario import Scenario
 
+PER_TICK = ("ratio", "design1", "design2")  # every filter but the streaming one
+
 
 def _timed(
-    scenario: Scenario, ticks: int | None, metrics_every: int, *, stream: bool = False
+    scenario: Scenario,
+    ticks: int | None,
+    metrics_every: int,
+    filters: tuple[str, ...] | None = None,
 ) -> tuple[float, int]:
     start = time.perf_counter()
-    result = run_reference(scenario, ticks=ticks, metrics_every=metrics_every, stream=stream)
+    result = run_reference(scenario, ticks=ticks, metrics_every=metrics_every, filters=filters)
     return time.perf_counter() - start, result.ticks
 
 
@@ -32,7 +38,7 @@ def _peak_mib(scenario: Scenario, ticks: int, metrics_every: int) -> float:
     """Peak traced memory of a short run (tracing slows numpy down, so it is not timed)."""
     tracemalloc.start()
     try:
-        run_reference(scenario, ticks=ticks, metrics_every=metrics_every, stream=False)
+        run_reference(scenario, ticks=ticks, metrics_every=metrics_every, filters=PER_TICK)
         return tracemalloc.get_traced_memory()[1] / 2**20
     finally:
         tracemalloc.stop()
@@ -72,12 +78,12 @@ def bench_reference(
     """Figures of the default mission and of the scaling grid (rows of dicts)."""
     whole, whole_ticks = _timed(Scenario(), None, 1)
     bare, _ = _timed(Scenario(), None, 0)
-    streaming, _ = _timed(Scenario(), None, 1, stream=True)
+    every, _ = _timed(Scenario(), None, 1, ("stream", *PER_TICK))
     rows = []
     for n in sizes:
         for side in cells:
             sc = scaled_scenario(n, side)
-            seconds, done = _timed(sc, ticks, 0)
+            seconds, done = _timed(sc, ticks, 0, PER_TICK)
             rows.append(
                 {
                     "sensors": n,
@@ -105,7 +111,7 @@ def bench_reference(
             "ticks": whole_ticks,
             "seconds_with_metrics": whole,
             "seconds_without_metrics": bare,
-            "seconds_with_stream_filter": streaming,
+            "seconds_with_every_map": every,
             "peak_mib_first_50_ticks": _peak_mib(Scenario(), 50, 1),
             "target_seconds": 3.0,
         },

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import signal
 import sys
 from collections.abc import Callable, Coroutine
@@ -131,7 +132,15 @@ def parse_ids(spec: str, n: int, option: str = "--ids") -> list[int]:
 
 
 def run_until_signal(main: Callable[[asyncio.Event], Coroutine[Any, Any, int]]) -> int:
-    """Run `main(stop)`; SIGINT or SIGTERM sets `stop`, a second one interrupts outright."""
+    """Run `main(stop)`; SIGINT or SIGTERM sets `stop`, a second one interrupts outright.
+
+    What the process imported and built so far is frozen out of the cyclic garbage collector
+    first: its full passes walked every one of those objects, stalled a sensor process for
+    50-65 ms (half a real-time tick) and made its phases overrun. What the loop makes afterwards
+    is still collected.
+    """
+    gc.collect()
+    gc.freeze()
 
     async def runner() -> int:
         stop = asyncio.Event()

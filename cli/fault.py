@@ -39,9 +39,10 @@ from cli.common import (
     swarm_name,
 )
 from protocol.bus import Bus, BusError
+from protocol.checks import Context, Rejected
 from protocol.codec import encode
 from protocol.keys import Keys
-from protocol.messages import Context, Fault, FaultKind, Rejected
+from protocol.messages import Fault, FaultKind
 
 _SETTLE = 0.3  # seconds the session stays open after the put, for it to leave
 

@@ -28,7 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agents.coverage import mission_ticks
-from agents.fusion import MAPS
+from agents.fusion import maps_of
 from agents.streaming import swarm_mass_error
 from protocol.access import (
     ADMIN,
@@ -41,7 +41,15 @@ from protocol.access import (
 from protocol.bus import Bus, BusConfig, Router, free_tcp_endpoint
 from protocol.codec import decode, encode
 from protocol.keys import Keys
-from protocol.messages import Fault, HistoryReply, MapReply, RadioStats, Stop, WorldState
+from protocol.messages import (
+    Fault,
+    HistoryReply,
+    HostStats,
+    MapReply,
+    RadioStats,
+    Stop,
+    WorldState,
+)
 from protocol.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
@@ -74,6 +82,8 @@ class EmulatorResult:
     faults: list[dict[str, Any]] = field(default_factory=list)  # as the world logged them
     alive_at_end: list[int] = field(default_factory=list)
     sensor_links: dict[int, dict[str, Any]] = field(default_factory=dict)
+    world_bytes: int = 0  # payload bytes the world published (ticks, states, readings)
+    hosts: list[HostStats] = field(default_factory=list)  # each sensor host's counts
 
     def mass_error(self) -> float:
         """The streaming filter's swarm-wide books (`agents.streaming.swarm_mass_error`)."""
@@ -83,6 +93,35 @@ class EmulatorResult:
     @property
     def ticks_per_second(self) -> float:
         return self.ticks / self.wall_seconds if self.wall_seconds > 0 else 0.0
+
+    def counted(self, key: str) -> int:
+        """A sensor counter summed over the sensors that answered at the end."""
+        return sum(int(c.get(key, 0)) for c in self.sensor_counts)
+
+    def realtime(self) -> dict[str, float]:
+        """How far real time held: the share of frames that came too late for their round,
+        of phases that ended over half a phase late (a process too busy), of ticks sensors
+        skipped to catch up. All 0 in lockstep."""
+        late, fresh = self.counted("stale-frame"), self.counted("frames-in")
+        sensors = sum(1 for c in self.sensor_counts if c)
+        ticks = max(1, sensors * self.ticks)
+        phases = ticks * (self.scenario.consensus.iterations + 1)
+        return {
+            "late_frame_fraction": late / max(1, late + fresh),
+            "phase_overrun_fraction": self.counted("phase-overrun") / phases,
+            "skipped_tick_fraction": self.counted("skipped-ticks") / ticks,
+        }
+
+    def traffic(self) -> dict[str, float]:
+        """Payload bytes every part published (ticks, controls, frames, bundles, states,
+        readings), and the frames sensors sent, per tick."""
+        sensors = sum(h.published_bytes for h in self.hosts)
+        total = self.world_bytes + self.radio.published_bytes + sensors
+        ticks = max(1, self.ticks)
+        return {
+            "bytes_per_tick": total / ticks,
+            "frames_per_tick": self.counted("frames-out") / ticks,
+        }
 
 
 def split_ids(n: int, procs: int) -> list[list[int]]:
@@ -137,7 +176,7 @@ async def _fetch_maps(
     while len(got) < len(ids) and time.monotonic() < deadline:
         for reply in await bus.get(keys.agent_map("*"), timeout=_QUERY_TIMEOUT):
             msg = decode(reply.payload, MapReply)
-            _, ident = keys.sensor_of(reply.key)
+            ident = keys.sensor_of(reply.key)
             if msg.tick >= last_tick and ident in ids:
                 got[ident] = msg
         if len(got) < len(ids):
@@ -155,6 +194,19 @@ async def _maps_now(bus: Bus, keys: Keys) -> list[MapReply]:
         with contextlib.suppress(Exception):
             got.append(decode(reply.payload, MapReply))
     return sorted(got, key=lambda r: r.source)
+
+
+async def _host_stats(bus: Bus, keys: Keys, expected: int) -> list[HostStats]:
+    """Every sensor host's counts (bounded retries until `expected` have answered)."""
+    deadline = time.monotonic() + _QUERY_TIMEOUT
+    got: dict[str, HostStats] = {}
+    while len(got) < expected and time.monotonic() < deadline:
+        for reply in await bus.get(keys.host_stats("*"), timeout=_QUERY_TIMEOUT):
+            stats = decode(reply.payload, HostStats)
+            got[stats.host] = stats
+        if len(got) < expected:
+            await asyncio.sleep(0.05)
+    return [got[name] for name in sorted(got)]
 
 
 async def _fetch_one(bus: Bus, selector: str, check: Callable[[bytes], bool]) -> bytes:
@@ -305,6 +357,7 @@ async def run_emulated(
                 await _fetch_one(bus, keys.world_history, lambda _: True), HistoryReply
             )
             radio = decode(await _fetch_one(bus, keys.radio_stats, lambda _: True), RadioStats)
+            hosts = await _host_stats(bus, keys, len(groups))
         finally:
             with contextlib.suppress(Exception):
                 bus.put(keys.stop, encode(Stop(reason="mission over")))
@@ -316,6 +369,7 @@ async def run_emulated(
     if bad:
         raise MissionFailedError(f"workers exited badly: {bad}")
     result = _assemble(scenario, replies, fusion, history, radio, len(groups))
+    result.hosts = hosts
     result.snapshots = snapshots
     result.faults = list(history.faults)
     return result
@@ -332,7 +386,7 @@ def _assemble(
     """The result; a sensor not alive at the end has NaN maps, no counts and no books."""
     n, c = scenario.sensors.count, scenario.grid.n_cells
     maps, confidence = {}, {}
-    for v in MAPS:
+    for v in maps_of(scenario.consensus.maps):
         maps[v] = np.full((n, c), np.nan)
         confidence[v] = np.zeros((n, c))
         for i, r in replies.items():
@@ -358,4 +412,5 @@ def _assemble(
         sensor_books=[dict(replies[i].books) if i in replies else {} for i in range(n)],
         sensor_links={i: dict(r.links) for i, r in replies.items()},
         alive_at_end=sorted(replies),
+        world_bytes=history.published_bytes,
     )

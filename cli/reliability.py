@@ -27,7 +27,7 @@ from broker_sim import metrics
 from broker_sim.field import cell_centres, field_values
 from broker_sim.reference import run_reference
 from cli.flood import flood
-from cli.orchestrate import EmulatorResult, run_emulated
+from cli.orchestrate import EmulatorResult, run_emulated, split_ids
 from protocol.access import AccessPlan
 from protocol.bus import Bus, BusConfig, BusError
 from protocol.keys import Keys
@@ -169,7 +169,8 @@ def kill_and_restart() -> Check:
         "the restarted sensor's map is restored from its checkpoint, and within 50 ticks its "
         "map is as good as the others' (RMSE within 1.1x the survivors' median)",
     )
-    sc = scenario(130, consensus={"quiet_ticks": 0})
+    # the paper's filters run too: their maps are what a checkpoint restores
+    sc = scenario(130, consensus={"quiet_ticks": 0, "maps": ["stream", "design2"]})
     faults = [
         Fault(kind="kill", sensors=[3], at_tick=50),
         Fault(kind="restart", sensors=[3], at_tick=80),
@@ -360,19 +361,19 @@ def bad_traffic() -> Check:
     finished = []
 
     async def attack(endpoint: str, _: AccessPlan | None) -> None:
-        await flood(endpoint, "rel-flood", SENSORS, count, sent, rate=4000.0)
+        await flood(endpoint, "rel-flood", split_ids(SENSORS, 2), count, sent, rate=4000.0)
         finished.append(True)
 
     result = emulate(sc, "rel-flood", during=attack)
     ref = run_reference(sc, metrics_every=0)
     same = all(np.array_equal(result.maps[v], ref.maps[v], equal_nan=True) for v in ref.maps)
     at_radio = sum(result.radio.rejected.values())
-    at_sensors = counted(result, "rejected-")
+    at_sensors = counted(result, "rejected-") + sum(sum(h.rejected.values()) for h in result.hosts)
     total_sent = sum(sent.values())
     check.measured = {
         "bad frames sent": total_sent,
         "rejected at the radio": at_radio,
-        "rejected at the sensors": at_sensors,
+        "rejected at the sensor hosts": at_sensors,
         "maps equal to the reference": same,
     }
     check.happened = bool(finished) and total_sent >= count
@@ -410,15 +411,16 @@ def strangers() -> Check:
                     tries[f"{name}: connected"] += 1
             except BusError:
                 tries[f"{name}: refused"] += 1
-        login = {**tls, **good}  # sensor batch 0 runs sensors 0-4; the forgeries are for 7
+        # sensor batch 0 runs sensors 0-4 (host 0-4); the forgeries are for batch 1's host 5-9
+        login = {**tls, **good}
         keys = Keys("rel-acl")
         async with await Bus.open(BusConfig(mode="client", connect=[endpoint], **login)) as bus:
-            ears = bus.subscribe(keys.rx(7))
-            bus.subscribe(keys.tick(7), into=ears)
+            ears = bus.subscribe(keys.rx("5-9"))
+            bus.subscribe(keys.tick("5-9"), into=ears)
             for k in range(200):
-                bus.put(keys.tx(7), b"forged frame %d" % k)
-                bus.put(keys.control(7), b"forged control %d" % k)
-                bus.put(keys.tick(2), b"forged tick %d" % k)  # its own sensor, but the world's key
+                bus.put(keys.tx("5-9"), b"forged frame %d" % k)
+                bus.put(keys.control("5-9"), b"forged control %d" % k)
+                bus.put(keys.tick("0-4"), b"forged tick %d" % k)  # its own host, the world's key
                 tries["forged"] += 3
                 await asyncio.sleep(0.005)
             await asyncio.sleep(1.0)
@@ -427,7 +429,11 @@ def strangers() -> Check:
     result = emulate(sc, "rel-acl", during=intrude, secure=True)
     ref = run_reference(sc, metrics_every=0)
     same = all(np.array_equal(result.maps[v], ref.maps[v], equal_nan=True) for v in ref.maps)
-    counted_anywhere = sum(result.radio.rejected.values()) + counted(result, "rejected-")
+    counted_anywhere = (
+        sum(result.radio.rejected.values())
+        + counted(result, "rejected-")
+        + sum(sum(h.rejected.values()) for h in result.hosts)
+    )
     check.measured = {
         **dict(tries),
         "forged frames counted anywhere": counted_anywhere,

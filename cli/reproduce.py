@@ -59,7 +59,7 @@ from cli.summary import (
     variant_rows,
     variants_table,
 )
-from protocol.scenario import Scenario
+from protocol.scenario import FILTERS, Scenario
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -273,9 +273,10 @@ def run_mission(
     """The reference mission, with fig 6's snapshots of the map being built, and its wall time.
 
     This is `run_reference(scenario, progress=...)` spelled out, so that the progress callback
-    can see the simulation and copy the shown sensor's map at the snapshot ticks.
+    can see the simulation and copy the shown sensor's map at the snapshot ticks. Every filter
+    runs, whatever the scenario's `consensus.maps`: the paper's figures compare them.
     """
-    sim = ReferenceSimulation(scenario)
+    sim = ReferenceSimulation(scenario, filters=FILTERS)
     total = mission_ticks(scenario)
     wanted = {max(1, round(total * f)) for f in SNAPSHOT_FRACTIONS}
     snapshots: list[tuple[int, FloatArray]] = []
@@ -297,7 +298,6 @@ def mission_metrics(result: ReferenceResult) -> dict[str, Any]:
         float(metrics.map_rmse(result.centralized, truth, observed)),
         float(metrics.max_error(result.centralized, truth, observed)),
     )
-    # result.maps holds every variant of VARIANTS, in that order.
     variants = {v: map_stats(m, truth, observed, bar) for v, m in result.maps.items()}
     variants[CENTRALIZED] = map_stats(result.centralized, truth, observed, bar)
     rec = result.metrics

@@ -17,7 +17,7 @@ import numpy as np
 import typer
 from rich.console import Console
 
-from agents.fusion import MAPS, answer_map
+from agents.fusion import answer_map
 from broker_sim import metrics
 from broker_sim.field import cell_centres, field_values
 from cli import figures
@@ -48,7 +48,7 @@ def report_of(result: EmulatorResult, out: Path) -> dict[str, Any]:
         float(metrics.map_rmse(result.centralized, truth, observed)),
         float(metrics.max_error(result.centralized, truth, observed)),
     )
-    variants = {v: map_stats(result.maps[v], truth, observed, bar) for v in MAPS}
+    variants = {v: map_stats(m, truth, observed, bar) for v, m in result.maps.items()}
     variants[CENTRALIZED] = map_stats(result.centralized, truth, observed, bar)
     r, d = sc.sensors.comm_range, sc.lattice_distance
     shapes = [
@@ -66,7 +66,7 @@ def report_of(result: EmulatorResult, out: Path) -> dict[str, Any]:
                 "timing": sc.emulator.timing,
                 "loss": sc.radio.loss.model_dump(),
             },
-            "default_variant": answer_map(sc.consensus.default_variant),
+            "default_variant": answer_map(sc.consensus.answer),
             "variants": variants,
             "swarm": {
                 "coverage": metrics.coverage(observed),
@@ -89,6 +89,8 @@ def report_of(result: EmulatorResult, out: Path) -> dict[str, Any]:
                 "rejected": radio.rejected,
             },
             "late_controls": int(result.late.sum()),
+            "realtime": result.realtime(),
+            "traffic": result.traffic(),
             "processes": {"sensor_processes": result.procs},
             "wall_seconds": result.wall_seconds,
             "ticks_per_second": result.ticks_per_second,
@@ -102,12 +104,11 @@ def write_figures(result: EmulatorResult, out: Path) -> list[Path]:
     sc, i = result.scenario, SHOWN_SENSOR
     grid = sc.grid
     truth = field_values(sc.field, cell_centres(grid))
-    default = answer_map(sc.consensus.default_variant)
-    shown = {
-        f"{default}, sensor {i}": result.maps[default][i],
-        f"design2-weighted (paper), sensor {i}": result.maps["design2-weighted"][i],
-        "centralized fusion": result.centralized,
-    }
+    default = answer_map(sc.consensus.answer)
+    shown = {f"{default}, sensor {i}": result.maps[default][i]}
+    if "design2-weighted" in result.maps and default != "design2-weighted":
+        shown[f"design2-weighted (paper), sensor {i}"] = result.maps["design2-weighted"][i]
+    shown["centralized fusion"] = result.centralized
     written = figures.truth_and_maps(out / "truth_and_maps.png", grid, truth, shown)
     written += figures.error_surfaces(out / "error.png", grid, truth, shown, kind="heatmap")
     written += figures.confidence_maps(
@@ -162,9 +163,17 @@ def register(app: typer.Typer) -> None:
             Literal["none", "bernoulli", "distance", "gilbert_elliott"] | None,
             typer.Option("--loss-model", help="Loss model (default bernoulli when --loss)."),
         ] = None,
+        maps: Annotated[
+            str | None,
+            typer.Option(
+                "--maps",
+                help="The filters every sensor runs: stream (the default), ratio, design1, "
+                "design2, a comma-separated list of them, or all.",
+            ),
+        ] = None,
         variant: Annotated[
             Literal["design1", "design2", "ratio", "stream"] | None,
-            typer.Option("--variant", help="The filter whose map is the answer."),
+            typer.Option("--variant", help="The filter whose map is the answer (one of --maps)."),
         ] = None,
         timing: Annotated[
             Literal["lockstep", "realtime"] | None,
@@ -199,6 +208,7 @@ def register(app: typer.Typer) -> None:
                 "ticks": ticks,
                 "radio.loss.model": model,
                 "radio.loss.p": loss,
+                "consensus.maps": maps,
                 "consensus.default_variant": variant,
                 "emulator.timing": timing,
                 "emulator.tick_rate": tick_rate,

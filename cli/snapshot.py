@@ -22,9 +22,10 @@ from numpy.typing import NDArray
 from agents.fusion import answer_map
 from broker_sim import metrics
 from protocol.bus import Bus, InboxClosed, LivelinessEvent, QueryError, Received
+from protocol.checks import Rejected
 from protocol.codec import decode
 from protocol.keys import KeyError_, Keys
-from protocol.messages import MapReply, Message, RadioStats, Rejected
+from protocol.messages import MapReply, Message, RadioStats
 from protocol.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
@@ -59,7 +60,7 @@ def check_map(reply: MapReply, n_cells: int) -> str | None:
 def pick_variant(scenario: Scenario, available: Sequence[str]) -> str | None:
     """The scenario's answer map (`agents.fusion.answer_map`), else the first one a sensor
     has."""
-    default = answer_map(scenario.consensus.default_variant)
+    default = answer_map(scenario.consensus.answer)
     if default in available:
         return default
     return available[0] if available else None
@@ -105,10 +106,10 @@ def parse_map(payload: bytes, n_cells: int) -> MapReply | str:
 def _sensor_of(keys: Keys, key: str, n: int) -> int | None:
     """The sensor id of an agent/<i>/map key, if it is one of the swarm's n sensors."""
     try:
-        kind, ident = keys.sensor_of(key)
+        ident = keys.sensor_of(key)
     except KeyError_:
         return None
-    return ident if kind == "map" and ident < n else None
+    return ident if ident < n else None
 
 
 async def query_swarm(bus: Bus, keys: Keys, scenario: Scenario, timeout: float) -> Replies:  # noqa: ASYNC109

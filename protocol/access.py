@@ -4,16 +4,19 @@ An `AccessPlan` names one user per part of the swarm: `broker` (world, radio and
 centre), `admin` (the operator's tools: run, watch, map, fault, stop) and one `sensors-<k>` per
 batch of sensors, each with a random password. `router_settings` turns it into the router's
 zenoh settings: a usrpwd dictionary (a session without a valid user and password cannot even
-connect) and an `access_control` block that denies by default and lets a sensor batch
+connect) and an `access_control` block that denies by default and lets a sensor batch, whose
+host is named by its ids (`keys.spec_of`),
 
-- put only on its own sensors' radio/tx/<i> and world/control/<i>,
-- subscribe to (and be sent) only their world/tick/<i>, radio/rx/<i>, and admin/stop and
-  admin/fault,
-- serve only their agent/<i>/map queries, and hold only their alive/sensor/<i> tokens,
+- put only on its host's radio/tx/<host> and world/control/<host>,
+- subscribe to (and be sent) only its host's world/tick/<host> and radio/rx/<host>, and
+  admin/stop and admin/fault,
+- serve only its sensors' agent/<i>/map queries and its host's host/<host>/stats, and hold
+  only its alive/sensor/<i> and alive/host/<host> tokens,
 
 while broker and admin may use every key of the swarm. So a process running sensors can
-neither forge another sensor's frames nor read its traffic; the ACL is applied by the router,
-before any of our code sees a message. `make_tls` adds encryption: a certificate authority of the
+neither forge another sensor's frames nor read its traffic (the radio and the world take from a
+host only what its name covers); the ACL is applied by the router, before any of our code sees
+a message. `make_tls` adds encryption: a certificate authority of the
 swarm's own and a router certificate it signed, so parts connect on tls/ endpoints and trust
 only that router.
 """
@@ -29,7 +32,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from protocol.keys import Keys
+from protocol.keys import Keys, spec_of
 
 ALL_MESSAGES = [
     "put",
@@ -82,40 +85,40 @@ def acl(plan: AccessPlan) -> dict[str, Any]:
     subjects = [{"id": "trusted", "usernames": [BROKER, ADMIN]}]
     policies = [{"rules": ["trusted"], "subjects": ["trusted"]}]
     for user, ids in plan.batches.items():
+        host = spec_of(ids)
         admin_in = [keys.stop, keys.fault]
+        served = [*_each(ids, keys.agent_map), keys.host_stats(host)]
         mine = [
-            _rule(f"{user}-send", ["put"], ["ingress"], _each(ids, keys.tx, keys.control)),
+            _rule(f"{user}-send", ["put"], ["ingress"], [keys.tx(host), keys.control(host)]),
             # a declared publisher sends only once it knows someone subscribes, and the radio
-            # and the world subscribe with wildcards: the sensor must be told of those
+            # and the world subscribe with wildcards: the host must be told of those
             _rule(
                 f"{user}-matched",
                 ["declare_subscriber"],
                 ["egress"],
-                [keys.tx("*"), keys.control("*"), *_each(ids, keys.tx, keys.control)],
+                [keys.tx("*"), keys.control("*"), keys.tx(host), keys.control(host)],
             ),
             _rule(
                 f"{user}-listen",
                 ["declare_subscriber"],
                 ["ingress"],
-                [*_each(ids, keys.tick, keys.rx), *admin_in],
+                [keys.tick(host), keys.rx(host), *admin_in],
             ),
-            _rule(
-                f"{user}-hear", ["put"], ["egress"], [*_each(ids, keys.tick, keys.rx), *admin_in]
-            ),
-            _rule(f"{user}-serve", ["declare_queryable"], ["ingress"], _each(ids, keys.agent_map)),
-            # asked for its maps, also by a query for every sensor's; it answers for its own
+            _rule(f"{user}-hear", ["put"], ["egress"], [keys.tick(host), keys.rx(host), *admin_in]),
+            _rule(f"{user}-serve", ["declare_queryable"], ["ingress"], served),
+            # asked for its maps and counts, also by a query for everyone's; it answers for its own
             _rule(
                 f"{user}-asked",
                 ["query"],
                 ["egress"],
-                [keys.agent_map("*"), *_each(ids, keys.agent_map)],
+                [keys.agent_map("*"), keys.host_stats("*"), *served],
             ),
-            _rule(f"{user}-answer", ["reply"], ["ingress"], _each(ids, keys.agent_map)),
+            _rule(f"{user}-answer", ["reply"], ["ingress"], served),
             _rule(
                 f"{user}-alive",
                 ["liveliness_token"],
                 ["ingress"],
-                [keys.alive("sensor", i) for i in ids],
+                [*(keys.alive("sensor", i) for i in ids), keys.alive("host", host)],
             ),
         ]
         rules += mine

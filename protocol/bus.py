@@ -198,6 +198,7 @@ class Inbox(Generic[T]):
         self.taken = 0
         self.wakeups = 0
         self._loop = loop or asyncio.get_running_loop()
+        self._loop_thread = threading.get_ident()  # an inbox is made on its loop's thread
         # The deque sheds its oldest by itself, inside one atomic append.
         self._items: deque[T] = deque(maxlen=maxlen)
         self._wake_pending = False
@@ -227,7 +228,10 @@ class Inbox(Generic[T]):
             self.wakeups += 1
             # A closed loop means nobody is left to drain this inbox.
             with contextlib.suppress(RuntimeError):
-                self._loop.call_soon_threadsafe(self._wake)
+                if threading.get_ident() == self._loop_thread:  # a push from the loop itself
+                    self._loop.call_soon(self._wake)
+                else:
+                    self._loop.call_soon_threadsafe(self._wake)
 
     def _wake(self) -> None:
         self._wake_pending = False
@@ -409,7 +413,7 @@ class QueryError(BusError):
 class Publisher:
     """A publisher declared once for its key and reused for every put."""
 
-    __slots__ = ("_bus", "_put", "_zpub", "block", "key", "published")
+    __slots__ = ("_bus", "_put", "_zpub", "block", "bytes", "key", "published")
 
     def __init__(self, bus: Bus, zpub: zenoh.Publisher, key: str, *, block: bool) -> None:
         self._bus = bus
@@ -417,7 +421,8 @@ class Publisher:
         self._put = zpub.put
         self.key = key
         self.block = block
-        self.published = 0
+        self.published = 0  # messages
+        self.bytes = 0  # payload bytes
 
     def put(self, payload: bytes) -> None:
         """Publish; raises `BusClosedError` once `Bus.close` has begun."""
@@ -428,6 +433,7 @@ class Publisher:
         except zenoh.ZError as exc:
             raise BusError(f"put on {self.key!r}: {exc}") from exc
         self.published += 1
+        self.bytes += len(payload)
 
     @property
     def matched(self) -> bool:
@@ -490,6 +496,22 @@ def _open_session(config: BusConfig) -> zenoh.Session:
             f"cannot open a zenoh {config.mode} session "
             f"(connect={config.connect}, listen={config.listen}): {exc}"
         ) from exc
+
+
+def _inline(callback: Callable[[zenoh.Sample], None]) -> zenoh.handlers.Callback[zenoh.Sample]:
+    """A subscriber callback run on the zenoh thread that received the sample.
+
+    zenoh-python's default runs each subscriber's callback on a Python thread of its own, fed
+    by a channel: a process with twenty sensors then has some forty threads taking turns at
+    the GIL for every sample, and spends as much time in the kernel switching between them as
+    in our code. Our callbacks only copy the sample and append it to a deque (they never call
+    zenoh or block), so they can run where the sample arrives. `indirect` is marked unstable
+    in zenoh-python 1.x; where it is gone, the default is taken.
+    """
+    try:
+        return zenoh.handlers.Callback(callback, indirect=False)
+    except TypeError:  # a zenoh-python without the option
+        return zenoh.handlers.Callback(callback)
 
 
 def _set_soon(loop: asyncio.AbstractEventLoop, future: asyncio.Future[None]) -> None:
@@ -562,6 +584,11 @@ class Bus:
     def published(self) -> dict[str, int]:
         """Messages published so far, per key (a snapshot)."""
         return {key: pub.published for key, pub in self._publishers.items()}
+
+    @property
+    def published_bytes(self) -> int:
+        """Payload bytes published so far through this bus's publishers."""
+        return sum(pub.bytes for pub in self._publishers.values())
 
     def _declare(self, what: str, declare: Callable[[], E]) -> E:
         if self._closing is not None:
@@ -641,7 +668,7 @@ class Bus:
         self._feed(
             inbox,
             f"subscribe {keyexpr!r}",
-            lambda: self._session.declare_subscriber(keyexpr, on_sample),
+            lambda: self._session.declare_subscriber(keyexpr, _inline(on_sample)),
         )
         return inbox
 
@@ -649,7 +676,8 @@ class Bus:
         """A subscriber that only counts samples on ``keyexpr``; it lives until close."""
         meter = Meter()
         self._declare(
-            f"meter {keyexpr!r}", lambda: self._session.declare_subscriber(keyexpr, meter)
+            f"meter {keyexpr!r}",
+            lambda: self._session.declare_subscriber(keyexpr, _inline(meter)),
         )
         return meter
 

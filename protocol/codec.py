@@ -1,19 +1,12 @@
-"""The binary codec: a fixed header, the scalar fields as JSON, the arrays as raw bytes.
+"""The control plane's codec: a fixed header, the scalar fields as JSON, the arrays as raw bytes.
 
-    magic "CS" | format u8 | kind u8 | schema u8 | reserved u8 | json length u32 | json | arrays
+    magic "CS" | format u8 (1) | kind u8 | schema u8 | reserved u8 | json length u32 | json | arrays
 
 The JSON holds {"s": scalar fields, "a": [[name, shape], ...]}; each array follows in that
 order as little-endian bytes of the dtype its field declares. `decode` never trusts the sender:
 every length is checked against the bytes present and the hard limits before anything is read,
-and a message that fails is raised as `Rejected` with the reason it is counted under.
-
-A frame that is broadcast (`Message.SHARED`: beacons and round frames) reaches every
-neighbour, and a process that hosts several of them would decode the same bytes once per
-receiver. So the decoder keeps the messages it accepted from the last few hundred such frames,
-keyed by their exact bytes, and hands the same (immutable: frozen, with read-only arrays)
-message out again. Decoding is a pure function of the bytes and the limits, so this changes no
-verdict; whatever depends on the receiver (`check(ctx)`, the sender against the key) is still
-checked per delivery by the caller.
+and a message that fails is raised as `Rejected` with the reason it is counted under. (The hot
+path's messages use format 2, `protocol.wire`.)
 """
 
 from __future__ import annotations
@@ -21,14 +14,14 @@ from __future__ import annotations
 import json
 import math
 import struct
-import threading
-from dataclasses import dataclass
 from typing import Any, TypeVar
 
 import numpy as np
 from pydantic import ValidationError
 
-from protocol.messages import ALL_MESSAGES, Message, Rejected
+from protocol.checks import Rejected
+from protocol.messages import ALL_MESSAGES, Message
+from protocol.wire import DEFAULT_LIMITS, Limits
 
 MAGIC = b"CS"
 FORMAT = 1
@@ -36,24 +29,6 @@ _HEAD = struct.Struct("<2sBBBBI")
 
 M = TypeVar("M", bound=Message)
 _BY_KIND: dict[int, type[Message]] = {m.KIND: m for m in ALL_MESSAGES}
-
-
-@dataclass(frozen=True)
-class Limits:
-    """Hard limits on what a decoder accepts."""
-
-    max_frame_bytes: int = 16 * 1024 * 1024
-    max_header_bytes: int = 64 * 1024
-    max_array_items: int = 4 * 1024 * 1024
-
-
-DEFAULT_LIMITS = Limits()
-
-
-# accepted SHARED messages by their bytes (default limits only); oldest out first
-_SHARED_CACHE_SIZE = 512
-_shared: dict[bytes, Message] = {}
-_shared_lock = threading.Lock()
 
 
 def encode(msg: Message) -> bytes:
@@ -86,7 +61,7 @@ def decode(
     data: bytes, expect: type[M] | tuple[type[M], ...], limits: Limits = DEFAULT_LIMITS
 ) -> M:
     """Decode and validate a message of one of the expected types; raise Rejected otherwise."""
-    if len(data) > limits.max_frame_bytes:
+    if len(data) > limits.max_bytes:
         raise Rejected("oversized", f"{len(data)} bytes")
     if len(data) < _HEAD.size:
         raise Rejected("truncated", "shorter than the header")
@@ -103,12 +78,6 @@ def decode(
         raise Rejected("unexpected-kind", cls.__name__)
     if schema != cls.VERSION:
         raise Rejected("wrong-version", f"{cls.__name__} schema {schema}, expected {cls.VERSION}")
-    shared = cls.SHARED and limits is DEFAULT_LIMITS and type(data) is bytes
-    if shared:
-        seen = _shared.get(data)
-        if seen is not None:
-            assert isinstance(seen, allowed)
-            return seen
     if hlen > limits.max_header_bytes or _HEAD.size + hlen > len(data):
         raise Rejected("truncated" if hlen <= limits.max_header_bytes else "oversized", "header")
     fields, shapes = _parse_header(data[_HEAD.size : _HEAD.size + hlen], cls, limits)
@@ -131,11 +100,6 @@ def decode(
         reason = "non-finite" if "NaN" in first["msg"] else "invalid"
         raise Rejected(reason, f"{'.'.join(map(str, first['loc']))}: {first['msg']}") from None
     assert isinstance(msg, allowed)
-    if shared:
-        with _shared_lock:
-            if len(_shared) >= _SHARED_CACHE_SIZE:
-                del _shared[next(iter(_shared))]
-            _shared[data] = msg
     return msg
 
 
@@ -170,7 +134,7 @@ def _parse_header(
         if not ok:
             raise Rejected("malformed", f"bad descriptor for array {name}")
         shape = tuple(dims)
-        if math.prod(shape) > limits.max_array_items:
+        if math.prod(shape) > limits.max_rows:
             raise Rejected("oversized", f"array {name}")
         shapes.append(shape)
     fields: dict[str, Any] = dict(head["s"])

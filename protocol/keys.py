@@ -1,31 +1,40 @@
-"""The key space, in one place: builders for every key and a parser for the per-sensor ones.
+"""The key space, in one place: builders for every key and parsers for the per-host ones.
 
-    coopsense/<swarm>/world/tick/<i>       world -> sensor i: its state and readings (TickMsg)
-    coopsense/<swarm>/world/control/<i>    sensor i -> world: u_i (ControlMsg)
-    coopsense/<swarm>/world/state          world -> radio, watchers: every position (WorldState)
-    coopsense/<swarm>/world/history        queryable: the world's record of the mission
-    coopsense/<swarm>/radio/tx/<i>         sensor i -> radio: a frame (Beacon, RoundFrame)
-    coopsense/<swarm>/radio/rx/<i>         radio -> sensor i: delivered frames (RxBundle)
-    coopsense/<swarm>/radio/stats          queryable: the radio's counts
-    coopsense/<swarm>/fusion/readings      world -> fusion centre: every reading of a tick
-    coopsense/<swarm>/fusion/map           queryable: the centralized map
-    coopsense/<swarm>/agent/<i>/map        queryable: sensor i's fused maps and confidences
-    coopsense/<swarm>/alive/<role>/<id>    liveliness tokens (role: world, radio, fusion, sensor)
-    coopsense/<swarm>/admin/stop           anyone -> everyone: end the mission
-    coopsense/<swarm>/admin/fault          anyone -> world, radio, sensor hosts: a Fault
+    coopsense/<swarm>/world/tick/<host>     world -> a host: its sensors' states and readings
+    coopsense/<swarm>/world/control/<host>  a host -> world: its sensors' controls u_i
+    coopsense/<swarm>/world/state           world -> radio, watchers: every position (WorldState)
+    coopsense/<swarm>/world/history         queryable: the world's record of the mission
+    coopsense/<swarm>/radio/tx/<host>       a host -> radio: its sensors' frames (beacons, rounds)
+    coopsense/<swarm>/radio/rx/<host>       radio -> a host: the frames its sensors hear (Delivery)
+    coopsense/<swarm>/radio/stats           queryable: the radio's counts
+    coopsense/<swarm>/fusion/readings       world -> fusion centre: every reading of a tick
+    coopsense/<swarm>/fusion/map            queryable: the centralized map
+    coopsense/<swarm>/agent/<i>/map         queryable: sensor i's fused maps and confidences
+    coopsense/<swarm>/host/<host>/stats     queryable: a host's counts (refused, shed, bytes)
+    coopsense/<swarm>/alive/<role>/<id>     liveliness (role: world, radio, fusion, sensor, host)
+    coopsense/<swarm>/admin/stop            anyone -> everyone: end the mission
+    coopsense/<swarm>/admin/fault           anyone -> world, radio, sensor hosts: a Fault
 
-A sensor uses only the keys that carry its own id, so it can run in any process on any machine.
+A host is a process running a batch of sensors; it is named by the ids it runs, in their
+canonical spec (`spec_of`: sorted ranges, "0-9" or "0-4,7,9-10"), so any part that sees one
+of its keys knows which sensors it speaks for. Messages travel per host: one message carries a
+phase's frames of all its sensors, so the traffic is a few messages a phase whatever the
+number of sensors. A sensor itself uses only its own id (its frames name it, its map and token
+carry it), so it runs unchanged in any host on any machine.
 """
 
 from __future__ import annotations
 
 import re
+from collections.abc import Iterable
 from typing import Literal
 
 ROOT = "coopsense"
-Role = Literal["world", "radio", "fusion", "sensor"]
+Role = Literal["world", "radio", "fusion", "sensor", "host"]
 _SWARM = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
-SensorKeyKind = Literal["tick", "control", "tx", "rx", "map"]
+_SPEC = re.compile(r"^\d{1,9}(-\d{1,9})?(,\d{1,9}(-\d{1,9})?)*$")
+HostKeyKind = Literal["tick", "control", "tx", "rx"]
+_MAX_IDS = 1_000_000
 
 
 class KeyError_(ValueError):  # noqa: N818 - not an exception about a missing dict key
@@ -39,6 +48,38 @@ def check_swarm(swarm: str) -> str:
     return swarm
 
 
+def spec_of(ids: Iterable[int]) -> str:
+    """The canonical name of a set of sensor ids: sorted ranges, e.g. '0-4,7,9-10'."""
+    parts: list[str] = []
+    run: list[int] = []
+    for i in sorted(set(ids)):
+        if run and i == run[-1] + 1:
+            run.append(i)
+            continue
+        if run:
+            parts.append(f"{run[0]}-{run[-1]}" if len(run) > 1 else str(run[0]))
+        run = [i]
+    if run:
+        parts.append(f"{run[0]}-{run[-1]}" if len(run) > 1 else str(run[0]))
+    return ",".join(parts)
+
+
+def ids_of(spec: str) -> list[int]:
+    """The ids a host name stands for; raises KeyError_ unless it is a canonical spec."""
+    if not _SPEC.match(spec):
+        raise KeyError_(f"{spec!r} is not a host name (sensor ids like 0-9,12)")
+    ids: list[int] = []
+    for part in spec.split(","):
+        lo, _, hi = part.partition("-")
+        a, b = int(lo), int(hi or lo)
+        if b < a or len(ids) + b - a >= _MAX_IDS:
+            raise KeyError_(f"{spec!r} is not a host name (a range runs backwards or is huge)")
+        ids.extend(range(a, b + 1))
+    if spec_of(ids) != spec:
+        raise KeyError_(f"{spec!r} is not a host name in canonical form ({spec_of(ids)})")
+    return ids
+
+
 class Keys:
     """Every key of one swarm."""
 
@@ -46,17 +87,20 @@ class Keys:
         self.swarm = check_swarm(swarm)
         self.prefix = f"{ROOT}/{swarm}"
 
-    def tick(self, i: int | str) -> str:
-        return f"{self.prefix}/world/tick/{i}"
+    def tick(self, host: str) -> str:
+        return f"{self.prefix}/world/tick/{host}"
 
-    def control(self, i: int | str) -> str:
-        return f"{self.prefix}/world/control/{i}"
+    def control(self, host: str) -> str:
+        return f"{self.prefix}/world/control/{host}"
 
-    def tx(self, i: int | str) -> str:
-        return f"{self.prefix}/radio/tx/{i}"
+    def tx(self, host: str) -> str:
+        return f"{self.prefix}/radio/tx/{host}"
 
-    def rx(self, i: int | str) -> str:
-        return f"{self.prefix}/radio/rx/{i}"
+    def rx(self, host: str) -> str:
+        return f"{self.prefix}/radio/rx/{host}"
+
+    def host_stats(self, host: str) -> str:
+        return f"{self.prefix}/host/{host}/stats"
 
     def agent_map(self, i: int | str) -> str:
         return f"{self.prefix}/agent/{i}/map"
@@ -92,24 +136,30 @@ class Keys:
     def fault(self) -> str:
         return f"{self.prefix}/admin/fault"
 
-    def sensor_of(self, key: str) -> tuple[SensorKeyKind, int]:
-        """(kind, sensor id) of a per-sensor key; raises KeyError_ for anything else."""
+    def _parts(self, key: str) -> list[str]:
         parts = key.split("/")
-        if len(parts) < 5 or parts[0] != ROOT or parts[1] != self.swarm:
+        if len(parts) < 4 or parts[0] != ROOT or parts[1] != self.swarm:
             raise KeyError_(f"{key!r} is not a key of swarm {self.swarm!r}")
-        rest = parts[2:]
-        kinds: dict[tuple[str, str], SensorKeyKind] = {
+        return parts[2:]
+
+    def host_of(self, key: str) -> tuple[HostKeyKind, str, list[int]]:
+        """(kind, host name, its ids) of a per-host key; raises KeyError_ for anything else."""
+        rest = self._parts(key)
+        kinds: dict[tuple[str, str], HostKeyKind] = {
             ("world", "tick"): "tick",
             ("world", "control"): "control",
             ("radio", "tx"): "tx",
             ("radio", "rx"): "rx",
         }
-        if len(rest) == 3 and (rest[0], rest[1]) in kinds:
-            kind, ident = kinds[(rest[0], rest[1])], rest[2]
-        elif len(rest) == 3 and rest[0] == "agent" and rest[2] == "map":
-            kind, ident = "map", rest[1]
-        else:
-            raise KeyError_(f"{key!r} is not a per-sensor key")
-        if not ident.isdigit() or len(ident) > 9:
-            raise KeyError_(f"{key!r} does not end in a sensor id")
-        return kind, int(ident)
+        if len(rest) != 3 or (rest[0], rest[1]) not in kinds:
+            raise KeyError_(f"{key!r} is not a per-host key")
+        return kinds[(rest[0], rest[1])], rest[2], ids_of(rest[2])
+
+    def sensor_of(self, key: str) -> int:
+        """The sensor id of an agent/<i>/map key; raises KeyError_ for anything else."""
+        rest = self._parts(key)
+        if len(rest) != 3 or rest[0] != "agent" or rest[2] != "map":
+            raise KeyError_(f"{key!r} is not a sensor's map key")
+        if not rest[1].isdigit() or len(rest[1]) > 9:
+            raise KeyError_(f"{key!r} does not name a sensor id")
+        return int(rest[1])

@@ -18,7 +18,14 @@ import tomllib
 from pathlib import Path
 from typing import Annotated, Literal, Self
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
@@ -172,10 +179,12 @@ class CoverageSpec(_Model):
 
 ConsensusVariant = Literal["design1", "design2", "ratio", "stream"]
 TemporalUpdate = Literal["weighted", "normal"]
+# Every filter a sensor can run, in the order maps are listed everywhere (summary, JSON).
+FILTERS: tuple[ConsensusVariant, ...] = ("stream", "ratio", "design1", "design2")
 
 
 class ConsensusSpec(_Model):
-    """The spatial consensus filters (eqs 7-27) and the ratio filter (SPEC 2.7).
+    """The spatial consensus filters (eqs 7-27), the ratio filter and the streaming filter.
 
     c1w and c2w default to 0.9 of the paper's bounds: (19) taken at the worst case
     |N_i| = n - 1, so it holds whatever the neighbourhood, and (24).
@@ -186,10 +195,16 @@ class ConsensusSpec(_Model):
     )
     c1w: PositiveFloat | None = Field(None, description="c_1^w of design 1 (eq 16), bound (19)")
     c2w: PositiveFloat | None = Field(None, description="c_2^w of design 2 (eq 22), bound (24)")
-    default_variant: ConsensusVariant = Field(
-        "stream",
-        description="the filter whose map is the product's answer (its weighted update; "
-        "stream: the streaming running-sums filter, SPEC 2.8)",
+    maps: tuple[ConsensusVariant, ...] = Field(
+        ("stream",),
+        description="the filters every sensor runs (the fusion centre always runs): stream "
+        "(the streaming running-sums filter), ratio (per-tick ratio consensus), design1 and "
+        "design2 (the paper's filters); 'all' runs every one, for comparison",
+    )
+    default_variant: ConsensusVariant | None = Field(
+        None,
+        description="the filter whose map is the product's answer (its weighted update); "
+        "one of `maps`; None: stream if it runs, else the first of `maps`",
     )
     link_hold_ticks: Annotated[int, Field(ge=1, le=1000)] = Field(
         5,
@@ -198,9 +213,59 @@ class ConsensusSpec(_Model):
         "neighbour's last beacon puts it well within range (a lost beacon then does not kill "
         "the link and strand what is in flight on it)",
     )
+    push_tolerance: Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)] = Field(
+        1e-5,
+        description="streaming filter: a sensor pushes a cell (shares its mass there) only "
+        "if its estimate of the cell moved by more than this share of the spread of its "
+        "estimates since the cell's last push, or the cell was never pushed, or its refresh "
+        "is due; elsewhere it keeps the cell's mass, so converged regions go quiet. "
+        "0: every cell with mass, every round",
+    )
+    push_refresh: Annotated[int, Field(ge=1, le=1_000_000)] = Field(
+        50,
+        description="streaming filter: rounds between two pushes of a cell however little "
+        "it moved (staggered over cells and sensors), so held mass keeps mixing",
+    )
     quiet_ticks: Annotated[int, Field(ge=0)] = Field(
         0, description="last ticks of the mission with sensing off, so the consensus settles"
     )
+
+    @field_validator("maps", mode="before")
+    @classmethod
+    def _all_maps(cls, value: object) -> object:
+        if value in ("all", ["all"]):
+            return FILTERS
+        if isinstance(value, str):
+            return [part.strip() for part in value.split(",")]
+        return value
+
+    @field_validator("maps")
+    @classmethod
+    def _canonical(cls, value: tuple[ConsensusVariant, ...]) -> tuple[ConsensusVariant, ...]:
+        if not value:
+            raise ValueError("name at least one map: stream, ratio, design1, design2 or all")
+        return tuple(f for f in FILTERS if f in value)
+
+    @model_validator(mode="after")
+    def _answer_runs(self) -> Self:
+        if self.default_variant is not None and self.default_variant not in self.maps:
+            raise ValueError(
+                f"default_variant {self.default_variant} is not among the maps that run "
+                f"({', '.join(self.maps)})"
+            )
+        return self
+
+    @property
+    def answer(self) -> ConsensusVariant:
+        """The filter whose map is the answer (`default_variant`, resolved)."""
+        if self.default_variant is not None:
+            return self.default_variant
+        return "stream" if "stream" in self.maps else self.maps[0]
+
+    @property
+    def paper(self) -> bool:
+        """Whether the paper's filters run (design 1 and 2 advance together)."""
+        return "design1" in self.maps or "design2" in self.maps
 
 
 class LossSpec(_Model):

@@ -242,7 +242,7 @@ async def follow(
         if result["final"]:
             maps = await _latest_replies(bus, keys.agent_map("*"), total - 1, n, 15.0)
             result["sensors"] = {
-                str(keys.sensor_of(key)[1]): _map_json(msg) for key, msg in maps.items()
+                str(keys.sensor_of(key)): _map_json(msg) for key, msg in maps.items()
             }
             fusion = await _latest_replies(bus, keys.fusion_map, total - 1, 1, 15.0)
             result["fusion"] = [_map_json(msg) for msg in fusion.values()]

@@ -1,37 +1,67 @@
+"""One sensor node, sans-IO; and a swarm of them in lockstep, which equals the reference."""
+
+from typing import Any
+
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
+from agents.cellgraph import build_cell_graph, local_cell_graph
 from agents.fusion import STREAM, VARIANTS
-from agents.node import Phase, SensorNode
-from agents.streaming import swarm_mass_error
+from agents.node import Phase, SensorNode, _PaperTick, _TickState
+from agents.streaming import RunningSumSensor, swarm_mass_error
+from broker_sim.lockstep import run_lockstep_inprocess
 from broker_sim.reference import run_reference
-from protocol.messages import Beacon, ControlMsg, RoundFrame, TickMsg, f64, i32
+from protocol.frames import Beacon, ControlMsg, RoundFrame, TickMsg
 from protocol.scenario import Scenario
-from tests.lockstep_inprocess import run_lockstep_inprocess
 
 
-def small(**extra: object) -> Scenario:
+def small(**extra: Any) -> Scenario:
     return Scenario.model_validate({"seed": 3, "ticks": 60, "sensors": {"count": 9}, **extra})
+
+
+def stream_of(node: SensorNode) -> RunningSumSensor:
+    assert node.stream is not None
+    return node.stream
 
 
 @pytest.mark.parametrize(
     "loss",
     [{"model": "none"}, {"model": "bernoulli", "p": 0.3}, {"model": "gilbert_elliott"}],
 )
-def test_nodes_in_lockstep_equal_the_reference_bit_for_bit(loss: dict[str, object]) -> None:
-    sc = small(radio={"loss": loss}, consensus={"quiet_ticks": 10})
-    nodes, world, radio = run_lockstep_inprocess(sc, sc.ticks or 0)
+@pytest.mark.parametrize(("maps", "hosts"), [(["stream"], 1), ("all", 3)])
+def test_nodes_in_lockstep_equal_the_reference_bit_for_bit(
+    loss: dict[str, object], maps: str | list[str], hosts: int
+) -> None:
+    sc = small(radio={"loss": loss}, consensus={"quiet_ticks": 10, "maps": maps})
+    nodes, world, radio = run_lockstep_inprocess(sc, sc.ticks or 0, hosts=hosts)
     ref = run_reference(sc, with_loss=True, metrics_every=0)
     assert sum(radio.delivered.values()) > 0
     if loss["model"] != "none":
         assert sum(radio.dropped.values()) == ref.frames_lost > 0
     assert np.array_equal(np.array(world.trajectory), ref.trajectory)
     assert sum(n.counts["receivers"] for n in nodes) > 0  # the streaming filter had links
-    for v in (*VARIANTS, STREAM):
+    assert set(nodes[0].maps()) == set(ref.maps)
+    for v in ref.maps:
         mine = np.array([n.maps()[v][0] for n in nodes])
         assert np.array_equal(mine, ref.maps[v], equal_nan=True), v
         conf = np.array([n.maps()[v][1] for n in nodes])
         assert np.array_equal(conf, ref.confidence[v]), v
+
+
+def test_with_a_push_tolerance_frames_carry_fewer_cells_and_stay_exact() -> None:
+    """Frames carry what changed: a tolerance pushes fewer cells than none, and lockstep
+    still equals the reference (which pushes by the same rule)."""
+    carried = {}
+    for tolerance in (0.0, 1e-3):
+        sc = small(consensus={"push_tolerance": tolerance})
+        nodes, _, _ = run_lockstep_inprocess(sc, 40)
+        carried[tolerance] = sum(stream_of(n).carried for n in nodes)
+        ref = run_reference(sc, metrics_every=0, ticks=40)
+        mine = np.array([n.maps()[STREAM][0] for n in nodes])
+        assert np.array_equal(mine, ref.maps[STREAM], equal_nan=True)
+    assert carried[1e-3] < 0.9 * carried[0.0]  # early in the mission: few cells settled yet
 
 
 @pytest.mark.parametrize(
@@ -43,49 +73,50 @@ def test_mass_held_plus_in_flight_equals_mass_injected_across_the_swarm(
     sc = small(radio={"loss": loss})
     nodes, _, radio = run_lockstep_inprocess(sc, sc.ticks or 0)
     assert sum(radio.dropped.values()) > 0
-    books = {n.id: n.stream.books() for n in nodes}
+    books = {n.id: stream_of(n).books() for n in nodes}
     assert sum(b["links_died"] for b in books.values()) > 0  # links came and went
     assert sum(b["reclaimed_z"] for b in books.values()) > 0  # and their rest came back
-    error = swarm_mass_error(books, {n.id: n.stream.link_books() for n in nodes})
+    error = swarm_mass_error(books, {n.id: stream_of(n).link_books() for n in nodes})
     assert error < 1e-9
 
 
 def test_the_swarm_books_catch_a_credit_counted_twice_which_local_books_cannot() -> None:
-    sc = small()
-    nodes, _, _ = run_lockstep_inprocess(sc, 20)
+    nodes, _, _ = run_lockstep_inprocess(small(), 20)
 
     def errors() -> tuple[float, float]:
-        books = {n.id: n.stream.books() for n in nodes}
-        swarm = swarm_mass_error(books, {n.id: n.stream.link_books() for n in nodes})
+        books = {n.id: stream_of(n).books() for n in nodes}
+        swarm = swarm_mass_error(books, {n.id: stream_of(n).link_books() for n in nodes})
         local = sum(b["held_z"] + b["sent_z"] - b["credited_z"] for b in books.values())
         return swarm, abs(local - sum(b["injected_z"] for b in books.values()))
 
     assert max(errors()) < 1e-6
     # a buggy receiver credits again what it already took on one of its links
-    receiver = next(n for n in nodes if n.stream.into)
-    link = next(iter(receiver.stream.into.values()))
-    again = link.rho.copy()
-    receiver.stream.mass += again
-    receiver.stream.credited += again.sum(axis=0)
+    receiver = stream_of(next(n for n in nodes if stream_of(n).into))
+    link = next(iter(receiver.into.values()))
+    again = np.where(link.known[:, None], link.rho - link.start, 0.0)
+    receiver.mass += again
+    receiver.credited += again.sum(axis=0)
     swarm, local = errors()
     assert local < 1e-6  # the local books still balance ...
     assert swarm > 1e-3  # ... the swarm's do not
 
 
 def tick_msg(tick: int, sensor: int = 0) -> TickMsg:
-    return TickMsg(
-        sensor=sensor,
-        tick=tick,
-        q=f64([0, 0]),
-        p=f64([0, 0]),
-        cells=i32([5, 6]),
-        values=f64([1.0, 2.0]),
-        variances=f64([0.5, 0.25]),
-    )
+    blocks = {
+        "q": np.zeros(2),
+        "p": np.zeros(2),
+        "cells": np.array([5, 6], "<i4"),
+        "values": np.array([1.0, 2.0]),
+        "variances": np.array([0.5, 0.25]),
+    }
+    return TickMsg(sensor, tick, blocks)
+
+
+EVERY = {"maps": "all"}
 
 
 def test_a_lone_node_runs_a_tick_through_its_phases() -> None:
-    node = SensorNode(small(), 0)
+    node = SensorNode(small(consensus=EVERY), 0)
     out = node.on_tick(tick_msg(0))
     phase: Phase = node.phase
     assert [type(m) for m in out] == [Beacon]
@@ -98,25 +129,35 @@ def test_a_lone_node_runs_a_tick_through_its_phases() -> None:
     assert node.phase is Phase.IDLE
     assert node.completed_tick == 0
     # alone, every filter's map is its own reading
-    for v in VARIANTS:
+    for v in (*VARIANTS, STREAM):
         assert np.allclose(node.maps()[v][0][[5, 6]], [1.0, 2.0])
 
 
-def test_stale_frames_and_bundles_are_counted_not_mixed_in() -> None:
+def test_a_node_runs_only_the_maps_its_scenario_asks_for_and_frames_carry_only_theirs() -> None:
     node = SensorNode(small(), 0)
+    assert list(node.maps()) == [STREAM]
+    out = node.on_tick(tick_msg(0))
+    assert set(out[0].blocks) == {"q", "p"}  # no paper cells in a beacon
+    frame = node.on_bundle(0, 0, [])[1]
+    assert isinstance(frame, RoundFrame)
+    assert all(name.startswith("stream.") for name in frame.blocks)
+    paper = SensorNode(small(consensus={"maps": ["design2"]}), 0)
+    assert list(paper.maps()) == ["design2-weighted", "design2-normal"]
+    assert paper.stream is None
+
+
+def test_stale_frames_and_bundles_are_counted_not_mixed_in() -> None:
+    node = SensorNode(small(consensus=EVERY), 0)
     node.on_tick(tick_msg(4))
     node.on_bundle(4, 0, [])
-    old = RoundFrame(
-        sender=1,
-        tick=3,
-        round=1,
-        degree=1,
-        paper_cells=i32([5]),
-        paper_degree=f64([1]),
-        paper_state=f64([[100.0, 1, 100, 1]]),
-        ratio_cells=i32([5]),
-        ratio_state=f64([[1e6, 1.0]]),
-    )
+    blocks = {
+        "paper.cells": np.array([5], "<i4"),
+        "paper.degree": np.array([1.0]),
+        "paper.state": np.array([[100.0, 1, 100, 1]]),
+        "ratio.cells": np.array([5], "<i4"),
+        "ratio.state": np.array([[1e6, 1.0]]),
+    }
+    old = RoundFrame(1, 3, blocks, round_=1, degree=1)
     assert node.on_bundle(3, 1, [old]) == []  # a bundle of the past
     node.on_bundle(4, 1, [old])  # the current bundle holding a frame of the past
     assert node.counts["stale-bundle"] == 1
@@ -135,7 +176,6 @@ def test_a_tick_that_arrives_early_waits_its_turn() -> None:
     for round_ in range(1, node.rounds + 1):
         out = node.on_bundle(0, round_, [])
     assert [type(m) for m in out] == [Beacon]
-    assert isinstance(out[0], Beacon)
     assert out[0].tick == 1
     assert node.on_tick(tick_msg(0)) == []  # a tick already done is stale
     assert node.counts["stale-tick"] == 1
@@ -151,19 +191,17 @@ def test_timeouts_move_the_tick_on() -> None:
 
 
 def beacon_from(sender: int, tick: int, incarnation: int) -> Beacon:
-    return Beacon(
-        sender=sender,
-        incarnation=incarnation,
-        tick=tick,
-        q=f64([0.1, 0]),
-        p=f64([0, 0]),
-        cells=i32([5]),
-        variances=f64([0.5]),
-    )
+    blocks = {
+        "q": np.array([0.1, 0.0]),
+        "p": np.zeros(2),
+        "paper.cells": np.array([5], "<i4"),
+        "paper.variances": np.array([0.5]),
+    }
+    return Beacon(sender, tick, blocks, incarnation=incarnation)
 
 
 def test_frames_of_an_old_incarnation_are_dropped_once_a_newer_one_is_heard() -> None:
-    node = SensorNode(small(), 0)
+    node = SensorNode(small(consensus=EVERY), 0)
     node.on_tick(tick_msg(0))
     node.on_bundle(0, 0, [beacon_from(1, 0, incarnation=1)])
     assert node.neighbours == [1]
@@ -176,17 +214,70 @@ def test_frames_of_an_old_incarnation_are_dropped_once_a_newer_one_is_heard() ->
 
 
 def test_a_checkpoint_restores_every_filters_map_and_refuses_a_foreign_one() -> None:
-    node = SensorNode(small(), 0)
+    node = SensorNode(small(consensus=EVERY), 0)
     node.on_tick(tick_msg(0))
     for round_ in range(node.rounds + 1):
         node.on_bundle(0, round_, [])
     saved = node.checkpoint()
-    reborn = SensorNode(small(), 0, incarnation=1)
+    reborn = SensorNode(small(consensus=EVERY), 0, incarnation=1)
     assert reborn.restore(saved) == 0
     for variant in VARIANTS:
         assert np.array_equal(reborn.maps()[variant][0], node.maps()[variant][0], equal_nan=True)
-    other_grid = SensorNode(small(grid={"cells_x": 10, "cells_y": 10}), 0)
+    other_grid = SensorNode(small(consensus=EVERY, grid={"cells_x": 10, "cells_y": 10}), 0)
     with pytest.raises(ValueError, match="does not fit"):
         other_grid.restore(saved)
     with pytest.raises(ValueError, match="not a checkpoint"):
         reborn.restore(b"not an npz")
+
+
+@pytest.mark.parametrize("loss", [{"model": "none"}, {"model": "bernoulli", "p": 0.3}])
+def test_the_paper_gather_by_beacon_positions_equals_the_search(
+    loss: dict[str, object], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    fast = SensorNode._paper_round
+    calls = []
+
+    def both(
+        self: SensorNode, st: _TickState, pt: _PaperTick, frames: list[RoundFrame], rows: list[int]
+    ) -> None:
+        before = pt.consensus.state.copy()
+        SensorNode._paper_round_by_search(self, pt, frames)
+        by_search = pt.consensus.state
+        pt.consensus.state = before
+        fast(self, st, pt, frames, rows)
+        assert np.array_equal(pt.consensus.state, by_search)
+        calls.append(len(frames) < len(st.neighbours))
+
+    monkeypatch.setattr(SensorNode, "_paper_round", both)
+    sc = Scenario.model_validate(
+        {"seed": 4, "sensors": {"count": 9}, "radio": {"loss": loss}, "consensus": EVERY}
+    )
+    run_lockstep_inprocess(sc, 12)
+    assert calls
+    assert any(calls) == (loss["model"] != "none")  # lost frames took the partial path
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.integers(0, 6),
+    st.lists(st.sets(st.integers(0, 30), max_size=12), min_size=0, max_size=6),
+    st.sets(st.integers(0, 30), max_size=12),
+)
+def test_a_nodes_own_cell_graph_is_the_general_one_seen_from_it(
+    me: int, nbr_sets: list[set[int]], own: set[int]
+) -> None:
+    nbrs = [i for i in range(7) if i != me][: len(nbr_sets)]
+    cells = {i: np.array(sorted(c), dtype=np.int64) for i, c in zip(nbrs, nbr_sets, strict=False)}
+    cells[me] = np.array(sorted(own), dtype=np.int64)
+    sensors = sorted(cells)
+    entry_sensor = np.concatenate([np.full(len(cells[i]), i) for i in sensors]).astype(np.int64)
+    entry_cell = np.concatenate([cells[i] for i in sensors]).astype(np.int64)
+    link_src = np.array(nbrs, dtype=np.int64)
+    g = build_cell_graph(link_src, np.full(len(nbrs), me, dtype=np.int64), entry_sensor, entry_cell)
+    mine = int(np.searchsorted(entry_sensor, me))
+    local = local_cell_graph(cells[me].astype(np.int32), [cells[i].astype(np.int32) for i in nbrs])
+    assert np.array_equal(local.dst, g.dst - mine)
+    assert np.array_equal(local.degree, g.degree[mine : mine + len(cells[me])])
+    assert np.array_equal(link_src[local.row], entry_sensor[g.src])
+    nbr_cells = np.concatenate([cells[i] for i in nbrs]) if nbrs else np.zeros(0, np.int64)
+    assert np.array_equal(nbr_cells[local.pos], entry_cell[g.src])

@@ -1,12 +1,14 @@
-"""The running-sums filter, sensor by sensor, by hand: nothing lost, nothing counted twice."""
+"""The running-sums filter, sensor by sensor, by hand: nothing lost, nothing counted twice,
+and frames that carry only what their receivers do not hold yet."""
 
 import numpy as np
 
-from agents.streaming import RunningSumSensor, StreamFrame
+from agents.streaming import RunningSumSensor, swarm_mass_error
+from protocol.frames import RoundFrame
 
 
-def swarm(n: int = 3, cells: int = 2) -> list[RunningSumSensor]:
-    sensors = [RunningSumSensor(cells) for _ in range(n)]
+def swarm(n: int = 3, cells: int = 2, tolerance: float = 0.0) -> list[RunningSumSensor]:
+    sensors = [RunningSumSensor(cells, me=i, tolerance=tolerance, refresh=10**6) for i in range(n)]
     for i, s in enumerate(sensors):
         s.inject(np.array([0]), np.array([10.0 + i]), np.array([0.5 + i]))
     return sensors
@@ -22,16 +24,26 @@ def exchange(
     round_: int,
     links: dict[int, list[int]],
     lost: set[tuple[int, int]] = frozenset(),  # type: ignore[assignment]
-) -> dict[int, StreamFrame]:
+) -> dict[int, RoundFrame]:
+    """Every sensor sends to its `links`; all hear all (in range), but for the `lost` pairs."""
     frames = {
-        j: s.send(tick, round_, np.array(links.get(j, []), dtype=np.int64))
+        j: RoundFrame(j, tick, s.send(tick, round_, np.array(links.get(j, []))), round_=round_)
         for j, s in enumerate(sensors)
     }
     for i, s in enumerate(sensors):
-        # all are in radio range of each other; `links` says whom each one sends to
-        heard = {j: f for j, f in frames.items() if j != i and (j, i) not in lost}
-        s.receive(i, heard, tick)
+        heard = [f for j, f in sorted(frames.items()) if j != i and (j, i) not in lost]
+        s.receive(heard, tick)
     return frames
+
+
+def in_flight(sensors: list[RunningSumSensor]) -> float:
+    """What the links carry (z), from both ends' books: held + in flight = injected."""
+    books = {s.me: s.books() for s in sensors}
+    links = {s.me: s.link_books() for s in sensors}
+    held = sum(b["held_z"] for b in books.values())
+    injected = sum(b["injected_z"] for b in books.values())
+    assert swarm_mass_error(books, links) < 1e-12
+    return injected - held
 
 
 def test_a_connected_swarm_conserves_mass_and_reaches_the_weighted_mean() -> None:
@@ -53,23 +65,57 @@ def test_a_lost_frame_loses_nothing_the_next_one_carries_the_difference() -> Non
     links = {0: [1], 1: [0]}
     exchange([a, b], 0, 1, links)
     exchange([a, b], 0, 2, links, lost={(0, 1)})  # a's frame to b is lost
-    in_flight = a.sigma - b.into[0].rho
-    assert np.allclose(total([a, b]) + in_flight, start)
+    assert in_flight([a, b]) > 0
+    assert np.isclose(total([a, b])[:, 1].sum() + in_flight([a, b]), start[:, 1].sum())
     exchange([a, b], 0, 3, links)  # the next frame credits both shares at once
     assert np.allclose(total([a, b]), start, rtol=1e-12)
 
 
-def test_baselines_travel_until_acknowledged() -> None:
-    a, b = swarm(2)
+def test_frames_carry_only_the_cells_changed_since_their_receivers_hold_them() -> None:
+    sensors = swarm(2, cells=6)
     links = {0: [1], 1: [0]}
-    first = exchange([a, b], 0, 1, links)
-    assert first[0].baseline_of.tolist() == [1]
-    second = exchange([a, b], 0, 2, links)
-    # b's round-1 frame left before a's reached it; its round-2 frame acknowledges the epoch
-    assert second[0].baseline_of.tolist() == [1]
-    assert second[1].acks_to.tolist() == [0]
-    third = exchange([a, b], 0, 3, links)
-    assert third[0].baseline_of.tolist() == []
+    for r in (1, 2, 3):
+        exchange(sensors, 0, r, links)
+    # cell 0 is the only one with mass: it is all a frame ever carries
+    quiet = exchange(sensors, 0, 4, links)
+    assert quiet[0].get("stream.cells").tolist() == [0]
+    sensors[0].inject(np.array([4]), np.array([2.0]), np.array([0.5]))
+    news = exchange(sensors, 0, 5, links)
+    assert news[0].get("stream.cells").tolist() == [0, 4]
+    # b's next frame says it holds a's sums up to that frame: a carries nothing stale
+    assert news[1].get("stream.from_link").tolist() == [[4 + 0 * 1024, 1, 4]]
+
+
+def test_a_receiver_that_lost_frames_gets_everything_changed_since_it_last_held_all() -> None:
+    sensors = swarm(2, cells=6)
+    links = {0: [1], 1: [0]}
+    exchange(sensors, 0, 1, links)
+    exchange(sensors, 0, 2, links)
+    for r, cell in ((3, 2), (4, 3), (5, 5)):  # a learns of a new cell each round, b hears none
+        sensors[0].inject(np.array([cell]), np.array([1.0]), np.array([1.0]))
+        exchange(sensors, 0, r, links, lost={(0, 1)})
+    back = exchange(sensors, 1, 1, links)
+    assert back[0].get("stream.cells").tolist() == [0, 2, 3, 5]
+    assert np.isclose(in_flight(sensors), 0.0, atol=1e-12)
+
+
+def test_a_new_links_baselines_come_only_for_cells_changed_since_its_birth() -> None:
+    sensors = swarm(3, cells=6)
+    sensors[0].inject(np.array([1, 2]), np.array([1.0, 1.0]), np.array([1.0, 1.0]))
+    for r in (1, 2, 3):
+        exchange(sensors, 0, r, {0: [1], 1: [0]})
+    # sensor 2 joins a's receivers; a's sums on cells 0-2 came before, only pushes after count
+    sensors[0].inject(np.array([4]), np.array([3.0]), np.array([1.0]))
+    first = exchange(sensors, 0, 4, {0: [1, 2], 1: [0]})[0]
+    # for 1, the new cell only (it holds the rest); for 2, every cell a pushed since its birth
+    assert first.get("stream.base_to").tolist() == [1, 2]
+    assert first.get("stream.base_sizes").tolist() == [1, 4]
+    assert first.get("stream.base_cells").tolist() == [4, 0, 1, 2, 4]
+    held = exchange(sensors, 0, 5, {0: [1, 2], 1: [0], 2: [0]})[0]
+    assert held.get("stream.base_to").tolist() == [1, 2]  # their frames of round 4: not yet
+    settled = exchange(sensors, 1, 1, {0: [1, 2], 1: [0], 2: [0]})[0]
+    assert "stream.base_to" not in settled.blocks  # both hold a's sums: no baseline any more
+    assert np.isclose(in_flight(sensors), 0.0, atol=1e-12)
 
 
 def test_a_dead_links_rest_goes_back_to_its_sender_once_and_a_reborn_one_starts_afresh() -> None:
@@ -77,20 +123,20 @@ def test_a_dead_links_rest_goes_back_to_its_sender_once_and_a_reborn_one_starts_
     start = total([a, b])
     exchange([a, b], 0, 1, {0: [1], 1: [0]})
     exchange([a, b], 0, 2, {0: [1], 1: [0]}, lost={(0, 1)})
-    stranded = a.sigma - b.into[0].rho
-    assert stranded[0, 1] > 0
+    stranded = in_flight([a, b])
+    assert stranded > 0
     exchange([a, b], 1, 1, {1: [0]})  # a no longer sends to b: its frame does not name b
     assert 0 not in b.into
     assert list(b.closed) == [(0, 1)]  # b reports the link's final rho ...
-    assert np.allclose(total([a, b]) + stranded, start)
+    assert np.isclose(in_flight([a, b]), stranded)
     exchange([a, b], 1, 2, {1: [0]})  # ... a hears the report and takes the rest back
     assert not a.closing
-    assert np.allclose(a.reclaimed, stranded.sum(axis=0))
+    assert np.isclose(a.reclaimed[1], stranded)
     assert np.allclose(total([a, b]), start, rtol=1e-12)
     exchange([a, b], 1, 3, {1: [0]})  # a's acknowledgement ends b's report
     assert not b.closed
     exchange([a, b], 1, 4, {1: [0]})
-    assert np.allclose(a.reclaimed, stranded.sum(axis=0))  # taken back once, not twice
+    assert np.isclose(a.reclaimed[1], stranded)  # taken back once, not twice
     exchange([a, b], 2, 1, {0: [1], 1: [0]})  # reborn: a fresh epoch and baseline
     assert b.into[0].epoch != 1
     assert np.allclose(total([a, b]), start, rtol=1e-12)
@@ -109,3 +155,19 @@ def test_a_link_whose_receiver_never_heard_it_goes_back_whole() -> None:
     exchange([a, b], 1, 2, {})  # b's frame shows it took a's frames past the close
     assert not a.closing
     assert np.allclose(total([a, b]), start, rtol=1e-12)
+
+
+def test_a_held_cell_keeps_its_mass_and_the_ratio_stays_unbiased() -> None:
+    """With a tolerance, a converged cell is not pushed: its mass stays, its sigma still."""
+    sensors = swarm(2, cells=2, tolerance=1e-3)
+    links = {0: [1], 1: [0]}
+    for r in range(60):
+        exchange(sensors, r // 5, r % 5 + 1, links)
+    before = [s.sigma.copy() for s in sensors]
+    exchange(sensors, 12, 1, links)
+    assert all(np.array_equal(s.sigma, b) for s, b in zip(sensors, before, strict=True))
+    start = total(swarm(2, cells=2))
+    assert np.allclose(total(sensors), start, rtol=1e-12)
+    expected = start[0, 0] / start[0, 1]
+    for s in sensors:
+        assert abs(s.estimate()[0][0] - expected) <= 1e-3 * 2.0

@@ -1,6 +1,6 @@
 import numpy as np
 
-from broker_sim.radio_model import RadioModel, bundle
+from broker_sim.radio_model import RadioModel
 from protocol.messages import WorldState, f64, i32
 from protocol.scenario import Scenario
 
@@ -86,8 +86,3 @@ def test_partitions_cut_links_between_groups() -> None:
     for receiver, frames in run_round(radio, positions(1), 0).items():
         assert all(s % 2 == receiver % 2 for s, _ in frames)
     assert sum(radio.dropped.values()) > 0
-
-
-def test_bundle_splits_back_into_its_frames() -> None:
-    msg = bundle(3, 7, 2, [(1, b"ab"), (4, b""), (9, b"xyz")])
-    assert msg.split() == [(1, b"ab"), (4, b""), (9, b"xyz")]

@@ -5,12 +5,14 @@ import pytest
 
 from agents.fusion import STREAM, VARIANTS
 from broker_sim.reference import ReferenceResult, run_reference
-from protocol.scenario import Scenario
+from protocol.scenario import FILTERS, Scenario
+
+pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
 def paper_run() -> ReferenceResult:
-    return run_reference(Scenario())
+    return run_reference(Scenario(), filters=FILTERS)
 
 
 def final_rmse(result: ReferenceResult, variant: str) -> np.ndarray:
@@ -75,9 +77,24 @@ def test_every_variant_has_a_map_for_every_sensor(paper_run: ReferenceResult) ->
         assert np.isfinite(final_rmse(paper_run, v)).all()
 
 
+def test_only_the_maps_the_scenario_asks_for_are_made() -> None:
+    default = run_reference(Scenario(ticks=5), metrics_every=0)
+    assert set(default.maps) == set(default.confidence) == {STREAM}
+    paper = Scenario.model_validate({"ticks": 5, "consensus": {"maps": ["design2"]}})
+    assert set(run_reference(paper, metrics_every=0).maps) == {
+        "design2-weighted",
+        "design2-normal",
+    }
+
+
 def test_a_seeded_run_is_reproducible_with_and_without_loss() -> None:
     sc = Scenario.model_validate(
-        {"seed": 5, "ticks": 120, "radio": {"loss": {"model": "gilbert_elliott"}}}
+        {
+            "seed": 5,
+            "ticks": 120,
+            "radio": {"loss": {"model": "gilbert_elliott"}},
+            "consensus": {"maps": "all"},
+        }
     )
     a = run_reference(sc, with_loss=True, metrics_every=0)
     b = run_reference(sc, with_loss=True, metrics_every=0)

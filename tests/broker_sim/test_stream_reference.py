@@ -10,13 +10,26 @@ from protocol.scenario import Scenario
 pytestmark = pytest.mark.slow
 
 
-def mission(loss: dict[str, object], quiet: int = 40) -> ReferenceResult:
-    sc = Scenario.model_validate({"consensus": {"quiet_ticks": quiet}, "radio": {"loss": loss}})
+def mission(
+    loss: dict[str, object], quiet: int = 40, tolerance: float | None = None
+) -> ReferenceResult:
+    consensus: dict[str, object] = {"quiet_ticks": quiet, "maps": "all"}
+    if tolerance is not None:
+        consensus["push_tolerance"] = tolerance
+    sc = Scenario.model_validate({"consensus": consensus, "radio": {"loss": loss}})
     return run_reference(sc, with_loss=True, metrics_every=25)
 
 
 @pytest.fixture(scope="module")
 def clean() -> ReferenceResult:
+    """Plain running-sums consensus (push tolerance 0: every cell with mass mixes every
+    round), so that the quiet ticks bring every map onto the centralized one exactly."""
+    return mission({"model": "none"}, tolerance=0.0)
+
+
+@pytest.fixture(scope="module")
+def clean_held() -> ReferenceResult:
+    """The default push rule: converged cells hold their mass."""
     return mission({"model": "none"})
 
 
@@ -39,6 +52,18 @@ def test_without_loss_every_sensor_ends_on_the_centralized_map(clean: ReferenceR
     scale = np.nanmax(np.abs(clean.centralized))
     assert np.all(np.abs(est - clean.centralized) <= 1e-9 * scale)
     assert clean.metrics.stranded_fraction[-1] == 0.0
+
+
+def test_with_the_push_rule_every_sensor_ends_within_its_tolerance_of_the_centralized_map(
+    clean_held: ReferenceResult,
+) -> None:
+    """A held cell's estimate agrees with its last push within tolerance x the spread of the
+    sensor's estimates, so the maps settle there, not at 1e-9."""
+    sc = clean_held.scenario
+    spread = np.nanmax(clean_held.centralized) - np.nanmin(clean_held.centralized)
+    gap = np.abs(clean_held.maps[STREAM] - clean_held.centralized)
+    assert gap.max() <= 10 * sc.consensus.push_tolerance * spread
+    assert gap.max() > 1e-12  # the rule did hold mass: it is not tolerance 0 in disguise
 
 
 @pytest.mark.parametrize("run", ["clean", "bernoulli", "bursty"])

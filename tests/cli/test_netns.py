@@ -40,6 +40,7 @@ SCENARIO = {
     "sensors": {"count": 6, "start_corner": [-2.0, -2.0]},
     "coverage": {"speed": 2.0, "line_spacing": 2.0, "settle_ticks": 10},
     "emulator": {"start_timeout": 30, "round_timeout": 10, "control_timeout": 10},
+    "consensus": {"maps": "all"},
 }
 FloatArray = NDArray[np.float64]
 GROUPS = {"b": "0-2", "c": "3-5"}  # half of the sensors on each of B and C
@@ -153,7 +154,7 @@ def test_a_mission_spread_over_three_hosts(hosts: Hosts, tmp_path: Path) -> None
     assert fusion["tick"] >= total - 1
     central = known_or_nan(fusion, 0)
     assert not np.isnan(central).any(), "the mission should observe every cell"
-    answer = default_map(str(sc.consensus.default_variant))
+    answer = default_map(sc.consensus.answer)
     assert not np.isnan(maps[answer]).any(), f"a sensor's {answer} map has unknown cells"
     gap = np.abs(maps[answer] - central).max()
     assert gap <= 0.05 * np.abs(central).max(), f"{answer} is {gap} from the centralized map"

@@ -13,14 +13,18 @@ from protocol.scenario import Scenario
 pytestmark = pytest.mark.slow
 
 
-def small(loss: dict[str, object] | None = None) -> Scenario:
-    # 40 ticks of mission and 20 quiet ones, for the streaming filter to settle
+def small(loss: dict[str, object] | None = None, tolerance: float | None = None) -> Scenario:
+    """40 ticks of mission and 20 quiet ones, every map running; `tolerance` 0 makes the
+    streaming filter plain running-sums consensus, which the quiet ticks settle to 1e-9."""
+    consensus: dict[str, object] = {"quiet_ticks": 20, "maps": "all"}
+    if tolerance is not None:
+        consensus["push_tolerance"] = tolerance
     return Scenario.model_validate(
         {
             "seed": 2,
             "ticks": 60,
             "sensors": {"count": 8},
-            "consensus": {"quiet_ticks": 20},
+            "consensus": consensus,
             "radio": {"loss": loss or {}},
             "emulator": {"round_timeout": 20, "control_timeout": 20},
         }
@@ -46,7 +50,7 @@ def test_split_ids_covers_every_sensor_once() -> None:
 
 
 def test_lockstep_equals_the_reference_in_one_process_and_in_three() -> None:
-    sc = small()
+    sc = small(tolerance=0.0)
     one, three = emulate(sc, 1), emulate(sc, 3)
     assert one.procs == 1
     assert three.procs == 3

@@ -20,13 +20,13 @@ pytestmark = pytest.mark.slow
 TICKS, QUIET = 80, 20
 
 
-def realtime(radio: dict[str, object] | None = None) -> Scenario:
+def realtime(radio: dict[str, object] | None = None, maps: object = "stream") -> Scenario:
     return Scenario.model_validate(
         {
             "seed": 2,
             "ticks": TICKS,
             "sensors": {"count": 8},
-            "consensus": {"quiet_ticks": QUIET},
+            "consensus": {"quiet_ticks": QUIET, "maps": maps},
             "radio": radio or {},
             "emulator": {"timing": "realtime", "tick_rate": 10},
         }
@@ -73,7 +73,7 @@ def test_without_loss_the_world_keeps_the_clock_and_every_map_ends_on_the_centre
 def test_under_loss_every_map_stays_within_1_percent_and_the_paper_filters_drift(
     loss: dict[str, object],
 ) -> None:
-    result = emulate(realtime({"loss": loss}), f"rt-{loss['model']}")
+    result = emulate(realtime({"loss": loss}, ["stream", "design2"]), f"rt-{loss['model']}")
     dropped, delivered = int(result.radio.dropped.sum()), int(result.radio.delivered.sum())
     assert 0.15 < dropped / (dropped + delivered) < 0.4
     ratio = rmse_over_centre(result, STREAM)
@@ -86,7 +86,7 @@ def test_under_loss_every_map_stays_within_1_percent_and_the_paper_filters_drift
 
 def test_frames_later_than_their_round_are_counted_stale_and_credited_only_by_the_stream() -> None:
     # a phase lasts 0.9 / 6 of a 100 ms tick = 15 ms; most deliveries take 20 +- 10 ms
-    result = emulate(realtime({"latency_ms": 20, "jitter_ms": 10}), "rt-late")
+    result = emulate(realtime({"latency_ms": 20, "jitter_ms": 10}, "all"), "rt-late")
     stale, fresh = counted(result, "stale-frame"), counted(result, "frames-in")
     assert stale > 0.3 * fresh, (stale, fresh)
     assert counted(result, "late-credited") > 0

@@ -49,6 +49,8 @@ def test_run_writes_its_summary_figures_and_maps(tmp_path: Path) -> None:
             "e2e",
             "--loss",
             "0.2",
+            "--maps",
+            "all",
         ],
     )
     assert result.exit_code == 0, result.output
@@ -56,6 +58,12 @@ def test_run_writes_its_summary_figures_and_maps(tmp_path: Path) -> None:
     saved = json.loads((out / "metrics.json").read_text())
     assert printed["variants"] == saved["variants"]
     assert set(saved["variants"]) == {*MAPS, "centralized"}
+    # lockstep: nothing late, no phase overran, no tick skipped; the traffic was counted
+    assert saved["realtime"] == dict.fromkeys(
+        ["late_frame_fraction", "phase_overrun_fraction", "skipped_tick_fraction"], 0.0
+    )
+    assert saved["traffic"]["frames_per_tick"] == 6 * (5 + 1)  # 6 sensors, a beacon, 5 rounds
+    assert saved["traffic"]["bytes_per_tick"] > 0
     assert saved["scenario"]["ticks"] == 30
     assert saved["radio"]["frames_delivered"] > 0
     assert saved["radio"]["frames_dropped"] > 0

@@ -39,12 +39,14 @@ from protocol.messages import HistoryReply, MapReply, RadioStats, Stop, f64
 from protocol.scenario import Scenario
 from tests.conftest import OpenClient
 
-# Small and quick: 4 sensors on a 9 x 7 grid, a 40-tick mission of a second or two.
+# Small and quick: 4 sensors on a 9 x 7 grid, a 40-tick mission of a second or two; every map
+# runs, so that the commands have variants to choose among.
 SMALL: dict[str, Any] = {
     "seed": 3,
     "ticks": 40,
     "sensors": {"count": 4, "start_corner": [-3.0, -3.0]},
     "grid": {"x_min": -3, "x_max": 3, "y_min": -3, "y_max": 3, "cells_x": 9, "cells_y": 7},
+    "consensus": {"maps": "all"},
 }
 START = 90.0  # seconds for the processes to start and the mission to finish
 WAIT = 30.0  # bound on one command against a live swarm
@@ -382,7 +384,7 @@ def reply_of(source: str, maps: dict[str, Any], tick: int = 0) -> MapReply:
 
 def test_the_variant_is_the_scenarios_default_filter_else_the_first() -> None:
     def default(filt: str) -> Scenario:
-        return Scenario.model_validate({"consensus": {"default_variant": filt}})
+        return Scenario.model_validate({"consensus": {"maps": "all", "default_variant": filt}})
 
     have = ["design1-weighted", "ratio-weighted", "ratio-normal", "stream"]
     assert pick_variant(default("ratio"), have) == "ratio-weighted"
@@ -393,7 +395,7 @@ def test_the_variant_is_the_scenarios_default_filter_else_the_first() -> None:
 
 def test_map_error_and_disagreement_follow_their_definitions() -> None:
     sc = Scenario.model_validate(
-        {**SMALL, "sensors": {"count": 3}, "consensus": {"default_variant": "ratio"}}
+        {**SMALL, "sensors": {"count": 3}, "consensus": {"maps": "all", "default_variant": "ratio"}}
     )
     c = sc.grid.n_cells
     centre = np.full(c, np.nan)

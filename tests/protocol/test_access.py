@@ -15,6 +15,7 @@ from protocol.keys import Keys
 
 KEYS = Keys("acl")
 SETTLE = 0.5  # declarations reach the router; then puts are sent and we look
+HOSTS = ["0-1", "2-3"]  # the hosts of batches sensors-0 and sensors-1
 
 
 @pytest_asyncio.fixture
@@ -31,7 +32,7 @@ async def login(plan: AccessPlan, endpoint: str, user: str, password: str | None
 
 
 @pytest.mark.asyncio
-async def test_a_sensor_batch_sends_only_on_its_own_sensors_keys(
+async def test_a_sensor_batch_sends_only_on_its_own_hosts_keys(
     swarm: tuple[AccessPlan, str],
 ) -> None:
     plan, endpoint = swarm
@@ -40,19 +41,16 @@ async def test_a_sensor_batch_sends_only_on_its_own_sensors_keys(
         world = broker.subscribe(KEYS.control("*"))
         async with await login(plan, endpoint, "sensors-0") as batch:
             await asyncio.sleep(SETTLE)
-            for i in range(4):
-                batch.put(KEYS.tx(i), b"frame")
-                batch.put(KEYS.control(i), b"control")
+            for host in [*HOSTS, "0-3"]:
+                batch.put(KEYS.tx(host), b"frames")
+                batch.put(KEYS.control(host), b"controls")
             await asyncio.sleep(SETTLE)
-    assert sorted(item.key for item in radio.get_nowait_all()) == [KEYS.tx(0), KEYS.tx(1)]
-    assert sorted(item.key for item in world.get_nowait_all()) == [
-        KEYS.control(0),
-        KEYS.control(1),
-    ]
+    assert [item.key for item in radio.get_nowait_all()] == [KEYS.tx("0-1")]
+    assert [item.key for item in world.get_nowait_all()] == [KEYS.control("0-1")]
 
 
 @pytest.mark.asyncio
-async def test_a_sensor_batch_hears_only_its_own_sensors_traffic(
+async def test_a_sensor_batch_hears_only_its_own_hosts_traffic(
     swarm: tuple[AccessPlan, str],
 ) -> None:
     plan, endpoint = swarm
@@ -61,16 +59,16 @@ async def test_a_sensor_batch_hears_only_its_own_sensors_traffic(
         await login(plan, endpoint, "sensors-0") as batch,
     ):
         heard = batch.subscribe(KEYS.rx("*"))
-        for i in range(4):
-            batch.subscribe(KEYS.rx(i), into=heard)
-            batch.subscribe(KEYS.tick(i), into=heard)
+        for host in HOSTS:
+            batch.subscribe(KEYS.rx(host), into=heard)
+            batch.subscribe(KEYS.tick(host), into=heard)
         await asyncio.sleep(SETTLE)
-        for i in range(4):
-            broker.put(KEYS.rx(i), b"bundle")
-            broker.put(KEYS.tick(i), b"tick")
+        for host in HOSTS:
+            broker.put(KEYS.rx(host), b"delivery")
+            broker.put(KEYS.tick(host), b"ticks")
         await asyncio.sleep(SETTLE)
-        keys = sorted({item.key for item in heard.get_nowait_all()})  # two subscriptions match rx/0
-    assert keys == sorted([KEYS.rx(0), KEYS.rx(1), KEYS.tick(0), KEYS.tick(1)])
+        keys = sorted({item.key for item in heard.get_nowait_all()})  # two subscriptions match rx
+    assert keys == sorted([KEYS.rx("0-1"), KEYS.tick("0-1")])
 
 
 @pytest.mark.asyncio
@@ -95,9 +93,7 @@ def test_the_rules_deny_by_default_and_name_every_batch() -> None:
     users = {u for s in block["subjects"] for u in s["usernames"]}
     assert users == {"broker", "admin", "sensors-0", "sensors-1"}
     sends = next(r for r in block["rules"] if r["id"] == "sensors-1-send")
-    assert sorted(sends["key_exprs"]) == sorted(
-        [KEYS.tx(2), KEYS.tx(3), KEYS.control(2), KEYS.control(3)]
-    )
+    assert sorted(sends["key_exprs"]) == sorted([KEYS.tx("2-3"), KEYS.control("2-3")])
 
 
 def test_the_users_file_is_readable_by_its_owner_only(tmp_path: Path) -> None:

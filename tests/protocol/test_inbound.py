@@ -1,0 +1,58 @@
+"""The edge: nothing raises out of `accept`, and a frame heard by many sensors of one process
+is checked once without any other frame slipping through on its coat-tails."""
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from protocol.checks import Context
+from protocol.frames import Beacon, RoundFrame
+from protocol.inbound import RejectLog, SharedFrames, accept
+
+CTX = Context(n_sensors=20, n_cells=625, dims=2)
+
+
+def frame(sender: int = 3, value: float = 1.0) -> bytes:
+    blocks = {"stream.cells": np.array([2, 5], "<i4"), "stream.sigma": np.full((2, 2), value)}
+    return RoundFrame(sender, 11, blocks, round_=2).encode()
+
+
+def test_equal_bytes_are_checked_once_and_give_the_same_message() -> None:
+    shared, log = SharedFrames(CTX), RejectLog("t")
+    first = shared.take(memoryview(frame()), 3, log, "k")
+    again = shared.take(memoryview(bytearray(frame())), 3, log, "k")  # equal bytes, a copy
+    assert first is not None
+    assert again is first
+    assert shared.hits == 1
+    assert log.total == 0
+
+
+def test_other_bytes_under_the_same_header_are_checked_in_full() -> None:
+    shared, log = SharedFrames(CTX), RejectLog("t")
+    assert shared.take(memoryview(frame()), 3, log, "k") is not None
+    forged = frame(value=float("nan"))  # the same header and length, a NaN inside
+    assert len(forged) == len(frame())
+    assert shared.take(memoryview(forged), 3, log, "k") is None
+    assert dict(log.counts) == {"non-finite": 1}
+
+
+def test_a_remembered_frame_named_for_another_sender_is_impersonation() -> None:
+    shared, log = SharedFrames(CTX), RejectLog("t")
+    shared.take(memoryview(frame(sender=3)), 3, log, "k")
+    assert shared.take(memoryview(frame(sender=3)), 4, log, "k") is None
+    assert dict(log.counts) == {"impersonation": 1}
+
+
+def test_the_memo_is_bounded() -> None:
+    shared, log = SharedFrames(CTX, size=8), RejectLog("t")
+    for s in range(20):
+        shared.take(memoryview(frame(sender=s)), s, log, "k")
+    assert len(shared) <= 8
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=400))
+def test_random_bytes_never_raise_out_of_accept(data: bytes) -> None:
+    log = RejectLog("fuzz")
+    assert accept(data, (Beacon, RoundFrame), CTX, log) is None
+    assert log.total == 1
