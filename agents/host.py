@@ -250,7 +250,7 @@ class SensorHost:
                 log.warning("sensor %d restarted as incarnation %d", i, self.incarnation[i])
             elif fault.kind == "pause" and i in self.actors:
                 self.actors[i].pause(fault.seconds)
-                log.warning("sensor %d paused for %.1f s", i, fault.seconds)
+                log.warning("sensor %d paused for %g s", i, fault.seconds)
 
     def _path(self, i: int) -> Path:
         return self.dir / f"sensor-{i}.npz"

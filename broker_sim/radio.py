@@ -104,7 +104,7 @@ class RadioActor:
         for ev in events:
             role, _, ident = ev.key.removeprefix(alive).partition("/")
             if role == "sensor" and ident.isdigit():
-                (self.model.gone.discard if ev.alive else self.model.gone.add)(int(ident))
+                self.model.on_presence(int(ident), alive=ev.alive)
             elif role == "host":
                 try:
                     ids = ids_of(ident)

@@ -72,6 +72,12 @@ class RadioModel:
         self.counts: Counter[str] = Counter()
         self.partition: dict[int, int] | None = None
         self.gone: set[int] = set()  # sensors whose token went: not waited for
+        # the latest tick open when a sensor's token last went: it is not waited for at that
+        # tick or before, even once back (a pause drops the tick in hand)
+        self.gone_at: dict[int, int] = {}
+        # each sender's latest (tick, round): one that has sent for a later slot dropped
+        # this one (a pause too short for its token's loss to be seen) and is not waited for
+        self.newest: dict[int, tuple[int, int]] = {}
         self.latency_ms = scenario.radio.latency_ms
         self.jitter_ms = scenario.radio.jitter_ms
         self._views: dict[int, _TickView] = {}
@@ -82,6 +88,14 @@ class RadioModel:
             del self.positions[old]
         for old in [t for t in self._views if t not in self.positions]:
             del self._views[old]
+
+    def on_presence(self, sensor: int, *, alive: bool) -> None:
+        """A sensor's liveliness token came or went."""
+        if alive:
+            self.gone.discard(sensor)
+        else:
+            self.gone.add(sensor)
+            self.gone_at[sensor] = max(self.positions, default=-1)
 
     def _view(self, tick: int) -> _TickView | None:
         """What the tick's rounds share, worked out once from its WorldState."""
@@ -116,6 +130,7 @@ class RadioModel:
             return
         slot[sender] = raw
         self.sent[sender] += 1
+        self.newest[sender] = max(self.newest.get(sender, (tick, round_)), (tick, round_))
 
     def _in_window(self, tick: int) -> bool:
         """A frame's tick is among the last `keep_ticks` or at most two ahead (else counted)."""
@@ -126,9 +141,19 @@ class RadioModel:
         return False
 
     def complete(self, tick: int, round_: int) -> bool:
-        """Every sensor alive at the tick (and not gone since) has transmitted for it."""
+        """Every sensor alive at the tick (not gone since, nor moved on to a later tick or
+        round) has transmitted for it."""
         view = self._view(tick)
-        return view is None or view.ids - self.gone <= self.frames.get((tick, round_), {}).keys()
+        if view is None:
+            return True
+        sent = self.frames.get((tick, round_), {}).keys()
+        slot = (tick, round_)
+        waited = {
+            i
+            for i in view.ids - self.gone - sent
+            if self.gone_at.get(i, -1) < tick and self.newest.get(i, slot) <= slot
+        }
+        return not waited
 
     def deliver(self, tick: int, round_: int) -> Delivery:
         """Decide and forget (tick, round): the frames each live receiver gets."""

@@ -94,6 +94,9 @@ def register(app: typer.Typer) -> None:
         swarm: Swarm = "default",
     ) -> None:
         """Inject a fault into a running swarm."""
+        if kind == "pause" and (seconds is None or seconds <= 0):
+            given = "is missing" if seconds is None else f"{seconds:g} is not above 0"
+            raise fail(f"--seconds {given}: a pause freezes its sensors for that long (> 0 s)")
         sc = scenario_from(scenario, seed)
         n = sc.sensors.count
         loss = None

@@ -315,15 +315,21 @@ def partition_and_heal() -> Check:
     return check
 
 
+# the pause check's mission: long enough that the sensor comes back with _CATCH_UP_TICKS
+# left on a machine twice as fast as ours (3 s is about 115 ticks here)
+_PAUSE_TICKS = 400
+_CATCH_UP_TICKS = 100
+
+
 def pause() -> Check:
     check = Check(
         "pause",
-        "sensor 4 frozen for 3 s from tick 30 of 150 (3x a 1 s lease: its token is withdrawn "
-        "as a lapsed lease would be; lockstep)",
+        f"sensor 4 frozen for 3 s from tick 30 of {_PAUSE_TICKS} (3x a 1 s lease: its token "
+        "is withdrawn as a lapsed lease would be; lockstep)",
         "declared dead within 1 s; back after the pause; what queued meanwhile is dropped, "
         "not replayed; its final map as good as the others' (RMSE within 1.1x their median)",
     )
-    sc = scenario(150, consensus={"quiet_ticks": 20})
+    sc = scenario(_PAUSE_TICKS, consensus={"quiet_ticks": 20})
     result = emulate(sc, "rel-pause", [Fault(kind="pause", sensors=[4], seconds=3.0, at_tick=30)])
     pause_at = logged(result, "pause")[0]["wall"] if logged(result, "pause") else math.nan
     gone = [f["wall"] for f in logged(result, "gone")]
@@ -332,13 +338,21 @@ def pause() -> Check:
     others = [i for i in range(SENSORS) if i != 4]
     ratio = float(rmse[4] / np.median(rmse[others]))
     dropped = result.sensor_counts[4].get("dropped-while-paused", 0)
+    ticks_after = sc.ticks - logged(result, "back")[0]["tick"] if back else 0
     check.measured = {
         "declared dead after (s)": round(gone[0] - pause_at, 3) if gone else "never",
         "back after (s)": round(back[0] - pause_at, 3) if back else "never",
+        "ticks left after its return": ticks_after,
         "messages dropped while paused": dropped,
         "its RMSE / others' median": round(ratio, 4),
     }
-    check.happened = bool(gone) and bool(back) and result.sensor_counts[4].get("resyncs", 0) > 0
+    # its map can only be judged if it had ticks left to catch up in: lockstep runs as fast
+    # as the machine, so the 3 s freeze spans a machine-dependent number of ticks
+    check.happened = (
+        bool(gone)
+        and ticks_after >= _CATCH_UP_TICKS
+        and result.sensor_counts[4].get("resyncs", 0) > 0
+    )
     check.held = (
         bool(gone) and gone[0] - pause_at <= 1.0 and bool(back) and back[0] - pause_at >= 2.5
     )

@@ -64,6 +64,19 @@ async def presence(
         here.withdraw()
 
 
+def causes(err: BaseException | None) -> str:
+    """An exception and the chain of its causes, on one line: `sensor 4 failed: ValueError:
+    ...`, so a failure's reason is in the log's first line, not only in a traceback."""
+    parts: list[str] = []
+    while err is not None:
+        text = str(err)
+        parts.append(
+            text if isinstance(err, RuntimeError) and text else f"{type(err).__name__}: {text}"
+        )
+        err = err.__cause__
+    return ": ".join(parts)
+
+
 async def run_parts(bus: Bus, swarm: str, parts: Sequence[Part], stop: asyncio.Event) -> int:
     """Run `parts` until stopped or one fails; see the module docstring."""
     stop_inbox = bus.subscribe(Keys(swarm).stop, maxlen=16)
@@ -72,7 +85,7 @@ async def run_parts(bus: Bus, swarm: str, parts: Sequence[Part], stop: asyncio.E
     done, _ = await asyncio.wait([*tasks, *watchers], return_when=asyncio.FIRST_COMPLETED)
     failed = [t for t in tasks if t in done and t.exception() is not None]
     for t in failed:
-        log.error("%s failed: %r", t.get_name(), t.exception())
+        log.error("%s failed: %s", t.get_name(), causes(t.exception()), exc_info=t.exception())
     for p in parts:
         p.stop()
     for w in watchers:

@@ -200,6 +200,8 @@ class Fault(Message):
     def _invariants(self) -> None:
         if self.kind in ("kill", "restart", "pause") and not self.sensors:
             raise ValueError(f"a {self.kind} fault names at least one sensor")
+        if self.kind == "pause" and self.seconds <= 0:
+            raise ValueError("a pause lasts more than 0 seconds")
         if self.kind == "loss":
             if self.loss is None:
                 raise ValueError("a loss fault gives the loss model")

@@ -80,6 +80,38 @@ def test_a_frame_before_its_state_is_held_and_a_stale_one_refused() -> None:
     assert radio.counts == {"frame-out-of-window": 1, "duplicate-frame": 1}
 
 
+def test_a_round_does_not_wait_for_a_sensor_that_has_moved_on_to_a_later_one() -> None:
+    # sensor 2 dropped tick 5 half-way (a pause): it sends for tick 6 and never for (5, 1)
+    radio = RadioModel(scenario())
+    q = positions(1, 3)
+    for tick in (5, 6):
+        radio.on_state(WorldState(tick=tick, ids=i32(np.arange(3)), q=f64(q)))
+    for s in (0, 1):
+        radio.on_frame(s, 5, 1, b"frame")
+    assert not radio.complete(5, 1)  # sensor 2 may still send for (5, 1)
+    radio.on_frame(2, 5, 0, b"its frame of the round before")
+    assert not radio.complete(5, 1)
+    radio.on_frame(2, 6, 0, b"its beacon of the next tick")
+    assert radio.complete(5, 1)
+    assert not radio.complete(6, 0)  # sensors 0 and 1 have not sent for tick 6 yet
+
+
+def test_a_sensor_whose_token_went_is_not_waited_for_at_that_tick_even_once_back() -> None:
+    radio = RadioModel(scenario())
+    q = positions(1, 3)
+    radio.on_state(WorldState(tick=5, ids=i32(np.arange(3)), q=f64(q)))
+    for s in (0, 1):
+        radio.on_frame(s, 5, 1, b"frame")
+    assert not radio.complete(5, 1)
+    radio.on_presence(2, alive=False)
+    radio.on_presence(2, alive=True)  # a pause shorter than the tick: back, tick 5 dropped
+    assert radio.complete(5, 1)
+    radio.on_state(WorldState(tick=6, ids=i32(np.arange(3)), q=f64(q)))
+    for s in (0, 1):
+        radio.on_frame(s, 6, 0, b"frame")
+    assert not radio.complete(6, 0)  # the tick it rejoined at: waited for again
+
+
 def test_partitions_cut_links_between_groups() -> None:
     radio = RadioModel(scenario())
     radio.partition = {i: i % 2 for i in range(60)}

@@ -50,6 +50,8 @@ def test_a_loss_fault_carries_its_model() -> None:
         ["partition", "--group", "0-4"],  # one group is no partition
         ["partition", "--group", "0-4", "--group", "4-9"],  # sensor 4 twice
         ["loss", "--p", "1.5"],
+        ["pause", "--sensors", "4"],  # a pause of no duration
+        ["pause", "--sensors", "4", "--seconds", "0"],
     ],
 )
 def test_a_bad_fault_is_refused_and_nothing_is_sent(args: list[str]) -> None:

@@ -8,6 +8,7 @@ import pytest
 from agents.fusion import MAPS, STREAM
 from broker_sim.reference import run_reference
 from cli.orchestrate import EmulatorResult, run_emulated, split_ids
+from protocol.messages import Fault
 from protocol.scenario import Scenario
 
 pytestmark = pytest.mark.slow
@@ -42,6 +43,27 @@ def assert_equals_reference(result: EmulatorResult, sc: Scenario) -> None:
     for v in MAPS:
         assert np.allclose(result.maps[v], ref.maps[v], rtol=1e-9, atol=1e-9, equal_nan=True), v
     assert np.allclose(result.centralized, ref.centralized, rtol=1e-12, equal_nan=True)
+
+
+@pytest.mark.parametrize("seconds", [0.001, 0.3])
+def test_a_pause_stalls_no_round_and_no_tick(seconds: float) -> None:
+    # a sensor paused at the start of a tick drops it: the radio and the world must not wait
+    # for its frames or control of that tick (they would until their 3 s timeouts)
+    sc = Scenario.model_validate(
+        {
+            "ticks": 40,
+            "sensors": {"count": 6},
+            "emulator": {"round_timeout": 3, "control_timeout": 3},
+        }
+    )
+    pause = Fault(kind="pause", sensors=[4], seconds=seconds, at_tick=20)
+    run = run_emulated(sc, procs=2, swarm="tpause", faults=[pause])
+    result = asyncio.run(asyncio.wait_for(run, 120))
+    assert result.sensor_counts[4]["resyncs"] == 1  # the pause happened
+    assert result.ticks == 40
+    assert result.alive_at_end == list(range(6))
+    assert result.radio.rejected.get("late-round", 0) == 0
+    assert result.late.sum() == 0  # no control came after the world's timeout
 
 
 def test_split_ids_covers_every_sensor_once() -> None:

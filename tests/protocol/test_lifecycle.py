@@ -1,0 +1,60 @@
+"""Parts run together on a real bus: a failure stops them all and its cause is logged."""
+
+import asyncio
+import logging
+
+import pytest
+
+from protocol.lifecycle import causes, run_parts
+from tests.conftest import OpenClient
+
+
+class Failing:
+    """A part whose loop fails the way a sensor host's does when an actor raises."""
+
+    async def run(self) -> None:
+        await asyncio.sleep(0)
+        try:
+            raise ValueError("the node's books are negative")
+        except ValueError as err:
+            raise RuntimeError("sensor 4 failed") from err
+
+    def stop(self) -> None:
+        pass
+
+
+class Serving:
+    """A part that serves until stopped."""
+
+    def __init__(self) -> None:
+        self.stopped = asyncio.Event()
+
+    async def run(self) -> None:
+        await self.stopped.wait()
+
+    def stop(self) -> None:
+        self.stopped.set()
+
+
+def test_causes_names_each_exception_in_the_chain_on_one_line() -> None:
+    err = RuntimeError("sensor 2 failed")
+    err.__cause__ = KeyError("cell")
+    assert causes(err) == "sensor 2 failed: KeyError: 'cell'"
+
+
+@pytest.mark.asyncio
+async def test_a_failing_part_stops_the_others_and_its_cause_is_logged(
+    open_client: OpenClient, caplog: pytest.LogCaptureFixture
+) -> None:
+    bus = await open_client()
+    serving = Serving()
+    with caplog.at_level(logging.ERROR, logger="coopsense.parts"):
+        code = await asyncio.wait_for(
+            run_parts(bus, "tlife", [Failing(), serving], asyncio.Event()), 10
+        )
+    assert code == 1
+    assert serving.stopped.is_set()
+    first_line = caplog.records[0].getMessage()
+    assert first_line == (
+        "Failing failed: sensor 4 failed: ValueError: the node's books are negative"
+    )
