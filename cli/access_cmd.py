@@ -21,6 +21,7 @@ import typer
 
 from cli.common import ScenarioFile, Seed, Swarm, fail, parse_ids, scenario_from, swarm_name
 from protocol.access import ADMIN, BROKER, AccessPlan, TlsError, acl, make_tls, write_users
+from protocol.keys import DEFAULT_SWARM
 
 
 def _private(path: Path, text: str) -> None:
@@ -44,7 +45,7 @@ def register(app: typer.Typer) -> None:
                 "certificate authority and the router's certificate (needs openssl).",
             ),
         ] = None,
-        swarm: Swarm = "default",
+        swarm: Swarm = DEFAULT_SWARM,
         scenario: ScenarioFile = None,
         seed: Seed = None,
     ) -> None:

@@ -1,26 +1,129 @@
-"""The `coopsense` command line: one typer application, one module per command group."""
+"""The `coopsense` command line: one typer application, one module per command group.
+
+The command modules are imported only when their command runs (or prints its own help):
+they import numpy, zenoh, pydantic and matplotlib, about two seconds on a small machine, which
+`coopsense --help` must not wait for. So the command list and each command's one-line help
+live in `COMMANDS`; a test holds them equal to the commands' own docstrings.
+"""
 
 from __future__ import annotations
 
+import functools
+import importlib
 import logging
-from typing import Annotated
+import sys
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
+from typer import Abort
 
-from cli import (
-    access_cmd,
-    bench,
-    fault,
-    map_fetch,
-    parts,
-    reliability_cmd,
-    reproduce,
-    run,
-    watch,
-)
+# typer 0.2x carries its own click (typer._click): its usage errors are of these classes
+from typer._click.exceptions import ClickException, NoArgsIsHelpError
+from typer.core import TyperCommand, TyperGroup
+
+if TYPE_CHECKING:  # typer's own copy of click, for the types its groups are declared with
+    from typer._click import Command, Context
+
+# name -> (the module whose `register(app)` declares it, its one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "run": (
+        "cli.run",
+        "Run the mission over Zenoh: router, world, radio, fusion centre and sensors.",
+    ),
+    "reproduce": (
+        "cli.reproduce",
+        "Regenerate the paper's figures 4-9 from the reference simulation.",
+    ),
+    "router": ("cli.parts", "Run a Zenoh router (multicast scouting off) until interrupted."),
+    "world": ("cli.parts", "Run the world, the radio and the fusion centre (or some of them)."),
+    "agents": ("cli.parts", "Run a batch of sensor actors in this process."),
+    "bench": (
+        "cli.bench",
+        "Measure the reference simulation, the emulators, the per-frame codec, the bus.",
+    ),
+    "watch": (
+        "cli.watch",
+        "Watch a running swarm: per sensor its tick, neighbours, map error, frames, drops.",
+    ),
+    "map": (
+        "cli.map_fetch",
+        "Fetch one sensor's map from a running swarm and write it as PNG or JSON.",
+    ),
+    "fault": ("cli.fault", "Inject a fault into a running swarm."),
+    "reliability": (
+        "cli.reliability_cmd",
+        "Inject faults into small emulated missions and write the reliability report.",
+    ),
+    "access": (
+        "cli.access_cmd",
+        "Write the users, passwords and ACL rules that close a swarm to strangers.",
+    ),
+}
+
+
+def load_command(name: str) -> Command:
+    """The real command `name`, its module imported and registered on an app of its own."""
+    module, _ = COMMANDS[name]
+    holder = typer.Typer()
+    importlib.import_module(module).register(holder)
+    group = typer.main.get_group(holder)
+    return group.commands[name]
+
+
+class LazyGroup(TyperGroup):
+    """The root group: lists every command from `COMMANDS`, imports one only to run it."""
+
+    def list_commands(self, ctx: Context) -> list[str]:  # noqa: ARG002 - click's signature
+        return list(COMMANDS)
+
+    def get_command(self, ctx: Context, cmd_name: str) -> Command | None:  # noqa: ARG002
+        if cmd_name in self.commands:
+            return self.commands[cmd_name]
+        if cmd_name not in COMMANDS:
+            return None
+        # the listing only needs the name and the help; resolve_command loads the real one
+        return TyperCommand(cmd_name, help=COMMANDS[cmd_name][1])
+
+    def main(
+        self,
+        args: Sequence[str] | None = None,
+        prog_name: str | None = None,
+        complete_var: str | None = None,
+        standalone_mode: bool = True,
+        windows_expand_args: bool = True,
+        **extra: Any,
+    ) -> Any:
+        """As click's, but a usage error is one line in our own style (`coopsense: ...`, as
+        every other error), not a box."""
+        run = functools.partial(super().main, args, prog_name, complete_var)
+        if not standalone_mode:
+            return run(standalone_mode=False, windows_expand_args=windows_expand_args, **extra)
+        try:
+            code = run(standalone_mode=False, windows_expand_args=windows_expand_args, **extra)
+        except NoArgsIsHelpError as err:
+            err.show()
+            sys.exit(err.exit_code)
+        except ClickException as err:
+            said = " ".join(err.format_message().split())  # click lists choices one per line
+            typer.echo(f"coopsense: {said}", err=True)
+            sys.exit(err.exit_code)
+        except Abort:
+            typer.echo("coopsense: aborted", err=True)
+            sys.exit(1)
+        sys.exit(code if isinstance(code, int) else 0)
+
+    def resolve_command(
+        self, ctx: Context, args: list[str]
+    ) -> tuple[str | None, Command | None, list[str]]:
+        if args and args[0] in COMMANDS and args[0] not in self.commands:
+            self.commands[args[0]] = load_command(args[0])
+        return super().resolve_command(ctx, args)
+
 
 app = typer.Typer(
     name="coopsense",
+    cls=LazyGroup,
     help="Cooperative sensing by a mobile sensor swarm over Eclipse Zenoh (La & Sheng).",
     no_args_is_help=True,
     add_completion=False,
@@ -36,17 +139,6 @@ def _root(
         level=logging.INFO if verbose else logging.WARNING,
         format="%(asctime)s %(name)s %(levelname)s %(message)s",
     )
-
-
-run.register(app)
-reproduce.register(app)
-parts.register(app)
-bench.register(app)
-watch.register(app)
-map_fetch.register(app)
-fault.register(app)
-reliability_cmd.register(app)
-access_cmd.register(app)
 
 
 def main() -> None:

@@ -11,13 +11,15 @@ from rich.table import Table
 
 from cli.bench_bus import bench_bus
 from cli.bench_codec import bench_codec
+from cli.bench_help import bench_help
 from cli.bench_lockstep import bench_lockstep
 from cli.bench_realtime import bench_realtime
 from cli.bench_reference import bench_reference
 from cli.bench_traffic import bench_traffic
 from cli.summary import json_safe
+from cli.tables import fitted
 
-Which = Literal["all", "reference", "lockstep", "codec", "traffic", "bus", "realtime"]
+Which = Literal["all", "reference", "lockstep", "codec", "traffic", "bus", "realtime", "help"]
 
 
 def _table(title: str, rows: list[dict[str, Any]]) -> Table:
@@ -55,46 +57,48 @@ def register(app: typer.Typer) -> None:
             raise typer.BadParameter(f"--sizes {sizes!r}: every size must be at least 1")
         console = Console()
         report: dict[str, Any] = {}
+
+        def show(title: str, rows: list[dict[str, Any]]) -> None:
+            console.print(fitted(_table(title, rows), console))
+
         if which in ("all", "reference"):
             report["reference"] = ref = bench_reference()
             if not as_json:
-                console.print(_table("Reference: default mission", [ref["default_mission"]]))
-                console.print(_table("Reference: scaling (no per-tick metrics)", ref["scaling"]))
-                console.print(_table("Reference: growth exponents (y ~ x^k)", ref["growth"]))
+                show("Reference: default mission", [ref["default_mission"]])
+                show("Reference: scaling (no per-tick metrics)", ref["scaling"])
+                show("Reference: growth exponents (y ~ x^k)", ref["growth"])
         if which in ("all", "lockstep"):
             report["lockstep"] = lock = bench_lockstep(ticks, procs)
             if not as_json:
                 traffic = lock.pop("traffic_per_tick")
-                console.print(_table("Lockstep over Zenoh vs reference", [lock]))
-                console.print(
-                    _table(
-                        "Traffic per tick", [{"kind": k, "value": v} for k, v in traffic.items()]
-                    )
-                )
+                show("Lockstep over Zenoh vs reference", [lock])
+                show("Traffic per tick", [{"kind": k, "value": v} for k, v in traffic.items()])
                 lock["traffic_per_tick"] = traffic
         if which in ("all", "codec"):
             report["codec"] = codec = bench_codec()
             if not as_json:
-                console.print(_table("Per frame of the paper mission (us)", codec["rows"]))
+                show("Per frame of the paper mission (us)", codec["rows"])
         if which in ("all", "traffic"):
             report["traffic"] = traffic = bench_traffic()
             if not as_json:
                 rows = [
                     {"kind": k, "bytes": v} for k, v in traffic["paper_mission_per_tick"].items()
                 ]
-                console.print(_table("Paper mission: bytes per tick", rows))
-                console.print(
-                    _table("Large grid (100 sensors, 100 x 100)", [traffic["large_grid"]])
-                )
+                show("Paper mission: bytes per tick", rows)
+                show("Large grid (100 sensors, 100 x 100)", [traffic["large_grid"]])
         if which in ("all", "bus"):
             report["bus"] = rows = bench_bus()
             if not as_json:
-                console.print(_table("Bus into asyncio vs raw zenoh-python", rows))
+                show("Bus into asyncio vs raw zenoh-python", rows)
         if which in ("all", "realtime"):
             report["realtime"] = rt = bench_realtime(chosen, min(ticks, 60), procs, hog=hog)
             if not as_json:
-                console.print(_table("Real time: n against the wall clock", rt["curve"]))
+                show("Real time: n against the wall clock", rt["curve"])
                 summary = {k: v for k, v in rt.items() if k != "curve"}
-                console.print(_table("Real time: summary", [summary]))
+                show("Real time: summary", [summary])
+        if which in ("all", "help"):
+            report["help"] = cli_help = bench_help()
+            if not as_json:
+                show("`coopsense --help`, fresh processes", [cli_help])
         if as_json:
             typer.echo(json.dumps(json_safe(report), indent=2, allow_nan=False))

@@ -11,7 +11,7 @@ import contextlib
 import gc
 import signal
 import sys
-from collections.abc import Callable, Coroutine
+from collections.abc import Callable, Coroutine, Sequence
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -34,7 +34,7 @@ Listen = Annotated[
 ]
 Mode = Annotated[
     Literal["peer", "client", "router"],
-    typer.Option("--mode", help="Zenoh session mode."),
+    typer.Option("-m", "--mode", help="Zenoh session mode."),
 ]
 ZenohConfig = Annotated[
     Path | None, typer.Option("-c", "--config", help="A zenoh JSON5 configuration file.")
@@ -80,20 +80,38 @@ def bus_config(
             password=password,
         )
     except ValidationError as err:
-        lines = "; ".join(e["msg"].removeprefix("Value error, ") for e in err.errors())
-        raise fail(f"bad connection options: {lines}") from None
+        first = err.errors()[0]
+        flag = _CONNECTION_FLAGS.get(str(first["loc"][0]) if first["loc"] else "", "--cfg")
+        raise fail(f"{flag}: {first['msg'].removeprefix('Value error, ')}") from None
 
 
-def scenario_from(path: Path | None, seed: int | None = None, **overrides: Any) -> Scenario:
-    """The scenario file (or the paper scenario), with command-line overrides applied."""
+# the option each BusConfig field comes from, for errors in the user's words
+_CONNECTION_FLAGS = {
+    "mode": "-m/--mode",
+    "connect": "-e/--connect",
+    "listen": "-l/--listen",
+    "config_file": "-c/--config",
+    "overrides": "--cfg",
+    "user": "--user",
+    "password": "--password",
+}
+
+
+# a command-line option that sets a scenario field: (the flag, the dotted field, its value or
+# None when not given)
+Override = tuple[str, str, Any]
+
+
+def scenario_from(
+    path: Path | None, seed: int | None = None, overrides: Sequence[Override] = ()
+) -> Scenario:
+    """The scenario file (or the paper scenario), with command-line overrides applied. A bad
+    value of an option is reported under the option's name, as the user typed it."""
+    given = [o for o in [("--seed", "seed", seed), *overrides] if o[2] is not None]
     try:
         base = load_scenario(path) if path is not None else Scenario()
         data = base.model_dump(mode="json")
-        if seed is not None:
-            data["seed"] = seed
-        for dotted, value in overrides.items():
-            if value is None:
-                continue
+        for _, dotted, value in given:
             node = data
             *parents, leaf = dotted.split(".")
             for part in parents:
@@ -101,6 +119,10 @@ def scenario_from(path: Path | None, seed: int | None = None, **overrides: Any) 
             node[leaf] = value
         return parse_scenario(data, source="the scenario with its command-line options")
     except ScenarioError as err:
+        for where, why in err.problems:
+            for flag, dotted, value in given:
+                if where == dotted or where.startswith(dotted + "."):
+                    raise fail(f"{flag} {value}: {why}") from None
         raise fail(str(err)) from None
 
 

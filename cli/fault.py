@@ -25,6 +25,7 @@ from pydantic import ValidationError
 from cli.common import (
     Cfg,
     Connect,
+    Listen,
     Mode,
     Password,
     ScenarioFile,
@@ -41,7 +42,7 @@ from cli.common import (
 from protocol.bus import Bus, BusError
 from protocol.checks import Context, Rejected
 from protocol.codec import encode
-from protocol.keys import Keys
+from protocol.keys import DEFAULT_SWARM, Keys
 from protocol.messages import Fault, FaultKind
 
 _SETTLE = 0.3  # seconds the session stays open after the put, for it to leave
@@ -72,7 +73,9 @@ def register(app: typer.Typer) -> None:
             Literal["none", "bernoulli", "distance", "gilbert_elliott"] | None,
             typer.Option("--loss-model", help="loss: the model."),
         ] = None,
-        p: Annotated[float | None, typer.Option("--p", help="loss: its probability.")] = None,
+        loss_p: Annotated[
+            float | None, typer.Option("--loss", help="loss: its probability p.")
+        ] = None,
         latency_ms: Annotated[
             float | None, typer.Option("--latency-ms", help="latency: delay (ms).")
         ] = None,
@@ -84,6 +87,7 @@ def register(app: typer.Typer) -> None:
             typer.Option("--group", help="partition: one group of ids (give two or more)."),
         ] = None,
         connect: Connect = None,
+        listen: Listen = None,
         mode: Mode = "client",
         config: ZenohConfig = None,
         cfg: Cfg = None,
@@ -91,7 +95,7 @@ def register(app: typer.Typer) -> None:
         password: Password = None,
         scenario: ScenarioFile = None,
         seed: Seed = None,
-        swarm: Swarm = "default",
+        swarm: Swarm = DEFAULT_SWARM,
     ) -> None:
         """Inject a fault into a running swarm."""
         if kind == "pause" and (seconds is None or seconds <= 0):
@@ -101,7 +105,8 @@ def register(app: typer.Typer) -> None:
         n = sc.sensors.count
         loss = None
         if kind == "loss":
-            loss = {"model": loss_model or "bernoulli", **({"p": p} if p is not None else {})}
+            p_given = {"p": loss_p} if loss_p is not None else {}
+            loss = {"model": loss_model or "bernoulli", **p_given}
         try:
             msg = build_fault(
                 kind,
@@ -115,7 +120,7 @@ def register(app: typer.Typer) -> None:
             )
         except ValueError as err:
             raise fail(f"bad fault: {err}") from None
-        conf = bus_config(mode, connect, None, config, cfg, user, password)
+        conf = bus_config(mode, connect, listen, config, cfg, user, password)
         key = Keys(swarm_name(swarm)).fault
 
         async def send() -> None:

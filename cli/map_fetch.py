@@ -45,7 +45,7 @@ from cli.common import (
 from cli.figures import _CONF_CMAP, DPI, _finite_range, _show_map
 from cli.snapshot import FloatArray, map_of, parse_map, pick_variant
 from protocol.bus import Bus, BusConfig, BusError, QueryError
-from protocol.keys import Keys
+from protocol.keys import DEFAULT_SWARM, Keys
 from protocol.messages import MapReply
 from protocol.scenario import GridSpec, Scenario
 
@@ -226,7 +226,7 @@ def register(app: typer.Typer) -> None:
         password: Password = None,
         scenario: ScenarioFile = None,
         seed: Seed = None,
-        swarm: Swarm = "default",
+        swarm: Swarm = DEFAULT_SWARM,
     ) -> None:
         """Fetch one sensor's map from a running swarm and write it as PNG or JSON."""
         sc = scenario_from(scenario, seed)

@@ -38,9 +38,9 @@ from protocol.access import (
     router_settings,
     write_users,
 )
-from protocol.bus import Bus, BusConfig, Router, free_tcp_endpoint
+from protocol.bus import Bus, BusConfig, Router, free_tcp_endpoint, local_endpoint
 from protocol.codec import decode, encode
-from protocol.keys import Keys
+from protocol.keys import DEFAULT_SWARM, Keys
 from protocol.messages import (
     Fault,
     HistoryReply,
@@ -264,7 +264,9 @@ async def run_emulated(
     scenario: Scenario,
     *,
     procs: int = 2,
-    swarm: str = "run",
+    swarm: str = DEFAULT_SWARM,
+    listen: Sequence[str] = (),
+    on_router: Callable[[str], None] | None = None,
     progress: Callable[[int, int], None] | None = None,
     stop: asyncio.Event | None = None,
     log_dir: Path | None = None,
@@ -280,7 +282,9 @@ async def run_emulated(
     `during(endpoint, plan)` runs beside the mission (a test's traffic, say) and is cancelled
     at its end. With `secure` the router listens on TLS only (a certificate authority made for
     the run), requires a user and password of every session and enforces `protocol.access`'s
-    rules (the plan, with the settings a client needs, is handed to `during`).
+    rules (the plan, with the settings a client needs, is handed to `during`). The router
+    listens on `listen` (a free loopback port if empty; the workers connect to the first) and
+    `on_router(endpoint)` is told where, before the mission starts.
     """
     stop = stop or asyncio.Event()
     keys = Keys(swarm)
@@ -290,20 +294,23 @@ async def run_emulated(
     with tempfile.TemporaryDirectory(prefix="coopsense-") as tmp:
         tmp_dir = Path(tmp)
         settings = ["scouting/delay=0"]
-        listen = free_tcp_endpoint()
+        endpoints = list(listen) or [free_tcp_endpoint()]
         if plan is not None:
             # authenticated, ruled and encrypted: tls/ with a certificate authority of our own
             tls = make_tls(tmp_dir / "tls", ["localhost", "127.0.0.1"])
-            listen = "tls/localhost:" + listen.rsplit(":", 1)[1]
+            endpoints = ["tls/localhost:" + endpoints[0].rsplit(":", 1)[1]]
             settings += router_settings(plan, write_users(plan, tmp_dir / "users.txt"))
             settings += tls.router_settings()
             plan.client_settings = tls.client_settings()
-        router = Router(BusConfig(mode="router", listen=[listen], overrides=settings))
+        router = Router(BusConfig(mode="router", listen=endpoints, overrides=settings))
+        if on_router is not None:
+            on_router(router.endpoint)
+        reach = local_endpoint(router.endpoint)
         logs = log_dir or tmp_dir
         logs.mkdir(parents=True, exist_ok=True)
         scenario_file = tmp_dir / "scenario.json"
         scenario_file.write_text(json.dumps(scenario.model_dump(mode="json")))
-        common = ["-e", router.endpoint, "--scenario", str(scenario_file), "--swarm", swarm]
+        common = ["-e", reach, "--scenario", str(scenario_file), "--swarm", swarm]
         workers: dict[str, subprocess.Popen[bytes]] = {}
 
         def spawn(name: str, args: list[str], user: str) -> None:
@@ -321,7 +328,7 @@ async def run_emulated(
                 "overrides": plan.client_settings,
             }
         try:
-            bus = await Bus.open(BusConfig(mode="client", connect=[router.endpoint], **admin))
+            bus = await Bus.open(BusConfig(mode="client", connect=[reach], **admin))
         except BaseException:
             router.close()
             raise
@@ -336,7 +343,7 @@ async def run_emulated(
                 spec = f"{ids[0]}-{ids[-1]}"
                 spawn(f"sensors-{k}", ["agents", "--ids", spec], f"sensors-{k}")
             snapshots: dict[int, list[MapReply]] = {}
-            beside = asyncio.create_task(during(router.endpoint, plan)) if during else None
+            beside = asyncio.create_task(during(reach, plan)) if during else None
             try:
                 alive = await _follow(
                     bus, keys, total, workers, progress, stop, faults, snapshot_ticks, snapshots

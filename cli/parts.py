@@ -33,6 +33,7 @@ from cli.common import (
     swarm_name,
 )
 from protocol.bus import BusConfig, BusError, Router, free_tcp_endpoint
+from protocol.keys import DEFAULT_SWARM
 
 
 def register(app: typer.Typer) -> None:
@@ -71,7 +72,7 @@ def register(app: typer.Typer) -> None:
         password: Password = None,
         scenario: ScenarioFile = None,
         seed: Seed = None,
-        swarm: Swarm = "default",
+        swarm: Swarm = DEFAULT_SWARM,
         role: Annotated[
             list[str] | None,
             typer.Option("--role", help="Which parts to run: world, radio, fusion (default all)."),
@@ -99,7 +100,7 @@ def register(app: typer.Typer) -> None:
         password: Password = None,
         scenario: ScenarioFile = None,
         seed: Seed = None,
-        swarm: Swarm = "default",
+        swarm: Swarm = DEFAULT_SWARM,
         checkpoint_dir: Annotated[
             Path | None,
             typer.Option(

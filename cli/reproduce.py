@@ -59,6 +59,7 @@ from cli.summary import (
     variant_rows,
     variants_table,
 )
+from cli.tables import fitted
 from protocol.scenario import FILTERS, Scenario
 
 FloatArray = NDArray[np.float64]
@@ -475,18 +476,15 @@ def summary_markdown(report: Mapping[str, Any]) -> str:
 
 def print_summary(report: Mapping[str, Any], console: Console) -> None:
     rows = _rows(report)
-    console.print(
-        variants_table(
-            report["variants"], "Map error (per-sensor mean, worst; /C: over centralized)"
-        )
-    )
-    console.print(pairs_table(rows["swarm"], "Swarm"))
+    title = "Map error (per-sensor mean, worst; /C: over centralized)"
+    console.print(fitted(variants_table(report["variants"], title), console))
+    console.print(fitted(pairs_table(rows["swarm"], "Swarm"), console))
     conv = Table(title=f"Fig 4: iterations to {report['fig4']['tolerance']:g}", box=box.SIMPLE_HEAD)
     for col in ("filter", "iterations", "limit"):
         conv.add_column(col, justify="left" if col == "filter" else "right")
     for row in rows["fig4"]:
         conv.add_row(*row)
-    console.print(conv)
+    console.print(fitted(conv, console))
     wall = report["wall_time_s"]
     console.print(
         f"reference run {wall['reference_run']:.2f} s, whole command {wall['total']:.2f} s; "

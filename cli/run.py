@@ -24,8 +24,11 @@ from cli import figures
 from cli.common import (
     EXIT_FAILED,
     EXIT_INTERRUPTED,
+    Listen,
     ScenarioFile,
     Seed,
+    Swarm,
+    bus_config,
     fail,
     run_until_signal,
     scenario_from,
@@ -34,6 +37,9 @@ from cli.common import (
 from cli.orchestrate import EmulatorResult, MissionFailedError, run_emulated
 from cli.progress import ProgressBar
 from cli.summary import CENTRALIZED, fmt, json_safe, map_stats, pairs_table, variants_table
+from cli.tables import fitted
+from protocol.bus import BusError, local_endpoint
+from protocol.keys import DEFAULT_SWARM
 
 DEFAULT_OUT = Path("out/run")
 SHOWN_SENSOR = 0
@@ -126,11 +132,8 @@ def write_figures(result: EmulatorResult, out: Path) -> list[Path]:
 
 
 def print_report(report: dict[str, Any], console: Console) -> None:
-    console.print(
-        variants_table(
-            report["variants"], "Map error (per-sensor mean, worst; /C: over centralized)"
-        )
-    )
+    title = "Map error (per-sensor mean, worst; /C: over centralized)"
+    console.print(fitted(variants_table(report["variants"], title), console))
     swarm = [[k.replace("_", " "), fmt(v)] for k, v in report["swarm"].items()]
     radio = report["radio"]
     swarm += [
@@ -141,7 +144,7 @@ def print_report(report: dict[str, Any], console: Console) -> None:
         ["messages rejected", str(sum(radio["rejected"].values()))],
         ["ticks per second", fmt(report["ticks_per_second"])],
     ]
-    console.print(pairs_table(swarm, "Swarm and radio"))
+    console.print(fitted(pairs_table(swarm, "Swarm and radio"), console))
     console.print(f"default map: {report['default_variant']}; outputs in {report['out']}")
 
 
@@ -192,7 +195,8 @@ def register(app: typer.Typer) -> None:
         out: Annotated[
             Path, typer.Option("--out", help="Folder for figures and metrics.json.")
         ] = DEFAULT_OUT,
-        swarm: Annotated[str, typer.Option("--swarm", help="Swarm name (key prefix).")] = "run",
+        swarm: Swarm = DEFAULT_SWARM,
+        listen: Listen = None,
         as_json: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
         quiet: Annotated[
             bool, typer.Option("--quiet", "-q", help="No progress bar or table.")
@@ -203,27 +207,43 @@ def register(app: typer.Typer) -> None:
         sc = scenario_from(
             scenario,
             seed,
-            **{
-                "sensors.count": sensors,
-                "ticks": ticks,
-                "radio.loss.model": model,
-                "radio.loss.p": loss,
-                "consensus.maps": maps,
-                "consensus.default_variant": variant,
-                "emulator.timing": timing,
-                "emulator.tick_rate": tick_rate,
-                "radio.latency_ms": latency_ms,
-                "radio.jitter_ms": jitter_ms,
-            },
+            [
+                ("--sensors", "sensors.count", sensors),
+                ("--ticks", "ticks", ticks),
+                ("--loss-model", "radio.loss.model", model),
+                ("--loss", "radio.loss.p", loss),
+                ("--maps", "consensus.maps", maps),
+                ("--variant", "consensus.default_variant", variant),
+                ("--timing", "emulator.timing", timing),
+                ("--tick-rate", "emulator.tick_rate", tick_rate),
+                ("--latency-ms", "radio.latency_ms", latency_ms),
+                ("--jitter-ms", "radio.jitter_ms", jitter_ms),
+            ],
         )
         name = swarm_name(swarm)
+        endpoints = bus_config("router", None, listen, None, None).listen
         started = time.monotonic()
         with ProgressBar("mission", quiet=quiet or as_json) as bar:
 
+            def announce(endpoint: str) -> None:
+                if not quiet:  # stderr: a --json summary on stdout stays parseable
+                    typer.echo(
+                        f"coopsense: router on {endpoint}, swarm {name}: attach with "
+                        f"`coopsense watch -e {local_endpoint(endpoint)} --swarm {name}`",
+                        err=True,
+                    )
+
             async def mission(stop: asyncio.Event) -> int:
-                holder.append(
-                    await run_emulated(sc, procs=procs, swarm=name, progress=bar, stop=stop)
+                run = run_emulated(
+                    sc,
+                    procs=procs,
+                    swarm=name,
+                    listen=endpoints,
+                    on_router=announce,
+                    progress=bar,
+                    stop=stop,
                 )
+                holder.append(await run)
                 return 0
 
             holder: list[EmulatorResult] = []
@@ -231,6 +251,8 @@ def register(app: typer.Typer) -> None:
                 code = run_until_signal(mission)
             except MissionFailedError as err:
                 raise fail(f"the mission failed: {err}", EXIT_FAILED) from None
+            except BusError as err:
+                raise fail(f"-l/--listen: {err}", EXIT_FAILED) from None
         if code == EXIT_INTERRUPTED or not holder:
             raise fail("interrupted; every worker was stopped", EXIT_INTERRUPTED)
         result = holder[0]

@@ -3,7 +3,7 @@
 Every `--interval` seconds it asks every sensor for its maps, the fusion centre for the
 centralized map and the radio for its counts (each query bounded by `--timeout`), follows the
 liveliness tokens, and redraws the table until Ctrl-C. `--once` prints one table (or, with
-`--json`, one JSON document) and exits; `--json` alone prints one JSON document per line per
+`--json`, one JSON document on one line) and exits; `--json` alone prints one such line per
 refresh. On a terminal the table is redrawn in place (rich Live); on a pipe each refresh is
 printed after the last.
 
@@ -51,8 +51,9 @@ from cli.common import (
     swarm_name,
 )
 from cli.snapshot import Presence, Snapshot, take_snapshot
+from cli.tables import fitted
 from protocol.bus import Bus, BusConfig, BusError
-from protocol.keys import Keys
+from protocol.keys import DEFAULT_SWARM, Keys
 from protocol.scenario import Scenario
 
 # A first look waits this long at most for the liveliness tokens zenoh reports as history.
@@ -180,9 +181,9 @@ async def watch_swarm(
             )
         if once:
             if as_json:
-                typer.echo(json.dumps(snap.to_json(), indent=2, allow_nan=False))
+                typer.echo(json.dumps(snap.to_json(), allow_nan=False))
             else:
-                out.print(render(snap))
+                out.print(fitted(render(snap), out))
             return EXIT_OK
         if as_json or not out.is_terminal:
             current: Snapshot | None = snap
@@ -190,15 +191,17 @@ async def watch_swarm(
                 if as_json:
                     typer.echo(json.dumps(current.to_json(), allow_nan=False))
                 else:
-                    out.print(render(current))
+                    out.print(fitted(render(current), out))
                 current = await _next(bus, keys, scenario, presence, timeout, interval, stop)
             return EXIT_OK
-        with Live(Group(render(snap), _status(interval)), console=out, auto_refresh=False) as live:
+        with Live(
+            Group(fitted(render(snap), out), _status(interval)), console=out, auto_refresh=False
+        ) as live:
             while True:
                 nxt = await _next(bus, keys, scenario, presence, timeout, interval, stop)
                 if nxt is None:
                     return EXIT_OK
-                live.update(Group(render(nxt), _status(interval)), refresh=True)
+                live.update(Group(fitted(render(nxt), out), _status(interval)), refresh=True)
 
 
 def register(app: typer.Typer) -> None:
@@ -213,7 +216,7 @@ def register(app: typer.Typer) -> None:
         password: Password = None,
         scenario: ScenarioFile = None,
         seed: Seed = None,
-        swarm: Swarm = "default",
+        swarm: Swarm = DEFAULT_SWARM,
         interval: Annotated[
             float, typer.Option("--interval", help="Seconds between refreshes.")
         ] = 1.0,

@@ -77,6 +77,15 @@ def _check_endpoint(endpoint: str) -> str:
     return endpoint
 
 
+def local_endpoint(endpoint: str) -> str:
+    """Where a session on this machine connects to reach a router listening on `endpoint`:
+    the same, with an any-address host (0.0.0.0, [::]) made loopback."""
+    proto, _, addr = endpoint.partition("/")
+    host, _, rest = addr.rpartition(":")
+    loopback = {"0.0.0.0": "127.0.0.1", "[::]": "[::1]"}.get(host)  # noqa: S104 - matched, not bound
+    return f"{proto}/{loopback}:{rest}" if loopback else endpoint
+
+
 def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
     """A ``tcp/<host>:<port>`` endpoint on a port that was free a moment ago."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
@@ -492,10 +501,18 @@ def _open_session(config: BusConfig) -> zenoh.Session:
     try:
         return zenoh.open(config.to_zenoh())
     except zenoh.ZError as exc:
+        where = [f"connect {e}" for e in config.connect] + [f"listen {e}" for e in config.listen]
         raise BusError(
-            f"cannot open a zenoh {config.mode} session "
-            f"(connect={config.connect}, listen={config.listen}): {exc}"
+            f"cannot open a zenoh {config.mode} session ({', '.join(where) or 'no endpoint'}): "
+            f"{zenoh_reason(exc)}"
         ) from exc
+
+
+def zenoh_reason(exc: BaseException) -> str:
+    """Zenoh's own message without the place in its Rust sources it was raised at
+    (`... at /root/.cargo/.../orchestrator.rs:447.`) and its debug wrappers (`Single(...)`)."""
+    text = re.sub(r"\s+at\s+\S+\.rs:\d+\.?\s*$", "", str(exc).strip())
+    return re.sub(r"Single\(([^()]*)\)", r"\1", text).rstrip("!. ")
 
 
 def _inline(callback: Callable[[zenoh.Sample], None]) -> zenoh.handlers.Callback[zenoh.Sample]:

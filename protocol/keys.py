@@ -41,6 +41,9 @@ class KeyError_(ValueError):  # noqa: N818 - not an exception about a missing di
     """A key that is not in the key space."""
 
 
+DEFAULT_SWARM = "default"  # the swarm every command joins unless told --swarm
+
+
 def check_swarm(swarm: str) -> str:
     """A swarm name is 1-64 letters, digits, '_' or '-' (no key-expression wildcards)."""
     if not _SWARM.match(swarm):

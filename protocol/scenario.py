@@ -407,16 +407,12 @@ class Scenario(_Model):
 
 
 class ScenarioError(ValueError):
-    """A scenario file that cannot be used; the message says where and why."""
+    """A scenario that cannot be used; the message says where and why, on one line.
+    `problems` holds each (dotted field, what is wrong with it)."""
 
-
-def _describe(err: ValidationError) -> str:
-    lines = []
-    for e in err.errors():
-        where = ".".join(str(p) for p in e["loc"]) or "(scenario)"
-        msg = e["msg"].removeprefix("Value error, ")
-        lines.append(f"  {where}: {msg}")
-    return "\n".join(lines)
+    def __init__(self, message: str, problems: list[tuple[str, str]] | None = None) -> None:
+        super().__init__(message)
+        self.problems = problems or []
 
 
 def parse_scenario(data: object, source: str = "scenario") -> Scenario:
@@ -424,7 +420,15 @@ def parse_scenario(data: object, source: str = "scenario") -> Scenario:
     try:
         return Scenario.model_validate(data)
     except ValidationError as err:
-        raise ScenarioError(f"{source} is not a valid scenario:\n{_describe(err)}") from None
+        problems = [
+            (
+                ".".join(str(p) for p in e["loc"]) or "(scenario)",
+                e["msg"].removeprefix("Value error, "),
+            )
+            for e in err.errors()
+        ]
+        said = "; ".join(f"{where}: {msg}" for where, msg in problems)
+        raise ScenarioError(f"{source} is not a valid scenario: {said}", problems) from None
 
 
 def load_scenario(path: Path) -> Scenario:

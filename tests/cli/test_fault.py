@@ -37,7 +37,7 @@ def test_a_partition_reaches_the_swarm_as_sent() -> None:
 
 
 def test_a_loss_fault_carries_its_model() -> None:
-    code, heard = asyncio.run(send_and_hear(["loss", "--loss-model", "bernoulli", "--p", "0.5"]))
+    code, heard = asyncio.run(send_and_hear(["loss", "--loss-model", "bernoulli", "--loss", "0.5"]))
     assert code == 0
     assert heard[0].loss == {"model": "bernoulli", "p": 0.5}
 
@@ -49,7 +49,7 @@ def test_a_loss_fault_carries_its_model() -> None:
         ["kill", "--sensors", "25"],  # the paper scenario has 20
         ["partition", "--group", "0-4"],  # one group is no partition
         ["partition", "--group", "0-4", "--group", "4-9"],  # sensor 4 twice
-        ["loss", "--p", "1.5"],
+        ["loss", "--loss", "1.5"],
         ["pause", "--sensors", "4"],  # a pause of no duration
         ["pause", "--sensors", "4", "--seconds", "0"],
     ],

@@ -78,8 +78,8 @@ def test_run_writes_its_summary_figures_and_maps(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (["--sensors", "0"], "sensors.count"),
-        (["--loss", "1.5"], "radio.loss.p"),
+        (["--sensors", "0"], "--sensors 0: Input should be greater than or equal to 1"),
+        (["--loss", "1.5"], "--loss 1.5: Input should be less than or equal to 1"),
         (["--swarm", "a/b"], "swarm name"),
         (["--scenario", "/nonexistent.toml"], "cannot read"),
     ],

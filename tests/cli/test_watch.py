@@ -172,6 +172,7 @@ def invoke(args: list[str]) -> Any:
 def test_once_json_lists_every_sensor_alive_with_its_counts(live: LiveSwarm) -> None:
     result = invoke(["watch", *live.args, "--once", "--json"])
     assert result.exit_code == 0, result.output
+    assert result.stdout.count("\n") == 1  # one line per refresh, as its help says
     snap = json.loads(result.stdout)
     n = live.scenario.sensors.count
     assert snap["swarm"] == "watched"
@@ -259,7 +260,7 @@ def test_an_unreachable_router_exits_1() -> None:
         (["--timeout", "-1"], "--timeout"),
         (["--swarm", "a/b"], "swarm name"),
         (["--scenario", "/nonexistent.toml"], "cannot read"),
-        (["-e", "nonsense"], "bad connection options"),
+        (["-e", "nonsense"], "-e/--connect: endpoint 'nonsense'"),
         (["--interval", "soon"], "Invalid value"),
     ],
 )

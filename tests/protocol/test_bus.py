@@ -289,8 +289,13 @@ async def test_close_is_idempotent_bounded_and_final(open_client: OpenClient) ->
 
 @pytest.mark.asyncio
 async def test_open_fails_clearly_without_a_router() -> None:
-    with pytest.raises(BusError, match="cannot open a zenoh client session"):
-        await Bus.open(BusConfig(mode="client", connect=[free_tcp_endpoint()]))
+    endpoint = free_tcp_endpoint()
+    with pytest.raises(BusError, match="cannot open a zenoh client session") as caught:
+        await Bus.open(BusConfig(mode="client", connect=[endpoint]))
+    message = str(caught.value)
+    assert f"connect {endpoint}" in message
+    assert ".rs:" not in message  # no place in zenoh's Rust sources
+    assert "Single(" not in message
 
 
 # --- BusConfig ------------------------------------------------------------------------------

@@ -1,0 +1,68 @@
+"""The command line's root: every command listed without importing its module."""
+
+import importlib
+import subprocess
+import sys
+
+import pytest
+import typer
+from typer.testing import CliRunner
+
+from cli.app import COMMANDS, app, load_command
+
+HEAVY = ("numpy", "zenoh", "pydantic", "matplotlib")
+
+_PRINT_HELP = f"""
+import atexit, sys
+atexit.register(lambda: print(sorted(m for m in {HEAVY!r} if m in sys.modules), file=sys.stderr))
+sys.argv = ["coopsense", "--help"]
+from cli.app import main
+main()
+"""
+
+
+def test_help_lists_every_command_and_imports_nothing_heavy() -> None:
+    done = subprocess.run(
+        [sys.executable, "-c", _PRINT_HELP],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+        env={"PYTHONDONTWRITEBYTECODE": "1", "COLUMNS": "200", "PATH": ""},
+    )
+    assert done.returncode == 0, done.stderr
+    assert done.stderr.strip().splitlines()[-1] == "[]"
+    for name, (_, short_help) in COMMANDS.items():
+        assert f" {name} " in done.stdout
+        assert short_help in done.stdout
+
+
+@pytest.mark.parametrize("name", list(COMMANDS))
+def test_the_listed_help_is_the_commands_own(name: str) -> None:
+    command = load_command(name)
+    assert command.name == name
+    assert (command.help or "").strip().splitlines()[0] == COMMANDS[name][1]
+
+
+@pytest.mark.parametrize("module", sorted({module for module, _ in COMMANDS.values()}))
+def test_every_command_a_module_declares_is_listed(module: str) -> None:
+    holder = typer.Typer()
+    importlib.import_module(module).register(holder)
+    declared = set(typer.main.get_group(holder).commands)
+    assert declared <= set(COMMANDS)
+    assert declared == {name for name, (mod, _) in COMMANDS.items() if mod == module}
+
+
+@pytest.mark.parametrize(
+    ("args", "said"),
+    [
+        (["watch", "--interval", "soon"], "Invalid value for '--interval'"),
+        (["nosuch"], "No such command 'nosuch'"),
+        (["fault"], "Missing argument"),
+    ],
+)
+def test_a_usage_error_is_one_line_in_our_style(args: list[str], said: str) -> None:
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 2
+    assert result.stderr.startswith(f"coopsense: {said}")
+    assert result.stderr.count("\n") == 1
