@@ -29,13 +29,14 @@ import time
 from pathlib import Path
 
 from agents.actor import Heard, SensorActor
-from protocol.bus import Bus, BusConfig, InboxClosed, IncomingQuery, Received
+from protocol.bus import Bus, BusConfig, InboxClosed, IncomingQuery, Received, Token
 from protocol.checks import Context
+from protocol.claims import SETTLE, Claim, refused
 from protocol.codec import encode
 from protocol.frames import Batch, ControlMsg, Delivery, TickMsg, WireMessage, batch
 from protocol.inbound import RejectLog, SharedFrames, accept
 from protocol.keys import KeyError_, Keys, spec_of
-from protocol.lifecycle import presence, run_parts
+from protocol.lifecycle import Waiting, presence, run_parts
 from protocol.messages import Fault, HostStats
 from protocol.scenario import Scenario
 
@@ -78,6 +79,8 @@ class SensorHost:
         self.pending: list[Fault] = []
         self.outbox: list[tuple[int, WireMessage]] = []
         self._flush_due = False
+        self.ticked = False  # a tick came from the world
+        self.waiting = Waiting(time.monotonic())
 
     # -- the actors' traffic ------------------------------------------------------------------
 
@@ -128,6 +131,7 @@ class SensorHost:
                     self.rejects.reject("not-mine", f"a tick for sensor {sensor}", item.key)
                 continue
             actor.take_tick(tick, now)
+            self.ticked = True
 
     def _on_delivery(self, item: Received) -> None:
         got = accept(item.payload, Delivery, self.ctx, self.rejects, key=item.key)
@@ -145,6 +149,16 @@ class SensorHost:
             actor.take_bundle(Heard(got.tick, got.round, [f for f in checked if f is not None]))
 
     # -- the host's own loop ------------------------------------------------------------------
+
+    def _say_if_waiting(self) -> None:
+        """Until the world's first tick, say every few seconds what this batch waits for."""
+        now = time.monotonic()
+        if not self.ticked and self.waiting.due(now):
+            log.warning(
+                "sensors %s of swarm %s on %s: no tick from the world after %.0f s "
+                "(is the world running, with --swarm %s?)",
+                self.name, self.swarm, self.bus.config.where, now - self.waiting.since, self.swarm,
+            )  # fmt: skip
 
     def _start(self, i: int, checkpoint: bytes | None = None) -> None:
         def make(restored: bytes | None) -> SensorActor:
@@ -190,6 +204,7 @@ class SensorHost:
                     wait = asyncio.create_task(self.inbox.get_batch())
                 await self._apply_due()
                 self._checkpoint_due()
+                self._say_if_waiting()
         finally:
             wait.cancel()
             with contextlib.suppress(asyncio.CancelledError, Exception):
@@ -275,6 +290,40 @@ class SensorHost:
             return None
 
 
+class ClaimRefusedError(RuntimeError):
+    """Another live batch of the swarm claimed some of these sensor ids first."""
+
+
+async def claim(bus: Bus, keys: Keys, ids: list[int]) -> Token:
+    """Claim the sensors `ids` for this process (`protocol.claims`): the claim's token, held
+    for as long as the process runs them. Raises ClaimRefusedError naming the ids an older
+    live claim holds."""
+    mine = Claim.new(ids)
+    token = bus.token(keys.claim(mine.name))
+    seen = bus.watch_liveliness(keys.claims, history=True)
+    try:
+        await asyncio.sleep(SETTLE)
+        live = {mine}
+        for event in seen.get_nowait_all():
+            try:
+                other = Claim.parse(keys.claim_of(event.key))
+            except KeyError_:
+                continue  # a malformed claim holds nothing
+            (live.add if event.alive else live.discard)(other)
+    finally:
+        seen.close()
+    held = refused(mine, live)
+    if held:
+        token.undeclare()
+        by = sorted(set(held.values()))
+        raise ClaimRefusedError(
+            f"sensors {spec_of(held)} are run by another batch of this swarm ("
+            + "; ".join(f"ids {spec_of(c.ids)} since {c.since}" for c in by)
+            + "): stop it first, or leave them out"
+        )
+    return token
+
+
 async def run_sensors(
     config: BusConfig,
     scenario: Scenario,
@@ -283,10 +332,16 @@ async def run_sensors(
     stop: asyncio.Event | None = None,
     checkpoint_dir: Path | None = None,
 ) -> int:
-    """Run the sensors `ids` until stopped; 0 after a stop, 1 if an actor failed."""
+    """Run the sensors `ids` until stopped; 0 after a stop, 1 if an actor failed. Raises
+    ClaimRefusedError when another live batch of the swarm runs some of them."""
     async with await Bus.open(config) as bus:
-        host = SensorHost(bus, scenario, swarm, ids, checkpoint_dir)
-        return await run_parts(bus, swarm, [host], stop or asyncio.Event())
+        keys = Keys(swarm)
+        held = await claim(bus, keys, ids)
+        try:
+            host = SensorHost(bus, scenario, swarm, ids, checkpoint_dir)
+            return await run_parts(bus, swarm, [host], stop or asyncio.Event())
+        finally:
+            held.undeclare()
 
 
-__all__ = ["KeyError_", "SensorHost", "run_sensors"]
+__all__ = ["ClaimRefusedError", "KeyError_", "SensorHost", "run_sensors"]

@@ -31,7 +31,10 @@ async def run_broker(
     swarm: str,
     roles: Iterable[BrokerRole] = ("world", "radio", "fusion"),
     stop: asyncio.Event | None = None,
+    beside: Iterable[Callable[[Bus], Part]] = (),
 ) -> int:
+    """Run the `roles` (and the parts `beside` makes, on the same bus) until stopped."""
     async with await Bus.open(config) as bus:
         parts = [_MAKERS[r](bus, scenario, swarm) for r in dict.fromkeys(roles)]
+        parts += [make(bus) for make in beside]
         return await run_parts(bus, swarm, parts, stop or asyncio.Event())

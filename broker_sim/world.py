@@ -32,8 +32,8 @@ from protocol.checks import Context
 from protocol.codec import encode
 from protocol.frames import Batch, ControlMsg, batch
 from protocol.inbound import RejectLog, accept
-from protocol.keys import KeyError_, Keys, ids_of
-from protocol.lifecycle import presence
+from protocol.keys import KeyError_, Keys, ids_of, spec_of
+from protocol.lifecycle import StatedFailure, Waiting, presence
 from protocol.messages import Fault, HistoryReply, WorldState, f64, i32
 from protocol.scenario import Scenario
 
@@ -42,7 +42,7 @@ _RESEND = 1.0  # seconds before a silent sensor's tick is sent again
 _LIVELINESS_POLL = 0.1
 
 
-class StartTimeoutError(RuntimeError):
+class StartTimeoutError(StatedFailure):
     """Not every part of the swarm came alive in time."""
 
 
@@ -138,17 +138,40 @@ class WorldActor:
             self.hosts.pop(name, None)
 
     async def _wait_for_swarm(self) -> None:
-        deadline = time.monotonic() + self.scenario.emulator.start_timeout
+        timeout = self.scenario.emulator.start_timeout
+        started = time.monotonic()
+        deadline, waiting = started + timeout, Waiting(started)
         everyone = set(range(self.model.n))
         while not (self._needed() <= self.present and everyone <= self._hosted()):
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                missing = sorted(self._needed() - self.present)
+            now = time.monotonic()
+            missing = self._missing(everyone)
+            if now >= deadline:
                 raise StartTimeoutError(
-                    f"not alive after the start timeout: {', '.join(missing[:10])}"
+                    f"swarm {self.keys.swarm} on {self.bus.config.where}: not alive after the "
+                    f"{timeout:g} s start timeout (emulator.start_timeout): {missing}"
                 )
+            if waiting.due(now):
+                log.warning(
+                    "swarm %s on %s: waiting for %s (%.0f s of the %g s start timeout)",
+                    self.keys.swarm, self.bus.config.where, missing, now - started, timeout,
+                )  # fmt: skip
             with contextlib.suppress(TimeoutError):
-                self._on_liveliness(await asyncio.wait_for(self.alive.get_batch(), remaining))
+                wait = min(deadline, waiting.next) - now
+                self._on_liveliness(await asyncio.wait_for(self.alive.get_batch(), wait))
+
+    def _missing(self, everyone: set[int]) -> str:
+        """The parts not alive yet, for a message: radio, fusion centre, sensors by id."""
+        absent = sorted(self._needed() - self.present)
+        names = {"radio/0": "the radio", "fusion/0": "the fusion centre"}
+        parts = [names.get(p, p) for p in absent if not p.startswith("sensor/")]
+        sensors = sorted(int(p.removeprefix("sensor/")) for p in absent if p.startswith("sensor/"))
+        unhosted = sorted(everyone - self._hosted())
+        said = [*parts]
+        if sensors:
+            said.append(f"sensors {spec_of(sensors)}")
+        if unhosted:
+            said.append(f"a batch running sensors {spec_of(unhosted)}")
+        return ", ".join(said) or "nothing"
 
     def _note(self, what: str, sensor: int) -> None:
         """A sensor's token went or came: logged with the faults, as what the swarm saw."""

@@ -22,6 +22,7 @@ import numpy as np
 import typer
 from matplotlib.figure import Figure
 
+from agents.fusion import answer_map
 from cli.common import (
     EXIT_FAILED,
     EXIT_INTERRUPTED,
@@ -47,7 +48,7 @@ from cli.snapshot import FloatArray, map_of, parse_map, pick_variant
 from protocol.bus import Bus, BusConfig, BusError, QueryError
 from protocol.keys import DEFAULT_SWARM, Keys
 from protocol.messages import MapReply
-from protocol.scenario import GridSpec, Scenario
+from protocol.scenario import FILTERS, GridSpec, Scenario
 
 FORMATS = (".png", ".json")
 _RETRY = 0.1  # seconds between queries while the sensor does not answer
@@ -211,7 +212,9 @@ def register(app: typer.Typer) -> None:
             str | None,
             typer.Option(
                 "--variant",
-                help="Which map, e.g. ratio-weighted (default: the scenario's default filter).",
+                help="Which map: a filter (stream, ratio, design1, design2: its answer, as in "
+                "`run --variant`) or one of its maps, e.g. ratio-normal (default: the "
+                "scenario's answer).",
             ),
         ] = None,
         timeout: Annotated[
@@ -248,6 +251,8 @@ def register(app: typer.Typer) -> None:
         if code == EXIT_INTERRUPTED or not got:
             raise fail("interrupted; nothing written", EXIT_INTERRUPTED)
         reply = got[0]
+        if variant in FILTERS:
+            variant = answer_map(variant)
         chosen = variant if variant is not None else pick_variant(sc, reply.variants)
         if chosen is None or chosen not in reply.variants:
             raise fail(

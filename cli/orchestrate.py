@@ -196,16 +196,18 @@ async def _maps_now(bus: Bus, keys: Keys) -> list[MapReply]:
     return sorted(got, key=lambda r: r.source)
 
 
-async def _host_stats(bus: Bus, keys: Keys, expected: int) -> list[HostStats]:
-    """Every sensor host's counts (bounded retries until `expected` have answered)."""
+async def _host_stats(bus: Bus, keys: Keys, expected: int | None) -> list[HostStats]:
+    """Every sensor host's counts (bounded retries until `expected` have answered; None:
+    those that answer the first query)."""
     deadline = time.monotonic() + _QUERY_TIMEOUT
     got: dict[str, HostStats] = {}
-    while len(got) < expected and time.monotonic() < deadline:
+    while time.monotonic() < deadline:
         for reply in await bus.get(keys.host_stats("*"), timeout=_QUERY_TIMEOUT):
             stats = decode(reply.payload, HostStats)
             got[stats.host] = stats
-        if len(got) < expected:
-            await asyncio.sleep(0.05)
+        if expected is None or len(got) >= expected:
+            break
+        await asyncio.sleep(0.05)
     return [got[name] for name in sorted(got)]
 
 
@@ -353,18 +355,7 @@ async def run_emulated(
                     beside.cancel()
                     with contextlib.suppress(asyncio.CancelledError):
                         await beside
-            replies = await _fetch_maps(bus, keys, alive, total - 1)
-            fusion = decode(
-                await _fetch_one(
-                    bus, keys.fusion_map, lambda b: decode(b, MapReply).tick >= total - 1
-                ),
-                MapReply,
-            )
-            history = decode(
-                await _fetch_one(bus, keys.world_history, lambda _: True), HistoryReply
-            )
-            radio = decode(await _fetch_one(bus, keys.radio_stats, lambda _: True), RadioStats)
-            hosts = await _host_stats(bus, keys, len(groups))
+            result = await collect(bus, keys, scenario, alive, len(groups))
         finally:
             with contextlib.suppress(Exception):
                 bus.put(keys.stop, encode(Stop(reason="mission over")))
@@ -375,11 +366,40 @@ async def run_emulated(
     bad = {name: code for name, code in codes.items() if code not in (0, None)}
     if bad:
         raise MissionFailedError(f"workers exited badly: {bad}")
-    result = _assemble(scenario, replies, fusion, history, radio, len(groups))
-    result.hosts = hosts
     result.snapshots = snapshots
+    return result
+
+
+async def collect(
+    bus: Bus, keys: Keys, scenario: Scenario, alive: Sequence[int], hosts: int | None
+) -> EmulatorResult:
+    """A finished mission's result, asked of its parts: the final maps of the sensors `alive`
+    at the end, the centre's map, the world's history, the radio's and the sensor hosts'
+    counts (`hosts` of them; None: those that answer). Raises MissionFailedError when a part
+    does not answer in time."""
+    total = mission_ticks(scenario)
+    replies = await _fetch_maps(bus, keys, alive, total - 1)
+    fusion = decode(
+        await _fetch_one(bus, keys.fusion_map, lambda b: decode(b, MapReply).tick >= total - 1),
+        MapReply,
+    )
+    history = decode(await _fetch_one(bus, keys.world_history, lambda _: True), HistoryReply)
+    radio = decode(await _fetch_one(bus, keys.radio_stats, lambda _: True), RadioStats)
+    host_stats = await _host_stats(bus, keys, hosts)
+    result = _assemble(scenario, replies, fusion, history, radio, len(host_stats))
+    result.hosts = host_stats
     result.faults = list(history.faults)
     return result
+
+
+async def collect_at_end(bus: Bus, keys: Keys, scenario: Scenario) -> EmulatorResult:
+    """Wait for the world's final state (the mission's end), then `collect` the result."""
+    states = bus.subscribe(keys.world_state, maxlen=64)
+    while True:
+        for item in await states.get_batch():
+            state = decode(item.payload, WorldState)
+            if state.final:
+                return await collect(bus, keys, scenario, state.ids.tolist(), None)
 
 
 def _assemble(

@@ -7,12 +7,15 @@ on one machine or many; all of them must be given the same scenario and swarm na
 from __future__ import annotations
 
 import asyncio
+import logging
+import time
 from pathlib import Path
 from typing import Annotated
 
 import typer
+from rich.console import Console
 
-from agents.host import run_sensors
+from agents.host import ClaimRefusedError, run_sensors
 from broker_sim.host import BrokerRole, run_broker
 from cli.common import (
     Cfg,
@@ -32,8 +35,13 @@ from cli.common import (
     scenario_from,
     swarm_name,
 )
-from protocol.bus import BusConfig, BusError, Router, free_tcp_endpoint
-from protocol.keys import DEFAULT_SWARM
+from cli.orchestrate import MissionFailedError, collect_at_end
+from cli.run import print_report, write_outputs
+from protocol.bus import Bus, BusConfig, BusError, Router, free_tcp_endpoint
+from protocol.keys import DEFAULT_SWARM, Keys
+from protocol.scenario import Scenario
+
+log = logging.getLogger("coopsense.world")
 
 
 def register(app: typer.Typer) -> None:
@@ -77,16 +85,29 @@ def register(app: typer.Typer) -> None:
             list[str] | None,
             typer.Option("--role", help="Which parts to run: world, radio, fusion (default all)."),
         ] = None,
+        out: Annotated[
+            Path | None,
+            typer.Option(
+                "--out",
+                help="At the mission's end, write the summary, metrics.json, figures and "
+                "maps.npz here, as `coopsense run` does (needs the world role).",
+            ),
+        ] = None,
     ) -> None:
         """Run the world, the radio and the fusion centre (or some of them)."""
+        started = time.monotonic()
         sc = scenario_from(scenario, seed)
         roles = role or ["world", "radio", "fusion"]
         unknown = sorted(set(roles) - {"world", "radio", "fusion"})
         if unknown:
             raise fail(f"--role {unknown[0]!r}: choose world, radio or fusion")
+        if out is not None and "world" not in roles:
+            raise fail(f"--out {out}: only the process with the world role knows the mission's end")
         conf = bus_config(mode, connect, listen, config, cfg, user, password)
         chosen: list[BrokerRole] = [r for r in ("world", "radio", "fusion") if r in roles]
-        raise typer.Exit(_serve(lambda stop: run_broker(conf, sc, swarm_name(swarm), chosen, stop)))
+        name = swarm_name(swarm)
+        beside = [] if out is None else [lambda bus: OutputWriter(bus, sc, name, out, started)]
+        raise typer.Exit(_serve(lambda stop: run_broker(conf, sc, name, chosen, stop, beside)))
 
     @app.command()
     def agents(
@@ -115,9 +136,41 @@ def register(app: typer.Typer) -> None:
         chosen = parse_ids(ids, sc.sensors.count)
         conf = bus_config(mode, connect, listen, config, cfg, user, password)
         name = swarm_name(swarm)
-        raise typer.Exit(
-            _serve(lambda stop: run_sensors(conf, sc, name, chosen, stop, checkpoint_dir))
-        )
+        try:
+            code = _serve(lambda stop: run_sensors(conf, sc, name, chosen, stop, checkpoint_dir))
+        except ClaimRefusedError as err:
+            raise fail(f"--ids {ids}: {err}") from None
+        raise typer.Exit(code)
+
+
+class OutputWriter:
+    """A part beside the world: at the mission's end it collects the result from the swarm's
+    parts, writes what `coopsense run` writes into `out` and prints the summary, then serves
+    nothing until stopped. A part that does not answer is logged; the world goes on."""
+
+    def __init__(self, bus: Bus, scenario: Scenario, swarm: str, out: Path, started: float):
+        self.bus, self.scenario, self.keys = bus, scenario, Keys(swarm)
+        self.out, self.started = out, started
+        self.stopped = asyncio.Event()
+
+    async def run(self) -> None:
+        ending = asyncio.create_task(collect_at_end(self.bus, self.keys, self.scenario))
+        stopping = asyncio.create_task(self.stopped.wait())
+        await asyncio.wait([ending, stopping], return_when=asyncio.FIRST_COMPLETED)
+        if not ending.done():
+            ending.cancel()
+            return
+        try:
+            result = ending.result()
+        except MissionFailedError as err:
+            log.error("the mission ended, but its result could not be collected: %s", err)
+        else:
+            report = write_outputs(result, self.out, self.started)
+            print_report(report, Console())
+        await stopping
+
+    def stop(self) -> None:
+        self.stopped.set()
 
 
 def _serve(main: object) -> int:

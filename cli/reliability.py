@@ -370,7 +370,7 @@ def bad_traffic() -> Check:
         "every one rejected and counted; no part dies; the maps equal the reference "
         "simulation's bit for bit, as without them",
     )
-    sc = scenario(150)
+    sc = scenario(400)  # the flood (about 3 s) ends well inside it; see strangers()
     sent: Counter[str] = Counter()
     finished = []
 
@@ -405,7 +405,9 @@ def strangers() -> Check:
         "the strangers cannot connect; nothing forged reaches anyone (no frame counted, "
         "accepted or rejected, the maps equal the reference's bit for bit); nothing is heard",
     )
-    sc = scenario(80)
+    # long enough for the intrusion (about 5 s) to end well inside the mission: lockstep runs
+    # as fast as the machine (about 30 ticks/s here), and the intruder is stopped at its end
+    sc = scenario(400)
     tries: Counter[str] = Counter()
     heard: list[str] = []
 

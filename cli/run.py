@@ -42,6 +42,7 @@ from protocol.bus import BusError, local_endpoint
 from protocol.keys import DEFAULT_SWARM
 
 DEFAULT_OUT = Path("out/run")
+_LOGGED = ("kind", "tick", "wall", "sensors")
 SHOWN_SENSOR = 0
 
 
@@ -95,6 +96,12 @@ def report_of(result: EmulatorResult, out: Path) -> dict[str, Any]:
                 "rejected": radio.rejected,
             },
             "late_controls": int(result.late.sum()),
+            # as the world logged them: each injected fault, and each sensor gone or back
+            "faults": [
+                {k: f[k] for k in ("kind", "tick", "wall", "sensors") if k in f}
+                | {k: v for k, v in f.items() if k not in _LOGGED and v not in (None, [], "")}
+                for f in result.faults
+            ],
             "realtime": result.realtime(),
             "traffic": result.traffic(),
             "processes": {"sensor_processes": result.procs},
@@ -103,7 +110,37 @@ def report_of(result: EmulatorResult, out: Path) -> dict[str, Any]:
             "out": str(out),
         }
     )
+    largest = [s.largest_component for s in shapes]
+    n = sc.sensors.count
+    report["warnings"] = warnings_of(n, result.alive_at_end, result.faults, largest)
     return report
+
+
+def warnings_of(
+    n: int, alive_at_end: list[int], faults: list[dict[str, Any]], largest: list[float]
+) -> list[str]:
+    """What makes a mission's maps not what they seem, each naming its tick and metric: a
+    flock that split (`largest`, per tick, its largest connected component's share of the
+    `n` sensors; a sensor gone stays where it stopped), or maps built by fewer sensors than
+    started (`alive_at_end`; `faults` as the world logged them say when each went)."""
+    said = []
+    split = [t for t, share in enumerate(largest) if share < 1.0]
+    if split:
+        worst = min(split, key=lambda t: largest[t])
+        said.append(
+            f"the flock split: from tick {split[0]} on {len(split)} of {len(largest)} ticks, "
+            f"its largest connected component fell to {largest[worst]:.2f} of the sensors "
+            f"at tick {worst} (swarm.min_largest_component_fraction)"
+        )
+    if len(alive_at_end) < n:
+        gone = sorted(set(range(n)) - set(alive_at_end))
+        ticks = {i: f["tick"] for f in faults if f["kind"] == "gone" for i in f["sensors"]}
+        when = ", ".join(f"{i} at tick {ticks[i]}" if i in ticks else str(i) for i in gone)
+        said.append(
+            f"maps built by {len(alive_at_end)} of the {n} sensors that started: "
+            f"gone {when} (scenario.sensors, alive at the end)"
+        )
+    return said
 
 
 def write_figures(result: EmulatorResult, out: Path) -> list[Path]:
@@ -131,7 +168,27 @@ def write_figures(result: EmulatorResult, out: Path) -> list[Path]:
     return written
 
 
+def _ids(ids: list[int]) -> str:
+    return f"sensors {', '.join(map(str, ids))}" if ids else ""
+
+
+def write_outputs(result: EmulatorResult, out: Path, started: float) -> dict[str, Any]:
+    """Write a finished mission's metrics.json, figures and maps.npz into `out`; return the
+    report (`started`: the command's start, on the monotonic clock)."""
+    out.mkdir(parents=True, exist_ok=True)
+    report = report_of(result, out)
+    report["figures"] = [p.name for p in write_figures(result, out)]
+    report["command_seconds"] = time.monotonic() - started
+    arrays: dict[str, Any] = dict(result.maps)
+    arrays |= {"centralized": result.centralized, "trajectory": result.trajectory}
+    np.savez_compressed(out / "maps.npz", **arrays)
+    (out / "metrics.json").write_text(json.dumps(report, indent=2, allow_nan=False) + "\n")
+    return report
+
+
 def print_report(report: dict[str, Any], console: Console) -> None:
+    for warning in report["warnings"]:
+        console.print(f"[bold yellow]warning:[/] {warning}", highlight=False)
     title = "Map error (per-sensor mean, worst; /C: over centralized)"
     console.print(fitted(variants_table(report["variants"], title), console))
     swarm = [[k.replace("_", " "), fmt(v)] for k, v in report["swarm"].items()]
@@ -145,6 +202,12 @@ def print_report(report: dict[str, Any], console: Console) -> None:
         ["ticks per second", fmt(report["ticks_per_second"])],
     ]
     console.print(fitted(pairs_table(swarm, "Swarm and radio"), console))
+    if report["faults"]:
+        rows = [
+            [f"tick {f['tick']}", f"{f['kind']} {_ids(f.get('sensors', []))}".strip()]
+            for f in report["faults"]
+        ]
+        console.print(fitted(pairs_table(rows, "Faults and the swarm's answers"), console))
     console.print(f"default map: {report['default_variant']}; outputs in {report['out']}")
 
 
@@ -255,15 +318,7 @@ def register(app: typer.Typer) -> None:
                 raise fail(f"-l/--listen: {err}", EXIT_FAILED) from None
         if code == EXIT_INTERRUPTED or not holder:
             raise fail("interrupted; every worker was stopped", EXIT_INTERRUPTED)
-        result = holder[0]
-        out.mkdir(parents=True, exist_ok=True)
-        report = report_of(result, out)
-        report["figures"] = [p.name for p in write_figures(result, out)]
-        report["command_seconds"] = time.monotonic() - started
-        arrays: dict[str, Any] = {v.replace("-", "_"): m for v, m in result.maps.items()}
-        arrays |= {"centralized": result.centralized, "trajectory": result.trajectory}
-        np.savez_compressed(out / "maps.npz", **arrays)
-        (out / "metrics.json").write_text(json.dumps(report, indent=2, allow_nan=False) + "\n")
+        report = write_outputs(holder[0], out, started)
         if as_json:
             typer.echo(json.dumps(report, indent=2, allow_nan=False))
         elif not quiet:

@@ -140,6 +140,15 @@ class BusConfig(BaseModel):
             raise ValueError("user and password must be given together")
         return self
 
+    @property
+    def where(self) -> str:
+        """Where this session reaches the swarm, for messages: its endpoints."""
+        if self.connect:
+            return ", ".join(self.connect)
+        if self.listen:
+            return "listening on " + ", ".join(self.listen)
+        return f"the endpoints of {self.config_file}" if self.config_file else "no endpoint"
+
     def to_zenoh(self) -> zenoh.Config:
         """Build the zenoh config; raises ValueError naming the setting zenoh rejected."""
         try:

@@ -111,6 +111,21 @@ class Keys:
     def alive(self, role: Role | str, ident: int | str) -> str:
         return f"{self.prefix}/alive/{role}/{ident}"
 
+    def claim(self, name: str) -> str:
+        """A batch's claim on its sensor ids (`protocol.claims`), a liveliness token."""
+        return f"{self.prefix}/claim/{name}"
+
+    @property
+    def claims(self) -> str:
+        return f"{self.prefix}/claim/**"
+
+    def claim_of(self, key: str) -> str:
+        """The claim's name (`<stamp>/<ids>`) in a claim key; raises KeyError_ otherwise."""
+        rest = self._parts(key)
+        if len(rest) != 3 or rest[0] != "claim":
+            raise KeyError_(f"{key!r} is not a claim key")
+        return f"{rest[1]}/{rest[2]}"
+
     @property
     def world_state(self) -> str:
         return f"{self.prefix}/world/state"

@@ -19,6 +19,25 @@ from protocol.keys import Keys
 
 log = logging.getLogger("coopsense.parts")
 STOP_GRACE = 5.0
+WAIT_NOTICE = 5.0  # seconds between a waiting part's notices that it still waits
+
+
+class StatedFailure(RuntimeError):  # noqa: N818 - a failure, not an error of ours
+    """A part's failure that its message explains (logged without a traceback)."""
+
+
+class Waiting:
+    """When a part that waits should say so again: every `every` seconds from `since`."""
+
+    def __init__(self, since: float, every: float = WAIT_NOTICE) -> None:
+        self.since, self.every = since, every
+        self.next = since + every
+
+    def due(self, now: float) -> bool:
+        if now < self.next:
+            return False
+        self.next = now + self.every
+        return True
 
 
 class Part(Protocol):
@@ -85,7 +104,9 @@ async def run_parts(bus: Bus, swarm: str, parts: Sequence[Part], stop: asyncio.E
     done, _ = await asyncio.wait([*tasks, *watchers], return_when=asyncio.FIRST_COMPLETED)
     failed = [t for t in tasks if t in done and t.exception() is not None]
     for t in failed:
-        log.error("%s failed: %s", t.get_name(), causes(t.exception()), exc_info=t.exception())
+        err = t.exception()
+        trace = None if isinstance(err, StatedFailure) else err
+        log.error("%s failed: %s", t.get_name(), causes(err), exc_info=trace)
     for p in parts:
         p.stop()
     for w in watchers:

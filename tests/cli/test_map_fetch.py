@@ -82,16 +82,20 @@ def test_json_holds_the_sensors_map_close_to_the_centres(live: LiveSwarm, tmp_pa
     assert err < 0.01 * (np.nanmax(centre) - np.nanmin(centre))
 
 
-def test_variant_chooses_the_map(live: LiveSwarm, tmp_path: Path) -> None:
+@pytest.mark.parametrize(
+    ("asked", "map_name"),
+    [("design2-normal", "design2-normal"), ("design1", "design1-weighted")],  # a filter: its answer
+)
+def test_variant_chooses_the_map(
+    live: LiveSwarm, tmp_path: Path, asked: str, map_name: str
+) -> None:
     out = tmp_path / "design2.json"
-    result = invoke(
-        ["map", *live.args, "--agent", "0", "--out", str(out), "--variant", "design2-normal"]
-    )
+    result = invoke(["map", *live.args, "--agent", "0", "--out", str(out), "--variant", asked])
     assert result.exit_code == 0, result.output
     doc = json.loads(out.read_text())
-    assert doc["variant"] == "design2-normal"
+    assert doc["variant"] == map_name
     reply = ask(live, Keys(live.swarm).agent_map(0))
-    row = reply.variants.index("design2-normal")
+    row = reply.variants.index(map_name)
     flat = np.where(reply.known[row] > 0, reply.estimate[row], np.nan)
     assert np.array_equal(grid_of(doc["estimate"]).ravel(), flat, equal_nan=True)
 

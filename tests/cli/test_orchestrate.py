@@ -1,6 +1,7 @@
 """The emulator over real Zenoh sessions on loopback, against the reference simulation."""
 
 import asyncio
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -8,6 +9,7 @@ import pytest
 from agents.fusion import MAPS, STREAM
 from broker_sim.reference import run_reference
 from cli.orchestrate import EmulatorResult, run_emulated, split_ids
+from cli.run import report_of
 from protocol.messages import Fault
 from protocol.scenario import Scenario
 
@@ -64,6 +66,11 @@ def test_a_pause_stalls_no_round_and_no_tick(seconds: float) -> None:
     assert result.alive_at_end == list(range(6))
     assert result.radio.rejected.get("late-round", 0) == 0
     assert result.late.sum() == 0  # no control came after the world's timeout
+    # the fault's history, as metrics.json carries it
+    history = report_of(result, Path("out"))["faults"]
+    assert (history[0]["kind"], history[0]["tick"], history[0]["sensors"]) == ("pause", 20, [4])
+    assert all(f["wall"] > 0 for f in history)
+    assert history[0]["seconds"] == seconds
 
 
 def test_split_ids_covers_every_sensor_once() -> None:

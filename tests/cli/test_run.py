@@ -8,11 +8,14 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
 from agents.fusion import MAPS
 from cli.app import app
+from cli.run import warnings_of
+from protocol.bus import free_tcp_endpoint
 
 pytestmark = pytest.mark.slow
 
@@ -34,10 +37,13 @@ def test_run_writes_its_summary_figures_and_maps(tmp_path: Path) -> None:
     scenario = tmp_path / "small.json"
     scenario.write_text(json.dumps(SMALL))
     out = tmp_path / "out"
+    listen = free_tcp_endpoint()
     result = CliRunner().invoke(
         app,
         [
             "run",
+            "--listen",
+            listen,
             "--scenario",
             str(scenario),
             "--out",
@@ -54,6 +60,10 @@ def test_run_writes_its_summary_figures_and_maps(tmp_path: Path) -> None:
         ],
     )
     assert result.exit_code == 0, result.output
+    # where a second terminal can attach, on stderr: stdout is the JSON summary
+    assert f"router on {listen}, swarm e2e: attach with `coopsense watch -e {listen}" in (
+        result.stderr
+    )
     printed = json.loads(result.stdout)
     saved = json.loads((out / "metrics.json").read_text())
     assert printed["variants"] == saved["variants"]
@@ -71,7 +81,12 @@ def test_run_writes_its_summary_figures_and_maps(tmp_path: Path) -> None:
     assert 0 < saved["swarm"]["coverage"] <= 1
     for name in saved["figures"]:
         assert (out / name).read_bytes()[:4] == b"\x89PNG"
-    assert (out / "maps.npz").stat().st_size > 0
+    with np.load(out / "maps.npz") as saved_maps:
+        assert set(saved_maps.files) == {*MAPS, "centralized", "trajectory"}  # the maps' names
+    assert saved["faults"] == []
+    assert saved["warnings"] == [
+        w for w in saved["warnings"] if w.startswith("the flock split")
+    ]  # all 6 sensors built maps to the end
     assert workers_of("e2e") == []
 
 
@@ -128,3 +143,16 @@ def test_ctrl_c_stops_every_worker_and_exits_130(tmp_path: Path) -> None:
         time.sleep(0.1)
     assert workers_of("ctrlc") == [], "a worker outlived the interrupted run"
     assert os.path.exists(tmp_path)
+
+
+def test_warnings_name_the_split_and_the_sensors_gone_with_their_ticks() -> None:
+    largest = [1.0, 1.0, 0.5, 1 / 3, 1.0]
+    faults = [{"kind": "gone", "tick": 3, "wall": 0.5, "sensors": [2]}]
+    said = warnings_of(6, [0, 1, 3, 4, 5], faults, largest)
+    assert said == [
+        "the flock split: from tick 2 on 2 of 5 ticks, its largest connected component fell "
+        "to 0.33 of the sensors at tick 3 (swarm.min_largest_component_fraction)",
+        "maps built by 5 of the 6 sensors that started: gone 2 at tick 3 "
+        "(scenario.sensors, alive at the end)",
+    ]
+    assert warnings_of(6, list(range(6)), [], [1.0] * 5) == []

@@ -5,7 +5,7 @@ import logging
 
 import pytest
 
-from protocol.lifecycle import causes, run_parts
+from protocol.lifecycle import Waiting, causes, run_parts
 from tests.conftest import OpenClient
 
 
@@ -58,3 +58,11 @@ async def test_a_failing_part_stops_the_others_and_its_cause_is_logged(
     assert first_line == (
         "Failing failed: sensor 4 failed: ValueError: the node's books are negative"
     )
+
+
+def test_a_waiting_part_says_so_every_few_seconds() -> None:
+    waiting = Waiting(since=100.0, every=5.0)
+    assert [t for t in (101.0, 104.9, 105.0, 106.0, 109.9, 110.2, 112.0) if waiting.due(t)] == [
+        105.0,
+        110.2,
+    ]

@@ -1,0 +1,194 @@
+"""The parts started by hand, as real processes on a real router: a world that writes the
+mission's outputs at its end."""
+
+import asyncio
+import contextlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from protocol.bus import Inbox, LivelinessEvent
+from protocol.keys import Keys
+from tests.conftest import OpenClient
+
+pytestmark = pytest.mark.slow
+
+SMALL = {"seed": 3, "ticks": 30, "sensors": {"count": 4}}
+
+
+def spawn(args: list[str], log: Path) -> subprocess.Popen[bytes]:
+    with log.open("wb") as out:
+        return subprocess.Popen(
+            [sys.executable, "-m", "cli", *args],
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            env=dict(os.environ, PYTHONUNBUFFERED="1"),
+        )
+
+
+def wait_for_json(path: Path, timeout: float) -> dict[str, object]:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            doc = json.loads(path.read_text())
+        except (OSError, ValueError):  # not written yet, or half written
+            time.sleep(0.2)
+            continue
+        assert isinstance(doc, dict)
+        return doc
+    pytest.fail(f"{path} was not written within {timeout} s")
+
+
+def test_world_out_writes_the_summary_metrics_and_figures_at_the_end(
+    router_endpoint: str, tmp_path: Path
+) -> None:
+    scenario = tmp_path / "small.json"
+    scenario.write_text(json.dumps(SMALL))
+    out = tmp_path / "out"
+    common = ["-e", router_endpoint, "--scenario", str(scenario), "--swarm", "byhand"]
+    world = spawn(["world", *common, "--out", str(out)], tmp_path / "world.log")
+    batches = [
+        spawn(["agents", "--ids", ids, *common], tmp_path / f"agents-{k}.log")
+        for k, ids in enumerate(["0-1", "2-3"])
+    ]
+    try:
+        saved = wait_for_json(out / "metrics.json", 120)
+        assert saved["scenario"]["sensors"] == 4  # type: ignore[index]
+        assert saved["scenario"]["ticks"] == 30  # type: ignore[index]
+        assert "stream" in saved["variants"]  # type: ignore[operator]
+        assert saved["faults"] == []
+        assert saved["radio"]["frames_delivered"] > 0  # type: ignore[index]
+        figures = saved["figures"]
+        assert isinstance(figures, list)
+        assert figures
+        for name in figures:
+            assert (out / name).read_bytes()[:4] == b"\x89PNG"
+        assert (out / "maps.npz").stat().st_size > 0
+    finally:
+        for proc in [world, *batches]:
+            proc.send_signal(signal.SIGINT)
+        for proc in [world, *batches]:
+            proc.wait(timeout=30)
+    summary = (tmp_path / "world.log").read_text()
+    assert "Map error" in summary  # the same summary table as `coopsense run`
+
+
+async def token_event(inbox: Inbox[LivelinessEvent], key: str, *, alive: bool) -> None:
+    """Wait for the token `key` to appear (alive) or go (bounded by the caller)."""
+    while True:
+        for event in await inbox.get_batch():
+            if event.key == key and event.alive == alive:
+                return
+
+
+async def seen(inbox: Inbox[LivelinessEvent], key: str, *, alive: bool) -> None:
+    await asyncio.wait_for(token_event(inbox, key, alive=alive), 30)
+
+
+async def exit_of(proc: subprocess.Popen[bytes]) -> int:
+    return await asyncio.to_thread(proc.wait, 30)
+
+
+@pytest.mark.asyncio
+async def test_ids_a_live_batch_runs_are_refused_until_it_is_gone(
+    router_endpoint: str, open_client: OpenClient, tmp_path: Path
+) -> None:
+    keys = Keys("claims")
+    bus = await open_client()
+    hosts = bus.watch_liveliness(keys.alive("host", "*"))
+    common = ["-e", router_endpoint, "--swarm", "claims"]
+    first = spawn(["agents", "--ids", "0-2", *common], tmp_path / "first.log")
+    procs = [first]
+    try:
+        await seen(hosts, keys.alive("host", "0-2"), alive=True)
+        second = spawn(["agents", "--ids", "0-5", *common], tmp_path / "second.log")
+        procs.append(second)
+        assert await exit_of(second) == 2
+        said = (tmp_path / "second.log").read_text().strip().splitlines()
+        assert said[-1].startswith(
+            "coopsense: --ids 0-5: sensors 0-2 are run by another batch of this swarm (ids 0-2"
+        )
+        assert first.poll() is None  # the first runs on
+        first.kill()  # a crash: its claim lapses with its session
+        await seen(hosts, keys.alive("host", "0-2"), alive=False)
+        again = spawn(["agents", "--ids", "0-2", *common], tmp_path / "again.log")
+        procs.append(again)
+        await seen(hosts, keys.alive("host", "0-2"), alive=True)  # it took them back
+        assert again.poll() is None
+    finally:
+        for proc in procs:
+            proc.kill()
+            proc.wait(timeout=30)
+
+
+@pytest.mark.asyncio
+async def test_of_two_batches_started_together_on_shared_ids_exactly_one_runs(
+    router_endpoint: str, open_client: OpenClient, tmp_path: Path
+) -> None:
+    keys = Keys("together")
+    bus = await open_client()
+    hosts = bus.watch_liveliness(keys.alive("host", "*"))
+    common = ["-e", router_endpoint, "--swarm", "together"]
+    procs = {
+        ids: spawn(["agents", "--ids", ids, *common], tmp_path / f"{ids}.log")
+        for ids in ("3-6", "5-8")
+    }
+    exits: list[asyncio.Task[int]] = []
+    try:
+        exits = [asyncio.create_task(exit_of(p)) for p in procs.values()]
+        await asyncio.wait(exits, timeout=30, return_when=asyncio.FIRST_COMPLETED)
+        lost = [ids for ids, p in procs.items() if p.poll() is not None]
+        assert len(lost) == 1
+        assert procs[lost[0]].returncode == 2
+        (won,) = set(procs) - set(lost)
+        await seen(hosts, keys.alive("host", won), alive=True)
+        assert procs[won].poll() is None
+    finally:
+        for proc in procs.values():
+            proc.kill()
+        for task in exits:
+            with contextlib.suppress(Exception):
+                await task
+        for proc in procs.values():
+            proc.kill()
+            proc.wait(timeout=30)
+
+
+def log_line(path: Path, text: str, timeout: float) -> str:
+    """The first line of a process's log that holds `text`, once it is written."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        for line in path.read_text().splitlines():
+            if text in line:
+                return line
+        time.sleep(0.2)
+    pytest.fail(f"no {text!r} in {path} within {timeout} s:\n{path.read_text()}")
+
+
+def test_parts_that_wait_say_for_what_naming_the_swarm_and_the_endpoint(
+    router_endpoint: str, tmp_path: Path
+) -> None:
+    scenario = tmp_path / "small.json"
+    scenario.write_text(json.dumps({**SMALL, "emulator": {"start_timeout": 8}}))
+    common = ["-e", router_endpoint, "--scenario", str(scenario)]
+    world = spawn(["world", *common, "--swarm", "alone"], tmp_path / "world.log")
+    batch = spawn(["agents", "--ids", "0-1", *common, "--swarm", "other"], tmp_path / "b.log")
+    try:
+        said = log_line(tmp_path / "b.log", "no tick from the world after", 20)
+        assert f"sensors 0-1 of swarm other on {router_endpoint}: no tick" in said
+        said = log_line(tmp_path / "world.log", "waiting for", 20)
+        assert f"swarm alone on {router_endpoint}: waiting for sensors 0-3, a batch" in said
+        assert world.wait(timeout=30) == 1  # its start timeout
+        said = log_line(tmp_path / "world.log", "start timeout (emulator.start_timeout)", 5)
+        assert "Traceback" not in (tmp_path / "world.log").read_text()
+        assert batch.poll() is None  # still waiting, and saying so
+    finally:
+        for proc in (world, batch):
+            proc.kill()
+            proc.wait(timeout=30)
