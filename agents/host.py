@@ -37,7 +37,7 @@ from protocol.frames import Batch, ControlMsg, Delivery, TickMsg, WireMessage, b
 from protocol.inbound import RejectLog, SharedFrames, accept
 from protocol.keys import KeyError_, Keys, spec_of
 from protocol.lifecycle import Waiting, presence, run_parts
-from protocol.messages import Fault, HostStats
+from protocol.messages import Fault, FaultAck, HostStats, when
 from protocol.scenario import Scenario
 
 log = logging.getLogger("coopsense.sensors")
@@ -105,13 +105,39 @@ class SensorHost:
     def _on_item(self, item: Received) -> None:
         if item.key == self.keys.fault:
             fault = accept(item.payload, Fault, self.ctx, self.rejects, key=item.key)
-            if fault is not None:
-                self.pending.append(fault)
+            mine = [] if fault is None else [i for i in fault.sensors if i in self.incarnation]
+            if fault is not None and mine:
+                self._ack(fault, mine)
             return
         if item.key == self.keys.tick(self.name):
             self._on_ticks(item)
         else:
             self._on_delivery(item)
+
+    def _ack(self, fault: Fault, mine: list[int]) -> None:
+        """Take a fault that names sensors of this batch, or refuse it, and say which."""
+        running = [i for i in mine if i in self.actors]
+        now = max((a.node.completed_tick + 1 for a in self.actors.values()), default=0)
+        refusal = {
+            "kill": ("" if running else f"sensors {spec_of(mine)} are not running"),
+            "pause": ("" if running else f"sensors {spec_of(mine)} are not running"),
+            "restart": (
+                f"sensors {spec_of(running)} are running (a restart brings back a killed one)"
+                if running == mine
+                else ""
+            ),
+        }.get(fault.kind, "")
+        if refusal:
+            ack = FaultAck.of(fault, f"sensors-{self.name}", refusal, taken=False)
+        else:
+            self.pending.append(fault)
+            chosen = running if fault.kind != "restart" else sorted(set(mine) - set(running))
+            how = f" for {fault.seconds:g} s" if fault.kind == "pause" else ""
+            at = "at once" if fault.kind == "restart" else when(fault, now)
+            said = f"{fault.kind}s sensors {spec_of(chosen)}{how} {at}"
+            ack = FaultAck.of(fault, f"sensors-{self.name}", said)
+        with contextlib.suppress(Exception):  # a bus closing under us: nobody to tell
+            self.bus.put(self.keys.fault_ack(ack.part), encode(ack))
 
     def _on_ticks(self, item: Received) -> None:
         ticks = accept(item.payload, Batch, self.ctx, self.rejects, key=item.key)

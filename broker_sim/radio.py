@@ -22,6 +22,7 @@ held until that state comes (or its tick leaves the window).
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import heapq
 import itertools
 import time
@@ -37,10 +38,11 @@ from protocol.frames import Batch, Beacon, RoundFrame, deliveries
 from protocol.inbound import RejectLog, accept
 from protocol.keys import KeyError_, Keys, ids_of
 from protocol.lifecycle import presence
-from protocol.messages import Fault, RadioStats, WorldState
+from protocol.messages import Fault, FaultAck, RadioStats, WorldState, when
 from protocol.scenario import Scenario
 
 _POLL = 0.05
+_NETWORK_FAULTS = ("loss", "latency", "partition", "heal")  # the radio's to apply
 Due = tuple[
     float, int, int, int, int, int, bytes
 ]  # (at, order, receiver, tick, round, sender, frame)
@@ -70,6 +72,7 @@ class RadioActor:
         self.order = itertools.count()
         self.held: list[tuple[int, int, int, bytes]] = []
         self.pending_faults: list[Fault] = []
+        self.ended_at: int | None = None  # the tick of the world's final state, once it came
 
     async def run(self) -> None:
         async with presence(self.bus, self.keys.alive("radio", 0), self._serve_stats()):
@@ -118,13 +121,25 @@ class RadioActor:
     def _on_item(self, item: Received) -> None:
         if item.key == self.keys.fault:
             fault = accept(item.payload, Fault, self.ctx, self.rejects, key=item.key)
-            if fault is not None:
-                self.pending_faults.append(fault)
+            if fault is not None and fault.kind in _NETWORK_FAULTS:
+                now = max(self.model.positions, default=0)
+                said = f"applies it {when(fault, now)}"
+                if fault.kind == "latency" and not self.realtime:
+                    said += " (lockstep delivers each round whole: a latency changes nothing)"
+                if self.ended_at is not None:
+                    said = f"the mission ended at tick {self.ended_at}"
+                else:
+                    self.pending_faults.append(fault)
+                ack = FaultAck.of(fault, "radio", said, taken=self.ended_at is None)
+                with contextlib.suppress(Exception):  # a bus closing under us
+                    self.bus.put(self.keys.fault_ack("radio"), encode(ack))
                 self._apply_due()
             return
         if item.key == self.keys.world_state:
             state = accept(item.payload, WorldState, self.ctx, self.rejects, key=item.key)
             if state is not None:
+                if state.final:
+                    self.ended_at = state.tick
                 self.model.on_state(state)
                 self._apply_due()
                 if self.realtime:

@@ -34,7 +34,7 @@ from protocol.frames import Batch, ControlMsg, batch
 from protocol.inbound import RejectLog, accept
 from protocol.keys import KeyError_, Keys, ids_of, spec_of
 from protocol.lifecycle import StatedFailure, Waiting, presence
-from protocol.messages import Fault, HistoryReply, WorldState, f64, i32
+from protocol.messages import Fault, FaultAck, HistoryReply, WorldState, f64, i32, when
 from protocol.scenario import Scenario
 
 log = logging.getLogger("coopsense.world")
@@ -91,7 +91,34 @@ class WorldActor:
             final = WorldState(tick=m.tick, ids=i32(live), q=f64(m.q[live]), final=True)
             self.state_pub.put(encode(final))
             self.done.set()
-            await self.stopped.wait()  # answering history queries meanwhile
+            await self._refuse_faults()  # answering history queries meanwhile
+
+    async def _refuse_faults(self) -> None:
+        """After the mission: every fault heard is refused, and says why, until stopped."""
+        with contextlib.suppress(InboxClosed):
+            async for item in self.faults_in:
+                fault = accept(item.payload, Fault, self.ctx, self.rejects, key=item.key)
+                if fault is not None:
+                    said = f"the mission ended at tick {self.model.tick}"
+                    self._ack(FaultAck.of(fault, "world", said, taken=False))
+
+    def _take(self, fault: Fault) -> FaultAck:
+        """A fault heard: pending until its tick, or refused; the answer says which."""
+        m, ids = self.model, spec_of(fault.sensors)
+        live = [i for i in fault.sensors if m.live[i]]
+        if fault.kind == "restart" and live == fault.sensors:
+            return FaultAck.of(fault, "world", f"sensors {ids} are in the mission", taken=False)
+        if fault.kind == "kill" and not live:
+            return FaultAck.of(fault, "world", f"sensors {ids} are not in the mission", taken=False)
+        self.pending_faults.append(fault)
+        does = {"kill": f"takes sensors {ids} out", "restart": f"takes sensors {ids} back"}
+        return FaultAck.of(
+            fault, "world", f"{does.get(fault.kind, 'logs it')} {when(fault, m.tick)}"
+        )
+
+    def _ack(self, ack: FaultAck) -> None:
+        with contextlib.suppress(Exception):  # a bus closing under us: nobody to tell
+            self.bus.put(self.keys.fault_ack(ack.part), encode(ack))
 
     def _published(self) -> int:
         pubs = [*self.tick_pubs.values(), self.state_pub, self.readings_pub]
@@ -181,11 +208,11 @@ class WorldActor:
     def _take_faults(self) -> None:
         """Faults heard so far; those due at this tick take effect (kill, restart) and are
         logged with the tick and the wall time."""
+        m = self.model
         for item in self.faults_in.get_nowait_all():
             fault = accept(item.payload, Fault, self.ctx, self.rejects, key=item.key)
             if fault is not None:
-                self.pending_faults.append(fault)
-        m = self.model
+                self._ack(self._take(fault))
         due = [f for f in self.pending_faults if f.at_tick is None or f.at_tick <= m.tick]
         self.pending_faults = [f for f in self.pending_faults if f not in due]
         for fault in due:

@@ -3,20 +3,24 @@
     coopsense fault kill --sensors 3,4          crash-stop (the process running them applies it)
     coopsense fault restart --sensors 3         back as a new incarnation, checkpoint restored
     coopsense fault pause --sensors 3 --seconds 6
-    coopsense fault loss --loss-model bernoulli --p 0.5
+    coopsense fault loss --loss-model bernoulli --loss 0.5
     coopsense fault latency --latency-ms 50 --jitter-ms 40
     coopsense fault partition --group 0-9 --group 10-19
     coopsense fault heal
 
 The fault is checked here against the scenario (sensor ids, the loss model) before it is
-sent, so a bad one is refused with exit 2 and nothing reaches the swarm. Delivery is Zenoh's
-best effort to whoever is subscribed now; the world logs each fault it hears in the mission's
-history (`coopsense watch` and the run's metrics show it).
+sent, so a bad one is refused with exit 2 and nothing reaches the swarm. The parts that apply
+it answer (the world always, the radio for loss, latency, partition and heal, a sensor batch
+for its own sensors), each saying what it does and from which tick, or why it refuses; the
+command prints one line per answer and exits 1 when no part of the swarm answers or every one
+refuses. The world logs each fault it takes in the mission's history (metrics.json).
 """
 
 from __future__ import annotations
 
 import asyncio
+import secrets
+import time
 from typing import Annotated, Any, Literal
 
 import typer
@@ -39,13 +43,41 @@ from cli.common import (
     scenario_from,
     swarm_name,
 )
-from protocol.bus import Bus, BusError
+from protocol.bus import Bus, BusConfig, BusError
 from protocol.checks import Context, Rejected
-from protocol.codec import encode
+from protocol.codec import decode, encode
 from protocol.keys import DEFAULT_SWARM, Keys
-from protocol.messages import Fault, FaultKind
+from protocol.messages import Fault, FaultAck, FaultKind
 
-_SETTLE = 0.3  # seconds the session stays open after the put, for it to leave
+_ANSWER_WITHIN = 3.0  # seconds the parts have to answer
+_QUIET = 0.5  # once the world has answered, seconds without another answer that end the wait
+
+
+async def send_and_hear(conf: BusConfig, keys: Keys, fault: Fault) -> list[FaultAck]:
+    """Send the fault; the parts' answers to it, the world's first. Waits at most
+    _ANSWER_WITHIN seconds, and _QUIET seconds after the last answer once the world's came."""
+    async with await Bus.open(conf) as bus:
+        heard = bus.subscribe(keys.fault_acks)
+        bus.put(keys.fault, encode(fault))
+        acks: dict[str, FaultAck] = {}
+        deadline = last = time.monotonic() + _ANSWER_WITHIN
+        while True:
+            end = min(deadline, last) if "world" in acks else deadline
+            try:
+                async with asyncio.timeout(max(0.0, end - time.monotonic())):
+                    items = await heard.get_batch()
+            except TimeoutError:
+                break
+            for item in items:
+                try:
+                    ack = decode(item.payload, FaultAck)
+                except Rejected:
+                    continue  # not an answer we can read: not counted as one
+                if ack.ident == fault.ident:
+                    acks[ack.part] = ack
+                    last = time.monotonic() + _QUIET
+    order = {"world": 0, "radio": 1}
+    return sorted(acks.values(), key=lambda a: (order.get(a.part, 2), a.part))
 
 
 def build_fault(kind: FaultKind, n: int, **given: Any) -> Fault:
@@ -121,15 +153,20 @@ def register(app: typer.Typer) -> None:
         except ValueError as err:
             raise fail(f"bad fault: {err}") from None
         conf = bus_config(mode, connect, listen, config, cfg, user, password)
-        key = Keys(swarm_name(swarm)).fault
-
-        async def send() -> None:
-            async with await Bus.open(conf) as bus:
-                bus.put(key, encode(msg))
-                await asyncio.sleep(_SETTLE)
-
+        keys = Keys(swarm_name(swarm))
+        sent = msg.model_copy(update={"ident": secrets.token_hex(8)})
         try:
-            asyncio.run(send())
+            acks = asyncio.run(send_and_hear(conf, keys, sent))
         except BusError as err:
             raise fail(f"cannot reach the swarm: {err}", 1) from None
-        typer.echo(f"sent {kind} to swarm {swarm}", err=True)
+        if not acks:
+            raise fail(
+                f"no part of swarm {swarm} answered within {_ANSWER_WITHIN:g} s on "
+                f"{conf.where} (is it running, with this --swarm name?)",
+                1,
+            )
+        for ack in acks:
+            said = ack.detail if ack.taken else f"refused: {ack.detail}"
+            typer.echo(f"{ack.part}: {said}")
+        if not any(ack.taken for ack in acks):
+            raise typer.Exit(1)

@@ -89,7 +89,12 @@ def acl(plan: AccessPlan) -> dict[str, Any]:
         admin_in = [keys.stop, keys.fault]
         served = [*_each(ids, keys.agent_map), keys.host_stats(host)]
         mine = [
-            _rule(f"{user}-send", ["put"], ["ingress"], [keys.tx(host), keys.control(host)]),
+            _rule(
+                f"{user}-send",
+                ["put"],
+                ["ingress"],
+                [keys.tx(host), keys.control(host), keys.fault_ack(f"sensors-{host}")],
+            ),
             # a declared publisher sends only once it knows someone subscribes, and the radio
             # and the world subscribe with wildcards: the host must be told of those
             _rule(

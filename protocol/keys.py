@@ -154,6 +154,14 @@ class Keys:
     def fault(self) -> str:
         return f"{self.prefix}/admin/fault"
 
+    def fault_ack(self, part: str) -> str:
+        """Where a part acknowledges the faults it hears (`messages.FaultAck`)."""
+        return f"{self.prefix}/admin/fault/ack/{part}"
+
+    @property
+    def fault_acks(self) -> str:
+        return f"{self.prefix}/admin/fault/ack/*"
+
     def _parts(self, key: str) -> list[str]:
         parts = key.split("/")
         if len(parts) < 4 or parts[0] != ROOT or parts[1] != self.swarm:

@@ -196,6 +196,8 @@ class Fault(Message):
     groups: list[list[Annotated[int, Field(ge=0, lt=2**31)]]] = Field(default_factory=list)
     at_tick: NonNegInt | None = None
     note: Annotated[str, Field(max_length=200)] = ""
+    # the sender's name for it, which the parts' acknowledgements (FaultAck) carry back
+    ident: Annotated[str, Field(max_length=64, pattern=r"^[A-Za-z0-9_-]*$")] = ""
 
     def _invariants(self) -> None:
         if self.kind in ("kill", "restart", "pause") and not self.sensors:
@@ -217,6 +219,30 @@ class Fault(Message):
     def check(self, ctx: Context) -> None:
         for i in [*self.sensors, *(i for g in self.groups for i in g)]:
             self._ids_in("sensor", i, ctx.n_sensors)
+
+
+class FaultAck(Message):
+    """A part of the swarm -> whoever sent a Fault, on admin/fault/ack/<part>: that it took
+    the fault (`detail` says what it does with it, and from which tick) or refused it
+    (`detail` says why). The world answers every fault; the radio those of the network
+    (loss, latency, partition, heal); a sensor batch those that name its sensors."""
+
+    KIND = 14
+    ident: Annotated[str, Field(max_length=64)]
+    part: Annotated[str, Field(min_length=1, max_length=80)]
+    taken: bool
+    detail: Annotated[str, Field(max_length=300)]
+
+    @classmethod
+    def of(cls, fault: Fault, part: str, detail: str, *, taken: bool = True) -> FaultAck:
+        return cls(ident=fault.ident, part=part, taken=taken, detail=detail)
+
+
+def when(fault: Fault, now: int) -> str:
+    """From which tick a fault heard at tick `now` applies, for an acknowledgement."""
+    if fault.at_tick is None or fault.at_tick <= now:
+        return f"from tick {now}"
+    return f"scheduled for tick {fault.at_tick}"
 
 
 class HistoryReply(Message):
@@ -276,5 +302,6 @@ ALL_MESSAGES: tuple[type[Message], ...] = (
     HistoryReply,
     RadioStats,
     Fault,
+    FaultAck,
     HostStats,
 )

@@ -3,6 +3,11 @@
 from __future__ import annotations
 
 import asyncio
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 from typer.testing import CliRunner
@@ -11,34 +16,36 @@ from cli.app import app
 from protocol.bus import Bus, BusConfig, Router
 from protocol.codec import decode
 from protocol.keys import Keys
-from protocol.messages import Fault
+from protocol.messages import Fault, WorldState
+from tests.conftest import OpenClient
+from tests.processes import spawn
 
 
 async def send_and_hear(args: list[str]) -> tuple[int, list[Fault]]:
-    """Run the command against a real router; return its exit code and what was heard."""
+    """Run the command against a real router with no swarm on it; return its exit code and
+    what was heard."""
     with Router() as router:
         async with await Bus.open(BusConfig(mode="client", connect=[router.endpoint])) as bus:
             heard = bus.subscribe(Keys("lab").fault)
             await asyncio.sleep(0.2)
             cmd = ["fault", *args, "-e", router.endpoint, "--swarm", "lab"]
             result = await asyncio.to_thread(CliRunner().invoke, app, cmd)
-            try:
-                async with asyncio.timeout(2.0 if result.exit_code == 0 else 0.5):
-                    items = await heard.get_batch()
-            except TimeoutError:
-                items = []
+            items = heard.get_nowait_all()  # the command waited 3 s for answers
+    if items:  # sent, and no part answered
+        assert result.exit_code == 1
+        assert result.stderr.startswith("coopsense: no part of swarm lab answered within 3 s")
     return result.exit_code, [decode(item.payload, Fault) for item in items]
 
 
 def test_a_partition_reaches_the_swarm_as_sent() -> None:
     code, heard = asyncio.run(send_and_hear(["partition", "--group", "0-9", "--group", "10-19"]))
-    assert code == 0
+    assert code == 1
     assert [f.groups for f in heard] == [[list(range(10)), list(range(10, 20))]]
 
 
 def test_a_loss_fault_carries_its_model() -> None:
     code, heard = asyncio.run(send_and_hear(["loss", "--loss-model", "bernoulli", "--loss", "0.5"]))
-    assert code == 0
+    assert code == 1
     assert heard[0].loss == {"model": "bernoulli", "p": 0.5}
 
 
@@ -58,3 +65,72 @@ def test_a_bad_fault_is_refused_and_nothing_is_sent(args: list[str]) -> None:
     code, heard = asyncio.run(send_and_hear(args))
     assert code == 2
     assert heard == []
+
+
+def fault(args: list[str], endpoint: str, swarm: str) -> tuple[int, list[str], str]:
+    """`coopsense fault ARGS` as a user runs it: exit code, the lines it printed, its stderr."""
+    done = subprocess.run(
+        [sys.executable, "-m", "cli", "fault", *args, "-e", endpoint, "--swarm", swarm],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+        env={**os.environ, "COLUMNS": "200"},
+    )
+    return done.returncode, done.stdout.splitlines(), done.stderr
+
+
+@pytest.mark.slow
+@pytest.mark.asyncio
+async def test_the_parts_that_apply_a_fault_say_so_or_why_they_refuse(
+    router_endpoint: str, open_client: OpenClient, tmp_path: Path
+) -> None:
+    scenario = tmp_path / "s.json"
+    scenario.write_text(json.dumps({"seed": 4, "ticks": 150, "sensors": {"count": 4}}))
+    common = ["-e", router_endpoint, "--scenario", str(scenario), "--swarm", "acks"]
+    procs = [spawn(["world", *common], tmp_path / "world.log")]
+    procs += [spawn(["agents", "--ids", i, *common], tmp_path / f"{i}.log") for i in ("0-1", "2-3")]
+    bus = await open_client()
+    states = bus.subscribe(Keys("acks").world_state)
+    try:
+        async with asyncio.timeout(60):  # the mission under way
+            await states.get_batch()
+        code, said, _ = await asyncio.to_thread(
+            fault, ["pause", "--sensors", "3", "--seconds", "0.5"], router_endpoint, "acks"
+        )
+        assert code == 0
+        assert [line.split(" from tick")[0] for line in said] == [
+            "world: logs it",
+            "sensors-2-3: pauses sensors 3 for 0.5 s",
+        ]
+        code, said, _ = await asyncio.to_thread(
+            fault, ["loss", "--loss", "0.1"], router_endpoint, "acks"
+        )
+        assert code == 0
+        assert [line.split(" from tick")[0] for line in said] == [
+            "world: logs it",
+            "radio: applies it",
+        ]
+        code, said, _ = await asyncio.to_thread(
+            fault, ["restart", "--sensors", "1"], router_endpoint, "acks"
+        )
+        assert code == 1  # every part refused
+        assert said == [
+            "world: refused: sensors 1 are in the mission",
+            "sensors-0-1: refused: sensors 1 are running (a restart brings back a killed one)",
+        ]
+        async with asyncio.timeout(120):  # the mission's end
+            while not any(decode(s.payload, WorldState).final for s in await states.get_batch()):
+                pass
+        code, said, _ = await asyncio.to_thread(fault, ["heal"], router_endpoint, "acks")
+        assert code == 1
+        assert said[0] == "world: refused: the mission ended at tick 150"
+        code, said, err = await asyncio.to_thread(fault, ["heal"], router_endpoint, "nosuch")
+        assert (code, said) == (1, [])
+        assert err.startswith(
+            f"coopsense: no part of swarm nosuch answered within 3 s on {router_endpoint}"
+        )
+    finally:
+        for proc in procs:
+            proc.kill()
+            proc.wait(timeout=30)

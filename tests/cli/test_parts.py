@@ -4,10 +4,8 @@ mission's outputs at its end."""
 import asyncio
 import contextlib
 import json
-import os
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -16,20 +14,11 @@ import pytest
 from protocol.bus import Inbox, LivelinessEvent
 from protocol.keys import Keys
 from tests.conftest import OpenClient
+from tests.processes import log_line, spawn
 
 pytestmark = pytest.mark.slow
 
 SMALL = {"seed": 3, "ticks": 30, "sensors": {"count": 4}}
-
-
-def spawn(args: list[str], log: Path) -> subprocess.Popen[bytes]:
-    with log.open("wb") as out:
-        return subprocess.Popen(
-            [sys.executable, "-m", "cli", *args],
-            stdout=out,
-            stderr=subprocess.STDOUT,
-            env=dict(os.environ, PYTHONUNBUFFERED="1"),
-        )
 
 
 def wait_for_json(path: Path, timeout: float) -> dict[str, object]:
@@ -158,17 +147,6 @@ async def test_of_two_batches_started_together_on_shared_ids_exactly_one_runs(
         for proc in procs.values():
             proc.kill()
             proc.wait(timeout=30)
-
-
-def log_line(path: Path, text: str, timeout: float) -> str:
-    """The first line of a process's log that holds `text`, once it is written."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        for line in path.read_text().splitlines():
-            if text in line:
-                return line
-        time.sleep(0.2)
-    pytest.fail(f"no {text!r} in {path} within {timeout} s:\n{path.read_text()}")
 
 
 def test_parts_that_wait_say_for_what_naming_the_swarm_and_the_endpoint(
