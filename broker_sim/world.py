@@ -103,18 +103,14 @@ class WorldActor:
                     self._ack(FaultAck.of(fault, "world", said, taken=False))
 
     def _take(self, fault: Fault) -> FaultAck:
-        """A fault heard: pending until its tick, or refused; the answer says which."""
-        m, ids = self.model, spec_of(fault.sensors)
-        live = [i for i in fault.sensors if m.live[i]]
-        if fault.kind == "restart" and live == fault.sensors:
-            return FaultAck.of(fault, "world", f"sensors {ids} are in the mission", taken=False)
-        if fault.kind == "kill" and not live:
-            return FaultAck.of(fault, "world", f"sensors {ids} are not in the mission", taken=False)
+        """A fault heard, pending until its tick; the answer says what the world does. It
+        refuses none: whether a sensor runs is its batch's to say (a kill applied there at
+        once may have taken the sensor's token before the world reads the fault)."""
+        ids = spec_of(fault.sensors)
         self.pending_faults.append(fault)
         does = {"kill": f"takes sensors {ids} out", "restart": f"takes sensors {ids} back"}
-        return FaultAck.of(
-            fault, "world", f"{does.get(fault.kind, 'logs it')} {when(fault, m.tick)}"
-        )
+        said = f"{does.get(fault.kind, 'logs it')} {when(fault, self.model.tick)}"
+        return FaultAck.of(fault, "world", said)
 
     def _ack(self, ack: FaultAck) -> None:
         with contextlib.suppress(Exception):  # a bus closing under us: nobody to tell

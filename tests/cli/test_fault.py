@@ -86,7 +86,8 @@ async def test_the_parts_that_apply_a_fault_say_so_or_why_they_refuse(
     router_endpoint: str, open_client: OpenClient, tmp_path: Path
 ) -> None:
     scenario = tmp_path / "s.json"
-    scenario.write_text(json.dumps({"seed": 4, "ticks": 150, "sensors": {"count": 4}}))
+    # long enough (about 15 s here) for the faults below to come before its end
+    scenario.write_text(json.dumps({"seed": 4, "ticks": 600, "sensors": {"count": 4}}))
     common = ["-e", router_endpoint, "--scenario", str(scenario), "--swarm", "acks"]
     procs = [spawn(["world", *common], tmp_path / "world.log")]
     procs += [spawn(["agents", "--ids", i, *common], tmp_path / f"{i}.log") for i in ("0-1", "2-3")]
@@ -114,17 +115,39 @@ async def test_the_parts_that_apply_a_fault_say_so_or_why_they_refuse(
         code, said, _ = await asyncio.to_thread(
             fault, ["restart", "--sensors", "1"], router_endpoint, "acks"
         )
-        assert code == 1  # every part refused
-        assert said == [
-            "world: refused: sensors 1 are in the mission",
+        assert code == 0  # the world logged it
+        assert [line.split(" from tick")[0] for line in said] == [
+            "world: takes sensors 1 back",
             "sensors-0-1: refused: sensors 1 are running (a restart brings back a killed one)",
         ]
+        # no fault, however odd, brings a part down
+        for args, answers in [
+            (
+                ["kill", "--sensors", "1"],
+                ["world: takes sensors 1 out", "sensors-0-1: kills sensors 1"],
+            ),
+            (
+                ["kill", "--sensors", "1"],
+                ["world: takes sensors 1 out", "sensors-0-1: refused: sensors 1 are not running"],
+            ),
+            (
+                ["pause", "--sensors", "1", "--seconds", "1"],
+                ["world: logs it", "sensors-0-1: refused: sensors 1 are not running"],
+            ),
+            (
+                ["restart", "--sensors", "1"],
+                ["world: takes sensors 1 back", "sensors-0-1: restarts sensors 1 at once"],
+            ),
+        ]:
+            code, said, _ = await asyncio.to_thread(fault, args, router_endpoint, "acks")
+            assert [line.split(" from tick")[0] for line in said] == answers, args
+        assert all(proc.poll() is None for proc in procs)
         async with asyncio.timeout(120):  # the mission's end
             while not any(decode(s.payload, WorldState).final for s in await states.get_batch()):
                 pass
         code, said, _ = await asyncio.to_thread(fault, ["heal"], router_endpoint, "acks")
         assert code == 1
-        assert said[0] == "world: refused: the mission ended at tick 150"
+        assert said[0] == "world: refused: the mission ended at tick 600"
         code, said, err = await asyncio.to_thread(fault, ["heal"], router_endpoint, "nosuch")
         assert (code, said) == (1, [])
         assert err.startswith(

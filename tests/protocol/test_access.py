@@ -93,7 +93,9 @@ def test_the_rules_deny_by_default_and_name_every_batch() -> None:
     users = {u for s in block["subjects"] for u in s["usernames"]}
     assert users == {"broker", "admin", "sensors-0", "sensors-1"}
     sends = next(r for r in block["rules"] if r["id"] == "sensors-1-send")
-    assert sorted(sends["key_exprs"]) == sorted([KEYS.tx("2-3"), KEYS.control("2-3")])
+    assert sorted(sends["key_exprs"]) == sorted(
+        [KEYS.tx("2-3"), KEYS.control("2-3"), KEYS.fault_ack("sensors-2-3")]
+    )
 
 
 def test_the_users_file_is_readable_by_its_owner_only(tmp_path: Path) -> None:
