@@ -239,7 +239,11 @@ def register(app: typer.Typer) -> None:
         ] = None,
         variant: Annotated[
             Literal["design1", "design2", "ratio", "stream"] | None,
-            typer.Option("--variant", help="The filter whose map is the answer (one of --maps)."),
+            typer.Option(
+                "--variant",
+                help="The filter whose map is the answer (one of --maps; its map is "
+                "<filter>-weighted, or stream).",
+            ),
         ] = None,
         timing: Annotated[
             Literal["lockstep", "realtime"] | None,
