@@ -80,6 +80,7 @@ class SensorHost:
         self.outbox: list[tuple[int, WireMessage]] = []
         self._flush_due = False
         self.ticked = False  # a tick came from the world
+        self.joined: set[int] = set()  # sensors that took their first tick in this process
         self.waiting = Waiting(time.monotonic())
 
     # -- the actors' traffic ------------------------------------------------------------------
@@ -113,6 +114,18 @@ class SensorHost:
             self._on_ticks(item)
         else:
             self._on_delivery(item)
+
+    def _rejoin(self, actor: SensorActor, tick: int) -> None:
+        """This process started while the mission was under way (after a crash, say): the
+        sensor comes back as a newer incarnation, from its checkpoint if there is one."""
+        i = actor.id
+        at = actor.node.rejoin(tick, self._load(i))
+        self.incarnation[i] = actor.node.incarnation
+        restored = f"its checkpoint of tick {at} restored" if at is not None else "no checkpoint"
+        log.warning(
+            "sensor %d rejoins the mission at tick %d as incarnation %d (%s)",
+            i, tick, self.incarnation[i], restored,
+        )  # fmt: skip
 
     def _ack(self, fault: Fault, mine: list[int]) -> None:
         """Take a fault that names sensors of this batch, or refuse it, and say which."""
@@ -156,6 +169,10 @@ class SensorHost:
                 if sensor not in self.incarnation:
                     self.rejects.reject("not-mine", f"a tick for sensor {sensor}", item.key)
                 continue
+            if sensor not in self.joined:
+                self.joined.add(sensor)
+                if tick.tick > 0 and self.incarnation[sensor] == 0:
+                    self._rejoin(actor, tick.tick)
             actor.take_tick(tick, now)
             self.ticked = True
 
@@ -360,7 +377,7 @@ async def run_sensors(
 ) -> int:
     """Run the sensors `ids` until stopped; 0 after a stop, 1 if an actor failed. Raises
     ClaimRefusedError when another live batch of the swarm runs some of them."""
-    async with await Bus.open(config) as bus:
+    async with await Bus.open(config.with_lease(scenario.emulator.lease)) as bus:
         keys = Keys(swarm)
         held = await claim(bus, keys, ids)
         try:

@@ -201,13 +201,35 @@ class SensorNode:
         The streaming filter's mass is not in it: the neighbours hold what it had shared, and
         restoring it would count that twice; a restarted sensor's stream map refills from them.
         """
-        arrays: dict[str, FloatArray] = {"completed_tick": np.array([self.completed_tick])}
+        arrays: dict[str, FloatArray] = {
+            "completed_tick": np.array([self.completed_tick]),
+            # a sensor started again in a new process must come back as a newer incarnation
+            "incarnation": np.array([self.incarnation]),
+        }
         for name, tf in self.fusion.items():
             for part in _FUSION_PARTS:
                 arrays[f"{name}.{part}"] = getattr(tf, part)
         buffer = io.BytesIO()
         np.savez(buffer, **arrays)  # type: ignore[arg-type]
         return buffer.getvalue()
+
+    def rejoin(self, tick: int, data: bytes | None) -> int | None:
+        """A process started while the mission is under way (its first tick is `tick` > 0):
+        this sensor comes back as an incarnation newer than any before it, the newest of the
+        first tick it takes and one past the checkpoint's; with a checkpoint, restored.
+        Returns the checkpoint's tick, or None without one (or with one that does not fit)."""
+        saved, at = -1, None
+        if data is not None:
+            try:
+                at = self.restore(data)
+                with np.load(io.BytesIO(data), allow_pickle=False) as arrays:
+                    if "incarnation" in arrays:
+                        saved = int(np.asarray(arrays["incarnation"]).ravel()[0])
+            except ValueError:
+                at = None
+        self.incarnation = max(tick, saved + 1)
+        self.counts["incarnation"] = self.incarnation
+        return at
 
     def restore(self, data: bytes) -> int:
         """Take a `checkpoint` back; returns the tick it was taken at. Raises ValueError on a

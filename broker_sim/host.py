@@ -34,7 +34,7 @@ async def run_broker(
     beside: Iterable[Callable[[Bus], Part]] = (),
 ) -> int:
     """Run the `roles` (and the parts `beside` makes, on the same bus) until stopped."""
-    async with await Bus.open(config) as bus:
+    async with await Bus.open(config.with_lease(scenario.emulator.lease)) as bus:
         parts = [_MAKERS[r](bus, scenario, swarm) for r in dict.fromkeys(roles)]
         parts += [make(bus) for make in beside]
         return await run_parts(bus, swarm, parts, stop or asyncio.Event())

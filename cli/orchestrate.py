@@ -304,7 +304,8 @@ async def run_emulated(
             settings += router_settings(plan, write_users(plan, tmp_dir / "users.txt"))
             settings += tls.router_settings()
             plan.client_settings = tls.client_settings()
-        router = Router(BusConfig(mode="router", listen=endpoints, overrides=settings))
+        config = BusConfig(mode="router", listen=endpoints, overrides=settings)
+        router = Router(config.with_lease(scenario.emulator.lease))
         if on_router is not None:
             on_router(router.endpoint)
         reach = local_endpoint(router.endpoint)

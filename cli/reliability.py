@@ -324,8 +324,8 @@ _CATCH_UP_TICKS = 100
 def pause() -> Check:
     check = Check(
         "pause",
-        f"sensor 4 frozen for 3 s from tick 30 of {_PAUSE_TICKS} (3x a 1 s lease: its token "
-        "is withdrawn as a lapsed lease would be; lockstep)",
+        f"sensor 4 frozen for 3 s from tick 30 of {_PAUSE_TICKS} (its token is withdrawn, as "
+        "a lapsed lease would take it; lockstep)",
         "declared dead within 1 s; back after the pause; what queued meanwhile is dropped, "
         "not replayed; its final map as good as the others' (RMSE within 1.1x their median)",
     )

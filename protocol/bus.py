@@ -140,6 +140,12 @@ class BusConfig(BaseModel):
             raise ValueError("user and password must be given together")
         return self
 
+    def with_lease(self, seconds: float) -> BusConfig:
+        """The same, with zenoh's transport lease set to `seconds` (a --cfg of the user's
+        setting it still wins: overrides apply in order)."""
+        lease = f"transport/link/tx/lease={round(seconds * 1000)}"
+        return self.model_copy(update={"overrides": [lease, *self.overrides]})
+
     @property
     def where(self) -> str:
         """Where this session reaches the swarm, for messages: its endpoints."""

@@ -316,6 +316,12 @@ class EmulatorSpec(_Model):
     start_timeout: Annotated[float, Field(gt=0, le=3600)] = Field(
         60.0, description="seconds the world waits for every sensor, radio and fusion centre"
     )
+    lease: Annotated[float, Field(gt=0, le=3600)] = Field(
+        10.0,
+        description="seconds of silence after which the router drops a part's session, and its "
+        "liveliness tokens with it (zenoh's transport lease, its default): a frozen process "
+        "or a cut link is declared gone after this long; a killed process at once",
+    )
     checkpoint_every: Annotated[int, Field(ge=1, le=1_000_000)] = Field(
         20, description="ticks between a sensor's checkpoints (what a restart restores)"
     )

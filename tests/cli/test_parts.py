@@ -9,10 +9,13 @@ import subprocess
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from protocol.bus import Inbox, LivelinessEvent
+from protocol.codec import decode
 from protocol.keys import Keys
+from protocol.messages import MapReply, WorldState
 from tests.conftest import OpenClient
 from tests.processes import log_line, spawn
 
@@ -170,3 +173,62 @@ def test_parts_that_wait_say_for_what_naming_the_swarm_and_the_endpoint(
         for proc in (world, batch):
             proc.kill()
             proc.wait(timeout=30)
+
+
+@pytest.mark.asyncio
+async def test_a_batch_killed_mid_mission_and_started_again_rejoins_from_its_checkpoints(
+    router_endpoint: str, open_client: OpenClient, tmp_path: Path
+) -> None:
+    scenario = tmp_path / "s.json"
+    mission = {
+        "seed": 6,
+        "ticks": 400,
+        "sensors": {"count": 4},
+        "consensus": {"maps": "stream,ratio"},
+        "emulator": {"checkpoint_every": 10},
+    }
+    scenario.write_text(json.dumps(mission))
+    keys = Keys("crash")
+    common = ["-e", router_endpoint, "--scenario", str(scenario), "--swarm", "crash"]
+    saved = tmp_path / "checkpoints"
+    batch = ["agents", "--ids", "2-3", *common, "--checkpoint-dir", str(saved)]
+    out = tmp_path / "out"
+    procs = [spawn(["world", *common, "--out", str(out)], tmp_path / "world.log")]
+    procs.append(spawn(["agents", "--ids", "0-1", *common], tmp_path / "0-1.log"))
+    crashing = spawn(batch, tmp_path / "2-3.log")
+    procs.append(crashing)
+    bus = await open_client()
+    states = bus.subscribe(keys.world_state)
+    alive = bus.watch_liveliness(keys.alive("sensor", "*"))
+    try:
+        async with asyncio.timeout(60):  # well under way, with checkpoints written
+            while max(decode(s.payload, WorldState).tick for s in await states.get_batch()) < 60:
+                pass
+        crashing.kill()  # SIGKILL: no goodbye
+        await seen(alive, keys.alive("sensor", 2), alive=False)
+        with np.load(saved / "sensor-2.npz") as before:
+            saved_tick = int(before["completed_tick"][0])
+            saved_weight = float(before["ratio.weighted_den"].sum())
+        procs.append(spawn(batch, tmp_path / "again.log"))
+        await seen(alive, keys.alive("sensor", 2), alive=True)
+        result = wait_for_json(out / "metrics.json", 120)  # the mission went on to its end
+        reply = decode((await bus.get(keys.agent_map(2), timeout=5))[0].payload, MapReply)
+    finally:
+        for proc in procs:
+            proc.kill()
+            proc.wait(timeout=30)
+    faults = result["faults"]
+    assert isinstance(faults, list)
+    gone = [f["tick"] for f in faults if f["kind"] == "gone" and f["sensors"] == [2]]
+    back = [f["tick"] for f in faults if f["kind"] == "back" and f["sensors"] == [2]]
+    assert len(gone) == 1
+    assert len(back) == 1
+    assert back[0] > gone[0] >= 60
+    assert result["scenario"]["ticks"] == 400  # type: ignore[index]
+    # a newer incarnation than any before it: the tick it came back at
+    assert reply.counts["incarnation"] >= back[0] > saved_tick
+    # its ratio map's weights (eq 28: a running sum) went on from the checkpoint's
+    k = reply.variants.index("ratio-weighted")
+    assert float(reply.confidence[k].sum()) > saved_weight
+    said = log_line(tmp_path / "again.log", "sensor 2 rejoins the mission", 5)
+    assert f"its checkpoint of tick {saved_tick} restored" in said

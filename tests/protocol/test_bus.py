@@ -356,3 +356,10 @@ async def test_config_file_reaches_the_router(tmp_path: Path, router_endpoint: s
         await _connect(a, inbox, "coop/test/file")
         a.put("coop/test/file", b"via file")
         assert await _drain(inbox, 1) == [Received("coop/test/file", b"via file")]
+
+
+def test_the_lease_is_set_in_ms_and_a_users_cfg_still_wins() -> None:
+    conf = BusConfig(mode="client", connect=["tcp/127.0.0.1:7447"])
+    assert json.loads(conf.with_lease(1.5).to_zenoh().get_json("transport/link/tx/lease")) == 1500
+    mine = BusConfig(mode="client", overrides=["transport/link/tx/lease=4000"]).with_lease(1.5)
+    assert json.loads(mine.to_zenoh().get_json("transport/link/tx/lease")) == 4000
