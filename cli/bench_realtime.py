@@ -36,7 +36,8 @@ from agents.fusion import STREAM
 from broker_sim import metrics
 from broker_sim.field import cell_centres, field_values
 from cli.bench_reference import _slope, scaled_scenario
-from cli.orchestrate import MissionFailedError, run_emulated
+from cli.orchestrate import run_emulated
+from cli.supervisor import MissionFailedError
 from protocol.scenario import Scenario
 
 HOLDS_RATE = 0.95

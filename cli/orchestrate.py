@@ -30,6 +30,7 @@ from numpy.typing import NDArray
 from agents.coverage import mission_ticks
 from agents.fusion import maps_of
 from agents.streaming import swarm_mass_error
+from cli.supervisor import MissionFailedError, RestartIntensity, Supervisor
 from protocol.access import (
     ADMIN,
     BROKER,
@@ -56,10 +57,6 @@ FloatArray = NDArray[np.float64]
 _QUERY_TIMEOUT = 10.0
 
 
-class MissionFailedError(RuntimeError):
-    """A part of the swarm died or the mission did not finish; the message says which."""
-
-
 @dataclass
 class EmulatorResult:
     """What an emulated mission returns. Maps are (n, C), NaN where a sensor knows nothing."""
@@ -84,6 +81,7 @@ class EmulatorResult:
     sensor_links: dict[int, dict[str, Any]] = field(default_factory=dict)
     world_bytes: int = 0  # payload bytes the world published (ticks, states, readings)
     hosts: list[HostStats] = field(default_factory=list)  # each sensor host's counts
+    restarts: dict[str, int] = field(default_factory=dict)  # workers started again, by name
 
     def mass_error(self) -> float:
         """The streaming filter's swarm-wide books (`agents.streaming.swarm_mass_error`)."""
@@ -136,7 +134,8 @@ def _spawn(
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     if password is not None:  # by the environment: a command line is visible to everyone
         env["COOPSENSE_PASSWORD"] = password
-    with (log_dir / f"{name}.log").open("wb") as log:  # the child keeps its own descriptor
+    # appended to: a worker started again keeps the log of the one that died
+    with (log_dir / f"{name}.log").open("ab") as log:  # the child keeps its own descriptor
         return subprocess.Popen(  # noqa: S603 - our own interpreter running our own CLI
             [sys.executable, "-m", "cli", *args],
             stdout=log,
@@ -225,7 +224,7 @@ async def _follow(
     bus: Bus,
     keys: Keys,
     total: int,
-    workers: dict[str, subprocess.Popen[bytes]],
+    supervisor: Supervisor,
     progress: Callable[[int, int], None] | None,
     stop: asyncio.Event,
     faults: Sequence[Fault] = (),
@@ -238,9 +237,7 @@ async def _follow(
     states = bus.subscribe(keys.world_state, maxlen=1024)
     to_send, to_take = list(faults), sorted(snapshot_ticks)
     while True:
-        for name, proc in workers.items():
-            if proc.poll() is not None:
-                raise MissionFailedError(f"{name} exited early with code {proc.returncode}")
+        supervisor.check()
         if stop.is_set():
             raise KeyboardInterrupt
         try:
@@ -276,6 +273,7 @@ async def run_emulated(
     snapshot_ticks: Sequence[int] = (),
     during: Callable[[str, AccessPlan | None], Coroutine[Any, Any, Any]] | None = None,
     secure: bool = False,
+    intensity: RestartIntensity | None = None,
 ) -> EmulatorResult:
     """Run the mission over Zenoh in worker processes; raises MissionFailedError on failure.
 
@@ -286,7 +284,9 @@ async def run_emulated(
     the run), requires a user and password of every session and enforces `protocol.access`'s
     rules (the plan, with the settings a client needs, is handed to `during`). The router
     listens on `listen` (a free loopback port if empty; the workers connect to the first) and
-    `on_router(endpoint)` is told where, before the mission starts.
+    `on_router(endpoint)` is told where, before the mission starts. A sensor batch that dies
+    is started again within the restart `intensity` (`cli.supervisor`); any other worker
+    that dies fails the mission.
     """
     stop = stop or asyncio.Event()
     keys = Keys(swarm)
@@ -314,14 +314,23 @@ async def run_emulated(
         scenario_file = tmp_dir / "scenario.json"
         scenario_file.write_text(json.dumps(scenario.model_dump(mode="json")))
         common = ["-e", reach, "--scenario", str(scenario_file), "--swarm", swarm]
-        workers: dict[str, subprocess.Popen[bytes]] = {}
+        commands: dict[str, tuple[list[str], str]] = {}
 
-        def spawn(name: str, args: list[str], user: str) -> None:
+        def start(name: str) -> subprocess.Popen[bytes]:
+            args, user = commands[name]
             login = [] if plan is None else ["--user", user]
             for setting in [] if plan is None else plan.client_settings:
                 login += ["--cfg", setting]
             secret = None if plan is None else plan.passwords[user]
-            workers[name] = _spawn([*args, *login, *common], logs, name, secret)
+            return _spawn([*args, *login, *common], logs, name, secret)
+
+        # a sensor batch that dies is started again: its sensors rejoin from their checkpoints
+        supervisor = Supervisor(start, lambda name: name.startswith("sensors-"), intensity)
+        workers = supervisor.workers
+
+        def spawn(name: str, args: list[str], user: str) -> None:
+            commands[name] = (args, user)
+            supervisor.add(name)
 
         admin: dict[str, Any] = {}
         if plan is not None:
@@ -344,12 +353,13 @@ async def run_emulated(
                 spawn("world", ["world"], BROKER)
             for k, ids in enumerate(groups):
                 spec = f"{ids[0]}-{ids[-1]}"
-                spawn(f"sensors-{k}", ["agents", "--ids", spec], f"sensors-{k}")
+                saved = ["--checkpoint-dir", str(tmp_dir / "checkpoints")]  # this mission's own
+                spawn(f"sensors-{k}", ["agents", "--ids", spec, *saved], f"sensors-{k}")
             snapshots: dict[int, list[MapReply]] = {}
             beside = asyncio.create_task(during(reach, plan)) if during else None
             try:
                 alive = await _follow(
-                    bus, keys, total, workers, progress, stop, faults, snapshot_ticks, snapshots
+                    bus, keys, total, supervisor, progress, stop, faults, snapshot_ticks, snapshots
                 )
             finally:
                 if beside is not None:
@@ -368,6 +378,7 @@ async def run_emulated(
     if bad:
         raise MissionFailedError(f"workers exited badly: {bad}")
     result.snapshots = snapshots
+    result.restarts = dict(supervisor.restarts)
     return result
 
 

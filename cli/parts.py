@@ -35,8 +35,9 @@ from cli.common import (
     scenario_from,
     swarm_name,
 )
-from cli.orchestrate import MissionFailedError, collect_at_end
+from cli.orchestrate import collect_at_end
 from cli.run import print_report, write_outputs
+from cli.supervisor import MissionFailedError
 from protocol.bus import Bus, BusConfig, BusError, Router, free_tcp_endpoint
 from protocol.keys import DEFAULT_SWARM, Keys
 from protocol.scenario import Scenario

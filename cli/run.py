@@ -34,9 +34,10 @@ from cli.common import (
     scenario_from,
     swarm_name,
 )
-from cli.orchestrate import EmulatorResult, MissionFailedError, run_emulated
+from cli.orchestrate import EmulatorResult, run_emulated
 from cli.progress import ProgressBar
 from cli.summary import CENTRALIZED, fmt, json_safe, map_stats, pairs_table, variants_table
+from cli.supervisor import MissionFailedError
 from cli.tables import fitted
 from protocol.bus import BusError, local_endpoint
 from protocol.keys import DEFAULT_SWARM
@@ -104,7 +105,7 @@ def report_of(result: EmulatorResult, out: Path) -> dict[str, Any]:
             ],
             "realtime": result.realtime(),
             "traffic": result.traffic(),
-            "processes": {"sensor_processes": result.procs},
+            "processes": {"sensor_processes": result.procs, "restarts": result.restarts},
             "wall_seconds": result.wall_seconds,
             "ticks_per_second": result.ticks_per_second,
             "out": str(out),
