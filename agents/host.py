@@ -29,6 +29,7 @@ import time
 from pathlib import Path
 
 from agents.actor import Heard, SensorActor
+from agents.coverage import mission_ticks
 from protocol.bus import Bus, BusConfig, InboxClosed, IncomingQuery, Received, Token
 from protocol.checks import Context
 from protocol.claims import SETTLE, Claim, refused
@@ -36,12 +37,13 @@ from protocol.codec import encode
 from protocol.frames import Batch, ControlMsg, Delivery, TickMsg, WireMessage, batch
 from protocol.inbound import RejectLog, SharedFrames, accept
 from protocol.keys import KeyError_, Keys, spec_of
-from protocol.lifecycle import Waiting, presence, run_parts
+from protocol.lifecycle import StatedFailure, Waiting, presence, run_parts
 from protocol.messages import Fault, FaultAck, HostStats, when
 from protocol.scenario import Scenario
 
 log = logging.getLogger("coopsense.sensors")
 _CHECK_EVERY = 0.5  # seconds between looks at faults due and checkpoints
+WORLD_GRACE = 2.0  # seconds a batch waits, once the world's token went, for a Stop
 
 
 class SensorHost:
@@ -79,6 +81,10 @@ class SensorHost:
         self.pending: list[Fault] = []
         self.outbox: list[tuple[int, WireMessage]] = []
         self._flush_due = False
+        self.world = bus.watch_liveliness(self.keys.alive("world", 0))
+        self.world_seen = False
+        self.world_gone_at: float | None = None  # when its token went, if it has
+        self.last_tick = mission_ticks(scenario) - 1
         self.ticked = False  # a tick came from the world
         self.joined: set[int] = set()  # sensors that took their first tick in this process
         self.waiting = Waiting(time.monotonic())
@@ -193,6 +199,29 @@ class SensorHost:
 
     # -- the host's own loop ------------------------------------------------------------------
 
+    def _world_went(self) -> bool:
+        """Whether to stop because the world went away: True after the mission's end (a
+        world stopped when it was over); raises WorldGoneError before it. A Stop that comes
+        with the world's going (`coopsense run` ending) has WORLD_GRACE seconds to arrive."""
+        for event in self.world.get_nowait_all():
+            self.world_seen |= event.alive
+            self.world_gone_at = None if event.alive else time.monotonic()
+        if self.world_gone_at is None or not self.world_seen:
+            return False
+        if time.monotonic() - self.world_gone_at < WORLD_GRACE:
+            return False
+        # the world ends the mission once it has every control of the last tick: its rounds
+        # may still be under way when it goes, the radio with it
+        done = min((a.node.tick for a in self.actors.values()), default=self.last_tick)
+        if done >= self.last_tick:
+            log.warning("sensors %s: the world went away after the mission's end", self.name)
+            return True
+        raise WorldGoneError(
+            f"the world of swarm {self.swarm} on {self.bus.config.where} went away with the "
+            f"mission under way (these sensors were at tick {done} of {self.last_tick}): "
+            "it cannot go on without it"
+        )
+
     def _say_if_waiting(self) -> None:
         """Until the world's first tick, say every few seconds what this batch waits for."""
         now = time.monotonic()
@@ -248,6 +277,8 @@ class SensorHost:
                 await self._apply_due()
                 self._checkpoint_due()
                 self._say_if_waiting()
+                if self._world_went():
+                    return
         finally:
             wait.cancel()
             with contextlib.suppress(asyncio.CancelledError, Exception):
@@ -260,6 +291,7 @@ class SensorHost:
         self.stopping = True
         self.inbox.close()
         self.stats_queries.close()
+        self.world.close()
 
     async def _serve_stats(self) -> None:
         query: IncomingQuery
@@ -331,6 +363,10 @@ class SensorHost:
             return self._path(i).read_bytes()
         except FileNotFoundError:
             return None
+
+
+class WorldGoneError(StatedFailure):
+    """The world's process went away in the middle of the mission."""
 
 
 class ClaimRefusedError(RuntimeError):

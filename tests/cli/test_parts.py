@@ -232,3 +232,59 @@ async def test_a_batch_killed_mid_mission_and_started_again_rejoins_from_its_che
     assert float(reply.confidence[k].sum()) > saved_weight
     said = log_line(tmp_path / "again.log", "sensor 2 rejoins the mission", 5)
     assert f"its checkpoint of tick {saved_tick} restored" in said
+
+
+@pytest.mark.asyncio
+async def test_batches_end_when_the_world_goes_with_1_mid_mission_and_0_after_it(
+    router_endpoint: str, open_client: OpenClient, tmp_path: Path
+) -> None:
+    scenario = tmp_path / "s.json"
+    scenario.write_text(json.dumps({"seed": 9, "ticks": 600, "sensors": {"count": 4}}))
+    keys = Keys("worldless")
+    common = ["-e", router_endpoint, "--scenario", str(scenario), "--swarm", "worldless"]
+    world = spawn(["world", *common], tmp_path / "world.log")
+    batches = [
+        spawn(["agents", "--ids", ids, *common], tmp_path / f"{ids}.log") for ids in ("0-1", "2-3")
+    ]
+    bus = await open_client()
+    states = bus.subscribe(keys.world_state)
+    try:
+        async with asyncio.timeout(60):
+            while max(decode(s.payload, WorldState).tick for s in await states.get_batch()) < 30:
+                pass
+        world.kill()
+        codes = await asyncio.gather(*(exit_of(b) for b in batches))
+    finally:
+        for proc in [world, *batches]:
+            proc.kill()
+            proc.wait(timeout=30)
+    assert codes == [1, 1]
+    for ids in ("0-1", "2-3"):
+        said = log_line(tmp_path / f"{ids}.log", "went away with the mission under way", 5)
+        assert f"the world of swarm worldless on {router_endpoint} went away" in said
+
+
+@pytest.mark.asyncio
+async def test_batches_end_with_0_when_the_world_is_stopped_after_the_mission(
+    router_endpoint: str, open_client: OpenClient, tmp_path: Path
+) -> None:
+    scenario = tmp_path / "s.json"
+    scenario.write_text(json.dumps({"seed": 9, "ticks": 30, "sensors": {"count": 4}}))
+    keys = Keys("over")
+    common = ["-e", router_endpoint, "--scenario", str(scenario), "--swarm", "over"]
+    bus = await open_client()
+    states = bus.subscribe(keys.world_state)
+    world = spawn(["world", *common], tmp_path / "world.log")
+    batch = spawn(["agents", "--ids", "0-3", *common], tmp_path / "batch.log")
+    try:
+        async with asyncio.timeout(60):
+            while not any(decode(s.payload, WorldState).final for s in await states.get_batch()):
+                pass
+        world.send_signal(signal.SIGINT)  # the user stops the world after the mission
+        code = await exit_of(batch)
+    finally:
+        for proc in (world, batch):
+            proc.kill()
+            proc.wait(timeout=30)
+    assert code == 0
+    log_line(tmp_path / "batch.log", "the world went away after the mission's end", 5)

@@ -10,6 +10,10 @@ import pytest
 
 from cli.orchestrate import run_emulated
 from cli.supervisor import MissionFailedError, RestartIntensity
+from protocol.bus import Bus, BusConfig
+from protocol.codec import decode
+from protocol.keys import Keys
+from protocol.messages import WorldState
 from protocol.scenario import Scenario
 
 
@@ -36,28 +40,32 @@ def batch_pid(swarm: str, ids: str) -> int | None:
     return int(found[0]) if found else None
 
 
-async def kill_batch(swarm: str, ids: str, times: int) -> None:
-    """SIGKILL the batch running `ids` once it runs, `times` times (each time anew)."""
-    killed: set[int] = set()
-    while len(killed) < times:
-        pid = batch_pid(swarm, ids)
-        if pid is not None and pid not in killed:
-            await asyncio.sleep(1.5)  # under way, its checkpoints written
-            os.kill(pid, signal.SIGKILL)
-            killed.add(pid)
-        await asyncio.sleep(0.1)
+async def kill_batch(endpoint: str, swarm: str, ids: str, times: int) -> None:
+    """Once the mission is under way (tick 30, checkpoints written), SIGKILL the batch
+    running `ids`, `times` times (each time the process started anew)."""
+    async with await Bus.open(BusConfig(mode="client", connect=[endpoint])) as bus:
+        states = bus.subscribe(Keys(swarm).world_state)
+        while max(decode(s.payload, WorldState).tick for s in await states.get_batch()) < 30:
+            pass
+        killed: set[int] = set()
+        while len(killed) < times:
+            pid = batch_pid(swarm, ids)
+            if pid is not None and pid not in killed:
+                os.kill(pid, signal.SIGKILL)
+                killed.add(pid)
+            await asyncio.sleep(0.1)
 
 
 def mission() -> Scenario:
     return Scenario.model_validate(
-        {"seed": 8, "ticks": 300, "sensors": {"count": 4}, "emulator": {"checkpoint_every": 10}}
+        {"seed": 8, "ticks": 400, "sensors": {"count": 4}, "emulator": {"checkpoint_every": 10}}
     )
 
 
 @pytest.mark.slow
 def test_a_batch_killed_mid_mission_is_started_again_and_its_sensors_rejoin() -> None:
-    async def killing(_: str, __: object) -> None:
-        await kill_batch("sup-one", "2-3", 1)
+    async def killing(endpoint: str, _: object) -> None:
+        await kill_batch(endpoint, "sup-one", "2-3", 1)
 
     run = run_emulated(mission(), procs=2, swarm="sup-one", during=killing)
     result = asyncio.run(asyncio.wait_for(run, 180))
@@ -71,8 +79,8 @@ def test_a_batch_killed_mid_mission_is_started_again_and_its_sensors_rejoin() ->
 
 @pytest.mark.slow
 def test_a_batch_that_keeps_dying_fails_the_mission_naming_it() -> None:
-    async def killing(_: str, __: object) -> None:
-        await kill_batch("sup-two", "2-3", 2)
+    async def killing(endpoint: str, _: object) -> None:
+        await kill_batch(endpoint, "sup-two", "2-3", 2)
 
     run = run_emulated(
         mission(), procs=2, swarm="sup-two", during=killing, intensity=RestartIntensity(1, 60.0)
