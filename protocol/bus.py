@@ -3,8 +3,9 @@
 One `Bus` per process wraps one zenoh session and turns zenoh's callbacks into asyncio-friendly
 `Inbox` queues. Zenoh 1.x has no asyncio API and runs callbacks on its own threads, so every
 callback here only converts the sample to plain Python values and appends it to a deque; the
-event loop is woken at most once per burst (SPEC 3.3: ~485k msg/s that way, ~33k with one
-``call_soon_threadsafe`` per message), and under sustained load at most once per millisecond.
+event loop is woken at most once per burst, not once per message (each wake-up makes zenoh's
+thread and the loop contend for the GIL), and under sustained load at most once per
+millisecond. `coopsense bench bus` prints the rate this reaches against raw zenoh-python's.
 Nothing here calls zenoh or blocks inside a callback.
 
 What is reliable and what may be lost:
