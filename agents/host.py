@@ -37,7 +37,7 @@ from protocol.codec import encode
 from protocol.frames import Batch, ControlMsg, Delivery, TickMsg, WireMessage, batch
 from protocol.inbound import RejectLog, SharedFrames, accept
 from protocol.keys import KeyError_, Keys, spec_of
-from protocol.lifecycle import StatedFailure, Waiting, presence, run_parts
+from protocol.lifecycle import StatedFailure, Waiting, acknowledge, presence, run_parts
 from protocol.messages import Fault, FaultAck, HostStats, when
 from protocol.scenario import Scenario
 
@@ -155,8 +155,7 @@ class SensorHost:
             at = "at once" if fault.kind == "restart" else when(fault, now)
             said = f"{fault.kind}s sensors {spec_of(chosen)}{how} {at}"
             ack = FaultAck.of(fault, f"sensors-{self.name}", said)
-        with contextlib.suppress(Exception):  # a bus closing under us: nobody to tell
-            self.bus.put(self.keys.fault_ack(ack.part), encode(ack))
+        acknowledge(self.bus, self.keys, ack)
 
     def _on_ticks(self, item: Received) -> None:
         ticks = accept(item.payload, Batch, self.ctx, self.rejects, key=item.key)

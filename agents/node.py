@@ -17,6 +17,7 @@ the two agree to the last bit.
 
 from __future__ import annotations
 
+import contextlib
 import io
 import zipfile
 from collections import Counter
@@ -220,13 +221,8 @@ class SensorNode:
         Returns the checkpoint's tick, or None without one (or with one that does not fit)."""
         saved, at = -1, None
         if data is not None:
-            try:
-                at = self.restore(data)
-                with np.load(io.BytesIO(data), allow_pickle=False) as arrays:
-                    if "incarnation" in arrays:
-                        saved = int(np.asarray(arrays["incarnation"]).ravel()[0])
-            except ValueError:
-                at = None
+            with contextlib.suppress(ValueError):
+                at, saved = self._restore(data)
         self.incarnation = max(tick, saved + 1)
         self.counts["incarnation"] = self.incarnation
         return at
@@ -234,11 +230,18 @@ class SensorNode:
     def restore(self, data: bytes) -> int:
         """Take a `checkpoint` back; returns the tick it was taken at. Raises ValueError on a
         checkpoint of another grid, of other maps, or a damaged one."""
+        return self._restore(data)[0]
+
+    def _restore(self, data: bytes) -> tuple[int, int]:
+        """`restore`, returning the checkpoint's tick and incarnation (-1 in a checkpoint
+        older than incarnations in it)."""
         names = [(name, part) for name in self.fusion for part in _FUSION_PARTS]
         try:
             with np.load(io.BytesIO(data), allow_pickle=False) as saved:
                 arrays = {key: np.asarray(saved[f"{key[0]}.{key[1]}"]) for key in names}
                 tick = int(np.asarray(saved["completed_tick"]).ravel()[0])
+                kept = saved["incarnation"] if "incarnation" in saved else np.array([-1])
+                incarnation = int(np.asarray(kept).ravel()[0])
         except (OSError, KeyError, EOFError, IndexError, ValueError, zipfile.BadZipFile) as err:
             raise ValueError(f"not a checkpoint of these maps: {err}") from None
         for (name, part), value in arrays.items():
@@ -248,7 +251,7 @@ class SensorNode:
                 raise ValueError(f"{name}.{part} holds a NaN or an infinity")
         for (name, part), value in arrays.items():
             setattr(self.fusion[name], part, value.copy())
-        return tick
+        return tick, incarnation
 
     def resync(self) -> None:
         """After a pause: drop the tick in hand and any queued, and wait for the next."""

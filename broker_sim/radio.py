@@ -22,7 +22,6 @@ held until that state comes (or its tick leaves the window).
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import heapq
 import itertools
 import time
@@ -37,7 +36,7 @@ from protocol.codec import encode
 from protocol.frames import Batch, Beacon, RoundFrame, deliveries
 from protocol.inbound import RejectLog, accept
 from protocol.keys import KeyError_, Keys, ids_of
-from protocol.lifecycle import presence
+from protocol.lifecycle import acknowledge, presence
 from protocol.messages import Fault, FaultAck, RadioStats, WorldState, when
 from protocol.scenario import Scenario
 
@@ -122,17 +121,7 @@ class RadioActor:
         if item.key == self.keys.fault:
             fault = accept(item.payload, Fault, self.ctx, self.rejects, key=item.key)
             if fault is not None and fault.kind in _NETWORK_FAULTS:
-                now = max(self.model.positions, default=0)
-                said = f"applies it {when(fault, now)}"
-                if fault.kind == "latency" and not self.realtime:
-                    said += " (lockstep delivers each round whole: a latency changes nothing)"
-                if self.ended_at is not None:
-                    said = f"the mission ended at tick {self.ended_at}"
-                else:
-                    self.pending_faults.append(fault)
-                ack = FaultAck.of(fault, "radio", said, taken=self.ended_at is None)
-                with contextlib.suppress(Exception):  # a bus closing under us
-                    self.bus.put(self.keys.fault_ack("radio"), encode(ack))
+                acknowledge(self.bus, self.keys, self._take(fault))
                 self._apply_due()
             return
         if item.key == self.keys.world_state:
@@ -172,6 +161,17 @@ class RadioActor:
             else:
                 self.model.on_frame(sender, frame.tick, frame.round, data)
                 self.first_seen.setdefault((frame.tick, frame.round), time.monotonic())
+
+    def _take(self, fault: Fault) -> FaultAck:
+        """A network fault heard: pending until its tick, or refused after the mission."""
+        if self.ended_at is not None:
+            said = f"the mission ended at tick {self.ended_at}"
+            return FaultAck.of(fault, "radio", said, taken=False)
+        self.pending_faults.append(fault)
+        said = f"applies it {when(fault, max(self.model.positions, default=0))}"
+        if fault.kind == "latency" and not self.realtime:
+            said += " (lockstep delivers each round whole: a latency changes nothing)"
+        return FaultAck.of(fault, "radio", said)
 
     def _apply_due(self) -> None:
         """Apply the faults whose tick has come (the world's latest state says where we are)."""

@@ -33,7 +33,7 @@ from protocol.codec import encode
 from protocol.frames import Batch, ControlMsg, batch
 from protocol.inbound import RejectLog, accept
 from protocol.keys import KeyError_, Keys, ids_of, spec_of
-from protocol.lifecycle import StatedFailure, Waiting, presence
+from protocol.lifecycle import StatedFailure, Waiting, acknowledge, presence
 from protocol.messages import Fault, FaultAck, HistoryReply, WorldState, f64, i32, when
 from protocol.scenario import Scenario
 
@@ -100,7 +100,7 @@ class WorldActor:
                 fault = accept(item.payload, Fault, self.ctx, self.rejects, key=item.key)
                 if fault is not None:
                     said = f"the mission ended at tick {self.model.tick}"
-                    self._ack(FaultAck.of(fault, "world", said, taken=False))
+                    acknowledge(self.bus, self.keys, FaultAck.of(fault, "world", said, taken=False))
 
     def _take(self, fault: Fault) -> FaultAck:
         """A fault heard, pending until its tick; the answer says what the world does. It
@@ -111,10 +111,6 @@ class WorldActor:
         does = {"kill": f"takes sensors {ids} out", "restart": f"takes sensors {ids} back"}
         said = f"{does.get(fault.kind, 'logs it')} {when(fault, self.model.tick)}"
         return FaultAck.of(fault, "world", said)
-
-    def _ack(self, ack: FaultAck) -> None:
-        with contextlib.suppress(Exception):  # a bus closing under us: nobody to tell
-            self.bus.put(self.keys.fault_ack(ack.part), encode(ack))
 
     def _published(self) -> int:
         pubs = [*self.tick_pubs.values(), self.state_pub, self.readings_pub]
@@ -208,7 +204,7 @@ class WorldActor:
         for item in self.faults_in.get_nowait_all():
             fault = accept(item.payload, Fault, self.ctx, self.rejects, key=item.key)
             if fault is not None:
-                self._ack(self._take(fault))
+                acknowledge(self.bus, self.keys, self._take(fault))
         due = [f for f in self.pending_faults if f.at_tick is None or f.at_tick <= m.tick]
         self.pending_faults = [f for f in self.pending_faults if f not in due]
         for fault in due:

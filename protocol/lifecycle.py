@@ -15,7 +15,9 @@ from collections.abc import AsyncIterator, Coroutine, Sequence
 from typing import Any, Protocol
 
 from protocol.bus import Bus, Token
+from protocol.codec import encode
 from protocol.keys import Keys
+from protocol.messages import FaultAck
 
 log = logging.getLogger("coopsense.parts")
 STOP_GRACE = 5.0
@@ -81,6 +83,13 @@ async def presence(
             with contextlib.suppress(asyncio.CancelledError):
                 await t
         here.withdraw()
+
+
+def acknowledge(bus: Bus, keys: Keys, ack: FaultAck) -> None:
+    """A part's answer to a fault, on admin/fault/ack/<part> (a bus closing under us: nobody
+    is left to tell)."""
+    with contextlib.suppress(Exception):
+        bus.put(keys.fault_ack(ack.part), encode(ack))
 
 
 def causes(err: BaseException | None) -> str:

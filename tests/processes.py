@@ -1,4 +1,4 @@
-"""Our CLI as real processes, for the tests that run parts by hand."""
+"""Our CLI as real processes, for the tests that run parts by hand, and the world's progress."""
 
 import os
 import subprocess
@@ -8,6 +8,10 @@ from pathlib import Path
 
 import pytest
 
+from protocol.bus import Inbox, Received
+from protocol.codec import decode
+from protocol.messages import WorldState
+
 
 def spawn(args: list[str], log: Path) -> subprocess.Popen[bytes]:
     """`python -m cli ARGS` with its output (both streams) in `log`."""
@@ -16,8 +20,22 @@ def spawn(args: list[str], log: Path) -> subprocess.Popen[bytes]:
             [sys.executable, "-m", "cli", *args],
             stdout=out,
             stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
             env=dict(os.environ, PYTHONUNBUFFERED="1"),
+            start_new_session=True,  # a test's signals reach only the process it means
         )
+
+
+async def world_at(states: Inbox[Received], tick: int) -> None:
+    """Wait (bounded by the caller) for a world state of `tick` or later on `states`."""
+    while max(decode(s.payload, WorldState).tick for s in await states.get_batch()) < tick:
+        pass
+
+
+async def world_final(states: Inbox[Received]) -> None:
+    """Wait (bounded by the caller) for the world's final state: the mission's end."""
+    while not any(decode(s.payload, WorldState).final for s in await states.get_batch()):
+        pass
 
 
 def log_line(path: Path, text: str, timeout: float) -> str:

@@ -16,9 +16,9 @@ from cli.app import app
 from protocol.bus import Bus, BusConfig, Router
 from protocol.codec import decode
 from protocol.keys import Keys
-from protocol.messages import Fault, WorldState
+from protocol.messages import Fault
 from tests.conftest import OpenClient
-from tests.processes import spawn
+from tests.processes import spawn, world_final
 
 
 async def send_and_hear(args: list[str]) -> tuple[int, list[Fault]]:
@@ -143,8 +143,7 @@ async def test_the_parts_that_apply_a_fault_say_so_or_why_they_refuse(
             assert [line.split(" from tick")[0] for line in said] == answers, args
         assert all(proc.poll() is None for proc in procs)
         async with asyncio.timeout(120):  # the mission's end
-            while not any(decode(s.payload, WorldState).final for s in await states.get_batch()):
-                pass
+            await world_final(states)
         code, said, _ = await asyncio.to_thread(fault, ["heal"], router_endpoint, "acks")
         assert code == 1
         assert said[0] == "world: refused: the mission ended at tick 600"

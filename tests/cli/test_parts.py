@@ -15,9 +15,9 @@ import pytest
 from protocol.bus import Inbox, LivelinessEvent
 from protocol.codec import decode
 from protocol.keys import Keys
-from protocol.messages import MapReply, WorldState
+from protocol.messages import MapReply
 from tests.conftest import OpenClient
-from tests.processes import log_line, spawn
+from tests.processes import log_line, spawn, world_at, world_final
 
 pytestmark = pytest.mark.slow
 
@@ -202,8 +202,7 @@ async def test_a_batch_killed_mid_mission_and_started_again_rejoins_from_its_che
     alive = bus.watch_liveliness(keys.alive("sensor", "*"))
     try:
         async with asyncio.timeout(60):  # well under way, with checkpoints written
-            while max(decode(s.payload, WorldState).tick for s in await states.get_batch()) < 60:
-                pass
+            await world_at(states, 60)
         crashing.kill()  # SIGKILL: no goodbye
         await seen(alive, keys.alive("sensor", 2), alive=False)
         with np.load(saved / "sensor-2.npz") as before:
@@ -250,8 +249,7 @@ async def test_batches_end_when_the_world_goes_with_1_mid_mission_and_0_after_it
     states = bus.subscribe(keys.world_state)
     try:
         async with asyncio.timeout(60):
-            while max(decode(s.payload, WorldState).tick for s in await states.get_batch()) < 30:
-                pass
+            await world_at(states, 30)
         world.kill()
         codes = await asyncio.gather(*(exit_of(b) for b in batches))
     finally:
@@ -278,8 +276,7 @@ async def test_batches_end_with_0_when_the_world_is_stopped_after_the_mission(
     batch = spawn(["agents", "--ids", "0-3", *common], tmp_path / "batch.log")
     try:
         async with asyncio.timeout(60):
-            while not any(decode(s.payload, WorldState).final for s in await states.get_batch()):
-                pass
+            await world_final(states)
         world.send_signal(signal.SIGINT)  # the user stops the world after the mission
         code = await exit_of(batch)
     finally:

@@ -11,10 +11,9 @@ import pytest
 from cli.orchestrate import run_emulated
 from cli.supervisor import MissionFailedError, RestartIntensity
 from protocol.bus import Bus, BusConfig
-from protocol.codec import decode
 from protocol.keys import Keys
-from protocol.messages import WorldState
 from protocol.scenario import Scenario
+from tests.processes import world_at
 
 
 def test_at_most_max_restarts_in_any_period() -> None:
@@ -45,8 +44,7 @@ async def kill_batch(endpoint: str, swarm: str, ids: str, times: int) -> None:
     running `ids`, `times` times (each time the process started anew)."""
     async with await Bus.open(BusConfig(mode="client", connect=[endpoint])) as bus:
         states = bus.subscribe(Keys(swarm).world_state)
-        while max(decode(s.payload, WorldState).tick for s in await states.get_batch()) < 30:
-            pass
+        await world_at(states, 30)
         killed: set[int] = set()
         while len(killed) < times:
             pid = batch_pid(swarm, ids)

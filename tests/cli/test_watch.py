@@ -38,6 +38,7 @@ from protocol.keys import Keys
 from protocol.messages import HistoryReply, MapReply, RadioStats, Stop, f64
 from protocol.scenario import Scenario
 from tests.conftest import OpenClient
+from tests.processes import spawn
 
 # Small and quick: 4 sensors on a 9 x 7 grid, a 40-tick mission of a second or two; every map
 # runs, so that the commands have variants to choose among.
@@ -69,18 +70,6 @@ class LiveSwarm:
     def args(self) -> list[str]:
         """The options every command needs to find this swarm."""
         return ["-e", self.endpoint, "--scenario", str(self.scenario_file), "--swarm", self.swarm]
-
-
-def _spawn(args: list[str], log: Path) -> subprocess.Popen[bytes]:
-    with log.open("wb") as out:
-        return subprocess.Popen(
-            [sys.executable, "-m", "cli", *args],
-            stdout=out,
-            stderr=subprocess.STDOUT,
-            stdin=subprocess.DEVNULL,
-            env=dict(os.environ, PYTHONUNBUFFERED="1"),
-            start_new_session=True,
-        )
 
 
 def _reap(procs: list[subprocess.Popen[bytes]], grace: float) -> None:
@@ -140,9 +129,9 @@ def running_swarm(folder: Path, swarm: str) -> Iterator[LiveSwarm]:
         live = LiveSwarm(router.endpoint, scenario_file, sc, swarm)
         procs: list[subprocess.Popen[bytes]] = []
         try:
-            procs.append(_spawn(["world", *live.args], folder / "world.log"))
-            procs.append(_spawn(["agents", "--ids", "0-1", *live.args], folder / "a.log"))
-            procs.append(_spawn(["agents", "--ids", "2-3", *live.args], folder / "b.log"))
+            procs.append(spawn(["world", *live.args], folder / "world.log"))
+            procs.append(spawn(["agents", "--ids", "0-1", *live.args], folder / "a.log"))
+            procs.append(spawn(["agents", "--ids", "2-3", *live.args], folder / "b.log"))
             try:
                 asyncio.run(_until_serving(router.endpoint, sc, swarm, procs))
             except (RuntimeError, TimeoutError) as err:
