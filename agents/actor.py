@@ -22,15 +22,15 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from agents.node import Frame, Phase, SensorNode
-from agents.phase_clock import PhaseClock
-from protocol.bus import Bus, Inbox, InboxClosed, IncomingQuery
-from protocol.codec import encode
-from protocol.frames import TickMsg, WireMessage
-from protocol.inbound import RejectLog
-from protocol.keys import Keys
-from protocol.lifecycle import Presence, presence
-from protocol.scenario import Scenario
+from coopsense.agents.node import Frame, Phase, SensorNode
+from coopsense.agents.phase_clock import PhaseClock
+from coopsense.protocol.bus import Bus, Inbox, InboxClosed, IncomingQuery
+from coopsense.protocol.codec import encode
+from coopsense.protocol.frames import TickMsg, WireMessage
+from coopsense.protocol.inbound import RejectLog
+from coopsense.protocol.keys import Keys
+from coopsense.protocol.lifecycle import Presence, presence
+from coopsense.protocol.scenario import Scenario
 
 _IDLE_POLL = 1.0
 _BUSY_SHARE = 0.9  # real time: the share of a tick its phases take

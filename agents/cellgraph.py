@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from agents.edges import expand, ranges
+from coopsense.agents.edges import expand, ranges
 
 IntArray = NDArray[np.int64]
 FloatArray = NDArray[np.float64]

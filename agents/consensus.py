@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from agents.edges import Groups, sum_by_dst
+from coopsense.agents.edges import Groups, sum_by_dst
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]

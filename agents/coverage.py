@@ -15,7 +15,7 @@ from functools import cached_property
 import numpy as np
 from numpy.typing import NDArray
 
-from protocol.scenario import Scenario
+from coopsense.protocol.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
 

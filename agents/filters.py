@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from agents.consensus import (
+from coopsense.agents.consensus import (
     consensus_step,
     design1_weights,
     design2_self_weights,
@@ -19,7 +19,7 @@ from agents.consensus import (
     ratio_estimate,
     self_weights,
 )
-from agents.edges import Groups
+from coopsense.agents.edges import Groups
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]

@@ -14,8 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from agents.edges import Groups
-from protocol.scenario import Scenario
+from coopsense.agents.edges import Groups
+from coopsense.protocol.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]

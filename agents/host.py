@@ -28,18 +28,18 @@ import tempfile
 import time
 from pathlib import Path
 
-from agents.actor import Heard, SensorActor
-from agents.coverage import mission_ticks
-from protocol.bus import Bus, BusConfig, InboxClosed, IncomingQuery, Received, Token
-from protocol.checks import Context
-from protocol.claims import SETTLE, Claim, refused
-from protocol.codec import encode
-from protocol.frames import Batch, ControlMsg, Delivery, TickMsg, WireMessage, batch
-from protocol.inbound import RejectLog, SharedFrames, accept
-from protocol.keys import KeyError_, Keys, spec_of
-from protocol.lifecycle import StatedFailure, Waiting, acknowledge, presence, run_parts
-from protocol.messages import Fault, FaultAck, HostStats, when
-from protocol.scenario import Scenario
+from coopsense.agents.actor import Heard, SensorActor
+from coopsense.agents.coverage import mission_ticks
+from coopsense.protocol.bus import Bus, BusConfig, InboxClosed, IncomingQuery, Received, Token
+from coopsense.protocol.checks import Context
+from coopsense.protocol.claims import SETTLE, Claim, refused
+from coopsense.protocol.codec import encode
+from coopsense.protocol.frames import Batch, ControlMsg, Delivery, TickMsg, WireMessage, batch
+from coopsense.protocol.inbound import RejectLog, SharedFrames, accept
+from coopsense.protocol.keys import KeyError_, Keys, spec_of
+from coopsense.protocol.lifecycle import StatedFailure, Waiting, acknowledge, presence, run_parts
+from coopsense.protocol.messages import Fault, FaultAck, HostStats, when
+from coopsense.protocol.scenario import Scenario
 
 log = logging.getLogger("coopsense.sensors")
 _CHECK_EVERY = 0.5  # seconds between looks at faults due and checkpoints

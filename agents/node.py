@@ -28,16 +28,16 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from agents.cellgraph import local_cell_graph
-from agents.coverage import CoveragePath
-from agents.filters import PaperConsensus, RatioConsensus
-from agents.flocking import FlockingParams, flocking_control
-from agents.fusion import STREAM, TemporalFusion, maps_of
-from agents.link_memory import LinkMemory
-from agents.streaming import RunningSumSensor
-from protocol.frames import Beacon, ControlMsg, RoundFrame, TickMsg, WireMessage
-from protocol.messages import MapReply, f64
-from protocol.scenario import Scenario
+from coopsense.agents.cellgraph import local_cell_graph
+from coopsense.agents.coverage import CoveragePath
+from coopsense.agents.filters import PaperConsensus, RatioConsensus
+from coopsense.agents.flocking import FlockingParams, flocking_control
+from coopsense.agents.fusion import STREAM, TemporalFusion, maps_of
+from coopsense.agents.link_memory import LinkMemory
+from coopsense.agents.streaming import RunningSumSensor
+from coopsense.protocol.frames import Beacon, ControlMsg, RoundFrame, TickMsg, WireMessage
+from coopsense.protocol.messages import MapReply, f64
+from coopsense.protocol.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]

@@ -46,12 +46,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from agents.edges import add_in_order
-from agents.fusion import Index
-from agents.push import push_cells, refresh_phase, round_counter
-from agents.rows import put_rows, take_rows
-from protocol.frames import RoundFrame
-from protocol.scenario import Scenario
+from coopsense.agents.edges import add_in_order
+from coopsense.agents.fusion import Index
+from coopsense.agents.push import push_cells, refresh_phase, round_counter
+from coopsense.agents.rows import put_rows, take_rows
+from coopsense.protocol.frames import RoundFrame
+from coopsense.protocol.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]

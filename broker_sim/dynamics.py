@@ -7,8 +7,8 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from broker_sim.streams import Stream, uniform
-from protocol.scenario import Scenario
+from coopsense.broker_sim.streams import Stream, uniform
+from coopsense.protocol.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from protocol.scenario import FieldSpec, GridSpec
+from coopsense.protocol.scenario import FieldSpec, GridSpec
 
 FloatArray = NDArray[np.float64]
 

@@ -4,15 +4,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from broker_sim.centralized import CentralizedFusion
-from protocol.bus import Bus, InboxClosed, IncomingQuery
-from protocol.checks import Context
-from protocol.codec import encode
-from protocol.inbound import RejectLog, accept
-from protocol.keys import Keys
-from protocol.lifecycle import presence
-from protocol.messages import MapReply, ReadingsMsg, f64
-from protocol.scenario import Scenario
+from coopsense.broker_sim.centralized import CentralizedFusion
+from coopsense.protocol.bus import Bus, InboxClosed, IncomingQuery
+from coopsense.protocol.checks import Context
+from coopsense.protocol.codec import encode
+from coopsense.protocol.inbound import RejectLog, accept
+from coopsense.protocol.keys import Keys
+from coopsense.protocol.lifecycle import presence
+from coopsense.protocol.messages import MapReply, ReadingsMsg, f64
+from coopsense.protocol.scenario import Scenario
 
 
 class FusionCentreActor:

@@ -10,12 +10,12 @@ import asyncio
 from collections.abc import Callable, Iterable
 from typing import Literal
 
-from broker_sim.fusion_centre import FusionCentreActor
-from broker_sim.radio import RadioActor
-from broker_sim.world import WorldActor
-from protocol.bus import Bus, BusConfig
-from protocol.lifecycle import Part, run_parts
-from protocol.scenario import Scenario
+from coopsense.broker_sim.fusion_centre import FusionCentreActor
+from coopsense.broker_sim.radio import RadioActor
+from coopsense.broker_sim.world import WorldActor
+from coopsense.protocol.bus import Bus, BusConfig
+from coopsense.protocol.lifecycle import Part, run_parts
+from coopsense.protocol.scenario import Scenario
 
 BrokerRole = Literal["world", "radio", "fusion"]
 _MAKERS: dict[str, Callable[[Bus, Scenario, str], Part]] = {

@@ -13,12 +13,12 @@ from collections.abc import Callable
 
 import numpy as np
 
-from agents.node import Frame, SensorNode
-from broker_sim.radio_model import RadioModel
-from broker_sim.world_model import WorldModel
-from protocol.checks import Context
-from protocol.codec import encode
-from protocol.frames import (
+from coopsense.agents.node import Frame, SensorNode
+from coopsense.broker_sim.radio_model import RadioModel
+from coopsense.broker_sim.world_model import WorldModel
+from coopsense.protocol.checks import Context
+from coopsense.protocol.codec import encode
+from coopsense.protocol.frames import (
     Batch,
     Beacon,
     ControlMsg,
@@ -31,7 +31,7 @@ from protocol.frames import (
     read,
     read_frame,
 )
-from protocol.scenario import Scenario
+from coopsense.protocol.scenario import Scenario
 
 Tally = Callable[[str, bytes], None]
 

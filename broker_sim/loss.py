@@ -12,8 +12,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from broker_sim.streams import Stream, uniform
-from protocol.scenario import LossSpec
+from coopsense.broker_sim.streams import Stream, uniform
+from coopsense.protocol.scenario import LossSpec
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]

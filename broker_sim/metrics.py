@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from broker_sim.geometry import pairs_within
+from coopsense.broker_sim.geometry import pairs_within
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]

@@ -29,16 +29,23 @@ from collections import defaultdict
 
 import numpy as np
 
-from broker_sim.radio_model import RadioModel
-from protocol.bus import Bus, InboxClosed, IncomingQuery, LivelinessEvent, Publisher, Received
-from protocol.checks import Context
-from protocol.codec import encode
-from protocol.frames import Batch, Beacon, RoundFrame, deliveries
-from protocol.inbound import RejectLog, accept
-from protocol.keys import KeyError_, Keys, ids_of
-from protocol.lifecycle import acknowledge, presence
-from protocol.messages import Fault, FaultAck, RadioStats, WorldState, when
-from protocol.scenario import Scenario
+from coopsense.broker_sim.radio_model import RadioModel
+from coopsense.protocol.bus import (
+    Bus,
+    InboxClosed,
+    IncomingQuery,
+    LivelinessEvent,
+    Publisher,
+    Received,
+)
+from coopsense.protocol.checks import Context
+from coopsense.protocol.codec import encode
+from coopsense.protocol.frames import Batch, Beacon, RoundFrame, deliveries
+from coopsense.protocol.inbound import RejectLog, accept
+from coopsense.protocol.keys import KeyError_, Keys, ids_of
+from coopsense.protocol.lifecycle import acknowledge, presence
+from coopsense.protocol.messages import Fault, FaultAck, RadioStats, WorldState, when
+from coopsense.protocol.scenario import Scenario
 
 _POLL = 0.05
 _NETWORK_FAULTS = ("loss", "latency", "partition", "heal")  # the radio's to apply

@@ -18,11 +18,11 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from broker_sim.geometry import directed_edges
-from broker_sim.loss import LossModel
-from broker_sim.streams import Stream, uniform
-from protocol.messages import Fault, WorldState
-from protocol.scenario import LossSpec, Scenario
+from coopsense.broker_sim.geometry import directed_edges
+from coopsense.broker_sim.loss import LossModel
+from coopsense.broker_sim.streams import Stream, uniform
+from coopsense.protocol.messages import Fault, WorldState
+from coopsense.protocol.scenario import LossSpec, Scenario
 
 IntArray = NDArray[np.int64]
 FloatArray = NDArray[np.float64]

@@ -20,19 +20,19 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from agents.cellgraph import CellGraph, build_cell_graph
-from agents.coverage import CoveragePath, mission_ticks
-from agents.filters import PaperConsensus, RatioConsensus
-from agents.flocking import FlockingParams, flocking_control
-from agents.fusion import STREAM, TemporalFusion, maps_of
-from broker_sim import metrics
-from broker_sim.centralized import CentralizedFusion
-from broker_sim.dynamics import initial_state, integrate
-from broker_sim.geometry import directed_edges
-from broker_sim.loss import LossModel
-from broker_sim.sensing import Readings, Sensing
-from broker_sim.stream_reference import RunningSumSwarm
-from protocol.scenario import Scenario
+from coopsense.agents.cellgraph import CellGraph, build_cell_graph
+from coopsense.agents.coverage import CoveragePath, mission_ticks
+from coopsense.agents.filters import PaperConsensus, RatioConsensus
+from coopsense.agents.flocking import FlockingParams, flocking_control
+from coopsense.agents.fusion import STREAM, TemporalFusion, maps_of
+from coopsense.broker_sim import metrics
+from coopsense.broker_sim.centralized import CentralizedFusion
+from coopsense.broker_sim.dynamics import initial_state, integrate
+from coopsense.broker_sim.geometry import directed_edges
+from coopsense.broker_sim.loss import LossModel
+from coopsense.broker_sim.sensing import Readings, Sensing
+from coopsense.broker_sim.stream_reference import RunningSumSwarm
+from coopsense.protocol.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]

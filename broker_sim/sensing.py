@@ -12,9 +12,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from broker_sim.field import cell_centres, field_values
-from broker_sim.streams import Stream, normal
-from protocol.scenario import Scenario
+from coopsense.broker_sim.field import cell_centres, field_values
+from coopsense.broker_sim.streams import Stream, normal
+from coopsense.protocol.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]

@@ -16,11 +16,11 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from agents.edges import add_in_order, by_rank
-from agents.link_memory import LinkMemory
-from agents.push import push_cells, refresh_phase
-from agents.streaming import epoch_of, split
-from protocol.scenario import Scenario
+from coopsense.agents.edges import add_in_order, by_rank
+from coopsense.agents.link_memory import LinkMemory
+from coopsense.agents.push import push_cells, refresh_phase
+from coopsense.agents.streaming import epoch_of, split
+from coopsense.protocol.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]

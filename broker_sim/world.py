@@ -26,16 +26,23 @@ from typing import Any
 
 import numpy as np
 
-from broker_sim.world_model import WorldModel
-from protocol.bus import Bus, InboxClosed, IncomingQuery, LivelinessEvent, Publisher, Received
-from protocol.checks import Context
-from protocol.codec import encode
-from protocol.frames import Batch, ControlMsg, batch
-from protocol.inbound import RejectLog, accept
-from protocol.keys import KeyError_, Keys, ids_of, spec_of
-from protocol.lifecycle import StatedFailure, Waiting, acknowledge, presence
-from protocol.messages import Fault, FaultAck, HistoryReply, WorldState, f64, i32, when
-from protocol.scenario import Scenario
+from coopsense.broker_sim.world_model import WorldModel
+from coopsense.protocol.bus import (
+    Bus,
+    InboxClosed,
+    IncomingQuery,
+    LivelinessEvent,
+    Publisher,
+    Received,
+)
+from coopsense.protocol.checks import Context
+from coopsense.protocol.codec import encode
+from coopsense.protocol.frames import Batch, ControlMsg, batch
+from coopsense.protocol.inbound import RejectLog, accept
+from coopsense.protocol.keys import KeyError_, Keys, ids_of, spec_of
+from coopsense.protocol.lifecycle import StatedFailure, Waiting, acknowledge, presence
+from coopsense.protocol.messages import Fault, FaultAck, HistoryReply, WorldState, f64, i32, when
+from coopsense.protocol.scenario import Scenario
 
 log = logging.getLogger("coopsense.world")
 _RESEND = 1.0  # seconds before a silent sensor's tick is sent again

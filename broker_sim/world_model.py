@@ -14,12 +14,12 @@ from collections import Counter
 import numpy as np
 from numpy.typing import NDArray
 
-from agents.coverage import CoveragePath, mission_ticks
-from broker_sim.dynamics import initial_state, integrate
-from broker_sim.sensing import Sensing
-from protocol.frames import ControlMsg, TickMsg
-from protocol.messages import ReadingsMsg, WorldState, f64, i32
-from protocol.scenario import Scenario
+from coopsense.agents.coverage import CoveragePath, mission_ticks
+from coopsense.broker_sim.dynamics import initial_state, integrate
+from coopsense.broker_sim.sensing import Sensing
+from coopsense.protocol.frames import ControlMsg, TickMsg
+from coopsense.protocol.messages import ReadingsMsg, WorldState, f64, i32
+from coopsense.protocol.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
 

@@ -19,9 +19,25 @@ from typing import Annotated, Any
 
 import typer
 
-from cli.common import ScenarioFile, Seed, Swarm, fail, parse_ids, scenario_from, swarm_name
-from protocol.access import ADMIN, BROKER, AccessPlan, TlsError, acl, make_tls, write_users
-from protocol.keys import DEFAULT_SWARM
+from coopsense.cli.common import (
+    ScenarioFile,
+    Seed,
+    Swarm,
+    fail,
+    parse_ids,
+    scenario_from,
+    swarm_name,
+)
+from coopsense.protocol.access import (
+    ADMIN,
+    BROKER,
+    AccessPlan,
+    TlsError,
+    acl,
+    make_tls,
+    write_users,
+)
+from coopsense.protocol.keys import DEFAULT_SWARM
 
 
 def _private(path: Path, text: str) -> None:

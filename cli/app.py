@@ -28,35 +28,41 @@ if TYPE_CHECKING:  # typer's own copy of click, for the types its groups are dec
 # name -> (the module whose `register(app)` declares it, its one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "run": (
-        "cli.run",
+        "coopsense.cli.run",
         "Run the mission over Zenoh: router, world, radio, fusion centre and sensors.",
     ),
     "reproduce": (
-        "cli.reproduce",
+        "coopsense.cli.reproduce",
         "Regenerate the paper's figures 4-9 from the reference simulation.",
     ),
-    "router": ("cli.parts", "Run a Zenoh router (multicast scouting off) until interrupted."),
-    "world": ("cli.parts", "Run the world, the radio and the fusion centre (or some of them)."),
-    "agents": ("cli.parts", "Run a batch of sensor actors in this process."),
+    "router": (
+        "coopsense.cli.parts",
+        "Run a Zenoh router (multicast scouting off) until interrupted.",
+    ),
+    "world": (
+        "coopsense.cli.parts",
+        "Run the world, the radio and the fusion centre (or some of them).",
+    ),
+    "agents": ("coopsense.cli.parts", "Run a batch of sensor actors in this process."),
     "bench": (
-        "cli.bench",
+        "coopsense.cli.bench",
         "Measure the reference simulation, the emulators, the per-frame codec, the bus.",
     ),
     "watch": (
-        "cli.watch",
+        "coopsense.cli.watch",
         "Watch a running swarm: per sensor its tick, neighbours, map error, frames, drops.",
     ),
     "map": (
-        "cli.map_fetch",
+        "coopsense.cli.map_fetch",
         "Fetch one sensor's map from a running swarm and write it as PNG or JSON.",
     ),
-    "fault": ("cli.fault", "Inject a fault into a running swarm."),
+    "fault": ("coopsense.cli.fault", "Inject a fault into a running swarm."),
     "reliability": (
-        "cli.reliability_cmd",
+        "coopsense.cli.reliability_cmd",
         "Inject faults into small emulated missions and write the reliability report.",
     ),
     "access": (
-        "cli.access_cmd",
+        "coopsense.cli.access_cmd",
         "Write the users, passwords and ACL rules that close a swarm to strangers.",
     ),
 }

@@ -9,15 +9,15 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from cli.bench_bus import bench_bus
-from cli.bench_codec import bench_codec
-from cli.bench_help import bench_help
-from cli.bench_lockstep import bench_lockstep
-from cli.bench_realtime import bench_realtime
-from cli.bench_reference import bench_reference
-from cli.bench_traffic import bench_traffic
-from cli.summary import json_safe
-from cli.tables import fitted
+from coopsense.cli.bench_bus import bench_bus
+from coopsense.cli.bench_codec import bench_codec
+from coopsense.cli.bench_help import bench_help
+from coopsense.cli.bench_lockstep import bench_lockstep
+from coopsense.cli.bench_realtime import bench_realtime
+from coopsense.cli.bench_reference import bench_reference
+from coopsense.cli.bench_traffic import bench_traffic
+from coopsense.cli.summary import json_safe
+from coopsense.cli.tables import fitted
 
 Which = Literal["all", "reference", "lockstep", "codec", "traffic", "bus", "realtime", "help"]
 

@@ -24,7 +24,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
 
-from protocol.bus import Bus, BusConfig, Router
+from coopsense.protocol.bus import Bus, BusConfig, Router
 
 _POLL = 0.002
 _STALL = 10.0  # seconds without progress after which a round counts what it got

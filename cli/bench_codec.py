@@ -22,15 +22,15 @@ from typing import Any
 
 import numpy as np
 
-from agents.coverage import mission_ticks
-from broker_sim.lockstep import run_lockstep_inprocess
-from broker_sim.radio_model import RadioModel
-from protocol.checks import Context
-from protocol.codec import decode
-from protocol.frames import Batch, RoundFrame, batch, deliveries, read, read_frame
-from protocol.messages import WorldState
-from protocol.scenario import Scenario
-from protocol.wire import peek
+from coopsense.agents.coverage import mission_ticks
+from coopsense.broker_sim.lockstep import run_lockstep_inprocess
+from coopsense.broker_sim.radio_model import RadioModel
+from coopsense.protocol.checks import Context
+from coopsense.protocol.codec import decode
+from coopsense.protocol.frames import Batch, RoundFrame, batch, deliveries, read, read_frame
+from coopsense.protocol.messages import WorldState
+from coopsense.protocol.scenario import Scenario
+from coopsense.protocol.wire import peek
 
 Slot = tuple[int, int]
 

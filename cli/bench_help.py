@@ -20,7 +20,7 @@ def bench_help(runs: int = 9) -> dict[str, Any]:
     for _ in range(runs):
         started = time.perf_counter()
         subprocess.run(
-            [sys.executable, "-m", "cli", "--help"],
+            [sys.executable, "-m", "coopsense", "--help"],
             capture_output=True,
             check=True,
             env=env,

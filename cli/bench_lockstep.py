@@ -15,10 +15,10 @@ import time
 from collections import Counter
 from typing import Any
 
-from broker_sim.lockstep import run_lockstep_inprocess
-from broker_sim.reference import run_reference
-from cli.orchestrate import run_emulated
-from protocol.scenario import Scenario
+from coopsense.broker_sim.lockstep import run_lockstep_inprocess
+from coopsense.broker_sim.reference import run_reference
+from coopsense.cli.orchestrate import run_emulated
+from coopsense.protocol.scenario import Scenario
 
 
 def traffic_per_tick(scenario: Scenario, ticks: int) -> dict[str, float]:

@@ -32,13 +32,13 @@ from typing import Any
 
 import numpy as np
 
-from agents.fusion import STREAM
-from broker_sim import metrics
-from broker_sim.field import cell_centres, field_values
-from cli.bench_reference import _slope, scaled_scenario
-from cli.orchestrate import run_emulated
-from cli.supervisor import MissionFailedError
-from protocol.scenario import Scenario
+from coopsense.agents.fusion import STREAM
+from coopsense.broker_sim import metrics
+from coopsense.broker_sim.field import cell_centres, field_values
+from coopsense.cli.bench_reference import _slope, scaled_scenario
+from coopsense.cli.orchestrate import run_emulated
+from coopsense.cli.supervisor import MissionFailedError
+from coopsense.protocol.scenario import Scenario
 
 HOLDS_RATE = 0.95
 HOLDS_OVERRUN = 0.05

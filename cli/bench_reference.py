@@ -17,8 +17,8 @@ import time
 import tracemalloc
 from typing import Any
 
-from broker_sim.reference import run_reference
-from protocol.scenario import Scenario
+from coopsense.broker_sim.reference import run_reference
+from coopsense.protocol.scenario import Scenario
 
 PER_TICK = ("ratio", "design1", "design2")  # every filter but the streaming one
 

@@ -20,14 +20,14 @@ from typing import Any
 
 import numpy as np
 
-from agents.coverage import mission_ticks
-from agents.fusion import STREAM
-from broker_sim import metrics
-from broker_sim.lockstep import run_lockstep_inprocess
-from broker_sim.reference import run_reference
-from protocol.frames import Batch, RoundFrame
-from protocol.scenario import Scenario
-from protocol.wire import peek
+from coopsense.agents.coverage import mission_ticks
+from coopsense.agents.fusion import STREAM
+from coopsense.broker_sim import metrics
+from coopsense.broker_sim.lockstep import run_lockstep_inprocess
+from coopsense.broker_sim.reference import run_reference
+from coopsense.protocol.frames import Batch, RoundFrame
+from coopsense.protocol.scenario import Scenario
+from coopsense.protocol.wire import peek
 
 HOSTS = 2
 

@@ -18,9 +18,9 @@ from typing import Annotated, Any, Literal
 import typer
 from pydantic import ValidationError
 
-from protocol.bus import BusConfig
-from protocol.keys import KeyError_, check_swarm
-from protocol.scenario import Scenario, ScenarioError, load_scenario, parse_scenario
+from coopsense.protocol.bus import BusConfig
+from coopsense.protocol.keys import KeyError_, check_swarm
+from coopsense.protocol.scenario import Scenario, ScenarioError, load_scenario, parse_scenario
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 

@@ -26,7 +26,7 @@ from typing import Annotated, Any, Literal
 import typer
 from pydantic import ValidationError
 
-from cli.common import (
+from coopsense.cli.common import (
     Cfg,
     Connect,
     Listen,
@@ -43,11 +43,11 @@ from cli.common import (
     scenario_from,
     swarm_name,
 )
-from protocol.bus import Bus, BusConfig, BusError
-from protocol.checks import Context, Rejected
-from protocol.codec import decode, encode
-from protocol.keys import DEFAULT_SWARM, Keys
-from protocol.messages import Fault, FaultAck, FaultKind
+from coopsense.protocol.bus import Bus, BusConfig, BusError
+from coopsense.protocol.checks import Context, Rejected
+from coopsense.protocol.codec import decode, encode
+from coopsense.protocol.keys import DEFAULT_SWARM, Keys
+from coopsense.protocol.messages import Fault, FaultAck, FaultKind
 
 _ANSWER_WITHIN = 3.0  # seconds the parts have to answer
 _QUIET = 0.5  # once the world has answered, seconds without another answer that end the wait

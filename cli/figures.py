@@ -23,7 +23,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Rectangle
 from numpy.typing import NDArray
 
-from protocol.scenario import GridSpec
+from coopsense.protocol.scenario import GridSpec
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]

@@ -14,10 +14,10 @@ from collections.abc import Iterator
 
 import numpy as np
 
-from protocol.bus import Bus, BusConfig
-from protocol.frames import Batch, Beacon, TickMsg, batch, delivery
-from protocol.keys import Keys, spec_of
-from protocol.wire import FORMAT, HEADER, MAGIC
+from coopsense.protocol.bus import Bus, BusConfig
+from coopsense.protocol.frames import Batch, Beacon, TickMsg, batch, delivery
+from coopsense.protocol.keys import Keys, spec_of
+from coopsense.protocol.wire import FORMAT, HEADER, MAGIC
 
 NAN = struct.pack("<d", float("nan"))
 

@@ -22,8 +22,8 @@ import numpy as np
 import typer
 from matplotlib.figure import Figure
 
-from agents.fusion import answer_map
-from cli.common import (
+from coopsense.agents.fusion import answer_map
+from coopsense.cli.common import (
     EXIT_FAILED,
     EXIT_INTERRUPTED,
     EXIT_USAGE,
@@ -43,12 +43,12 @@ from cli.common import (
     scenario_from,
     swarm_name,
 )
-from cli.figures import _CONF_CMAP, DPI, _finite_range, _show_map
-from cli.snapshot import FloatArray, map_of, parse_map, pick_variant
-from protocol.bus import Bus, BusConfig, BusError, QueryError
-from protocol.keys import DEFAULT_SWARM, Keys
-from protocol.messages import MapReply
-from protocol.scenario import FILTERS, GridSpec, Scenario
+from coopsense.cli.figures import _CONF_CMAP, DPI, _finite_range, _show_map
+from coopsense.cli.snapshot import FloatArray, map_of, parse_map, pick_variant
+from coopsense.protocol.bus import Bus, BusConfig, BusError, QueryError
+from coopsense.protocol.keys import DEFAULT_SWARM, Keys
+from coopsense.protocol.messages import MapReply
+from coopsense.protocol.scenario import FILTERS, GridSpec, Scenario
 
 FORMATS = (".png", ".json")
 _RETRY = 0.1  # seconds between queries while the sensor does not answer

@@ -27,11 +27,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from agents.coverage import mission_ticks
-from agents.fusion import maps_of
-from agents.streaming import swarm_mass_error
-from cli.supervisor import MissionFailedError, RestartIntensity, Supervisor
-from protocol.access import (
+from coopsense.agents.coverage import mission_ticks
+from coopsense.agents.fusion import maps_of
+from coopsense.agents.streaming import swarm_mass_error
+from coopsense.cli.supervisor import MissionFailedError, RestartIntensity, Supervisor
+from coopsense.protocol.access import (
     ADMIN,
     BROKER,
     AccessPlan,
@@ -39,10 +39,10 @@ from protocol.access import (
     router_settings,
     write_users,
 )
-from protocol.bus import Bus, BusConfig, Router, free_tcp_endpoint, local_endpoint
-from protocol.codec import decode, encode
-from protocol.keys import DEFAULT_SWARM, Keys
-from protocol.messages import (
+from coopsense.protocol.bus import Bus, BusConfig, Router, free_tcp_endpoint, local_endpoint
+from coopsense.protocol.codec import decode, encode
+from coopsense.protocol.keys import DEFAULT_SWARM, Keys
+from coopsense.protocol.messages import (
     Fault,
     HistoryReply,
     HostStats,
@@ -51,7 +51,7 @@ from protocol.messages import (
     Stop,
     WorldState,
 )
-from protocol.scenario import Scenario
+from coopsense.protocol.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
 _QUERY_TIMEOUT = 10.0
@@ -137,7 +137,7 @@ def _spawn(
     # appended to: a worker started again keeps the log of the one that died
     with (log_dir / f"{name}.log").open("ab") as log:  # the child keeps its own descriptor
         return subprocess.Popen(  # noqa: S603 - our own interpreter running our own CLI
-            [sys.executable, "-m", "cli", *args],
+            [sys.executable, "-m", "coopsense", *args],
             stdout=log,
             stderr=subprocess.STDOUT,
             stdin=subprocess.DEVNULL,

@@ -15,9 +15,9 @@ from typing import Annotated
 import typer
 from rich.console import Console
 
-from agents.host import ClaimRefusedError, run_sensors
-from broker_sim.host import BrokerRole, run_broker
-from cli.common import (
+from coopsense.agents.host import ClaimRefusedError, run_sensors
+from coopsense.broker_sim.host import BrokerRole, run_broker
+from coopsense.cli.common import (
     Cfg,
     Connect,
     Listen,
@@ -35,12 +35,12 @@ from cli.common import (
     scenario_from,
     swarm_name,
 )
-from cli.orchestrate import collect_at_end
-from cli.run import print_report, write_outputs
-from cli.supervisor import MissionFailedError
-from protocol.bus import Bus, BusConfig, BusError, Router, free_tcp_endpoint
-from protocol.keys import DEFAULT_SWARM, Keys
-from protocol.scenario import Scenario
+from coopsense.cli.orchestrate import collect_at_end
+from coopsense.cli.run import print_report, write_outputs
+from coopsense.cli.supervisor import MissionFailedError
+from coopsense.protocol.bus import Bus, BusConfig, BusError, Router, free_tcp_endpoint
+from coopsense.protocol.keys import DEFAULT_SWARM, Keys
+from coopsense.protocol.scenario import Scenario
 
 log = logging.getLogger("coopsense.world")
 

@@ -22,17 +22,17 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from agents.fusion import STREAM
-from broker_sim import metrics
-from broker_sim.field import cell_centres, field_values
-from broker_sim.reference import run_reference
-from cli.flood import flood
-from cli.orchestrate import EmulatorResult, run_emulated, split_ids
-from protocol.access import AccessPlan
-from protocol.bus import Bus, BusConfig, BusError
-from protocol.keys import Keys
-from protocol.messages import Fault, MapReply
-from protocol.scenario import Scenario
+from coopsense.agents.fusion import STREAM
+from coopsense.broker_sim import metrics
+from coopsense.broker_sim.field import cell_centres, field_values
+from coopsense.broker_sim.reference import run_reference
+from coopsense.cli.flood import flood
+from coopsense.cli.orchestrate import EmulatorResult, run_emulated, split_ids
+from coopsense.protocol.access import AccessPlan
+from coopsense.protocol.bus import Bus, BusConfig, BusError
+from coopsense.protocol.keys import Keys
+from coopsense.protocol.messages import Fault, MapReply
+from coopsense.protocol.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
 SENSORS = 10

@@ -7,8 +7,8 @@ from typing import Annotated
 
 import typer
 
-from cli.common import fail
-from cli.reliability import ALL, Check, write_report
+from coopsense.cli.common import fail
+from coopsense.cli.reliability import ALL, Check, write_report
 
 
 def register(app: typer.Typer) -> None:

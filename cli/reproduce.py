@@ -27,7 +27,7 @@ from rich import box
 from rich.console import Console
 from rich.table import Table
 
-from agents.consensus import (
+from coopsense.agents.consensus import (
     consensus_step,
     design1_bound,
     design1_weights,
@@ -37,17 +37,17 @@ from agents.consensus import (
     ratio_estimate,
     self_weights,
 )
-from agents.coverage import mission_ticks
-from agents.edges import Groups
-from broker_sim import metrics
-from broker_sim.field import cell_centres, field_values
-from broker_sim.geometry import directed_edges
-from broker_sim.reference import ReferenceResult, ReferenceSimulation
-from broker_sim.sensing import measurement_variance
-from cli import figures
-from cli.common import scenario_from
-from cli.progress import ProgressBar
-from cli.summary import (
+from coopsense.agents.coverage import mission_ticks
+from coopsense.agents.edges import Groups
+from coopsense.broker_sim import metrics
+from coopsense.broker_sim.field import cell_centres, field_values
+from coopsense.broker_sim.geometry import directed_edges
+from coopsense.broker_sim.reference import ReferenceResult, ReferenceSimulation
+from coopsense.broker_sim.sensing import measurement_variance
+from coopsense.cli import figures
+from coopsense.cli.common import scenario_from
+from coopsense.cli.progress import ProgressBar
+from coopsense.cli.summary import (
     CENTRALIZED,
     VARIANT_COLUMNS,
     fmt,
@@ -59,8 +59,8 @@ from cli.summary import (
     variant_rows,
     variants_table,
 )
-from cli.tables import fitted
-from protocol.scenario import FILTERS, Scenario
+from coopsense.cli.tables import fitted
+from coopsense.protocol.scenario import FILTERS, Scenario
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]

@@ -17,11 +17,11 @@ import numpy as np
 import typer
 from rich.console import Console
 
-from agents.fusion import answer_map
-from broker_sim import metrics
-from broker_sim.field import cell_centres, field_values
-from cli import figures
-from cli.common import (
+from coopsense.agents.fusion import answer_map
+from coopsense.broker_sim import metrics
+from coopsense.broker_sim.field import cell_centres, field_values
+from coopsense.cli import figures
+from coopsense.cli.common import (
     EXIT_FAILED,
     EXIT_INTERRUPTED,
     Listen,
@@ -34,13 +34,20 @@ from cli.common import (
     scenario_from,
     swarm_name,
 )
-from cli.orchestrate import EmulatorResult, run_emulated
-from cli.progress import ProgressBar
-from cli.summary import CENTRALIZED, fmt, json_safe, map_stats, pairs_table, variants_table
-from cli.supervisor import MissionFailedError
-from cli.tables import fitted
-from protocol.bus import BusError, local_endpoint
-from protocol.keys import DEFAULT_SWARM
+from coopsense.cli.orchestrate import EmulatorResult, run_emulated
+from coopsense.cli.progress import ProgressBar
+from coopsense.cli.summary import (
+    CENTRALIZED,
+    fmt,
+    json_safe,
+    map_stats,
+    pairs_table,
+    variants_table,
+)
+from coopsense.cli.supervisor import MissionFailedError
+from coopsense.cli.tables import fitted
+from coopsense.protocol.bus import BusError, local_endpoint
+from coopsense.protocol.keys import DEFAULT_SWARM
 
 DEFAULT_OUT = Path("out/run")
 _LOGGED = ("kind", "tick", "wall", "sensors")

@@ -19,14 +19,14 @@ from typing import Any, TypeVar
 import numpy as np
 from numpy.typing import NDArray
 
-from agents.fusion import answer_map
-from broker_sim import metrics
-from protocol.bus import Bus, InboxClosed, LivelinessEvent, QueryError, Received
-from protocol.checks import Rejected
-from protocol.codec import decode
-from protocol.keys import KeyError_, Keys
-from protocol.messages import MapReply, Message, RadioStats
-from protocol.scenario import Scenario
+from coopsense.agents.fusion import answer_map
+from coopsense.broker_sim import metrics
+from coopsense.protocol.bus import Bus, InboxClosed, LivelinessEvent, QueryError, Received
+from coopsense.protocol.checks import Rejected
+from coopsense.protocol.codec import decode
+from coopsense.protocol.keys import KeyError_, Keys
+from coopsense.protocol.messages import MapReply, Message, RadioStats
+from coopsense.protocol.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
 M = TypeVar("M", bound=Message)

@@ -12,7 +12,7 @@ from rich import box
 from rich.console import Console
 from rich.table import Table
 
-from broker_sim import metrics
+from coopsense.broker_sim import metrics
 
 FloatArray = NDArray[np.float64]
 CENTRALIZED = "centralized"

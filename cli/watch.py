@@ -31,7 +31,7 @@ from rich.live import Live
 from rich.table import Table
 from rich.text import Text
 
-from cli.common import (
+from coopsense.cli.common import (
     EXIT_FAILED,
     EXIT_OK,
     Cfg,
@@ -50,11 +50,11 @@ from cli.common import (
     scenario_from,
     swarm_name,
 )
-from cli.snapshot import Presence, Snapshot, take_snapshot
-from cli.tables import fitted
-from protocol.bus import Bus, BusConfig, BusError
-from protocol.keys import DEFAULT_SWARM, Keys
-from protocol.scenario import Scenario
+from coopsense.cli.snapshot import Presence, Snapshot, take_snapshot
+from coopsense.cli.tables import fitted
+from coopsense.protocol.bus import Bus, BusConfig, BusError
+from coopsense.protocol.keys import DEFAULT_SWARM, Keys
+from coopsense.protocol.scenario import Scenario
 
 # A first look waits this long at most for the liveliness tokens zenoh reports as history.
 SETTLE = 1.0

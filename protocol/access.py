@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from protocol.keys import Keys, spec_of
+from coopsense.protocol.keys import Keys, spec_of
 
 ALL_MESSAGES = [
     "put",

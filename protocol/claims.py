@@ -17,7 +17,7 @@ import secrets
 import time
 from dataclasses import dataclass
 
-from protocol.keys import KeyError_, ids_of, spec_of
+from coopsense.protocol.keys import KeyError_, ids_of, spec_of
 
 SETTLE = 0.5  # seconds to gather the swarm's claims before judging them
 

@@ -19,9 +19,9 @@ from typing import Any, TypeVar
 import numpy as np
 from pydantic import ValidationError
 
-from protocol.checks import Rejected
-from protocol.messages import ALL_MESSAGES, Message
-from protocol.wire import DEFAULT_LIMITS, Limits
+from coopsense.protocol.checks import Rejected
+from coopsense.protocol.messages import ALL_MESSAGES, Message
+from coopsense.protocol.wire import DEFAULT_LIMITS, Limits
 
 MAGIC = b"CS"
 FORMAT = 1

@@ -18,7 +18,7 @@ from typing import Any, ClassVar, Self, TypeVar
 import numpy as np
 from numpy.typing import NDArray
 
-from protocol.checks import (
+from coopsense.protocol.checks import (
     Context,
     Rejected,
     all_finite,
@@ -27,7 +27,7 @@ from protocol.checks import (
     increasing_in_blocks,
     sorted_ids_in,
 )
-from protocol.wire import DEFAULT_LIMITS, Block, Layout, Limits, Parsed, encode, parse
+from coopsense.protocol.wire import DEFAULT_LIMITS, Block, Layout, Limits, Parsed, encode, parse
 
 AnyArray = NDArray[Any]
 W = TypeVar("W", bound="WireMessage")

@@ -15,11 +15,11 @@ from collections import Counter
 from collections.abc import Callable
 from typing import TypeVar, cast
 
-from protocol.checks import Context, Rejected
-from protocol.codec import decode
-from protocol.frames import Beacon, RoundFrame, WireMessage, read
-from protocol.messages import Message
-from protocol.wire import DEFAULT_LIMITS, Limits, peek
+from coopsense.protocol.checks import Context, Rejected
+from coopsense.protocol.codec import decode
+from coopsense.protocol.frames import Beacon, RoundFrame, WireMessage, read
+from coopsense.protocol.messages import Message
+from coopsense.protocol.wire import DEFAULT_LIMITS, Limits, peek
 
 M = TypeVar("M", bound=Message | WireMessage)
 log = logging.getLogger("coopsense.inbound")

@@ -14,10 +14,10 @@ import logging
 from collections.abc import AsyncIterator, Coroutine, Sequence
 from typing import Any, Protocol
 
-from protocol.bus import Bus, Token
-from protocol.codec import encode
-from protocol.keys import Keys
-from protocol.messages import FaultAck
+from coopsense.protocol.bus import Bus, Token
+from coopsense.protocol.codec import encode
+from coopsense.protocol.keys import Keys
+from coopsense.protocol.messages import FaultAck
 
 log = logging.getLogger("coopsense.parts")
 STOP_GRACE = 5.0

@@ -19,7 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from protocol.checks import Context, Rejected, all_finite, ids_in
+from coopsense.protocol.checks import Context, Rejected, all_finite, ids_in
 
 
 @dataclass(frozen=True)
@@ -207,7 +207,7 @@ class Fault(Message):
         if self.kind == "loss":
             if self.loss is None:
                 raise ValueError("a loss fault gives the loss model")
-            from protocol.scenario import LossSpec  # noqa: PLC0415 - scenario imports no message
+            from coopsense.protocol.scenario import LossSpec  # noqa: PLC0415 - scenario imports no message
 
             LossSpec.model_validate(self.loss)
         if self.kind == "partition" and len(self.groups) < 2:

@@ -40,7 +40,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from protocol.checks import Rejected
+from coopsense.protocol.checks import Rejected
 
 MAGIC = b"CS"
 FORMAT = 2

@@ -11,7 +11,7 @@ from collections.abc import AsyncIterator, Awaitable, Callable, Iterator
 import pytest
 import pytest_asyncio
 
-from protocol.bus import Bus, BusConfig, Router, free_tcp_endpoint
+from coopsense.protocol.bus import Bus, BusConfig, Router, free_tcp_endpoint
 
 OpenClient = Callable[[], Awaitable[Bus]]
 

@@ -35,12 +35,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from agents.coverage import mission_ticks
-from protocol.bus import Bus, BusConfig
-from protocol.codec import decode, encode
-from protocol.keys import Keys
-from protocol.messages import MapReply, RadioStats, Stop, WorldState
-from protocol.scenario import load_scenario
+from coopsense.agents.coverage import mission_ticks
+from coopsense.protocol.bus import Bus, BusConfig
+from coopsense.protocol.codec import decode, encode
+from coopsense.protocol.keys import Keys
+from coopsense.protocol.messages import MapReply, RadioStats, Stop, WorldState
+from coopsense.protocol.scenario import load_scenario
 
 REPO = Path(__file__).resolve().parent.parent
 HOST_ADDR = {"a": "10.231.0.1", "b": "10.231.0.2", "c": "10.231.0.3"}

@@ -8,16 +8,16 @@ from pathlib import Path
 
 import pytest
 
-from protocol.bus import Inbox, Received
-from protocol.codec import decode
-from protocol.messages import WorldState
+from coopsense.protocol.bus import Inbox, Received
+from coopsense.protocol.codec import decode
+from coopsense.protocol.messages import WorldState
 
 
 def spawn(args: list[str], log: Path) -> subprocess.Popen[bytes]:
     """`python -m cli ARGS` with its output (both streams) in `log`."""
     with log.open("wb") as out:
         return subprocess.Popen(
-            [sys.executable, "-m", "cli", *args],
+            [sys.executable, "-m", "coopsense", *args],
             stdout=out,
             stderr=subprocess.STDOUT,
             stdin=subprocess.DEVNULL,

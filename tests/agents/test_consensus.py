@@ -4,7 +4,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agents.consensus import (
+from coopsense.agents.consensus import (
     consensus_step,
     design1_bound,
     design1_weights,
@@ -15,7 +15,7 @@ from agents.consensus import (
     ratio_estimate,
     self_weights,
 )
-from agents.edges import Groups
+from coopsense.agents.edges import Groups
 
 FloatArray = np.ndarray
 

@@ -1,7 +1,7 @@
 import numpy as np
 
-from agents.coverage import CoveragePath, mission_ticks
-from protocol.scenario import Scenario
+from coopsense.agents.coverage import CoveragePath, mission_ticks
+from coopsense.protocol.scenario import Scenario
 
 
 def test_path_mows_the_paper_area_with_lines_three_apart() -> None:

@@ -4,8 +4,8 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agents.edges import add_in_order, by_rank
-from agents.rows import put_rows, take_rows
+from coopsense.agents.edges import add_in_order, by_rank
+from coopsense.agents.rows import put_rows, take_rows
 
 
 @settings(max_examples=200, deadline=None)

@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from agents.flocking import (
+from coopsense.agents.flocking import (
     FlockingParams,
     bump,
     flocking_control,
@@ -11,10 +11,10 @@ from agents.flocking import (
     sigma_norm,
     sigmoid_phi,
 )
-from broker_sim import metrics
-from broker_sim.dynamics import initial_state, integrate
-from broker_sim.geometry import directed_edges
-from protocol.scenario import Scenario
+from coopsense.broker_sim import metrics
+from coopsense.broker_sim.dynamics import initial_state, integrate
+from coopsense.broker_sim.geometry import directed_edges
+from coopsense.protocol.scenario import Scenario
 
 
 def test_sigma_norm_by_hand() -> None:

@@ -1,7 +1,7 @@
 import numpy as np
 
-from agents.fusion import TemporalFusion
-from broker_sim.centralized import CentralizedFusion
+from coopsense.agents.fusion import TemporalFusion
+from coopsense.broker_sim.centralized import CentralizedFusion
 
 
 def test_weighted_update_is_eq_30_step_by_step() -> None:

@@ -3,7 +3,7 @@ whose beacons come late, but never one that left a clean link (its shares would 
 
 import numpy as np
 
-from agents.link_memory import LinkMemory
+from coopsense.agents.link_memory import LinkMemory
 
 R, DT, HOLD = 10.0, 0.1, 3
 ME = np.array([0])

@@ -7,14 +7,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agents.cellgraph import build_cell_graph, local_cell_graph
-from agents.fusion import STREAM, VARIANTS
-from agents.node import Phase, SensorNode, _PaperTick, _TickState
-from agents.streaming import RunningSumSensor, swarm_mass_error
-from broker_sim.lockstep import run_lockstep_inprocess
-from broker_sim.reference import run_reference
-from protocol.frames import Beacon, ControlMsg, RoundFrame, TickMsg
-from protocol.scenario import Scenario
+from coopsense.agents.cellgraph import build_cell_graph, local_cell_graph
+from coopsense.agents.fusion import STREAM, VARIANTS
+from coopsense.agents.node import Phase, SensorNode, _PaperTick, _TickState
+from coopsense.agents.streaming import RunningSumSensor, swarm_mass_error
+from coopsense.broker_sim.lockstep import run_lockstep_inprocess
+from coopsense.broker_sim.reference import run_reference
+from coopsense.protocol.frames import Beacon, ControlMsg, RoundFrame, TickMsg
+from coopsense.protocol.scenario import Scenario
 
 
 def small(**extra: Any) -> Scenario:

@@ -2,7 +2,7 @@
 
 from dataclasses import dataclass, field
 
-from agents.phase_clock import PhaseClock
+from coopsense.agents.phase_clock import PhaseClock
 
 PHASE = 0.015
 

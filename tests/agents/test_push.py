@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from agents.push import estimates, push_cells, refresh_phase, round_counter
+from coopsense.agents.push import estimates, push_cells, refresh_phase, round_counter
 
 REFRESH = 5
 

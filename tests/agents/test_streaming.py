@@ -3,8 +3,8 @@ and frames that carry only what their receivers do not hold yet."""
 
 import numpy as np
 
-from agents.streaming import RunningSumSensor, swarm_mass_error
-from protocol.frames import RoundFrame
+from coopsense.agents.streaming import RunningSumSensor, swarm_mass_error
+from coopsense.protocol.frames import RoundFrame
 
 
 def swarm(n: int = 3, cells: int = 2, tolerance: float = 0.0) -> list[RunningSumSensor]:

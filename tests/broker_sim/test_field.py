@@ -2,8 +2,8 @@ import math
 
 import numpy as np
 
-from broker_sim.field import cell_centres, field_values, gaussian_density
-from protocol.scenario import FieldSpec, GaussianComponent, GridSpec
+from coopsense.broker_sim.field import cell_centres, field_values, gaussian_density
+from coopsense.protocol.scenario import FieldSpec, GaussianComponent, GridSpec
 
 
 def test_grid_has_625_cells_centred_from_minus_6_to_6() -> None:

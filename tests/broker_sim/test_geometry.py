@@ -2,7 +2,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from broker_sim.geometry import directed_edges, pairs_within
+from coopsense.broker_sim.geometry import directed_edges, pairs_within
 
 
 def brute_pairs(q: np.ndarray, r: float) -> set[tuple[int, int]]:

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from broker_sim.loss import LossModel
-from protocol.scenario import LossSpec
+from coopsense.broker_sim.loss import LossModel
+from coopsense.protocol.scenario import LossSpec
 
 
 def links(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

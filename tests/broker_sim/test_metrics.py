@@ -2,7 +2,7 @@ import math
 
 import numpy as np
 
-from broker_sim import metrics
+from coopsense.broker_sim import metrics
 
 
 def test_map_rmse_counts_unknown_cells_as_zero_and_skips_unobserved_ones() -> None:

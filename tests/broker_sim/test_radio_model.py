@@ -1,8 +1,8 @@
 import numpy as np
 
-from broker_sim.radio_model import RadioModel
-from protocol.messages import WorldState, f64, i32
-from protocol.scenario import Scenario
+from coopsense.broker_sim.radio_model import RadioModel
+from coopsense.protocol.messages import WorldState, f64, i32
+from coopsense.protocol.scenario import Scenario
 
 
 def scenario(loss: dict[str, object] | None = None) -> Scenario:

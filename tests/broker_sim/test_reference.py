@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from agents.fusion import STREAM, VARIANTS
-from broker_sim.reference import ReferenceResult, run_reference
-from protocol.scenario import FILTERS, Scenario
+from coopsense.agents.fusion import STREAM, VARIANTS
+from coopsense.broker_sim.reference import ReferenceResult, run_reference
+from coopsense.protocol.scenario import FILTERS, Scenario
 
 pytestmark = pytest.mark.slow
 

@@ -1,7 +1,7 @@
 import numpy as np
 
-from broker_sim.sensing import Sensing, measurement_variance
-from protocol.scenario import Scenario
+from coopsense.broker_sim.sensing import Sensing, measurement_variance
+from coopsense.protocol.scenario import Scenario
 
 
 def test_variance_is_eq_5() -> None:

@@ -1,6 +1,6 @@
 import numpy as np
 
-from broker_sim.streams import Stream, hash64, normal, uniform
+from coopsense.broker_sim.streams import Stream, hash64, normal, uniform
 
 
 def test_a_draw_depends_only_on_its_coordinates() -> None:

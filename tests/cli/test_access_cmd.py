@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from cli.app import app
-from protocol.bus import Bus, BusConfig, BusError, Router, free_tcp_endpoint
+from coopsense.cli.app import app
+from coopsense.protocol.bus import Bus, BusConfig, BusError, Router, free_tcp_endpoint
 
 
 def test_the_files_close_a_router_to_strangers_and_open_it_to_the_parts(tmp_path: Path) -> None:

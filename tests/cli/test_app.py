@@ -8,7 +8,7 @@ import pytest
 import typer
 from typer.testing import CliRunner
 
-from cli.app import COMMANDS, app, load_command
+from coopsense.cli.app import COMMANDS, app, load_command
 
 HEAVY = ("numpy", "zenoh", "pydantic", "matplotlib")
 
@@ -16,7 +16,7 @@ _PRINT_HELP = f"""
 import atexit, sys
 atexit.register(lambda: print(sorted(m for m in {HEAVY!r} if m in sys.modules), file=sys.stderr))
 sys.argv = ["coopsense", "--help"]
-from cli.app import main
+from coopsense.cli.app import main
 main()
 """
 

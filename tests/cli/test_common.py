@@ -4,8 +4,8 @@ from pathlib import Path
 import pytest
 import typer
 
-from cli.common import parse_ids, scenario_from
-from protocol.scenario import Scenario
+from coopsense.cli.common import parse_ids, scenario_from
+from coopsense.protocol.scenario import Scenario
 
 
 def test_seed_and_overrides_apply_on_top_of_the_file(tmp_path: Path) -> None:

@@ -12,11 +12,11 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from cli.app import app
-from protocol.bus import Bus, BusConfig, Router
-from protocol.codec import decode
-from protocol.keys import Keys
-from protocol.messages import Fault
+from coopsense.cli.app import app
+from coopsense.protocol.bus import Bus, BusConfig, Router
+from coopsense.protocol.codec import decode
+from coopsense.protocol.keys import Keys
+from coopsense.protocol.messages import Fault
 from tests.conftest import OpenClient
 from tests.processes import spawn, world_final
 
@@ -70,7 +70,7 @@ def test_a_bad_fault_is_refused_and_nothing_is_sent(args: list[str]) -> None:
 def fault(args: list[str], endpoint: str, swarm: str) -> tuple[int, list[str], str]:
     """`coopsense fault ARGS` as a user runs it: exit code, the lines it printed, its stderr."""
     done = subprocess.run(
-        [sys.executable, "-m", "cli", "fault", *args, "-e", endpoint, "--swarm", swarm],
+        [sys.executable, "-m", "coopsense", "fault", *args, "-e", endpoint, "--swarm", swarm],
         capture_output=True,
         text=True,
         timeout=60,

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 
-from broker_sim.field import cell_centres
-from cli import figures
-from protocol.scenario import GridSpec
+from coopsense.broker_sim.field import cell_centres
+from coopsense.cli import figures
+from coopsense.protocol.scenario import GridSpec
 
 FloatArray = NDArray[np.float64]
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

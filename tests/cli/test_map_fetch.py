@@ -13,12 +13,12 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from cli.app import app
-from cli.map_fetch import write_atomically
-from protocol.bus import Bus, BusConfig, IncomingQuery, free_tcp_endpoint
-from protocol.codec import decode
-from protocol.keys import Keys
-from protocol.messages import MapReply
+from coopsense.cli.app import app
+from coopsense.cli.map_fetch import write_atomically
+from coopsense.protocol.bus import Bus, BusConfig, IncomingQuery, free_tcp_endpoint
+from coopsense.protocol.codec import decode
+from coopsense.protocol.keys import Keys
+from coopsense.protocol.messages import MapReply
 from tests.cli.test_watch import WAIT, LiveSwarm, running_swarm
 from tests.conftest import OpenClient
 
@@ -182,7 +182,7 @@ async def test_a_malformed_answer_exits_1(
     proc = await asyncio.create_subprocess_exec(
         sys.executable,
         "-m",
-        "cli",
+        "coopsense",
         "map",
         "-e",
         router_endpoint,

@@ -20,10 +20,10 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 
-from agents.coverage import mission_ticks
-from agents.fusion import VARIANTS
-from broker_sim.reference import run_reference
-from protocol.scenario import load_scenario
+from coopsense.agents.coverage import mission_ticks
+from coopsense.agents.fusion import VARIANTS
+from coopsense.broker_sim.reference import run_reference
+from coopsense.protocol.scenario import load_scenario
 from tests.netns import HOST_ADDR, Hosts, NetnsUnavailableError
 
 pytestmark = [pytest.mark.netns, pytest.mark.slow, pytest.mark.timeout(240)]
@@ -92,7 +92,7 @@ def test_a_mission_spread_over_three_hosts(hosts: Hosts, tmp_path: Path) -> None
     endpoint = f"tcp/{HOST_ADDR['a']}:{PORT}"
     common = ["-e", endpoint, "--scenario", str(scenario), "--swarm", f"netns-{os.getpid()}"]
 
-    router = hosts.python("a", "router", "-m", "cli", "router", "-l", endpoint)
+    router = hosts.python("a", "router", "-m", "coopsense", "router", "-l", endpoint)
     wait_for(
         lambda: "router listening" in hosts.log("router") or router.poll() is not None,
         20,
@@ -107,9 +107,11 @@ def test_a_mission_spread_over_three_hosts(hosts: Hosts, tmp_path: Path) -> None
     wait_for(lambda: ready.exists() or follower.poll() is not None, 20, "the follower in A", hosts)
     assert ready.exists(), hosts.logs()
 
-    world = hosts.python("a", "world", "-m", "cli", "world", *common)
+    world = hosts.python("a", "world", "-m", "coopsense", "world", *common)
     agents = {
-        host: hosts.python(host, f"agents-{host}", "-m", "cli", "agents", "--ids", ids, *common)
+        host: hosts.python(
+            host, f"agents-{host}", "-m", "coopsense", "agents", "--ids", ids, *common
+        )
         for host, ids in GROUPS.items()
     }
 

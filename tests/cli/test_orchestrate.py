@@ -6,12 +6,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agents.fusion import MAPS, STREAM
-from broker_sim.reference import run_reference
-from cli.orchestrate import EmulatorResult, run_emulated, split_ids
-from cli.run import report_of
-from protocol.messages import Fault
-from protocol.scenario import Scenario
+from coopsense.agents.fusion import MAPS, STREAM
+from coopsense.broker_sim.reference import run_reference
+from coopsense.cli.orchestrate import EmulatorResult, run_emulated, split_ids
+from coopsense.cli.run import report_of
+from coopsense.protocol.messages import Fault
+from coopsense.protocol.scenario import Scenario
 
 pytestmark = pytest.mark.slow
 

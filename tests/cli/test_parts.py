@@ -12,10 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from protocol.bus import Inbox, LivelinessEvent
-from protocol.codec import decode
-from protocol.keys import Keys
-from protocol.messages import MapReply
+from coopsense.protocol.bus import Inbox, LivelinessEvent
+from coopsense.protocol.codec import decode
+from coopsense.protocol.keys import Keys
+from coopsense.protocol.messages import MapReply
 from tests.conftest import OpenClient
 from tests.processes import log_line, spawn, world_at, world_final
 

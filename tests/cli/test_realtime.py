@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 
-from agents.fusion import STREAM
-from broker_sim import metrics
-from broker_sim.field import cell_centres, field_values
-from cli.orchestrate import EmulatorResult, run_emulated
-from protocol.scenario import Scenario
+from coopsense.agents.fusion import STREAM
+from coopsense.broker_sim import metrics
+from coopsense.broker_sim.field import cell_centres, field_values
+from coopsense.cli.orchestrate import EmulatorResult, run_emulated
+from coopsense.protocol.scenario import Scenario
 
 pytestmark = pytest.mark.slow
 

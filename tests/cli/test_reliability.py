@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import pytest
 
-from cli import reliability
-from cli.reliability import Check
+from coopsense.cli import reliability
+from coopsense.cli.reliability import Check
 
 pytestmark = pytest.mark.slow
 

@@ -14,11 +14,11 @@ import typer
 from rich.console import Console
 from typer.testing import CliRunner, Result
 
-from agents.fusion import STREAM, VARIANTS
-from broker_sim.geometry import directed_edges
-from broker_sim.metrics import largest_component_fraction
-from cli.progress import ProgressBar
-from cli.reproduce import (
+from coopsense.agents.fusion import STREAM, VARIANTS
+from coopsense.broker_sim.geometry import directed_edges
+from coopsense.broker_sim.metrics import largest_component_fraction
+from coopsense.cli.progress import ProgressBar
+from coopsense.cli.reproduce import (
     FIG4_PLOT_ITERATIONS,
     FIG4_SENSORS,
     FIG4_TOLERANCE,
@@ -27,7 +27,7 @@ from cli.reproduce import (
     print_summary,
     register,
 )
-from protocol.scenario import Scenario, parse_scenario
+from coopsense.protocol.scenario import Scenario, parse_scenario
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 

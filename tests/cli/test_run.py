@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from agents.fusion import MAPS
-from cli.app import app
-from cli.run import warnings_of
-from protocol.bus import free_tcp_endpoint
+from coopsense.agents.fusion import MAPS
+from coopsense.cli.app import app
+from coopsense.cli.run import warnings_of
+from coopsense.protocol.bus import free_tcp_endpoint
 
 pytestmark = pytest.mark.slow
 
@@ -112,7 +112,7 @@ def test_ctrl_c_stops_every_worker_and_exits_130(tmp_path: Path) -> None:
         [
             sys.executable,
             "-m",
-            "cli",
+            "coopsense",
             "run",
             "--scenario",
             str(scenario),

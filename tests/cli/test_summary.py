@@ -3,7 +3,7 @@ import math
 
 import numpy as np
 
-from cli.summary import json_safe, map_stats
+from coopsense.cli.summary import json_safe, map_stats
 
 
 def test_json_safe_turns_non_finite_into_null() -> None:

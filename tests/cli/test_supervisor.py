@@ -8,11 +8,11 @@ import subprocess
 
 import pytest
 
-from cli.orchestrate import run_emulated
-from cli.supervisor import MissionFailedError, RestartIntensity
-from protocol.bus import Bus, BusConfig
-from protocol.keys import Keys
-from protocol.scenario import Scenario
+from coopsense.cli.orchestrate import run_emulated
+from coopsense.cli.supervisor import MissionFailedError, RestartIntensity
+from coopsense.protocol.bus import Bus, BusConfig
+from coopsense.protocol.keys import Keys
+from coopsense.protocol.scenario import Scenario
 from tests.processes import world_at
 
 

@@ -5,8 +5,8 @@ from typing import Any
 
 from rich.console import Console
 
-from cli.bench import _table
-from cli.tables import fitted
+from coopsense.cli.bench import _table
+from coopsense.cli.tables import fitted
 
 # a row of `coopsense bench bus` as its benchmark returns it
 BUS_ROW: dict[str, object] = {

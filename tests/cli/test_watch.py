@@ -29,14 +29,14 @@ import pytest
 from rich.console import Console
 from typer.testing import CliRunner
 
-from cli.app import app
-from cli.snapshot import Replies, Snapshot, build_snapshot, pick_variant
-from cli.watch import render
-from protocol.bus import Bus, BusConfig, Inbox, IncomingQuery, Router, free_tcp_endpoint
-from protocol.codec import decode, encode
-from protocol.keys import Keys
-from protocol.messages import HistoryReply, MapReply, RadioStats, Stop, f64
-from protocol.scenario import Scenario
+from coopsense.cli.app import app
+from coopsense.cli.snapshot import Replies, Snapshot, build_snapshot, pick_variant
+from coopsense.cli.watch import render
+from coopsense.protocol.bus import Bus, BusConfig, Inbox, IncomingQuery, Router, free_tcp_endpoint
+from coopsense.protocol.codec import decode, encode
+from coopsense.protocol.keys import Keys
+from coopsense.protocol.messages import HistoryReply, MapReply, RadioStats, Stop, f64
+from coopsense.protocol.scenario import Scenario
 from tests.conftest import OpenClient
 from tests.processes import spawn
 
@@ -199,7 +199,7 @@ def test_once_prints_a_table_with_a_row_per_sensor(live: LiveSwarm) -> None:
 
 def test_the_live_view_refreshes_until_ctrl_c(live: LiveSwarm) -> None:
     proc = subprocess.Popen(
-        [sys.executable, "-m", "cli", "watch", *live.args, "--interval", "0.2"],
+        [sys.executable, "-m", "coopsense", "watch", *live.args, "--interval", "0.2"],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         env=dict(os.environ, PYTHONUNBUFFERED="1", COLUMNS="100"),
@@ -296,7 +296,7 @@ async def test_malformed_replies_are_counted_and_skipped(
     proc = await asyncio.create_subprocess_exec(
         sys.executable,
         "-m",
-        "cli",
+        "coopsense",
         "watch",
         "-e",
         router_endpoint,

@@ -9,9 +9,9 @@ from pathlib import Path
 import pytest
 import pytest_asyncio
 
-from protocol.access import AccessPlan, acl, router_settings, write_users
-from protocol.bus import Bus, BusConfig, BusError, Router, free_tcp_endpoint
-from protocol.keys import Keys
+from coopsense.protocol.access import AccessPlan, acl, router_settings, write_users
+from coopsense.protocol.bus import Bus, BusConfig, BusError, Router, free_tcp_endpoint
+from coopsense.protocol.keys import Keys
 
 KEYS = Keys("acl")
 SETTLE = 0.5  # declarations reach the router; then puts are sent and we look

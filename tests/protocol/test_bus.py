@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 from pydantic import ValidationError
 
-from protocol.bus import (
+from coopsense.protocol.bus import (
     Bus,
     BusClosedError,
     BusConfig,

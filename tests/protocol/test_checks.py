@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from protocol.checks import (
+from coopsense.protocol.checks import (
     Rejected,
     all_finite,
     at_least,

@@ -2,8 +2,8 @@
 
 import pytest
 
-from protocol.claims import Claim, refused
-from protocol.keys import KeyError_, Keys
+from coopsense.protocol.claims import Claim, refused
+from coopsense.protocol.keys import KeyError_, Keys
 
 
 def test_the_oldest_claim_holds_the_ids_both_claim() -> None:

@@ -7,10 +7,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from protocol.checks import Context
-from protocol.codec import decode, encode
-from protocol.inbound import RejectLog, accept
-from protocol.messages import (
+from coopsense.protocol.checks import Context
+from coopsense.protocol.codec import decode, encode
+from coopsense.protocol.inbound import RejectLog, accept
+from coopsense.protocol.messages import (
     ALL_MESSAGES,
     Fault,
     HostStats,
@@ -19,7 +19,7 @@ from protocol.messages import (
     f64,
     i32,
 )
-from protocol.wire import Limits
+from coopsense.protocol.wire import Limits
 
 CTX = Context(n_sensors=20, n_cells=625, dims=2)
 

@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from protocol.checks import Context, Rejected
-from protocol.frames import (
+from coopsense.protocol.checks import Context, Rejected
+from coopsense.protocol.frames import (
     Batch,
     Beacon,
     ControlMsg,

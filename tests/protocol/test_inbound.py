@@ -5,9 +5,9 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from protocol.checks import Context
-from protocol.frames import Beacon, RoundFrame
-from protocol.inbound import RejectLog, SharedFrames, accept
+from coopsense.protocol.checks import Context
+from coopsense.protocol.frames import Beacon, RoundFrame
+from coopsense.protocol.inbound import RejectLog, SharedFrames, accept
 
 CTX = Context(n_sensors=20, n_cells=625, dims=2)
 

@@ -2,7 +2,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from protocol.keys import KeyError_, Keys, check_swarm, ids_of, spec_of
+from coopsense.protocol.keys import KeyError_, Keys, check_swarm, ids_of, spec_of
 
 
 def test_every_per_host_key_parses_back_with_the_hosts_ids() -> None:

@@ -5,7 +5,7 @@ import logging
 
 import pytest
 
-from protocol.lifecycle import Waiting, causes, run_parts
+from coopsense.protocol.lifecycle import Waiting, causes, run_parts
 from tests.conftest import OpenClient
 
 

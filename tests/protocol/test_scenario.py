@@ -3,7 +3,7 @@ from pathlib import Path
 
 import pytest
 
-from protocol.scenario import Scenario, ScenarioError, load_scenario, parse_scenario
+from coopsense.protocol.scenario import Scenario, ScenarioError, load_scenario, parse_scenario
 
 
 def test_defaults_are_the_paper_scenario() -> None:

@@ -8,8 +8,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from protocol.checks import Rejected
-from protocol.wire import DEFAULT_LIMITS, Block, Layout, Limits, encode, parse
+from coopsense.protocol.checks import Rejected
+from coopsense.protocol.wire import DEFAULT_LIMITS, Block, Layout, Limits, encode, parse
 
 LAYOUT = Layout(
     9, 3, [Block(1, "ids", "<i4"), Block(2, "links", "<i8", 2), Block(40, "sums", "<f8", 2)]
