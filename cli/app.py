@@ -28,41 +28,41 @@ if TYPE_CHECKING:  # typer's own copy of click, for the types its groups are dec
 # name -> (the module whose `register(app)` declares it, its one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "run": (
-        "coopsense.cli.run",
+        "coopsense.cli.commands.run",
         "Run the mission over Zenoh: router, world, radio, fusion centre and sensors.",
     ),
     "reproduce": (
-        "coopsense.cli.reproduce",
+        "coopsense.cli.commands.reproduce",
         "Regenerate the paper's figures 4-9 from the reference simulation.",
     ),
     "router": (
-        "coopsense.cli.parts",
+        "coopsense.cli.commands.parts",
         "Run a Zenoh router (multicast scouting off) until interrupted.",
     ),
     "world": (
-        "coopsense.cli.parts",
+        "coopsense.cli.commands.parts",
         "Run the world, the radio and the fusion centre (or some of them).",
     ),
-    "agents": ("coopsense.cli.parts", "Run a batch of sensor actors in this process."),
+    "agents": ("coopsense.cli.commands.parts", "Run a batch of sensor actors in this process."),
     "bench": (
-        "coopsense.cli.bench",
+        "coopsense.cli.commands.bench",
         "Measure the reference simulation, the emulators, the per-frame codec, the bus.",
     ),
     "watch": (
-        "coopsense.cli.watch",
+        "coopsense.cli.commands.watch",
         "Watch a running swarm: per sensor its tick, neighbours, map error, frames, drops.",
     ),
     "map": (
-        "coopsense.cli.map_fetch",
+        "coopsense.cli.commands.map",
         "Fetch one sensor's map from a running swarm and write it as PNG or JSON.",
     ),
-    "fault": ("coopsense.cli.fault", "Inject a fault into a running swarm."),
+    "fault": ("coopsense.cli.commands.fault", "Inject a fault into a running swarm."),
     "reliability": (
-        "coopsense.cli.reliability_cmd",
+        "coopsense.cli.commands.reliability",
         "Inject faults into small emulated missions and write the reliability report.",
     ),
     "access": (
-        "coopsense.cli.access_cmd",
+        "coopsense.cli.commands.access",
         "Write the users, passwords and ACL rules that close a swarm to strangers.",
     ),
 }

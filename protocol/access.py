@@ -16,18 +16,14 @@ host is named by its ids (`keys.spec_of`),
 while broker and admin may use every key of the swarm. So a process running sensors can
 neither forge another sensor's frames nor read its traffic (the radio and the world take from a
 host only what its name covers); the ACL is applied by the router, before any of our code sees
-a message. `make_tls` adds encryption: a certificate authority of the
-swarm's own and a router certificate it signed, so parts connect on tls/ endpoints and trust
-only that router.
+a message. (The files, the users file and TLS certificates, are made on the cli side:
+`cli.mission.secrets`.)
 """
 
 from __future__ import annotations
 
 import json
-import os
 import secrets
-import shutil
-import subprocess
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -154,76 +150,9 @@ def _each(ids: list[int], *builders: Any) -> list[str]:
     return [build(i) for build in builders for i in ids]
 
 
-def write_users(plan: AccessPlan, path: Path) -> Path:
-    """The usrpwd dictionary (user:password lines), readable by its owner only."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    with os.fdopen(fd, "w") as out:
-        out.writelines(f"{user}:{password}\n" for user, password in plan.passwords.items())
-    return path
-
-
 def router_settings(plan: AccessPlan, users_file: Path) -> list[str]:
     """`--cfg`-style KEY=VALUE settings that make a router enforce the plan."""
     return [
         f"transport/auth/usrpwd/dictionary_file={json.dumps(str(users_file))}",
         f"access_control={json.dumps(acl(plan))}",
     ]
-
-
-@dataclass(frozen=True)
-class TlsFiles:
-    """A certificate authority of our own and the router's certificate, signed by it."""
-
-    ca: Path
-    cert: Path
-    key: Path
-
-    def router_settings(self) -> list[str]:
-        """The router listens on tls/ endpoints with this certificate."""
-        return [
-            f"transport/link/tls/listen_private_key={json.dumps(str(self.key))}",
-            f"transport/link/tls/listen_certificate={json.dumps(str(self.cert))}",
-        ]
-
-    def client_settings(self) -> list[str]:
-        """A part trusts the router's certificate because this authority signed it."""
-        return [f"transport/link/tls/root_ca_certificate={json.dumps(str(self.ca))}"]
-
-
-class TlsError(RuntimeError):
-    """The certificates could not be made (openssl missing or failing)."""
-
-
-def make_tls(folder: Path, hosts: list[str]) -> TlsFiles:
-    """A fresh CA and a router certificate valid for `hosts` (names or IP addresses), made
-    with the openssl command; the keys are readable by their owner only."""
-    openssl = shutil.which("openssl")
-    if openssl is None:
-        raise TlsError("openssl is not installed: it makes the certificates")
-    folder.mkdir(parents=True, exist_ok=True)
-    ca, ca_key = folder / "ca.pem", folder / "ca.key"
-    cert, key, csr = folder / "router.pem", folder / "router.key", folder / "router.csr"
-    names = ",".join(
-        f"IP:{h}" if h.replace(".", "").isdigit() or ":" in h else f"DNS:{h}" for h in hosts
-    )
-    ext = folder / "router.ext"
-    ext.write_text(f"subjectAltName={names}\n")
-    steps = [
-        ["req", "-x509", "-newkey", "rsa:2048", "-nodes", "-keyout", str(ca_key), "-out",
-         str(ca), "-days", "365", "-subj", "/CN=coopsense swarm CA"],
-        ["req", "-newkey", "rsa:2048", "-nodes", "-keyout", str(key), "-out", str(csr),
-         "-subj", f"/CN={hosts[0]}"],
-        ["x509", "-req", "-in", str(csr), "-CA", str(ca), "-CAkey", str(ca_key),
-         "-CAcreateserial", "-out", str(cert), "-days", "365", "-extfile", str(ext)],
-    ]  # fmt: skip
-    for args in steps:
-        done = subprocess.run(  # noqa: S603 - the system's openssl with our own arguments
-            [openssl, *args], capture_output=True, text=True, check=False
-        )
-        if done.returncode != 0:
-            raise TlsError(f"openssl {args[0]} failed: {done.stderr.strip()[:300]}")
-    for secret in (ca_key, key):
-        secret.chmod(0o600)
-    csr.unlink(missing_ok=True)
-    return TlsFiles(ca, cert, key)

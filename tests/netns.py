@@ -1,4 +1,4 @@
-"""Three hosts on one machine, as network namespaces, for tests/cli/test_netns.py.
+"""Three hosts on one machine, as network namespaces, for tests/cli/mission/test_netns.py.
 
 `Hosts.create` makes the namespaces ``cs-<pid>-<hex>-a``, ``-b`` and ``-c``, brings ``lo`` up in
 each and joins A to B and A to C with one veth pair each, addressed point to point::

@@ -14,7 +14,7 @@ from coopsense.protocol.messages import WorldState
 
 
 def spawn(args: list[str], log: Path) -> subprocess.Popen[bytes]:
-    """`python -m cli ARGS` with its output (both streams) in `log`."""
+    """`python -m coopsense ARGS` with its output (both streams) in `log`."""
     with log.open("wb") as out:
         return subprocess.Popen(
             [sys.executable, "-m", "coopsense", *args],

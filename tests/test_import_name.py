@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ast
+import shutil
 import subprocess
 import sys
 import zipfile
@@ -12,6 +13,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 FOLDERS = ("agents", "broker_sim", "cli", "protocol")
+_NOT_SOURCE = (".*", "build", "out", "*.egg-info", "__pycache__")
 
 
 def _modules() -> list[str]:
@@ -93,6 +95,9 @@ def test_this_test_session_holds_each_module_under_one_name_only() -> None:
 
 @pytest.mark.slow
 def test_the_wheel_holds_every_module_under_coopsense_and_nothing_else(tmp_path: Path) -> None:
+    # Built from a copy: setuptools builds in the source tree, which must stay as it was.
+    source = tmp_path / "source"
+    shutil.copytree(ROOT, source, symlinks=True, ignore=shutil.ignore_patterns(*_NOT_SOURCE))
     done = subprocess.run(
         [
             sys.executable,
@@ -103,7 +108,7 @@ def test_the_wheel_holds_every_module_under_coopsense_and_nothing_else(tmp_path:
             "--quiet",
             "-w",
             str(tmp_path),
-            str(ROOT),
+            str(source),
         ],
         capture_output=True,
         text=True,

@@ -9,7 +9,8 @@ from pathlib import Path
 import pytest
 import pytest_asyncio
 
-from coopsense.protocol.access import AccessPlan, acl, router_settings, write_users
+from coopsense.cli.mission.secrets import write_users
+from coopsense.protocol.access import AccessPlan, acl, router_settings
 from coopsense.protocol.bus import Bus, BusConfig, BusError, Router, free_tcp_endpoint
 from coopsense.protocol.keys import Keys
 

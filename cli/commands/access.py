@@ -1,0 +1,99 @@
+"""`coopsense access`: the files that close a swarm to strangers (protocol.access).
+
+    coopsense access --swarm lab --batch 0-9 --batch 10-19 --out lab-secrets
+
+writes, readable by their owner only: `users.txt` (the usrpwd dictionary), `router.json5`
+(the router's zenoh config: that dictionary and the ACL rules) and `credentials.txt` (each
+part's user and password). Start the router with `-c lab-secrets/router.json5`, and every
+part with `--user` and its password in COOPSENSE_PASSWORD. With `--tls-host` the router also
+encrypts: it listens on tls/ endpoints with a certificate signed by a new authority, and the parts
+take `-c lab-secrets/client.json5`, which makes them trust that authority only.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from coopsense.cli.commands.common import (
+    ScenarioFile,
+    Seed,
+    Swarm,
+    fail,
+    parse_ids,
+    scenario_from,
+    swarm_name,
+)
+from coopsense.cli.mission.secrets import TlsError, make_tls, write_private, write_users
+from coopsense.protocol.access import ADMIN, BROKER, AccessPlan, acl
+from coopsense.protocol.keys import DEFAULT_SWARM
+
+
+def register(app: typer.Typer) -> None:
+    @app.command()
+    def access(
+        batch: Annotated[
+            list[str], typer.Option("--batch", help="The ids one sensor process runs (repeat).")
+        ],
+        out: Annotated[Path, typer.Option("--out", help="Folder for the files.")],
+        tls_host: Annotated[
+            list[str] | None,
+            typer.Option(
+                "--tls-host",
+                help="Encrypt too: a name or address the router is reached at (repeat); makes a "
+                "certificate authority and the router's certificate (needs openssl).",
+            ),
+        ] = None,
+        swarm: Swarm = DEFAULT_SWARM,
+        scenario: ScenarioFile = None,
+        seed: Seed = None,
+    ) -> None:
+        """Write the users, passwords and ACL rules that close a swarm to strangers."""
+        sc = scenario_from(scenario, seed)
+        name = swarm_name(swarm)
+        batches = [parse_ids(b, sc.sensors.count, "--batch") for b in batch]
+        every = [i for b in batches for i in b]
+        if len(every) != len(set(every)):
+            raise fail("--batch: a sensor is in two batches")
+        missing = sorted(set(range(sc.sensors.count)) - set(every))
+        if missing:
+            raise fail(f"--batch: no batch runs sensors {missing[:10]}")
+        if out.exists() and not out.is_dir():
+            raise fail(f"--out {out}: not a folder")
+        plan = AccessPlan.create(name, batches)
+        out.mkdir(parents=True, exist_ok=True)
+        users = write_users(plan, out / "users.txt")
+        transport: dict[str, Any] = {"auth": {"usrpwd": {"dictionary_file": str(users.resolve())}}}
+        if tls_host:
+            try:
+                tls = make_tls(out / "tls", tls_host)
+            except TlsError as err:
+                raise fail(str(err), 1) from None
+            transport["link"] = {
+                "tls": {
+                    "listen_private_key": str(tls.key.resolve()),
+                    "listen_certificate": str(tls.cert.resolve()),
+                }
+            }
+            client = {
+                "transport": {"link": {"tls": {"root_ca_certificate": str(tls.ca.resolve())}}}
+            }
+            write_private(out / "client.json5", json.dumps(client, indent=2) + "\n")
+        router = {"transport": transport, "access_control": acl(plan)}
+        write_private(out / "router.json5", json.dumps(router, indent=2) + "\n")
+        lines = [
+            f"{ADMIN}  {plan.passwords[ADMIN]}  coopsense watch / map / fault / stop",
+            f"{BROKER}  {plan.passwords[BROKER]}  coopsense world",
+            *(
+                f"{user}  {plan.passwords[user]}  coopsense agents --ids {spec}"
+                for user, spec in zip(plan.batches, batch, strict=True)
+            ),
+        ]
+        write_private(out / "credentials.txt", "\n".join(lines) + "\n")
+        made = "users.txt, router.json5, credentials.txt" + (
+            ", client.json5, tls/" if tls_host else ""
+        )
+        typer.echo(f"wrote {made} in {out}", err=True)

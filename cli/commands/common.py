@@ -1,0 +1,190 @@
+"""Options and plumbing shared by the commands.
+
+The connection options follow zenoh-python's examples: -e/--connect, -l/--listen, --mode,
+-c/--config for a zenoh JSON5 file and --cfg KEY=VALUE overrides on top of it.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import gc
+import signal
+import sys
+from collections.abc import Callable, Coroutine, Sequence
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import typer
+from pydantic import ValidationError
+
+from coopsense.cli.exits import EXIT_INTERRUPTED, EXIT_USAGE
+from coopsense.protocol.bus import BusConfig
+from coopsense.protocol.keys import KeyError_, check_swarm
+from coopsense.protocol.scenario import Scenario, ScenarioError, load_scenario, parse_scenario
+
+Connect = Annotated[
+    list[str] | None,
+    typer.Option("-e", "--connect", help="Zenoh endpoint to connect to, e.g. tcp/10.0.0.1:7447."),
+]
+Listen = Annotated[
+    list[str] | None,
+    typer.Option("-l", "--listen", help="Zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7447."),
+]
+Mode = Annotated[
+    Literal["peer", "client", "router"],
+    typer.Option("-m", "--mode", help="Zenoh session mode."),
+]
+ZenohConfig = Annotated[
+    Path | None, typer.Option("-c", "--config", help="A zenoh JSON5 configuration file.")
+]
+Cfg = Annotated[
+    list[str] | None,
+    typer.Option("--cfg", help="Zenoh config override KEY=JSON5VALUE, after --config."),
+]
+User = Annotated[str | None, typer.Option("--user", help="Zenoh user name (usrpwd auth).")]
+Password = Annotated[
+    str | None,
+    typer.Option("--password", envvar="COOPSENSE_PASSWORD", help="Zenoh password."),
+]
+Swarm = Annotated[str, typer.Option("--swarm", help="Name of the swarm (its key prefix).")]
+ScenarioFile = Annotated[
+    Path | None, typer.Option("--scenario", "-s", help="Scenario file (.toml or .json).")
+]
+Seed = Annotated[int | None, typer.Option("--seed", help="Override the scenario's seed.")]
+
+
+def fail(message: str, code: int = EXIT_USAGE) -> typer.Exit:
+    typer.echo(f"coopsense: {message}", err=True)
+    return typer.Exit(code)
+
+
+def bus_config(
+    mode: str,
+    connect: list[str] | None,
+    listen: list[str] | None,
+    config: Path | None,
+    cfg: list[str] | None,
+    user: str | None = None,
+    password: str | None = None,
+) -> BusConfig:
+    try:
+        return BusConfig(
+            mode=mode,
+            connect=connect or [],
+            listen=listen or [],
+            config_file=config,
+            overrides=cfg or [],
+            user=user,
+            password=password,
+        )
+    except ValidationError as err:
+        first = err.errors()[0]
+        flag = _CONNECTION_FLAGS.get(str(first["loc"][0]) if first["loc"] else "", "--cfg")
+        raise fail(f"{flag}: {first['msg'].removeprefix('Value error, ')}") from None
+
+
+# the option each BusConfig field comes from, for errors in the user's words
+_CONNECTION_FLAGS = {
+    "mode": "-m/--mode",
+    "connect": "-e/--connect",
+    "listen": "-l/--listen",
+    "config_file": "-c/--config",
+    "overrides": "--cfg",
+    "user": "--user",
+    "password": "--password",
+}
+
+
+# a command-line option that sets a scenario field: (the flag, the dotted field, its value or
+# None when not given)
+Override = tuple[str, str, Any]
+
+
+def scenario_from(
+    path: Path | None, seed: int | None = None, overrides: Sequence[Override] = ()
+) -> Scenario:
+    """The scenario file (or the paper scenario), with command-line overrides applied. A bad
+    value of an option is reported under the option's name, as the user typed it."""
+    given = [o for o in [("--seed", "seed", seed), *overrides] if o[2] is not None]
+    try:
+        base = load_scenario(path) if path is not None else Scenario()
+        data = base.model_dump(mode="json")
+        for _, dotted, value in given:
+            node = data
+            *parents, leaf = dotted.split(".")
+            for part in parents:
+                node = node.setdefault(part, {})
+            node[leaf] = value
+        return parse_scenario(data, source="the scenario with its command-line options")
+    except ScenarioError as err:
+        for where, why in err.problems:
+            for flag, dotted, value in given:
+                if where == dotted or where.startswith(dotted + "."):
+                    raise fail(f"{flag} {value}: {why}") from None
+        raise fail(str(err)) from None
+
+
+def swarm_name(name: str) -> str:
+    try:
+        return check_swarm(name)
+    except KeyError_ as err:
+        raise fail(str(err)) from None
+
+
+def parse_ids(spec: str, n: int, option: str = "--ids") -> list[int]:
+    """'0-9,12,15-16' -> [0, ..., 9, 12, 15, 16], each below n (`option` names it in errors)."""
+    ids: list[int] = []
+    try:
+        for part in spec.split(","):
+            lo, _, hi = part.strip().partition("-")
+            a, b = int(lo), int(hi) if hi else int(lo)
+            if a > b:
+                raise ValueError(part)
+            ids.extend(range(a, b + 1))
+    except ValueError:
+        raise fail(f"{option} {spec!r}: use ranges like 0-9,12") from None
+    bad = [i for i in ids if not 0 <= i < n]
+    if bad:
+        raise fail(f"{option}: sensor {bad[0]} does not exist (the scenario has {n})")
+    if len(set(ids)) != len(ids):
+        raise fail(f"{option} {spec!r} names a sensor twice")
+    return ids
+
+
+def run_until_signal(main: Callable[[asyncio.Event], Coroutine[Any, Any, int]]) -> int:
+    """Run `main(stop)`; SIGINT or SIGTERM sets `stop`, a second one interrupts outright.
+
+    What the process imported and built so far is frozen out of the cyclic garbage collector
+    first: its full passes walked every one of those objects, stalled a sensor process for
+    50-65 ms (half a real-time tick) and made its phases overrun. What the loop makes afterwards
+    is still collected.
+    """
+    gc.collect()
+    gc.freeze()
+
+    async def runner() -> int:
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        interrupted = []
+
+        def on_signal() -> None:
+            interrupted.append(True)
+            if stop.is_set():
+                raise KeyboardInterrupt
+            stop.set()
+
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            with contextlib.suppress(NotImplementedError, RuntimeError):
+                loop.add_signal_handler(sig, on_signal)
+        code = await main(stop)
+        return EXIT_INTERRUPTED if interrupted else code
+
+    try:
+        return asyncio.run(runner())
+    except KeyboardInterrupt:
+        return EXIT_INTERRUPTED
+
+
+def echo_err(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)

@@ -1,0 +1,126 @@
+"""`coopsense fault KIND`: inject a fault into a running swarm (admin/fault).
+
+    coopsense fault kill --sensors 3,4          crash-stop (the process running them applies it)
+    coopsense fault restart --sensors 3         back as a new incarnation, checkpoint restored
+    coopsense fault pause --sensors 3 --seconds 6
+    coopsense fault loss --loss-model bernoulli --loss 0.5
+    coopsense fault latency --latency-ms 50 --jitter-ms 40
+    coopsense fault partition --group 0-9 --group 10-19
+    coopsense fault heal
+
+The fault is checked here against the scenario (sensor ids, the loss model) before it is
+sent, so a bad one is refused with exit 2 and nothing reaches the swarm. The parts that apply
+it answer (the world always, the radio for loss, latency, partition and heal, a sensor batch
+for its own sensors), each saying what it does and from which tick, or why it refuses; the
+command prints one line per answer and exits 1 when no part of the swarm answers or every one
+refuses. The world logs each fault it takes in the mission's history (metrics.json).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import secrets
+from typing import Annotated, Literal
+
+import typer
+
+from coopsense.cli.commands.common import (
+    Cfg,
+    Connect,
+    Listen,
+    Mode,
+    Password,
+    ScenarioFile,
+    Seed,
+    Swarm,
+    User,
+    ZenohConfig,
+    bus_config,
+    fail,
+    parse_ids,
+    scenario_from,
+    swarm_name,
+)
+from coopsense.cli.mission.inject import ANSWER_WITHIN, build_fault, send_and_hear
+from coopsense.protocol.bus import BusError
+from coopsense.protocol.keys import DEFAULT_SWARM, Keys
+from coopsense.protocol.messages import FaultKind
+
+
+def register(app: typer.Typer) -> None:
+    @app.command()
+    def fault(
+        kind: Annotated[FaultKind, typer.Argument(help="The fault to inject.")],
+        sensors: Annotated[
+            str | None, typer.Option("--sensors", help="kill/restart/pause: ids, e.g. 0-3,7.")
+        ] = None,
+        seconds: Annotated[float | None, typer.Option("--seconds", help="pause: how long.")] = None,
+        loss_model: Annotated[
+            Literal["none", "bernoulli", "distance", "gilbert_elliott"] | None,
+            typer.Option("--loss-model", help="loss: the model."),
+        ] = None,
+        loss_p: Annotated[
+            float | None, typer.Option("--loss", help="loss: its probability p.")
+        ] = None,
+        latency_ms: Annotated[
+            float | None, typer.Option("--latency-ms", help="latency: delay (ms).")
+        ] = None,
+        jitter_ms: Annotated[
+            float | None, typer.Option("--jitter-ms", help="latency: +- on the delay (ms).")
+        ] = None,
+        group: Annotated[
+            list[str] | None,
+            typer.Option("--group", help="partition: one group of ids (give two or more)."),
+        ] = None,
+        connect: Connect = None,
+        listen: Listen = None,
+        mode: Mode = "client",
+        config: ZenohConfig = None,
+        cfg: Cfg = None,
+        user: User = None,
+        password: Password = None,
+        scenario: ScenarioFile = None,
+        seed: Seed = None,
+        swarm: Swarm = DEFAULT_SWARM,
+    ) -> None:
+        """Inject a fault into a running swarm."""
+        if kind == "pause" and (seconds is None or seconds <= 0):
+            given = "is missing" if seconds is None else f"{seconds:g} is not above 0"
+            raise fail(f"--seconds {given}: a pause freezes its sensors for that long (> 0 s)")
+        sc = scenario_from(scenario, seed)
+        n = sc.sensors.count
+        loss = None
+        if kind == "loss":
+            p_given = {"p": loss_p} if loss_p is not None else {}
+            loss = {"model": loss_model or "bernoulli", **p_given}
+        try:
+            msg = build_fault(
+                kind,
+                n,
+                sensors=parse_ids(sensors, n, "--sensors") if sensors else None,
+                seconds=seconds,
+                loss=loss,
+                latency_ms=latency_ms,
+                jitter_ms=jitter_ms,
+                groups=[parse_ids(g, n, "--group") for g in group] if group else None,
+            )
+        except ValueError as err:
+            raise fail(f"bad fault: {err}") from None
+        conf = bus_config(mode, connect, listen, config, cfg, user, password)
+        keys = Keys(swarm_name(swarm))
+        sent = msg.model_copy(update={"ident": secrets.token_hex(8)})
+        try:
+            acks = asyncio.run(send_and_hear(conf, keys, sent))
+        except BusError as err:
+            raise fail(f"cannot reach the swarm: {err}", 1) from None
+        if not acks:
+            raise fail(
+                f"no part of swarm {swarm} answered within {ANSWER_WITHIN:g} s on "
+                f"{conf.where} (is it running, with this --swarm name?)",
+                1,
+            )
+        for ack in acks:
+            said = ack.detail if ack.taken else f"refused: {ack.detail}"
+            typer.echo(f"{ack.part}: {said}")
+        if not any(ack.taken for ack in acks):
+            raise typer.Exit(1)

@@ -1,0 +1,114 @@
+"""`coopsense reproduce`: the paper's section 5 (figures 4-9) from the reference simulation.
+
+What is drawn, and from which filter:
+- fig 4: ten sensors around one cell (the cell where the field peaks), placed from the seed,
+  running CF1 under weight design 1 and design 2, and the ratio filter, on their readings.
+  (`broker_sim.consensus_demo`)
+- figs 5-9: one reference mission with every filter (`cli.mission.paper`), drawn by
+  `cli.reports.paper`.
+Everything lands in one folder: the PNGs, `metrics.json` and `summary.md`.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.console import Console
+
+from coopsense.broker_sim.consensus_demo import consensus_demo, demo_metrics
+from coopsense.cli.commands.common import scenario_from
+from coopsense.cli.mission.paper import (
+    NORMAL_VARIANT,
+    PAPER_VARIANT,
+    SHOWN_SENSOR,
+    mission_metrics,
+    run_mission,
+)
+from coopsense.cli.reports.paper import print_summary, summary_markdown, write_figures
+from coopsense.cli.reports.progress import ProgressBar
+from coopsense.cli.reports.summary import (
+    json_safe,
+)
+from coopsense.protocol.scenario import Scenario
+
+DEFAULT_OUT = Path("out/reproduce")
+
+
+# --------------------------------------------------------------------------- the mission
+
+
+def reproduce_paper(scenario: Scenario, out: Path, *, quiet: bool = False) -> dict[str, Any]:
+    """Run everything, write the figures, metrics.json and summary.md; return the metrics."""
+    start = time.perf_counter()
+    demo = consensus_demo(scenario)
+    demo_seconds = time.perf_counter() - start
+    with ProgressBar("reference run", quiet=quiet) as bar:
+        result, snapshots, mission_seconds = run_mission(scenario, bar)
+    out.mkdir(parents=True, exist_ok=True)
+    fig_start = time.perf_counter()
+    written = write_figures(out, result, snapshots, demo)
+    fig_seconds = time.perf_counter() - fig_start
+    report: dict[str, Any] = {
+        "scenario": {
+            "name": scenario.name,
+            "seed": scenario.seed,
+            "sensors": scenario.sensors.count,
+            "cells": scenario.grid.n_cells,
+            "ticks": result.ticks,
+            "iterations_per_tick": scenario.consensus.iterations,
+            "default_variant": scenario.consensus.default_variant,
+        },
+        "shown_sensor": SHOWN_SENSOR,
+        "paper_variant": PAPER_VARIANT,
+        "normal_variant": NORMAL_VARIANT,
+        **mission_metrics(result),
+        "fig4": demo_metrics(demo),
+        "wall_time_s": {
+            "reference_run": mission_seconds,
+            "fig4_consensus": demo_seconds,
+            "figures": fig_seconds,
+            "total": time.perf_counter() - start,
+        },
+        "figures": [p.name for p in written],
+        "out": str(out),
+    }
+    report = json_safe(report)
+    # allow_nan=False: a NaN that slipped past _json_safe fails here rather than in a reader.
+    (out / "metrics.json").write_text(
+        json.dumps(report, indent=2, allow_nan=False) + "\n", encoding="utf-8"
+    )
+    (out / "summary.md").write_text(summary_markdown(report), encoding="utf-8")
+    return report
+
+
+def register(app: typer.Typer) -> None:
+    @app.command()
+    def reproduce(
+        out: Annotated[
+            Path, typer.Option("--out", help="folder for the figures, metrics.json, summary.md")
+        ] = DEFAULT_OUT,
+        scenario_file: Annotated[
+            Path | None,
+            typer.Option("--scenario", help="scenario file (.toml or .json); default: the paper's"),
+        ] = None,
+        seed: Annotated[
+            int | None, typer.Option("--seed", min=0, help="override the scenario's seed")
+        ] = None,
+        quiet: Annotated[
+            bool, typer.Option("--quiet", "-q", help="no progress bar and no summary table")
+        ] = False,
+        as_json: Annotated[
+            bool, typer.Option("--json", help="print the metrics as JSON instead of the table")
+        ] = False,
+    ) -> None:
+        """Regenerate the paper's figures 4-9 from the reference simulation."""
+        scenario = scenario_from(scenario_file, seed)
+        report = reproduce_paper(scenario, out, quiet=quiet)
+        if as_json:
+            typer.echo(json.dumps(report, indent=2, allow_nan=False))
+        elif not quiet:
+            print_summary(report, Console())

@@ -1,0 +1,449 @@
+"""Run a whole emulated mission from one process: router, parts in workers, results back.
+
+`run_emulated` starts an embedded router on a free loopback port, the world (with radio and
+fusion centre; in real time the radio apart) in one worker process and the sensors spread over
+`procs` worker processes -
+each started as the same `coopsense world` / `coopsense agents` command a user would type on
+another machine - follows the world's ticks, then fetches every sensor's maps, the centralized
+map, the world's history and the radio's counts over Zenoh, and stops everything. No child is
+left behind: on any failure or interrupt the workers get a Stop, then SIGTERM, then SIGKILL.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Coroutine, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from coopsense.agents.coverage import mission_ticks
+from coopsense.agents.fusion import maps_of
+from coopsense.agents.streaming import swarm_mass_error
+from coopsense.cli.mission.secrets import make_tls, write_users
+from coopsense.cli.mission.supervisor import MissionFailedError, RestartIntensity, Supervisor
+from coopsense.protocol.access import ADMIN, BROKER, AccessPlan, router_settings
+from coopsense.protocol.bus import Bus, BusConfig, Router, free_tcp_endpoint, local_endpoint
+from coopsense.protocol.codec import decode, encode
+from coopsense.protocol.keys import DEFAULT_SWARM, Keys
+from coopsense.protocol.messages import (
+    Fault,
+    HistoryReply,
+    HostStats,
+    MapReply,
+    RadioStats,
+    Stop,
+    WorldState,
+)
+from coopsense.protocol.scenario import Scenario
+
+FloatArray = NDArray[np.float64]
+_QUERY_TIMEOUT = 10.0
+
+
+@dataclass
+class EmulatorResult:
+    """What an emulated mission returns. Maps are (n, C), NaN where a sensor knows nothing."""
+
+    scenario: Scenario
+    ticks: int
+    maps: dict[str, FloatArray]
+    confidence: dict[str, FloatArray]
+    centralized: FloatArray
+    centralized_confidence: FloatArray
+    trajectory: FloatArray
+    leader: FloatArray
+    late: NDArray[np.int64]
+    radio: RadioStats
+    wall_seconds: float
+    procs: int
+    sensor_counts: list[dict[str, int]] = field(default_factory=list)
+    sensor_books: list[dict[str, float]] = field(default_factory=list)
+    snapshots: dict[int, list[MapReply]] = field(default_factory=dict)  # by tick
+    faults: list[dict[str, Any]] = field(default_factory=list)  # as the world logged them
+    alive_at_end: list[int] = field(default_factory=list)
+    sensor_links: dict[int, dict[str, Any]] = field(default_factory=dict)
+    world_bytes: int = 0  # payload bytes the world published (ticks, states, readings)
+    hosts: list[HostStats] = field(default_factory=list)  # each sensor host's counts
+    restarts: dict[str, int] = field(default_factory=dict)  # workers started again, by name
+
+    def mass_error(self) -> float:
+        """The streaming filter's swarm-wide books (`agents.streaming.swarm_mass_error`)."""
+        books = {i: b for i, b in enumerate(self.sensor_books) if b}
+        return swarm_mass_error(books, self.sensor_links)
+
+    @property
+    def ticks_per_second(self) -> float:
+        return self.ticks / self.wall_seconds if self.wall_seconds > 0 else 0.0
+
+    def counted(self, key: str) -> int:
+        """A sensor counter summed over the sensors that answered at the end."""
+        return sum(int(c.get(key, 0)) for c in self.sensor_counts)
+
+    def realtime(self) -> dict[str, float]:
+        """How far real time held: the share of frames that came too late for their round,
+        of phases that ended over half a phase late (a process too busy), of ticks sensors
+        skipped to catch up. All 0 in lockstep."""
+        late, fresh = self.counted("stale-frame"), self.counted("frames-in")
+        sensors = sum(1 for c in self.sensor_counts if c)
+        ticks = max(1, sensors * self.ticks)
+        phases = ticks * (self.scenario.consensus.iterations + 1)
+        return {
+            "late_frame_fraction": late / max(1, late + fresh),
+            "phase_overrun_fraction": self.counted("phase-overrun") / phases,
+            "skipped_tick_fraction": self.counted("skipped-ticks") / ticks,
+        }
+
+    def traffic(self) -> dict[str, float]:
+        """Payload bytes every part published (ticks, controls, frames, bundles, states,
+        readings), and the frames sensors sent, per tick."""
+        sensors = sum(h.published_bytes for h in self.hosts)
+        total = self.world_bytes + self.radio.published_bytes + sensors
+        ticks = max(1, self.ticks)
+        return {
+            "bytes_per_tick": total / ticks,
+            "frames_per_tick": self.counted("frames-out") / ticks,
+        }
+
+
+def split_ids(n: int, procs: int) -> list[list[int]]:
+    """Sensor ids spread as evenly as possible over `procs` processes (none empty)."""
+    procs = max(1, min(procs, n))
+    return [list(chunk) for chunk in np.array_split(np.arange(n), procs)]
+
+
+def _spawn(
+    args: list[str], log_dir: Path, name: str, password: str | None = None
+) -> subprocess.Popen[bytes]:
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    if password is not None:  # by the environment: a command line is visible to everyone
+        env["COOPSENSE_PASSWORD"] = password
+    # appended to: a worker started again keeps the log of the one that died
+    with (log_dir / f"{name}.log").open("ab") as log:  # the child keeps its own descriptor
+        return subprocess.Popen(  # noqa: S603 - our own interpreter running our own CLI
+            [sys.executable, "-m", "coopsense", *args],
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            env=env,
+            start_new_session=True,  # our Ctrl-C reaches us; we stop the workers ourselves
+        )
+
+
+def _reap(workers: dict[str, subprocess.Popen[bytes]], grace: float) -> dict[str, int]:
+    """Wait for the workers to exit, then terminate, then kill. Returns their exit codes."""
+    deadline = time.monotonic() + grace
+    for sig_step in ("wait", "terminate", "kill"):
+        for proc in workers.values():
+            if proc.poll() is None:
+                if sig_step == "terminate":
+                    proc.terminate()
+                elif sig_step == "kill":
+                    proc.kill()
+        for proc in workers.values():
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+        if all(p.poll() is not None for p in workers.values()):
+            break
+        deadline = time.monotonic() + 3.0
+    return {name: p.returncode for name, p in workers.items()}
+
+
+async def _fetch_maps(
+    bus: Bus, keys: Keys, ids: Sequence[int], last_tick: int
+) -> dict[int, MapReply]:
+    """The maps of sensors `ids` (those alive at the end) once each has finished the last
+    tick (bounded retries)."""
+    deadline = time.monotonic() + _QUERY_TIMEOUT
+    got: dict[int, MapReply] = {}
+    while len(got) < len(ids) and time.monotonic() < deadline:
+        for reply in await bus.get(keys.agent_map("*"), timeout=_QUERY_TIMEOUT):
+            msg = decode(reply.payload, MapReply)
+            ident = keys.sensor_of(reply.key)
+            if msg.tick >= last_tick and ident in ids:
+                got[ident] = msg
+        if len(got) < len(ids):
+            await asyncio.sleep(0.05)
+    if len(got) < len(ids):
+        missing = sorted(set(ids) - set(got))
+        raise MissionFailedError(f"no final map from sensors {missing[:10]}")
+    return got
+
+
+async def _maps_now(bus: Bus, keys: Keys) -> list[MapReply]:
+    """Every sensor's maps as they are now (those that answer in time), by sensor id."""
+    got = []
+    for reply in await bus.get(keys.agent_map("*"), timeout=_QUERY_TIMEOUT):
+        with contextlib.suppress(Exception):
+            got.append(decode(reply.payload, MapReply))
+    return sorted(got, key=lambda r: r.source)
+
+
+async def _host_stats(bus: Bus, keys: Keys, expected: int | None) -> list[HostStats]:
+    """Every sensor host's counts (bounded retries until `expected` have answered; None:
+    those that answer the first query)."""
+    deadline = time.monotonic() + _QUERY_TIMEOUT
+    got: dict[str, HostStats] = {}
+    while time.monotonic() < deadline:
+        for reply in await bus.get(keys.host_stats("*"), timeout=_QUERY_TIMEOUT):
+            stats = decode(reply.payload, HostStats)
+            got[stats.host] = stats
+        if expected is None or len(got) >= expected:
+            break
+        await asyncio.sleep(0.05)
+    return [got[name] for name in sorted(got)]
+
+
+async def _fetch_one(bus: Bus, selector: str, check: Callable[[bytes], bool]) -> bytes:
+    deadline = time.monotonic() + _QUERY_TIMEOUT
+    while time.monotonic() < deadline:
+        for reply in await bus.get(selector, timeout=_QUERY_TIMEOUT):
+            if check(reply.payload):
+                return reply.payload
+        await asyncio.sleep(0.05)
+    raise MissionFailedError(f"no answer on {selector}")
+
+
+async def _follow(
+    bus: Bus,
+    keys: Keys,
+    total: int,
+    supervisor: Supervisor,
+    progress: Callable[[int, int], None] | None,
+    stop: asyncio.Event,
+    faults: Sequence[Fault] = (),
+    snapshot_ticks: Sequence[int] = (),
+    snapshots: dict[int, list[MapReply]] | None = None,
+) -> list[int]:
+    """Follow the world's ticks to the end and return the ids alive then; send each fault a
+    little before its tick (each part applies it at that tick) and take every sensor's maps as
+    soon as the world reaches each snapshot tick."""
+    states = bus.subscribe(keys.world_state, maxlen=1024)
+    to_send, to_take = list(faults), sorted(snapshot_ticks)
+    while True:
+        supervisor.check()
+        if stop.is_set():
+            raise KeyboardInterrupt
+        try:
+            items = await asyncio.wait_for(states.get_batch(), 0.25)
+        except TimeoutError:
+            continue
+        for item in items:
+            state = decode(item.payload, WorldState)
+            if progress is not None:
+                progress(min(state.tick, total), total)
+            # a fault goes out two ticks before it is due (or at once), so it is there in time
+            due = [f for f in to_send if f.at_tick is None or state.tick >= f.at_tick - 2]
+            for fault in due:
+                bus.put(keys.fault, encode(fault))
+            to_send = [f for f in to_send if f not in due]
+            while to_take and state.tick >= to_take[0] and snapshots is not None:
+                snapshots[to_take.pop(0)] = await _maps_now(bus, keys)
+            if state.final:
+                return [int(i) for i in state.ids]
+
+
+async def run_emulated(
+    scenario: Scenario,
+    *,
+    procs: int = 2,
+    swarm: str = DEFAULT_SWARM,
+    listen: Sequence[str] = (),
+    on_router: Callable[[str], None] | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    stop: asyncio.Event | None = None,
+    log_dir: Path | None = None,
+    faults: Sequence[Fault] = (),
+    snapshot_ticks: Sequence[int] = (),
+    during: Callable[[str, AccessPlan | None], Coroutine[Any, Any, Any]] | None = None,
+    secure: bool = False,
+    intensity: RestartIntensity | None = None,
+) -> EmulatorResult:
+    """Run the mission over Zenoh in worker processes; raises MissionFailedError on failure.
+
+    `faults` are injected as the mission runs, each shortly before its `at_tick` (None: at
+    the start); `snapshot_ticks` are the ticks at which every sensor's maps are taken;
+    `during(endpoint, plan)` runs beside the mission (a test's traffic, say) and is cancelled
+    at its end. With `secure` the router listens on TLS only (a certificate authority made for
+    the run), requires a user and password of every session and enforces `protocol.access`'s
+    rules (the plan, with the settings a client needs, is handed to `during`). The router
+    listens on `listen` (a free loopback port if empty; the workers connect to the first) and
+    `on_router(endpoint)` is told where, before the mission starts. A sensor batch that dies
+    is started again within the restart `intensity` (`cli.mission.supervisor`); any other worker
+    that dies fails the mission.
+    """
+    stop = stop or asyncio.Event()
+    keys = Keys(swarm)
+    total = mission_ticks(scenario)
+    groups = split_ids(scenario.sensors.count, procs)
+    plan = AccessPlan.create(swarm, groups) if secure else None
+    with tempfile.TemporaryDirectory(prefix="coopsense-") as tmp:
+        tmp_dir = Path(tmp)
+        settings = ["scouting/delay=0"]
+        endpoints = list(listen) or [free_tcp_endpoint()]
+        if plan is not None:
+            # authenticated, ruled and encrypted: tls/ with a certificate authority of our own
+            tls = make_tls(tmp_dir / "tls", ["localhost", "127.0.0.1"])
+            endpoints = ["tls/localhost:" + endpoints[0].rsplit(":", 1)[1]]
+            settings += router_settings(plan, write_users(plan, tmp_dir / "users.txt"))
+            settings += tls.router_settings()
+            plan.client_settings = tls.client_settings()
+        config = BusConfig(mode="router", listen=endpoints, overrides=settings)
+        router = Router(config.with_lease(scenario.emulator.lease))
+        if on_router is not None:
+            on_router(router.endpoint)
+        reach = local_endpoint(router.endpoint)
+        logs = log_dir or tmp_dir
+        logs.mkdir(parents=True, exist_ok=True)
+        scenario_file = tmp_dir / "scenario.json"
+        scenario_file.write_text(json.dumps(scenario.model_dump(mode="json")))
+        common = ["-e", reach, "--scenario", str(scenario_file), "--swarm", swarm]
+        commands: dict[str, tuple[list[str], str]] = {}
+
+        def start(name: str) -> subprocess.Popen[bytes]:
+            args, user = commands[name]
+            login = [] if plan is None else ["--user", user]
+            for setting in [] if plan is None else plan.client_settings:
+                login += ["--cfg", setting]
+            secret = None if plan is None else plan.passwords[user]
+            return _spawn([*args, *login, *common], logs, name, secret)
+
+        # a sensor batch that dies is started again: its sensors rejoin from their checkpoints
+        supervisor = Supervisor(start, lambda name: name.startswith("sensors-"), intensity)
+        workers = supervisor.workers
+
+        def spawn(name: str, args: list[str], user: str) -> None:
+            commands[name] = (args, user)
+            supervisor.add(name)
+
+        admin: dict[str, Any] = {}
+        if plan is not None:
+            admin = {
+                "user": ADMIN,
+                "password": plan.passwords[ADMIN],
+                "overrides": plan.client_settings,
+            }
+        try:
+            bus = await Bus.open(BusConfig(mode="client", connect=[reach], **admin))
+        except BaseException:
+            router.close()
+            raise
+        try:
+            if scenario.emulator.timing == "realtime":
+                # the radio gets a process of its own: its work would make the clock slip
+                spawn("world", ["world", "--role", "world", "--role", "fusion"], BROKER)
+                spawn("radio", ["world", "--role", "radio"], BROKER)
+            else:
+                spawn("world", ["world"], BROKER)
+            for k, ids in enumerate(groups):
+                spec = f"{ids[0]}-{ids[-1]}"
+                saved = ["--checkpoint-dir", str(tmp_dir / "checkpoints")]  # this mission's own
+                spawn(f"sensors-{k}", ["agents", "--ids", spec, *saved], f"sensors-{k}")
+            snapshots: dict[int, list[MapReply]] = {}
+            beside = asyncio.create_task(during(reach, plan)) if during else None
+            try:
+                alive = await _follow(
+                    bus, keys, total, supervisor, progress, stop, faults, snapshot_ticks, snapshots
+                )
+            finally:
+                if beside is not None:
+                    beside.cancel()
+                    with contextlib.suppress(asyncio.CancelledError):
+                        await beside
+            result = await collect(bus, keys, scenario, alive, len(groups))
+        finally:
+            with contextlib.suppress(Exception):
+                bus.put(keys.stop, encode(Stop(reason="mission over")))
+                await asyncio.sleep(0.05)
+            await bus.close()
+            codes = _reap(workers, grace=10.0)
+            router.close()
+    bad = {name: code for name, code in codes.items() if code not in (0, None)}
+    if bad:
+        raise MissionFailedError(f"workers exited badly: {bad}")
+    result.snapshots = snapshots
+    result.restarts = dict(supervisor.restarts)
+    return result
+
+
+async def collect(
+    bus: Bus, keys: Keys, scenario: Scenario, alive: Sequence[int], hosts: int | None
+) -> EmulatorResult:
+    """A finished mission's result, asked of its parts: the final maps of the sensors `alive`
+    at the end, the centre's map, the world's history, the radio's and the sensor hosts'
+    counts (`hosts` of them; None: those that answer). Raises MissionFailedError when a part
+    does not answer in time."""
+    total = mission_ticks(scenario)
+    replies = await _fetch_maps(bus, keys, alive, total - 1)
+    fusion = decode(
+        await _fetch_one(bus, keys.fusion_map, lambda b: decode(b, MapReply).tick >= total - 1),
+        MapReply,
+    )
+    history = decode(await _fetch_one(bus, keys.world_history, lambda _: True), HistoryReply)
+    radio = decode(await _fetch_one(bus, keys.radio_stats, lambda _: True), RadioStats)
+    host_stats = await _host_stats(bus, keys, hosts)
+    result = _assemble(scenario, replies, fusion, history, radio, len(host_stats))
+    result.hosts = host_stats
+    result.faults = list(history.faults)
+    return result
+
+
+async def collect_at_end(bus: Bus, keys: Keys, scenario: Scenario) -> EmulatorResult:
+    """Wait for the world's final state (the mission's end), then `collect` the result."""
+    states = bus.subscribe(keys.world_state, maxlen=64)
+    while True:
+        for item in await states.get_batch():
+            state = decode(item.payload, WorldState)
+            if state.final:
+                return await collect(bus, keys, scenario, state.ids.tolist(), None)
+
+
+def _assemble(
+    scenario: Scenario,
+    replies: dict[int, MapReply],
+    fusion: MapReply,
+    history: HistoryReply,
+    radio: RadioStats,
+    procs: int,
+) -> EmulatorResult:
+    """The result; a sensor not alive at the end has NaN maps, no counts and no books."""
+    n, c = scenario.sensors.count, scenario.grid.n_cells
+    maps, confidence = {}, {}
+    for v in maps_of(scenario.consensus.maps):
+        maps[v] = np.full((n, c), np.nan)
+        confidence[v] = np.zeros((n, c))
+        for i, r in replies.items():
+            k = r.variants.index(v)
+            maps[v][i] = np.where(r.known[k] > 0, r.estimate[k], np.nan)
+            confidence[v][i] = r.confidence[k]
+    dims = history.dims
+    central = np.where(fusion.known[0] > 0, fusion.estimate[0], np.nan)
+    return EmulatorResult(
+        scenario=scenario,
+        ticks=history.ticks,
+        maps=maps,
+        confidence=confidence,
+        centralized=central,
+        centralized_confidence=fusion.confidence[0].copy(),
+        trajectory=history.trajectory.reshape(history.ticks + 1, history.n, dims),
+        leader=history.leader.copy(),
+        late=history.late.copy(),
+        radio=radio,
+        wall_seconds=history.wall_seconds,
+        procs=procs,
+        sensor_counts=[dict(replies[i].counts) if i in replies else {} for i in range(n)],
+        sensor_books=[dict(replies[i].books) if i in replies else {} for i in range(n)],
+        sensor_links={i: dict(r.links) for i, r in replies.items()},
+        alive_at_end=sorted(replies),
+        world_bytes=history.published_bytes,
+    )

@@ -1,0 +1,1 @@
+"""coopsense.cli.reliability.checks."""

@@ -1,0 +1,540 @@
+"""Fault-injection checks of the emulated swarm, and the reliability report made from them.
+
+Each check runs a small mission over Zenoh (embedded router on loopback, world, radio and
+sensors in worker processes), injects its faults at fixed ticks through admin/fault as
+`coopsense fault` would, and measures what happened from the run's own record: the world's log
+of faults and of sensors gone and back, the radio's counts, the sensors' counts and books, and
+their maps. A check passes only if its fault demonstrably happened *and* its criterion holds;
+`tests/cli/reliability/test_checks.py` asserts each one, and `coopsense reliability` writes them all
+to docs/RELIABILITY.md.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from collections import Counter
+from collections.abc import Callable, Coroutine, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from coopsense.agents.fusion import STREAM
+from coopsense.broker_sim import metrics
+from coopsense.broker_sim.field import cell_centres, field_values
+from coopsense.broker_sim.reference import run_reference
+from coopsense.cli.mission.flood import flood
+from coopsense.cli.mission.orchestrate import EmulatorResult, run_emulated, split_ids
+from coopsense.protocol.access import AccessPlan
+from coopsense.protocol.bus import Bus, BusConfig, BusError
+from coopsense.protocol.keys import Keys
+from coopsense.protocol.messages import Fault, MapReply
+from coopsense.protocol.scenario import Scenario
+
+FloatArray = NDArray[np.float64]
+SENSORS = 10
+_RUN_TIMEOUT = 300.0
+
+
+@dataclass
+class Check:
+    """One scenario's verdict: what was injected, what was measured, and whether it passed."""
+
+    name: str
+    injected: str
+    criterion: str
+    measured: dict[str, Any] = field(default_factory=dict)
+    happened: bool = False  # the fault demonstrably took place
+    held: bool = False  # the criterion held
+
+    @property
+    def passed(self) -> bool:
+        return self.happened and self.held
+
+
+def scenario(ticks: int, *, realtime: bool = False, **extra: Any) -> Scenario:
+    """A small mission of SENSORS sensors (the paper's field and grid), seed 5."""
+    base: dict[str, Any] = {
+        "seed": 5,
+        "ticks": ticks,
+        "sensors": {"count": SENSORS},
+        "emulator": {"checkpoint_every": 10, "round_timeout": 20, "control_timeout": 20},
+    }
+    if realtime:
+        base["emulator"] |= {"timing": "realtime"}
+    for key, value in extra.items():
+        base[key] = base.get(key, {}) | value if isinstance(value, dict) else value
+    return Scenario.model_validate(base)
+
+
+def emulate(
+    sc: Scenario,
+    swarm: str,
+    faults: Sequence[Fault] = (),
+    snapshots: Sequence[int] = (),
+    during: Callable[[str, AccessPlan | None], Coroutine[Any, Any, Any]] | None = None,
+    *,
+    secure: bool = False,
+) -> EmulatorResult:
+    run = run_emulated(
+        sc,
+        procs=2,
+        swarm=swarm,
+        faults=faults,
+        snapshot_ticks=snapshots,
+        during=during,
+        secure=secure,
+    )
+    return asyncio.run(asyncio.wait_for(run, _RUN_TIMEOUT))
+
+
+def truth_of(sc: Scenario) -> FloatArray:
+    return field_values(sc.field, cell_centres(sc.grid))
+
+
+def stream_rmse(result: EmulatorResult, ids: Sequence[int]) -> FloatArray:
+    """RMSE of these sensors' streaming maps, over the cells the swarm observed."""
+    seen = result.centralized_confidence > 0
+    return metrics.map_rmse(result.maps[STREAM][list(ids)], truth_of(result.scenario), seen)
+
+
+def snapshot_maps(replies: list[MapReply], n: int, c: int) -> FloatArray:
+    """(n, C) streaming maps from a snapshot; NaN rows for sensors that did not answer."""
+    out = np.full((n, c), np.nan)
+    for r in replies:
+        i = int(r.source.rsplit("/", 1)[-1])
+        k = r.variants.index(STREAM)
+        out[i] = np.where(r.known[k] > 0, r.estimate[k], np.nan)
+    return out
+
+
+def logged(result: EmulatorResult, kind: str) -> list[dict[str, Any]]:
+    return [f for f in result.faults if f["kind"] == kind]
+
+
+def counted(result: EmulatorResult, prefix: str) -> int:
+    return sum(v for c in result.sensor_counts for k, v in c.items() if k.startswith(prefix))
+
+
+# -- the checks ---------------------------------------------------------------------------
+
+
+def kill_a_fifth() -> Check:
+    check = Check(
+        "kill 20% of the sensors",
+        "sensors 2 and 7 of 10 crash-stop at tick 60 of 150 (lockstep)",
+        "survivors stay connected; the swarm sees each loss within 1 s; every survivor's map "
+        "RMSE at most 1.25x the fault-free run's (same seed)",
+    )
+    sc = scenario(150, consensus={"quiet_ticks": 20})
+    killed = [2, 7]
+    result = emulate(sc, "rel-kill", [Fault(kind="kill", sensors=killed, at_tick=60)])
+    survivors = [i for i in range(SENSORS) if i not in killed]
+    clean = run_reference(sc, metrics_every=0)
+    seen = clean.centralized_confidence > 0
+    base = metrics.map_rmse(clean.maps[STREAM][survivors], truth_of(sc), seen)
+    ratio = stream_rmse(result, survivors) / base
+    kill_at = logged(result, "kill")[0]["wall"] if logged(result, "kill") else math.nan
+    gone = {f["sensors"][0]: f["wall"] for f in logged(result, "gone")}
+    noticed = max((gone.get(i, math.inf) - kill_at for i in killed), default=math.inf)
+    q = result.trajectory[-1][survivors]
+    shape = metrics.formation(q, result.leader[-1], sc.sensors.comm_range, sc.lattice_distance)
+    frames = result.radio.sent
+    check.measured = {
+        "alive at the end": len(result.alive_at_end),
+        "frames sent by the killed / by a survivor (median)": (
+            f"{int(frames[killed].max())} / {int(np.median(frames[survivors]))}"
+        ),
+        "loss seen after (s)": round(noticed, 3),
+        "survivors' largest component": shape.largest_component,
+        "worst survivor RMSE / fault-free": round(float(ratio.max()), 4),
+    }
+    check.happened = (
+        result.alive_at_end == survivors
+        and sorted(gone) == killed
+        and frames[killed].max() < 0.5 * np.median(frames[survivors])
+    )
+    check.held = noticed <= 1.0 and shape.largest_component == 1.0 and ratio.max() <= 1.25
+    return check
+
+
+def kill_and_restart() -> Check:
+    check = Check(
+        "kill and restart",
+        "sensor 3 crash-stops at tick 50 and restarts at tick 80 (lockstep, checkpoint every "
+        "10 ticks)",
+        "the restarted sensor's map is restored from its checkpoint, and within 50 ticks its "
+        "map is as good as the others' (RMSE within 1.1x the survivors' median)",
+    )
+    # the paper's filters run too: their maps are what a checkpoint restores
+    sc = scenario(130, consensus={"quiet_ticks": 0, "maps": ["stream", "design2"]})
+    faults = [
+        Fault(kind="kill", sensors=[3], at_tick=50),
+        Fault(kind="restart", sensors=[3], at_tick=80),
+    ]
+    result = emulate(sc, "rel-restart", faults, snapshots=[49, 85])
+    before, after = ({r.source: r for r in result.snapshots.get(t, [])} for t in (49, 85))
+    mine = "sensor/3"
+    conf = {
+        name: float(snap[mine].confidence[snap[mine].variants.index("design2-weighted")].sum())
+        if mine in snap
+        else 0.0
+        for name, snap in (("before", before), ("after", after))
+    }
+    restored = conf["after"] / conf["before"] if conf["before"] > 0 else 0.0
+    others = [i for i in range(SENSORS) if i != 3]
+    rmse = stream_rmse(result, range(SENSORS))
+    back = float(rmse[3] / np.median(rmse[others]))
+    incarnation = result.sensor_counts[3].get("incarnation", 0)
+    check.measured = {
+        "gone / back logged": f"{len(logged(result, 'gone'))} / {len(logged(result, 'back'))}",
+        "restarted incarnation": incarnation,
+        "paper-map confidence after restart / before kill": round(restored, 3),
+        "its RMSE / survivors' median, 50 ticks on": round(back, 4),
+    }
+    check.happened = bool(logged(result, "gone")) and bool(logged(result, "back"))
+    check.happened &= incarnation == 1
+    check.held = restored >= 0.7 and back <= 1.1
+    return check
+
+
+def _degraded(name: str, swarm: str, injected: str, sc: Scenario, faults: list[Fault]) -> Check:
+    check = Check(
+        name,
+        injected,
+        "no NaN where the swarm observed, no divergence (every map within the field's range "
+        "+- its spread), disagreement between sensors at most the field's spread / 4",
+    )
+    result = emulate(sc, swarm, faults)
+    truth = truth_of(sc)
+    seen = result.centralized_confidence > 0
+    maps = result.maps[STREAM][:, seen]
+    spread = float(truth.max() - truth.min())
+    dropped, delivered = int(result.radio.dropped.sum()), int(result.radio.delivered.sum())
+    worst = float(np.nanmax(np.abs(maps))) if maps.size else math.inf
+    split = metrics.disagreement(result.maps[STREAM], seen)
+    check.measured = {
+        "frames dropped": f"{dropped / max(1, dropped + delivered):.1%}",
+        "late frames (sensors)": counted(result, "stale-frame"),
+        "NaN where observed": int(np.isnan(maps).sum()),
+        "largest |map| / field range": round(worst / spread, 3),
+        "disagreement / field range": round(split / spread, 4),
+        "worst RMSE": round(float(stream_rmse(result, range(SENSORS)).max()), 4),
+    }
+    faults_logged = sum(len(logged(result, f.kind)) for f in faults)
+    check.happened = faults_logged == len(faults) and (
+        dropped > 0.1 * (dropped + delivered) or counted(result, "stale-frame") > 0
+    )
+    check.held = (
+        not np.isnan(maps).any()
+        and worst <= float(np.abs(truth).max()) + spread
+        and split <= spread / 4
+    )
+    return check
+
+
+def loss_30() -> Check:
+    sc = scenario(120, consensus={"quiet_ticks": 20})
+    fault = Fault(kind="loss", loss={"model": "bernoulli", "p": 0.3}, at_tick=20)
+    return _degraded("30% loss", "rel-loss30", "Bernoulli 30% from tick 20 of 120", sc, [fault])
+
+
+def loss_50() -> Check:
+    sc = scenario(120, consensus={"quiet_ticks": 20})
+    fault = Fault(kind="loss", loss={"model": "bernoulli", "p": 0.5}, at_tick=20)
+    return _degraded("50% loss", "rel-loss50", "Bernoulli 50% from tick 20 of 120", sc, [fault])
+
+
+def bursty_loss() -> Check:
+    sc = scenario(120, consensus={"quiet_ticks": 20})
+    spec = {"model": "gilbert_elliott", "p_good_to_bad": 0.1, "p_bad_to_good": 0.3}
+    fault = Fault(kind="loss", loss=spec, at_tick=20)
+    injected = "Gilbert-Elliott (mean loss 25%) from tick 20 of 120"
+    return _degraded("bursty loss", "rel-bursty", injected, sc, [fault])
+
+
+def latency(rate: float = 4.0) -> Check:
+    sc = scenario(100, realtime=True, consensus={"quiet_ticks": 20}, emulator={"tick_rate": rate})
+    fault = Fault(kind="latency", latency_ms=50, jitter_ms=40, at_tick=20)
+    phase = 1000 * 0.9 / (rate * (sc.consensus.iterations + 1))
+    injected = (
+        f"latency 50 +- 40 ms from tick 20 of 100 (real time, {rate:g} ticks/s: phases of "
+        f"{phase:.0f} ms)"
+    )
+    name = f"latency 50+-40 ms at {rate:g} ticks/s"
+    return _degraded(name, f"rel-latency-{rate:g}", injected, sc, [fault])
+
+
+def latency_fast() -> Check:
+    """The same at 10 ticks/s, where a delivery takes several 15 ms phases."""
+    return latency(10.0)
+
+
+def partition_and_heal() -> Check:
+    check = Check(
+        "partition, then heal",
+        "sensors 0-4 and 5-9 cut apart from tick 40 to tick 240, healed then (lockstep, 340 "
+        "ticks, sensing off from tick 100 so that agreement can be seen)",
+        "each half agrees within itself before the heal, and all agree 100 ticks after it "
+        "(disagreement under 1% of the cross-half one before the heal); the books balance "
+        "to 1e-9",
+    )
+    halves = [list(range(5)), list(range(5, SENSORS))]
+    sc = scenario(340, consensus={"quiet_ticks": 240})
+    faults = [
+        Fault(kind="partition", groups=halves, at_tick=40),
+        Fault(kind="heal", at_tick=240),
+    ]
+    result = emulate(sc, "rel-partition", faults, snapshots=[239, 339])
+    c = sc.grid.n_cells
+    split = snapshot_maps(result.snapshots.get(239, []), SENSORS, c)
+    seen = result.centralized_confidence > 0
+    within = max(metrics.disagreement(split[h], seen) for h in halves)
+    across = metrics.disagreement(split, seen)
+    after = metrics.disagreement(result.maps[STREAM], seen)
+    books = result.mass_error()
+    check.measured = {
+        "partition / heal logged": (
+            f"{len(logged(result, 'partition'))} / {len(logged(result, 'heal'))}"
+        ),
+        "frames dropped": int(result.radio.dropped.sum()),
+        "within-half disagreement before heal": f"{within:.1e}",
+        "cross-half disagreement before heal": f"{across:.3f}",
+        "disagreement 100 ticks after heal": f"{after:.1e}",
+        "books error": f"{books:.1e}",
+    }
+    check.happened = (
+        len(logged(result, "partition")) == 1
+        and len(logged(result, "heal")) == 1
+        and int(result.radio.dropped.sum()) > 0
+    )
+    check.held = within < across / 100 and after < across / 100 and books < 1e-9
+    return check
+
+
+# the pause check's mission: long enough that the sensor comes back with _CATCH_UP_TICKS
+# left on a machine twice as fast as ours (3 s is about 115 ticks here)
+_PAUSE_TICKS = 400
+_CATCH_UP_TICKS = 100
+
+
+def pause() -> Check:
+    check = Check(
+        "pause",
+        f"sensor 4 frozen for 3 s from tick 30 of {_PAUSE_TICKS} (its token is withdrawn, as "
+        "a lapsed lease would take it; lockstep)",
+        "declared dead within 1 s; back after the pause; what queued meanwhile is dropped, "
+        "not replayed; its final map as good as the others' (RMSE within 1.1x their median)",
+    )
+    sc = scenario(_PAUSE_TICKS, consensus={"quiet_ticks": 20})
+    result = emulate(sc, "rel-pause", [Fault(kind="pause", sensors=[4], seconds=3.0, at_tick=30)])
+    pause_at = logged(result, "pause")[0]["wall"] if logged(result, "pause") else math.nan
+    gone = [f["wall"] for f in logged(result, "gone")]
+    back = [f["wall"] for f in logged(result, "back")]
+    rmse = stream_rmse(result, range(SENSORS))
+    others = [i for i in range(SENSORS) if i != 4]
+    ratio = float(rmse[4] / np.median(rmse[others]))
+    dropped = result.sensor_counts[4].get("dropped-while-paused", 0)
+    ticks_after = sc.ticks - logged(result, "back")[0]["tick"] if back else 0
+    check.measured = {
+        "declared dead after (s)": round(gone[0] - pause_at, 3) if gone else "never",
+        "back after (s)": round(back[0] - pause_at, 3) if back else "never",
+        "ticks left after its return": ticks_after,
+        "messages dropped while paused": dropped,
+        "its RMSE / others' median": round(ratio, 4),
+    }
+    # its map can only be judged if it had ticks left to catch up in: lockstep runs as fast
+    # as the machine, so the 3 s freeze spans a machine-dependent number of ticks
+    check.happened = (
+        bool(gone)
+        and ticks_after >= _CATCH_UP_TICKS
+        and result.sensor_counts[4].get("resyncs", 0) > 0
+    )
+    check.held = (
+        bool(gone) and gone[0] - pause_at <= 1.0 and bool(back) and back[0] - pause_at >= 2.5
+    )
+    check.held &= ratio <= 1.1
+    return check
+
+
+def bad_traffic() -> Check:
+    count = 10_000
+    check = Check(
+        "bad traffic",
+        f"{count} malformed, truncated, NaN, wrong-version, wrong-kind and impersonating "
+        "frames (and 3 over 16 MiB) on the radio's and the sensors' keys during a mission "
+        "(lockstep)",
+        "every one rejected and counted; no part dies; the maps equal the reference "
+        "simulation's bit for bit, as without them",
+    )
+    sc = scenario(400)  # the flood (about 3 s) ends well inside it; see strangers()
+    sent: Counter[str] = Counter()
+    finished = []
+
+    async def attack(endpoint: str, _: AccessPlan | None) -> None:
+        await flood(endpoint, "rel-flood", split_ids(SENSORS, 2), count, sent, rate=4000.0)
+        finished.append(True)
+
+    result = emulate(sc, "rel-flood", during=attack)
+    ref = run_reference(sc, metrics_every=0)
+    same = all(np.array_equal(result.maps[v], ref.maps[v], equal_nan=True) for v in ref.maps)
+    at_radio = sum(result.radio.rejected.values())
+    at_sensors = counted(result, "rejected-") + sum(sum(h.rejected.values()) for h in result.hosts)
+    total_sent = sum(sent.values())
+    check.measured = {
+        "bad frames sent": total_sent,
+        "rejected at the radio": at_radio,
+        "rejected at the sensor hosts": at_sensors,
+        "maps equal to the reference": same,
+    }
+    check.happened = bool(finished) and total_sent >= count
+    check.held = at_radio + at_sensors == total_sent and same
+    return check
+
+
+def strangers() -> Check:
+    check = Check(
+        "strangers and forgers",
+        "a swarm behind TLS, user/password and ACL rules (lockstep); during the mission a "
+        "session without credentials, one with a wrong password, one that does not trust the "
+        "router's certificate, and sensor batch 0's own user "
+        "forging frames and controls of batch 1's sensors and listening to their traffic",
+        "the strangers cannot connect; nothing forged reaches anyone (no frame counted, "
+        "accepted or rejected, the maps equal the reference's bit for bit); nothing is heard",
+    )
+    # long enough for the intrusion (about 5 s) to end well inside the mission: lockstep runs
+    # as fast as the machine (about 30 ticks/s here), and the intruder is stopped at its end
+    sc = scenario(400)
+    tries: Counter[str] = Counter()
+    heard: list[str] = []
+
+    async def intrude(endpoint: str, plan: AccessPlan | None) -> None:
+        assert plan is not None
+        await asyncio.sleep(2.0)  # the mission is under way
+        tls = {"overrides": plan.client_settings}
+        good = {"user": "sensors-0", "password": plan.passwords["sensors-0"]}
+        strangers: list[tuple[str, dict[str, Any]]] = [
+            ("no credentials", tls),
+            ("wrong password", {**tls, **_wrong(plan)}),
+            ("no trust in the router's certificate", good),
+        ]
+        for name, login in strangers:
+            try:
+                async with await Bus.open(BusConfig(mode="client", connect=[endpoint], **login)):
+                    tries[f"{name}: connected"] += 1
+            except BusError:
+                tries[f"{name}: refused"] += 1
+        # sensor batch 0 runs sensors 0-4 (host 0-4); the forgeries are for batch 1's host 5-9
+        login = {**tls, **good}
+        keys = Keys("rel-acl")
+        async with await Bus.open(BusConfig(mode="client", connect=[endpoint], **login)) as bus:
+            ears = bus.subscribe(keys.rx("5-9"))
+            bus.subscribe(keys.tick("5-9"), into=ears)
+            for k in range(200):
+                bus.put(keys.tx("5-9"), b"forged frame %d" % k)
+                bus.put(keys.control("5-9"), b"forged control %d" % k)
+                bus.put(keys.tick("0-4"), b"forged tick %d" % k)  # its own host, the world's key
+                tries["forged"] += 3
+                await asyncio.sleep(0.005)
+            await asyncio.sleep(1.0)
+            heard.extend(item.key for item in ears.get_nowait_all())
+
+    result = emulate(sc, "rel-acl", during=intrude, secure=True)
+    ref = run_reference(sc, metrics_every=0)
+    same = all(np.array_equal(result.maps[v], ref.maps[v], equal_nan=True) for v in ref.maps)
+    counted_anywhere = (
+        sum(result.radio.rejected.values())
+        + counted(result, "rejected-")
+        + sum(sum(h.rejected.values()) for h in result.hosts)
+    )
+    check.measured = {
+        **dict(tries),
+        "forged frames counted anywhere": counted_anywhere,
+        "samples overheard": len(heard),
+        "maps equal to the reference": same,
+    }
+    check.happened = tries["forged"] == 600 and (
+        tries["no credentials: refused"] + tries["no credentials: connected"] == 1
+    )
+    check.held = (
+        tries["no credentials: refused"] == 1
+        and tries["wrong password: refused"] == 1
+        and tries["no trust in the router's certificate: refused"] == 1
+        and counted_anywhere == 0
+        and not heard
+        and same
+    )
+    return check
+
+
+def _wrong(plan: AccessPlan) -> dict[str, str]:
+    return {"user": "sensors-0", "password": plan.passwords["sensors-0"] + "x"}
+
+
+ALL: dict[str, Callable[[], Check]] = {
+    "kill": kill_a_fifth,
+    "restart": kill_and_restart,
+    "loss30": loss_30,
+    "loss50": loss_50,
+    "bursty": bursty_loss,
+    "latency": latency,
+    "latency10": latency_fast,
+    "partition": partition_and_heal,
+    "pause": pause,
+    "flood": bad_traffic,
+    "acl": strangers,
+}
+
+
+def report(checks: list[Check]) -> str:
+    """docs/RELIABILITY.md: one row per check."""
+    lines = [
+        "# Reliability report",
+        "",
+        "Generated by `coopsense reliability` (cli/reliability/checks.py); the same checks run as",
+        "`tests/cli/reliability/test_checks.py` (all but the 10 ticks/s latency row, which is",
+        "measured here only: real time at 15 ms phases is the most sensitive to the machine's",
+        "load, and a test must not fail for a busy machine). Each mission runs over",
+        "Zenoh on loopback with 10 sensors; a check passes only if its fault demonstrably",
+        "happened and its criterion held.",
+        "",
+        "| scenario | injected | criterion | measured | result |",
+        "|---|---|---|---|---|",
+    ]
+    for c in checks:
+        measured = "; ".join(f"{k}: {v}" for k, v in c.measured.items())
+        verdict = "pass" if c.passed else ("fault not seen" if not c.happened else "FAIL")
+        cells = [_cell(x) for x in (c.name, c.injected, c.criterion, measured, verdict)]
+        lines.append(f"| {' | '.join(cells)} |")
+    return "\n".join(lines) + "\n"
+
+
+def run_check(name: str) -> Check:
+    """One check; a mission that fails outright is a failed check, not a crash."""
+    try:
+        return ALL[name]()
+    except Exception as err:  # noqa: BLE001 - the report must show every check's verdict
+        return Check(name, "(did not run to the end)", "-", {"error": repr(err)[:300]})
+
+
+def _cell(text: str) -> str:
+    """A table cell: a pipe in it would end the cell."""
+    return text.replace("|", "\\|")
+
+
+def write_report(
+    names: Sequence[str], out: Path, progress: Callable[[Check], None] | None = None
+) -> list[Check]:
+    checks = []
+    for name in names:
+        checks.append(run_check(name))
+        if progress is not None:
+            progress(checks[-1])
+    tmp = out.with_suffix(".tmp")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp.write_text(report(checks))
+    tmp.replace(out)
+    return checks

@@ -1,0 +1,197 @@
+"""What an emulated mission leaves behind (for `coopsense run` and `coopsense world --out`):
+every figure for metrics.json, the warnings, the figures, maps.npz and the summary table."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rich.console import Console
+
+from coopsense.agents.fusion import answer_map
+from coopsense.broker_sim import metrics
+from coopsense.broker_sim.field import cell_centres, field_values
+from coopsense.cli.mission.orchestrate import EmulatorResult
+from coopsense.cli.reports import figures
+from coopsense.cli.reports.summary import (
+    CENTRALIZED,
+    fmt,
+    json_safe,
+    map_stats,
+    pairs_table,
+    variants_table,
+)
+from coopsense.cli.reports.tables import fitted
+
+_LOGGED = ("kind", "tick", "wall", "sensors")
+
+
+SHOWN_SENSOR = 0
+
+
+def report_of(result: EmulatorResult, out: Path) -> dict[str, Any]:
+    """Every figure of SPEC 2.12 for the run, as plain JSON values."""
+    sc = result.scenario
+    truth = field_values(sc.field, cell_centres(sc.grid))
+    observed = result.centralized_confidence > 0
+    bar = (
+        float(metrics.map_rmse(result.centralized, truth, observed)),
+        float(metrics.max_error(result.centralized, truth, observed)),
+    )
+    variants = {v: map_stats(m, truth, observed, bar) for v, m in result.maps.items()}
+    variants[CENTRALIZED] = map_stats(result.centralized, truth, observed, bar)
+    r, d = sc.sensors.comm_range, sc.lattice_distance
+    shapes = [
+        metrics.formation(result.trajectory[t], result.leader[t], r, d) for t in range(result.ticks)
+    ]
+    radio = result.radio
+    report: dict[str, Any] = json_safe(
+        {
+            "scenario": {
+                "name": sc.name,
+                "seed": sc.seed,
+                "sensors": sc.sensors.count,
+                "cells": sc.grid.n_cells,
+                "ticks": result.ticks,
+                "timing": sc.emulator.timing,
+                "loss": sc.radio.loss.model_dump(),
+            },
+            "default_variant": answer_map(sc.consensus.answer),
+            "variants": variants,
+            "swarm": {
+                "coverage": metrics.coverage(observed),
+                "min_largest_component_fraction": min(
+                    (s.largest_component for s in shapes), default=None
+                ),
+                "min_algebraic_connectivity": min(
+                    (s.algebraic_connectivity for s in shapes), default=None
+                ),
+                "min_inter_sensor_distance": min((s.min_distance for s in shapes), default=None),
+                "final_lattice_energy": shapes[-1].lattice_energy if shapes else None,
+                "max_tracking_error_after_100_ticks": max(
+                    (s.tracking_error for s in shapes[100:]), default=None
+                ),
+            },
+            "radio": {
+                "frames_sent": int(radio.sent.sum()),
+                "frames_delivered": int(radio.delivered.sum()),
+                "frames_dropped": int(radio.dropped.sum()),
+                "rejected": radio.rejected,
+            },
+            "late_controls": int(result.late.sum()),
+            # as the world logged them: each injected fault, and each sensor gone or back
+            "faults": [
+                {k: f[k] for k in _LOGGED if k in f}
+                | {k: v for k, v in f.items() if k not in _LOGGED and v not in (None, [], "")}
+                for f in result.faults
+            ],
+            "realtime": result.realtime(),
+            "traffic": result.traffic(),
+            "processes": {"sensor_processes": result.procs, "restarts": result.restarts},
+            "wall_seconds": result.wall_seconds,
+            "ticks_per_second": result.ticks_per_second,
+            "out": str(out),
+        }
+    )
+    largest = [s.largest_component for s in shapes]
+    n = sc.sensors.count
+    report["warnings"] = warnings_of(n, result.alive_at_end, result.faults, largest)
+    return report
+
+
+def warnings_of(
+    n: int, alive_at_end: list[int], faults: list[dict[str, Any]], largest: list[float]
+) -> list[str]:
+    """What makes a mission's maps not what they seem, each naming its tick and metric: a
+    flock that split (`largest`, per tick, its largest connected component's share of the
+    `n` sensors; a sensor gone stays where it stopped), or maps built by fewer sensors than
+    started (`alive_at_end`; `faults` as the world logged them say when each went)."""
+    said = []
+    split = [t for t, share in enumerate(largest) if share < 1.0]
+    if split:
+        worst = min(split, key=lambda t: largest[t])
+        said.append(
+            f"the flock split: from tick {split[0]} on {len(split)} of {len(largest)} ticks, "
+            f"its largest connected component fell to {largest[worst]:.2f} of the sensors "
+            f"at tick {worst} (swarm.min_largest_component_fraction)"
+        )
+    if len(alive_at_end) < n:
+        gone = sorted(set(range(n)) - set(alive_at_end))
+        ticks = {i: f["tick"] for f in faults if f["kind"] == "gone" for i in f["sensors"]}
+        when = ", ".join(f"{i} at tick {ticks[i]}" if i in ticks else str(i) for i in gone)
+        said.append(
+            f"maps built by {len(alive_at_end)} of the {n} sensors that started: "
+            f"gone {when} (scenario.sensors, alive at the end)"
+        )
+    return said
+
+
+def write_figures(result: EmulatorResult, out: Path) -> list[Path]:
+    sc, i = result.scenario, SHOWN_SENSOR
+    grid = sc.grid
+    truth = field_values(sc.field, cell_centres(grid))
+    default = answer_map(sc.consensus.answer)
+    shown = {f"{default}, sensor {i}": result.maps[default][i]}
+    if "design2-weighted" in result.maps and default != "design2-weighted":
+        shown[f"design2-weighted (paper), sensor {i}"] = result.maps["design2-weighted"][i]
+    shown["centralized fusion"] = result.centralized
+    written = figures.truth_and_maps(out / "truth_and_maps.png", grid, truth, shown)
+    written += figures.error_surfaces(out / "error.png", grid, truth, shown, kind="heatmap")
+    written += figures.confidence_maps(
+        out / "confidence.png",
+        grid,
+        {
+            f"{default}, sensor {i}": result.confidence[default][i],
+            "centralized fusion: sum of 1/V": result.centralized_confidence,
+        },
+    )
+    written += figures.trajectories(
+        out / "trajectories.png", grid, truth, result.trajectory, result.leader
+    )
+    return written
+
+
+def _ids(ids: list[int]) -> str:
+    return f"sensors {', '.join(map(str, ids))}" if ids else ""
+
+
+def write_outputs(result: EmulatorResult, out: Path, started: float) -> dict[str, Any]:
+    """Write a finished mission's metrics.json, figures and maps.npz into `out`; return the
+    report (`started`: the command's start, on the monotonic clock)."""
+    out.mkdir(parents=True, exist_ok=True)
+    report = report_of(result, out)
+    report["figures"] = [p.name for p in write_figures(result, out)]
+    report["command_seconds"] = time.monotonic() - started
+    arrays: dict[str, Any] = dict(result.maps)
+    arrays |= {"centralized": result.centralized, "trajectory": result.trajectory}
+    np.savez_compressed(out / "maps.npz", **arrays)
+    (out / "metrics.json").write_text(json.dumps(report, indent=2, allow_nan=False) + "\n")
+    return report
+
+
+def print_report(report: dict[str, Any], console: Console) -> None:
+    for warning in report["warnings"]:
+        console.print(f"[bold yellow]warning:[/] {warning}", highlight=False)
+    title = "Map error (per-sensor mean, worst; /C: over centralized)"
+    console.print(fitted(variants_table(report["variants"], title), console))
+    swarm = [[k.replace("_", " "), fmt(v)] for k, v in report["swarm"].items()]
+    radio = report["radio"]
+    swarm += [
+        [
+            "frames sent / delivered / dropped",
+            f"{radio['frames_sent']} / {radio['frames_delivered']} / {radio['frames_dropped']}",
+        ],
+        ["messages rejected", str(sum(radio["rejected"].values()))],
+        ["ticks per second", fmt(report["ticks_per_second"])],
+    ]
+    console.print(fitted(pairs_table(swarm, "Swarm and radio"), console))
+    if report["faults"]:
+        rows = [
+            [f"tick {f['tick']}", f"{f['kind']} {_ids(f.get('sensors', []))}".strip()]
+            for f in report["faults"]
+        ]
+        console.print(fitted(pairs_table(rows, "Faults and the swarm's answers"), console))
+    console.print(f"default map: {report['default_variant']}; outputs in {report['out']}")

@@ -1,0 +1,42 @@
+import json
+from pathlib import Path
+
+import pytest
+import typer
+
+from coopsense.cli.commands.common import parse_ids, scenario_from
+from coopsense.protocol.scenario import Scenario
+
+
+def test_seed_and_overrides_apply_on_top_of_the_file(tmp_path: Path) -> None:
+    path = tmp_path / "s.json"
+    path.write_text(json.dumps({"seed": 3, "sensors": {"count": 6}}))
+    assert scenario_from(path).seed == 3
+    sc = scenario_from(path, 7, [("-n", "sensors.count", 9), ("--loss", "radio.loss.p", None)])
+    assert sc.seed == 7
+    assert sc.sensors.count == 9
+    assert scenario_from(None, 7) == Scenario(seed=7)
+
+
+def test_a_bad_override_exits_2_naming_the_field(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(typer.Exit) as err:
+        scenario_from(None, 2**63)
+    assert err.value.exit_code == 2
+    assert capsys.readouterr().err.startswith(f"coopsense: --seed {2**63}: ")
+
+
+def test_a_bad_option_is_named_as_typed_with_what_was_typed(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    with pytest.raises(typer.Exit):
+        scenario_from(None, None, [("--maps", "consensus.maps", "stream,foo")])
+    said = capsys.readouterr().err
+    assert said.startswith("coopsense: --maps stream,foo: Input should be")
+    assert said.count("\n") == 1
+
+
+def test_id_ranges() -> None:
+    assert parse_ids("0-3,7", 10) == [0, 1, 2, 3, 7]
+    for bad in ("3-1", "x", "0-10", "1,1"):
+        with pytest.raises(typer.Exit):
+            parse_ids(bad, 10)

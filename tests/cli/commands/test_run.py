@@ -1,0 +1,158 @@
+"""`coopsense run` end to end, as a user runs it: outputs, bad input, Ctrl-C."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from coopsense.agents.fusion import MAPS
+from coopsense.cli.app import app
+from coopsense.cli.reports.run_report import warnings_of
+from coopsense.protocol.bus import free_tcp_endpoint
+
+pytestmark = pytest.mark.slow
+
+SMALL = {"seed": 1, "ticks": 30, "sensors": {"count": 6}}
+
+
+def workers_of(swarm: str) -> list[str]:
+    """Pids of the `coopsense world` and `coopsense agents` processes of a swarm."""
+    out = subprocess.run(
+        ["pgrep", "-f", "--", f"cli (world|agents) .*--swarm {swarm}"],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    return out.stdout.split()
+
+
+def test_run_writes_its_summary_figures_and_maps(tmp_path: Path) -> None:
+    scenario = tmp_path / "small.json"
+    scenario.write_text(json.dumps(SMALL))
+    out = tmp_path / "out"
+    listen = free_tcp_endpoint()
+    result = CliRunner().invoke(
+        app,
+        [
+            "run",
+            "--listen",
+            listen,
+            "--scenario",
+            str(scenario),
+            "--out",
+            str(out),
+            "--json",
+            "--procs",
+            "2",
+            "--swarm",
+            "e2e",
+            "--loss",
+            "0.2",
+            "--maps",
+            "all",
+        ],
+    )
+    assert result.exit_code == 0, result.output
+    # where a second terminal can attach, on stderr: stdout is the JSON summary
+    assert f"router on {listen}, swarm e2e: attach with `coopsense watch -e {listen}" in (
+        result.stderr
+    )
+    printed = json.loads(result.stdout)
+    saved = json.loads((out / "metrics.json").read_text())
+    assert printed["variants"] == saved["variants"]
+    assert set(saved["variants"]) == {*MAPS, "centralized"}
+    # lockstep: nothing late, no phase overran, no tick skipped; the traffic was counted
+    assert saved["realtime"] == dict.fromkeys(
+        ["late_frame_fraction", "phase_overrun_fraction", "skipped_tick_fraction"], 0.0
+    )
+    assert saved["traffic"]["frames_per_tick"] == 6 * (5 + 1)  # 6 sensors, a beacon, 5 rounds
+    assert saved["traffic"]["bytes_per_tick"] > 0
+    assert saved["scenario"]["ticks"] == 30
+    assert saved["radio"]["frames_delivered"] > 0
+    assert saved["radio"]["frames_dropped"] > 0
+    assert saved["ticks_per_second"] > 0
+    assert 0 < saved["swarm"]["coverage"] <= 1
+    for name in saved["figures"]:
+        assert (out / name).read_bytes()[:4] == b"\x89PNG"
+    with np.load(out / "maps.npz") as saved_maps:
+        assert set(saved_maps.files) == {*MAPS, "centralized", "trajectory"}  # the maps' names
+    assert saved["faults"] == []
+    assert saved["warnings"] == [
+        w for w in saved["warnings"] if w.startswith("the flock split")
+    ]  # all 6 sensors built maps to the end
+    assert workers_of("e2e") == []
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--sensors", "0"], "--sensors 0: Input should be greater than or equal to 1"),
+        (["--loss", "1.5"], "--loss 1.5: Input should be less than or equal to 1"),
+        (["--swarm", "a/b"], "swarm name"),
+        (["--scenario", "/nonexistent.toml"], "cannot read"),
+    ],
+)
+def test_bad_input_exits_2_with_a_clear_message(args: list[str], message: str) -> None:
+    result = CliRunner().invoke(app, ["run", *args])
+    assert result.exit_code == 2
+    assert message in result.stderr
+
+
+def test_ctrl_c_stops_every_worker_and_exits_130(tmp_path: Path) -> None:
+    scenario = tmp_path / "long.json"
+    scenario.write_text(json.dumps({**SMALL, "ticks": 100_000}))
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "coopsense",
+            "run",
+            "--scenario",
+            str(scenario),
+            "--out",
+            str(tmp_path),
+            "--swarm",
+            "ctrlc",
+            "--quiet",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    try:
+        deadline = time.monotonic() + 60
+        while len(workers_of("ctrlc")) < 3 and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert len(workers_of("ctrlc")) == 3, "the workers never started"
+        time.sleep(1.0)  # let the mission get going before interrupting it
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130, err
+    deadline = time.monotonic() + 10
+    while workers_of("ctrlc") and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert workers_of("ctrlc") == [], "a worker outlived the interrupted run"
+    assert os.path.exists(tmp_path)
+
+
+def test_warnings_name_the_split_and_the_sensors_gone_with_their_ticks() -> None:
+    largest = [1.0, 1.0, 0.5, 1 / 3, 1.0]
+    faults = [{"kind": "gone", "tick": 3, "wall": 0.5, "sensors": [2]}]
+    said = warnings_of(6, [0, 1, 3, 4, 5], faults, largest)
+    assert said == [
+        "the flock split: from tick 2 on 2 of 5 ticks, its largest connected component fell "
+        "to 0.33 of the sensors at tick 3 (swarm.min_largest_component_fraction)",
+        "maps built by 5 of the 6 sensors that started: gone 2 at tick 3 "
+        "(scenario.sensors, alive at the end)",
+    ]
+    assert warnings_of(6, list(range(6)), [], [1.0] * 5) == []

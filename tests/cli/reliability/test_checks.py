@@ -1,0 +1,71 @@
+"""The fault-injection checks (cli/reliability/checks.py), each run over real Zenoh sessions on
+loopback: a check passes only if its fault demonstrably happened and its criterion held."""
+
+from __future__ import annotations
+
+import pytest
+
+from coopsense.cli.reliability import checks as reliability
+from coopsense.cli.reliability.checks import Check
+
+pytestmark = pytest.mark.slow
+
+
+def passes(check: Check) -> None:
+    detail = f"{check.name}: {check.measured}"
+    assert check.happened, f"the fault was not seen: {detail}"
+    assert check.held, f"the criterion did not hold: {detail}"
+
+
+def test_killing_a_fifth_leaves_the_survivors_connected_and_their_maps_within_125() -> None:
+    passes(reliability.kill_a_fifth())
+
+
+def test_a_restarted_sensor_restores_its_map_and_rejoins_the_consensus() -> None:
+    passes(reliability.kill_and_restart())
+
+
+def test_30_percent_loss_gives_no_nan_no_divergence_and_bounded_disagreement() -> None:
+    passes(reliability.loss_30())
+
+
+def test_50_percent_loss_gives_no_nan_no_divergence_and_bounded_disagreement() -> None:
+    passes(reliability.loss_50())
+
+
+def test_bursty_loss_gives_no_nan_no_divergence_and_bounded_disagreement() -> None:
+    passes(reliability.bursty_loss())
+
+
+def test_latency_of_50_ms_gives_no_nan_no_divergence_and_bounded_disagreement() -> None:
+    passes(reliability.latency())  # at 4 ticks/s: phases of 37 ms
+
+
+def test_each_half_of_a_partition_agrees_and_all_agree_after_the_heal() -> None:
+    passes(reliability.partition_and_heal())
+
+
+def test_a_paused_sensor_is_declared_dead_and_rejoins_without_stale_state() -> None:
+    passes(reliability.pause())
+
+
+def test_ten_thousand_bad_frames_are_all_rejected_and_change_no_map() -> None:
+    passes(reliability.bad_traffic())
+
+
+def test_strangers_cannot_connect_and_a_batch_cannot_forge_or_overhear_others() -> None:
+    passes(reliability.strangers())
+
+
+def test_a_check_whose_fault_never_happened_does_not_pass() -> None:
+    check = Check("x", "nothing", "anything", held=True)
+    assert not check.passed
+    assert "fault not seen" in reliability.report([check])
+
+
+def test_the_report_names_every_check_in_the_table() -> None:
+    checks = [Check(name, "i", "c", {"m": 1}, happened=True, held=True) for name in "ab"]
+    text = reliability.report(checks)
+    assert text.count("| pass |") == 2
+    assert "| a | i | c | m: 1 | pass |" in text
+    assert "a \\| b" in reliability.report([Check("a | b", "i", "c")])  # escaped, one cell
