@@ -21,20 +21,20 @@ import typer
 from coopsense.cli.commands.common import (
     ScenarioFile,
     Seed,
-    Swarm,
     fail,
     parse_ids,
     scenario_from,
-    swarm_name,
 )
+from coopsense.cli.commands.connection import Connection, connection_options
 from coopsense.cli.mission.secrets import TlsError, make_tls, write_private, write_users
 from coopsense.protocol.access import ADMIN, BROKER, AccessPlan, acl
-from coopsense.protocol.keys import DEFAULT_SWARM
 
 
 def register(app: typer.Typer) -> None:
     @app.command()
+    @connection_options(only=("swarm",))
     def access(
+        conn: Connection,
         batch: Annotated[
             list[str], typer.Option("--batch", help="The ids one sensor process runs (repeat).")
         ],
@@ -47,13 +47,12 @@ def register(app: typer.Typer) -> None:
                 "certificate authority and the router's certificate (needs openssl).",
             ),
         ] = None,
-        swarm: Swarm = DEFAULT_SWARM,
         scenario: ScenarioFile = None,
         seed: Seed = None,
     ) -> None:
         """Write the users, passwords and ACL rules that close a swarm to strangers."""
         sc = scenario_from(scenario, seed)
-        name = swarm_name(swarm)
+        name = conn.swarm_name
         batches = [parse_ids(b, sc.sensors.count, "--batch") for b in batch]
         every = [i for b in batches for i in b]
         if len(every) != len(set(every)):

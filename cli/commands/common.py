@@ -1,8 +1,5 @@
-"""Options and plumbing shared by the commands.
-
-The connection options follow zenoh-python's examples: -e/--connect, -l/--listen, --mode,
--c/--config for a zenoh JSON5 file and --cfg KEY=VALUE overrides on top of it.
-"""
+"""Options and plumbing shared by the commands: the scenario options, `fail` (the one-line
+error), id lists, running until a signal. The connection options are in `connection`."""
 
 from __future__ import annotations
 
@@ -13,41 +10,13 @@ import signal
 import sys
 from collections.abc import Callable, Coroutine, Sequence
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any
 
 import typer
-from pydantic import ValidationError
 
 from coopsense.cli.exits import EXIT_INTERRUPTED, EXIT_USAGE
-from coopsense.protocol.bus import BusConfig
-from coopsense.protocol.keys import KeyError_, check_swarm
 from coopsense.protocol.scenario import Scenario, ScenarioError, load_scenario, parse_scenario
 
-Connect = Annotated[
-    list[str] | None,
-    typer.Option("-e", "--connect", help="Zenoh endpoint to connect to, e.g. tcp/10.0.0.1:7447."),
-]
-Listen = Annotated[
-    list[str] | None,
-    typer.Option("-l", "--listen", help="Zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7447."),
-]
-Mode = Annotated[
-    Literal["peer", "client", "router"],
-    typer.Option("-m", "--mode", help="Zenoh session mode."),
-]
-ZenohConfig = Annotated[
-    Path | None, typer.Option("-c", "--config", help="A zenoh JSON5 configuration file.")
-]
-Cfg = Annotated[
-    list[str] | None,
-    typer.Option("--cfg", help="Zenoh config override KEY=JSON5VALUE, after --config."),
-]
-User = Annotated[str | None, typer.Option("--user", help="Zenoh user name (usrpwd auth).")]
-Password = Annotated[
-    str | None,
-    typer.Option("--password", envvar="COOPSENSE_PASSWORD", help="Zenoh password."),
-]
-Swarm = Annotated[str, typer.Option("--swarm", help="Name of the swarm (its key prefix).")]
 ScenarioFile = Annotated[
     Path | None, typer.Option("--scenario", "-s", help="Scenario file (.toml or .json).")
 ]
@@ -57,43 +26,6 @@ Seed = Annotated[int | None, typer.Option("--seed", help="Override the scenario'
 def fail(message: str, code: int = EXIT_USAGE) -> typer.Exit:
     typer.echo(f"coopsense: {message}", err=True)
     return typer.Exit(code)
-
-
-def bus_config(
-    mode: str,
-    connect: list[str] | None,
-    listen: list[str] | None,
-    config: Path | None,
-    cfg: list[str] | None,
-    user: str | None = None,
-    password: str | None = None,
-) -> BusConfig:
-    try:
-        return BusConfig(
-            mode=mode,
-            connect=connect or [],
-            listen=listen or [],
-            config_file=config,
-            overrides=cfg or [],
-            user=user,
-            password=password,
-        )
-    except ValidationError as err:
-        first = err.errors()[0]
-        flag = _CONNECTION_FLAGS.get(str(first["loc"][0]) if first["loc"] else "", "--cfg")
-        raise fail(f"{flag}: {first['msg'].removeprefix('Value error, ')}") from None
-
-
-# the option each BusConfig field comes from, for errors in the user's words
-_CONNECTION_FLAGS = {
-    "mode": "-m/--mode",
-    "connect": "-e/--connect",
-    "listen": "-l/--listen",
-    "config_file": "-c/--config",
-    "overrides": "--cfg",
-    "user": "--user",
-    "password": "--password",
-}
 
 
 # a command-line option that sets a scenario field: (the flag, the dotted field, its value or
@@ -122,13 +54,6 @@ def scenario_from(
             for flag, dotted, value in given:
                 if where == dotted or where.startswith(dotted + "."):
                     raise fail(f"{flag} {value}: {why}") from None
-        raise fail(str(err)) from None
-
-
-def swarm_name(name: str) -> str:
-    try:
-        return check_swarm(name)
-    except KeyError_ as err:
         raise fail(str(err)) from None
 
 

@@ -25,31 +25,24 @@ from typing import Annotated, Literal
 import typer
 
 from coopsense.cli.commands.common import (
-    Cfg,
-    Connect,
-    Listen,
-    Mode,
-    Password,
     ScenarioFile,
     Seed,
-    Swarm,
-    User,
-    ZenohConfig,
-    bus_config,
     fail,
     parse_ids,
     scenario_from,
-    swarm_name,
 )
+from coopsense.cli.commands.connection import Connection, connection_options
 from coopsense.cli.mission.inject import ANSWER_WITHIN, build_fault, send_and_hear
 from coopsense.protocol.bus import BusError
-from coopsense.protocol.keys import DEFAULT_SWARM, Keys
+from coopsense.protocol.keys import Keys
 from coopsense.protocol.messages import FaultKind
 
 
 def register(app: typer.Typer) -> None:
     @app.command()
+    @connection_options()
     def fault(
+        conn: Connection,
         kind: Annotated[FaultKind, typer.Argument(help="The fault to inject.")],
         sensors: Annotated[
             str | None, typer.Option("--sensors", help="kill/restart/pause: ids, e.g. 0-3,7.")
@@ -72,16 +65,8 @@ def register(app: typer.Typer) -> None:
             list[str] | None,
             typer.Option("--group", help="partition: one group of ids (give two or more)."),
         ] = None,
-        connect: Connect = None,
-        listen: Listen = None,
-        mode: Mode = "client",
-        config: ZenohConfig = None,
-        cfg: Cfg = None,
-        user: User = None,
-        password: Password = None,
         scenario: ScenarioFile = None,
         seed: Seed = None,
-        swarm: Swarm = DEFAULT_SWARM,
     ) -> None:
         """Inject a fault into a running swarm."""
         if kind == "pause" and (seconds is None or seconds <= 0):
@@ -106,8 +91,8 @@ def register(app: typer.Typer) -> None:
             )
         except ValueError as err:
             raise fail(f"bad fault: {err}") from None
-        conf = bus_config(mode, connect, listen, config, cfg, user, password)
-        keys = Keys(swarm_name(swarm))
+        conf = conn.bus()
+        keys = Keys(conn.swarm_name)
         sent = msg.model_copy(update={"ident": secrets.token_hex(8)})
         try:
             acks = asyncio.run(send_and_hear(conf, keys, sent))
@@ -115,7 +100,7 @@ def register(app: typer.Typer) -> None:
             raise fail(f"cannot reach the swarm: {err}", 1) from None
         if not acks:
             raise fail(
-                f"no part of swarm {swarm} answered within {ANSWER_WITHIN:g} s on "
+                f"no part of swarm {conn.swarm_name} answered within {ANSWER_WITHIN:g} s on "
                 f"{conf.where} (is it running, with this --swarm name?)",
                 1,
             )

@@ -17,28 +17,18 @@ import typer
 
 from coopsense.agents.fusion import answer_map
 from coopsense.cli.commands.common import (
-    Cfg,
-    Connect,
-    Listen,
-    Mode,
-    Password,
     ScenarioFile,
     Seed,
-    Swarm,
-    User,
-    ZenohConfig,
-    bus_config,
     fail,
     run_until_signal,
     scenario_from,
-    swarm_name,
 )
+from coopsense.cli.commands.connection import Connection, connection_options
 from coopsense.cli.exits import EXIT_FAILED, EXIT_INTERRUPTED
 from coopsense.cli.mission.fetch import FetchError, fetch_map
 from coopsense.cli.mission.snapshot import pick_variant
 from coopsense.cli.reports.map_file import write_map
 from coopsense.protocol.bus import BusError
-from coopsense.protocol.keys import DEFAULT_SWARM
 from coopsense.protocol.messages import MapReply
 from coopsense.protocol.scenario import FILTERS, Scenario
 
@@ -66,7 +56,9 @@ def _check_request(out: Path, agent: int, timeout: float, scenario: Scenario) ->
 
 def register(app: typer.Typer) -> None:
     @app.command("map")
+    @connection_options()
     def map_(
+        conn: Connection,
         agent: Annotated[int, typer.Option("--agent", "-a", help="The sensor's id.")],
         out: Annotated[Path, typer.Option("--out", "-o", help="The file to write: .png or .json.")],
         variant: Annotated[
@@ -81,22 +73,14 @@ def register(app: typer.Typer) -> None:
         timeout: Annotated[
             float, typer.Option("--timeout", help="Seconds to wait for the sensor's answer.")
         ] = 10.0,
-        connect: Connect = None,
-        listen: Listen = None,
-        mode: Mode = "client",
-        config: ZenohConfig = None,
-        cfg: Cfg = None,
-        user: User = None,
-        password: Password = None,
         scenario: ScenarioFile = None,
         seed: Seed = None,
-        swarm: Swarm = DEFAULT_SWARM,
     ) -> None:
         """Fetch one sensor's map from a running swarm and write it as PNG or JSON."""
         sc = scenario_from(scenario, seed)
         _check_request(out, agent, timeout, sc)
-        name = swarm_name(swarm)
-        conf = bus_config(mode, connect, listen, config, cfg, user, password)
+        name = conn.swarm_name
+        conf = conn.bus()
         got: list[MapReply] = []
 
         async def main(stop: asyncio.Event) -> int:

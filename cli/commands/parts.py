@@ -17,39 +17,28 @@ import typer
 from coopsense.agents.host import ClaimRefusedError, run_sensors
 from coopsense.broker_sim.host import BrokerRole, run_broker
 from coopsense.cli.commands.common import (
-    Cfg,
-    Connect,
-    Listen,
-    Mode,
-    Password,
     ScenarioFile,
     Seed,
-    Swarm,
-    User,
-    ZenohConfig,
-    bus_config,
     fail,
     parse_ids,
     run_until_signal,
     scenario_from,
-    swarm_name,
 )
+from coopsense.cli.commands.connection import Connection, connection_options
 from coopsense.cli.mission.outputs import OutputWriter
 from coopsense.protocol.bus import BusConfig, BusError, Router, free_tcp_endpoint
-from coopsense.protocol.keys import DEFAULT_SWARM
 
 log = logging.getLogger("coopsense.world")
 
 
 def register(app: typer.Typer) -> None:
     @app.command()
+    @connection_options(only=("listen", "config", "cfg"))
     def router(
-        listen: Listen = None,
-        config: ZenohConfig = None,
-        cfg: Cfg = None,
+        conn: Connection,
     ) -> None:
         """Run a Zenoh router (multicast scouting off) until interrupted."""
-        conf = bus_config("router", None, listen or [free_tcp_endpoint()], config, cfg)
+        conf = conn.bus(mode="router", listen=conn.listen or [free_tcp_endpoint()])
         try:
             node = Router(conf)
         except BusError as err:
@@ -67,17 +56,11 @@ def register(app: typer.Typer) -> None:
         raise typer.Exit(code)
 
     @app.command()
+    @connection_options()
     def world(
-        connect: Connect = None,
-        listen: Listen = None,
-        mode: Mode = "client",
-        config: ZenohConfig = None,
-        cfg: Cfg = None,
-        user: User = None,
-        password: Password = None,
+        conn: Connection,
         scenario: ScenarioFile = None,
         seed: Seed = None,
-        swarm: Swarm = DEFAULT_SWARM,
         role: Annotated[
             list[str] | None,
             typer.Option("--role", help="Which parts to run: world, radio, fusion (default all)."),
@@ -100,25 +83,19 @@ def register(app: typer.Typer) -> None:
             raise fail(f"--role {unknown[0]!r}: choose world, radio or fusion")
         if out is not None and "world" not in roles:
             raise fail(f"--out {out}: only the process with the world role knows the mission's end")
-        conf = bus_config(mode, connect, listen, config, cfg, user, password)
+        conf = conn.bus()
         chosen: list[BrokerRole] = [r for r in ("world", "radio", "fusion") if r in roles]
-        name = swarm_name(swarm)
+        name = conn.swarm_name
         beside = [] if out is None else [lambda bus: OutputWriter(bus, sc, name, out, started)]
         raise typer.Exit(_serve(lambda stop: run_broker(conf, sc, name, chosen, stop, beside)))
 
     @app.command()
+    @connection_options()
     def agents(
+        conn: Connection,
         ids: Annotated[str, typer.Option("--ids", help="Sensor ids to run, e.g. 0-9,12.")],
-        connect: Connect = None,
-        listen: Listen = None,
-        mode: Mode = "client",
-        config: ZenohConfig = None,
-        cfg: Cfg = None,
-        user: User = None,
-        password: Password = None,
         scenario: ScenarioFile = None,
         seed: Seed = None,
-        swarm: Swarm = DEFAULT_SWARM,
         checkpoint_dir: Annotated[
             Path | None,
             typer.Option(
@@ -131,8 +108,8 @@ def register(app: typer.Typer) -> None:
         """Run a batch of sensor actors in this process."""
         sc = scenario_from(scenario, seed)
         chosen = parse_ids(ids, sc.sensors.count)
-        conf = bus_config(mode, connect, listen, config, cfg, user, password)
-        name = swarm_name(swarm)
+        conf = conn.bus()
+        name = conn.swarm_name
         try:
             code = _serve(lambda stop: run_sensors(conf, sc, name, chosen, stop, checkpoint_dir))
         except ClaimRefusedError as err:

@@ -17,30 +17,28 @@ import typer
 from rich.console import Console
 
 from coopsense.cli.commands.common import (
-    Listen,
     ScenarioFile,
     Seed,
-    Swarm,
-    bus_config,
     fail,
     run_until_signal,
     scenario_from,
-    swarm_name,
 )
+from coopsense.cli.commands.connection import Connection, connection_options
 from coopsense.cli.exits import EXIT_FAILED, EXIT_INTERRUPTED
 from coopsense.cli.mission.orchestrate import EmulatorResult, run_emulated
 from coopsense.cli.mission.supervisor import MissionFailedError
 from coopsense.cli.reports.progress import ProgressBar
 from coopsense.cli.reports.run_report import print_report, write_outputs
 from coopsense.protocol.bus import BusError, local_endpoint
-from coopsense.protocol.keys import DEFAULT_SWARM
 
 DEFAULT_OUT = Path("out/run")
 
 
 def register(app: typer.Typer) -> None:
     @app.command()
+    @connection_options(only=("listen", "swarm"))
     def run(
+        conn: Connection,
         scenario: ScenarioFile = None,
         seed: Seed = None,
         sensors: Annotated[
@@ -89,8 +87,6 @@ def register(app: typer.Typer) -> None:
         out: Annotated[
             Path, typer.Option("--out", help="Folder for figures and metrics.json.")
         ] = DEFAULT_OUT,
-        swarm: Swarm = DEFAULT_SWARM,
-        listen: Listen = None,
         as_json: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
         quiet: Annotated[
             bool, typer.Option("--quiet", "-q", help="No progress bar or table.")
@@ -114,8 +110,8 @@ def register(app: typer.Typer) -> None:
                 ("--jitter-ms", "radio.jitter_ms", jitter_ms),
             ],
         )
-        name = swarm_name(swarm)
-        endpoints = bus_config("router", None, listen, None, None).listen
+        name = conn.swarm_name
+        endpoints = conn.bus(mode="router").listen
         started = time.monotonic()
         with ProgressBar("mission", quiet=quiet or as_json) as bar:
 

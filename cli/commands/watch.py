@@ -30,28 +30,19 @@ from rich.live import Live
 from rich.text import Text
 
 from coopsense.cli.commands.common import (
-    Cfg,
-    Connect,
-    Listen,
-    Mode,
-    Password,
     ScenarioFile,
     Seed,
-    Swarm,
-    User,
-    ZenohConfig,
-    bus_config,
     fail,
     run_until_signal,
     scenario_from,
-    swarm_name,
 )
+from coopsense.cli.commands.connection import Connection, connection_options
 from coopsense.cli.exits import EXIT_FAILED, EXIT_OK
 from coopsense.cli.mission.snapshot import Presence, Snapshot, take_snapshot
 from coopsense.cli.reports.tables import fitted
 from coopsense.cli.reports.watch_table import render
 from coopsense.protocol.bus import Bus, BusConfig, BusError
-from coopsense.protocol.keys import DEFAULT_SWARM, Keys
+from coopsense.protocol.keys import Keys
 from coopsense.protocol.scenario import Scenario
 
 # A first look waits this long at most for the liveliness tokens zenoh reports as history.
@@ -147,17 +138,11 @@ async def watch_swarm(
 
 def register(app: typer.Typer) -> None:
     @app.command()
+    @connection_options()
     def watch(
-        connect: Connect = None,
-        listen: Listen = None,
-        mode: Mode = "client",
-        config: ZenohConfig = None,
-        cfg: Cfg = None,
-        user: User = None,
-        password: Password = None,
+        conn: Connection,
         scenario: ScenarioFile = None,
         seed: Seed = None,
-        swarm: Swarm = DEFAULT_SWARM,
         interval: Annotated[
             float, typer.Option("--interval", help="Seconds between refreshes.")
         ] = 1.0,
@@ -175,8 +160,8 @@ def register(app: typer.Typer) -> None:
         if not timeout > 0:
             raise fail(f"--timeout {timeout:g}: must be a positive number of seconds")
         sc = scenario_from(scenario, seed)
-        name = swarm_name(swarm)
-        conf = bus_config(mode, connect, listen, config, cfg, user, password)
+        name = conn.swarm_name
+        conf = conn.bus()
 
         async def main(stop: asyncio.Event) -> int:
             return await watch_swarm(

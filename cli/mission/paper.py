@@ -71,7 +71,7 @@ def run_mission(
 
 
 def mission_metrics(result: ReferenceResult) -> dict[str, Any]:
-    """Per-variant map errors and the swarm's metrics (SPEC 2.12) of one mission."""
+    """Per-variant map errors and the swarm's metrics (DESIGN.md §3.9) of one mission."""
     truth, observed = result.truth, result.observed
     bar = (
         float(metrics.map_rmse(result.centralized, truth, observed)),

@@ -33,7 +33,7 @@ SHOWN_SENSOR = 0
 
 
 def report_of(result: EmulatorResult, out: Path) -> dict[str, Any]:
-    """Every figure of SPEC 2.12 for the run, as plain JSON values."""
+    """Every figure of DESIGN.md §3.9 for the run, as plain JSON values."""
     sc = result.scenario
     truth = field_values(sc.field, cell_centres(sc.grid))
     observed = result.centralized_confidence > 0

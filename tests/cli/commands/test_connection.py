@@ -1,0 +1,91 @@
+"""The connection options: declared once, the same on every command that joins a swarm."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import typer
+from typer.testing import CliRunner
+
+from coopsense.cli.app import app, load_command
+from coopsense.cli.commands.connection import Connection, connection_options
+
+# zenoh-python's examples' options, and ours on top (as a user reads them in --help)
+EXPECTED = {
+    "connect": ("-e", "--connect"),
+    "listen": ("-l", "--listen"),
+    "mode": ("-m", "--mode"),
+    "config": ("-c", "--config"),
+    "cfg": ("--cfg",),
+    "user": ("--user",),
+    "password": ("--password",),
+    "swarm": ("--swarm",),
+}
+JOINS_A_SWARM = ("world", "agents", "watch", "map", "fault")
+
+
+def _options(name: str) -> dict[str, tuple[str, ...]]:
+    command = load_command(name)
+    return {p.name: tuple(sorted(p.opts, key=len)) for p in command.params if p.name}
+
+
+@pytest.mark.parametrize("name", JOINS_A_SWARM)
+def test_every_command_that_joins_a_swarm_takes_every_connection_option(name: str) -> None:
+    options = _options(name)
+    assert {k: options.get(k) for k in EXPECTED} == EXPECTED
+
+
+def test_the_router_takes_only_where_it_listens_and_its_zenoh_config() -> None:
+    options = _options("router")
+    assert {k for k in EXPECTED if k in options} == {"listen", "config", "cfg"}
+
+
+def test_the_options_reach_the_command_gathered_and_checked(tmp_path: Path) -> None:
+    got: list[Connection] = []
+    one = typer.Typer()
+
+    @one.command()
+    @connection_options()
+    def probe(conn: Connection, times: int = 1) -> None:
+        got.extend([conn] * times)
+
+    (tmp_path / "z.json5").write_text("{}")
+    args = ["-e", "tcp/127.0.0.1:1", "-e", "tcp/127.0.0.1:2", "-m", "peer", "--cfg", "a/b=1"]
+    result = CliRunner().invoke(one, [*args, "-c", str(tmp_path / "z.json5"), "--swarm", "lab"])
+    assert result.exit_code == 0, result.output
+    (conn,) = got
+    assert conn == Connection(
+        connect=["tcp/127.0.0.1:1", "tcp/127.0.0.1:2"],
+        mode="peer",
+        config=tmp_path / "z.json5",
+        cfg=["a/b=1"],
+        swarm="lab",
+    )
+    bus = conn.bus()
+    assert (bus.connect, bus.mode, bus.overrides) == (conn.connect, "peer", ["a/b=1"])
+    assert conn.swarm_name == "lab"
+
+
+@pytest.mark.parametrize(
+    ("args", "said"),
+    [
+        (["--cfg", "nonsense"], "coopsense: --cfg: override 'nonsense' must look like"),
+        (["--swarm", "a/b"], "coopsense: swarm name 'a/b' must be"),
+    ],
+)
+def test_a_bad_connection_option_exits_2_naming_it(args: list[str], said: str) -> None:
+    result = CliRunner().invoke(app, ["watch", "--once", *args])
+    assert result.exit_code == 2
+    assert result.stderr.startswith(said), result.stderr
+    assert result.stderr.count("\n") == 1
+
+
+def test_a_command_without_a_conn_parameter_is_refused_when_declared() -> None:
+    def no_conn(times: int = 1) -> None:
+        del times
+
+    with pytest.raises(TypeError, match="no_conn takes no `conn: Connection`"):
+        connection_options()(no_conn)
+    with pytest.raises(ValueError, match="no connection option"):
+        connection_options(only=("connect", "proxy"))
