@@ -26,6 +26,7 @@ def stream_of(node: SensorNode) -> RunningSumSensor:
     return node.stream
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "loss",
     [{"model": "none"}, {"model": "bernoulli", "p": 0.3}, {"model": "gilbert_elliott"}],
@@ -50,6 +51,7 @@ def test_nodes_in_lockstep_equal_the_reference_bit_for_bit(
         assert np.array_equal(conf, ref.confidence[v]), v
 
 
+@pytest.mark.slow
 def test_with_a_push_tolerance_frames_carry_fewer_cells_and_stay_exact() -> None:
     """Frames carry what changed: a tolerance pushes fewer cells than none, and lockstep
     still equals the reference (which pushes by the same rule)."""
@@ -64,6 +66,7 @@ def test_with_a_push_tolerance_frames_carry_fewer_cells_and_stay_exact() -> None
     assert carried[1e-3] < 0.9 * carried[0.0]  # early in the mission: few cells settled yet
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "loss", [{"model": "bernoulli", "p": 0.3}, {"model": "gilbert_elliott"}], ids=["30%", "ge"]
 )

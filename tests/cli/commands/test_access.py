@@ -41,6 +41,7 @@ def test_the_files_close_a_router_to_strangers_and_open_it_to_the_parts(tmp_path
         assert not asyncio.run(connect(None))
 
 
+@pytest.mark.slow
 def test_with_tls_only_a_part_that_trusts_the_swarms_authority_connects(tmp_path: Path) -> None:
     out = tmp_path / "secrets"
     args = ["access", "--batch", "0-19", "--tls-host", "localhost", "--out", str(out)]

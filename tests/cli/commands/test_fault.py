@@ -37,12 +37,14 @@ async def send_and_hear(args: list[str]) -> tuple[int, list[Fault]]:
     return result.exit_code, [decode(item.payload, Fault) for item in items]
 
 
+@pytest.mark.slow
 def test_a_partition_reaches_the_swarm_as_sent() -> None:
     code, heard = asyncio.run(send_and_hear(["partition", "--group", "0-9", "--group", "10-19"]))
     assert code == 1
     assert [f.groups for f in heard] == [[list(range(10)), list(range(10, 20))]]
 
 
+@pytest.mark.slow
 def test_a_loss_fault_carries_its_model() -> None:
     code, heard = asyncio.run(send_and_hear(["loss", "--loss-model", "bernoulli", "--loss", "0.5"]))
     assert code == 1

@@ -50,6 +50,7 @@ def grid_of(values: list[list[float | None]]) -> np.ndarray[Any, np.dtype[np.flo
     return np.array([[np.nan if v is None else v for v in row] for row in values])
 
 
+@pytest.mark.slow
 def test_json_holds_the_sensors_map_close_to_the_centres(live: LiveSwarm, tmp_path: Path) -> None:
     out = tmp_path / "m.json"
     result = invoke(["map", *live.args, "--agent", "2", "--out", str(out)])
@@ -81,6 +82,7 @@ def test_json_holds_the_sensors_map_close_to_the_centres(live: LiveSwarm, tmp_pa
     assert err < 0.01 * (np.nanmax(centre) - np.nanmin(centre))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("asked", "map_name"),
     [("design2-normal", "design2-normal"), ("design1", "design1-weighted")],  # a filter: its answer
@@ -99,6 +101,7 @@ def test_variant_chooses_the_map(
     assert np.array_equal(grid_of(doc["estimate"]).ravel(), flat, equal_nan=True)
 
 
+@pytest.mark.slow
 def test_png_is_a_png(live: LiveSwarm, tmp_path: Path) -> None:
     out = tmp_path / "deep" / "m.PNG"
     result = invoke(["map", *live.args, "--agent", "3", "--out", str(out)])
@@ -131,6 +134,7 @@ def test_bad_requests_exit_2_and_write_nothing(
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.slow
 def test_the_wrong_scenario_is_named_and_exits_2(live: LiveSwarm, tmp_path: Path) -> None:
     """The paper scenario's grid is not the swarm's: refused at once, not after --timeout."""
     out = tmp_path / "m.json"
@@ -141,6 +145,7 @@ def test_the_wrong_scenario_is_named_and_exits_2(live: LiveSwarm, tmp_path: Path
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_no_answer_within_the_timeout_exits_1(live: LiveSwarm, tmp_path: Path) -> None:
     out = tmp_path / "m.json"
     args = ["-e", live.endpoint, "--scenario", str(live.scenario_file), "--swarm", "other"]
@@ -158,6 +163,7 @@ def test_an_unreachable_router_exits_1(tmp_path: Path) -> None:
     assert not out.exists()
 
 
+@pytest.mark.slow
 @pytest.mark.asyncio
 async def test_a_malformed_answer_exits_1(
     open_client: OpenClient, router_endpoint: str, tmp_path: Path

@@ -70,6 +70,7 @@ def _finite_numbers(x: Any) -> list[float]:
     return []
 
 
+@pytest.mark.slow
 def test_small_scenario_succeeds_and_prints_only_json(small_run: tuple[Result, Path]) -> None:
     result, out = small_run
     assert result.exit_code == 0, result.output
@@ -81,6 +82,7 @@ def test_small_scenario_succeeds_and_prints_only_json(small_run: tuple[Result, P
     assert on_disk["scenario"]["cells"] == 169
 
 
+@pytest.mark.slow
 def test_writes_every_figure_as_png(small_run: tuple[Result, Path]) -> None:
     _, out = small_run
     metrics = json.loads((out / "metrics.json").read_text(encoding="utf-8"))
@@ -92,6 +94,7 @@ def test_writes_every_figure_as_png(small_run: tuple[Result, Path]) -> None:
     assert (out / "summary.md").read_text(encoding="utf-8").startswith("# coopsense reproduce")
 
 
+@pytest.mark.slow
 def test_metrics_hold_every_variant_with_finite_numbers(small_run: tuple[Result, Path]) -> None:
     _, out = small_run
     metrics = json.loads((out / "metrics.json").read_text(encoding="utf-8"))
@@ -117,6 +120,7 @@ def test_metrics_hold_every_variant_with_finite_numbers(small_run: tuple[Result,
     assert len(_finite_numbers(metrics)) > 100
 
 
+@pytest.mark.slow
 def test_fig4_table_is_in_the_metrics(small_run: tuple[Result, Path]) -> None:
     _, out = small_run
     fig4 = json.loads((out / "metrics.json").read_text(encoding="utf-8"))["fig4"]
@@ -127,6 +131,7 @@ def test_fig4_table_is_in_the_metrics(small_run: tuple[Result, Path]) -> None:
     assert fig4["limits"]["design1"] == pytest.approx(fig4["plain_average"])
 
 
+@pytest.mark.slow
 def test_summary_table_names_every_variant(small_run: tuple[Result, Path]) -> None:
     _, out = small_run
     report = json.loads((out / "metrics.json").read_text(encoding="utf-8"))

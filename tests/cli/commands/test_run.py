@@ -17,8 +17,6 @@ from coopsense.cli.app import app
 from coopsense.cli.reports.run_report import warnings_of
 from coopsense.protocol.bus import free_tcp_endpoint
 
-pytestmark = pytest.mark.slow
-
 SMALL = {"seed": 1, "ticks": 30, "sensors": {"count": 6}}
 
 
@@ -33,6 +31,7 @@ def workers_of(swarm: str) -> list[str]:
     return out.stdout.split()
 
 
+@pytest.mark.slow
 def test_run_writes_its_summary_figures_and_maps(tmp_path: Path) -> None:
     scenario = tmp_path / "small.json"
     scenario.write_text(json.dumps(SMALL))
@@ -105,6 +104,7 @@ def test_bad_input_exits_2_with_a_clear_message(args: list[str], message: str) -
     assert message in result.stderr
 
 
+@pytest.mark.slow
 def test_ctrl_c_stops_every_worker_and_exits_130(tmp_path: Path) -> None:
     scenario = tmp_path / "long.json"
     scenario.write_text(json.dumps({**SMALL, "ticks": 100_000}))

@@ -44,6 +44,7 @@ def invoke(args: list[str]) -> Any:
 # -- against the live swarm -----------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_once_json_lists_every_sensor_alive_with_its_counts(live: LiveSwarm) -> None:
     result = invoke(["watch", *live.args, "--once", "--json"])
     assert result.exit_code == 0, result.output
@@ -73,6 +74,7 @@ def test_once_json_lists_every_sensor_alive_with_its_counts(live: LiveSwarm) -> 
         assert r["map_error"] < 1.0
 
 
+@pytest.mark.slow
 def test_once_prints_a_table_with_a_row_per_sensor(live: LiveSwarm) -> None:
     result = invoke(["watch", *live.args, "--once"])
     assert result.exit_code == 0, result.output
@@ -83,6 +85,7 @@ def test_once_prints_a_table_with_a_row_per_sensor(live: LiveSwarm) -> None:
     assert out.count("alive") == 1 + live.scenario.sensors.count  # the header, then each row
 
 
+@pytest.mark.slow
 def test_the_live_view_refreshes_until_ctrl_c(live: LiveSwarm) -> None:
     proc = subprocess.Popen(
         [sys.executable, "-m", "coopsense", "watch", *live.args, "--interval", "0.2"],
@@ -112,6 +115,7 @@ def test_the_live_view_refreshes_until_ctrl_c(live: LiveSwarm) -> None:
     assert proc.returncode == 130, err
 
 
+@pytest.mark.slow
 def test_a_swarm_name_nobody_answers_exits_1(live: LiveSwarm) -> None:
     args = ["-e", live.endpoint, "--scenario", str(live.scenario_file), "--swarm", "nobody"]
     result = invoke(["watch", *args, "--once", "--timeout", "0.5"])
@@ -145,6 +149,7 @@ def test_bad_options_exit_2(args: list[str], message: str) -> None:
     assert message in result.stderr
 
 
+@pytest.mark.slow
 @pytest.mark.asyncio
 async def test_malformed_replies_are_counted_and_skipped(
     open_client: OpenClient, router_endpoint: str, tmp_path: Path

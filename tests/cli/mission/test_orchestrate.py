@@ -13,8 +13,6 @@ from coopsense.cli.reports.run_report import report_of
 from coopsense.protocol.messages import Fault
 from coopsense.protocol.scenario import Scenario
 
-pytestmark = pytest.mark.slow
-
 
 def small(loss: dict[str, object] | None = None, tolerance: float | None = None) -> Scenario:
     """40 ticks of mission and 20 quiet ones, every map running; `tolerance` 0 makes the
@@ -47,6 +45,7 @@ def assert_equals_reference(result: EmulatorResult, sc: Scenario) -> None:
     assert np.allclose(result.centralized, ref.centralized, rtol=1e-12, equal_nan=True)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seconds", [0.001, 0.3])
 def test_a_pause_stalls_no_round_and_no_tick(seconds: float) -> None:
     # a sensor paused at the start of a tick drops it: the radio and the world must not wait
@@ -78,6 +77,7 @@ def test_split_ids_covers_every_sensor_once() -> None:
     assert split_ids(2, 5) == [[0], [1]]
 
 
+@pytest.mark.slow
 def test_lockstep_equals_the_reference_in_one_process_and_in_three() -> None:
     sc = small(tolerance=0.0)
     one, three = emulate(sc, 1), emulate(sc, 3)
@@ -95,6 +95,7 @@ def test_lockstep_equals_the_reference_in_one_process_and_in_three() -> None:
         assert np.nanmax(np.abs(row - one.centralized)) <= 1e-9 * scale
 
 
+@pytest.mark.slow
 def test_lockstep_equals_the_reference_under_a_loss_pattern() -> None:
     sc = small({"model": "bernoulli", "p": 0.3})
     result = emulate(sc, 2)
@@ -103,6 +104,7 @@ def test_lockstep_equals_the_reference_under_a_loss_pattern() -> None:
     assert_equals_reference(result, sc)
 
 
+@pytest.mark.slow
 def test_a_sensor_takes_in_only_frames_the_radio_delivered_to_it() -> None:
     result = emulate(small(), 2)
     for i, counts in enumerate(result.sensor_counts):

@@ -8,8 +8,6 @@ import pytest
 from coopsense.cli.reliability import checks as reliability
 from coopsense.cli.reliability.checks import Check
 
-pytestmark = pytest.mark.slow
-
 
 def passes(check: Check) -> None:
     detail = f"{check.name}: {check.measured}"
@@ -17,42 +15,52 @@ def passes(check: Check) -> None:
     assert check.held, f"the criterion did not hold: {detail}"
 
 
+@pytest.mark.slow
 def test_killing_a_fifth_leaves_the_survivors_connected_and_their_maps_within_125() -> None:
     passes(reliability.kill_a_fifth())
 
 
+@pytest.mark.slow
 def test_a_restarted_sensor_restores_its_map_and_rejoins_the_consensus() -> None:
     passes(reliability.kill_and_restart())
 
 
+@pytest.mark.slow
 def test_30_percent_loss_gives_no_nan_no_divergence_and_bounded_disagreement() -> None:
     passes(reliability.loss_30())
 
 
+@pytest.mark.slow
 def test_50_percent_loss_gives_no_nan_no_divergence_and_bounded_disagreement() -> None:
     passes(reliability.loss_50())
 
 
+@pytest.mark.slow
 def test_bursty_loss_gives_no_nan_no_divergence_and_bounded_disagreement() -> None:
     passes(reliability.bursty_loss())
 
 
+@pytest.mark.slow
 def test_latency_of_50_ms_gives_no_nan_no_divergence_and_bounded_disagreement() -> None:
     passes(reliability.latency())  # at 4 ticks/s: phases of 37 ms
 
 
+@pytest.mark.slow
 def test_each_half_of_a_partition_agrees_and_all_agree_after_the_heal() -> None:
     passes(reliability.partition_and_heal())
 
 
+@pytest.mark.slow
 def test_a_paused_sensor_is_declared_dead_and_rejoins_without_stale_state() -> None:
     passes(reliability.pause())
 
 
+@pytest.mark.slow
 def test_ten_thousand_bad_frames_are_all_rejected_and_change_no_map() -> None:
     passes(reliability.bad_traffic())
 
 
+@pytest.mark.slow
 def test_strangers_cannot_connect_and_a_batch_cannot_forge_or_overhear_others() -> None:
     passes(reliability.strangers())
 
