@@ -1,4 +1,4 @@
-"""The spatial consensus filters (eqs 7-27) and the ratio filter (SPEC 2.7), sans-IO.
+"""The spatial consensus filters (eqs 7-27) and the ratio filter (DESIGN.md §3.3), sans-IO.
 
 Everything works on *entries* and *edge-entries*. An entry is one value held by one sensor (its
 estimate of one cell, say); an edge-entry (src, dst) says that entry dst hears entry src, with a
@@ -6,14 +6,14 @@ weight w. The reference simulation builds these for the whole swarm; a sensor no
 for itself and its neighbours and fills the src values from the frames it received. Both call
 the same step, so the emulator and the reference compute the same numbers in the same order.
 
-Which sensors take part at a cell (the paper leaves it open, SPEC 2.4): in the paper's filters a
-sensor takes part in cell k's consensus at tick t only if it observes k, and its neighbours there
-are its radio neighbours that observe k too. A sensor that does not observe k holds no
-measurement m_i^k (eq 3 makes it 0, which would drag the average to 0), so it neither feeds nor
-follows that cell's consensus, and its map of k is left unchanged for the tick. A cell that no
-sensor observes gets no consensus at all. The ratio filter instead lets every sensor relay every
-cell: a non-observer starts with zero mass (a_i = b_i = 0), so it adds nothing and biases
-nothing, and relaying carries precise readings further in L rounds.
+Which sensors take part at a cell (the paper leaves it open, DESIGN.md §2.6): in the paper's
+filters a sensor takes part in cell k's consensus at tick t only if it observes k, and its
+neighbours there are its radio neighbours that observe k too. A sensor that does not observe k
+holds no measurement m_i^k (eq 3 makes it 0, which would drag the average to 0), so it neither
+feeds nor follows that cell's consensus, and its map of k is left unchanged for the tick. A cell
+that no sensor observes gets no consensus at all. The ratio filter instead lets every sensor
+relay every cell: a non-observer starts with zero mass (a_i = b_i = 0), so it adds nothing and
+biases nothing, and relaying carries precise readings further in L rounds.
 """
 
 from __future__ import annotations
@@ -76,7 +76,7 @@ def design2_bound(c_v: float, sensing_range: float) -> float:
 
 
 def ratio_estimate(a: FloatArray, b: FloatArray) -> FloatArray:
-    """Ratio consensus estimate a_i / b_i (SPEC 2.7); NaN where no mass has arrived."""
+    """Ratio consensus estimate a_i / b_i (DESIGN.md §3.3); NaN where no mass has arrived."""
     out = np.full(np.shape(a), np.nan)
     np.divide(a, b, out=out, where=b > 0)
     return out

@@ -1,4 +1,4 @@
-"""The virtual leader's boustrophedon coverage path (SPEC 2.10; the paper's section 4.2).
+"""The virtual leader's boustrophedon coverage path (DESIGN.md §2.5; the paper's section 4.2).
 
 The leader (q_t, p_t) sweeps along x, steps along y by the line spacing, and sweeps back, at
 constant speed, inset from the area's edge by the margin; after the last line it holds still for

@@ -89,7 +89,7 @@ class PaperConsensus:
 
 
 class RatioConsensus:
-    """Ratio consensus (SPEC 2.7): Metropolis average consensus on a = w m and on b = w.
+    """Ratio consensus (DESIGN.md §3.3): Metropolis average consensus on a = w m and on b = w.
 
     w = 1/V for an observer, 0 for a non-observer, which relays. `state` is (rows, cells, 2)
     holding (a, b); rows are sensors (or one sensor), edges are sensor links (sorted by dst)

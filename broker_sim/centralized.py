@@ -1,4 +1,4 @@
-"""The centralized fusion baseline (SPEC 2.6): the bar every distributed filter is held to.
+"""The centralized fusion baseline (DESIGN.md §3.2): the bar every distributed filter is held to.
 
 A fusion centre receives every measurement and keeps, per cell, the inverse-variance weighted
 mean sum(m / V) / sum(1 / V) over all measurements ever made: the best linear unbiased estimate

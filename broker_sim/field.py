@@ -22,7 +22,7 @@ def gaussian_density(z: FloatArray, mean: FloatArray, cov: FloatArray) -> FloatA
     """Bivariate normal density 1/(2 pi sqrt(det C)) exp(-1/2 (z-mu)^T C^-1 (z-mu)).
 
     This is the standard form of the paper's phi_j (eq 2), whose typeset exponent is garbled
-    (SPEC 2.1).
+    (DESIGN.md §2.1).
     """
     diff = z - mean
     inv = np.linalg.inv(cov)

@@ -1,4 +1,4 @@
-"""The metrics of SPEC 2.12, with the names and definitions used everywhere.
+"""The metrics of DESIGN.md §3.9, with the names and definitions used everywhere.
 
 A cell a sensor holds no estimate of (NaN in its map) counts as estimate 0 in its map RMSE:
 no knowledge is no map, and a filter is not rewarded for knowing fewer cells.
@@ -105,7 +105,7 @@ def tracking_error(q: FloatArray, q_t: FloatArray) -> float:
 
 @dataclass(frozen=True)
 class Formation:
-    """The flock's shape at one instant: connectivity, spacing, tracking (SPEC 2.12)."""
+    """The flock's shape at one instant: connectivity, spacing, tracking (DESIGN.md §3.9)."""
 
     largest_component: float
     algebraic_connectivity: float

@@ -40,7 +40,7 @@ IntArray = NDArray[np.int64]
 
 @dataclass
 class TickMetrics:
-    """Per-tick metrics (SPEC 2.12), one row per recorded tick."""
+    """Per-tick metrics (DESIGN.md §3.9), one row per recorded tick."""
 
     tick: list[int] = field(default_factory=list)
     rmse: dict[str, list[FloatArray]] = field(default_factory=dict)  # by map

@@ -1,10 +1,10 @@
 """A whole mission, as one validated pydantic model.
 
-Every parameter has its default here, and the defaults are the paper scenario (SPEC 2.1, 2.11):
-four Gaussians over [-6, 6]^2 on a 25 x 25 grid, 20 sensors starting in a cluster at one corner,
-Olfati-Saber flocking behind a virtual leader that mows the area. The scenario travels to every
-process (world, radio, sensors) so they all agree on it; it is part of the wire contract, which is
-why it lives in `protocol`.
+Every parameter has its default here, and the defaults are the paper scenario (DESIGN.md §2.1,
+§2.10): four Gaussians over [-6, 6]^2 on a 25 x 25 grid, 20 sensors starting in a cluster at one
+corner, Olfati-Saber flocking behind a virtual leader that mows the area. The scenario travels to
+every process (world, radio, sensors) so they all agree on it; it is part of the wire contract,
+which is why it lives in `protocol`.
 
 Bounds that the paper states are enforced where the value is set, and the error names the field
 and the rule, e.g. ``consensus.c2w = 0.01 is outside bound (24): 0 < c_2^w < c_v/r_s^2 = 0.0025``.
@@ -163,7 +163,7 @@ class FlockingSpec(_Model):
 
 
 class CoverageSpec(_Model):
-    """The virtual leader's boustrophedon path (SPEC 2.10): sweeps along x, steps along y."""
+    """The virtual leader's boustrophedon path (DESIGN.md §2.5): sweeps along x, steps along y."""
 
     speed: PositiveFloat = Field(1.0, description="leader speed along the path")
     line_spacing: PositiveFloat = Field(
@@ -302,7 +302,7 @@ class RadioSpec(_Model):
 
 
 class EmulatorSpec(_Model):
-    """How the distributed emulator paces itself (SPEC 3.2). The reference ignores this."""
+    """How the distributed emulator paces itself (DESIGN.md §6). The reference ignores this."""
 
     timing: Literal["lockstep", "realtime"] = Field(
         "lockstep", description="lockstep: wait for every live sensor; realtime: wall clock"

@@ -136,7 +136,7 @@ def test_ratio_filter_converges_to_the_weighted_average_of_eq_8(
 
 
 def test_design1_converges_to_the_plain_mean_not_the_weighted_one() -> None:
-    """SPEC 2.7: design 1 is doubly stochastic, so it forgets the variances (the defect)."""
+    """DESIGN.md §3.1: design 1 is doubly stochastic, so it forgets the variances (the defect)."""
     src, dst = random_connected_graph(12, 15, seed=3)
     rng = np.random.default_rng(3)
     m, v = rng.normal(10, 3, 12), (rng.uniform(0, 2, 12) ** 2 + 0.01) / 4
@@ -149,7 +149,7 @@ def test_design1_converges_to_the_plain_mean_not_the_weighted_one() -> None:
 
 
 def test_design2_converges_to_the_left_perron_average() -> None:
-    """SPEC 2.7: design 2 is row-stochastic only; its limit weights by degree, not by 1/V."""
+    """DESIGN.md §3.1: design 2 is row-stochastic only; its limit weights by degree, not by 1/V."""
     src, dst = random_connected_graph(12, 15, seed=4)
     rng = np.random.default_rng(4)
     m, v = rng.normal(10, 3, 12), (rng.uniform(0, 2, 12) ** 2 + 0.01) / 4

@@ -1,4 +1,4 @@
-"""The streaming running-sums filter over the whole paper mission (SPEC 2.8)."""
+"""The streaming running-sums filter over the whole paper mission (DESIGN.md §3.4)."""
 
 import numpy as np
 import pytest
