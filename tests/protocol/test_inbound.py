@@ -2,12 +2,11 @@
 is checked once without any other frame slipping through on its coat-tails."""
 
 import numpy as np
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
 from coopsense.protocol.checks import Context
 from coopsense.protocol.frames import Beacon, RoundFrame
-from coopsense.protocol.inbound import RejectLog, SharedFrames, accept
+from coopsense.protocol.inbound import RejectLog, SharedFrames
+from tests.protocol.support import DOCUMENTED, Counts, mutate, sample
 
 CTX = Context(n_sensors=20, n_cells=625, dims=2)
 
@@ -50,9 +49,24 @@ def test_the_memo_is_bounded() -> None:
     assert len(shared) <= 8
 
 
-@settings(max_examples=300, deadline=None)
-@given(st.binary(max_size=400))
-def test_random_bytes_never_raise_out_of_accept(data: bytes) -> None:
-    log = RejectLog("fuzz")
-    assert accept(data, (Beacon, RoundFrame), CTX, log) is None
-    assert log.total == 1
+def test_changed_bytes_under_a_remembered_header_are_checked_in_full_and_never_crash() -> None:
+    # changes past the header keep the memo's key (kind, sender, incarnation, tick, round and,
+    # most often, the length): each must be checked in full, never handed the frame remembered
+    rng = np.random.default_rng(5)
+    s = sample("round-frame", 9)
+    good = s.encode()
+    shared, log = SharedFrames(s.ctx), Counts("fuzz")
+    first = shared.take(memoryview(good), s.ident, log, "k")
+    assert first is not None
+    handed: dict[int, tuple[bytes, Beacon | RoundFrame]] = {id(first): (good, first)}
+    taken = 0
+    for _ in range(300):
+        data = mutate(rng, good, start=24)
+        got = shared.take(memoryview(data), s.ident, log, "k")
+        if got is not None:
+            taken += 1
+            seen, _ = handed.setdefault(id(got), (data, got))
+            assert seen == data  # a message handed out again only for the very same bytes
+    assert set(log.counts) <= DOCUMENTED, dict(log.counts)  # no decoder-error
+    assert 0 < taken < 300
+    assert log.total == 300 - taken

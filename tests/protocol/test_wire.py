@@ -1,6 +1,8 @@
-"""The hot path's block layout: as documented byte by byte, read back as views, never trusted."""
+"""The hot path's block layout: as documented byte by byte, read back as views.
 
-import contextlib
+How parse refuses a broken header, directory or length is tested on the real kinds, field by
+field, in test_frames.py."""
+
 import struct
 
 import numpy as np
@@ -8,8 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from coopsense.protocol.checks import Rejected
-from coopsense.protocol.wire import DEFAULT_LIMITS, Block, Layout, Limits, encode, parse
+from coopsense.protocol.wire import Block, Layout, encode, parse
 
 LAYOUT = Layout(
     9, 3, [Block(1, "ids", "<i4"), Block(2, "links", "<i8", 2), Block(40, "sums", "<f8", 2)]
@@ -44,7 +45,7 @@ def test_the_layout_is_the_one_its_docstring_gives() -> None:
 def arrays(block: Block) -> st.SearchStrategy[np.ndarray]:
     shape = st.integers(0, 9).map(lambda n: (n, block.width) if block.width > 1 else (n,))
     values = (
-        st.floats(allow_nan=False, width=64)
+        st.floats(width=64)  # NaNs too: parse checks structure, not values
         if block.np_dtype.kind == "f"
         else st.integers(-(2**31), 2**31 - 1)
     )
@@ -55,7 +56,7 @@ def arrays(block: Block) -> st.SearchStrategy[np.ndarray]:
     )
 
 
-@settings(max_examples=100, deadline=None)
+@settings(max_examples=100, deadline=None, derandomize=True)
 @given(
     st.fixed_dictionaries({}, optional={b.name: arrays(b) for b in LAYOUT.order}),
     st.integers(0, 2**32 - 1),
@@ -73,46 +74,8 @@ def test_any_blocks_round_trip_as_views_into_the_bytes(
         got = blocks[name]
         assert got.dtype == LAYOUT.by_name[name].np_dtype
         assert got.shape == chosen[name].shape
-        assert np.array_equal(got, chosen[name])
+        assert got.tobytes() == chosen[name].tobytes()  # bit for bit: -0.0 and NaNs too
         assert not got.flags.writeable  # a view into the bytes, not a copy
-
-
-def good() -> bytes:
-    return encode(LAYOUT, 1, 0, 5, 1, 0, {"ids": np.arange(3), "sums": np.ones((2, 2))})
-
-
-def verdict(data: bytes, limits: Limits = DEFAULT_LIMITS, expect: tuple[int, ...] = (9,)) -> str:
-    with pytest.raises(Rejected) as caught:
-        parse(data, LAYOUTS, expect, limits)
-    return caught.value.reason
-
-
-def test_each_kind_of_broken_structure_is_refused_with_its_reason() -> None:
-    data = good()
-    assert verdict(data[:10]) == "truncated"
-    assert verdict(data[:-8]) == "truncated"
-    assert verdict(data + bytes(8)) == "malformed"
-    assert verdict(b"XX" + data[2:]) == "bad-magic"
-    assert verdict(data[:2] + b"\x01" + data[3:]) == "wrong-version"  # the control plane's
-    assert verdict(data[:4] + b"\x04" + data[5:]) == "wrong-version"  # another schema
-    assert verdict(data[:3] + b"\x08" + data[4:]) == "unknown-kind"
-    assert verdict(data, expect=(8,)) == "unexpected-kind"
-    assert verdict(data, Limits(max_bytes=len(data) - 1)) == "oversized"
-    assert verdict(data, Limits(max_rows=2)) == "oversized"
-    # the directory's two entries swapped: ids must increase
-    swapped = data[:24] + data[32:40] + data[24:32] + data[40:]
-    assert verdict(swapped) == "malformed"
-    unknown = data[:24] + struct.pack("<HHI", 7, 0, 3) + data[32:]
-    assert verdict(unknown) == "malformed"
-
-
-@settings(max_examples=300, deadline=None)
-@given(st.integers(0, 10_000), st.integers(0, 255))
-def test_no_flipped_byte_makes_parse_raise_anything_but_a_verdict(pos: int, value: int) -> None:
-    data = bytearray(good())
-    data[pos % len(data)] = value
-    with contextlib.suppress(Rejected):
-        parse(bytes(data), LAYOUTS, (9,))
 
 
 def test_float_blocks_come_last_so_that_one_pass_checks_them_all() -> None:
