@@ -34,11 +34,12 @@ from coopsense.protocol.bus import Bus, BusConfig, InboxClosed, IncomingQuery, R
 from coopsense.protocol.checks import Context
 from coopsense.protocol.claims import SETTLE, Claim, refused
 from coopsense.protocol.codec import encode
+from coopsense.protocol.fault_schedule import FaultSchedule, when
 from coopsense.protocol.frames import Batch, ControlMsg, Delivery, TickMsg, WireMessage, batch
 from coopsense.protocol.inbound import RejectLog, SharedFrames, accept
 from coopsense.protocol.keys import KeyError_, Keys, spec_of
 from coopsense.protocol.lifecycle import StatedFailure, Waiting, acknowledge, presence, run_parts
-from coopsense.protocol.messages import Fault, FaultAck, HostStats, when
+from coopsense.protocol.messages import Fault, FaultAck, HostStats
 from coopsense.protocol.scenario import Scenario
 
 log = logging.getLogger("coopsense.sensors")
@@ -78,7 +79,7 @@ class SensorHost:
         self.incarnation = dict.fromkeys(self.ids, 0)
         self.saved_tick = dict.fromkeys(self.ids, -1)
         self.stopping = False
-        self.pending: list[Fault] = []
+        self.pending = FaultSchedule()  # faults taken, not applied yet
         self.outbox: list[tuple[int, WireMessage]] = []
         self._flush_due = False
         self.world = bus.watch_liveliness(self.keys.alive("world", 0))
@@ -136,7 +137,7 @@ class SensorHost:
     def _ack(self, fault: Fault, mine: list[int]) -> None:
         """Take a fault that names sensors of this batch, or refuse it, and say which."""
         running = [i for i in mine if i in self.actors]
-        now = max((a.node.completed_tick + 1 for a in self.actors.values()), default=0)
+        now = max(self._sensor_ticks().values(), default=0)
         refusal = {
             "kill": ("" if running else f"sensors {spec_of(mine)} are not running"),
             "pause": ("" if running else f"sensors {spec_of(mine)} are not running"),
@@ -149,7 +150,7 @@ class SensorHost:
         if refusal:
             ack = FaultAck.of(fault, f"sensors-{self.name}", refusal, taken=False)
         else:
-            self.pending.append(fault)
+            self.pending.add(fault)
             chosen = running if fault.kind != "restart" else sorted(set(mine) - set(running))
             how = f" for {fault.seconds:g} s" if fault.kind == "pause" else ""
             at = "at once" if fault.kind == "restart" else when(fault, now)
@@ -305,23 +306,16 @@ class SensorHost:
 
     # -- faults and checkpoints ---------------------------------------------------------------
 
+    def _sensor_ticks(self) -> dict[int, int]:
+        """The tick each running sensor does next (its completed tick + 1)."""
+        return {i: a.node.completed_tick + 1 for i, a in self.actors.items()}
+
     async def _apply_due(self) -> None:
-        """Apply the faults that are due. A kill or pause `at_tick` T waits until the sensor
-        has done tick T - 1 (in lockstep the world sends a killed one no tick T), so a lockstep
-        run with a kill is reproducible; a restart applies at once."""
-        waiting = []
-        for fault in self.pending:
-            if fault.kind in ("kill", "pause") and fault.at_tick is not None:
-                behind = [
-                    i
-                    for i in fault.sensors
-                    if i in self.actors and self.actors[i].node.completed_tick < fault.at_tick - 1
-                ]
-                if behind:
-                    waiting.append(fault)
-                    continue
+        """Apply the faults that are due (`FaultSchedule.due_at_sensors`: a kill or pause
+        `at_tick` T waits until the sensor has done tick T - 1, so a lockstep run with a kill is
+        reproducible; a restart applies at once), each seeing what the one before did."""
+        for fault in self.pending.due_at_sensors(self._sensor_ticks):
             await self._apply(fault)
-        self.pending = waiting
 
     async def _apply(self, fault: Fault) -> None:
         mine = [i for i in fault.sensors if i in self.incarnation]

@@ -40,11 +40,12 @@ from coopsense.protocol.bus import (
 )
 from coopsense.protocol.checks import Context
 from coopsense.protocol.codec import encode
+from coopsense.protocol.fault_schedule import FaultSchedule, when
 from coopsense.protocol.frames import Batch, Beacon, RoundFrame, deliveries
 from coopsense.protocol.inbound import RejectLog, accept
 from coopsense.protocol.keys import KeyError_, Keys, ids_of
 from coopsense.protocol.lifecycle import acknowledge, presence
-from coopsense.protocol.messages import Fault, FaultAck, RadioStats, WorldState, when
+from coopsense.protocol.messages import Fault, FaultAck, RadioStats, WorldState
 from coopsense.protocol.scenario import Scenario
 
 _POLL = 0.05
@@ -77,7 +78,7 @@ class RadioActor:
         self.due: list[Due] = []
         self.order = itertools.count()
         self.held: list[tuple[int, int, int, bytes]] = []
-        self.pending_faults: list[Fault] = []
+        self.faults = FaultSchedule()  # network faults heard, not due yet
         self.ended_at: int | None = None  # the tick of the world's final state, once it came
 
     async def run(self) -> None:
@@ -174,7 +175,7 @@ class RadioActor:
         if self.ended_at is not None:
             said = f"the mission ended at tick {self.ended_at}"
             return FaultAck.of(fault, "radio", said, taken=False)
-        self.pending_faults.append(fault)
+        self.faults.add(fault)
         said = f"applies it {when(fault, max(self.model.positions, default=0))}"
         if fault.kind == "latency" and not self.realtime:
             said += " (lockstep delivers each round whole: a latency changes nothing)"
@@ -182,10 +183,7 @@ class RadioActor:
 
     def _apply_due(self) -> None:
         """Apply the faults whose tick has come (the world's latest state says where we are)."""
-        now = max(self.model.positions, default=-1)
-        due = [f for f in self.pending_faults if f.at_tick is None or f.at_tick <= now]
-        self.pending_faults = [f for f in self.pending_faults if f not in due]
-        for fault in due:
+        for fault in self.faults.due(max(self.model.positions, default=-1)):
             self.model.apply(fault)
 
     def _route(self, sender: int, tick: int, round_: int, raw: bytes) -> None:

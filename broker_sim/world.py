@@ -22,7 +22,6 @@ import asyncio
 import contextlib
 import logging
 import time
-from typing import Any
 
 import numpy as np
 
@@ -41,7 +40,7 @@ from coopsense.protocol.frames import Batch, ControlMsg, batch
 from coopsense.protocol.inbound import RejectLog, accept
 from coopsense.protocol.keys import KeyError_, Keys, ids_of, spec_of
 from coopsense.protocol.lifecycle import StatedFailure, Waiting, acknowledge, presence
-from coopsense.protocol.messages import Fault, FaultAck, HistoryReply, WorldState, f64, i32, when
+from coopsense.protocol.messages import Fault, FaultAck, HistoryReply, WorldState, f64, i32
 from coopsense.protocol.scenario import Scenario
 
 log = logging.getLogger("coopsense.world")
@@ -64,15 +63,11 @@ class WorldActor:
         self.alive = bus.watch_liveliness(self.keys.alive("*", "*"))
         self.history_queries = bus.queryable(self.keys.world_history)
         self.faults_in = bus.subscribe(self.keys.fault)
-        self.faults: list[dict[str, Any]] = []
-        self.pending_faults: list[Fault] = []
-        self.rejoining: set[int] = set()  # sensors back, to tick again from the next tick
         self.started = time.monotonic()
         self.hosts: dict[str, list[int]] = {}  # live hosts, by name
         self.tick_pubs: dict[str, Publisher] = {}
         self.state_pub = bus.publisher(self.keys.world_state, block=True)
         self.readings_pub = bus.publisher(self.keys.fusion_readings, block=True)
-        self.present: set[str] = set()
         self.wall_seconds = 0.0
         self.published_bytes = 0  # by the world during the mission (ticks, states, readings)
         self.done = asyncio.Event()
@@ -109,16 +104,6 @@ class WorldActor:
                     said = f"the mission ended at tick {self.model.tick}"
                     acknowledge(self.bus, self.keys, FaultAck.of(fault, "world", said, taken=False))
 
-    def _take(self, fault: Fault) -> FaultAck:
-        """A fault heard, pending until its tick; the answer says what the world does. It
-        refuses none: whether a sensor runs is its batch's to say (a kill applied there at
-        once may have taken the sensor's token before the world reads the fault)."""
-        ids = spec_of(fault.sensors)
-        self.pending_faults.append(fault)
-        does = {"kill": f"takes sensors {ids} out", "restart": f"takes sensors {ids} back"}
-        said = f"{does.get(fault.kind, 'logs it')} {when(fault, self.model.tick)}"
-        return FaultAck.of(fault, "world", said)
-
     def _published(self) -> int:
         pubs = [*self.tick_pubs.values(), self.state_pub, self.readings_pub]
         return sum(pub.bytes for pub in pubs)
@@ -128,11 +113,12 @@ class WorldActor:
         for inbox in (self.controls, self.alive, self.history_queries, self.faults_in):
             inbox.close()
 
-    def _needed(self) -> set[str]:
-        return {"radio/0", "fusion/0"} | {f"sensor/{i}" for i in range(self.model.n)}
-
     def _hosted(self) -> set[int]:
         return {i for ids in self.hosts.values() for i in ids}
+
+    def _wall(self) -> float:
+        """Seconds since the start, for the fault log."""
+        return time.monotonic() - self.started
 
     def _on_liveliness(self, events: list[LivelinessEvent]) -> None:
         prefix = self.keys.alive("", "").rstrip("/")
@@ -141,17 +127,9 @@ class WorldActor:
             role, _, ident = who.partition("/")
             if role == "host":
                 self._on_host(ident, alive=ev.alive)
-            is_sensor = role == "sensor" and ident.isdigit() and int(ident) < self.model.n
-            if ev.alive:
-                self.present.add(who)
-                if is_sensor and not self.model.live[int(ident)]:
-                    self.rejoining.add(int(ident))  # back (restarted): from the next tick
-            else:
-                self.present.discard(who)
-                if is_sensor:
-                    self.model.live[int(ident)] = False
-                    self._note("gone", int(ident))
-                    log.warning("sensor %s is gone; no longer waiting for it", ident)
+            gone = self.model.on_token(who, alive=ev.alive, wall=self._wall())
+            if gone is not None:
+                log.warning("sensor %d is gone; no longer waiting for it", gone)
 
     def _on_host(self, name: str, *, alive: bool) -> None:
         try:
@@ -168,7 +146,7 @@ class WorldActor:
         started = time.monotonic()
         deadline, waiting = started + timeout, Waiting(started)
         everyone = set(range(self.model.n))
-        while not (self._needed() <= self.present and everyone <= self._hosted()):
+        while self.model.absent() or not everyone <= self._hosted():
             now = time.monotonic()
             missing = self._missing(everyone)
             if now >= deadline:
@@ -187,7 +165,7 @@ class WorldActor:
 
     def _missing(self, everyone: set[int]) -> str:
         """The parts not alive yet, for a message: radio, fusion centre, sensors by id."""
-        absent = sorted(self._needed() - self.present)
+        absent = self.model.absent()
         names = {"radio/0": "the radio", "fusion/0": "the fusion centre"}
         parts = [names.get(p, p) for p in absent if not p.startswith("sensor/")]
         sensors = sorted(int(p.removeprefix("sensor/")) for p in absent if p.startswith("sensor/"))
@@ -199,41 +177,22 @@ class WorldActor:
             said.append(f"a batch running sensors {spec_of(unhosted)}")
         return ", ".join(said) or "nothing"
 
-    def _note(self, what: str, sensor: int) -> None:
-        """A sensor's token went or came: logged with the faults, as what the swarm saw."""
-        at = {"tick": self.model.tick, "wall": time.monotonic() - self.started}
-        self.faults.append({**at, "kind": what, "sensors": [sensor]})
-
     def _take_faults(self) -> None:
-        """Faults heard so far; those due at this tick take effect (kill, restart) and are
-        logged with the tick and the wall time."""
-        m = self.model
+        """Faults heard so far, each answered; those due at this tick take effect (kill,
+        restart) and are logged with the tick and the wall time (`WorldModel.apply_due`)."""
         for item in self.faults_in.get_nowait_all():
             fault = accept(item.payload, Fault, self.ctx, self.rejects, key=item.key)
             if fault is not None:
-                acknowledge(self.bus, self.keys, self._take(fault))
-        due = [f for f in self.pending_faults if f.at_tick is None or f.at_tick <= m.tick]
-        self.pending_faults = [f for f in self.pending_faults if f not in due]
-        for fault in due:
-            for i in fault.sensors:
-                if fault.kind == "kill":
-                    m.live[i] = False
-                elif fault.kind == "restart" and f"sensor/{i}" in self.present:
-                    self.rejoining.add(i)  # else its token, when it comes, brings it back
-            at = {"tick": m.tick, "wall": time.monotonic() - self.started}
-            self.faults.append({**at, **fault.model_dump(mode="json")})
-            log.warning("fault at tick %d: %s", m.tick, fault.kind)
+                acknowledge(self.bus, self.keys, self.model.take(fault))
+        for fault in self.model.apply_due(self._wall()):
+            log.warning("fault at tick %d: %s", self.model.tick, fault.kind)
 
     def _open_tick(self) -> dict[int, bytes]:
         """Publish the current tick: the state, the readings, each host's sensors' ticks."""
         self._take_faults()
         self._on_liveliness(self.alive.get_nowait_all())
-        for i in sorted(self.rejoining):
-            if not self.model.live[i]:
-                self.model.live[i] = True
-                self._note("back", i)
-                log.warning("sensor %d is back", i)
-        self.rejoining.clear()
+        for i in self.model.rejoin(self._wall()):
+            log.warning("sensor %d is back", i)
         ticks, state, readings = self.model.begin_tick()
         self.state_pub.put(encode(state))
         self.readings_pub.put(encode(readings))
@@ -330,7 +289,7 @@ class WorldActor:
             leader=f64(m.leader).reshape(m.tick, self.scenario.sensors.dims),
             late=np.array([m.late[i] for i in range(m.n)], dtype="<i8"),
             wall_seconds=self.wall_seconds,
-            faults=self.faults,
+            faults=self.model.faults,
             published_bytes=self.published_bytes,
         )
 

@@ -5,11 +5,19 @@ positions and the fusion centre every reading; `on_control()` takes each sensor'
 `ready()` (or the caller's timeout), `end_tick()` integrates eq 31 with the latest control of
 each sensor (zero-order hold: a sensor that sent none this tick keeps its last one) and records
 the tick.
+
+Who takes part, and the faults, are kept here too, told by the shell as they come: `on_token()`
+for each liveliness token that comes or goes, `take()` for each fault heard, then at the start
+of each tick `apply_due()` (the faults due now), the tokens come since, and `rejoin()` (the
+sensors back from this tick on). Every fault applied and every sensor's token gone or back is
+logged in `faults`, with the tick and the wall time the shell says it is (seconds since the
+start).
 """
 
 from __future__ import annotations
 
 from collections import Counter
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -17,8 +25,10 @@ from numpy.typing import NDArray
 from coopsense.agents.coverage import CoveragePath, mission_ticks
 from coopsense.broker_sim.dynamics import initial_state, integrate
 from coopsense.broker_sim.sensing import Sensing
+from coopsense.protocol.fault_schedule import FaultSchedule, when
 from coopsense.protocol.frames import ControlMsg, TickMsg
-from coopsense.protocol.messages import ReadingsMsg, WorldState, f64, i32
+from coopsense.protocol.keys import spec_of
+from coopsense.protocol.messages import Fault, FaultAck, ReadingsMsg, WorldState, f64, i32
 from coopsense.protocol.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
@@ -43,6 +53,10 @@ class WorldModel:
         self.counts: Counter[str] = Counter()
         self.trajectory: list[FloatArray] = [self.q.copy()]
         self.leader: list[FloatArray] = []
+        self.present: set[str] = set()  # the parts whose token is alive: "sensor/3", "radio/0"
+        self.rejoining: set[int] = set()  # sensors back, to tick again from the next tick
+        self.schedule = FaultSchedule()  # faults heard, not due yet
+        self.faults: list[dict[str, Any]] = []  # the log: faults applied, tokens gone and back
 
     @property
     def finished(self) -> bool:
@@ -103,3 +117,75 @@ class WorldModel:
         self.q, self.p = integrate(self.q, self.p, self.u, self.scenario.dt)
         self.trajectory.append(self.q.copy())
         self.tick += 1
+
+    # -- who takes part, and the faults --------------------------------------------------------
+
+    def needed(self) -> set[str]:
+        """The parts whose tokens the mission starts with: the radio, the fusion centre and
+        every sensor."""
+        return {"radio/0", "fusion/0"} | {f"sensor/{i}" for i in range(self.n)}
+
+    def absent(self) -> list[str]:
+        """The needed parts whose token is not alive, sorted."""
+        return sorted(self.needed() - self.present)
+
+    def on_token(self, who: str, *, alive: bool, wall: float) -> int | None:
+        """The token of part `who` ("sensor/3", "radio/0", "host/0-9") came or went. A sensor
+        whose token came while it is out of the mission is back from the next `rejoin()`; one
+        whose token went is out at once (no longer waited for) and logged "gone". Returns the
+        sensor whose token went, else None."""
+        role, _, ident = who.partition("/")
+        sensor = int(ident) if role == "sensor" and ident.isdigit() else None
+        if sensor is not None and sensor >= self.n:
+            sensor = None
+        if alive:
+            self.present.add(who)
+            if sensor is not None and not self.live[sensor]:
+                self.rejoining.add(sensor)  # back (restarted): from the next tick
+            return None
+        self.present.discard(who)
+        if sensor is None:
+            return None
+        self.live[sensor] = False
+        self._note("gone", sensor, wall)
+        return sensor
+
+    def take(self, fault: Fault) -> FaultAck:
+        """A fault heard, pending until its tick; the answer says what the world does. It
+        refuses none: whether a sensor runs is its batch's to say (a kill applied there at
+        once may have taken the sensor's token before the world reads the fault)."""
+        ids = spec_of(fault.sensors)
+        self.schedule.add(fault)
+        does = {"kill": f"takes sensors {ids} out", "restart": f"takes sensors {ids} back"}
+        said = f"{does.get(fault.kind, 'logs it')} {when(fault, self.tick)}"
+        return FaultAck.of(fault, "world", said)
+
+    def apply_due(self, wall: float) -> list[Fault]:
+        """Apply the faults due at the current tick, in the order heard, each logged: a kill
+        takes its sensors out from this tick; a restart brings back from the next `rejoin()`
+        those whose token is alive (the others come back when their token comes). Returns
+        the faults applied."""
+        due = self.schedule.due(self.tick)
+        for fault in due:
+            for i in fault.sensors:
+                if fault.kind == "kill":
+                    self.live[i] = False
+                elif fault.kind == "restart" and f"sensor/{i}" in self.present:
+                    self.rejoining.add(i)  # else its token, when it comes, brings it back
+            at = {"tick": self.tick, "wall": wall}
+            self.faults.append({**at, **fault.model_dump(mode="json")})
+        return due
+
+    def rejoin(self, wall: float) -> list[int]:
+        """The sensors back in the mission from the current tick (their token came, or a
+        restart found it), in id order, each logged "back"; call it before `begin_tick()`."""
+        back = [i for i in sorted(self.rejoining) if not self.live[i]]
+        for i in back:
+            self.live[i] = True
+            self._note("back", i, wall)
+        self.rejoining.clear()
+        return back
+
+    def _note(self, what: str, sensor: int, wall: float) -> None:
+        """A sensor's token went or came: logged with the faults, as what the swarm saw."""
+        self.faults.append({"tick": self.tick, "wall": wall, "kind": what, "sensors": [sensor]})

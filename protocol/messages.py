@@ -182,8 +182,8 @@ class Fault(Message):
     no group hears no one) and heal (no partition) by the radio; the world takes a killed
     sensor out of the mission and a restarted one back in. `at_tick` applies it from that
     tick on (so a lockstep run with faults is still reproducible), or at once if it is None or
-    past. The world logs every fault, with the tick and wall time it took effect, in the
-    mission's history.
+    past (`protocol.fault_schedule` holds that rule for every part). The world logs every
+    fault, with the tick and wall time it took effect, in the mission's history.
     """
 
     KIND = 12
@@ -236,13 +236,6 @@ class FaultAck(Message):
     @classmethod
     def of(cls, fault: Fault, part: str, detail: str, *, taken: bool = True) -> FaultAck:
         return cls(ident=fault.ident, part=part, taken=taken, detail=detail)
-
-
-def when(fault: Fault, now: int) -> str:
-    """From which tick a fault heard at tick `now` applies, for an acknowledgement."""
-    if fault.at_tick is None or fault.at_tick <= now:
-        return f"from tick {now}"
-    return f"scheduled for tick {fault.at_tick}"
 
 
 class HistoryReply(Message):
