@@ -129,7 +129,7 @@ class Hosts:
         return proc
 
     def python(self, host: str, name: str, *args: str) -> subprocess.Popen[bytes]:
-        """Run this interpreter inside ``host`` with ``args``, e.g. ``-m cli agents ...``."""
+        """Run this interpreter inside ``host`` with ``args``, e.g. ``-m coopsense agents ...``."""
         return self.spawn(host, name, [sys.executable, *args])
 
     def pids(self, host: str) -> set[int]:

@@ -23,7 +23,7 @@ SMALL = {"seed": 1, "ticks": 30, "sensors": {"count": 6}}
 def workers_of(swarm: str) -> list[str]:
     """Pids of the `coopsense world` and `coopsense agents` processes of a swarm."""
     out = subprocess.run(
-        ["pgrep", "-f", "--", f"cli (world|agents) .*--swarm {swarm}"],
+        ["pgrep", "-f", "--", f"-m coopsense (world|agents) .*--swarm {swarm}"],
         capture_output=True,
         text=True,
         check=False,

@@ -31,7 +31,7 @@ def test_at_most_max_restarts_in_any_period() -> None:
 
 def batch_pid(swarm: str, ids: str) -> int | None:
     found = subprocess.run(
-        ["pgrep", "-f", "--", f"cli agents --ids {ids} .*--swarm {swarm}"],
+        ["pgrep", "-f", "--", f"-m coopsense agents --ids {ids} .*--swarm {swarm}"],
         capture_output=True,
         text=True,
         check=False,
