@@ -121,7 +121,7 @@ def _consensus_limit(mat: FloatArray, x0: FloatArray) -> float:
     """lim W^l x0 = (pi . x0) 1, pi the left Perron vector (pi^T W = pi^T, sum 1).
 
     That is the plain average for design 1 (doubly stochastic) and a degree-weighted one for
-    design 2 (row-stochastic only), which is SPEC 2.7's point.
+    design 2 (row-stochastic only), which is the paper's defect (DESIGN.md §3.1).
     """
     vals, vecs = np.linalg.eig(mat.T)
     pi = np.real(vecs[:, int(np.argmin(np.abs(vals - 1.0)))])
@@ -155,6 +155,47 @@ def _iterate(
     return np.asarray(history), np.asarray(errors), needed
 
 
+def _run_filters(
+    n: int,
+    src: IntArray,
+    dst: IntArray,
+    weights: dict[str, FloatArray],
+    reading: FloatArray,
+    variance: FloatArray,
+) -> tuple[dict[str, float], dict[str, tuple[FloatArray, FloatArray, int | None]]]:
+    """Each of fig 4's filters on the edges (src -> dst) with its `weights` (Metropolis' for
+    the ratio filter), from the readings: (its limit, its run by `_iterate`) by filter."""
+    groups = Groups(dst, n)
+
+    def linear(w: FloatArray) -> Callable[[FloatArray], FloatArray]:
+        return lambda x: consensus_step(x, groups, x[src], w)
+
+    def identity(x: FloatArray) -> FloatArray:
+        return x
+
+    def ratio(ab: FloatArray) -> FloatArray:
+        return ratio_estimate(ab[:, 0], ab[:, 1])
+
+    w1, w2, wm = weights["design1"], weights["design2"], weights["ratio"]
+    inv = 1.0 / variance
+    limits = {
+        "design1": _consensus_limit(_dense(n, src, dst, w1), reading),
+        "design2": _consensus_limit(_dense(n, src, dst, w2), reading),
+        # The limit of a over the limit of b, from Metropolis' own matrix (that it is eq 8's
+        # weighted average, because the matrix is doubly stochastic, is for the tests to show).
+        "ratio": _consensus_limit(_dense(n, src, dst, wm), reading * inv)
+        / _consensus_limit(_dense(n, src, dst, wm), inv),
+    }
+    runs = {
+        "design1": _iterate(linear(w1), reading, identity, limits["design1"]),
+        "design2": _iterate(linear(w2), reading, identity, limits["design2"]),
+        "ratio": _iterate(
+            linear(wm), np.column_stack([reading * inv, inv]), ratio, limits["ratio"]
+        ),
+    }
+    return limits, runs
+
+
 def consensus_demo(scenario: Scenario) -> ConsensusDemo:
     """Fig 4: CF1 under both designs and the ratio filter, at one cell, by `consensus_step`.
 
@@ -174,41 +215,17 @@ def consensus_demo(scenario: Scenario) -> ConsensusDemo:
     reading = truth[k] + np.sqrt(variance) * rng.standard_normal(n)
 
     src, dst = directed_edges(q, s.comm_range)
-    groups = Groups(dst, n)
     degree = np.bincount(dst, minlength=n).astype(np.float64)
     c1w = 0.9 * design1_bound(s.c_v, s.sensing_range, int(degree.max()))
     if scenario.consensus.c1w is not None:
         c1w = min(c1w, scenario.consensus.c1w)
     c2w = scenario.c2w
-    w1 = design1_weights(variance[dst], variance[src], c1w)
-    w2 = design2_weights(design2_self_weights(variance, c2w)[dst], degree[dst])
-    wm = metropolis_weights(degree[dst], degree[src])
-
-    def linear(w: FloatArray) -> Callable[[FloatArray], FloatArray]:
-        return lambda x: consensus_step(x, groups, x[src], w)
-
-    def identity(x: FloatArray) -> FloatArray:
-        return x
-
-    def ratio(ab: FloatArray) -> FloatArray:
-        return ratio_estimate(ab[:, 0], ab[:, 1])
-
-    inv = 1.0 / variance
-    limits = {
-        "design1": _consensus_limit(_dense(n, src, dst, w1), reading),
-        "design2": _consensus_limit(_dense(n, src, dst, w2), reading),
-        # The limit of a over the limit of b, from Metropolis' own matrix (that it is eq 8's
-        # weighted average, because the matrix is doubly stochastic, is for the tests to show).
-        "ratio": _consensus_limit(_dense(n, src, dst, wm), reading * inv)
-        / _consensus_limit(_dense(n, src, dst, wm), inv),
+    weights = {
+        "design1": design1_weights(variance[dst], variance[src], c1w),
+        "design2": design2_weights(design2_self_weights(variance, c2w)[dst], degree[dst]),
+        "ratio": metropolis_weights(degree[dst], degree[src]),
     }
-    runs = {
-        "design1": _iterate(linear(w1), reading, identity, limits["design1"]),
-        "design2": _iterate(linear(w2), reading, identity, limits["design2"]),
-        "ratio": _iterate(
-            linear(wm), np.column_stack([reading * inv, inv]), ratio, limits["ratio"]
-        ),
-    }
+    limits, runs = _run_filters(n, src, dst, weights, reading, variance)
     return ConsensusDemo(
         positions=q,
         cell_index=k,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from typing import Annotated, Any, Literal
 
 import typer
@@ -19,74 +20,116 @@ from coopsense.cli.reports.summary import json_safe
 from coopsense.cli.reports.tables import fitted, rows_table
 
 Which = Literal["all", "reference", "lockstep", "codec", "traffic", "bus", "realtime", "help"]
+# draws a table: its title, its rows
+Show = Callable[[str, list[dict[str, Any]]], None]
+
+
+WhichArg = Annotated[Which, typer.Argument(help="Which benchmark to run.")]
+Ticks = Annotated[int, typer.Option("--ticks", min=1, help="Lockstep ticks.")]
+Procs = Annotated[int, typer.Option("--procs", min=1, help="Sensor processes.")]
+Sizes = Annotated[str, typer.Option("--sizes", help="Real time: swarm sizes, e.g. 10,20,40.")]
+Hog = Annotated[
+    bool,
+    typer.Option("--hog", help="Real time: keep one core busy all along (overload)."),
+]
+AsJson = Annotated[bool, typer.Option("--json", help="Print JSON only.")]
+
+
+def bench(
+    which: WhichArg = "all",
+    ticks: Ticks = 200,
+    procs: Procs = 2,
+    sizes: Sizes = "10,20,40,80,120,160,200",
+    hog: Hog = False,
+    as_json: AsJson = False,
+) -> None:
+    """Measure the reference simulation, the emulators, the per-frame codec, the bus."""
+    chosen = _parse_sizes(sizes)
+    console = Console()
+
+    def show(title: str, rows: list[dict[str, Any]]) -> None:
+        console.print(fitted(rows_table(title, rows), console))
+
+    # in the order they run, each with its tables in `_SHOWN`
+    measures: dict[str, Callable[[], Any]] = {
+        "reference": bench_reference,
+        "lockstep": lambda: bench_lockstep(ticks, procs),
+        "codec": bench_codec,
+        "traffic": bench_traffic,
+        "bus": bench_bus,
+        "realtime": lambda: bench_realtime(chosen, min(ticks, 60), procs, hog=hog),
+        "help": bench_help,
+    }
+    report: dict[str, Any] = {}
+    for name, measure in measures.items():
+        if which in ("all", name):
+            report[name] = measure()
+            if not as_json:
+                _SHOWN[name](report[name], show)
+    if as_json:
+        typer.echo(json.dumps(json_safe(report), indent=2, allow_nan=False))
+
+
+def _parse_sizes(sizes: str) -> tuple[int, ...]:
+    try:
+        chosen = tuple(int(x) for x in sizes.split(",") if x.strip())
+    except ValueError:
+        raise typer.BadParameter(f"--sizes {sizes!r}: give sizes like 10,20,40") from None
+    if not chosen or min(chosen) < 1:
+        raise typer.BadParameter(f"--sizes {sizes!r}: every size must be at least 1")
+    return chosen
+
+
+# -- each benchmark's tables --------------------------------------------------------------
+
+
+def _show_reference(ref: dict[str, Any], show: Show) -> None:
+    show("Reference: default mission", [ref["default_mission"]])
+    show("Reference: scaling (no per-tick metrics)", ref["scaling"])
+    show("Reference: growth exponents (y ~ x^k)", ref["growth"])
+
+
+def _show_lockstep(lock: dict[str, Any], show: Show) -> None:
+    traffic = lock.pop("traffic_per_tick")
+    show("Lockstep over Zenoh vs reference", [lock])
+    show("Traffic per tick", [{"kind": k, "value": v} for k, v in traffic.items()])
+    lock["traffic_per_tick"] = traffic
+
+
+def _show_codec(codec: dict[str, Any], show: Show) -> None:
+    show("Per frame of the paper mission (us)", codec["rows"])
+
+
+def _show_traffic(traffic: dict[str, Any], show: Show) -> None:
+    rows = [{"kind": k, "bytes": v} for k, v in traffic["paper_mission_per_tick"].items()]
+    show("Paper mission: bytes per tick", rows)
+    show("Large grid (100 sensors, 100 x 100)", [traffic["large_grid"]])
+
+
+def _show_bus(rows: list[dict[str, Any]], show: Show) -> None:
+    show("Bus into asyncio vs raw zenoh-python", rows)
+
+
+def _show_realtime(rt: dict[str, Any], show: Show) -> None:
+    show("Real time: n against the wall clock", rt["curve"])
+    summary = {k: v for k, v in rt.items() if k != "curve"}
+    show("Real time: summary", [summary])
+
+
+def _show_help(cli_help: dict[str, Any], show: Show) -> None:
+    show("`coopsense --help`, fresh processes", [cli_help])
+
+
+_SHOWN: dict[str, Callable[[Any, Show], None]] = {
+    "reference": _show_reference,
+    "lockstep": _show_lockstep,
+    "codec": _show_codec,
+    "traffic": _show_traffic,
+    "bus": _show_bus,
+    "realtime": _show_realtime,
+    "help": _show_help,
+}
 
 
 def register(app: typer.Typer) -> None:
-    @app.command()
-    def bench(
-        which: Annotated[Which, typer.Argument(help="Which benchmark to run.")] = "all",
-        ticks: Annotated[int, typer.Option("--ticks", min=1, help="Lockstep ticks.")] = 200,
-        procs: Annotated[int, typer.Option("--procs", min=1, help="Sensor processes.")] = 2,
-        sizes: Annotated[
-            str, typer.Option("--sizes", help="Real time: swarm sizes, e.g. 10,20,40.")
-        ] = "10,20,40,80,120,160,200",
-        hog: Annotated[
-            bool,
-            typer.Option("--hog", help="Real time: keep one core busy all along (overload)."),
-        ] = False,
-        as_json: Annotated[bool, typer.Option("--json", help="Print JSON only.")] = False,
-    ) -> None:
-        """Measure the reference simulation, the emulators, the per-frame codec, the bus."""
-        try:
-            chosen = tuple(int(x) for x in sizes.split(",") if x.strip())
-        except ValueError:
-            raise typer.BadParameter(f"--sizes {sizes!r}: give sizes like 10,20,40") from None
-        if not chosen or min(chosen) < 1:
-            raise typer.BadParameter(f"--sizes {sizes!r}: every size must be at least 1")
-        console = Console()
-        report: dict[str, Any] = {}
-
-        def show(title: str, rows: list[dict[str, Any]]) -> None:
-            console.print(fitted(rows_table(title, rows), console))
-
-        if which in ("all", "reference"):
-            report["reference"] = ref = bench_reference()
-            if not as_json:
-                show("Reference: default mission", [ref["default_mission"]])
-                show("Reference: scaling (no per-tick metrics)", ref["scaling"])
-                show("Reference: growth exponents (y ~ x^k)", ref["growth"])
-        if which in ("all", "lockstep"):
-            report["lockstep"] = lock = bench_lockstep(ticks, procs)
-            if not as_json:
-                traffic = lock.pop("traffic_per_tick")
-                show("Lockstep over Zenoh vs reference", [lock])
-                show("Traffic per tick", [{"kind": k, "value": v} for k, v in traffic.items()])
-                lock["traffic_per_tick"] = traffic
-        if which in ("all", "codec"):
-            report["codec"] = codec = bench_codec()
-            if not as_json:
-                show("Per frame of the paper mission (us)", codec["rows"])
-        if which in ("all", "traffic"):
-            report["traffic"] = traffic = bench_traffic()
-            if not as_json:
-                rows = [
-                    {"kind": k, "bytes": v} for k, v in traffic["paper_mission_per_tick"].items()
-                ]
-                show("Paper mission: bytes per tick", rows)
-                show("Large grid (100 sensors, 100 x 100)", [traffic["large_grid"]])
-        if which in ("all", "bus"):
-            report["bus"] = rows = bench_bus()
-            if not as_json:
-                show("Bus into asyncio vs raw zenoh-python", rows)
-        if which in ("all", "realtime"):
-            report["realtime"] = rt = bench_realtime(chosen, min(ticks, 60), procs, hog=hog)
-            if not as_json:
-                show("Real time: n against the wall clock", rt["curve"])
-                summary = {k: v for k, v in rt.items() if k != "curve"}
-                show("Real time: summary", [summary])
-        if which in ("all", "help"):
-            report["help"] = cli_help = bench_help()
-            if not as_json:
-                show("`coopsense --help`, fresh processes", [cli_help])
-        if as_json:
-            typer.echo(json.dumps(json_safe(report), indent=2, allow_nan=False))
+    app.command()(bench)

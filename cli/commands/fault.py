@@ -35,77 +35,90 @@ from coopsense.cli.commands.connection import Connection, connection_options
 from coopsense.cli.mission.inject import ANSWER_WITHIN, build_fault, send_and_hear
 from coopsense.protocol.bus import BusError
 from coopsense.protocol.keys import Keys
-from coopsense.protocol.messages import FaultKind
+from coopsense.protocol.messages import Fault, FaultKind
+
+Kind = Annotated[FaultKind, typer.Argument(help="The fault to inject.")]
+Sensors = Annotated[
+    str | None, typer.Option("--sensors", help="kill/restart/pause: ids, e.g. 0-3,7.")
+]
+Seconds = Annotated[float | None, typer.Option("--seconds", help="pause: how long.")]
+LossModel = Annotated[
+    Literal["none", "bernoulli", "distance", "gilbert_elliott"] | None,
+    typer.Option("--loss-model", help="loss: the model."),
+]
+LossP = Annotated[float | None, typer.Option("--loss", help="loss: its probability p.")]
+LatencyMs = Annotated[float | None, typer.Option("--latency-ms", help="latency: delay (ms).")]
+JitterMs = Annotated[
+    float | None, typer.Option("--jitter-ms", help="latency: +- on the delay (ms).")
+]
+Group = Annotated[
+    list[str] | None,
+    typer.Option("--group", help="partition: one group of ids (give two or more)."),
+]
+
+
+@connection_options()
+def fault(
+    conn: Connection,
+    kind: Kind,
+    sensors: Sensors = None,
+    seconds: Seconds = None,
+    loss_model: LossModel = None,
+    loss_p: LossP = None,
+    latency_ms: LatencyMs = None,
+    jitter_ms: JitterMs = None,
+    group: Group = None,
+    scenario: ScenarioFile = None,
+    seed: Seed = None,
+) -> None:
+    """Inject a fault into a running swarm."""
+    if kind == "pause" and (seconds is None or seconds <= 0):
+        given = "is missing" if seconds is None else f"{seconds:g} is not above 0"
+        raise fail(f"--seconds {given}: a pause freezes its sensors for that long (> 0 s)")
+    sc = scenario_from(scenario, seed)
+    n = sc.sensors.count
+    loss = None
+    if kind == "loss":
+        p_given = {"p": loss_p} if loss_p is not None else {}
+        loss = {"model": loss_model or "bernoulli", **p_given}
+    try:
+        msg = build_fault(
+            kind,
+            n,
+            sensors=parse_ids(sensors, n, "--sensors") if sensors else None,
+            seconds=seconds,
+            loss=loss,
+            latency_ms=latency_ms,
+            jitter_ms=jitter_ms,
+            groups=[parse_ids(g, n, "--group") for g in group] if group else None,
+        )
+    except ValueError as err:
+        raise fail(f"bad fault: {err}") from None
+    _inject(conn, msg)
+
+
+def _inject(conn: Connection, msg: Fault) -> None:
+    """Send the fault (under an ident of its own) and print every part's answer; exit 1 when
+    the swarm cannot be reached, no part answers or every one refuses."""
+    conf = conn.bus()
+    keys = Keys(conn.swarm_name)
+    sent = msg.model_copy(update={"ident": secrets.token_hex(8)})
+    try:
+        acks = asyncio.run(send_and_hear(conf, keys, sent))
+    except BusError as err:
+        raise fail(f"cannot reach the swarm: {err}", 1) from None
+    if not acks:
+        raise fail(
+            f"no part of swarm {conn.swarm_name} answered within {ANSWER_WITHIN:g} s on "
+            f"{conf.where} (is it running, with this --swarm name?)",
+            1,
+        )
+    for ack in acks:
+        said = ack.detail if ack.taken else f"refused: {ack.detail}"
+        typer.echo(f"{ack.part}: {said}")
+    if not any(ack.taken for ack in acks):
+        raise typer.Exit(1)
 
 
 def register(app: typer.Typer) -> None:
-    @app.command()
-    @connection_options()
-    def fault(
-        conn: Connection,
-        kind: Annotated[FaultKind, typer.Argument(help="The fault to inject.")],
-        sensors: Annotated[
-            str | None, typer.Option("--sensors", help="kill/restart/pause: ids, e.g. 0-3,7.")
-        ] = None,
-        seconds: Annotated[float | None, typer.Option("--seconds", help="pause: how long.")] = None,
-        loss_model: Annotated[
-            Literal["none", "bernoulli", "distance", "gilbert_elliott"] | None,
-            typer.Option("--loss-model", help="loss: the model."),
-        ] = None,
-        loss_p: Annotated[
-            float | None, typer.Option("--loss", help="loss: its probability p.")
-        ] = None,
-        latency_ms: Annotated[
-            float | None, typer.Option("--latency-ms", help="latency: delay (ms).")
-        ] = None,
-        jitter_ms: Annotated[
-            float | None, typer.Option("--jitter-ms", help="latency: +- on the delay (ms).")
-        ] = None,
-        group: Annotated[
-            list[str] | None,
-            typer.Option("--group", help="partition: one group of ids (give two or more)."),
-        ] = None,
-        scenario: ScenarioFile = None,
-        seed: Seed = None,
-    ) -> None:
-        """Inject a fault into a running swarm."""
-        if kind == "pause" and (seconds is None or seconds <= 0):
-            given = "is missing" if seconds is None else f"{seconds:g} is not above 0"
-            raise fail(f"--seconds {given}: a pause freezes its sensors for that long (> 0 s)")
-        sc = scenario_from(scenario, seed)
-        n = sc.sensors.count
-        loss = None
-        if kind == "loss":
-            p_given = {"p": loss_p} if loss_p is not None else {}
-            loss = {"model": loss_model or "bernoulli", **p_given}
-        try:
-            msg = build_fault(
-                kind,
-                n,
-                sensors=parse_ids(sensors, n, "--sensors") if sensors else None,
-                seconds=seconds,
-                loss=loss,
-                latency_ms=latency_ms,
-                jitter_ms=jitter_ms,
-                groups=[parse_ids(g, n, "--group") for g in group] if group else None,
-            )
-        except ValueError as err:
-            raise fail(f"bad fault: {err}") from None
-        conf = conn.bus()
-        keys = Keys(conn.swarm_name)
-        sent = msg.model_copy(update={"ident": secrets.token_hex(8)})
-        try:
-            acks = asyncio.run(send_and_hear(conf, keys, sent))
-        except BusError as err:
-            raise fail(f"cannot reach the swarm: {err}", 1) from None
-        if not acks:
-            raise fail(
-                f"no part of swarm {conn.swarm_name} answered within {ANSWER_WITHIN:g} s on "
-                f"{conf.where} (is it running, with this --swarm name?)",
-                1,
-            )
-        for ack in acks:
-            said = ack.detail if ack.taken else f"refused: {ack.detail}"
-            typer.echo(f"{ack.part}: {said}")
-        if not any(ack.taken for ack in acks):
-            raise typer.Exit(1)
+    app.command()(fault)

@@ -54,62 +54,70 @@ def _check_request(out: Path, agent: int, timeout: float, scenario: Scenario) ->
         raise fail(f"--timeout {timeout:g}: must be a positive number of seconds")
 
 
-def register(app: typer.Typer) -> None:
-    @app.command("map")
-    @connection_options()
-    def map_(
-        conn: Connection,
-        agent: Annotated[int, typer.Option("--agent", "-a", help="The sensor's id.")],
-        out: Annotated[Path, typer.Option("--out", "-o", help="The file to write: .png or .json.")],
-        variant: Annotated[
-            str | None,
-            typer.Option(
-                "--variant",
-                help="Which map: a filter (stream, ratio, design1, design2: its answer, as in "
-                "`run --variant`) or one of its maps, e.g. ratio-normal (default: the "
-                "scenario's answer).",
-            ),
-        ] = None,
-        timeout: Annotated[
-            float, typer.Option("--timeout", help="Seconds to wait for the sensor's answer.")
-        ] = 10.0,
-        scenario: ScenarioFile = None,
-        seed: Seed = None,
-    ) -> None:
-        """Fetch one sensor's map from a running swarm and write it as PNG or JSON."""
-        sc = scenario_from(scenario, seed)
-        _check_request(out, agent, timeout, sc)
-        name = conn.swarm_name
-        conf = conn.bus()
-        got: list[MapReply] = []
+Agent = Annotated[int, typer.Option("--agent", "-a", help="The sensor's id.")]
+Out = Annotated[Path, typer.Option("--out", "-o", help="The file to write: .png or .json.")]
+Variant = Annotated[
+    str | None,
+    typer.Option(
+        "--variant",
+        help="Which map: a filter (stream, ratio, design1, design2: its answer, as in "
+        "`run --variant`) or one of its maps, e.g. ratio-normal (default: the "
+        "scenario's answer).",
+    ),
+]
+Timeout = Annotated[
+    float, typer.Option("--timeout", help="Seconds to wait for the sensor's answer.")
+]
 
-        async def main(stop: asyncio.Event) -> int:
-            got.append(await fetch_map(conf, name, agent, sc.grid.n_cells, timeout, stop))
-            return 0
 
-        try:
-            code = run_until_signal(main)
-        except BusError as err:
-            raise fail(f"cannot reach the swarm: {err}", EXIT_FAILED) from None
-        except FetchError as err:
-            raise fail(str(err), err.code) from None
-        if code == EXIT_INTERRUPTED or not got:
-            raise fail("interrupted; nothing written", EXIT_INTERRUPTED)
-        reply = got[0]
-        if variant in FILTERS:
-            variant = answer_map(variant)
-        chosen = variant if variant is not None else pick_variant(sc, reply.variants)
-        if chosen is None or chosen not in reply.variants:
-            raise fail(
-                f"--variant {chosen!r}: sensor {agent} has no such map; "
-                f"choose one of {', '.join(reply.variants)}"
-            )
-        try:
-            write_map(out, name, agent, reply, chosen, sc.grid)
-        except OSError as err:
-            raise fail(f"cannot write {out}: {err.strerror or err}", EXIT_FAILED) from None
-        known = int((reply.known[reply.variants.index(chosen)] > 0).sum())
-        typer.echo(
-            f"wrote {out}: sensor {agent}, {chosen} at tick {reply.tick}, "
-            f"{known} of {sc.grid.n_cells} cells known"
+@connection_options()
+def map_(
+    conn: Connection,
+    agent: Agent,
+    out: Out,
+    variant: Variant = None,
+    timeout: Timeout = 10.0,
+    scenario: ScenarioFile = None,
+    seed: Seed = None,
+) -> None:
+    """Fetch one sensor's map from a running swarm and write it as PNG or JSON."""
+    sc = scenario_from(scenario, seed)
+    _check_request(out, agent, timeout, sc)
+    name = conn.swarm_name
+    conf = conn.bus()
+    got: list[MapReply] = []
+
+    async def main(stop: asyncio.Event) -> int:
+        got.append(await fetch_map(conf, name, agent, sc.grid.n_cells, timeout, stop))
+        return 0
+
+    try:
+        code = run_until_signal(main)
+    except BusError as err:
+        raise fail(f"cannot reach the swarm: {err}", EXIT_FAILED) from None
+    except FetchError as err:
+        raise fail(str(err), err.code) from None
+    if code == EXIT_INTERRUPTED or not got:
+        raise fail("interrupted; nothing written", EXIT_INTERRUPTED)
+    reply = got[0]
+    if variant in FILTERS:
+        variant = answer_map(variant)
+    chosen = variant if variant is not None else pick_variant(sc, reply.variants)
+    if chosen is None or chosen not in reply.variants:
+        raise fail(
+            f"--variant {chosen!r}: sensor {agent} has no such map; "
+            f"choose one of {', '.join(reply.variants)}"
         )
+    try:
+        write_map(out, name, agent, reply, chosen, sc.grid)
+    except OSError as err:
+        raise fail(f"cannot write {out}: {err.strerror or err}", EXIT_FAILED) from None
+    known = int((reply.known[reply.variants.index(chosen)] > 0).sum())
+    typer.echo(
+        f"wrote {out}: sensor {agent}, {chosen} at tick {reply.tick}, "
+        f"{known} of {sc.grid.n_cells} cells known"
+    )
+
+
+def register(app: typer.Typer) -> None:
+    app.command("map")(map_)

@@ -31,90 +31,99 @@ from coopsense.protocol.bus import BusConfig, BusError, Router, free_tcp_endpoin
 log = logging.getLogger("coopsense.world")
 
 
+Role = Annotated[
+    list[str] | None,
+    typer.Option("--role", help="Which parts to run: world, radio, fusion (default all)."),
+]
+WorldOut = Annotated[
+    Path | None,
+    typer.Option(
+        "--out",
+        help="At the mission's end, write the summary, metrics.json, figures and "
+        "maps.npz here, as `coopsense run` does (needs the world role).",
+    ),
+]
+Ids = Annotated[str, typer.Option("--ids", help="Sensor ids to run, e.g. 0-9,12.")]
+CheckpointDir = Annotated[
+    Path | None,
+    typer.Option(
+        "--checkpoint-dir",
+        help="Where the sensors' checkpoints go (default: coopsense-SWARM-checkpoints "
+        "in the temporary folder).",
+    ),
+]
+
+
+@connection_options(only=("listen", "config", "cfg"))
+def router(
+    conn: Connection,
+) -> None:
+    """Run a Zenoh router (multicast scouting off) until interrupted."""
+    conf = conn.bus(mode="router", listen=conn.listen or [free_tcp_endpoint()])
+    try:
+        node = Router(conf)
+    except BusError as err:
+        raise fail(f"cannot start the router: {err}", 1) from None
+    typer.echo(f"router listening on {', '.join(conf.listen)}", err=True)
+
+    async def wait(stop: asyncio.Event) -> int:
+        await stop.wait()
+        return 0
+
+    try:
+        code = run_until_signal(wait)
+    finally:
+        node.close()
+    raise typer.Exit(code)
+
+
+@connection_options()
+def world(
+    conn: Connection,
+    scenario: ScenarioFile = None,
+    seed: Seed = None,
+    role: Role = None,
+    out: WorldOut = None,
+) -> None:
+    """Run the world, the radio and the fusion centre (or some of them)."""
+    started = time.monotonic()
+    sc = scenario_from(scenario, seed)
+    roles = role or ["world", "radio", "fusion"]
+    unknown = sorted(set(roles) - {"world", "radio", "fusion"})
+    if unknown:
+        raise fail(f"--role {unknown[0]!r}: choose world, radio or fusion")
+    if out is not None and "world" not in roles:
+        raise fail(f"--out {out}: only the process with the world role knows the mission's end")
+    conf = conn.bus()
+    chosen: list[BrokerRole] = [r for r in ("world", "radio", "fusion") if r in roles]
+    name = conn.swarm_name
+    beside = [] if out is None else [lambda bus: OutputWriter(bus, sc, name, out, started)]
+    raise typer.Exit(_serve(lambda stop: run_broker(conf, sc, name, chosen, stop, beside)))
+
+
+@connection_options()
+def agents(
+    conn: Connection,
+    ids: Ids,
+    scenario: ScenarioFile = None,
+    seed: Seed = None,
+    checkpoint_dir: CheckpointDir = None,
+) -> None:
+    """Run a batch of sensor actors in this process."""
+    sc = scenario_from(scenario, seed)
+    chosen = parse_ids(ids, sc.sensors.count)
+    conf = conn.bus()
+    name = conn.swarm_name
+    try:
+        code = _serve(lambda stop: run_sensors(conf, sc, name, chosen, stop, checkpoint_dir))
+    except ClaimRefusedError as err:
+        raise fail(f"--ids {ids}: {err}") from None
+    raise typer.Exit(code)
+
+
 def register(app: typer.Typer) -> None:
-    @app.command()
-    @connection_options(only=("listen", "config", "cfg"))
-    def router(
-        conn: Connection,
-    ) -> None:
-        """Run a Zenoh router (multicast scouting off) until interrupted."""
-        conf = conn.bus(mode="router", listen=conn.listen or [free_tcp_endpoint()])
-        try:
-            node = Router(conf)
-        except BusError as err:
-            raise fail(f"cannot start the router: {err}", 1) from None
-        typer.echo(f"router listening on {', '.join(conf.listen)}", err=True)
-
-        async def wait(stop: asyncio.Event) -> int:
-            await stop.wait()
-            return 0
-
-        try:
-            code = run_until_signal(wait)
-        finally:
-            node.close()
-        raise typer.Exit(code)
-
-    @app.command()
-    @connection_options()
-    def world(
-        conn: Connection,
-        scenario: ScenarioFile = None,
-        seed: Seed = None,
-        role: Annotated[
-            list[str] | None,
-            typer.Option("--role", help="Which parts to run: world, radio, fusion (default all)."),
-        ] = None,
-        out: Annotated[
-            Path | None,
-            typer.Option(
-                "--out",
-                help="At the mission's end, write the summary, metrics.json, figures and "
-                "maps.npz here, as `coopsense run` does (needs the world role).",
-            ),
-        ] = None,
-    ) -> None:
-        """Run the world, the radio and the fusion centre (or some of them)."""
-        started = time.monotonic()
-        sc = scenario_from(scenario, seed)
-        roles = role or ["world", "radio", "fusion"]
-        unknown = sorted(set(roles) - {"world", "radio", "fusion"})
-        if unknown:
-            raise fail(f"--role {unknown[0]!r}: choose world, radio or fusion")
-        if out is not None and "world" not in roles:
-            raise fail(f"--out {out}: only the process with the world role knows the mission's end")
-        conf = conn.bus()
-        chosen: list[BrokerRole] = [r for r in ("world", "radio", "fusion") if r in roles]
-        name = conn.swarm_name
-        beside = [] if out is None else [lambda bus: OutputWriter(bus, sc, name, out, started)]
-        raise typer.Exit(_serve(lambda stop: run_broker(conf, sc, name, chosen, stop, beside)))
-
-    @app.command()
-    @connection_options()
-    def agents(
-        conn: Connection,
-        ids: Annotated[str, typer.Option("--ids", help="Sensor ids to run, e.g. 0-9,12.")],
-        scenario: ScenarioFile = None,
-        seed: Seed = None,
-        checkpoint_dir: Annotated[
-            Path | None,
-            typer.Option(
-                "--checkpoint-dir",
-                help="Where the sensors' checkpoints go (default: coopsense-SWARM-checkpoints "
-                "in the temporary folder).",
-            ),
-        ] = None,
-    ) -> None:
-        """Run a batch of sensor actors in this process."""
-        sc = scenario_from(scenario, seed)
-        chosen = parse_ids(ids, sc.sensors.count)
-        conf = conn.bus()
-        name = conn.swarm_name
-        try:
-            code = _serve(lambda stop: run_sensors(conf, sc, name, chosen, stop, checkpoint_dir))
-        except ClaimRefusedError as err:
-            raise fail(f"--ids {ids}: {err}") from None
-        raise typer.Exit(code)
+    for command in (router, world, agents):
+        app.command()(command)
 
 
 def _serve(main: object) -> int:

@@ -85,30 +85,37 @@ def reproduce_paper(scenario: Scenario, out: Path, *, quiet: bool = False) -> di
     return report
 
 
+Out = Annotated[
+    Path, typer.Option("--out", help="folder for the figures, metrics.json, summary.md")
+]
+ScenarioPath = Annotated[
+    Path | None,
+    typer.Option("--scenario", help="scenario file (.toml or .json); default: the paper's"),
+]
+SeedFrom0 = Annotated[
+    int | None, typer.Option("--seed", min=0, help="override the scenario's seed")
+]
+Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="no progress bar and no summary table")]
+AsJson = Annotated[
+    bool, typer.Option("--json", help="print the metrics as JSON instead of the table")
+]
+
+
+def reproduce(
+    out: Out = DEFAULT_OUT,
+    scenario_file: ScenarioPath = None,
+    seed: SeedFrom0 = None,
+    quiet: Quiet = False,
+    as_json: AsJson = False,
+) -> None:
+    """Regenerate the paper's figures 4-9 from the reference simulation."""
+    scenario = scenario_from(scenario_file, seed)
+    report = reproduce_paper(scenario, out, quiet=quiet)
+    if as_json:
+        typer.echo(json.dumps(report, indent=2, allow_nan=False))
+    elif not quiet:
+        print_summary(report, Console())
+
+
 def register(app: typer.Typer) -> None:
-    @app.command()
-    def reproduce(
-        out: Annotated[
-            Path, typer.Option("--out", help="folder for the figures, metrics.json, summary.md")
-        ] = DEFAULT_OUT,
-        scenario_file: Annotated[
-            Path | None,
-            typer.Option("--scenario", help="scenario file (.toml or .json); default: the paper's"),
-        ] = None,
-        seed: Annotated[
-            int | None, typer.Option("--seed", min=0, help="override the scenario's seed")
-        ] = None,
-        quiet: Annotated[
-            bool, typer.Option("--quiet", "-q", help="no progress bar and no summary table")
-        ] = False,
-        as_json: Annotated[
-            bool, typer.Option("--json", help="print the metrics as JSON instead of the table")
-        ] = False,
-    ) -> None:
-        """Regenerate the paper's figures 4-9 from the reference simulation."""
-        scenario = scenario_from(scenario_file, seed)
-        report = reproduce_paper(scenario, out, quiet=quiet)
-        if as_json:
-            typer.echo(json.dumps(report, indent=2, allow_nan=False))
-        elif not quiet:
-            print_summary(report, Console())
+    app.command()(reproduce)

@@ -30,123 +30,147 @@ from coopsense.cli.mission.supervisor import MissionFailedError
 from coopsense.cli.reports.progress import ProgressBar
 from coopsense.cli.reports.run_report import print_report, write_outputs
 from coopsense.protocol.bus import BusError, local_endpoint
+from coopsense.protocol.scenario import Scenario
 
 DEFAULT_OUT = Path("out/run")
 
 
-def register(app: typer.Typer) -> None:
-    @app.command()
-    @connection_options(only=("listen", "swarm"))
-    def run(
-        conn: Connection,
-        scenario: ScenarioFile = None,
-        seed: Seed = None,
-        sensors: Annotated[
-            int | None, typer.Option("--sensors", "-n", help="Number of sensors.")
-        ] = None,
-        ticks: Annotated[
-            int | None, typer.Option("--ticks", help="Mission length in ticks.")
-        ] = None,
-        loss: Annotated[
-            float | None, typer.Option("--loss", help="Loss probability p of the radio.")
-        ] = None,
-        loss_model: Annotated[
-            Literal["none", "bernoulli", "distance", "gilbert_elliott"] | None,
-            typer.Option("--loss-model", help="Loss model (default bernoulli when --loss)."),
-        ] = None,
-        maps: Annotated[
-            str | None,
-            typer.Option(
-                "--maps",
-                help="The filters every sensor runs: stream (the default), ratio, design1, "
-                "design2, a comma-separated list of them, or all.",
-            ),
-        ] = None,
-        variant: Annotated[
-            Literal["design1", "design2", "ratio", "stream"] | None,
-            typer.Option(
-                "--variant",
-                help="The filter whose map is the answer (one of --maps; its map is "
-                "<filter>-weighted, or stream).",
-            ),
-        ] = None,
-        timing: Annotated[
-            Literal["lockstep", "realtime"] | None,
-            typer.Option("--timing", help="lockstep, or realtime on the wall clock."),
-        ] = None,
-        tick_rate: Annotated[
-            float | None, typer.Option("--tick-rate", help="Real time: ticks per second.")
-        ] = None,
-        latency_ms: Annotated[
-            float | None, typer.Option("--latency-ms", help="Real time: radio delay (ms).")
-        ] = None,
-        jitter_ms: Annotated[
-            float | None, typer.Option("--jitter-ms", help="Real time: +- on the delay (ms).")
-        ] = None,
-        procs: Annotated[int, typer.Option("--procs", min=1, help="Sensor worker processes.")] = 2,
-        out: Annotated[
-            Path, typer.Option("--out", help="Folder for figures and metrics.json.")
-        ] = DEFAULT_OUT,
-        as_json: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
-        quiet: Annotated[
-            bool, typer.Option("--quiet", "-q", help="No progress bar or table.")
-        ] = False,
-    ) -> None:
-        """Run the mission over Zenoh: router, world, radio, fusion centre and sensors."""
-        model = loss_model or ("bernoulli" if loss is not None else None)
-        sc = scenario_from(
-            scenario,
-            seed,
-            [
-                ("--sensors", "sensors.count", sensors),
-                ("--ticks", "ticks", ticks),
-                ("--loss-model", "radio.loss.model", model),
-                ("--loss", "radio.loss.p", loss),
-                ("--maps", "consensus.maps", maps),
-                ("--variant", "consensus.default_variant", variant),
-                ("--timing", "emulator.timing", timing),
-                ("--tick-rate", "emulator.tick_rate", tick_rate),
-                ("--latency-ms", "radio.latency_ms", latency_ms),
-                ("--jitter-ms", "radio.jitter_ms", jitter_ms),
-            ],
-        )
-        name = conn.swarm_name
-        endpoints = conn.bus(mode="router").listen
-        started = time.monotonic()
-        with ProgressBar("mission", quiet=quiet or as_json) as bar:
+# the command's own options (the scenario's are in `common`, the connection's in `connection`)
+Sensors = Annotated[int | None, typer.Option("--sensors", "-n", help="Number of sensors.")]
+Ticks = Annotated[int | None, typer.Option("--ticks", help="Mission length in ticks.")]
+Loss = Annotated[float | None, typer.Option("--loss", help="Loss probability p of the radio.")]
+LossModel = Annotated[
+    Literal["none", "bernoulli", "distance", "gilbert_elliott"] | None,
+    typer.Option("--loss-model", help="Loss model (default bernoulli when --loss)."),
+]
+Maps = Annotated[
+    str | None,
+    typer.Option(
+        "--maps",
+        help="The filters every sensor runs: stream (the default), ratio, design1, "
+        "design2, a comma-separated list of them, or all.",
+    ),
+]
+Variant = Annotated[
+    Literal["design1", "design2", "ratio", "stream"] | None,
+    typer.Option(
+        "--variant",
+        help="The filter whose map is the answer (one of --maps; its map is "
+        "<filter>-weighted, or stream).",
+    ),
+]
+Timing = Annotated[
+    Literal["lockstep", "realtime"] | None,
+    typer.Option("--timing", help="lockstep, or realtime on the wall clock."),
+]
+TickRate = Annotated[float | None, typer.Option("--tick-rate", help="Real time: ticks per second.")]
+LatencyMs = Annotated[
+    float | None, typer.Option("--latency-ms", help="Real time: radio delay (ms).")
+]
+JitterMs = Annotated[
+    float | None, typer.Option("--jitter-ms", help="Real time: +- on the delay (ms).")
+]
+Procs = Annotated[int, typer.Option("--procs", min=1, help="Sensor worker processes.")]
+Out = Annotated[Path, typer.Option("--out", help="Folder for figures and metrics.json.")]
+AsJson = Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")]
+Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar or table.")]
 
-            def announce(endpoint: str) -> None:
-                if not quiet:  # stderr: a --json summary on stdout stays parseable
-                    typer.echo(
-                        f"coopsense: router on {endpoint}, swarm {name}: attach with "
-                        f"`coopsense watch -e {local_endpoint(endpoint)} --swarm {name}`",
-                        err=True,
-                    )
 
-            async def mission(stop: asyncio.Event) -> int:
-                run = run_emulated(
-                    sc,
-                    procs=procs,
-                    swarm=name,
-                    listen=endpoints,
-                    on_router=announce,
-                    progress=bar,
-                    stop=stop,
+@connection_options(only=("listen", "swarm"))
+def run(
+    conn: Connection,
+    scenario: ScenarioFile = None,
+    seed: Seed = None,
+    sensors: Sensors = None,
+    ticks: Ticks = None,
+    loss: Loss = None,
+    loss_model: LossModel = None,
+    maps: Maps = None,
+    variant: Variant = None,
+    timing: Timing = None,
+    tick_rate: TickRate = None,
+    latency_ms: LatencyMs = None,
+    jitter_ms: JitterMs = None,
+    procs: Procs = 2,
+    out: Out = DEFAULT_OUT,
+    as_json: AsJson = False,
+    quiet: Quiet = False,
+) -> None:
+    """Run the mission over Zenoh: router, world, radio, fusion centre and sensors."""
+    model = loss_model or ("bernoulli" if loss is not None else None)
+    sc = scenario_from(
+        scenario,
+        seed,
+        [
+            ("--sensors", "sensors.count", sensors),
+            ("--ticks", "ticks", ticks),
+            ("--loss-model", "radio.loss.model", model),
+            ("--loss", "radio.loss.p", loss),
+            ("--maps", "consensus.maps", maps),
+            ("--variant", "consensus.default_variant", variant),
+            ("--timing", "emulator.timing", timing),
+            ("--tick-rate", "emulator.tick_rate", tick_rate),
+            ("--latency-ms", "radio.latency_ms", latency_ms),
+            ("--jitter-ms", "radio.jitter_ms", jitter_ms),
+        ],
+    )
+    name = conn.swarm_name
+    endpoints = conn.bus(mode="router").listen
+    started = time.monotonic()
+    result = _run_with_progress(sc, name, endpoints, procs, quiet=quiet, as_json=as_json)
+    report = write_outputs(result, out, started)
+    if as_json:
+        typer.echo(json.dumps(report, indent=2, allow_nan=False))
+    elif not quiet:
+        print_report(report, Console())
+
+
+def _run_with_progress(
+    sc: Scenario,
+    name: str,
+    endpoints: list[str],
+    procs: int,
+    *,
+    quiet: bool,
+    as_json: bool,
+) -> EmulatorResult:
+    """Run the mission of `run` under a progress bar (none when `quiet` or `as_json`), saying
+    on stderr where the router listens (unless `quiet`); exits 1 when it fails, 130 when it is
+    interrupted."""
+    with ProgressBar("mission", quiet=quiet or as_json) as bar:
+
+        def announce(endpoint: str) -> None:
+            if not quiet:  # stderr: a --json summary on stdout stays parseable
+                typer.echo(
+                    f"coopsense: router on {endpoint}, swarm {name}: attach with "
+                    f"`coopsense watch -e {local_endpoint(endpoint)} --swarm {name}`",
+                    err=True,
                 )
-                holder.append(await run)
-                return 0
 
-            holder: list[EmulatorResult] = []
-            try:
-                code = run_until_signal(mission)
-            except MissionFailedError as err:
-                raise fail(f"the mission failed: {err}", EXIT_FAILED) from None
-            except BusError as err:
-                raise fail(f"-l/--listen: {err}", EXIT_FAILED) from None
-        if code == EXIT_INTERRUPTED or not holder:
-            raise fail("interrupted; every worker was stopped", EXIT_INTERRUPTED)
-        report = write_outputs(holder[0], out, started)
-        if as_json:
-            typer.echo(json.dumps(report, indent=2, allow_nan=False))
-        elif not quiet:
-            print_report(report, Console())
+        async def mission(stop: asyncio.Event) -> int:
+            run = run_emulated(
+                sc,
+                procs=procs,
+                swarm=name,
+                listen=endpoints,
+                on_router=announce,
+                progress=bar,
+                stop=stop,
+            )
+            holder.append(await run)
+            return 0
+
+        holder: list[EmulatorResult] = []
+        try:
+            code = run_until_signal(mission)
+        except MissionFailedError as err:
+            raise fail(f"the mission failed: {err}", EXIT_FAILED) from None
+        except BusError as err:
+            raise fail(f"-l/--listen: {err}", EXIT_FAILED) from None
+    if code == EXIT_INTERRUPTED or not holder:
+        raise fail("interrupted; every worker was stopped", EXIT_INTERRUPTED)
+    return holder[0]
+
+
+def register(app: typer.Typer) -> None:
+    app.command()(run)

@@ -136,49 +136,55 @@ async def watch_swarm(
                 live.update(Group(fitted(render(nxt), out), _status(interval)), refresh=True)
 
 
+Interval = Annotated[float, typer.Option("--interval", help="Seconds between refreshes.")]
+Timeout = Annotated[
+    float, typer.Option("--timeout", help="Seconds each query waits for its answers.")
+]
+Once = Annotated[bool, typer.Option("--once", help="Print one table and exit.")]
+AsJson = Annotated[
+    bool, typer.Option("--json", help="JSON instead of a table (one line per refresh).")
+]
+
+
+@connection_options()
+def watch(
+    conn: Connection,
+    scenario: ScenarioFile = None,
+    seed: Seed = None,
+    interval: Interval = 1.0,
+    timeout: Timeout = 2.0,
+    once: Once = False,
+    as_json: AsJson = False,
+) -> None:
+    """Watch a running swarm: per sensor its tick, neighbours, map error, frames, drops."""
+    if not interval > 0:
+        raise fail(f"--interval {interval:g}: must be a positive number of seconds")
+    if not timeout > 0:
+        raise fail(f"--timeout {timeout:g}: must be a positive number of seconds")
+    sc = scenario_from(scenario, seed)
+    name = conn.swarm_name
+    conf = conn.bus()
+
+    async def main(stop: asyncio.Event) -> int:
+        return await watch_swarm(
+            conf,
+            sc,
+            name,
+            interval=interval,
+            timeout=timeout,
+            once=once,
+            as_json=as_json,
+            stop=stop,
+        )
+
+    try:
+        code = run_until_signal(main)
+    except BusError as err:
+        raise fail(f"cannot reach the swarm: {err}", EXIT_FAILED) from None
+    except SwarmUnreachableError as err:
+        raise fail(str(err), EXIT_FAILED) from None
+    raise typer.Exit(code)
+
+
 def register(app: typer.Typer) -> None:
-    @app.command()
-    @connection_options()
-    def watch(
-        conn: Connection,
-        scenario: ScenarioFile = None,
-        seed: Seed = None,
-        interval: Annotated[
-            float, typer.Option("--interval", help="Seconds between refreshes.")
-        ] = 1.0,
-        timeout: Annotated[
-            float, typer.Option("--timeout", help="Seconds each query waits for its answers.")
-        ] = 2.0,
-        once: Annotated[bool, typer.Option("--once", help="Print one table and exit.")] = False,
-        as_json: Annotated[
-            bool, typer.Option("--json", help="JSON instead of a table (one line per refresh).")
-        ] = False,
-    ) -> None:
-        """Watch a running swarm: per sensor its tick, neighbours, map error, frames, drops."""
-        if not interval > 0:
-            raise fail(f"--interval {interval:g}: must be a positive number of seconds")
-        if not timeout > 0:
-            raise fail(f"--timeout {timeout:g}: must be a positive number of seconds")
-        sc = scenario_from(scenario, seed)
-        name = conn.swarm_name
-        conf = conn.bus()
-
-        async def main(stop: asyncio.Event) -> int:
-            return await watch_swarm(
-                conf,
-                sc,
-                name,
-                interval=interval,
-                timeout=timeout,
-                once=once,
-                as_json=as_json,
-                stop=stop,
-            )
-
-        try:
-            code = run_until_signal(main)
-        except BusError as err:
-            raise fail(f"cannot reach the swarm: {err}", EXIT_FAILED) from None
-        except SwarmUnreachableError as err:
-            raise fail(str(err), EXIT_FAILED) from None
-        raise typer.Exit(code)
+    app.command()(watch)

@@ -19,7 +19,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable, Coroutine, Sequence
+from collections.abc import AsyncIterator, Callable, Coroutine, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -35,6 +35,7 @@ from coopsense.cli.mission.supervisor import MissionFailedError, RestartIntensit
 from coopsense.protocol.access import ADMIN, BROKER, AccessPlan, router_settings
 from coopsense.protocol.bus import Bus, BusConfig, Router, free_tcp_endpoint, local_endpoint
 from coopsense.protocol.codec import decode, encode
+from coopsense.protocol.fault_schedule import FaultSchedule
 from coopsense.protocol.keys import DEFAULT_SWARM, Keys
 from coopsense.protocol.messages import (
     Fault,
@@ -229,7 +230,7 @@ async def _follow(
     little before its tick (each part applies it at that tick) and take every sensor's maps as
     soon as the world reaches each snapshot tick."""
     states = bus.subscribe(keys.world_state, maxlen=1024)
-    to_send, to_take = list(faults), sorted(snapshot_ticks)
+    schedule, to_take = FaultSchedule(faults), sorted(snapshot_ticks)
     while True:
         supervisor.check()
         if stop.is_set():
@@ -242,15 +243,138 @@ async def _follow(
             state = decode(item.payload, WorldState)
             if progress is not None:
                 progress(min(state.tick, total), total)
-            # a fault goes out two ticks before it is due (or at once), so it is there in time
-            due = [f for f in to_send if f.at_tick is None or state.tick >= f.at_tick - 2]
-            for fault in due:
+            # each fault goes out SEND_LEAD ticks before it is due (or at once): there in time
+            for fault in schedule.to_send(state.tick):
                 bus.put(keys.fault, encode(fault))
-            to_send = [f for f in to_send if f not in due]
             while to_take and state.tick >= to_take[0] and snapshots is not None:
                 snapshots[to_take.pop(0)] = await _maps_now(bus, keys)
             if state.final:
                 return [int(i) for i in state.ids]
+
+
+@contextlib.asynccontextmanager
+async def _beside(work: Coroutine[Any, Any, Any] | None) -> AsyncIterator[None]:
+    """Run `work` (if any) as a task while the block runs; cancel it when the block ends."""
+    task = asyncio.create_task(work) if work is not None else None
+    try:
+        yield
+    finally:
+        if task is not None:
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+
+
+def _router_config(
+    scenario: Scenario, listen: Sequence[str], plan: AccessPlan | None, tmp_dir: Path
+) -> BusConfig:
+    """The embedded router's configuration: on `listen` (or a free loopback port); with a
+    `plan`, authenticated, ruled and encrypted (the plan gets the settings a client needs)."""
+    settings = ["scouting/delay=0"]
+    endpoints = list(listen) or [free_tcp_endpoint()]
+    if plan is not None:
+        # authenticated, ruled and encrypted: tls/ with a certificate authority of our own
+        tls = make_tls(tmp_dir / "tls", ["localhost", "127.0.0.1"])
+        endpoints = ["tls/localhost:" + endpoints[0].rsplit(":", 1)[1]]
+        settings += router_settings(plan, write_users(plan, tmp_dir / "users.txt"))
+        settings += tls.router_settings()
+        plan.client_settings = tls.client_settings()
+    config = BusConfig(mode="router", listen=endpoints, overrides=settings)
+    return config.with_lease(scenario.emulator.lease)
+
+
+@dataclass
+class _Launcher:
+    """Starts a worker by name: its command (`commands[name]`: the arguments, the user it logs
+    in as under a `plan`) and the options every worker takes (`common`), logging to `logs`."""
+
+    plan: AccessPlan | None
+    logs: Path
+    common: list[str]
+    commands: dict[str, tuple[list[str], str]] = field(default_factory=dict)
+
+    def start(self, name: str) -> subprocess.Popen[bytes]:
+        args, user = self.commands[name]
+        plan = self.plan
+        login = [] if plan is None else ["--user", user]
+        for setting in [] if plan is None else plan.client_settings:
+            login += ["--cfg", setting]
+        secret = None if plan is None else plan.passwords[user]
+        return _spawn([*args, *login, *self.common], self.logs, name, secret)
+
+
+def _launcher(
+    scenario: Scenario,
+    swarm: str,
+    plan: AccessPlan | None,
+    reach: str,
+    tmp_dir: Path,
+    log_dir: Path | None,
+) -> _Launcher:
+    """The launcher of the workers, which join the router at `reach`; writes the scenario
+    file they all read."""
+    logs = log_dir or tmp_dir
+    logs.mkdir(parents=True, exist_ok=True)
+    scenario_file = tmp_dir / "scenario.json"
+    scenario_file.write_text(json.dumps(scenario.model_dump(mode="json")))
+    common = ["-e", reach, "--scenario", str(scenario_file), "--swarm", swarm]
+    return _Launcher(plan, logs, common)
+
+
+def _start_parts(
+    launcher: _Launcher,
+    supervisor: Supervisor,
+    scenario: Scenario,
+    groups: Sequence[Sequence[int]],
+    checkpoints: Path,
+) -> None:
+    """Start the world (and in real time the radio apart) and one worker per sensor group."""
+
+    def spawn(name: str, args: list[str], user: str) -> None:
+        launcher.commands[name] = (args, user)
+        supervisor.add(name)
+
+    if scenario.emulator.timing == "realtime":
+        # the radio gets a process of its own: its work would make the clock slip
+        spawn("world", ["world", "--role", "world", "--role", "fusion"], BROKER)
+        spawn("radio", ["world", "--role", "radio"], BROKER)
+    else:
+        spawn("world", ["world"], BROKER)
+    for k, ids in enumerate(groups):
+        spec = f"{ids[0]}-{ids[-1]}"
+        saved = ["--checkpoint-dir", str(checkpoints)]  # this mission's own
+        spawn(f"sensors-{k}", ["agents", "--ids", spec, *saved], f"sensors-{k}")
+
+
+async def _open_admin_bus(router: Router, reach: str, plan: AccessPlan | None) -> Bus:
+    """The orchestrator's own session on the router (as the admin under a `plan`); the router
+    is closed if it cannot be opened."""
+    admin: dict[str, Any] = {}
+    if plan is not None:
+        admin = {
+            "user": ADMIN,
+            "password": plan.passwords[ADMIN],
+            "overrides": plan.client_settings,
+        }
+    try:
+        return await Bus.open(BusConfig(mode="client", connect=[reach], **admin))
+    except BaseException:
+        router.close()
+        raise
+
+
+async def _shut_down(
+    bus: Bus, keys: Keys, workers: dict[str, subprocess.Popen[bytes]], router: Router
+) -> dict[str, int]:
+    """Tell every part to stop, close the session, reap the workers (their exit codes) and
+    close the router."""
+    with contextlib.suppress(Exception):
+        bus.put(keys.stop, encode(Stop(reason="mission over")))
+        await asyncio.sleep(0.05)
+    await bus.close()
+    codes = _reap(workers, grace=10.0)
+    router.close()
+    return codes
 
 
 async def run_emulated(
@@ -289,85 +413,24 @@ async def run_emulated(
     plan = AccessPlan.create(swarm, groups) if secure else None
     with tempfile.TemporaryDirectory(prefix="coopsense-") as tmp:
         tmp_dir = Path(tmp)
-        settings = ["scouting/delay=0"]
-        endpoints = list(listen) or [free_tcp_endpoint()]
-        if plan is not None:
-            # authenticated, ruled and encrypted: tls/ with a certificate authority of our own
-            tls = make_tls(tmp_dir / "tls", ["localhost", "127.0.0.1"])
-            endpoints = ["tls/localhost:" + endpoints[0].rsplit(":", 1)[1]]
-            settings += router_settings(plan, write_users(plan, tmp_dir / "users.txt"))
-            settings += tls.router_settings()
-            plan.client_settings = tls.client_settings()
-        config = BusConfig(mode="router", listen=endpoints, overrides=settings)
-        router = Router(config.with_lease(scenario.emulator.lease))
+        router = Router(_router_config(scenario, listen, plan, tmp_dir))
         if on_router is not None:
             on_router(router.endpoint)
         reach = local_endpoint(router.endpoint)
-        logs = log_dir or tmp_dir
-        logs.mkdir(parents=True, exist_ok=True)
-        scenario_file = tmp_dir / "scenario.json"
-        scenario_file.write_text(json.dumps(scenario.model_dump(mode="json")))
-        common = ["-e", reach, "--scenario", str(scenario_file), "--swarm", swarm]
-        commands: dict[str, tuple[list[str], str]] = {}
-
-        def start(name: str) -> subprocess.Popen[bytes]:
-            args, user = commands[name]
-            login = [] if plan is None else ["--user", user]
-            for setting in [] if plan is None else plan.client_settings:
-                login += ["--cfg", setting]
-            secret = None if plan is None else plan.passwords[user]
-            return _spawn([*args, *login, *common], logs, name, secret)
-
+        launcher = _launcher(scenario, swarm, plan, reach, tmp_dir, log_dir)
         # a sensor batch that dies is started again: its sensors rejoin from their checkpoints
-        supervisor = Supervisor(start, lambda name: name.startswith("sensors-"), intensity)
-        workers = supervisor.workers
-
-        def spawn(name: str, args: list[str], user: str) -> None:
-            commands[name] = (args, user)
-            supervisor.add(name)
-
-        admin: dict[str, Any] = {}
-        if plan is not None:
-            admin = {
-                "user": ADMIN,
-                "password": plan.passwords[ADMIN],
-                "overrides": plan.client_settings,
-            }
+        supervisor = Supervisor(launcher.start, lambda name: name.startswith("sensors-"), intensity)
+        bus = await _open_admin_bus(router, reach, plan)
         try:
-            bus = await Bus.open(BusConfig(mode="client", connect=[reach], **admin))
-        except BaseException:
-            router.close()
-            raise
-        try:
-            if scenario.emulator.timing == "realtime":
-                # the radio gets a process of its own: its work would make the clock slip
-                spawn("world", ["world", "--role", "world", "--role", "fusion"], BROKER)
-                spawn("radio", ["world", "--role", "radio"], BROKER)
-            else:
-                spawn("world", ["world"], BROKER)
-            for k, ids in enumerate(groups):
-                spec = f"{ids[0]}-{ids[-1]}"
-                saved = ["--checkpoint-dir", str(tmp_dir / "checkpoints")]  # this mission's own
-                spawn(f"sensors-{k}", ["agents", "--ids", spec, *saved], f"sensors-{k}")
+            _start_parts(launcher, supervisor, scenario, groups, tmp_dir / "checkpoints")
             snapshots: dict[int, list[MapReply]] = {}
-            beside = asyncio.create_task(during(reach, plan)) if during else None
-            try:
+            async with _beside(during(reach, plan) if during else None):
                 alive = await _follow(
                     bus, keys, total, supervisor, progress, stop, faults, snapshot_ticks, snapshots
                 )
-            finally:
-                if beside is not None:
-                    beside.cancel()
-                    with contextlib.suppress(asyncio.CancelledError):
-                        await beside
             result = await collect(bus, keys, scenario, alive, len(groups))
         finally:
-            with contextlib.suppress(Exception):
-                bus.put(keys.stop, encode(Stop(reason="mission over")))
-                await asyncio.sleep(0.05)
-            await bus.close()
-            codes = _reap(workers, grace=10.0)
-            router.close()
+            codes = await _shut_down(bus, keys, supervisor.workers, router)
     bad = {name: code for name, code in codes.items() if code not in (0, None)}
     if bad:
         raise MissionFailedError(f"workers exited badly: {bad}")

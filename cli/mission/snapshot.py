@@ -267,6 +267,52 @@ def _against_centre(
     return known, float(metrics.map_rmse(est, centre, centre_known))
 
 
+def _mean_map(maps: Sequence[FloatArray]) -> FloatArray | None:
+    """The mean of the maps cell by cell, over those that know the cell (NaN where none)."""
+    if not maps:
+        return None
+    stack = np.vstack(list(maps))
+    known = ~np.isnan(stack)
+    count = known.sum(axis=0)
+    total = np.where(known, stack, 0.0).sum(axis=0)
+    mean = np.full(stack.shape[1], np.nan)
+    np.divide(total, count, out=mean, where=count > 0)
+    return mean
+
+
+def _sensor_row(
+    i: int,
+    alive: bool,
+    reply: MapReply,
+    est: FloatArray | None,
+    centre: tuple[FloatArray, NDArray[np.bool_]] | None,
+    mean: FloatArray | None,
+    radio: RadioStats | None,
+) -> SensorRow:
+    """The row of sensor i that replied: its map `est` (None without the variant) against
+    the `centre`'s map (with the cells it knows) and the `mean` of all maps."""
+    known_frac = map_error = disagreement = None
+    if est is not None and centre is not None:
+        known_frac, map_error = _against_centre(est, *centre)
+    if est is not None and mean is not None:
+        disagreement = _rmse(est, mean, ~np.isnan(est))
+    counts = reply.counts
+    refused = sum(v for k, v in counts.items() if k.startswith(("rejected-", "stale-")))
+    return SensorRow(
+        id=i,
+        alive=alive,
+        tick=reply.tick,
+        neighbours=counts.get("neighbours"),
+        known=known_frac,
+        map_error=map_error,
+        disagreement=disagreement,
+        frames_in=counts.get("frames-in", 0),
+        frames_out=counts.get("frames-out", 0),
+        dropped=int(radio.dropped[i]) if radio is not None else None,
+        refused=refused,
+    )
+
+
 def build_snapshot(scenario: Scenario, swarm: str, replies: Replies, present: set[str]) -> Snapshot:
     """One row per sensor from the replies and the tokens present (pure)."""
     n = scenario.sensors.count
@@ -277,50 +323,19 @@ def build_snapshot(scenario: Scenario, swarm: str, replies: Replies, present: se
         for i, r in replies.maps.items()
         if variant is not None and variant in r.variants
     }
-    centre: FloatArray | None = None
-    centre_known: NDArray[np.bool_] | None = None
+    centre: tuple[FloatArray, NDArray[np.bool_]] | None = None
     if replies.fusion is not None:
-        centre, _ = map_of(replies.fusion, replies.fusion.variants[0])
-        centre_known = ~np.isnan(centre)
-    mean: FloatArray | None = None
-    if maps:
-        stack = np.vstack(list(maps.values()))
-        known = ~np.isnan(stack)
-        count = known.sum(axis=0)
-        total = np.where(known, stack, 0.0).sum(axis=0)
-        mean = np.full(stack.shape[1], np.nan)
-        np.divide(total, count, out=mean, where=count > 0)
+        centre_map, _ = map_of(replies.fusion, replies.fusion.variants[0])
+        centre = centre_map, ~np.isnan(centre_map)
+    mean = _mean_map(list(maps.values()))
     rows = []
     for i in range(n):
         alive = f"sensor/{i}" in present
         reply = replies.maps.get(i)
         if reply is None:
             rows.append(SensorRow(id=i, alive=alive))
-            continue
-        est = maps.get(i)
-        known_frac = map_error = disagreement = None
-        if est is not None and centre is not None and centre_known is not None:
-            known_frac, map_error = _against_centre(est, centre, centre_known)
-        if est is not None and mean is not None:
-            disagreement = _rmse(est, mean, ~np.isnan(est))
-        counts = reply.counts
-        refused = sum(v for k, v in counts.items() if k.startswith(("rejected-", "stale-")))
-        dropped = int(replies.radio.dropped[i]) if replies.radio is not None else None
-        rows.append(
-            SensorRow(
-                id=i,
-                alive=alive,
-                tick=reply.tick,
-                neighbours=counts.get("neighbours"),
-                known=known_frac,
-                map_error=map_error,
-                disagreement=disagreement,
-                frames_in=counts.get("frames-in", 0),
-                frames_out=counts.get("frames-out", 0),
-                dropped=dropped,
-                refused=refused,
-            )
-        )
+        else:
+            rows.append(_sensor_row(i, alive, reply, maps.get(i), centre, mean, replies.radio))
     fusion = replies.fusion
     return Snapshot(
         swarm=swarm,
@@ -328,7 +343,7 @@ def build_snapshot(scenario: Scenario, swarm: str, replies: Replies, present: se
         variant=variant,
         parts={p: f"{p}/0" in present for p in PARTS},
         fusion_tick=fusion.tick if fusion is not None else None,
-        fusion_known=int(centre_known.sum()) if centre_known is not None else None,
+        fusion_known=int(centre[1].sum()) if centre is not None else None,
         rows=rows,
         malformed=dict(replies.malformed),
     )

@@ -414,33 +414,8 @@ def strangers() -> Check:
     async def intrude(endpoint: str, plan: AccessPlan | None) -> None:
         assert plan is not None
         await asyncio.sleep(2.0)  # the mission is under way
-        tls = {"overrides": plan.client_settings}
-        good = {"user": "sensors-0", "password": plan.passwords["sensors-0"]}
-        strangers: list[tuple[str, dict[str, Any]]] = [
-            ("no credentials", tls),
-            ("wrong password", {**tls, **_wrong(plan)}),
-            ("no trust in the router's certificate", good),
-        ]
-        for name, login in strangers:
-            try:
-                async with await Bus.open(BusConfig(mode="client", connect=[endpoint], **login)):
-                    tries[f"{name}: connected"] += 1
-            except BusError:
-                tries[f"{name}: refused"] += 1
-        # sensor batch 0 runs sensors 0-4 (host 0-4); the forgeries are for batch 1's host 5-9
-        login = {**tls, **good}
-        keys = Keys("rel-acl")
-        async with await Bus.open(BusConfig(mode="client", connect=[endpoint], **login)) as bus:
-            ears = bus.subscribe(keys.rx("5-9"))
-            bus.subscribe(keys.tick("5-9"), into=ears)
-            for k in range(200):
-                bus.put(keys.tx("5-9"), b"forged frame %d" % k)
-                bus.put(keys.control("5-9"), b"forged control %d" % k)
-                bus.put(keys.tick("0-4"), b"forged tick %d" % k)  # its own host, the world's key
-                tries["forged"] += 3
-                await asyncio.sleep(0.005)
-            await asyncio.sleep(1.0)
-            heard.extend(item.key for item in ears.get_nowait_all())
+        await _knock(endpoint, plan, tries)
+        await _forge(endpoint, plan, tries, heard)
 
     result = emulate(sc, "rel-acl", during=intrude, secure=True)
     ref = run_reference(sc, metrics_every=0)
@@ -468,6 +443,46 @@ def strangers() -> Check:
         and same
     )
     return check
+
+
+async def _knock(endpoint: str, plan: AccessPlan, tries: Counter[str]) -> None:
+    """The strangers try to connect: without credentials, with a wrong password, without
+    trusting the router's certificate; each counts in `tries` as connected or refused."""
+    tls = {"overrides": plan.client_settings}
+    strangers: list[tuple[str, dict[str, Any]]] = [
+        ("no credentials", tls),
+        ("wrong password", {**tls, **_wrong(plan)}),
+        ("no trust in the router's certificate", _batch0(plan)),
+    ]
+    for name, login in strangers:
+        try:
+            async with await Bus.open(BusConfig(mode="client", connect=[endpoint], **login)):
+                tries[f"{name}: connected"] += 1
+        except BusError:
+            tries[f"{name}: refused"] += 1
+
+
+async def _forge(endpoint: str, plan: AccessPlan, tries: Counter[str], heard: list[str]) -> None:
+    """Sensor batch 0's own user forges frames and controls of batch 1's sensors and listens to
+    their traffic: the forgeries count in `tries`, what it hears goes to `heard`."""
+    # sensor batch 0 runs sensors 0-4 (host 0-4); the forgeries are for batch 1's host 5-9
+    login = {"overrides": plan.client_settings, **_batch0(plan)}
+    keys = Keys("rel-acl")
+    async with await Bus.open(BusConfig(mode="client", connect=[endpoint], **login)) as bus:
+        ears = bus.subscribe(keys.rx("5-9"))
+        bus.subscribe(keys.tick("5-9"), into=ears)
+        for k in range(200):
+            bus.put(keys.tx("5-9"), b"forged frame %d" % k)
+            bus.put(keys.control("5-9"), b"forged control %d" % k)
+            bus.put(keys.tick("0-4"), b"forged tick %d" % k)  # its own host, the world's key
+            tries["forged"] += 3
+            await asyncio.sleep(0.005)
+        await asyncio.sleep(1.0)
+        heard.extend(item.key for item in ears.get_nowait_all())
+
+
+def _batch0(plan: AccessPlan) -> dict[str, str]:
+    return {"user": "sensors-0", "password": plan.passwords["sensors-0"]}
 
 
 def _wrong(plan: AccessPlan) -> dict[str, str]:

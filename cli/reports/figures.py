@@ -341,8 +341,31 @@ def consensus_convergence(
     panels = 2 + len(histories)
     rows, cols = _grid_shape(panels, max_cols=3)
     fig = Figure(figsize=(4.6 * cols, 3.9 * rows), layout="constrained")
-
     ax = fig.add_subplot(rows, cols, 1)
+    _draw_around_cell(ax, grid, positions, cell, comm_range, sensing_range)
+    extra = [np.asarray([truth])] if truth is not None else []
+    lo, hi = _finite_range([*histories.values(), *extra])
+    pad = 0.05 * (hi - lo)
+    for k, (name, hist) in enumerate(histories.items()):
+        ax = fig.add_subplot(rows, cols, k + 2)
+        _draw_history(ax, name, hist, limits.get(name), truth, (lo - pad, hi + pad))
+        if k == 0:
+            ax.legend(fontsize=6, ncol=2, loc="upper right", title="sensor", title_fontsize=6)
+    _draw_errors(fig.add_subplot(rows, cols, panels), errors)
+    fig.suptitle(title)
+    return _save(fig, path)
+
+
+def _draw_around_cell(
+    ax: Any,
+    grid: GridSpec,
+    positions: FloatArray,
+    cell: FloatArray,
+    comm_range: float,
+    sensing_range: float,
+) -> None:
+    """Fig 4's first panel: the sensors, their links and the cell (pink) with its sensing
+    disc, over the disc's extent."""
     n = len(positions)
     for i in range(n):
         for j in range(i + 1, n):
@@ -360,26 +383,32 @@ def consensus_convergence(
     ax.set_ylim(cell[1] - reach, cell[1] + reach)
     ax.set_title(f"{n} sensors, links within r = {comm_range:g}, cell k (pink)", fontsize=9)
 
-    extra = [np.asarray([truth])] if truth is not None else []
-    lo, hi = _finite_range([*histories.values(), *extra])
-    pad = 0.05 * (hi - lo)
-    for k, (name, hist) in enumerate(histories.items()):
-        ax = fig.add_subplot(rows, cols, k + 2)
-        steps = np.arange(len(hist))
-        for i in range(hist.shape[1]):
-            ax.plot(steps, hist[:, i], "-", lw=1.0, label=str(i))
-        if name in limits and math.isfinite(limits[name]):
-            ax.axhline(limits[name], color="black", ls="--", lw=0.8)
-        if truth is not None:
-            ax.axhline(truth, color="hotpink", ls=":", lw=1.2)
-        ax.set_ylim(lo - pad, hi + pad)
-        ax.set_xlabel("iteration l")
-        ax.set_ylabel("x_i(l)")
-        ax.set_title(name, fontsize=9)
-        if k == 0:
-            ax.legend(fontsize=6, ncol=2, loc="upper right", title="sensor", title_fontsize=6)
 
-    ax = fig.add_subplot(rows, cols, panels)
+def _draw_history(
+    ax: Any,
+    name: str,
+    hist: FloatArray,
+    limit: float | None,
+    truth: float | None,
+    ylim: tuple[float, float],
+) -> None:
+    """One filter's panel of fig 4: every sensor's estimate per iteration, the filter's
+    `limit` dashed, the `truth` dotted."""
+    steps = np.arange(len(hist))
+    for i in range(hist.shape[1]):
+        ax.plot(steps, hist[:, i], "-", lw=1.0, label=str(i))
+    if limit is not None and math.isfinite(limit):
+        ax.axhline(limit, color="black", ls="--", lw=0.8)
+    if truth is not None:
+        ax.axhline(truth, color="hotpink", ls=":", lw=1.2)
+    ax.set_ylim(*ylim)
+    ax.set_xlabel("iteration l")
+    ax.set_ylabel("x_i(l)")
+    ax.set_title(name, fontsize=9)
+
+
+def _draw_errors(ax: Any, errors: Mapping[str, FloatArray]) -> None:
+    """Fig 4's last panel: each filter's distance to its limit, on log axes."""
     for name, err in errors.items():
         positive = np.asarray(err) > 0
         ax.loglog(np.arange(1, len(err) + 1)[positive], np.asarray(err)[positive], label=name)
@@ -388,8 +417,6 @@ def consensus_convergence(
     ax.set_ylabel("max_i |x_i(l) - limit|")
     ax.set_title("distance to each filter's limit", fontsize=9)
     ax.legend(fontsize=7)
-    fig.suptitle(title)
-    return _save(fig, path)
 
 
 def sensor_map(

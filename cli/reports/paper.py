@@ -29,6 +29,7 @@ from coopsense.cli.reports.summary import (
     variants_table,
 )
 from coopsense.cli.reports.tables import fitted
+from coopsense.protocol.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
 
@@ -51,18 +52,20 @@ def write_figures(
     demo: ConsensusDemo,
 ) -> list[Path]:
     """Every figure into `out`; the paths written, fig 4 first."""
-    sc = result.scenario
-    grid = sc.grid
-    i = SHOWN_SENSOR
-    names = FIGURE_NAMES
+    written = _write_fig4(out, result.scenario, demo)
+    return written + _write_mission_figures(out, result, snapshots)
+
+
+def _write_fig4(out: Path, sc: Scenario, demo: ConsensusDemo) -> list[Path]:
+    """Fig 4: the filters converging at one cell (`broker_sim.consensus_demo`)."""
     demo_labels = {
         "design1": f"CF1 weight design 1 (eq 16), c1w = {demo.c1w:.3g}",
         "design2": f"CF1 weight design 2 (eq 22), c2w = {demo.c2w:.3g}",
         "ratio": "ratio filter (Metropolis on m/V and 1/V)",
     }
-    written = figures.consensus_convergence(
-        out / names["fig4"],
-        grid,
+    return figures.consensus_convergence(
+        out / FIGURE_NAMES["fig4"],
+        sc.grid,
         demo.positions,
         demo.cell,
         sc.sensors.comm_range,
@@ -72,6 +75,16 @@ def write_figures(
         demo.errors,
         truth=demo.truth,
     )
+
+
+def _write_mission_figures(
+    out: Path, result: ReferenceResult, snapshots: list[tuple[int, FloatArray]]
+) -> list[Path]:
+    """Figs 5-9 and the trajectories, from the reference mission."""
+    sc = result.scenario
+    grid = sc.grid
+    i = SHOWN_SENSOR
+    names = FIGURE_NAMES
     paper = f"Algorithm 1, weighted average (CF1 design 2), sensor {i}"
     normal = f"Algorithm 1, normal average (CF1 design 2), sensor {i}"
     ratio = f"ratio filter, weighted average, sensor {i}"
@@ -83,7 +96,7 @@ def write_figures(
         paper: result.maps[PAPER_VARIANT][i],
         ratio: result.maps["ratio-weighted"][i],
     }
-    written += figures.truth_and_maps(
+    written = figures.truth_and_maps(
         out / names["fig5"],
         grid,
         result.truth,

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 from rich.console import Console
 
 from coopsense.agents.fusion import answer_map
@@ -61,20 +62,7 @@ def report_of(result: EmulatorResult, out: Path) -> dict[str, Any]:
             },
             "default_variant": answer_map(sc.consensus.answer),
             "variants": variants,
-            "swarm": {
-                "coverage": metrics.coverage(observed),
-                "min_largest_component_fraction": min(
-                    (s.largest_component for s in shapes), default=None
-                ),
-                "min_algebraic_connectivity": min(
-                    (s.algebraic_connectivity for s in shapes), default=None
-                ),
-                "min_inter_sensor_distance": min((s.min_distance for s in shapes), default=None),
-                "final_lattice_energy": shapes[-1].lattice_energy if shapes else None,
-                "max_tracking_error_after_100_ticks": max(
-                    (s.tracking_error for s in shapes[100:]), default=None
-                ),
-            },
+            "swarm": _swarm(shapes, observed),
             "radio": {
                 "frames_sent": int(radio.sent.sum()),
                 "frames_delivered": int(radio.delivered.sum()),
@@ -83,11 +71,7 @@ def report_of(result: EmulatorResult, out: Path) -> dict[str, Any]:
             },
             "late_controls": int(result.late.sum()),
             # as the world logged them: each injected fault, and each sensor gone or back
-            "faults": [
-                {k: f[k] for k in _LOGGED if k in f}
-                | {k: v for k, v in f.items() if k not in _LOGGED and v not in (None, [], "")}
-                for f in result.faults
-            ],
+            "faults": [_logged(f) for f in result.faults],
             "realtime": result.realtime(),
             "traffic": result.traffic(),
             "processes": {"sensor_processes": result.procs, "restarts": result.restarts},
@@ -100,6 +84,27 @@ def report_of(result: EmulatorResult, out: Path) -> dict[str, Any]:
     n = sc.sensors.count
     report["warnings"] = warnings_of(n, result.alive_at_end, result.faults, largest)
     return report
+
+
+def _swarm(shapes: list[metrics.Formation], observed: NDArray[np.bool_]) -> dict[str, Any]:
+    """The flock's figures over the mission (`shapes`, its formation per tick)."""
+    return {
+        "coverage": metrics.coverage(observed),
+        "min_largest_component_fraction": min((s.largest_component for s in shapes), default=None),
+        "min_algebraic_connectivity": min((s.algebraic_connectivity for s in shapes), default=None),
+        "min_inter_sensor_distance": min((s.min_distance for s in shapes), default=None),
+        "final_lattice_energy": shapes[-1].lattice_energy if shapes else None,
+        "max_tracking_error_after_100_ticks": max(
+            (s.tracking_error for s in shapes[100:]), default=None
+        ),
+    }
+
+
+def _logged(fault: dict[str, Any]) -> dict[str, Any]:
+    """A fault as the world logged it: its kind, tick, time and sensors first, then whatever
+    else it says."""
+    first = {k: fault[k] for k in _LOGGED if k in fault}
+    return first | {k: v for k, v in fault.items() if k not in _LOGGED and v not in (None, [], "")}
 
 
 def warnings_of(
