@@ -14,16 +14,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from coopsense.agents.consensus import (
-    consensus_step,
-    design1_bound,
-    design1_weights,
-    design2_self_weights,
-    design2_weights,
-    metropolis_weights,
-    ratio_estimate,
-    self_weights,
-)
+from coopsense.agents import consensus as cf
 from coopsense.agents.edges import Groups
 from coopsense.broker_sim import metrics
 from coopsense.broker_sim.field import cell_centres, field_values
@@ -113,7 +104,7 @@ def _dense(n: int, src: IntArray, dst: IntArray, w: FloatArray) -> FloatArray:
     """The weight matrix of eq 11, W[i, j] = w_ij, w_ii = 1 - sum_j w_ij."""
     mat = np.zeros((n, n))
     mat[dst, src] = w
-    mat[np.diag_indices(n)] = self_weights(dst, w, n)
+    mat[np.diag_indices(n)] = cf.self_weights(dst, w, n)
     return mat
 
 
@@ -168,13 +159,13 @@ def _run_filters(
     groups = Groups(dst, n)
 
     def linear(w: FloatArray) -> Callable[[FloatArray], FloatArray]:
-        return lambda x: consensus_step(x, groups, x[src], w)
+        return lambda x: cf.consensus_step(x, groups, x[src], w)
 
     def identity(x: FloatArray) -> FloatArray:
         return x
 
     def ratio(ab: FloatArray) -> FloatArray:
-        return ratio_estimate(ab[:, 0], ab[:, 1])
+        return cf.ratio_estimate(ab[:, 0], ab[:, 1])
 
     w1, w2, wm = weights["design1"], weights["design2"], weights["ratio"]
     inv = 1.0 / variance
@@ -197,7 +188,8 @@ def _run_filters(
 
 
 def consensus_demo(scenario: Scenario) -> ConsensusDemo:
-    """Fig 4: CF1 under both designs and the ratio filter, at one cell, by `consensus_step`.
+    """Fig 4: CF1 under both designs and the ratio filter at one cell (`consensus_step` of
+    `agents.consensus`).
 
     c_2^w is the scenario's. c_1^w is 0.9 of bound (19) at this network's largest degree: the
     scenario's default is sized for its whole swarm (n - 1 neighbours) and would slow design 1
@@ -216,14 +208,14 @@ def consensus_demo(scenario: Scenario) -> ConsensusDemo:
 
     src, dst = directed_edges(q, s.comm_range)
     degree = np.bincount(dst, minlength=n).astype(np.float64)
-    c1w = 0.9 * design1_bound(s.c_v, s.sensing_range, int(degree.max()))
+    c1w = 0.9 * cf.design1_bound(s.c_v, s.sensing_range, int(degree.max()))
     if scenario.consensus.c1w is not None:
         c1w = min(c1w, scenario.consensus.c1w)
     c2w = scenario.c2w
     weights = {
-        "design1": design1_weights(variance[dst], variance[src], c1w),
-        "design2": design2_weights(design2_self_weights(variance, c2w)[dst], degree[dst]),
-        "ratio": metropolis_weights(degree[dst], degree[src]),
+        "design1": cf.design1_weights(variance[dst], variance[src], c1w),
+        "design2": cf.design2_weights(cf.design2_self_weights(variance, c2w)[dst], degree[dst]),
+        "ratio": cf.metropolis_weights(degree[dst], degree[src]),
     }
     limits, runs = _run_filters(n, src, dst, weights, reading, variance)
     return ConsensusDemo(

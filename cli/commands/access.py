@@ -19,15 +19,14 @@ from typing import Annotated, Any
 import typer
 
 from coopsense.cli.commands.common import (
-    ScenarioFile,
-    Seed,
     fail,
     parse_ids,
-    scenario_from,
+    scenario_options,
 )
 from coopsense.cli.commands.connection import Connection, connection_options
 from coopsense.cli.mission.secrets import TlsError, make_tls, write_private, write_users
 from coopsense.protocol.access import ADMIN, BROKER, AccessPlan, acl
+from coopsense.protocol.scenario import Scenario
 
 Batch = Annotated[
     list[str], typer.Option("--batch", help="The ids one sensor process runs (repeat).")
@@ -44,16 +43,15 @@ TlsHost = Annotated[
 
 
 @connection_options(only=("swarm",))
+@scenario_options
 def access(
     conn: Connection,
+    sc: Scenario,
     batch: Batch,
     out: Out,
     tls_host: TlsHost = None,
-    scenario: ScenarioFile = None,
-    seed: Seed = None,
 ) -> None:
     """Write the users, passwords and ACL rules that close a swarm to strangers."""
-    sc = scenario_from(scenario, seed)
     name = conn.swarm_name
     batches = _parse_batches(batch, sc.sensors.count)
     if out.exists() and not out.is_dir():

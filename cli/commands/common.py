@@ -14,6 +14,7 @@ from typing import Annotated, Any
 
 import typer
 
+from coopsense.cli.commands.gathered import Command, gathered, option
 from coopsense.cli.exits import EXIT_INTERRUPTED, EXIT_USAGE
 from coopsense.protocol.scenario import Scenario, ScenarioError, load_scenario, parse_scenario
 
@@ -55,6 +56,17 @@ def scenario_from(
                 if where == dotted or where.startswith(dotted + "."):
                     raise fail(f"{flag} {value}: {why}") from None
         raise fail(str(err)) from None
+
+
+def scenario_options(command: Command) -> Command:
+    """Give a command --scenario/-s and --seed, read into its `sc: Scenario` parameter (a bad
+    file or seed exits 2 naming it, before the command runs)."""
+
+    def read(scenario: Path | None, seed: int | None) -> Scenario:
+        return scenario_from(scenario, seed)
+
+    options = [option("scenario", ScenarioFile, None), option("seed", Seed, None)]
+    return gathered("sc", options, read)(command)
 
 
 def parse_ids(spec: str, n: int, option: str = "--ids") -> list[int]:

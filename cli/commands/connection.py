@@ -11,22 +11,20 @@ checked and gathered. Adding an option is one edit: one entry of `_OPTIONS` and 
 
 from __future__ import annotations
 
-import functools
-import inspect
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, Any, Literal, TypeVar
+from typing import Annotated, Any, Literal
 
 import typer
 from pydantic import ValidationError
 
 from coopsense.cli.commands.common import fail
+from coopsense.cli.commands.gathered import Command, gathered, option
 from coopsense.protocol.bus import BusConfig
 from coopsense.protocol.keys import DEFAULT_SWARM, KeyError_, check_swarm
 
 SessionMode = Literal["peer", "client", "router"]
-Command = TypeVar("Command", bound=Callable[..., Any])
 
 
 @dataclass(frozen=True)
@@ -82,14 +80,8 @@ _FLAGS = {
 }
 
 
-def _option(name: str, annotation: Any, default: Any) -> inspect.Parameter:
-    return inspect.Parameter(
-        name, inspect.Parameter.KEYWORD_ONLY, default=default, annotation=annotation
-    )
-
-
 _OPTIONS = (
-    _option(
+    option(
         "connect",
         Annotated[
             list[str] | None,
@@ -99,7 +91,7 @@ _OPTIONS = (
         ],
         None,
     ),
-    _option(
+    option(
         "listen",
         Annotated[
             list[str] | None,
@@ -109,19 +101,19 @@ _OPTIONS = (
         ],
         None,
     ),
-    _option(
+    option(
         "mode",
         Annotated[SessionMode, typer.Option("-m", "--mode", help="Zenoh session mode.")],
         "client",
     ),
-    _option(
+    option(
         "config",
         Annotated[
             Path | None, typer.Option("-c", "--config", help="A zenoh JSON5 configuration file.")
         ],
         None,
     ),
-    _option(
+    option(
         "cfg",
         Annotated[
             list[str] | None,
@@ -129,12 +121,12 @@ _OPTIONS = (
         ],
         None,
     ),
-    _option(
+    option(
         "user",
         Annotated[str | None, typer.Option("--user", help="Zenoh user name (usrpwd auth).")],
         None,
     ),
-    _option(
+    option(
         "password",
         Annotated[
             str | None,
@@ -142,7 +134,7 @@ _OPTIONS = (
         ],
         None,
     ),
-    _option(
+    option(
         "swarm",
         Annotated[str, typer.Option("--swarm", help="Name of the swarm (its key prefix).")],
         DEFAULT_SWARM,
@@ -157,27 +149,11 @@ def connection_options(*, only: tuple[str, ...] = ALL) -> Callable[[Command], Co
     unknown = set(only) - set(ALL)
     if unknown:
         raise ValueError(f"no connection option {sorted(unknown)}")
-    added = [p for p in _OPTIONS if p.name in only]
 
-    def decorate(command: Command) -> Command:
-        own = list(inspect.signature(command, eval_str=True).parameters.values())
-        if [p.name for p in own].count("conn") != 1:
-            raise TypeError(f"{command.__name__} takes no `conn: Connection` parameter")
-        own = [p for p in own if p.name != "conn"]
+    def connection(**given: Any) -> Connection:
+        for many in ("connect", "listen", "cfg"):
+            if many in given:
+                given[many] = given[many] or []
+        return Connection(**given)
 
-        @functools.wraps(command)
-        def with_connection(**given: Any) -> Any:
-            options = {name: given.pop(name) for name in only}
-            for many in ("connect", "listen", "cfg"):
-                if many in options:
-                    options[many] = options[many] or []
-            return command(**given, conn=Connection(**options))
-
-        # typer reads the command's parameters from its signature and annotations
-        params = [*own, *added]
-        with_connection.__signature__ = inspect.Signature(params)  # type: ignore[attr-defined]
-        with_connection.__annotations__ = {p.name: p.annotation for p in params}
-        del with_connection.__wrapped__
-        return with_connection  # type: ignore[return-value]
-
-    return decorate
+    return gathered("conn", [p for p in _OPTIONS if p.name in only], connection)

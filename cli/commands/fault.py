@@ -25,17 +25,16 @@ from typing import Annotated, Literal
 import typer
 
 from coopsense.cli.commands.common import (
-    ScenarioFile,
-    Seed,
     fail,
     parse_ids,
-    scenario_from,
+    scenario_options,
 )
 from coopsense.cli.commands.connection import Connection, connection_options
 from coopsense.cli.mission.inject import ANSWER_WITHIN, build_fault, send_and_hear
 from coopsense.protocol.bus import BusError
 from coopsense.protocol.keys import Keys
 from coopsense.protocol.messages import Fault, FaultKind
+from coopsense.protocol.scenario import Scenario
 
 Kind = Annotated[FaultKind, typer.Argument(help="The fault to inject.")]
 Sensors = Annotated[
@@ -58,8 +57,10 @@ Group = Annotated[
 
 
 @connection_options()
+@scenario_options
 def fault(
     conn: Connection,
+    sc: Scenario,
     kind: Kind,
     sensors: Sensors = None,
     seconds: Seconds = None,
@@ -68,14 +69,11 @@ def fault(
     latency_ms: LatencyMs = None,
     jitter_ms: JitterMs = None,
     group: Group = None,
-    scenario: ScenarioFile = None,
-    seed: Seed = None,
 ) -> None:
     """Inject a fault into a running swarm."""
     if kind == "pause" and (seconds is None or seconds <= 0):
         given = "is missing" if seconds is None else f"{seconds:g} is not above 0"
         raise fail(f"--seconds {given}: a pause freezes its sensors for that long (> 0 s)")
-    sc = scenario_from(scenario, seed)
     n = sc.sensors.count
     loss = None
     if kind == "loss":

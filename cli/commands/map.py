@@ -17,11 +17,9 @@ import typer
 
 from coopsense.agents.fusion import answer_map
 from coopsense.cli.commands.common import (
-    ScenarioFile,
-    Seed,
     fail,
     run_until_signal,
-    scenario_from,
+    scenario_options,
 )
 from coopsense.cli.commands.connection import Connection, connection_options
 from coopsense.cli.exits import EXIT_FAILED, EXIT_INTERRUPTED
@@ -71,17 +69,16 @@ Timeout = Annotated[
 
 
 @connection_options()
+@scenario_options
 def map_(
     conn: Connection,
+    sc: Scenario,
     agent: Agent,
     out: Out,
     variant: Variant = None,
     timeout: Timeout = 10.0,
-    scenario: ScenarioFile = None,
-    seed: Seed = None,
 ) -> None:
     """Fetch one sensor's map from a running swarm and write it as PNG or JSON."""
-    sc = scenario_from(scenario, seed)
     _check_request(out, agent, timeout, sc)
     name = conn.swarm_name
     conf = conn.bus()

@@ -17,16 +17,15 @@ import typer
 from coopsense.agents.host import ClaimRefusedError, run_sensors
 from coopsense.broker_sim.host import BrokerRole, run_broker
 from coopsense.cli.commands.common import (
-    ScenarioFile,
-    Seed,
     fail,
     parse_ids,
     run_until_signal,
-    scenario_from,
+    scenario_options,
 )
 from coopsense.cli.commands.connection import Connection, connection_options
 from coopsense.cli.mission.outputs import OutputWriter
 from coopsense.protocol.bus import BusConfig, BusError, Router, free_tcp_endpoint
+from coopsense.protocol.scenario import Scenario
 
 log = logging.getLogger("coopsense.world")
 
@@ -78,16 +77,15 @@ def router(
 
 
 @connection_options()
+@scenario_options
 def world(
     conn: Connection,
-    scenario: ScenarioFile = None,
-    seed: Seed = None,
+    sc: Scenario,
     role: Role = None,
     out: WorldOut = None,
 ) -> None:
     """Run the world, the radio and the fusion centre (or some of them)."""
     started = time.monotonic()
-    sc = scenario_from(scenario, seed)
     roles = role or ["world", "radio", "fusion"]
     unknown = sorted(set(roles) - {"world", "radio", "fusion"})
     if unknown:
@@ -102,15 +100,14 @@ def world(
 
 
 @connection_options()
+@scenario_options
 def agents(
     conn: Connection,
+    sc: Scenario,
     ids: Ids,
-    scenario: ScenarioFile = None,
-    seed: Seed = None,
     checkpoint_dir: CheckpointDir = None,
 ) -> None:
     """Run a batch of sensor actors in this process."""
-    sc = scenario_from(scenario, seed)
     chosen = parse_ids(ids, sc.sensors.count)
     conf = conn.bus()
     name = conn.swarm_name

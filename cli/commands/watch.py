@@ -30,11 +30,9 @@ from rich.live import Live
 from rich.text import Text
 
 from coopsense.cli.commands.common import (
-    ScenarioFile,
-    Seed,
     fail,
     run_until_signal,
-    scenario_from,
+    scenario_options,
 )
 from coopsense.cli.commands.connection import Connection, connection_options
 from coopsense.cli.exits import EXIT_FAILED, EXIT_OK
@@ -147,10 +145,10 @@ AsJson = Annotated[
 
 
 @connection_options()
+@scenario_options
 def watch(
     conn: Connection,
-    scenario: ScenarioFile = None,
-    seed: Seed = None,
+    sc: Scenario,
     interval: Interval = 1.0,
     timeout: Timeout = 2.0,
     once: Once = False,
@@ -161,7 +159,6 @@ def watch(
         raise fail(f"--interval {interval:g}: must be a positive number of seconds")
     if not timeout > 0:
         raise fail(f"--timeout {timeout:g}: must be a positive number of seconds")
-    sc = scenario_from(scenario, seed)
     name = conn.swarm_name
     conf = conn.bus()
 

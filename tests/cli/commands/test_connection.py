@@ -85,7 +85,7 @@ def test_a_command_without_a_conn_parameter_is_refused_when_declared() -> None:
     def no_conn(times: int = 1) -> None:
         del times
 
-    with pytest.raises(TypeError, match="no_conn takes no `conn: Connection`"):
+    with pytest.raises(TypeError, match="no_conn takes no `conn` parameter"):
         connection_options()(no_conn)
     with pytest.raises(ValueError, match="no connection option"):
         connection_options(only=("connect", "proxy"))
