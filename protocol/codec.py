@@ -14,7 +14,7 @@ from __future__ import annotations
 import json
 import math
 import struct
-from typing import Any, TypeVar
+from typing import Any, NoReturn, TypeVar
 
 import numpy as np
 from pydantic import ValidationError
@@ -65,7 +65,7 @@ def decode(
         raise Rejected("oversized", f"{len(data)} bytes")
     if len(data) < _HEAD.size:
         raise Rejected("truncated", "shorter than the header")
-    magic, fmt, kind, schema, _, hlen = _HEAD.unpack_from(data)
+    magic, fmt, kind, schema, reserved, hlen = _HEAD.unpack_from(data)
     if magic != MAGIC:
         raise Rejected("bad-magic")
     if fmt != FORMAT:
@@ -78,6 +78,8 @@ def decode(
         raise Rejected("unexpected-kind", cls.__name__)
     if schema != cls.VERSION:
         raise Rejected("wrong-version", f"{cls.__name__} schema {schema}, expected {cls.VERSION}")
+    if reserved:
+        raise Rejected("malformed", f"byte 5 is {reserved}, expected 0")
     if hlen > limits.max_header_bytes or _HEAD.size + hlen > len(data):
         raise Rejected("truncated" if hlen <= limits.max_header_bytes else "oversized", "header")
     fields, shapes = _parse_header(data[_HEAD.size : _HEAD.size + hlen], cls, limits)
@@ -97,10 +99,26 @@ def decode(
         msg = cls.model_validate(fields)
     except ValidationError as err:
         first = err.errors()[0]
-        reason = "non-finite" if "NaN" in first["msg"] else "invalid"
+        # a float scalar declared finite fails as `finite_number`; a float array as the
+        # message validator's "holds a NaN or an infinity"
+        nan = first["type"] == "finite_number" or "NaN" in first["msg"]
+        reason = "non-finite" if nan else "invalid"
         raise Rejected(reason, f"{'.'.join(map(str, first['loc']))}: {first['msg']}") from None
     assert isinstance(msg, allowed)
     return msg
+
+
+def _no_constant(name: str) -> NoReturn:
+    """json.loads reads NaN, Infinity and -Infinity, which JSON has not: refuse them."""
+    raise Rejected("non-finite", f"header holds {name}")
+
+
+def _finite_float(text: str) -> float:
+    """A JSON number with a fraction or an exponent, refused if it overflows to infinity."""
+    value = float(text)
+    if not math.isfinite(value):  # a number with 309 digits or more, or 1e400
+        raise Rejected("non-finite", f"header holds {text[:20]}, which overflows a float")
+    return value
 
 
 def _parse_header(
@@ -109,9 +127,12 @@ def _parse_header(
     try:
         # json.loads(bytes) would sniff the encoding first; a header that opens with '{"' can
         # only be UTF-8 to it, so decode it as json.loads would and skip the sniffing
-        head = json.loads(raw.decode("utf-8", "surrogatepass") if raw[:2] == b'{"' else raw)
+        text = raw.decode("utf-8", "surrogatepass") if raw[:2] == b'{"' else raw
+        head = json.loads(text, parse_constant=_no_constant, parse_float=_finite_float)
     except (UnicodeDecodeError, json.JSONDecodeError):
         raise Rejected("malformed", "header is not JSON") from None
+    except RecursionError:  # the C scanner's own guard, on arrays or objects nested too deep
+        raise Rejected("malformed", "header is nested too deep") from None
     if not isinstance(head, dict) or not isinstance(head.get("s"), dict):
         raise Rejected("malformed", "header has no scalar section")
     arrays = head.get("a")

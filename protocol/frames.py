@@ -125,6 +125,16 @@ class WireMessage:
                     "out-of-range", f"{name} has {len(self.get(name))} dims, swarm has {ctx.dims}"
                 )
 
+    def _no_degree(self) -> None:
+        if self.degree:
+            raise Rejected("invalid", f"degree {self.degree}: 0 outside round frames")
+
+    def _no_ident(self) -> None:
+        """A container (a batch, a delivery) has no id and no degree: both 0."""
+        if self.ident:
+            raise Rejected("invalid", f"id {self.ident}: 0 in a batch or a delivery")
+        self._no_degree()
+
     def _positive(self, name: str) -> None:
         values = self.blocks.get(name)
         if values is not None and not bool((values > 0).all()):
@@ -195,6 +205,7 @@ class TickMsg(_Moving):
 
     def _check(self, ctx: Context) -> None:
         ids_in("sensor", self.ident, ctx.n_sensors)
+        self._no_degree()
         self._position(ctx, "q", "p")
         self._rows("cells", "values", "variances")
         self._cells("cells", ctx)
@@ -217,6 +228,7 @@ class ControlMsg(WireMessage):
 
     def _check(self, ctx: Context) -> None:
         ids_in("sender", self.ident, ctx.n_sensors)
+        self._no_degree()
         self._position(ctx, "u")
 
 
@@ -243,6 +255,7 @@ class Beacon(_Moving):
         ids_in("sender", self.ident, ctx.n_sensors)
         if self.round != 0:
             raise Rejected("invalid", "a beacon is round 0")
+        self._no_degree()
         self._position(ctx, "q", "p")
         self._rows("paper.cells", "paper.variances")
         self._cells("paper.cells", ctx)
@@ -303,13 +316,13 @@ class RoundFrame(WireMessage):
         if "stream.to" in blocks or "stream.to_link" in blocks:
             self._rows("stream.to", "stream.to_link")
             self._ids("stream.to", ctx)
-            links = blocks["stream.to_link"].tolist()
+            links = self.get("stream.to_link").tolist()
             if any(epoch < 0 or base < -1 for epoch, base in links):
                 raise Rejected("invalid", "stream.to_link: epochs >= 0, bases >= -1")
         if "stream.from" in blocks or "stream.from_link" in blocks:
             self._rows("stream.from", "stream.from_link")
             self._ids("stream.from", ctx)
-            at_least("stream.from_link", blocks["stream.from_link"], -1)
+            at_least("stream.from_link", self.get("stream.from_link"), -1)
         if not blocks.keys().isdisjoint(_BASE_BLOCKS):
             self._blocks_of("stream.base_to", "stream.base_sizes", "stream.base_cells", ctx)
             self._rows("stream.base_cells", "stream.base")
@@ -348,7 +361,15 @@ class RoundFrame(WireMessage):
         increasing_in_blocks(cells, values, counts)
 
     def _sizes_add_up(self, name: str, sizes: AnyArray, cells: str) -> None:
-        if int(sizes.sum()) != len(self.get(cells)):
+        """`sizes` (each >= 0, the caller's check) add up to the rows of `cells`, exactly: in
+        Python ints, or in numpy once each is known to be at most that many (an int64 sum of
+        larger ones could wrap around to it)."""
+        total = len(self.get(cells))
+        if len(sizes) <= 64:
+            bad = sum(sizes.tolist()) != total
+        else:
+            bad = int(sizes.max()) > total or int(sizes.sum()) != total
+        if bad:
             raise Rejected("invalid", f"{name} must split {cells} into blocks")
 
 
@@ -369,6 +390,7 @@ class Batch(WireMessage):
     LAYOUT = _layout(6, [(1, "ids", "<i4", 1), (2, "sizes", "<i4", 1), (3, "data", "|u1", 1)])
 
     def _check(self, ctx: Context) -> None:
+        self._no_ident()
         self._rows("ids", "sizes")
         ids = self.get("ids")
         ids_in("ids", ids, ctx.n_sensors)
@@ -401,6 +423,7 @@ class Delivery(WireMessage):
     )
 
     def _check(self, ctx: Context) -> None:
+        self._no_ident()
         self._rows("senders", "sizes")
         self._ids("senders", ctx)
         _sizes(self.get("sizes"), len(self.get("frames")))

@@ -10,8 +10,8 @@ Every number is little-endian. A message is laid out as
     4       1     schema version of that kind
     5       1     flags, 0
     6       2     k, the number of blocks present, u16
-    8       4     id, u32: the sensor a tick is for, the sender of a control or a frame, the
-                  receiver of a bundle
+    8       4     id, u32: the sensor a tick is for, the sender of a control or a frame; 0 in
+                  a batch or a delivery
     12      4     incarnation of the sender, u32 (0 where there is none)
     16      4     tick, u32
     20      2     round, u16 (0: the beacon round)
@@ -25,7 +25,8 @@ kind does not list is refused, and one that is absent has no rows. Each kind lis
 (id, name, dtype, width) in `protocol.frames`; its float64 blocks have the highest ids, so they
 come last and one pass over the message's tail finds any NaN in any of them.
 
-`parse` checks the structure (lengths, ids, sizes, limits) and returns numpy views into the
+`parse` checks the structure (lengths, ids, sizes, limits, and that the flags, each entry's
+second field and the padding are 0) and returns numpy views into the
 bytes, without copying; what the values must satisfy is the kind's own check. Nothing here
 trusts the sender: every length is checked against the bytes present before anything is read.
 """
@@ -47,6 +48,7 @@ FORMAT = 2
 HEADER = struct.Struct("<2sBBBBHIIIHH")
 ENTRY_SIZE = 8
 _ZEROS = bytes(8)
+_PADS = [bytes(n) for n in range(8)]  # the padding of n bytes
 _DIRECTORY = [f"<{'HHI' * k}" for k in range(32)]  # struct formats of small directories
 _U16, _U32 = 0xFFFF, 0xFFFFFFFF
 
@@ -184,22 +186,7 @@ def parse(
     (truncated, oversized, malformed, bad-magic, wrong-version, unknown-kind,
     unexpected-kind) on anything else."""
     size = len(data)
-    if size > limits.max_bytes:
-        raise Rejected("oversized", f"{size} bytes")
-    if size < HEADER.size:
-        raise Rejected("truncated", "shorter than the header")
-    magic, fmt, kind, version, _, k, ident, inc, tick, round_, degree = HEADER.unpack_from(data)
-    if magic != MAGIC:
-        raise Rejected("bad-magic")
-    if fmt != FORMAT:
-        raise Rejected("wrong-version", f"format {fmt}, expected {FORMAT}")
-    layout = layouts.get(kind)
-    if layout is None:
-        raise Rejected("unknown-kind", str(kind))
-    if kind not in expect:
-        raise Rejected("unexpected-kind", str(kind))
-    if version != layout.version:
-        raise Rejected("wrong-version", f"kind {kind} schema {version}, expected {layout.version}")
+    layout, k, header = _preamble(data, size, layouts, expect, limits)
     offset = HEADER.size + ENTRY_SIZE * k
     if offset > size:
         raise Rejected("truncated", "directory")
@@ -211,11 +198,14 @@ def parse(
     blocks: dict[str, AnyArray] = {}
     floats_at = -1
     last = -1
+    padded: list[int] = []  # where each padding that is not empty starts
     for e in range(0, 3 * k, 3):
         block_id, rows = entries[e], entries[e + 2]
         spec = read_as.get(block_id)
         if spec is None or block_id <= last:
             raise Rejected("malformed", f"block {block_id} unknown or out of order")
+        if entries[e + 1]:
+            raise Rejected("malformed", f"block {block_id}: its entry's reserved u16 is not 0")
         last = block_id
         name, dtype, width, row_bytes, is_float = spec
         if rows > max_rows:
@@ -227,10 +217,57 @@ def parse(
             floats_at = offset
         arr = raw[offset : offset + nbytes].view(dtype)
         blocks[name] = arr.reshape(rows, width) if width > 1 else arr
-        offset += nbytes + (-nbytes % 8)
+        offset += nbytes
+        if nbytes & 7:
+            padded.append(offset)
+            offset += 8 - (nbytes & 7)
     if offset != size:
         raise Rejected("malformed", "bytes after the last block")
+    if padded:  # every length is checked by now: the padding is there, and must be 0
+        _zero_padding(data, padded)
     tail = None
     if floats_at >= 0:
         tail = raw[floats_at:].view("<f8")
-    return Parsed(Header(kind, ident, inc, tick, round_, degree), blocks, tail)
+    return Parsed(header, blocks, tail)
+
+
+def _zero_padding(data: bytes | memoryview, padded: list[int]) -> None:
+    """Raise Rejected('malformed') unless the bytes from each of `padded` up to the next
+    multiple of 8 are 0."""
+    if type(data) is bytes:
+        for at in padded:
+            if not data.startswith(_PADS[-at & 7], at):  # no slice to build
+                raise Rejected("malformed", "a block's padding is not zero bytes")
+    else:
+        for at in padded:
+            if data[at : (at | 7) + 1] != _PADS[-at & 7]:
+                raise Rejected("malformed", "a block's padding is not zero bytes")
+
+
+def _preamble(
+    data: bytes | memoryview,
+    size: int,
+    layouts: Mapping[int, Layout],
+    expect: tuple[int, ...],
+    limits: Limits,
+) -> tuple[Layout, int, Header]:
+    """`parse`'s checks of the fixed header: its layout, k, and the header's fields."""
+    if size > limits.max_bytes:
+        raise Rejected("oversized", f"{size} bytes")
+    if size < HEADER.size:
+        raise Rejected("truncated", "shorter than the header")
+    magic, fmt, kind, version, flags, k, ident, inc, tick, round_, degree = HEADER.unpack_from(data)
+    if magic != MAGIC:
+        raise Rejected("bad-magic")
+    if fmt != FORMAT:
+        raise Rejected("wrong-version", f"format {fmt}, expected {FORMAT}")
+    layout = layouts.get(kind)
+    if layout is None:
+        raise Rejected("unknown-kind", str(kind))
+    if kind not in expect:
+        raise Rejected("unexpected-kind", str(kind))
+    if version != layout.version:
+        raise Rejected("wrong-version", f"kind {kind} schema {version}, expected {layout.version}")
+    if flags:
+        raise Rejected("malformed", f"flags {flags}, expected 0")
+    return layout, k, Header(kind, ident, inc, tick, round_, degree)

@@ -360,16 +360,6 @@ class Case:
     bug: str = ""  # a decoder bug: the case is expected to fail (strictly) until it is fixed
 
 
-RESERVED_BUG = "decode ignores the preamble's byte 5 (WIRE.md: 0)"
-DEEP_BUG = "a deeply nested JSON header raises RecursionError out of decode (decoder-error)"
-NAN_REASON_BUG = (
-    "a NaN or an infinity in a float scalar declared finite is counted as invalid: codec.decode "
-    "names non-finite only when pydantic's message says NaN"
-)
-NAN_ACCEPTED_BUG = (
-    "json.loads reads NaN and Infinity, and these float scalars are not declared finite: the "
-    "message is accepted with a NaN in it (WIRE.md: a NaN or an infinity is dropped)"
-)
 WORLD = "world"
 CASES = [
     Case("magic[0]", WORLD, lambda d: b"X" + d[1:], "bad-magic"),
@@ -381,7 +371,7 @@ CASES = [
     Case("kind=another", WORLD, header("kind", ReadingsMsg.KIND), "unexpected-kind"),
     Case("schema=0", WORLD, header("schema", 0), "wrong-version", "schema"),
     Case("schema=2", WORLD, header("schema", 2), "wrong-version", "schema"),
-    Case("reserved=1", WORLD, header("reserved", 1), "malformed", bug=RESERVED_BUG),
+    Case("reserved=1", WORLD, header("reserved", 1), "malformed", "byte 5"),
     Case("length+1", WORLD, header("length", lambda n: n + 1), "malformed", "not JSON"),
     Case("length-1", WORLD, header("length", lambda n: n - 1), "malformed", "not JSON"),
     Case("length=0", WORLD, header("length", 0), "malformed", "not JSON"),
@@ -391,9 +381,7 @@ CASES = [
     Case("json:not-json", WORLD, text(lambda t: t[:-1]), "malformed", "not JSON"),
     Case("json:not-utf8", WORLD, text(lambda t: t[:-2] + b"\xff}"), "malformed", "not JSON"),
     Case("json:a-list", WORLD, text(lambda t: b"[" + t + b"]"), "malformed", "scalar section"),
-    Case(
-        "json:deep", WORLD, literal("final", "[" * 10**4 + "]" * 10**4), "malformed", bug=DEEP_BUG
-    ),
+    Case("json:deep", WORLD, literal("final", "[" * 10**4 + "]" * 10**4), "malformed", "nested"),
     Case("s:missing", WORLD, head(lambda o: o.pop("s")), "malformed", "scalar section"),
     Case("s:a-list", WORLD, head(lambda o: o.update(s=[])), "malformed", "scalar section"),
     Case("s:array-as-scalar", WORLD, scalar("ids", [1]), "malformed", "array sent as a scalar"),
@@ -460,29 +448,35 @@ CASES = [
     Case("s.sensors:empty", "fault", scalar("sensors", []), "invalid", "at least one"),
     Case("s.seconds:negative", "fault", scalar("seconds", -1.0), "invalid", "seconds"),
     Case("s.ident:pattern", "fault", scalar("ident", "a b"), "invalid", "ident"),
-    Case("s.seconds:nan", "fault", literal("seconds", "NaN"), "non-finite", bug=NAN_REASON_BUG),
+    Case("s.seconds:nan", "fault", literal("seconds", "NaN"), "non-finite", "NaN"),
     Case(
         "s.wall_seconds:+inf",
         "history",
         literal("wall_seconds", "Infinity"),
         "non-finite",
-        bug=NAN_REASON_BUG,
+        "Infinity",
     ),
-    Case("s.books:nan", "map", literal("books", '{"x":NaN}'), "non-finite", bug=NAN_ACCEPTED_BUG),
+    Case("s.books:nan", "map", literal("books", '{"x":NaN}'), "non-finite", "NaN"),
     Case(
         "s.links:-inf",
         "map",
         literal("links", '{"1":[[-Infinity,0.0]]}'),
         "non-finite",
-        bug=NAN_ACCEPTED_BUG,
+        "Infinity",
     ),
     Case(
         "s.faults:nan",
         "history",
         literal("faults", '[{"wall":NaN}]'),
         "non-finite",
-        bug=NAN_ACCEPTED_BUG,
+        "NaN",
     ),
+    # a float scalar declared finite, as text pydantic reads as a float: refused by pydantic
+    Case("s.seconds:'NaN'", "fault", scalar("seconds", "NaN"), "non-finite", "finite number"),
+    Case("s.seconds:'-inf'", "fault", scalar("seconds", "-inf"), "non-finite", "finite number"),
+    # a JSON number too large for a float, which json.loads would read as an infinity
+    Case("s.seconds:1e400", "fault", literal("seconds", "1e400"), "non-finite", "overflows"),
+    Case("s.books:1e999", "map", literal("books", '{"x":1e999}'), "non-finite", "overflows"),
     Case("estimate:nan", "map", array("estimate", put((0, 0), np.nan)), "non-finite", "NaN"),
     Case("known:shape", "map", array("known", lambda a: a[:, :-1]), "invalid", "known"),
     Case("late:row-short", "history", array("late", lambda a: a[:-1]), "invalid", "late"),

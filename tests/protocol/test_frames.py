@@ -406,15 +406,6 @@ def other_sensor(s: Sample, ident: int) -> int:
 
 
 NAN, INF = float("nan"), float("inf")
-FLAGS_BUG = "parse ignores the flags byte (WIRE.md: flags 0)"
-RESERVED_BUG = "parse ignores a directory entry's second field (WIRE.md: 0)"
-PADDING_BUG = "parse ignores the padding bytes (WIRE.md: zero bytes up to a multiple of 8)"
-DEGREE_BUG = "the checks ignore the degree outside round frames (WIRE.md: 0 elsewhere)"
-ID_BUG = "the checks ignore the id of a batch or a delivery (WIRE.md: 0)"
-WRAP_BUG = (
-    "stream.closed_link's cell counts are summed in int64 and may wrap: counts that add up "
-    "to len(stream.closed_cells) only modulo 2**64 are accepted"
-)
 
 
 def structure_cases(kind: str) -> list[Case]:
@@ -441,7 +432,7 @@ def structure_cases(kind: str) -> list[Case]:
 
 # the round frame's header, directory, alignment and length, field by field
 FRAME_STRUCTURE = [
-    Case("flags=1", "round-frame", header("flags", 1), "malformed", bug=FLAGS_BUG),
+    Case("flags=1", "round-frame", header("flags", 1), "malformed", "flags"),
     Case("id=n", "round-frame", header("id", SMALL.n_sensors), "out-of-range", "sender"),
     Case("id=2**32-1", "round-frame", header("id", 2**32 - 1), "out-of-range", "sender"),
     Case("id=another-sensor", "round-frame", header("id", other_sensor), "impersonation"),
@@ -453,7 +444,7 @@ FRAME_STRUCTURE = [
     Case("entry[-1].id=unlisted", "round-frame", entry(-1, "id", 61), "malformed", "unknown"),
     Case("entry.id=previous", "round-frame", entry(5, "id", 5), "malformed", "out of order"),
     Case("entries-swapped", "round-frame", swap_entries, "malformed", "out of order"),
-    Case("entry.zero=1", "round-frame", entry(3, "zero", 1), "malformed", bug=RESERVED_BUG),
+    Case("entry.zero=1", "round-frame", entry(3, "zero", 1), "malformed", "reserved"),
     Case(
         "entry(stream.to_link).rows+1",
         "round-frame",
@@ -479,7 +470,7 @@ FRAME_STRUCTURE = [
         "stream.cells",
         limits=Limits(max_rows=63),
     ),
-    Case("padding=1", "round-frame", pad_nonzero, "malformed", bug=PADDING_BUG),
+    Case("padding=1", "round-frame", pad_nonzero, "malformed", "padding"),
     Case("padding-removed", "round-frame", pad_removed, "truncated"),
     Case("padding-doubled", "round-frame", pad_doubled, "malformed", "after the last"),
     Case("bytes-cut-to-0", "round-frame", cut(0), "truncated", "header"),
@@ -621,7 +612,6 @@ def frame_payload(kind: str) -> list[Case]:
             "invalid",
             "must split",
             prepare=wrapped_sizes,
-            bug=WRAP_BUG,
         ),
         Case(
             "stream.closed_link:row-short",
@@ -664,7 +654,7 @@ TICK_ROWS = "cells, values, variances"
 SIZES = "a message inside is a multiple of 8 bytes, 24 at least"
 OTHER_KINDS = [
     Case("id=n", "tick", header("id", SMALL.n_sensors), "out-of-range", "sensor"),
-    Case("degree=1", "tick", header("degree", 1), "invalid", bug=DEGREE_BUG),
+    Case("degree=1", "tick", header("degree", 1), "invalid", "degree"),
     *sorted_ids("tick", "cells", "cells", TICK_ROWS),
     *position("tick", "q"),
     *position("tick", "p"),
@@ -672,17 +662,17 @@ OTHER_KINDS = [
     *variances("tick", "variances", TICK_ROWS),
     Case("id=n", "control", header("id", SMALL.n_sensors), "out-of-range", "sender"),
     Case("id=another-sensor", "control", header("id", other_sensor), "impersonation"),
-    Case("degree=1", "control", header("degree", 1), "invalid", bug=DEGREE_BUG),
+    Case("degree=1", "control", header("degree", 1), "invalid", "degree"),
     *position("control", "u"),
     Case("id=n", "beacon", header("id", SMALL.n_sensors), "out-of-range", "sender"),
     Case("id=another-sensor", "beacon", header("id", other_sensor), "impersonation"),
     Case("round=1", "beacon", header("round", 1), "invalid", "round 0"),
-    Case("degree=1", "beacon", header("degree", 1), "invalid", bug=DEGREE_BUG),
+    Case("degree=1", "beacon", header("degree", 1), "invalid", "degree"),
     *position("beacon", "q"),
     *position("beacon", "p"),
     *sorted_ids("beacon", "paper.cells", "cells", "paper.cells, paper.variances"),
     *variances("beacon", "paper.variances", "paper.cells, paper.variances"),
-    Case("id=1", "batch", header("id", 1), "invalid", bug=ID_BUG),
+    Case("id=1", "batch", header("id", 1), "invalid", "0 in a batch"),
     Case("ids:unsorted", "batch", block("ids", unsort), "invalid", "sorted"),
     *ids_anywhere("batch", "ids", "ids, sizes"),
     Case("sizes:+1", "batch", block("sizes", add(0, 1)), "invalid", SIZES),
@@ -690,7 +680,7 @@ OTHER_KINDS = [
     Case("sizes:+8", "batch", block("sizes", add(-1, 8)), "invalid", "add up"),
     Case("sizes:row-short", "batch", block("sizes", drop), "invalid", "ids, sizes"),
     Case("data:8-short", "batch", block("data", lambda a, s: a[:-8]), "invalid", "add up"),
-    Case("id=1", "delivery", header("id", 1), "invalid", bug=ID_BUG),
+    Case("id=1", "delivery", header("id", 1), "invalid", "0 in a batch"),
     *sorted_ids("delivery", "senders", "sensors", "senders, sizes"),
     Case("sizes:+1", "delivery", block("sizes", add(0, 1)), "invalid", SIZES),
     Case("sizes:=16", "delivery", block("sizes", put(0, 16)), "invalid", SIZES),
@@ -759,20 +749,13 @@ def test_each_field_corrupted_alone_is_refused_for_its_reason(case: Case) -> Non
 
 
 def zero_row_entries() -> list[Any]:
-    """Every block of every kind; the two a round frame's check crashes on marked."""
-    partners = {"stream.to": "stream.to_link", "stream.from": "stream.from_link"}
-    params = []
-    for cls in DOC:
-        for b in cls.LAYOUT.order:
-            marks = []
-            if cls is RoundFrame and b.name in partners:
-                bug = (
-                    f"RoundFrame._check reads blocks[{partners[b.name]!r}] when {b.name} is "
-                    "listed with 0 rows and it is absent: a KeyError (decoder-error), no verdict"
-                )
-                marks.append(pytest.mark.xfail(strict=True, raises=AssertionError, reason=bug))
-            params.append(pytest.param(cls, b.id, id=f"{cls.__name__}/{b.name}", marks=marks))
-    return params
+    """Every block of every kind (stream.to or stream.from with 0 rows and its link block
+    absent once raised a KeyError out of RoundFrame._check)."""
+    return [
+        pytest.param(cls, b.id, id=f"{cls.__name__}/{b.name}")
+        for cls in DOC
+        for b in cls.LAYOUT.order
+    ]
 
 
 @pytest.mark.parametrize(("cls", "block_id"), zero_row_entries())
@@ -786,6 +769,35 @@ def test_a_directory_entry_with_no_rows_gets_a_verdict_not_a_crash(
     log = RejectLog("t")
     accept(data, expect, SMALL, log)
     assert set(log.counts) <= DOCUMENTED, dict(log.counts)
+
+
+@pytest.mark.parametrize("view", [bytes, memoryview])
+def test_a_padding_byte_that_is_not_0_is_refused_in_bytes_and_in_a_view(view: Any) -> None:
+    s = SAMPLES["round-frame"]
+    good = s.encode()
+    read(view(good), s.expect, s.ctx)
+    lo, hi = padded(good)
+    for at in range(lo, hi):
+        bad = good[:at] + b"\x80" + good[at + 1 :]
+        with pytest.raises(Rejected, match="padding") as caught:
+            read(view(bad), s.expect, s.ctx)
+        assert caught.value.reason == "malformed"
+
+
+def test_cell_counts_that_add_up_only_modulo_2_to_the_64_are_refused_on_the_numpy_path() -> None:
+    # 70 reports (the long path of the check): 2 * (2**63 - 1) + 68 is 66 modulo 2**64
+    counts = np.array([2**63 - 1, 2**63 - 1] + [1] * 68, I8)
+    blocks = {
+        "stream.closed_to": np.arange(70, dtype=I4) % SMALL.n_sensors,
+        "stream.closed_link": np.stack([np.zeros(70, I8), counts], axis=1),
+        "stream.closed_cells": np.arange(66, dtype=I4),
+        "stream.closed_rho": np.ones((66, 2)),
+    }
+    assert int(counts.sum()) == 66  # as int64 sums them
+    frame = RoundFrame(1, 3, blocks, round_=1, degree=2)
+    with pytest.raises(Rejected, match="must split") as caught:
+        read(frame.encode(), (RoundFrame,), SMALL)
+    assert caught.value.reason == "invalid"
 
 
 # -- random changes to valid messages -----------------------------------------------------------
