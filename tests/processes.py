@@ -1,5 +1,6 @@
 """Our CLI as real processes, for the tests that run parts by hand, and the world's progress."""
 
+import json
 import os
 import subprocess
 import sys
@@ -47,3 +48,17 @@ def log_line(path: Path, text: str, timeout: float) -> str:
                 return line
         time.sleep(0.2)
     pytest.fail(f"no {text!r} in {path} within {timeout} s:\n{path.read_text()}")
+
+
+def wait_for_json(path: Path, timeout: float) -> dict[str, object]:
+    """The JSON document at `path` once it is written whole (bounded by `timeout`)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            doc = json.loads(path.read_text())
+        except (OSError, ValueError):  # not written yet, or half written
+            time.sleep(0.2)
+            continue
+        assert isinstance(doc, dict)
+        return doc
+    pytest.fail(f"{path} was not written within {timeout} s")

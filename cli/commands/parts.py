@@ -23,6 +23,7 @@ from coopsense.cli.commands.common import (
     scenario_options,
 )
 from coopsense.cli.commands.connection import Connection, connection_options
+from coopsense.cli.mission.frozen import start_again_after_a_freeze
 from coopsense.cli.mission.outputs import OutputWriter
 from coopsense.protocol.bus import BusConfig, BusError, Router, free_tcp_endpoint
 from coopsense.protocol.scenario import Scenario
@@ -111,8 +112,16 @@ def agents(
     chosen = parse_ids(ids, sc.sensors.count)
     conf = conn.bus()
     name = conn.swarm_name
+
+    async def main(stop: asyncio.Event) -> int:
+        frozen = asyncio.create_task(start_again_after_a_freeze(sc.emulator.lease))
+        try:
+            return await run_sensors(conf, sc, name, chosen, stop, checkpoint_dir)
+        finally:
+            frozen.cancel()
+
     try:
-        code = _serve(lambda stop: run_sensors(conf, sc, name, chosen, stop, checkpoint_dir))
+        code = _serve(main)
     except ClaimRefusedError as err:
         raise fail(f"--ids {ids}: {err}") from None
     raise typer.Exit(code)
