@@ -13,6 +13,11 @@ from __future__ import annotations
 
 import asyncio
 import math
+import os
+import shutil
+import signal
+import subprocess
+import time
 from collections import Counter
 from collections.abc import Callable, Coroutine, Sequence
 from dataclasses import dataclass, field
@@ -30,8 +35,9 @@ from coopsense.cli.mission.flood import flood
 from coopsense.cli.mission.orchestrate import EmulatorResult, run_emulated, split_ids
 from coopsense.protocol.access import AccessPlan
 from coopsense.protocol.bus import Bus, BusConfig, BusError
+from coopsense.protocol.codec import decode
 from coopsense.protocol.keys import Keys
-from coopsense.protocol.messages import Fault, MapReply
+from coopsense.protocol.messages import Fault, MapReply, WorldState
 from coopsense.protocol.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
@@ -360,6 +366,125 @@ def pause() -> Check:
     return check
 
 
+# -- real signals to a sensor worker: the OS kills it, or the machine freezes it -----------
+
+_BATCH = list(range(5, SENSORS))  # the second of the two sensor workers (split_ids(10, 2))
+_SIGNAL_AT_TICK = 60
+_FREEZE_LEASE = 2.0  # seconds: the swarm's lease in the freeze check
+_FREEZE_TICKS = 900
+
+
+def _worker_pid(swarm: str) -> int | None:
+    """The pid of the worker that runs _BATCH in the mission `swarm` (a real process)."""
+    ids = f"{_BATCH[0]}-{_BATCH[-1]}"
+    pattern = f"-m coopsense agents --ids {ids} .*--swarm {swarm}"
+    pgrep = shutil.which("pgrep")
+    if pgrep is None:
+        return None
+    done = subprocess.run(  # noqa: S603 - pgrep with our own pattern
+        [pgrep, "-f", "--", pattern], capture_output=True, text=True, check=False
+    )
+    found = done.stdout.split()
+    return int(found[0]) if found else None
+
+
+def _signal_at_tick(
+    swarm: str, tick: int, send: Callable[[int], Coroutine[Any, Any, None]], sent: list[int]
+) -> Callable[[str, AccessPlan | None], Coroutine[Any, Any, None]]:
+    """A `during` that, once the world is at `tick`, hands the worker's pid to `send`."""
+
+    async def during(endpoint: str, plan: AccessPlan | None) -> None:
+        del plan
+        async with await Bus.open(BusConfig(mode="client", connect=[endpoint])) as bus:
+            states = bus.subscribe(Keys(swarm).world_state)
+            while max(decode(m.payload, WorldState).tick for m in await states.get_batch()) < tick:
+                pass
+            pid = _worker_pid(swarm)
+            if pid is not None:
+                sent.append(pid)
+                await send(pid)
+
+    return during
+
+
+def _rejoined(result: EmulatorResult) -> tuple[list[int], list[int], float]:
+    """The batch's sensors logged gone and back, and their map RMSE over the others' median."""
+    gone = sorted({i for f in logged(result, "gone") for i in f["sensors"] if i in _BATCH})
+    back = sorted({i for f in logged(result, "back") for i in f["sensors"] if i in _BATCH})
+    rmse = stream_rmse(result, range(SENSORS))
+    others = [i for i in range(SENSORS) if i not in _BATCH]
+    return gone, back, float(np.nanmax(rmse[_BATCH]) / np.median(rmse[others]))
+
+
+def sigkill_a_worker() -> Check:
+    check = Check(
+        "SIGKILL a sensor process",
+        f"the process running sensors 5-9 of 10 is sent SIGKILL at tick {_SIGNAL_AT_TICK} of "
+        "300 (coopsense run's supervisor; lockstep)",
+        "the supervisor starts it again; its sensors are declared gone, then rejoin from "
+        "their checkpoints; every one's final map RMSE at most 1.25x the others' median",
+    )
+    sent: list[int] = []
+
+    async def kill(pid: int) -> None:
+        os.kill(pid, signal.SIGKILL)
+
+    sc = scenario(300, consensus={"quiet_ticks": 20})
+    swarm = "rel-sigkill"
+    result = emulate(sc, swarm, during=_signal_at_tick(swarm, _SIGNAL_AT_TICK, kill, sent))
+    gone, back, ratio = _rejoined(result)
+    restarts = sum(result.restarts.values())
+    check.measured = {
+        "SIGKILL sent": bool(sent),
+        "workers started again": restarts,
+        "sensors gone / back": f"{len(gone)} / {len(back)}",
+        "worst rejoined RMSE / others' median": round(ratio, 4),
+    }
+    check.happened = bool(sent) and restarts >= 1
+    check.held = gone == back == _BATCH and ratio <= 1.25
+    return check
+
+
+def sigstop_a_worker() -> Check:
+    freeze = 3 * _FREEZE_LEASE
+    check = Check(
+        "SIGSTOP, then SIGCONT, a sensor process",
+        f"the process running sensors 5-9 of 10 is frozen (SIGSTOP) at tick {_SIGNAL_AT_TICK} "
+        f"of {_FREEZE_TICKS} for {freeze:g} s, 3 leases of {_FREEZE_LEASE:g} s, then continued "
+        "(lockstep)",
+        "its sensors are declared gone while it is frozen; after SIGCONT it starts again in "
+        "place and they rejoin from their checkpoints (nothing of the frozen state replayed); "
+        "every one's final map RMSE at most 1.25x the others' median",
+    )
+    sent: list[int] = []
+    declared: list[float] = []
+    swarm = "rel-sigstop"
+
+    async def freeze_for(pid: int) -> None:
+        os.kill(pid, signal.SIGSTOP)
+        started = time.monotonic()
+        try:
+            await asyncio.sleep(freeze)
+        finally:
+            os.kill(pid, signal.SIGCONT)
+        declared.append(time.monotonic() - started)
+
+    # long enough to come back with ticks to spare: lockstep runs as fast as the machine, and
+    # starting a process again takes seconds
+    sc = scenario(_FREEZE_TICKS, consensus={"quiet_ticks": 20}, emulator={"lease": _FREEZE_LEASE})
+    result = emulate(sc, swarm, during=_signal_at_tick(swarm, _SIGNAL_AT_TICK, freeze_for, sent))
+    gone, back, ratio = _rejoined(result)
+    check.measured = {
+        "frozen for (s)": round(declared[0], 2) if declared else "never",
+        "sensors gone / back": f"{len(gone)} / {len(back)}",
+        "workers started again by the supervisor": sum(result.restarts.values()),
+        "worst rejoined RMSE / others' median": round(ratio, 4),
+    }
+    check.happened = bool(declared)
+    check.held = gone == back == _BATCH and ratio <= 1.25
+    return check
+
+
 def bad_traffic() -> Check:
     count = 10_000
     check = Check(
@@ -499,6 +624,8 @@ ALL: dict[str, Callable[[], Check]] = {
     "latency10": latency_fast,
     "partition": partition_and_heal,
     "pause": pause,
+    "sigkill": sigkill_a_worker,
+    "sigstop": sigstop_a_worker,
     "flood": bad_traffic,
     "acl": strangers,
 }

@@ -56,6 +56,16 @@ def test_a_paused_sensor_is_declared_dead_and_rejoins_without_stale_state() -> N
 
 
 @pytest.mark.slow
+def test_a_sensor_process_killed_by_sigkill_is_started_again_and_its_sensors_rejoin() -> None:
+    passes(reliability.sigkill_a_worker())
+
+
+@pytest.mark.slow
+def test_a_sensor_process_frozen_past_its_lease_is_declared_gone_and_rejoins_after() -> None:
+    passes(reliability.sigstop_a_worker())
+
+
+@pytest.mark.slow
 def test_ten_thousand_bad_frames_are_all_rejected_and_change_no_map() -> None:
     passes(reliability.bad_traffic())
 
