@@ -33,6 +33,7 @@ from coopsense.broker_sim.field import cell_centres, field_values
 from coopsense.broker_sim.reference import run_reference
 from coopsense.cli.mission.flood import flood
 from coopsense.cli.mission.orchestrate import EmulatorResult, run_emulated, split_ids
+from coopsense.cli.mission.supervisor import MissionFailedError
 from coopsense.protocol.access import AccessPlan
 from coopsense.protocol.bus import Bus, BusConfig, BusError
 from coopsense.protocol.codec import decode
@@ -374,24 +375,32 @@ _FREEZE_LEASE = 2.0  # seconds: the swarm's lease in the freeze check
 _FREEZE_TICKS = 900
 
 
-def _worker_pid(swarm: str) -> int | None:
-    """The pid of the worker that runs _BATCH in the mission `swarm` (a real process)."""
-    ids = f"{_BATCH[0]}-{_BATCH[-1]}"
-    pattern = f"-m coopsense agents --ids {ids} .*--swarm {swarm}"
+def _pids(swarm: str, part: str) -> list[int]:
+    """The pids of this mission's worker processes running `part` (a pgrep pattern)."""
     pgrep = shutil.which("pgrep")
     if pgrep is None:
-        return None
+        return []
     done = subprocess.run(  # noqa: S603 - pgrep with our own pattern
-        [pgrep, "-f", "--", pattern], capture_output=True, text=True, check=False
+        [pgrep, "-f", "--", f"-m coopsense {part} .*--swarm {swarm}"],
+        capture_output=True,
+        text=True,
+        check=False,
     )
-    found = done.stdout.split()
-    return int(found[0]) if found else None
+    return [int(pid) for pid in done.stdout.split()]
+
+
+_BATCH_PART = f"agents --ids {_BATCH[0]}-{_BATCH[-1]}"
 
 
 def _signal_at_tick(
-    swarm: str, tick: int, send: Callable[[int], Coroutine[Any, Any, None]], sent: list[int]
+    swarm: str,
+    part: str,
+    tick: int,
+    send: Callable[[int], Coroutine[Any, Any, None]],
+    sent: list[int],
 ) -> Callable[[str, AccessPlan | None], Coroutine[Any, Any, None]]:
-    """A `during` that, once the world is at `tick`, hands the worker's pid to `send`."""
+    """A `during` that, once the world is at `tick`, hands the pid of the worker running
+    `part` (a pgrep pattern, see `_pids`) to `send`."""
 
     async def during(endpoint: str, plan: AccessPlan | None) -> None:
         del plan
@@ -399,8 +408,7 @@ def _signal_at_tick(
             states = bus.subscribe(Keys(swarm).world_state)
             while max(decode(m.payload, WorldState).tick for m in await states.get_batch()) < tick:
                 pass
-            pid = _worker_pid(swarm)
-            if pid is not None:
+            for pid in _pids(swarm, part)[:1]:
                 sent.append(pid)
                 await send(pid)
 
@@ -431,7 +439,9 @@ def sigkill_a_worker() -> Check:
 
     sc = scenario(300, consensus={"quiet_ticks": 20})
     swarm = "rel-sigkill"
-    result = emulate(sc, swarm, during=_signal_at_tick(swarm, _SIGNAL_AT_TICK, kill, sent))
+    result = emulate(
+        sc, swarm, during=_signal_at_tick(swarm, _BATCH_PART, _SIGNAL_AT_TICK, kill, sent)
+    )
     gone, back, ratio = _rejoined(result)
     restarts = sum(result.restarts.values())
     check.measured = {
@@ -472,7 +482,9 @@ def sigstop_a_worker() -> Check:
     # long enough to come back with ticks to spare: lockstep runs as fast as the machine, and
     # starting a process again takes seconds
     sc = scenario(_FREEZE_TICKS, consensus={"quiet_ticks": 20}, emulator={"lease": _FREEZE_LEASE})
-    result = emulate(sc, swarm, during=_signal_at_tick(swarm, _SIGNAL_AT_TICK, freeze_for, sent))
+    result = emulate(
+        sc, swarm, during=_signal_at_tick(swarm, _BATCH_PART, _SIGNAL_AT_TICK, freeze_for, sent)
+    )
     gone, back, ratio = _rejoined(result)
     check.measured = {
         "frozen for (s)": round(declared[0], 2) if declared else "never",
@@ -482,6 +494,36 @@ def sigstop_a_worker() -> Check:
     }
     check.happened = bool(declared)
     check.held = gone == back == _BATCH and ratio <= 1.25
+    return check
+
+
+def world_killed() -> Check:
+    check = Check(
+        "SIGKILL the world",
+        f"the world's process (world, radio, fusion centre) is sent SIGKILL at tick "
+        f"{_SIGNAL_AT_TICK} of 300 (coopsense run; lockstep)",
+        "the mission ends with an error that names the world, and no process of it is left "
+        "running (the world is not restarted: the mission's state is its own)",
+    )
+    swarm = "rel-world"
+    sent: list[int] = []
+
+    async def kill(pid: int) -> None:
+        os.kill(pid, signal.SIGKILL)
+
+    during = _signal_at_tick(swarm, "world", _SIGNAL_AT_TICK, kill, sent)
+    said = ""
+    try:
+        emulate(scenario(300), swarm, during=during)
+    except MissionFailedError as err:
+        said = str(err)
+    deadline = time.monotonic() + 10
+    while _pids(swarm, "(world|agents)") and time.monotonic() < deadline:
+        time.sleep(0.1)
+    left = _pids(swarm, "(world|agents)")
+    check.measured = {"the run said": said or "(no error)", "processes left": len(left)}
+    check.happened = bool(sent)
+    check.held = "world" in said and not left
     return check
 
 
@@ -626,6 +668,7 @@ ALL: dict[str, Callable[[], Check]] = {
     "pause": pause,
     "sigkill": sigkill_a_worker,
     "sigstop": sigstop_a_worker,
+    "world": world_killed,
     "flood": bad_traffic,
     "acl": strangers,
 }

@@ -66,6 +66,11 @@ def test_a_sensor_process_frozen_past_its_lease_is_declared_gone_and_rejoins_aft
 
 
 @pytest.mark.slow
+def test_the_world_killed_by_sigkill_ends_the_mission_naming_it_and_leaves_no_process() -> None:
+    passes(reliability.world_killed())
+
+
+@pytest.mark.slow
 def test_ten_thousand_bad_frames_are_all_rejected_and_change_no_map() -> None:
     passes(reliability.bad_traffic())
 
