@@ -24,15 +24,17 @@ from dataclasses import dataclass, field
 
 from coopsense.agents.node import Frame, Phase, SensorNode
 from coopsense.agents.phase_clock import PhaseClock
+from coopsense.agents.resender import Resender
 from coopsense.protocol.bus import Bus, Inbox, InboxClosed, IncomingQuery
 from coopsense.protocol.codec import encode
 from coopsense.protocol.frames import TickMsg, WireMessage
 from coopsense.protocol.inbound import RejectLog
 from coopsense.protocol.keys import Keys
-from coopsense.protocol.lifecycle import Presence, presence
+from coopsense.protocol.lifecycle import Link, Presence, presence
 from coopsense.protocol.scenario import Scenario
 
 _IDLE_POLL = 1.0
+_RESEND = 1.0  # lockstep: seconds in a phase with nothing heard before its frame goes again
 _BUSY_SHARE = 0.9  # real time: the share of a tick its phases take
 Post = Callable[[int, list[WireMessage]], None]
 
@@ -78,6 +80,7 @@ class SensorActor:
         post: Post,
         incarnation: int = 0,
         checkpoint: bytes | None = None,
+        link: Link | None = None,
     ) -> None:
         self.bus = bus
         self.keys = Keys(swarm)
@@ -96,6 +99,10 @@ class SensorActor:
         rounds = scenario.consensus.iterations
         phase = _BUSY_SHARE * scenario.emulator.tick_seconds / (rounds + 1)
         self.clock: PhaseClock[Heard] = PhaseClock(phase)
+        # its host's link to the router (None: taken as always up); a round is not given up
+        # on while the link is down, nor before `round_timeout` after it came back
+        self.link = link
+        self.resender = Resender()
 
     # -- what the host hands over ------------------------------------------------------------
 
@@ -131,19 +138,38 @@ class SensorActor:
         async with presence(self.bus, alive, self._serve_queries()) as self.presence:
             await (self._loop_on_clock() if self.realtime else self._loop())
 
+    def _gives_up_at(self, since: float) -> float:
+        """When the phase waited for since `since` goes on without its bundle: `round_timeout`
+        after that or after the link last came back, whichever is later; not while it is
+        down."""
+        link = self.link
+        if link is None:
+            return since + self.round_timeout
+        if link.since is None:
+            return time.monotonic() + self.round_timeout
+        return max(since, link.since) + self.round_timeout
+
     async def _loop(self) -> None:
+        since = time.monotonic()  # when something last came
         while not self.stopping:
             waiting = self.node.phase is not Phase.IDLE
+            now = time.monotonic()
+            give_up = self._gives_up_at(since)
+            wait = min(give_up - now, _RESEND) if waiting else _IDLE_POLL
             try:
                 # asyncio.timeout, not wait_for: no task per message (get_batch is cancel-safe)
-                async with asyncio.timeout(self.round_timeout if waiting else _IDLE_POLL):
+                async with asyncio.timeout(max(wait, 0.0)):
                     items = await self.inbox.get_batch()
             except TimeoutError:
-                if waiting:
+                if waiting and time.monotonic() >= self._gives_up_at(since):
                     self._send(self.node.on_timeout())
+                    since = time.monotonic()
+                elif waiting:
+                    self._send(self.resender.on_silence(self.node), note=False)
                 continue
             except InboxClosed:
                 return
+            since = time.monotonic()
             for item in items:
                 if self.stopping:
                     return
@@ -151,9 +177,18 @@ class SensorActor:
                     await self._paused(item.seconds)
                     break
                 if isinstance(item, Ticked):
-                    self._send(self.node.on_tick(item.msg))
+                    self._on_tick(item.msg)
                 else:
                     self._send(self.node.on_bundle(item.tick, item.round, item.frames))
+
+    def _on_tick(self, msg: TickMsg) -> None:
+        node = self.node
+        again = msg.tick <= node.completed_tick or (
+            node.phase is not Phase.IDLE and msg.tick == node.tick
+        )
+        self._send(node.on_tick(msg))
+        if again:
+            self._send(self.resender.on_tick_again(node, msg.tick), note=False)
 
     async def _loop_on_clock(self) -> None:
         clock, node = self.clock, self.node
@@ -220,8 +255,12 @@ class SensorActor:
     def _open_all(bundles: list[Heard]) -> list[Frame]:
         return [f for heard in bundles for f in heard.frames]
 
-    def _send(self, messages: list[WireMessage]) -> None:
+    def _send(self, messages: list[WireMessage], *, note: bool = True) -> None:
         if messages:
+            if note:
+                self.resender.note(messages)
+            else:  # said again
+                self.node.counts["resent"] += len(messages)
             self.post(self.id, messages)
 
     async def _serve_queries(self) -> None:

@@ -38,7 +38,14 @@ from coopsense.protocol.fault_schedule import FaultSchedule, when
 from coopsense.protocol.frames import Batch, ControlMsg, Delivery, TickMsg, WireMessage, batch
 from coopsense.protocol.inbound import RejectLog, SharedFrames, accept
 from coopsense.protocol.keys import KeyError_, Keys, spec_of
-from coopsense.protocol.lifecycle import StatedFailure, Waiting, acknowledge, presence, run_parts
+from coopsense.protocol.lifecycle import (
+    Link,
+    StatedFailure,
+    Waiting,
+    acknowledge,
+    presence,
+    run_parts,
+)
 from coopsense.protocol.messages import Fault, FaultAck, HostStats
 from coopsense.protocol.scenario import Scenario
 
@@ -89,6 +96,7 @@ class SensorHost:
         self.ticked = False  # a tick came from the world
         self.joined: set[int] = set()  # sensors that took their first tick in this process
         self.waiting = Waiting(time.monotonic())
+        self.link = Link()  # this process's link to the router, which its actors share
 
     # -- the actors' traffic ------------------------------------------------------------------
 
@@ -202,13 +210,18 @@ class SensorHost:
     def _world_went(self) -> bool:
         """Whether to stop because the world went away: True after the mission's end (a
         world stopped when it was over); raises WorldGoneError before it. A Stop that comes
-        with the world's going (`coopsense run` ending) has WORLD_GRACE seconds to arrive."""
+        with the world's going (`coopsense run` ending) has WORLD_GRACE seconds to arrive. A
+        world's token that went with this process's link to the router (the router lost)
+        is not the world's going: it comes back with the link (`Link.settled`)."""
+        now = time.monotonic()
+        if self.link.observe(self.bus.routers(), now):
+            log.warning("sensors %s: back on the router after losing it", self.name)
         for event in self.world.get_nowait_all():
             self.world_seen |= event.alive
-            self.world_gone_at = None if event.alive else time.monotonic()
+            self.world_gone_at = None if event.alive else now
         if self.world_gone_at is None or not self.world_seen:
             return False
-        if time.monotonic() - self.world_gone_at < WORLD_GRACE:
+        if not self.link.settled(self.world_gone_at, now, WORLD_GRACE):
             return False
         # the world ends the mission once it has every control of the last tick: its rounds
         # may still be under way when it goes, the radio with it
@@ -236,7 +249,7 @@ class SensorHost:
         def make(restored: bytes | None) -> SensorActor:
             return SensorActor(
                 self.bus, self.scenario, self.swarm, i, self.post, self.incarnation[i],
-                restored,
+                restored, self.link,
             )  # fmt: skip
 
         try:

@@ -30,6 +30,7 @@ from collections import defaultdict
 import numpy as np
 
 from coopsense.broker_sim.radio_model import RadioModel
+from coopsense.broker_sim.world_model import Departures
 from coopsense.protocol.bus import (
     Bus,
     InboxClosed,
@@ -44,7 +45,7 @@ from coopsense.protocol.fault_schedule import FaultSchedule, when
 from coopsense.protocol.frames import Batch, Beacon, RoundFrame, deliveries
 from coopsense.protocol.inbound import RejectLog, accept
 from coopsense.protocol.keys import KeyError_, Keys, ids_of
-from coopsense.protocol.lifecycle import acknowledge, presence
+from coopsense.protocol.lifecycle import Link, acknowledge, presence
 from coopsense.protocol.messages import Fault, FaultAck, RadioStats, WorldState
 from coopsense.protocol.scenario import Scenario
 
@@ -80,6 +81,8 @@ class RadioActor:
         self.held: list[tuple[int, int, int, bytes]] = []
         self.faults = FaultSchedule()  # network faults heard, not due yet
         self.ended_at: int | None = None  # the tick of the world's final state, once it came
+        self.link = Link()  # this session's link to the router
+        self.departures = Departures()  # tokens gone, not yet taken for their parts' going
 
     async def run(self) -> None:
         async with presence(self.bus, self.keys.alive("radio", 0), self._serve_stats()):
@@ -109,21 +112,34 @@ class RadioActor:
 
     def _on_liveliness(self, events: list[LivelinessEvent]) -> None:
         """Hosts come and go; a sensor whose token went (crashed, paused) is not waited for in
-        lockstep."""
+        lockstep. A token that went is taken for its part's going only once `Link.settled`
+        says so: with the router lost, every token goes, and comes back with it."""
+        now = time.monotonic()
+        self.link.observe(self.bus.routers(), now)
         alive = self.keys.alive("", "").rstrip("/") + "/"
         for ev in events:
-            role, _, ident = ev.key.removeprefix(alive).partition("/")
-            if role == "sensor" and ident.isdigit():
-                self.model.on_presence(int(ident), alive=ev.alive)
-            elif role == "host":
-                try:
-                    ids = ids_of(ident)
-                except KeyError_:
-                    continue
-                if ev.alive:
-                    self.hosts[ident] = ids
-                else:
-                    self.hosts.pop(ident, None)
+            who = ev.key.removeprefix(alive)
+            if ev.alive:
+                self.departures.came(who)
+                self._on_token(who, alive=True)
+            else:
+                self.departures.went(who, now)
+        for who in self.departures.due(lambda lost_at: self.link.settled(lost_at, now)):
+            self._on_token(who, alive=False)
+
+    def _on_token(self, who: str, *, alive: bool) -> None:
+        role, _, ident = who.partition("/")
+        if role == "sensor" and ident.isdigit():
+            self.model.on_presence(int(ident), alive=alive)
+        elif role == "host":
+            try:
+                ids = ids_of(ident)
+            except KeyError_:
+                return
+            if alive:
+                self.hosts[ident] = ids
+            else:
+                self.hosts.pop(ident, None)
 
     def _on_item(self, item: Received) -> None:
         if item.key == self.keys.fault:
@@ -166,8 +182,13 @@ class RadioActor:
             data = bytes(raw)
             if self.realtime:
                 self._route(sender, frame.tick, frame.round, data)
+                continue
+            again = self.model.on_frame(sender, frame.tick, frame.round, data)
+            if again is not None:
+                # its sender sent it again: it never heard the round, which went nowhere (a
+                # router away): it gets its share again
+                self._publish(again.tick, again.round, {sender: again.to.get(sender, [])})
             else:
-                self.model.on_frame(sender, frame.tick, frame.round, data)
                 self.first_seen.setdefault((frame.tick, frame.round), time.monotonic())
 
     def _take(self, fault: Fault) -> FaultAck:
@@ -207,11 +228,15 @@ class RadioActor:
 
     def _deliver_ready(self) -> None:
         now = time.monotonic()
+        # the round timeout counts from the link's coming back too: what the others sent
+        # while the router was away is sent again, and is waited for
+        since = self.link.since
         for slot in sorted(self.model.frames):
             tick, round_ = slot
             if tick not in self.model.positions:
                 continue
-            late = now - self.first_seen.get(slot, now) > self.round_timeout
+            first = max(self.first_seen.get(slot, now), now if since is None else since)
+            late = now - first > self.round_timeout
             if not (self.model.complete(tick, round_) or late):
                 continue
             if late and not self.model.complete(tick, round_):

@@ -81,6 +81,8 @@ class RadioModel:
         self.latency_ms = scenario.radio.latency_ms
         self.jitter_ms = scenario.radio.jitter_ms
         self._views: dict[int, _TickView] = {}
+        # the (tick, round)s delivered lately: a sender that sends one again did not hear it
+        self.done: dict[tuple[int, int], Delivery] = {}
 
     def on_state(self, state: WorldState) -> None:
         self.positions[state.tick] = state
@@ -111,26 +113,34 @@ class RadioModel:
         view = self._view(tick)
         return set() if view is None else set(view.ids)
 
-    def on_frame(self, sender: int, tick: int, round_: int, raw: bytes) -> None:
+    def on_frame(self, sender: int, tick: int, round_: int, raw: bytes) -> Delivery | None:
         """A transmitted frame; its sender was already checked against the key it came on.
 
         A frame may arrive before the world's state of its tick (they travel on different
         keys), so it is held; one of a tick long gone, or of a sensor not alive at its tick,
-        is counted and dropped.
+        is counted and dropped. One of a (tick, round) delivered already comes from a sender
+        that did not hear the delivery (sent while the router was away, say) and sends again
+        until it does: the delivery is returned, for the sender to get its share again
+        (counted as "redelivered"); else None.
         """
+        again = self.done.get((tick, round_))
+        if again is not None:
+            self.counts["redelivered"] += 1
+            return again
         known = tick in self.positions
         if known and sender not in self.expected(tick):
             self.counts["frame-of-no-live-sensor"] += 1
-            return
+            return None
         if not self._in_window(tick):
-            return
+            return None
         slot = self.frames.setdefault((tick, round_), {})
         if sender in slot:
             self.counts["duplicate-frame"] += 1
-            return
+            return None
         slot[sender] = raw
         self.sent[sender] += 1
         self.newest[sender] = max(self.newest.get(sender, (tick, round_)), (tick, round_))
+        return None
 
     def _in_window(self, tick: int) -> bool:
         """A frame's tick is among the last `keep_ticks` or at most two ahead (else counted)."""
@@ -160,6 +170,9 @@ class RadioModel:
         slot = self.frames.pop((tick, round_), {})
         view = self._view(tick)
         out = Delivery(tick, round_, {int(i): [] for i in self.expected(tick)})
+        self.done[(tick, round_)] = out
+        for old in [k for k in self.done if k[0] < tick - self.keep_ticks]:
+            del self.done[old]
         if view is None or not slot:
             return out
         # the tick's links in range are found once for all its rounds

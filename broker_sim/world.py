@@ -25,7 +25,7 @@ import time
 
 import numpy as np
 
-from coopsense.broker_sim.world_model import WorldModel
+from coopsense.broker_sim.world_model import Departures, WorldModel
 from coopsense.protocol.bus import (
     Bus,
     InboxClosed,
@@ -39,7 +39,7 @@ from coopsense.protocol.codec import encode
 from coopsense.protocol.frames import Batch, ControlMsg, batch
 from coopsense.protocol.inbound import RejectLog, accept
 from coopsense.protocol.keys import KeyError_, Keys, ids_of, spec_of
-from coopsense.protocol.lifecycle import StatedFailure, Waiting, acknowledge, presence
+from coopsense.protocol.lifecycle import Link, StatedFailure, Waiting, acknowledge, presence
 from coopsense.protocol.messages import Fault, FaultAck, HistoryReply, WorldState, f64, i32
 from coopsense.protocol.scenario import Scenario
 
@@ -73,6 +73,9 @@ class WorldActor:
         self.done = asyncio.Event()
         self.stopped = asyncio.Event()
         self.counts_resent = 0
+        self._last_state = b""  # the current tick's WorldState, encoded
+        self.link = Link()  # this session's link to the router
+        self.departures = Departures()  # tokens gone, not yet taken for their parts' going
 
     async def run(self) -> None:
         async with presence(self.bus, self.keys.alive("world", 0), self._serve_history()):
@@ -121,15 +124,30 @@ class WorldActor:
         return time.monotonic() - self.started
 
     def _on_liveliness(self, events: list[LivelinessEvent]) -> None:
+        """Tokens that came are taken at once; one that went is taken for its part's going
+        only once `Link.settled` says so: with the router lost, every token goes at once,
+        and comes back with it (DESIGN.md §7.3)."""
+        now = time.monotonic()
+        if self.link.observe(self.bus.routers(), now):
+            log.warning("swarm %s: back on the router after losing it", self.keys.swarm)
         prefix = self.keys.alive("", "").rstrip("/")
         for ev in events:
             who = ev.key.removeprefix(prefix + "/")
-            role, _, ident = who.partition("/")
-            if role == "host":
-                self._on_host(ident, alive=ev.alive)
-            gone = self.model.on_token(who, alive=ev.alive, wall=self._wall())
-            if gone is not None:
-                log.warning("sensor %d is gone; no longer waiting for it", gone)
+            if ev.alive:
+                self.departures.came(who)
+                self._on_token(who, alive=True)
+            else:
+                self.departures.went(who, now)
+        for who in self.departures.due(lambda lost_at: self.link.settled(lost_at, now)):
+            self._on_token(who, alive=False)
+
+    def _on_token(self, who: str, *, alive: bool) -> None:
+        role, _, ident = who.partition("/")
+        if role == "host":
+            self._on_host(ident, alive=alive)
+        gone = self.model.on_token(who, alive=alive, wall=self._wall())
+        if gone is not None:
+            log.warning("sensor %d is gone; no longer waiting for it", gone)
 
     def _on_host(self, name: str, *, alive: bool) -> None:
         try:
@@ -194,7 +212,8 @@ class WorldActor:
         for i in self.model.rejoin(self._wall()):
             log.warning("sensor %d is back", i)
         ticks, state, readings = self.model.begin_tick()
-        self.state_pub.put(encode(state))
+        self._last_state = encode(state)
+        self.state_pub.put(self._last_state)
         self.readings_pub.put(encode(readings))
         sent = {msg.sensor: msg.encode() for msg in ticks}
         self._send_ticks(sent)
@@ -231,20 +250,34 @@ class WorldActor:
             m.counts["overrun"] += 1
         m.end_tick()
 
+    def _control_deadline(self, opened: float) -> float:
+        """When the laggards stop being waited for: `control_timeout` after the tick opened
+        or the link last came back, whichever is later; never while the link is down (what
+        was sent meanwhile went nowhere, and is sent again)."""
+        since = self.link.since
+        if since is None:
+            return time.monotonic() + _LIVELINESS_POLL
+        return max(opened, since) + self.scenario.emulator.control_timeout
+
     async def _tick(self) -> None:
         m = self.model
         sent = self._open_tick()
-        deadline = time.monotonic() + self.scenario.emulator.control_timeout
-        resend_at = time.monotonic() + _RESEND
+        opened = time.monotonic()
+        resend_at = opened + _RESEND
+        state = self.state_pub
         while not m.ready():
             now = time.monotonic()
+            deadline = self._control_deadline(opened)
             if now >= deadline:
                 log.warning("tick %d: no control from sensors %s", m.tick, m.missing()[:10])
                 break
             if now >= resend_at:
-                # a tick lost on the way (a first put can be, under load) would cost the whole
-                # timeout; a sensor that already has it counts the copy as stale and ignores it
+                # a tick lost on the way (a first put can be, under load; every put while the
+                # router is away) would cost the whole timeout; a sensor that has it already
+                # answers the copy with its control again, the one that may have been lost
                 self._send_ticks({i: sent[i] for i in m.missing() if i in sent})
+                if self.link.up:
+                    state.put(self._last_state)
                 self.counts_resent += len(m.missing())
                 resend_at = now + _RESEND
             try:

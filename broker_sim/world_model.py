@@ -17,6 +17,7 @@ start).
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -189,3 +190,28 @@ class WorldModel:
     def _note(self, what: str, sensor: int, wall: float) -> None:
         """A sensor's token went or came: logged with the faults, as what the swarm saw."""
         self.faults.append({"tick": self.tick, "wall": wall, "kind": what, "sensors": [sensor]})
+
+
+class Departures:
+    """Tokens gone but not yet taken for their parts' going, for a shell that tells its model
+    only of real departures: a token also goes when the shell's own link to the router breaks
+    (the router killed, restarted), and comes back, the same part, once the link is back.
+
+    `went` and `came` as the tokens go and come; `due(settled)` gives, sorted, those gone for
+    good, `settled(lost_at)` saying whether a loss at that time is (`Link.settled`)."""
+
+    def __init__(self) -> None:
+        self.lost: dict[str, float] = {}  # who -> when its token went
+
+    def went(self, who: str, now: float) -> None:
+        self.lost.setdefault(who, now)
+
+    def came(self, who: str) -> bool:
+        """The token is back; True if its loss was pending (its part never went)."""
+        return self.lost.pop(who, None) is not None
+
+    def due(self, settled: Callable[[float], bool]) -> list[str]:
+        gone = sorted(who for who, at in self.lost.items() if settled(at))
+        for who in gone:
+            del self.lost[who]
+        return gone

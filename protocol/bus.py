@@ -14,6 +14,9 @@ What is reliable and what may be lost:
   messages, but one that finds a transmit queue full (the publisher's, or the router's towards
   a slow subscriber) is dropped after about a millisecond. ``publisher(key, block=True)`` waits
   instead, which blocks the event loop while it waits.
+- A put while the session has no router (lost, being restarted) goes nowhere and raises
+  nothing: zenoh drops it. `Bus.routers` says whether the session has one now; a client
+  session reconnects by itself, and the parts make good what was lost (DESIGN.md §7.3).
 - A subscription made just before a put may miss it: declarations take a round trip to the
   router. ``Publisher.wait_matched`` waits until some subscriber matches, which is necessary
   but was seen not to be sufficient on an overloaded machine (the first put after it lost, in
@@ -612,6 +615,22 @@ class Bus:
     @property
     def closed(self) -> bool:
         return self._closing is not None
+
+    def routers(self) -> frozenset[str]:
+        """The routers this session is connected to now (and, in peer mode, its peers), by
+        zenoh id: empty while it has lost them. A client session retries its connect endpoints
+        by itself (zenoh's `connect/retry`), and on reconnecting declares again its tokens,
+        subscribers and queryables; a router restarted on the same endpoint has a new id. A
+        router session always counts as connected (to itself)."""
+        if self._closing is not None:
+            return frozenset()
+        info = self._session.info
+        if self.config.mode == "router":
+            return frozenset({str(info.zid())})
+        found = {str(z) for z in info.routers_zid()}
+        if self.config.mode == "peer":
+            found |= {str(z) for z in info.peers_zid()}
+        return frozenset(found)
 
     @property
     def published(self) -> dict[str, int]:

@@ -22,6 +22,13 @@ from coopsense.protocol.messages import FaultAck
 log = logging.getLogger("coopsense.parts")
 STOP_GRACE = 5.0
 WAIT_NOTICE = 5.0  # seconds between a waiting part's notices that it still waits
+# A token that goes while this part's own link is steady is taken as its part's going after
+# SETTLE seconds (the token's loss may be seen a moment before the link's). One that goes
+# with the link (the router lost, restarted) is given REJOIN seconds once the link is back: a
+# zenoh client retries its router every 1 s, backing off to every 4 s, and then declares its
+# tokens again (DESIGN.md §7.3).
+SETTLE = 0.3
+REJOIN = 6.0
 
 
 class StatedFailure(RuntimeError):  # noqa: N818 - a failure, not an error of ours
@@ -40,6 +47,48 @@ class Waiting:
             return False
         self.next = now + self.every
         return True
+
+
+class Link:
+    """Whether this part's session has its router, and since when without a break: told what
+    `Bus.routers` says (sans-IO), it keeps `since`, None while the link is down and else the
+    time it last came up (a new router, restarted on the same endpoint, is a new id: a break
+    even if no look saw the link down), and counts the `breaks`."""
+
+    def __init__(self) -> None:
+        self.routers: frozenset[str] = frozenset()
+        self.since: float | None = None
+        self.breaks = 0
+        self.down_at: float | None = None  # when the link was last seen down
+
+    @property
+    def up(self) -> bool:
+        return self.since is not None
+
+    def observe(self, routers: frozenset[str], now: float) -> bool:
+        """What the session has now; True when the link just came back after a break."""
+        before, self.routers = self.routers, routers
+        if not routers:
+            if self.since is not None:
+                self.since, self.down_at = None, now
+            return False
+        # back after a break seen, or on another router (a break no look saw)
+        back = self.down_at is not None if not before else not before & routers
+        if back:
+            self.breaks += 1
+        if self.since is None or back:
+            self.since = now
+        return back
+
+    def settled(self, lost_at: float, now: float, settle: float = SETTLE) -> bool:
+        """Whether a token that went at `lost_at` is gone for good by `now`: the link is up,
+        and it has stayed up `settle` seconds since the token went, or, when it broke after
+        that, REJOIN seconds since it came back (see SETTLE)."""
+        if self.since is None:
+            return False
+        if self.since <= lost_at:
+            return now - lost_at >= settle
+        return now - self.since >= max(REJOIN, settle)
 
 
 class Part(Protocol):

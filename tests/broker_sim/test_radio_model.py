@@ -118,3 +118,15 @@ def test_partitions_cut_links_between_groups() -> None:
     for receiver, frames in run_round(radio, positions(1), 0).items():
         assert all(s % 2 == receiver % 2 for s, _ in frames)
     assert sum(radio.dropped.values()) > 0
+
+
+def test_a_frame_of_a_round_delivered_already_gets_its_sender_the_delivery_again() -> None:
+    radio = RadioModel(scenario())
+    q = np.array([[0.0, 0.0], [0.5, 0.0]])
+    delivered = run_round(radio, q, 5, 1)
+    again = radio.on_frame(1, 5, 1, b"frame 1")  # it never heard the round (a router away)
+    assert again is not None
+    assert again.to[1] == delivered[1] == [(0, b"frame 0")]
+    assert radio.counts["redelivered"] == 1
+    assert (5, 1) not in radio.frames  # no new round opened for it
+    assert radio.on_frame(0, 5, 2, b"frame 0") is None  # a round not delivered yet: taken

@@ -5,7 +5,7 @@ import logging
 
 import pytest
 
-from coopsense.protocol.lifecycle import Waiting, causes, run_parts
+from coopsense.protocol.lifecycle import REJOIN, SETTLE, Link, Waiting, causes, run_parts
 from tests.conftest import OpenClient
 
 
@@ -66,3 +66,31 @@ def test_a_waiting_part_says_so_every_few_seconds() -> None:
         105.0,
         110.2,
     ]
+
+
+def test_a_token_lost_on_a_steady_link_is_gone_once_settled() -> None:
+    link = Link()
+    assert not link.observe(frozenset({"r1"}), 0.0)
+    assert link.since == 0.0
+    assert not link.settled(5.0, 5.0 + SETTLE / 2)
+    assert link.settled(5.0, 5.0 + 2 * SETTLE)
+
+
+def test_a_token_lost_with_the_router_is_waited_for_until_rejoin_after_the_link_is_back() -> None:
+    link = Link()
+    link.observe(frozenset({"r1"}), 0.0)
+    link.observe(frozenset(), 5.1)  # the router killed: its tokens went at 5.0
+    assert not link.up
+    assert not link.settled(5.0, 100.0)  # never while the link is down
+    assert link.observe(frozenset({"r2"}), 8.0)  # the router restarted
+    assert link.breaks == 1
+    assert not link.settled(5.0, 8.0 + REJOIN / 2)
+    assert link.settled(5.0, 8.0 + 2 * REJOIN)
+
+
+def test_another_router_is_a_break_even_if_no_look_saw_the_link_down() -> None:
+    link = Link()
+    link.observe(frozenset({"r1"}), 0.0)
+    assert link.observe(frozenset({"r2"}), 3.0)
+    assert link.since == 3.0
+    assert not link.observe(frozenset({"r2"}), 4.0)
