@@ -116,16 +116,9 @@ class RadioActor:
         says so: with the router lost, every token goes, and comes back with it."""
         now = time.monotonic()
         self.link.observe(self.bus.routers(), now)
-        alive = self.keys.alive("", "").rstrip("/") + "/"
-        for ev in events:
-            who = ev.key.removeprefix(alive)
-            if ev.alive:
-                self.departures.came(who)
-                self._on_token(who, alive=True)
-            else:
-                self.departures.went(who, now)
-        for who in self.departures.due(lambda lost_at: self.link.settled(lost_at, now)):
-            self._on_token(who, alive=False)
+        prefix = self.keys.alive("", "").rstrip("/") + "/"
+        for who, alive in self.departures.changes(events, prefix, self.link, now):
+            self._on_token(who, alive=alive)
 
     def _on_token(self, who: str, *, alive: bool) -> None:
         role, _, ident = who.partition("/")

@@ -130,16 +130,9 @@ class WorldActor:
         now = time.monotonic()
         if self.link.observe(self.bus.routers(), now):
             log.warning("swarm %s: back on the router after losing it", self.keys.swarm)
-        prefix = self.keys.alive("", "").rstrip("/")
-        for ev in events:
-            who = ev.key.removeprefix(prefix + "/")
-            if ev.alive:
-                self.departures.came(who)
-                self._on_token(who, alive=True)
-            else:
-                self.departures.went(who, now)
-        for who in self.departures.due(lambda lost_at: self.link.settled(lost_at, now)):
-            self._on_token(who, alive=False)
+        prefix = self.keys.alive("", "").rstrip("/") + "/"
+        for who, alive in self.departures.changes(events, prefix, self.link, now):
+            self._on_token(who, alive=alive)
 
     def _on_token(self, who: str, *, alive: bool) -> None:
         role, _, ident = who.partition("/")

@@ -17,8 +17,8 @@ start).
 from __future__ import annotations
 
 from collections import Counter
-from collections.abc import Callable
-from typing import Any
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -29,8 +29,12 @@ from coopsense.broker_sim.sensing import Sensing
 from coopsense.protocol.fault_schedule import FaultSchedule, when
 from coopsense.protocol.frames import ControlMsg, TickMsg
 from coopsense.protocol.keys import spec_of
+from coopsense.protocol.lifecycle import Link
 from coopsense.protocol.messages import Fault, FaultAck, ReadingsMsg, WorldState, f64, i32
 from coopsense.protocol.scenario import Scenario
+
+if TYPE_CHECKING:  # the events' type only: the model itself does no I/O
+    from coopsense.protocol.bus import LivelinessEvent
 
 FloatArray = NDArray[np.float64]
 
@@ -215,3 +219,20 @@ class Departures:
         for who in gone:
             del self.lost[who]
         return gone
+
+    def changes(
+        self, events: Sequence[LivelinessEvent], prefix: str, link: Link, now: float
+    ) -> list[tuple[str, bool]]:
+        """What liveliness events under `prefix` mean for the parts, in order: (who, True) for
+        a token that came, its part alive again at once; (who, False) for one that went, only
+        once `link.settled` says so (now, or at a later call)."""
+        out: list[tuple[str, bool]] = []
+        for event in events:
+            who = event.key.removeprefix(prefix)
+            if event.alive:
+                self.came(who)
+                out.append((who, True))
+            else:
+                self.went(who, now)
+        gone = self.due(lambda lost_at: link.settled(lost_at, now))
+        return out + [(who, False) for who in gone]

@@ -21,9 +21,8 @@ from pydantic import ValidationError
 
 from coopsense.protocol.checks import Rejected
 from coopsense.protocol.messages import ALL_MESSAGES, Message
-from coopsense.protocol.wire import DEFAULT_LIMITS, Limits
+from coopsense.protocol.wire import DEFAULT_LIMITS, MAGIC, Limits, check_opening
 
-MAGIC = b"CS"
 FORMAT = 1
 _HEAD = struct.Struct("<2sBBBBI")
 
@@ -66,10 +65,7 @@ def decode(
     if len(data) < _HEAD.size:
         raise Rejected("truncated", "shorter than the header")
     magic, fmt, kind, schema, reserved, hlen = _HEAD.unpack_from(data)
-    if magic != MAGIC:
-        raise Rejected("bad-magic")
-    if fmt != FORMAT:
-        raise Rejected("wrong-version", f"format {fmt}, expected {FORMAT}")
+    check_opening(magic, fmt, FORMAT)
     cls = _BY_KIND.get(kind)
     if cls is None:
         raise Rejected("unknown-kind", str(kind))

@@ -131,6 +131,15 @@ class Parsed(NamedTuple):
     floats: NDArray[np.float64] | None
 
 
+def check_opening(magic: bytes, fmt: int, expected: int) -> None:
+    """Every coopsense message, of either format, opens with MAGIC and its format number:
+    refuse any other opening (bad-magic), or another format (wrong-version)."""
+    if magic != MAGIC:
+        raise Rejected("bad-magic")
+    if fmt != expected:
+        raise Rejected("wrong-version", f"format {fmt}, expected {expected}")
+
+
 def encode(
     layout: Layout,
     ident: int,
@@ -257,10 +266,7 @@ def _preamble(
     if size < HEADER.size:
         raise Rejected("truncated", "shorter than the header")
     magic, fmt, kind, version, flags, k, ident, inc, tick, round_, degree = HEADER.unpack_from(data)
-    if magic != MAGIC:
-        raise Rejected("bad-magic")
-    if fmt != FORMAT:
-        raise Rejected("wrong-version", f"format {fmt}, expected {FORMAT}")
+    check_opening(magic, fmt, FORMAT)
     layout = layouts.get(kind)
     if layout is None:
         raise Rejected("unknown-kind", str(kind))
