@@ -1,20 +1,31 @@
-"""Three hosts on one machine, as network namespaces, for tests/cli/mission/test_netns.py.
+"""Three hosts on one machine, as network namespaces, for tests/cli/mission/test_netns.py and
+tests/cli/mission/test_routers.py.
 
 `Hosts.create` makes the namespaces ``cs-<pid>-<hex>-a``, ``-b`` and ``-c``, brings ``lo`` up in
-each and joins A to B and A to C with one veth pair each, addressed point to point::
+each and joins the hosts with one veth pair per link: a star (A-B, A-C: the default), a chain
+(A-B, B-C) or a full mesh (A-B, B-C, A-C). Each link is its own /24, 10.231.N.0, where a host
+keeps its own last octet (A .1, B .2, C .3), and its ends are called after the host they lead
+to (``to-a``, ``to-b``, ``to-c``)::
 
-    B 10.231.0.2 ---- veth ---- 10.231.0.1 A 10.231.0.1 ---- veth ---- 10.231.0.3 C
+    A 10.231.1.1 to-b ---- to-a 10.231.1.2 B      link A-B: 10.231.1.0/24
+    A 10.231.2.1 to-c ---- to-a 10.231.2.3 C      link A-C: 10.231.2.0/24
+    B 10.231.3.2 to-c ---- to-b 10.231.3.3 C      link B-C: 10.231.3.0/24
 
-A has the one address 10.231.0.1 on both links, so B and C reach it at the same endpoint, as two
-machines on a LAN reach a server (B and C do not reach each other, nor does the root namespace
-reach any of them). `Hosts.spawn` runs a command inside a host with ``ip netns exec``, and
-`Hosts.close` stops every process started in the hosts and deletes the namespaces.
+No host forwards, so a host reaches only its neighbours, each over their link and only at that
+link's addresses (nor does the root namespace reach any of them). `Hosts.addr` names a host's
+address on a link, `Hosts.set_link` brings a link down or up again (both ends, ``ip link set DEV
+down|up`` in each namespace: a cable pulled and plugged back), `Hosts.spawn` runs a command
+inside a host with ``ip netns exec``, and `Hosts.close` stops every process started in the hosts
+and deletes the namespaces.
 
-Run as a module inside host A, this file follows a mission like ``coopsense run`` does, then
+Run as a module inside a host, this file follows a mission like ``coopsense run`` does, then
 stops the swarm and writes what it saw as JSON::
 
-    python -m tests.netns follow -e tcp/10.231.0.1:7447 --scenario s.json --swarm x \\
-        --ready ready.txt --out result.json
+    python -m tests.netns follow -e tcp/10.231.1.1:7447 --scenario s.json --swarm x \\
+        --ready ready.txt --out result.json [--progress tick.txt]
+
+With ``--progress``, it keeps in that file the last tick it has seen (rewritten whole, at most
+ten times a second), for a test that acts mid-mission.
 """
 
 from __future__ import annotations
@@ -43,7 +54,13 @@ from coopsense.protocol.messages import MapReply, RadioStats, Stop, WorldState
 from coopsense.protocol.scenario import load_scenario
 
 REPO = Path(__file__).resolve().parent.parent
-HOST_ADDR = {"a": "10.231.0.1", "b": "10.231.0.2", "c": "10.231.0.3"}
+HOSTS = ("a", "b", "c")
+_OCTET = {"a": 1, "b": 2, "c": 3}  # a host's last octet, on every link it has
+_SUBNET = {("a", "b"): 1, ("a", "c"): 2, ("b", "c"): 3}  # the third octet of each link's /24
+Link = tuple[str, str]
+STAR: tuple[Link, ...] = (("a", "b"), ("a", "c"))
+CHAIN: tuple[Link, ...] = (("a", "b"), ("b", "c"))
+MESH: tuple[Link, ...] = (("a", "b"), ("b", "c"), ("a", "c"))
 _IP_TIMEOUT = 10.0
 
 
@@ -60,24 +77,47 @@ def _ip(*args: str, check: bool = True) -> subprocess.CompletedProcess[str]:
     return proc
 
 
+def _link(x: str, y: str) -> Link:
+    pair = (min(x, y), max(x, y))
+    if pair not in _SUBNET:
+        raise ValueError(f"no link between {x!r} and {y!r}: hosts are {', '.join(HOSTS)}")
+    return pair
+
+
+def link_addr(host: str, peer: str) -> str:
+    """``host``'s address on its link to ``peer`` (whether or not the hosts have that link)."""
+    return f"10.231.{_SUBNET[_link(host, peer)]}.{_OCTET[host]}"
+
+
+def dev(host: str, peer: str) -> str:
+    """The name, inside ``host``, of its end of the link to ``peer``."""
+    _link(host, peer)
+    return f"to-{peer}"
+
+
 @dataclass
 class Hosts:
     """Namespaces a, b, c (see the module docstring) and the processes started in them."""
 
     names: dict[str, str]
     log_dir: Path
+    links: tuple[Link, ...] = STAR
     procs: dict[str, subprocess.Popen[bytes]] = field(default_factory=dict)
     created: list[str] = field(default_factory=list)
 
     @classmethod
-    def create(cls, log_dir: Path) -> Hosts:
-        """Build the three hosts; raises NetnsUnavailableError where ip netns cannot be used."""
+    def create(cls, log_dir: Path, links: Sequence[Link] = STAR) -> Hosts:
+        """Build the three hosts joined by ``links``; raises NetnsUnavailableError where ip
+        netns cannot be used."""
         if os.geteuid() != 0:
             raise NetnsUnavailableError("network namespaces need root")
         if shutil.which("ip") is None:
             raise NetnsUnavailableError("no `ip` binary (install iproute2)")
+        wanted = tuple(_link(x, y) for x, y in links)
+        if len(set(wanted)) != len(wanted):
+            raise ValueError(f"a link given twice in {list(links)}")
         stem = f"cs-{os.getpid()}-{secrets.token_hex(2)}"
-        hosts = cls({h: f"{stem}-{h}" for h in HOST_ADDR}, log_dir)
+        hosts = cls({h: f"{stem}-{h}" for h in HOSTS}, log_dir, wanted)
         try:
             for name in hosts.names.values():
                 added = _ip("netns", "add", name, check=False)
@@ -92,22 +132,55 @@ class Hosts:
                         f"`ip netns exec {name} true` failed: {probe.stderr.strip()}"
                     )
                 _ip("-n", name, "link", "set", "lo", "up")
-            a = hosts.names["a"]
-            for peer in ("b", "c"):
-                here, there = f"to-{peer}", "eth0"
+            for x, y in wanted:
                 # Created straight inside the namespaces: no name is taken in the root one.
-                pair = ["type", "veth", "peer", "name", there, "netns", hosts.names[peer]]
-                _ip("link", "add", here, "netns", a, *pair)
-                for ns, dev, local, remote in (
-                    (a, here, HOST_ADDR["a"], HOST_ADDR[peer]),
-                    (hosts.names[peer], there, HOST_ADDR[peer], HOST_ADDR["a"]),
-                ):
-                    _ip("-n", ns, "addr", "add", f"{local}/32", "peer", f"{remote}/32", "dev", dev)
-                    _ip("-n", ns, "link", "set", dev, "up")
+                pair = ["type", "veth", "peer", "name", dev(y, x), "netns", hosts.names[y]]
+                _ip("link", "add", dev(x, y), "netns", hosts.names[x], *pair)
+                for here, there in ((x, y), (y, x)):
+                    ns, end = hosts.names[here], dev(here, there)
+                    _ip("-n", ns, "addr", "add", f"{link_addr(here, there)}/24", "dev", end)
+                    _ip("-n", ns, "link", "set", end, "up")
         except BaseException:
             hosts.close()
             raise
         return hosts
+
+    @staticmethod
+    def existing() -> list[str]:
+        """The names of every network namespace on the machine (``ip netns list``)."""
+        out = _ip("netns", "list", check=False).stdout
+        return [line.split()[0] for line in out.splitlines() if line.strip()]
+
+    def addr(self, host: str, peer: str) -> str:
+        """``host``'s address on its link to ``peer``, where ``peer`` reaches it."""
+        if _link(host, peer) not in self.links:
+            raise ValueError(f"hosts {host} and {peer} have no link")
+        return link_addr(host, peer)
+
+    def set_link(self, x: str, y: str, *, up: bool) -> None:
+        """Bring the link between ``x`` and ``y`` down or up, at both ends."""
+        if _link(x, y) not in self.links:
+            raise ValueError(f"hosts {x} and {y} have no link")
+        for here, there in ((x, y), (y, x)):
+            state = "up" if up else "down"
+            _ip("-n", self.names[here], "link", "set", dev(here, there), state)
+
+    def link_up(self, host: str, peer: str) -> bool:
+        """Whether ``host``'s end of its link to ``peer`` is administratively up."""
+        out = _ip("-n", self.names[host], "-j", "link", "show", "dev", dev(host, peer)).stdout
+        return "UP" in json.loads(out)[0]["flags"]
+
+    def tcp_peers(self, host: str, pid: int) -> set[str]:
+        """The remote ``address:port`` of every established TCP connection of ``pid`` in
+        ``host`` (as ``ss`` shows it)."""
+        out = subprocess.run(
+            ["ip", "netns", "exec", self.names[host], "ss", "-Htnp", "state", "established"],
+            capture_output=True,
+            text=True,
+            timeout=_IP_TIMEOUT,
+            check=False,
+        ).stdout
+        return {line.split()[3] for line in out.splitlines() if f"pid={pid}," in line}
 
     def spawn(self, host: str, name: str, args: Sequence[str]) -> subprocess.Popen[bytes]:
         """Start ``args`` inside ``host``, logging to ``<log_dir>/<name>.log``.
@@ -214,11 +287,34 @@ def _map_json(msg: MapReply) -> dict[str, Any]:
         "estimate": msg.estimate.tolist(),
         "known": msg.known.tolist(),
         "counts": dict(msg.counts),
+        "books": dict(msg.books),
+        "links": dict(msg.links),
     }
 
 
+def _note(path: Path, tick: int) -> None:
+    """Write ``tick`` to ``path`` whole: a reader never sees half of it."""
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(f"{tick}\n")
+    tmp.replace(path)
+
+
+def last_tick(path: Path) -> int:
+    """The last tick a follower run with ``--progress path`` has seen (-1: none yet)."""
+    try:
+        return int(path.read_text())
+    except (FileNotFoundError, ValueError):
+        return -1
+
+
 async def follow(
-    endpoint: str, scenario_file: Path, swarm: str, seconds: float, ready: Path, out: Path
+    endpoint: str,
+    scenario_file: Path,
+    swarm: str,
+    seconds: float,
+    ready: Path,
+    out: Path,
+    progress: Path | None = None,
 ) -> int:
     """Follow the mission to its final WorldState, fetch the maps and counts, stop the swarm."""
     sc = load_scenario(scenario_file)
@@ -228,7 +324,7 @@ async def follow(
     try:
         states = bus.subscribe(keys.world_state, maxlen=65536)
         await asyncio.to_thread(ready.write_text, "subscribed\n")
-        deadline = time.monotonic() + seconds
+        deadline, noted = time.monotonic() + seconds, 0.0
         while not result["final"] and time.monotonic() < deadline:
             try:
                 items = await asyncio.wait_for(states.get_batch(), 0.5)
@@ -239,6 +335,9 @@ async def follow(
                 result["states"] += 1
                 result["last_tick"] = max(result["last_tick"], state.tick)
                 result["final"] = result["final"] or state.final
+            if progress is not None and time.monotonic() >= noted + 0.1:
+                noted = time.monotonic()
+                await asyncio.to_thread(_note, progress, result["last_tick"])
         if result["final"]:
             maps = await _latest_replies(bus, keys.agent_map("*"), total - 1, n, 15.0)
             result["sensors"] = {
@@ -273,9 +372,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     cmd.add_argument("--timeout", type=float, default=60.0)
     cmd.add_argument("--ready", type=Path, required=True)
     cmd.add_argument("--out", type=Path, required=True)
+    cmd.add_argument("--progress", type=Path, default=None)
     args = parser.parse_args(argv)
     return asyncio.run(
-        follow(args.connect, args.scenario, args.swarm, args.timeout, args.ready, args.out)
+        follow(
+            args.connect,
+            args.scenario,
+            args.swarm,
+            args.timeout,
+            args.ready,
+            args.out,
+            args.progress,
+        )
     )
 
 

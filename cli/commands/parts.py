@@ -54,17 +54,22 @@ CheckpointDir = Annotated[
 ]
 
 
-@connection_options(only=("listen", "config", "cfg"))
+@connection_options(only=("connect", "listen", "config", "cfg"))
 def router(
     conn: Connection,
 ) -> None:
-    """Run a Zenoh router (multicast scouting off) until interrupted."""
+    """Run a Zenoh router (multicast scouting off) until interrupted.
+
+    With -e/--connect it joins other routers (one per site, say), which then route among
+    themselves; each part connects to its own site's router.
+    """
     conf = conn.bus(mode="router", listen=conn.listen or [free_tcp_endpoint()])
     try:
         node = Router(conf)
     except BusError as err:
         raise fail(f"cannot start the router: {err}", 1) from None
-    typer.echo(f"router listening on {', '.join(conf.listen)}", err=True)
+    towards = f", connecting to {', '.join(conf.connect)}" if conf.connect else ""
+    typer.echo(f"router listening on {', '.join(conf.listen)}{towards}", err=True)
 
     async def wait(stop: asyncio.Event) -> int:
         await stop.wait()

@@ -36,9 +36,10 @@ def test_every_command_that_joins_a_swarm_takes_every_connection_option(name: st
     assert {k: options.get(k) for k in EXPECTED} == EXPECTED
 
 
-def test_the_router_takes_only_where_it_listens_and_its_zenoh_config() -> None:
+def test_the_router_takes_where_it_listens_the_routers_it_joins_and_its_zenoh_config() -> None:
     options = _options("router")
-    assert {k for k in EXPECTED if k in options} == {"listen", "config", "cfg"}
+    assert {k for k in EXPECTED if k in options} == {"connect", "listen", "config", "cfg"}
+    assert options["connect"] == EXPECTED["connect"]
 
 
 def test_the_options_reach_the_command_gathered_and_checked(tmp_path: Path) -> None:

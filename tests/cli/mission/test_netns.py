@@ -1,9 +1,9 @@
 """One mission over three hosts: network namespaces joined by veth pairs (see tests/netns.py).
 
 Host A runs `coopsense router` and `coopsense world` (world, radio, fusion centre); B and C each
-run `coopsense agents` for half of the sensors and reach A only over their veth link, at the
-endpoint a second machine would use. A follower inside A watches the mission end, fetches every
-map and the radio's counts over Zenoh, and stops the swarm.
+run `coopsense agents` for half of the sensors and reach A only over their veth link, at A's
+address on that link, as a second machine would. A follower inside A watches the mission end,
+fetches every map and the radio's counts over Zenoh, and stops the swarm.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from coopsense.agents.coverage import mission_ticks
 from coopsense.agents.fusion import VARIANTS
 from coopsense.broker_sim.reference import run_reference
 from coopsense.protocol.scenario import load_scenario
-from tests.netns import HOST_ADDR, Hosts, NetnsUnavailableError
+from tests.netns import Hosts, NetnsUnavailableError
 
 pytestmark = [pytest.mark.netns, pytest.mark.slow, pytest.mark.timeout(240)]
 
@@ -89,10 +89,12 @@ def test_a_mission_spread_over_three_hosts(hosts: Hosts, tmp_path: Path) -> None
     scenario.write_text(json.dumps(SCENARIO))
     sc = load_scenario(scenario)
     total, n = mission_ticks(sc), sc.sensors.count
-    endpoint = f"tcp/{HOST_ADDR['a']}:{PORT}"
-    common = ["-e", endpoint, "--scenario", str(scenario), "--swarm", f"netns-{os.getpid()}"]
+    # where each host reaches the router in A: over its own link (A too, at one of its addresses)
+    reach = {h: f"tcp/{hosts.addr('a', 'c' if h == 'c' else 'b')}:{PORT}" for h in "abc"}
+    common = ["--scenario", str(scenario), "--swarm", f"netns-{os.getpid()}"]
+    listen = [arg for peer in "bc" for arg in ("-l", f"tcp/{hosts.addr('a', peer)}:{PORT}")]
 
-    router = hosts.python("a", "router", "-m", "coopsense", "router", "-l", endpoint)
+    router = hosts.python("a", "router", "-m", "coopsense", "router", *listen)
     wait_for(
         lambda: "router listening" in hosts.log("router") or router.poll() is not None,
         20,
@@ -103,14 +105,25 @@ def test_a_mission_spread_over_three_hosts(hosts: Hosts, tmp_path: Path) -> None
 
     ready, out = tmp_path / "ready", tmp_path / "result.json"
     watch = ["--timeout", "60", "--ready", str(ready), "--out", str(out)]
-    follower = hosts.python("a", "follower", "-m", "tests.netns", "follow", *common, *watch)
+    follower = hosts.python(
+        "a", "follower", "-m", "tests.netns", "follow", "-e", reach["a"], *common, *watch
+    )
     wait_for(lambda: ready.exists() or follower.poll() is not None, 20, "the follower in A", hosts)
     assert ready.exists(), hosts.logs()
 
-    world = hosts.python("a", "world", "-m", "coopsense", "world", *common)
+    world = hosts.python("a", "world", "-m", "coopsense", "world", "-e", reach["a"], *common)
     agents = {
         host: hosts.python(
-            host, f"agents-{host}", "-m", "coopsense", "agents", "--ids", ids, *common
+            host,
+            f"agents-{host}",
+            "-m",
+            "coopsense",
+            "agents",
+            "--ids",
+            ids,
+            "-e",
+            reach[host],
+            *common,
         )
         for host, ids in GROUPS.items()
     }
@@ -176,6 +189,6 @@ def test_a_mission_spread_over_three_hosts(hosts: Hosts, tmp_path: Path) -> None
     for i, reply in sensors.items():
         assert reply["counts"]["frames-in"] == delivered[i]
     for host in GROUPS:
-        received, transmitted = hosts.link_bytes(host, "eth0")
+        received, transmitted = hosts.link_bytes(host, "to-a")
         assert received > 10_000, f"{host} received only {received} bytes"
         assert transmitted > 10_000, f"{host} sent only {transmitted} bytes"
