@@ -27,9 +27,11 @@ import os
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 from coopsense.agents.actor import Heard, SensorActor
 from coopsense.agents.coverage import mission_ticks
+from coopsense.agents.node import SensorNode
 from coopsense.protocol.bus import Bus, BusConfig, InboxClosed, IncomingQuery, Received, Token
 from coopsense.protocol.checks import Context
 from coopsense.protocol.claims import SETTLE, Claim, refused
@@ -87,6 +89,7 @@ class SensorHost:
         self.saved_tick = dict.fromkeys(self.ids, -1)
         self.stopping = False
         self.pending = FaultSchedule()  # faults taken, not applied yet
+        self.crashed: list[dict[str, Any]] = []  # the books of the sensors killed here
         self.outbox: list[tuple[int, WireMessage]] = []
         self._flush_due = False
         self.world = bus.watch_liveliness(self.keys.alive("world", 0))
@@ -314,6 +317,7 @@ class SensorHost:
                 rejected=dict(self.rejects.counts),
                 published_bytes=self.tx.bytes + self.control.bytes,
                 published=self.tx.published + self.control.published,
+                crashed=self.crashed,
             )
             query.reply(encode(stats))
 
@@ -339,6 +343,7 @@ class SensorHost:
                 task = self.tasks.pop(i, None)
                 if task is not None:
                     await asyncio.gather(task, return_exceptions=True)
+                self.crashed.append(crash_record(actor.node))
                 log.warning("sensor %d killed", i)
             elif fault.kind == "restart" and i not in self.actors:
                 self.incarnation[i] += 1
@@ -369,6 +374,18 @@ class SensorHost:
             return self._path(i).read_bytes()
         except FileNotFoundError:
             return None
+
+
+def crash_record(node: SensorNode) -> dict[str, Any]:
+    """What a killed sensor held, at its crash, for the books (`HostStats.crashed`)."""
+    stream = node.stream
+    return {
+        "sensor": node.id,
+        "incarnation": node.incarnation,
+        "tick": node.completed_tick,
+        "books": {} if stream is None else stream.books(),
+        "links": {} if stream is None else stream.link_books(),
+    }
 
 
 class WorldGoneError(StatedFailure):

@@ -34,7 +34,7 @@ from coopsense.agents.filters import PaperConsensus, RatioConsensus
 from coopsense.agents.flocking import FlockingParams, flocking_control
 from coopsense.agents.fusion import STREAM, TemporalFusion, maps_of
 from coopsense.agents.link_memory import LinkMemory
-from coopsense.agents.streaming import RunningSumSensor
+from coopsense.agents.streaming import NEVER, RunningSumSensor, epoch_of
 from coopsense.protocol.frames import Beacon, ControlMsg, RoundFrame, TickMsg, WireMessage
 from coopsense.protocol.messages import MapReply, f64
 from coopsense.protocol.scenario import Scenario
@@ -136,12 +136,20 @@ class SensorNode:
         if msg.sensor != self.id or msg.tick <= self.completed_tick:
             self.counts["stale-tick"] += 1
             return
+        self._first_tick(msg.tick)
         if self.stream is not None:
             self.stream.inject(msg.cells, msg.values, msg.variances)
         self.counts["skipped-ticks"] += 1
 
+    def _first_tick(self, tick: int) -> None:
+        """The first tick this incarnation hears of: a link into it born before was not its
+        own but a previous incarnation's (`RunningSumSensor.since`)."""
+        if self.stream is not None and self.stream.since == NEVER:
+            self.stream.since = epoch_of(tick, 0)
+
     def on_bundle(self, tick: int, round_: int, frames: list[Frame]) -> list[WireMessage]:
         """The frames delivered for (tick, round); an empty list is a round nobody was heard."""
+        self._first_tick(tick)
         current = self._current_incarnations(frames)
         if self.phase is Phase.IDLE or (tick, round_) != (self.tick, self.round):
             self.counts["stale-bundle"] += 1
@@ -263,6 +271,7 @@ class SensorNode:
     def _start(self, msg: TickMsg) -> list[WireMessage]:
         self.phase, self.tick, self.round = Phase.BEACON, msg.tick, 0
         self.current, self._msg = None, msg
+        self._first_tick(msg.tick)
         if self.stream is not None:
             self.stream.inject(msg.cells, msg.values, msg.variances)
         self.counts["frames-out"] += 1

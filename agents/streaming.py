@@ -36,10 +36,19 @@ says, per sender, the newest frame taken from it. j takes back sigma_final - rho
 report, or sigma_final - baseline once i has taken j's frames past the close without
 reporting the link (it never held it). What stays stranded is what was on a link whose ends
 never hear each other again: total injected = mass held + in flight on live links + stranded.
+
+A sensor that crashes takes its mass with it, and a new incarnation of it starts every link
+afresh. Its neighbours, hearing the new incarnation, forget their links with the old one in
+both directions (`forget`): what was on them is stranded, and each end keeps the link's total
+in its books (`link_books`' "forgot_out" and "forgot_in"), so the swarm's books still match
+up. The new incarnation takes no link born before its first tick (`since`): those were the
+old one's. `swarm_mass_error` then balances to rounding once each crashed incarnation's books,
+taken at its crash, are counted: its mass held then as lost.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -148,6 +157,11 @@ class RunningSumSensor:
     closing: dict[int, dict[int, _Closing]] = field(default_factory=dict)  # by (i, epoch)
     closed: dict[tuple[int, int], _Report] = field(default_factory=dict)  # by (j, epoch)
     reclaim_acks: dict[tuple[int, int], int] = field(default_factory=dict)  # -> tick said
+    # links into me born before this (my first tick's seq) were my previous incarnation's
+    since: int = NEVER
+    # links with a previous incarnation of their other end: (other end, epoch, z total)
+    forgot_out: list[tuple[int, int, float]] = field(default_factory=list)  # sent on them
+    forgot_in: list[tuple[int, int, float]] = field(default_factory=list)  # credited on them
     stale: int = 0
     links_born: int = 0
     links_died: int = 0
@@ -356,8 +370,8 @@ class RunningSumSensor:
             self.closed[(j, link.epoch)] = _Report(cells, link.rho[cells], link.credited())
             del self.into[j]
             link = None
-        if row < 0:
-            return None
+        if row < 0 or epoch < self.since:
+            return None  # not for me, or for my previous incarnation
         if link is None:
             c = self.n_cells
             link = self.into[j] = _Incoming(
@@ -448,9 +462,20 @@ class RunningSumSensor:
         return out
 
     def forget(self, j: int) -> None:
-        """Sensor j is gone (or reborn as a new incarnation): drop both links with it."""
-        self.out.pop(j, None)
-        self.into.pop(j, None)
+        """Sensor j is reborn as a new incarnation: drop every link with the old one, live or
+        closing, in both directions. What they carried is stranded; their totals stay in the
+        books (`forgot_out`, `forgot_in`), for `swarm_mass_error` to match with the old
+        incarnation's books at its crash."""
+        out = self.out.pop(j, None)
+        if out is not None:
+            self.forgot_out.append((j, out.epoch, out.sent(self.sigma)))
+        for e, c in sorted(self.closing.pop(j, {}).items()):
+            self.forgot_out.append((j, e, float(np.add.reduce(c.sigma[:, 1] - c.baseline[:, 1]))))
+        into = self.into.pop(j, None)
+        if into is not None:
+            self.forgot_in.append((j, into.epoch, into.credited()))
+        for key in [k for k in sorted(self.closed) if k[0] == j]:
+            self.forgot_in.append((j, key[1], self.closed.pop(key).credited))
         self.seen.pop(j, None)
         self.seen_tick.pop(j, None)
 
@@ -496,29 +521,50 @@ class RunningSumSensor:
             ],
             "into": [[j, link.epoch, link.credited()] for j, link in self.into.items()],
             "closed": [[j, e, r.credited] for (j, e), r in self.closed.items()],
+            "forgot_out": [[i, e, z] for i, e, z in self.forgot_out],
+            "forgot_in": [[j, e, z] for j, e, z in self.forgot_in],
         }
 
 
 _EVERY_CELL = slice(None)
 
 
-def swarm_mass_error(books: dict[int, dict[str, float]], links: dict[int, dict[str, Any]]) -> float:
-    """|held + in flight - injected| of the information (z) over the whole swarm, relative to
-    what was injected, from each sensor's `books` and `link_books` (a run with no crash: every
-    sensor that ever held mass reports).
+Books = dict[str, float]
+LinkBooks = dict[str, Any]
+
+
+def swarm_mass_error(
+    books: dict[int, Books],
+    links: dict[int, LinkBooks],
+    crashed: Sequence[tuple[int, Books, LinkBooks]] = (),
+) -> float:
+    """|held + lost + in flight - injected| of the information (z) over the whole swarm,
+    relative to what was injected, from each running sensor's `books` and `link_books` and
+    each crashed incarnation's, taken at its crash (`crashed`: (sensor, books, link books));
+    what a crashed one held then is lost (`lost_mass`).
 
     In flight on a link j -> i, live or dead and not yet taken back, is what j sent on it
     minus what i credited on it (nothing, if i never held it). A frame counted twice, or a
     share created, shows here; the local books cannot see it.
     """
+    every = [*links.items(), *((i, lb) for i, _, lb in crashed)]
     credited: dict[tuple[int, int, int], float] = {}
-    for i, book in links.items():
-        for j, epoch, z in [*book["into"], *book["closed"]]:
+    for i, book in every:
+        for j, epoch, z in [*book["into"], *book["closed"], *book.get("forgot_in", ())]:
             credited[(int(j), i, int(epoch))] = z
     in_flight = 0.0
-    for j, book in links.items():
-        for i, epoch, sent in [*book["out"], *book["closing"]]:
+    for j, book in every:
+        for i, epoch, sent in [*book["out"], *book["closing"], *book.get("forgot_out", ())]:
             in_flight += sent - credited.get((j, int(i), int(epoch)), 0.0)
-    total_in = sum(b["injected_z"] for b in books.values())
-    balance = sum(b["held_z"] for b in books.values()) + in_flight
+    ledgers = [*books.values(), *(b for _, b, _ in crashed)]
+    total_in = sum(b["injected_z"] for b in ledgers)
+    balance = sum(b["held_z"] for b in ledgers) + in_flight
     return abs(balance - total_in) / total_in if total_in > 0 else 0.0
+
+
+def lost_mass(books: dict[int, Books], crashed: Sequence[tuple[int, Books, LinkBooks]]) -> float:
+    """The information (z) crashed incarnations held at their crash, relative to what the
+    whole swarm injected (theirs included)."""
+    total_in = sum(b["injected_z"] for b in [*books.values(), *(b for _, b, _ in crashed)])
+    lost = sum(b["held_z"] for _, b, _ in crashed)
+    return lost / total_in if total_in > 0 else 0.0

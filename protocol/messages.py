@@ -278,13 +278,21 @@ class RadioStats(Message):
 
 class HostStats(Message):
     """A host -> whoever asks: what it refused, by reason, and what it published (payload
-    bytes, messages); its sensors' own counts are in their map replies."""
+    bytes, messages); its sensors' own counts are in their map replies.
+
+    `crashed` has one entry per sensor this process killed (a `kill` fault: crash-stop), the
+    streaming filter's books it held at that moment, which went with it: {"sensor": id,
+    "incarnation": n, "tick": its last completed tick, "books": `RunningSumSensor.books()`,
+    "links": `.link_books()`} (empty books without the streaming filter).
+    `agents.streaming.swarm_mass_error` counts them, the mass held then as lost. A process
+    that dies (SIGKILL) takes its own sensors' books, and this list, with it."""
 
     KIND = 13
     host: Annotated[str, Field(max_length=200)]
     rejected: dict[str, int] = Field(default_factory=dict)
     published_bytes: NonNegInt = 0
     published: NonNegInt = 0
+    crashed: list[dict[str, Any]] = Field(default_factory=list)
 
 
 ALL_MESSAGES: tuple[type[Message], ...] = (

@@ -29,7 +29,7 @@ from numpy.typing import NDArray
 
 from coopsense.agents.coverage import mission_ticks
 from coopsense.agents.fusion import maps_of
-from coopsense.agents.streaming import swarm_mass_error
+from coopsense.agents.streaming import lost_mass, swarm_mass_error
 from coopsense.cli.mission.secrets import make_tls, write_users
 from coopsense.cli.mission.supervisor import MissionFailedError, RestartIntensity, Supervisor
 from coopsense.protocol.access import ADMIN, BROKER, AccessPlan, router_settings
@@ -79,9 +79,25 @@ class EmulatorResult:
     restarts: dict[str, int] = field(default_factory=dict)  # workers started again, by name
 
     def mass_error(self) -> float:
-        """The streaming filter's swarm-wide books (`agents.streaming.swarm_mass_error`)."""
+        """The streaming filter's swarm-wide books (`agents.streaming.swarm_mass_error`),
+        the books of the sensors killed (`HostStats.crashed`) counted, their mass as lost."""
         books = {i: b for i, b in enumerate(self.sensor_books) if b}
-        return swarm_mass_error(books, self.sensor_links)
+        return swarm_mass_error(books, self.sensor_links, self.crashed_books())
+
+    def crashed_books(self) -> list[tuple[int, dict[str, float], dict[str, Any]]]:
+        """(sensor, books, link books) of every sensor killed in the mission, at its crash."""
+        return [
+            (int(c["sensor"]), c["books"], c["links"])
+            for h in self.hosts
+            for c in h.crashed
+            if c["books"]
+        ]
+
+    def lost_mass(self) -> float:
+        """The information the killed sensors held at their crash, as a share of what the
+        swarm injected (`agents.streaming.lost_mass`)."""
+        books = {i: b for i, b in enumerate(self.sensor_books) if b}
+        return lost_mass(books, self.crashed_books())
 
     @property
     def ticks_per_second(self) -> float:

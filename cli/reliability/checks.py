@@ -85,6 +85,7 @@ def emulate(
     during: Callable[[str, AccessPlan | None], Coroutine[Any, Any, Any]] | None = None,
     *,
     secure: bool = False,
+    timeout: float = _RUN_TIMEOUT,
 ) -> EmulatorResult:
     run = run_emulated(
         sc,
@@ -95,7 +96,7 @@ def emulate(
         during=during,
         secure=secure,
     )
-    return asyncio.run(asyncio.wait_for(run, _RUN_TIMEOUT))
+    return asyncio.run(asyncio.wait_for(run, timeout))
 
 
 def truth_of(sc: Scenario) -> FloatArray:
@@ -684,7 +685,8 @@ def report(checks: list[Check]) -> str:
         "measured here only: real time at 15 ms phases is the most sensitive to the machine's",
         "load, and a test must not fail for a busy machine). Each mission runs over",
         "Zenoh on loopback with 10 sensors; a check passes only if its fault demonstrably",
-        "happened and its criterion held.",
+        "happened and its criterion held. A nemesis row comes from `coopsense reliability",
+        "--nemesis SECONDS --seed S --report`: one real-time mission under random faults.",
         "",
         "| scenario | injected | criterion | measured | result |",
         "|---|---|---|---|---|",
@@ -710,6 +712,24 @@ def _cell(text: str) -> str:
     return text.replace("|", "\\|")
 
 
+def append_row(out: Path, check: Check) -> None:
+    """Add `check`'s row to the report at `out`, after its table's last row, keeping the rest
+    (a new report with that one row if there is none)."""
+    text = out.read_text() if out.exists() else ""
+    row = report([check]).rstrip("\n").rsplit("\n", 1)[-1]
+    lines = text.rstrip("\n").split("\n")
+    rows = [k for k, line in enumerate(lines) if line.startswith("|")]
+    if not rows:
+        text = report([check])
+    else:
+        lines.insert(rows[-1] + 1, row)
+        text = "\n".join(lines) + "\n"
+    tmp = out.with_suffix(".tmp")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp.write_text(text)
+    tmp.replace(out)
+
+
 def write_report(
     names: Sequence[str], out: Path, progress: Callable[[Check], None] | None = None
 ) -> list[Check]:
@@ -718,8 +738,12 @@ def write_report(
         checks.append(run_check(name))
         if progress is not None:
             progress(checks[-1])
+    text = report(checks)
+    if out.exists():  # the nemesis rows (`append_row`) stay: no check makes them again
+        kept = [line for line in out.read_text().splitlines() if line.startswith("| nemesis")]
+        text += "".join(f"{line}\n" for line in kept)
     tmp = out.with_suffix(".tmp")
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp.write_text(report(checks))
+    tmp.write_text(text)
     tmp.replace(out)
     return checks

@@ -1,9 +1,11 @@
 """The running-sums filter, sensor by sensor, by hand: nothing lost, nothing counted twice,
 and frames that carry only what their receivers do not hold yet."""
 
+from typing import Any
+
 import numpy as np
 
-from coopsense.agents.streaming import RunningSumSensor, swarm_mass_error
+from coopsense.agents.streaming import RunningSumSensor, epoch_of, lost_mass, swarm_mass_error
 from coopsense.protocol.frames import RoundFrame
 
 
@@ -171,3 +173,46 @@ def test_a_held_cell_keeps_its_mass_and_the_ratio_stays_unbiased() -> None:
     expected = start[0, 0] / start[0, 1]
     for s in sensors:
         assert abs(s.estimate()[0][0] - expected) <= 1e-3 * 2.0
+
+
+def crash_books(s: RunningSumSensor) -> tuple[int, dict[str, float], dict[str, Any]]:
+    return (s.me, s.books(), s.link_books())
+
+
+def test_the_books_balance_over_a_crash_and_a_restart_once_the_crashed_mass_counts_lost() -> None:
+    sensors = swarm(3)
+    all_to_all = {0: [1, 2], 1: [0, 2], 2: [0, 1]}
+    exchange(sensors, 0, 1, all_to_all)
+    exchange(sensors, 0, 2, all_to_all, lost={(0, 2), (2, 1)})  # mass in flight both ways
+    exchange(sensors, 1, 1, {0: [1], 1: [0, 2], 2: [0, 1]})  # 0 drops 2: a link closing
+    assert sensors[0].closing
+    assert sensors[2].closed  # 2 reports it ... and crashes before 0 hears the report
+    crashed = [crash_books(sensors[2])]
+    held = crashed[0][1]["held_z"]
+    # the swarm goes on for a while naming 2, which hears nothing: its mass is gone
+    alive = sensors[:2]
+    for r in (2, 3):
+        exchange(alive, 1, r, {0: [1], 1: [0, 2]})
+    # 2 restarts as a new incarnation, first tick 2: it takes no link born before
+    reborn = RunningSumSensor(2, me=2, refresh=10**6)
+    reborn.since = epoch_of(2, 0)
+    reborn.inject(np.array([0]), np.array([14.0]), np.array([1.5]))
+    # 0 hears the new incarnation (its beacon, say) and forgets every link with the old one,
+    # before it credits anything of the new one's (as a node does); 1 has not heard it yet
+    # and still names it, on the old incarnation's link
+    alive[0].forget(2)
+    assert not alive[0].closing  # no taking back from the new one what the old one held
+    exchange([*alive, reborn], 2, 1, {0: [1], 1: [0, 2], 2: [0]}, lost={(2, 1)})
+    assert 1 not in reborn.into  # not taken: the link is the old incarnation's
+    assert 2 in alive[0].into
+    alive[1].forget(2)
+    sensors = [*alive, reborn]
+    for r in range(40):
+        exchange(sensors, 3 + r // 5, r % 5 + 1, all_to_all)
+    books = {s.me: s.books() for s in sensors}
+    links = {s.me: s.link_books() for s in sensors}
+    assert swarm_mass_error(books, links, crashed) < 1e-12
+    assert swarm_mass_error(books, links) > 1e-3  # without the crash, a hole in the books
+    injected = sum(b["injected_z"] for b in books.values()) + crashed[0][1]["injected_z"]
+    assert np.isclose(lost_mass(books, crashed), held / injected)
+    assert 0 < lost_mass(books, crashed) < 1
