@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from coopsense.protocol.bus import Inbox, Received
+from coopsense.protocol.bus import Inbox, LivelinessEvent, Received
 from coopsense.protocol.codec import decode
 from coopsense.protocol.messages import WorldState
 
@@ -62,3 +62,11 @@ def wait_for_json(path: Path, timeout: float) -> dict[str, object]:
         assert isinstance(doc, dict)
         return doc
     pytest.fail(f"{path} was not written within {timeout} s")
+
+
+async def token_event(inbox: Inbox[LivelinessEvent], key: str, *, alive: bool) -> None:
+    """Wait for the token `key` to appear (alive) or go (bounded by the caller)."""
+    while True:
+        for event in await inbox.get_batch():
+            if event.key == key and event.alive == alive:
+                return

@@ -6,7 +6,6 @@ import contextlib
 import json
 import signal
 import subprocess
-import time
 from pathlib import Path
 
 import numpy as np
@@ -17,24 +16,11 @@ from coopsense.protocol.codec import decode
 from coopsense.protocol.keys import Keys
 from coopsense.protocol.messages import MapReply
 from tests.conftest import OpenClient
-from tests.processes import log_line, spawn, world_at, world_final
+from tests.processes import log_line, spawn, token_event, wait_for_json, world_at, world_final
 
 pytestmark = pytest.mark.slow
 
 SMALL = {"seed": 3, "ticks": 30, "sensors": {"count": 4}}
-
-
-def wait_for_json(path: Path, timeout: float) -> dict[str, object]:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        try:
-            doc = json.loads(path.read_text())
-        except (OSError, ValueError):  # not written yet, or half written
-            time.sleep(0.2)
-            continue
-        assert isinstance(doc, dict)
-        return doc
-    pytest.fail(f"{path} was not written within {timeout} s")
 
 
 def test_world_out_writes_the_summary_metrics_and_figures_at_the_end(
@@ -69,14 +55,6 @@ def test_world_out_writes_the_summary_metrics_and_figures_at_the_end(
             proc.wait(timeout=30)
     summary = (tmp_path / "world.log").read_text()
     assert "Map error" in summary  # the same summary table as `coopsense run`
-
-
-async def token_event(inbox: Inbox[LivelinessEvent], key: str, *, alive: bool) -> None:
-    """Wait for the token `key` to appear (alive) or go (bounded by the caller)."""
-    while True:
-        for event in await inbox.get_batch():
-            if event.key == key and event.alive == alive:
-                return
 
 
 async def seen(inbox: Inbox[LivelinessEvent], key: str, *, alive: bool) -> None:

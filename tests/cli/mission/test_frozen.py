@@ -12,20 +12,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from coopsense.protocol.bus import Inbox, LivelinessEvent
 from coopsense.protocol.codec import decode
 from coopsense.protocol.keys import Keys
 from coopsense.protocol.messages import MapReply
 from tests.conftest import OpenClient
-from tests.processes import log_line, spawn, wait_for_json, world_at
+from tests.processes import log_line, spawn, token_event, wait_for_json, world_at
 
 LEASE = 2.0  # seconds; zenoh's default (10 s) could not lapse within the freeze below
 FREEZE = 3 * LEASE
-
-
-async def _token(inbox: Inbox[LivelinessEvent], key: str, *, alive: bool) -> None:
-    while not any(e.key == key and e.alive == alive for e in await inbox.get_batch()):
-        pass
 
 
 @pytest.mark.slow
@@ -64,7 +58,7 @@ async def test_a_batch_frozen_past_its_lease_is_declared_gone_and_rejoins_after(
         thaw_at = loop.time() + FREEZE
         try:
             # gone while still frozen: the lease, not a goodbye, took the token
-            await asyncio.wait_for(_token(alive, keys.alive("sensor", 2), alive=False), FREEZE)
+            await asyncio.wait_for(token_event(alive, keys.alive("sensor", 2), alive=False), FREEZE)
             await asyncio.sleep(max(0.0, thaw_at - loop.time()))
         finally:
             os.kill(frozen.pid, signal.SIGCONT)
