@@ -60,7 +60,9 @@ class Limits:
     """Hard limits on what a decoder accepts (this format's and `protocol.codec`'s)."""
 
     max_bytes: int = 16 * 1024 * 1024
-    max_header_bytes: int = 64 * 1024  # protocol.codec's JSON header
+    # protocol.codec's JSON header: a mission's history carries its whole fault log there
+    # (a 30-minute nemesis logs about 1,000 entries, over 64 KiB)
+    max_header_bytes: int = 4 * 1024 * 1024
     max_rows: int = 16 * 1024 * 1024  # rows of a block (a block of bytes may fill a message)
 
 

@@ -376,7 +376,13 @@ CASES = [
     Case("length-1", WORLD, header("length", lambda n: n - 1), "malformed", "not JSON"),
     Case("length=0", WORLD, header("length", 0), "malformed", "not JSON"),
     Case("length=past-the-end", WORLD, header("length", 10**4), "truncated", "header"),
-    Case("length>max_header", WORLD, header("length", 2**16 + 1), "oversized", "header"),
+    Case(
+        "length>max_header",
+        WORLD,
+        header("length", DEFAULT_LIMITS.max_header_bytes + 1),
+        "oversized",
+        "header",
+    ),
     Case("length=2**32-1", WORLD, header("length", 2**32 - 1), "oversized", "header"),
     Case("json:not-json", WORLD, text(lambda t: t[:-1]), "malformed", "not JSON"),
     Case("json:not-utf8", WORLD, text(lambda t: t[:-2] + b"\xff}"), "malformed", "not JSON"),
@@ -538,3 +544,25 @@ def test_random_changes_to_valid_messages_get_a_documented_verdict_and_reach_eve
     assert seen["out-of-range"] >= 10, seen
     assert seen["non-finite"] >= 3, seen
     assert seen["accepted"] >= 20, seen  # a changed float or digit is still a valid message
+
+
+def test_a_long_missions_history_with_its_whole_fault_log_round_trips() -> None:
+    """A 30-minute nemesis logs about a thousand faults; its history must still be read."""
+    n, ticks = 10, 7248
+    faults = [
+        {"kind": "kill", "tick": t, "wall": t / 4.0, "sensors": [t % n, (t + 3) % n]}
+        for t in range(0, 3000, 2)
+    ]
+    msg = HistoryReply(
+        ticks=ticks,
+        n=n,
+        dims=2,
+        trajectory=f64(np.zeros((ticks + 1, n * 2))),
+        leader=f64(np.zeros((ticks, 2))),
+        late=i64(np.zeros(n, dtype=np.int64)),
+        wall_seconds=1800.0,
+        faults=faults,
+    )
+    data = encode(msg)
+    assert len(json.dumps(faults)) > 64 * 1024  # the old limit's worth, and more
+    assert decode(data, HistoryReply).faults == faults
