@@ -17,23 +17,17 @@ Only = Annotated[
     list[str] | None,
     typer.Option("--only", help=f"Run only these checks: {', '.join(ALL)}."),
 ]
-NemesisSeconds = Annotated[
-    float | None,
-    typer.Option(
-        "--nemesis",
-        help="Instead of the checks: run a real-time mission with random faults for this many "
-        "seconds (then a final heal and quiet ticks) and judge it; exit 0 on pass, 1 on fail.",
-    ),
-]
+_NEMESIS = (
+    "Instead of the checks: run a real-time mission with random faults for this many seconds "
+    "(then a final heal and quiet ticks) and judge it; exit 0 on pass, 1 on fail."
+)
+_SIGNALS = (
+    "The nemesis also sends real signals to sensor workers (SIGSTOP, SIGKILL); the books are "
+    "then not judged (the process takes them with it)."
+)
+NemesisSeconds = Annotated[float | None, typer.Option("--nemesis", help=_NEMESIS)]
 Seed = Annotated[int, typer.Option("--seed", help="The nemesis's seed (its faults, the mission).")]
-Signals = Annotated[
-    bool,
-    typer.Option(
-        "--signals",
-        help="The nemesis also sends real signals to sensor workers (SIGSTOP, SIGKILL); the "
-        "books are then not judged (the process takes them with it).",
-    ),
-]
+Signals = Annotated[bool, typer.Option("--signals", help=_SIGNALS)]
 Report = Annotated[
     bool,
     typer.Option("--report", help="Add the nemesis's row to the report (--out)."),
