@@ -357,7 +357,6 @@ class Case:
     reason: str
     says: str = ""  # what the verdict's detail names
     limits: Limits = DEFAULT_LIMITS
-    bug: str = ""  # a decoder bug: the case is expected to fail (strictly) until it is fixed
 
 
 WORLD = "world"
@@ -494,19 +493,7 @@ def test_the_cases_have_unique_names() -> None:
     assert len(names) == len(set(names))
 
 
-@pytest.mark.parametrize(
-    "case",
-    [
-        pytest.param(
-            c,
-            id=f"{c.sample}/{c.name}",
-            marks=[pytest.mark.xfail(strict=True, raises=AssertionError, reason=c.bug)]
-            if c.bug
-            else [],
-        )
-        for c in CASES
-    ],
-)
+@pytest.mark.parametrize("case", CASES, ids=lambda c: f"{c.sample}/{c.name}")
 def test_each_field_corrupted_alone_is_refused_for_its_reason(case: Case) -> None:
     msg = SAMPLES[case.sample]
     cls = type(msg)

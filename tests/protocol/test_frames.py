@@ -241,7 +241,6 @@ class Case:
     says: str = ""  # what the verdict's detail names
     limits: Limits = DEFAULT_LIMITS
     prepare: Callable[[Sample], Sample] | None = None  # a valid variant of the sample first
-    bug: str = ""  # a checker bug: the case is expected to fail (strictly) until it is fixed
 
 
 def samples() -> dict[str, Sample]:
@@ -718,19 +717,7 @@ def test_the_cases_have_unique_names_and_cover_every_block_of_a_round_frame() ->
     assert set(RoundFrame.LAYOUT.by_name) <= broken
 
 
-@pytest.mark.parametrize(
-    "case",
-    [
-        pytest.param(
-            c,
-            id=f"{c.sample}/{c.name}",
-            marks=[pytest.mark.xfail(strict=True, raises=AssertionError, reason=c.bug)]
-            if c.bug
-            else [],
-        )
-        for c in CASES
-    ],
-)
+@pytest.mark.parametrize("case", CASES, ids=lambda c: f"{c.sample}/{c.name}")
 def test_each_field_corrupted_alone_is_refused_for_its_reason(case: Case) -> None:
     s = SAMPLES[case.sample]
     if case.prepare is not None:
