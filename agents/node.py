@@ -110,6 +110,7 @@ class SensorNode:
         self.tick = -1
         self.round = 0
         self.completed_tick = -1
+        self.heard_tick = -1  # the newest tick heard of (run, queued or skipped)
         self.pending: dict[int, TickMsg] = {}
         self.current: _TickState | None = None
         self._msg: TickMsg | None = None
@@ -125,6 +126,7 @@ class SensorNode:
         if msg.sensor != self.id or msg.tick <= self.completed_tick or msg.tick in self.pending:
             self.counts["stale-tick"] += 1
             return []
+        self._heard(msg.tick)
         if self.phase is not Phase.IDLE:
             self.pending[msg.tick] = msg
             return []
@@ -136,10 +138,19 @@ class SensorNode:
         if msg.sensor != self.id or msg.tick <= self.completed_tick:
             self.counts["stale-tick"] += 1
             return
+        self._heard(msg.tick)
         self._first_tick(msg.tick)
         if self.stream is not None:
             self.stream.inject(msg.cells, msg.values, msg.variances)
         self.counts["skipped-ticks"] += 1
+
+    def _heard(self, tick: int) -> None:
+        """Count the ticks never heard of between the newest heard and `tick`: real time
+        goes on while the router is away, and a sensor cut off from it loses those ticks
+        (their readings too). The first tick of an incarnation counts none."""
+        if self.heard_tick >= 0 and tick > self.heard_tick + 1:
+            self.counts["missed-ticks"] += tick - self.heard_tick - 1
+        self.heard_tick = max(self.heard_tick, tick)
 
     def _first_tick(self, tick: int) -> None:
         """The first tick this incarnation hears of: a link into it born before was not its

@@ -1,36 +1,17 @@
-"""Our CLI as real processes, for the tests that run parts by hand, and the world's progress."""
+"""Our CLI as real processes, for the tests that run parts by hand, and the world's progress
+(spawn and world_at are the library's, cli/mission/processes.py)."""
 
 import json
-import os
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
 
+from coopsense.cli.mission.processes import spawn_part as spawn
+from coopsense.cli.mission.processes import world_at
 from coopsense.protocol.bus import Inbox, LivelinessEvent, Received
 from coopsense.protocol.codec import decode
 from coopsense.protocol.messages import WorldState
-
-
-def spawn(args: list[str], log: Path) -> subprocess.Popen[bytes]:
-    """`python -m coopsense ARGS` with its output (both streams) in `log`."""
-    with log.open("wb") as out:
-        return subprocess.Popen(
-            [sys.executable, "-m", "coopsense", *args],
-            stdout=out,
-            stderr=subprocess.STDOUT,
-            stdin=subprocess.DEVNULL,
-            env=dict(os.environ, PYTHONUNBUFFERED="1"),
-            start_new_session=True,  # a test's signals reach only the process it means
-        )
-
-
-async def world_at(states: Inbox[Received], tick: int) -> None:
-    """Wait (bounded by the caller) for a world state of `tick` or later on `states`."""
-    while max(decode(s.payload, WorldState).tick for s in await states.get_batch()) < tick:
-        pass
 
 
 async def world_final(states: Inbox[Received]) -> None:
@@ -70,3 +51,6 @@ async def token_event(inbox: Inbox[LivelinessEvent], key: str, *, alive: bool) -
         for event in await inbox.get_batch():
             if event.key == key and event.alive == alive:
                 return
+
+
+__all__ = ["log_line", "spawn", "token_event", "wait_for_json", "world_at", "world_final"]

@@ -9,7 +9,8 @@ from typing import Annotated, NoReturn
 import typer
 
 from coopsense.cli.commands.common import fail
-from coopsense.cli.reliability.checks import ALL, Check, append_row, write_report
+from coopsense.cli.reliability.check import Check
+from coopsense.cli.reliability.checks import ALL, append_row, write_report
 from coopsense.cli.reliability.run_nemesis import run_nemesis, show
 
 Out = Annotated[Path, typer.Option("--out", help="Where the report goes.")]
@@ -28,6 +29,12 @@ _SIGNALS = (
 NemesisSeconds = Annotated[float | None, typer.Option("--nemesis", help=_NEMESIS)]
 Seed = Annotated[int, typer.Option("--seed", help="The nemesis's seed (its faults, the mission).")]
 Signals = Annotated[bool, typer.Option("--signals", help=_SIGNALS)]
+Runs = Annotated[
+    int,
+    typer.Option(
+        "--runs", help="Run each check this many times; its row passes only if every run did."
+    ),
+]
 Report = Annotated[
     bool,
     typer.Option("--report", help="Add the nemesis's row to the report (--out)."),
@@ -41,14 +48,20 @@ def reliability(
     seed: Seed = 1,
     signals: Signals = False,
     report: Report = False,
+    runs: Runs = 1,
 ) -> None:
-    """Inject faults into small emulated missions and write the reliability report."""
+    """Inject faults into small emulated missions and write the reliability report.
+
+    Only the rows of the checks run are written again; the others, and the nemesis rows,
+    stay."""
     if nemesis is not None:
-        _nemesis(nemesis, seed, signals=signals, report=report, out=out, only=only)
+        _nemesis(nemesis, seed, signals=signals, report=report, out=out, only=only, runs=runs)
     if report:
         raise fail("--report: only with --nemesis (the checks always write the report)")
     if signals:
         raise fail("--signals: only with --nemesis")
+    if not 1 <= runs <= _MAX_RUNS:
+        raise fail(f"--runs {runs}: give a number of runs from 1 to {_MAX_RUNS}")
     names = only or list(ALL)
     unknown = [n for n in names if n not in ALL]
     if unknown:
@@ -57,13 +70,23 @@ def reliability(
     def show(c: Check) -> None:
         typer.echo(f"{'pass' if c.passed else 'FAIL':4}  {c.name}: {c.measured}")
 
-    checks = write_report(names, out, show)
+    checks = write_report(names, out, show, runs)
+    if runs > 1:
+        for c in checks:
+            typer.echo(f"{c.name}: {c.measured['runs passed']} runs passed")
     typer.echo(f"report written to {out}", err=True)
     raise typer.Exit(0 if all(c.passed for c in checks) else 1)
 
 
 def _nemesis(
-    seconds: float, seed: int, *, signals: bool, report: bool, out: Path, only: list[str] | None
+    seconds: float,
+    seed: int,
+    *,
+    signals: bool,
+    report: bool,
+    out: Path,
+    only: list[str] | None,
+    runs: int,
 ) -> NoReturn:
     """Run the nemesis, show it, add its row to the report if asked; exits."""
     if not (seconds > 0 and seconds <= _MAX_NEMESIS):
@@ -72,6 +95,8 @@ def _nemesis(
         raise fail(f"--seed: {seed}: give a seed of 0 or more")
     if only:
         raise fail("--only: not with --nemesis")
+    if runs != 1:
+        raise fail(f"--runs {runs}: not with --nemesis (run it again with another --seed)")
     run = run_nemesis(seconds, seed, signals=signals)
     show(run, typer.echo)
     if report:
@@ -81,6 +106,7 @@ def _nemesis(
 
 
 _MAX_NEMESIS = 24 * 3600.0
+_MAX_RUNS = 1000
 
 
 def register(app: typer.Typer) -> None:

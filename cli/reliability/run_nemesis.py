@@ -34,7 +34,8 @@ import numpy as np
 from coopsense.agents.fusion import STREAM
 from coopsense.broker_sim import metrics
 from coopsense.cli.mission.orchestrate import EmulatorResult, split_ids
-from coopsense.cli.reliability.checks import SENSORS, Check, _pids, emulate, scenario, truth_of
+from coopsense.cli.reliability.check import Check
+from coopsense.cli.reliability.checks import SENSORS, _pids, emulate, scenario, truth_of
 from coopsense.cli.reliability.nemesis import Nemesis, Signal, describe, plan
 from coopsense.protocol.access import AccessPlan
 from coopsense.protocol.bus import Bus, BusConfig

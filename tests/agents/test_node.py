@@ -184,6 +184,18 @@ def test_a_tick_that_arrives_early_waits_its_turn() -> None:
     assert node.counts["stale-tick"] == 1
 
 
+def test_ticks_never_heard_of_are_counted_missed_from_the_first_tick_heard() -> None:
+    node = SensorNode(small(), 0)
+    node.skip_tick(tick_msg(7))  # an incarnation's first tick: nothing before it was its own
+    node.on_tick(tick_msg(8))
+    assert node.counts["missed-ticks"] == 0
+    node.on_tick(tick_msg(12))  # queued behind 8; 9, 10 and 11 never came
+    node.skip_tick(tick_msg(14))
+    assert node.counts["missed-ticks"] == 3 + 1
+    node.on_tick(tick_msg(13))  # late, not missed twice
+    assert node.counts["missed-ticks"] == 4
+
+
 def test_timeouts_move_the_tick_on() -> None:
     node = SensorNode(small(), 0)
     node.on_tick(tick_msg(0))

@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 
 from coopsense.cli.reliability import checks as reliability
-from coopsense.cli.reliability.checks import Check
+from coopsense.cli.reliability.check import Check
 
 
 def passes(check: Check) -> None:
@@ -92,3 +92,40 @@ def test_the_report_names_every_check_in_the_table() -> None:
     assert text.count("| pass |") == 2
     assert "| a | i | c | m: 1 | pass |" in text
     assert "a \\| b" in reliability.report([Check("a | b", "i", "c")])  # escaped, one cell
+
+
+def run_of(name: str, *, passed: bool, value: int) -> Check:
+    return Check(name, "fault", "criterion", {"value": value}, happened=True, held=passed)
+
+
+def test_runs_of_a_check_pass_as_one_row_only_if_every_run_passed() -> None:
+    runs = [run_of("a", passed=True, value=1), run_of("a", passed=True, value=2)]
+    row = reliability.combined(runs)
+    assert row.passed
+    assert row.measured == {"runs passed": "2 of 2", "value": 2}  # the last run's figures
+    assert row.injected == "fault; 2 runs"
+    runs.insert(1, run_of("a", passed=False, value=3))
+    row = reliability.combined(runs)
+    assert not row.passed
+    assert row.measured == {"runs passed": "2 of 3", "value": 3}  # the failed run's figures
+
+
+def test_a_run_whose_fault_was_not_seen_makes_the_row_unseen() -> None:
+    unseen = Check("a", "fault", "criterion", {"value": 1}, happened=False, held=True)
+    row = reliability.combined([run_of("a", passed=True, value=1), unseen])
+    assert not row.happened
+    assert "fault not seen" in reliability.report([row])
+
+
+def test_rewriting_some_rows_keeps_the_others_in_place() -> None:
+    old = reliability.report([run_of(n, passed=True, value=1) for n in ("a", "b", "nemesis, 9 s")])
+    new = reliability.merged(
+        old, [run_of("b", passed=False, value=2), run_of("c", passed=True, value=3)]
+    )
+    rows = [line for line in new.splitlines() if line.startswith("| ")][1:]
+    assert [r.split(" | ")[0] for r in rows] == ["| a", "| b", "| c", "| nemesis, 9 s"]
+    assert rows[0] == old.splitlines()[-3]  # a: untouched
+    assert rows[1].endswith("| value: 2 | FAIL |")
+    assert reliability.merged("", [run_of("a", passed=True, value=1)]) == reliability.report(
+        [run_of("a", passed=True, value=1)]
+    )

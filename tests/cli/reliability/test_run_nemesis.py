@@ -9,7 +9,8 @@ import pytest
 from typer.testing import CliRunner
 
 from coopsense.cli.app import app
-from coopsense.cli.reliability.checks import Check, append_row, report, write_report
+from coopsense.cli.reliability.check import Check
+from coopsense.cli.reliability.checks import append_row, report, write_report
 from coopsense.cli.reliability.run_nemesis import nemesis_plan, run_nemesis
 
 # 60 s of faults, then the final heal, 2 s to rejoin and 10 s of quiet ticks: about 90 s of
@@ -59,6 +60,9 @@ def test_the_plan_the_command_runs_is_seeded_and_ends_in_a_final_heal() -> None:
         (["--nemesis", "10", "--only", "kill"], "--only"),
         (["--report"], "--report"),
         (["--signals"], "--signals"),
+        (["--runs", "0"], "--runs 0"),
+        (["--runs", "1001"], "--runs 1001"),
+        (["--nemesis", "10", "--runs", "2"], "--runs 2"),
     ],
 )
 def test_bad_nemesis_options_exit_2_naming_the_option(args: list[str], option: str) -> None:
