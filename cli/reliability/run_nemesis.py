@@ -220,15 +220,20 @@ def _books(result: EmulatorResult, sent: list[dict[str, Any]]) -> Verdict:
 
 
 def _rmse(result: EmulatorResult) -> Verdict:
+    """The worst surviving map against the fusion centre's, and (to read it by) how much of
+    the centre's information the swarm still holds: each crash takes its sensor's share."""
     truth = truth_of(result.scenario)
     seen = result.centralized_confidence > 0
     alive = result.alive_at_end
     centre = float(metrics.map_rmse(result.centralized, truth, seen))
     worst = float(metrics.map_rmse(result.maps[STREAM][alive], truth, seen).max()) if alive else 0
     ratio = worst / centre if centre > 0 else math.inf
+    held = result.confidence[STREAM][alive].sum(axis=0)[seen] / result.centralized_confidence[seen]
+    share = float(np.median(held)) if held.size else 0.0
     return Verdict(
         "worst surviving RMSE / fusion centre's",
-        f"{worst:.4f} / {centre:.4f} = {ratio:.3f}",
+        f"{worst:.4f} / {centre:.4f} = {ratio:.3f} (the swarm holds a median {share:.1e} of "
+        "the centre's information per cell)",
         ratio <= RMSE_BOUND,
     )
 
