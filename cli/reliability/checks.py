@@ -35,6 +35,7 @@ from coopsense.cli.mission.orchestrate import EmulatorResult, run_emulated, spli
 from coopsense.cli.mission.supervisor import MissionFailedError
 from coopsense.cli.reliability.check import Check
 from coopsense.cli.reliability.router import router_restarted
+from coopsense.cli.reliability.routers import routers_chain, routers_cut, routers_mesh
 from coopsense.protocol.access import AccessPlan
 from coopsense.protocol.bus import Bus, BusConfig, BusError
 from coopsense.protocol.codec import decode
@@ -668,6 +669,9 @@ ALL: dict[str, Callable[[], Check]] = {
     "world": world_killed,
     "router": router_restart,
     "router-rt": router_restart_realtime,
+    "routers-chain": routers_chain,
+    "routers-mesh": routers_mesh,
+    "routers-cut": routers_cut,
     "flood": bad_traffic,
     "acl": strangers,
 }

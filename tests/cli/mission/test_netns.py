@@ -1,4 +1,5 @@
-"""One mission over three hosts: network namespaces joined by veth pairs (see tests/netns.py).
+"""One mission over three hosts: network namespaces joined by veth pairs (see
+cli/reliability/netns.py).
 
 Host A runs `coopsense router` and `coopsense world` (world, radio, fusion centre); B and C each
 run `coopsense agents` for half of the sensors and reach A only over their veth link, at A's
@@ -11,39 +12,30 @@ from __future__ import annotations
 import json
 import os
 import subprocess
-import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
-from numpy.typing import NDArray
 
 from coopsense.agents.coverage import mission_ticks
 from coopsense.agents.fusion import VARIANTS
 from coopsense.broker_sim.reference import run_reference
+from coopsense.cli.reliability.netns import (
+    FOLLOWER,
+    GROUPS,
+    SCENARIO,
+    Hosts,
+    NetnsUnavailableError,
+    default_map,
+    known_or_nan,
+    wait_for,
+)
 from coopsense.protocol.scenario import load_scenario
-from tests.netns import Hosts, NetnsUnavailableError
 
 pytestmark = [pytest.mark.netns, pytest.mark.slow, pytest.mark.timeout(240)]
 
 PORT = 7447
-# 6 sensors mowing a 4 x 4 area on a 9 x 9 grid: 70 ticks, a few seconds.
-SCENARIO = {
-    "name": "netns",
-    "seed": 3,
-    "field": {
-        "components": [{"weight": 12.0, "mean": [0.5, 0.3], "cov": [[1.0, 0.1], [0.1, 1.0]]}]
-    },
-    "grid": {"x_min": -2, "x_max": 2, "y_min": -2, "y_max": 2, "cells_x": 9, "cells_y": 9},
-    "sensors": {"count": 6, "start_corner": [-2.0, -2.0]},
-    "coverage": {"speed": 2.0, "line_spacing": 2.0, "settle_ticks": 10},
-    "emulator": {"start_timeout": 30, "round_timeout": 10, "control_timeout": 10},
-    "consensus": {"maps": "all"},
-}
-FloatArray = NDArray[np.float64]
-GROUPS = {"b": "0-2", "c": "3-5"}  # half of the sensors on each of B and C
 
 
 @pytest.fixture
@@ -63,25 +55,6 @@ def hosts(tmp_path: Path) -> Iterator[Hosts]:
         ["ip", "netns", "list"], capture_output=True, text=True, timeout=10, check=False
     )
     assert not [n for n in names if n in left.stdout.split()], "a namespace outlived the test"
-
-
-def wait_for(done: Callable[[], bool], timeout: float, what: str, hosts: Hosts) -> None:
-    deadline = time.monotonic() + timeout
-    while not done():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout} s waiting for {what}\n{hosts.logs()}")
-        time.sleep(0.05)
-
-
-def known_or_nan(reply: dict[str, Any], row: int) -> FloatArray:
-    """One map of a MapReply (as the follower prints it), NaN where it knows nothing."""
-    known = np.array(reply["known"][row]) > 0
-    return np.where(known, np.array(reply["estimate"][row], dtype=np.float64), np.nan)
-
-
-def default_map(variant: str) -> str:
-    """The map that `consensus.default_variant` names (as `coopsense run` reports it)."""
-    return variant if variant == "stream" else f"{variant}-weighted"
 
 
 def test_a_mission_spread_over_three_hosts(hosts: Hosts, tmp_path: Path) -> None:
@@ -106,7 +79,7 @@ def test_a_mission_spread_over_three_hosts(hosts: Hosts, tmp_path: Path) -> None
     ready, out = tmp_path / "ready", tmp_path / "result.json"
     watch = ["--timeout", "60", "--ready", str(ready), "--out", str(out)]
     follower = hosts.python(
-        "a", "follower", "-m", "tests.netns", "follow", "-e", reach["a"], *common, *watch
+        "a", "follower", "-m", FOLLOWER, "follow", "-e", reach["a"], *common, *watch
     )
     wait_for(lambda: ready.exists() or follower.poll() is not None, 20, "the follower in A", hosts)
     assert ready.exists(), hosts.logs()
