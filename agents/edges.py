@@ -74,9 +74,10 @@ def add_in_order(out: FloatArray, segments: Iterable[tuple[IntArray | slice, Flo
     This is the one order in which the streaming filter sums credits (and reclaims): each
     element of `out` receives its terms one at a time, left to right, starting from what it
     holds. A sensor node passes one segment per sender heard, in sender order; the reference
-    passes `by_rank` slices of its links, whose k-th slice holds the k-th sender of every
-    receiver. Floating-point addition is not associative, so both sides must add in the same
-    order to agree to the last bit (np.add.reduceat does not promise one).
+    (broker_sim.stream_reference) adds `by_rank` slices of its links the same way, the k-th
+    slice holding the k-th sender of every receiver. Floating-point addition is not
+    associative, so both sides must add in the same order to agree to the last bit
+    (np.add.reduceat does not promise one).
     """
     rows = out.ndim == 2 and out.shape[1] == 2 and out.flags.c_contiguous
     for index, values in segments:

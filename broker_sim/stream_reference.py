@@ -9,22 +9,145 @@ flight on live links and mass stranded on links that died. It also plays the
 close handshake (agents.streaming): a dead link's rest goes back to its sender once the receiver
 has heard a frame of the sender's after the close, and the sender then hears one of the
 receiver's; the reference knows the amount at once, the handshake only decides when.
+
+It does the work where the numbers move, as a sensor does. A sensor pushes a few of its cells a
+round (agents.push), and on a link only the cells its sender pushed since the link's last
+delivered frame carry anything: elsewhere sigma - rho is exactly 0.0. So the filter keeps,
+per link and cell, whether it is `dirty` (pushed since), and credits, strands and takes back
+only dirty cells. That changes no bit: adding 0.0 leaves a float as it is (no sigma or rho is
+ever -0.0, so no difference is either), and every sum that skips zeros is a sequential one:
+the credit order below, and the books' sums, which numpy always did row after row (a sum over
+a leading axis is not pairwise: `_sequential_sum`). A link keeps its rho and dirty rows in a
+slot of its own for its whole life, so that links coming and going move no rows.
+
+Credits go in the order a sensor node adds them (agents.edges.add_in_order): for each
+receiver and cell, ((0 + d_1) + d_2) + ... over its senders ascending, then mass + that. Rows
+of the (y, z) arrays are read and written as 16-byte items through complex128 views, as
+agents.rows does, at the speed of 1-D indexing; no complex arithmetic is ever done on them.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from itertools import pairwise
+from typing import Final
+
 import numpy as np
 from numpy.typing import NDArray
 
-from coopsense.agents.edges import add_in_order, by_rank
+from coopsense.agents.edges import by_rank
 from coopsense.agents.link_memory import LinkMemory
 from coopsense.agents.push import push_cells, refresh_phase
-from coopsense.agents.streaming import epoch_of, split
+from coopsense.agents.streaming import epoch_of
 from coopsense.protocol.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 BoolArray = NDArray[np.bool_]
+Items = NDArray[np.complex128]  # (y, z) pairs as 16-byte items: a container, never arithmetic
+
+NOT_YET = -1  # a dead link whose receiver has not heard its sender since the close
+# take(out=) into a buffer: numpy buffers the output once more to check the indices unless
+# told to clip them (these are in range: clipping changes none)
+CLIP: Final = "clip"
+
+
+def _items(a: FloatArray) -> Items:
+    """A C-contiguous (..., 2) float64 array as a flat array of (y, z) items: a view, so that
+    writes go through (reshape raises rather than copy)."""
+    return a.view(np.complex128).reshape(-1, copy=False)
+
+
+def _pairs(items: Items) -> FloatArray:
+    """(y, z) items as a (k, 2) float64 array, a view, to do arithmetic on."""
+    return items.view(np.float64).reshape(-1, 2)
+
+
+class _Buffers:
+    """Arrays kept from round to round for the hot path's temporaries, by name.
+
+    A temporary with an entry per (link, cell) credited runs to 100 kB and more: malloc
+    serves it from fresh pages and gives them back to the kernel when it is freed, so each
+    round would fault them in again, at as much cost as the arithmetic done on them.
+    """
+
+    def __init__(self) -> None:
+        self._ints: dict[str, IntArray] = {}
+        self._items: dict[str, Items] = {}
+
+    def ints(self, name: str, size: int) -> IntArray:
+        """An int64 array of `size` (contents undefined)."""
+        have = self._ints.get(name)
+        if have is None or len(have) < size:
+            have = self._ints[name] = np.empty(size + size // 4, dtype=np.int64)
+        return have[:size]
+
+    def items(self, name: str, size: int) -> Items:
+        """`size` (y, z) items (contents undefined)."""
+        have = self._items.get(name)
+        if have is None or len(have) < size:
+            have = self._items[name] = np.empty(size + size // 4, dtype=np.complex128)
+        return have[:size]
+
+
+class DeadLinks:
+    """Dead links not yet taken back, in (sender, receiver, close) order.
+
+    Per link: its ends, what it still carried when it died on the cells where that was
+    anything (`cells`, ascending, and `rest`, (len(cells), 2)), and `noticed`, the seq of the
+    round its receiver first heard its sender after the close (NOT_YET: not yet).
+    """
+
+    def __init__(self) -> None:
+        self.src = np.zeros(0, dtype=np.int64)
+        self.dst = np.zeros(0, dtype=np.int64)
+        self.noticed = np.zeros(0, dtype=np.int64)
+        self.cells: list[IntArray] = []
+        self.rest: list[FloatArray] = []
+        # where the frames back (receiver -> sender) and forth are among a tick's in-range
+        # pairs (`_lookup`), and the pairs they were looked up in (None: not yet)
+        self._geo: tuple[IntArray, IntArray] | None = None
+        self.back_at = self.forth_at = np.zeros(0, dtype=np.int64)
+        self.back_in_range = self.forth_in_range = np.zeros(0, dtype=bool)
+
+    def __len__(self) -> int:
+        return len(self.src)
+
+    def add(
+        self,
+        src: IntArray,
+        dst: IntArray,
+        cells: Sequence[IntArray],
+        rest: Sequence[FloatArray],
+        n: int,
+    ) -> None:
+        """Links that died now, behind those already dead; a pair's closes stay in order."""
+        src, dst = np.concatenate([self.src, src]), np.concatenate([self.dst, dst])
+        noticed = np.concatenate([self.noticed, np.full(len(cells), NOT_YET, dtype=np.int64)])
+        order = np.argsort(src * n + dst, kind="stable")
+        every_cells, every_rest = [*self.cells, *cells], [*self.rest, *rest]
+        self.src, self.dst, self.noticed = src[order], dst[order], noticed[order]
+        self.cells = [every_cells[k] for k in order.tolist()]
+        self.rest = [every_rest[k] for k in order.tolist()]
+        self._geo = None
+
+    def look_up(self, geo_src: IntArray, geo_dst: IntArray, n: int) -> bool:
+        """Find the links' frames among the in-range pairs `geo_*` (the same for all rounds of
+        a tick: looked up once); whether any link has an end in range of the other."""
+        if self._geo is None or self._geo[0] is not geo_src or self._geo[1] is not geo_dst:
+            self._geo = geo_src, geo_dst
+            self.back_at, self.back_in_range = _lookup(geo_src, geo_dst, self.dst, self.src, n)
+            self.forth_at, self.forth_in_range = _lookup(geo_src, geo_dst, self.src, self.dst, n)
+        return bool(self.back_in_range.any() or self.forth_in_range.any())
+
+    def keep(self, mask: BoolArray) -> None:
+        """Only the links where `mask` is set (the others were taken back)."""
+        kept = np.flatnonzero(mask).tolist()
+        self.src, self.dst, self.noticed = self.src[mask], self.dst[mask], self.noticed[mask]
+        self.cells = [self.cells[k] for k in kept]
+        self.rest = [self.rest[k] for k in kept]
+        self.back_at, self.back_in_range = self.back_at[mask], self.back_in_range[mask]
+        self.forth_at, self.forth_in_range = self.forth_at[mask], self.forth_in_range[mask]
 
 
 class RunningSumSwarm:
@@ -52,16 +175,40 @@ class RunningSumSwarm:
         self.injected = np.zeros(2)
         self.scale = np.zeros(2)  # sum of |mass| injected: what relative errors are taken of
         self.stranded = np.zeros(2)
+        # the live links j -> i, sorted by (receiver, sender)
         self.src = np.zeros(0, dtype=np.int64)  # sender j of link j -> i
         self.dst = np.zeros(0, dtype=np.int64)  # receiver i
-        # rho of link k: what its receiver has credited so far, starting at the baseline
-        self.rho = np.zeros((0, n_cells, 2))
+        # Per link, in a slot of its own for its whole life (so that links coming and going
+        # move no rows): rho, what its receiver has credited so far, starting at the baseline;
+        # and dirty[., c], its sender pushed c since rho there was taken (elsewhere sigma[src]
+        # equals rho to the bit, and the link carries nothing). Free slots hold anything.
+        self.slot = np.zeros(0, dtype=np.int64)  # of link k
+        self._rho = np.zeros((0, n_cells, 2))
+        self._dirty = np.zeros((0, n_cells), dtype=bool)
+        self._slot_src = np.zeros(0, dtype=np.int64)  # the sender of a slot's link
+        self._free = np.zeros(0, dtype=np.int64)
         self.out_degree = np.zeros(n)
-        # dead links not yet taken back, in (sender, receiver, close) order: the amount each
-        # still carried, and the seq of the round the receiver first heard the sender after
-        # the close (None: not yet)
-        self.closing: list[tuple[int, int, FloatArray, int | None]] = []
+        # per sensor, twice (y, z): a pushed cell's mass splits into 1 + |D| shares
+        self._divisor = np.ones((n, 2))
+        # the links by rank in their receiver's run (`by_rank`), each one's rank, how many
+        self._by_rank = np.zeros(0, dtype=np.int64)
+        self._rank = np.zeros(0, dtype=np.int64)
+        self._ranks = 0
+        self.closing = DeadLinks()
         self.reclaimed = np.zeros(2)
+        # scratch of the credit sums, one item per (sensor, cell), all zero between rounds
+        self._total = np.zeros(n * n_cells, dtype=np.complex128)
+        self._buffers = _Buffers()
+
+    @property
+    def rho(self) -> FloatArray:
+        """(links, C, 2): rho of every live link, in link order (a copy)."""
+        return self._rho.take(self.slot, axis=0)
+
+    @property
+    def dirty(self) -> BoolArray:
+        """(links, C): where each live link's sender pushed since rho was taken (a copy)."""
+        return self._dirty.take(self.slot, axis=0)
 
     def inject(self, sensor: IntArray, cell: IntArray, value: FloatArray, var: FloatArray) -> None:
         flat, size = sensor * self.c + cell, self.n * self.c
@@ -71,28 +218,64 @@ class RunningSumSwarm:
         self.scale += [float(np.sum(np.abs(value) / var)), float(np.sum(1.0 / var))]
 
     def relink(self, heard_src: IntArray, heard_dst: IntArray) -> None:
-        """This tick's links: j -> i for every i whose beacon j heard (heard_src -> heard_dst)."""
+        """This tick's links: j -> i for every i whose beacon j heard (heard_src -> heard_dst).
+
+        A link that stays keeps its rho and dirty cells; a new one starts at the baseline, its
+        sender's sigma before the first share owed on it; one that died is closed."""
         new_src, new_dst = heard_dst, heard_src  # j heard i, so j sends to i
         order = np.lexsort((new_src, new_dst))
         new_src, new_dst = new_src[order], new_dst[order]
-        old = {(int(a), int(b)): k for k, (a, b) in enumerate(zip(self.src, self.dst, strict=True))}
-        rho = np.zeros((len(new_src), self.c, 2))
-        kept = set()
-        for k, key in enumerate(zip(new_src.tolist(), new_dst.tolist(), strict=True)):
-            was = old.get(key)
-            if was is None:
-                rho[k] = self.sigma[key[0]]  # the baseline: sigma before the first share owed
-            else:
-                rho[k] = self.rho[was]
-                kept.add(was)
-        for key, was in old.items():
-            if was not in kept:  # died: what it carried and was not credited is stranded
-                rest = self.sigma[key[0]] - self.rho[was]
-                self.stranded += rest.sum(axis=0)
-                self.closing.append((key[0], key[1], rest, None))
-        self.closing.sort(key=lambda c: (c[0], c[1]))  # stable: a pair's closes stay in order
-        self.src, self.dst, self.rho = new_src, new_dst, rho
+        old_key, new_key = self.dst * self.n + self.src, new_dst * self.n + new_src
+        if np.array_equal(old_key, new_key):
+            return  # the links of last tick, as most ticks: nothing to move
+        # both key arrays ascend (the links are sorted by receiver, then sender)
+        was = np.minimum(np.searchsorted(old_key, new_key), max(len(old_key) - 1, 0))
+        stays = old_key[was] == new_key if len(old_key) else np.zeros(len(new_key), dtype=bool)
+        kept, born, was = np.flatnonzero(stays), np.flatnonzero(~stays), was[stays]
+        died = np.ones(len(old_key), dtype=bool)
+        died[was] = False
+        self._close(np.flatnonzero(died))
+        free = np.concatenate([self._free, self.slot[died]])
+        if len(free) < len(born):
+            free = np.concatenate([free, self._grow(len(born) - len(free))])
+        slot = np.empty(len(new_key), dtype=np.int64)
+        slot[kept], slot[born], self._free = self.slot[was], free[: len(born)], free[len(born) :]
+        for k, j in zip(slot[born].tolist(), new_src[born].tolist(), strict=True):
+            self._rho[k] = self.sigma[j]  # row by row: a gather of all of them is far slower
+        self._dirty[slot[born]] = False
+        self._slot_src[slot[born]] = new_src[born]
+        self.src, self.dst, self.slot = new_src, new_dst, slot
         self.out_degree = np.bincount(new_src, minlength=self.n).astype(np.float64)
+        self._divisor = np.repeat(1.0 + self.out_degree, 2).reshape(-1, 2)
+        self._by_rank, self._rank, self._ranks = _rank_order(new_dst)
+
+    def _grow(self, more: int) -> IntArray:
+        """`more` new slots and a quarter again, so that their rows are copied at few of the
+        ticks links come and go; returns the new ones."""
+        old = len(self._slot_src)
+        new = old + more + (old + more) // 4
+        rho, dirty = np.empty((new, self.c, 2)), np.zeros((new, self.c), dtype=bool)
+        rho[:old], dirty[:old] = self._rho, self._dirty
+        self._rho, self._dirty = rho, dirty
+        self._slot_src = np.concatenate([self._slot_src, np.zeros(new - old, dtype=np.int64)])
+        return np.arange(old, new, dtype=np.int64)
+
+    def _close(self, died: IntArray) -> None:
+        """Links `died` (indices of the current links, ascending) died: what each carried and
+        was not credited, sigma - rho on its dirty cells, is stranded, link after link."""
+        if not len(died):
+            return
+        slots = self.slot.take(died)
+        f, starts = _entries(self._dirty.take(slots, axis=0), self.c)
+        rest = self._owed(self.src.take(died), slots, f, starts)
+        ends = starts[1:-1]
+        cells, rests = (
+            np.split(_rebased(f, starts, np.zeros_like(died), self.c), ends),
+            np.split(rest, ends),
+        )
+        for r in rests:  # each link's sum, sequential over its cells, as the books always did
+            self.stranded += _sequential_sum(r)
+        self.closing.add(self.src.take(died), self.dst.take(died), cells, rests, self.n)
 
     def begin_tick(
         self,
@@ -148,34 +331,34 @@ class RunningSumSwarm:
         self, seq: int, ok_geo: BoolArray | None, geo_src: IntArray, geo_dst: IntArray
     ) -> None:
         """Take back the dead links this round settles, then note which were noticed."""
-        if not self.closing:
-            return
-        j = np.array([c[0] for c in self.closing], dtype=np.int64)
-        i = np.array([c[1] for c in self.closing], dtype=np.int64)
+        dead = self.closing
+        if not len(dead) or not dead.look_up(geo_src, geo_dst, self.n):
+            return  # no dead link's ends in range of each other: nothing heard, nothing settles
+        back, forth = dead.back_in_range, dead.forth_in_range
+        if ok_geo is not None:
+            back, forth = back & ok_geo[dead.back_at], forth & ok_geo[dead.forth_at]
+        noticed = dead.noticed
+        settled = (noticed != NOT_YET) & (noticed < seq) & back
+        dead.noticed = np.where((noticed == NOT_YET) & forth, seq, noticed)
+        if settled.any():
+            self._take_back(np.flatnonzero(settled))
+            dead.keep(~settled)
 
-        def heard(src: IntArray, dst: IntArray) -> BoolArray:
-            index, in_range = _lookup(geo_src, geo_dst, src, dst, self.n)
-            return in_range if ok_geo is None else in_range & ok_geo[index]
-
-        back, forth = heard(i, j), heard(j, i)
-        settled = [
-            k for k, c in enumerate(self.closing) if c[3] is not None and c[3] < seq and back[k]
-        ]
-        if settled:
-            amounts = np.array([self.closing[k][2] for k in settled])
-            returned = np.zeros_like(self.mass)
-            senders = j[settled]
-            add_in_order(returned, ((senders[s], amounts[s]) for s in by_rank(senders)))
-            self.mass = self.mass + returned
-            total = amounts.sum(axis=(0, 1))
-            self.stranded -= total
-            self.reclaimed += total
-        gone = set(settled)
-        self.closing = [
-            (a, b, rest, seq if noticed is None and forth[k] else noticed)
-            for k, (a, b, rest, noticed) in enumerate(self.closing)
-            if k not in gone
-        ]
+    def _take_back(self, settled: IntArray) -> None:
+        """The senders of the dead links `settled` (ascending) take back their rest: each
+        sender's in close order, summed from 0, then mass + that; after the round's credits."""
+        dead, c = self.closing, self.c
+        ranks = by_rank(dead.src.take(settled))  # rank k: the k-th settled link of every sender
+        links = settled.take(np.concatenate(ranks)).tolist()
+        keys = np.concatenate([dead.src[k] * c + dead.cells[k] for k in links])
+        ends = np.cumsum([len(dead.cells[k]) for k in links])  # of each link's entries
+        last = np.cumsum([len(r) for r in ranks]) - 1  # each rank's last link
+        bounds = np.concatenate([[0], ends[last]]).astype(np.int64)
+        self._credit(keys, np.concatenate([dead.rest[k] for k in links]), bounds)
+        # the books: every cell of every link, sequentially, in (sender, receiver, close) order
+        total = _sequential_sum(np.concatenate([dead.rest[k] for k in settled.tolist()]))
+        self.stranded -= total
+        self.reclaimed += total
 
     def stranded_fraction(self) -> float:
         """Share of the information injected so far that was stranded on dead links."""
@@ -185,31 +368,85 @@ class RunningSumSwarm:
     def round(self, delivered: BoolArray | None, counter: int) -> None:
         """Every sensor splits the cells it pushes (agents.push) and sends; `delivered[k]`:
         link k's frame arrived (None: all); `counter`: the round's number in the mission."""
-        sends = self.out_degree > 0
+        self._push(counter)
+        if len(self.src):
+            self._deliver(self._by_rank if delivered is None else self._delivered(delivered))
+
+    def _push(self, counter: int) -> None:
+        """Split the pushed cells' mass as agents.streaming's `_push` does: a sensor keeps one
+        share of mass / (1 + |D|) and adds one to sigma; its links' rho fall behind there."""
         push, est = push_cells(
-            self.mass, self.last_pushed, sends, counter, self.phase, self.tolerance, self.refresh
+            self.mass, self.last_pushed, self.out_degree > 0, counter, self.phase,
+            self.tolerance, self.refresh,
+        )  # fmt: skip
+        flat = np.flatnonzero(push)  # (sensor, cell) items, sensor by sensor
+        if not len(flat):
+            return
+        mass, sigma = _items(self.mass), _items(self.sigma)
+        # (the divisor's rows are pairs too: numpy broadcasts over rows of 2 slowly)
+        share = _pairs(mass.take(flat)) / _pairs(_items(self._divisor).take(flat // self.c))
+        mass[flat] = _items(share)
+        sigma[flat] = _items(_pairs(sigma.take(flat)) + share)
+        self.last_pushed.reshape(-1, copy=False)[flat] = est.reshape(-1).take(flat)
+        self.pushed += len(flat)
+        self._dirty |= push.take(self._slot_src, axis=0)
+
+    def _delivered(self, delivered: BoolArray) -> IntArray:
+        """The delivered links, by rank (`_by_rank` order)."""
+        return self._by_rank[delivered.take(self._by_rank)]
+
+    def _deliver(self, links: IntArray) -> None:
+        """Credit sigma - rho on the dirty cells of `links` (in `_by_rank` order), whose frames
+        arrived; their rho catch up with their senders' sigma on every cell."""
+        c, slots = self.c, self.slot.take(links)
+        f, starts = _entries(self._dirty.take(slots, axis=0), c)
+        self._dirty[slots] = False
+        if not len(f):
+            return
+        e, buffers = len(f), self._buffers
+        at = buffers.ints("at", e)
+        new = _items(self.sigma).take(
+            _rebased(f, starts, self.src.take(links), c, at), out=buffers.items("new", e), mode=CLIP
         )
-        kept, share = split(self.mass, self.out_degree, push)
-        self.mass, self.sigma = kept, self.sigma + share
-        self.last_pushed = np.where(push, est, self.last_pushed)
-        self.pushed += int(push.sum())
-        ok = np.ones(len(self.src), dtype=bool) if delivered is None else delivered
-        src, dst = self.src[ok], self.dst[ok]
-        sigma_src = self.sigma[src]
-        diff = sigma_src - self.rho[ok]
-        total = np.zeros_like(self.mass)
-        add_in_order(total, ((dst[s], diff[s]) for s in by_rank(dst)))
-        self.mass = self.mass + total
-        self.rho[ok] = sigma_src
+        rho, at = _items(self._rho), _rebased(f, starts, slots, c, at)
+        diff = _pairs(rho.take(at, out=buffers.items("diff", e), mode=CLIP))
+        np.subtract(_pairs(new), diff, out=diff)
+        rho[at] = new
+        # the entries come rank by rank (no receiver twice in one), in receiver order
+        ranks = np.searchsorted(self._rank.take(links), np.arange(self._ranks + 1))
+        keys = _rebased(f, starts, self.dst.take(links), c, buffers.ints("keys", e))
+        self._credit(keys, diff, starts[ranks])
+
+    def _credit(self, keys: IntArray, values: FloatArray, bounds: IntArray) -> None:
+        """mass[key] += the sum of its values, each (sensor, cell) item's summed from 0 in slice
+        order (slice r: values[bounds[r]:bounds[r + 1]], no key twice in one), then mass + that:
+        agents.edges.add_in_order's order, the one a sensor node credits in."""
+        total = self._total
+        for r, (a, b) in enumerate(pairwise(bounds.tolist())):
+            k, into = keys[a:b], self._buffers.items("sum", b - a)
+            if r == 0:  # the first slice's items are all 0 yet: no need to read them
+                np.add(values[a:b], 0.0, out=_pairs(into))
+            else:
+                np.add(_pairs(total.take(k, out=into, mode=CLIP)), values[a:b], out=_pairs(into))
+            total[k] = into
+        # + 0.0 elsewhere, as the sensors (and a dense sum) add it
+        self.mass.reshape(-1, copy=False)[:] += total.view(np.float64)
+        total[keys] = 0
+
+    def _owed(self, src: IntArray, slots: IntArray, f: IntArray, starts: IntArray) -> FloatArray:
+        """sigma - rho on the entries (`_entries`) of the links of senders `src` in slots
+        `slots`: what each carries uncredited there."""
+        c = self.c
+        sent = _pairs(_items(self.sigma).take(_rebased(f, starts, src, c)))
+        return sent - _pairs(_items(self._rho).take(_rebased(f, starts, slots, c)))
 
     def in_flight(self) -> FloatArray:
         """(y, z) sent on live links and not yet credited."""
-        if not len(self.src):
-            return np.zeros(2)
-        return np.asarray((self.sigma[self.src] - self.rho).sum(axis=(0, 1)), dtype=np.float64)
+        f, starts = _entries(self._dirty.take(self.slot, axis=0), self.c)  # link by link
+        return _sequential_sum(self._owed(self.src, self.slot, f, starts))
 
     def held(self) -> FloatArray:
-        return np.asarray(self.mass.sum(axis=(0, 1)), dtype=np.float64)
+        return _sequential_sum(self.mass.reshape(-1, 2))
 
     def mass_error(self) -> float:
         """|held + in flight + stranded - injected|, relative to the mass injected (y and z)."""
@@ -222,6 +459,42 @@ class RunningSumSwarm:
         out = np.full(y.shape, np.nan)
         np.divide(y, z, out=out, where=z > 0)
         return out, z.copy()
+
+
+def _sequential_sum(rows: FloatArray) -> FloatArray:
+    """The (y, z) sums of (k, 2) rows added one after another, ((r_0 + r_1) + r_2) + ...:
+    what numpy's sum over a leading axis does (not pairwise), at twice its speed; 0 if none."""
+    if not len(rows):
+        return np.zeros(2)
+    return np.asarray(np.add.accumulate(rows, axis=0)[-1], dtype=np.float64)
+
+
+def _entries(mask: BoolArray, c: int) -> tuple[IntArray, IntArray]:
+    """The set entries of a (rows, c) mask, row by row and cell by cell, as flat indices
+    row * c + cell, and where each row's entries start (rows + 1 of them: the end last)."""
+    f = np.flatnonzero(mask)
+    return f, np.searchsorted(f, np.arange(len(mask) + 1) * c)
+
+
+def _rebased(
+    f: IntArray, starts: IntArray, rows: IntArray, c: int, out: IntArray | None = None
+) -> IntArray:
+    """The entries (`_entries`) of row r as indices into row rows[r] of a (., c) array:
+    rows[r] * c + cell (rows all 0: the cells); into `out` if given."""
+    return np.add(f, np.repeat((rows - np.arange(len(rows))) * c, np.diff(starts)), out=out)
+
+
+def _rank_order(dst: IntArray) -> tuple[IntArray, IntArray, int]:
+    """For links sorted by receiver `dst`: the links by rank in their receiver's run (the k-th
+    sender of every receiver, for k = 0, 1, ...: `by_rank`), each link's rank, and how many
+    ranks there are (the largest in-degree)."""
+    ranks = by_rank(dst)
+    if not ranks:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), 0
+    order = np.concatenate(ranks).astype(np.int64)
+    rank = np.empty(len(dst), dtype=np.int64)
+    rank[order] = np.repeat(np.arange(len(ranks)), [len(r) for r in ranks])
+    return order, rank, len(ranks)
 
 
 def _lookup(
