@@ -168,18 +168,7 @@ def router_link_cut() -> Check:
         "the quiet ticks the stream maps agree within 1e-9 of the map's scale; maps equal the "
         "reference's (1e-9)",
     )
-    with tempfile.TemporaryDirectory(prefix="coopsense-routers-cut-") as tmp:
-        folder = Path(tmp)
-        scenario_file, sc = _write(folder, PARTITION)
-        progress = folder / "tick"
-        with Hosts.create(_logs(folder), MESH) as hosts:
-            start_routers(hosts)
-            out = start_mission(hosts, folder, scenario_file, _swarm("cut"), progress)
-            peers = sensor_peers(hosts)
-            what = f"the follower to see tick {CUT_AT_TICK}"
-            wait_for(lambda: last_tick(progress) >= CUT_AT_TICK, _TICK_SECONDS, what, hosts)
-            cut = cut_and_mend(hosts, progress)
-            result, codes, alive = finish(hosts, out, _CUT_SECONDS)
+    sc, cut, peers, (result, codes, alive) = _cut_mission()
     ticks = mission_ticks(sc)
     quiet_from = ticks - sc.consensus.quiet_ticks
     mission = _Mission(result, sc)
@@ -222,6 +211,25 @@ def router_link_cut() -> Check:
         and mission.equal
     )
     return check
+
+
+def _cut_mission() -> tuple[
+    Scenario, Cut, dict[str, set[str]], tuple[dict[str, Any], dict[str, int | None], bool]
+]:
+    """Run PARTITION over the mesh with the link CUT cut and mended: the scenario, the cut,
+    the sensors' connections and what `finish` gives."""
+    with tempfile.TemporaryDirectory(prefix="coopsense-routers-cut-") as tmp:
+        folder = Path(tmp)
+        scenario_file, sc = _write(folder, PARTITION)
+        progress = folder / "tick"
+        with Hosts.create(_logs(folder), MESH) as hosts:
+            start_routers(hosts)
+            out = start_mission(hosts, folder, scenario_file, _swarm("cut"), progress)
+            peers = sensor_peers(hosts)
+            what = f"the follower to see tick {CUT_AT_TICK}"
+            wait_for(lambda: last_tick(progress) >= CUT_AT_TICK, _TICK_SECONDS, what, hosts)
+            cut = cut_and_mend(hosts, progress)
+            return sc, cut, peers, finish(hosts, out, _CUT_SECONDS)
 
 
 # -- the hosts' parts -------------------------------------------------------------------------
