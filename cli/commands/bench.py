@@ -84,9 +84,10 @@ def _parse_sizes(sizes: str) -> tuple[int, ...]:
 
 
 def _show_reference(ref: dict[str, Any], show: Show) -> None:
-    show("Reference: default mission", [ref["default_mission"]])
-    show("Reference: scaling (no per-tick metrics)", ref["scaling"])
+    show("Reference: the paper mission, whole", ref["default_mission"])
+    show("Reference: scaling, the streaming filter alone (no per-tick metrics)", ref["scaling"])
     show("Reference: growth exponents (y ~ x^k)", ref["growth"])
+    show("Reference: the scaling targets", ref["targets"])
 
 
 def _show_lockstep(lock: dict[str, Any], show: Show) -> None:
