@@ -47,7 +47,9 @@ NonNegInt = Annotated[int, Field(ge=0, lt=2**62)]
 class Message(BaseModel):
     """Base of every message. Subclasses set KIND (unique) and VERSION (their schema)."""
 
-    model_config = ConfigDict(frozen=True, extra="forbid", arbitrary_types_allowed=True)
+    model_config = ConfigDict(
+        frozen=True, extra="forbid", arbitrary_types_allowed=True, allow_inf_nan=False
+    )
     KIND: ClassVar[int] = 0
     VERSION: ClassVar[int] = 1
     ARRAYS: ClassVar[dict[str, Arr]] = {}

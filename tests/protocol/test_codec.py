@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from pydantic import ValidationError
 
 from coopsense.protocol.checks import Context, Rejected
 from coopsense.protocol.codec import decode, encode
@@ -553,3 +554,14 @@ def test_a_long_missions_history_with_its_whole_fault_log_round_trips() -> None:
     data = encode(msg)
     assert len(json.dumps(faults)) > 64 * 1024  # the old limit's worth, and more
     assert decode(data, HistoryReply).faults == faults
+
+
+@pytest.mark.parametrize("bad", ["NaN", "Infinity", "-inf", float("nan"), float("inf")])
+def test_a_scalar_nan_or_infinity_is_refused_even_spelled_as_a_string(bad: object) -> None:
+    fields = {"source": "s", "tick": 1, "variants": ["stream"]}
+    arrays = {k: np.zeros((1, 2)) for k in ("estimate", "confidence", "known")}
+    MapReply(**fields, **arrays, books={"held": 1.0})  # the same message, finite: taken
+    with pytest.raises(ValidationError, match="finite number"):
+        MapReply.model_validate({**fields, **arrays, "books": {"held": bad}})
+    with pytest.raises(ValidationError, match="finite number"):
+        MapReply.model_validate({**fields, **arrays, "links": {"0": [[0.0, bad]]}})
