@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import json
 import re
 import socket
@@ -43,6 +44,8 @@ from typing import Any, Generic, Literal, NamedTuple, Protocol, Self, TypeVar
 
 import zenoh
 from pydantic import BaseModel, ConfigDict, field_validator, model_validator
+
+from coopsense.protocol.encodings import encoding_of
 
 T = TypeVar("T")
 
@@ -347,7 +350,7 @@ class LivelinessEvent:
 
 
 class _ZQuery(Protocol):
-    def reply(self, key_expr: str, payload: bytes) -> object: ...
+    def reply(self, key_expr: str, payload: bytes, *, encoding: zenoh.Encoding) -> object: ...
     def reply_err(self, payload: bytes) -> object: ...
     def drop(self) -> object: ...
 
@@ -361,6 +364,16 @@ E = TypeVar("E", bound=_Undeclarable)
 
 class _Closable(Protocol):
     def close(self) -> object: ...
+
+
+def zenoh_encoding(payload: bytes) -> zenoh.Encoding:
+    """The Zenoh encoding a payload is published with (`protocol.encodings`)."""
+    return _zenoh_encoding(bytes(payload[:5]))
+
+
+@functools.lru_cache(maxsize=256)
+def _zenoh_encoding(opening: bytes) -> zenoh.Encoding:
+    return zenoh.Encoding(encoding_of(opening))
 
 
 def _is_concrete(key: str) -> bool:
@@ -399,7 +412,7 @@ class IncomingQuery:
         """Answer; ``final=False`` keeps the query open for more replies."""
         self._check_open()
         try:
-            self._query.reply(self._reply_key(key), payload)
+            self._query.reply(self._reply_key(key), payload, encoding=zenoh_encoding(payload))
         except zenoh.ZError as exc:
             self.drop()  # a querier must not wait on a reply that will never come
             raise BusError(f"reply to {self.key!r}: {exc}") from exc
@@ -457,7 +470,7 @@ class Publisher:
         if self._bus.closed:
             raise BusClosedError(f"put on {self.key!r} after close")
         try:
-            self._put(payload)
+            self._put(payload, encoding=zenoh_encoding(payload))
         except zenoh.ZError as exc:
             raise BusError(f"put on {self.key!r}: {exc}") from exc
         self.published += 1
