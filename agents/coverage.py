@@ -4,6 +4,13 @@ The leader (q_t, p_t) sweeps along x, steps along y by the line spacing, and swe
 constant speed, inset from the area's edge by the margin; after the last line it holds still for
 the settle ticks. Every sensor computes (q_t, p_t) from the scenario and the tick, so no leader
 message is ever sent.
+
+The leader's speed is `coverage.speed` * sqrt(beta(n)), beta(n) = min(1, 20 / n) the tracking
+gains' factor (`agents/flocking.py`, rule 1): the path's corners are steps in p_t, and the
+flock's centroid answers a step dv like e'' = -k e - c e' with k = beta (c_1^t + c_1^mc), whose
+peak error is dv * 0.237 / sqrt(beta) for the paper's gains (0.336 at the paper's 90 degree
+corners, dv = sqrt(2), where the paper's mission measures 0.33). Slowing by sqrt(beta) keeps
+that peak at the paper's for any n. At n <= 20 the speed is exactly `coverage.speed`.
 """
 
 from __future__ import annotations
@@ -15,6 +22,7 @@ from functools import cached_property
 import numpy as np
 from numpy.typing import NDArray
 
+from coopsense.agents.flocking import tracking_scale
 from coopsense.protocol.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
@@ -27,7 +35,8 @@ class CoveragePath:
         g, c = scenario.grid, scenario.coverage
         self.dims = scenario.sensors.dims
         self.dt = scenario.dt
-        self.speed = c.speed
+        beta = tracking_scale(scenario.sensors.count)
+        self.speed = c.speed if beta >= 1.0 else c.speed * math.sqrt(beta)
         self.settle_ticks = c.settle_ticks
         margin = c.line_spacing / 2.0 if c.margin is None else c.margin
         x0, x1 = g.x_min + margin, g.x_max - margin

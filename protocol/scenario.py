@@ -125,6 +125,13 @@ class FlockingSpec(_Model):
 
     The lattice distance is d = r / k_c (eq 33). Each velocity gain defaults to 2*sqrt of
     its position gain (critical damping), as the paper's common choice.
+
+    The gains are the paper's, for its n = 20 sensors in 2-D; `agents/flocking.py` resolves
+    them for any n (its module docstring derives both rules): the tracking gains c_1^t, c_1^mc
+    scale by beta = min(1, 20 / n) and their velocity gains by sqrt(beta), holding the pressure
+    at the flock's centre, ~ (c_1^t + c_1^mc) n, at the paper's; a default c_2^alpha is capped
+    at the step's stability bound (2 / dt - c_2^t - c_2^mc) / (a(d) lambda_m), lambda_m = 9 in
+    2-D, 16 in 3-D. At n <= 20 in 2-D both leave the values exactly as given.
     """
 
     k_c: Annotated[float, Field(gt=1)] = Field(1.2, description="k_c, r = k_c * d (eq 33)")
@@ -134,9 +141,9 @@ class FlockingSpec(_Model):
     h: Annotated[float, Field(gt=0, lt=1)] = Field(0.2, description="h of the bump rho_h (36)")
     c1_alpha: PositiveFloat = Field(30.0, description="c_1^alpha, lattice gain (eq 34)")
     c2_alpha: PositiveFloat | None = Field(None, description="c_2^alpha; None: 2*sqrt(c1)")
-    c1_t: PositiveFloat = Field(0.5, description="c_1^t, leader position gain (eq 39)")
+    c1_t: PositiveFloat = Field(0.5, description="c_1^t, leader gain (eq 39), x min(1, 20/n)")
     c2_t: PositiveFloat | None = Field(None, description="c_2^t; None: 2*sqrt(c1_t)")
-    c1_mc: PositiveFloat = Field(1.0, description="c_1^mc, local-centroid gain (eq 39)")
+    c1_mc: PositiveFloat = Field(1.0, description="c_1^mc, centroid gain (39), x min(1,20/n)")
     c2_mc: PositiveFloat | None = Field(None, description="c_2^mc; None: 2*sqrt(c1_mc)")
 
     @model_validator(mode="after")
@@ -165,7 +172,11 @@ class FlockingSpec(_Model):
 class CoverageSpec(_Model):
     """The virtual leader's boustrophedon path (DESIGN.md §2.5): sweeps along x, steps along y."""
 
-    speed: PositiveFloat = Field(1.0, description="leader speed along the path")
+    speed: PositiveFloat = Field(
+        1.0,
+        description="leader speed along the path for n <= 20; for more sensors it is "
+        "slowed by sqrt(20 / n), as the flock's tracking is (agents/coverage.py)",
+    )
     line_spacing: PositiveFloat = Field(
         3.0, description="distance between sweep lines; at most the flock's sensing swath"
     )

@@ -21,7 +21,6 @@ weigh on the next.
 
 from __future__ import annotations
 
-import math
 import multiprocessing
 import resource
 import time
@@ -29,6 +28,7 @@ from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
 from coopsense.agents.coverage import mission_ticks
+from coopsense.broker_sim import flock_table
 from coopsense.broker_sim.reference import run_reference
 from coopsense.cli.bench.fits import power_law_exponent
 from coopsense.protocol.scenario import FILTERS, Scenario
@@ -39,21 +39,9 @@ STREAM_ALONE = ("stream",)
 
 
 def scaled_scenario(n: int, cells_per_axis: int) -> Scenario:
-    """The paper scenario grown to n sensors: the area's side grows as sqrt(n / 20)."""
-    half = 6.0 * math.sqrt(n / 20.0)
-    return Scenario.model_validate(
-        {
-            "sensors": {"count": n, "start_corner": (-half, -half)},
-            "grid": {
-                "x_min": -half,
-                "x_max": half,
-                "y_min": -half,
-                "y_max": half,
-                "cells_x": cells_per_axis,
-                "cells_y": cells_per_axis,
-            },
-        }
-    )
+    """The paper scenario grown to n sensors (`broker_sim.flock_table.scaled_scenario`: the
+    area's side grows as sqrt(n / 20)) on a grid of `cells_per_axis` cells a side."""
+    return flock_table.scaled_scenario(n, cells_per_axis=cells_per_axis)
 
 
 def _run(spec: tuple[str, int | None, int, tuple[str, ...]]) -> dict[str, float]:

@@ -11,6 +11,7 @@ from rich.console import Console
 
 from coopsense.cli.bench.bus import bench_bus
 from coopsense.cli.bench.codec import bench_codec
+from coopsense.cli.bench.flock import bench_flock
 from coopsense.cli.bench.help import bench_help
 from coopsense.cli.bench.lockstep import bench_lockstep
 from coopsense.cli.bench.realtime import bench_realtime
@@ -19,7 +20,9 @@ from coopsense.cli.bench.traffic import bench_traffic
 from coopsense.cli.reports.summary import json_safe
 from coopsense.cli.reports.tables import fitted, rows_table
 
-Which = Literal["all", "reference", "lockstep", "codec", "traffic", "bus", "realtime", "help"]
+Which = Literal[
+    "all", "reference", "flock", "lockstep", "codec", "traffic", "bus", "realtime", "help"
+]
 # draws a table: its title, its rows
 Show = Callable[[str, list[dict[str, Any]]], None]
 
@@ -33,6 +36,9 @@ Hog = Annotated[
     typer.Option("--hog", help="Real time: keep one core busy all along (overload)."),
 ]
 AsJson = Annotated[bool, typer.Option("--json", help="Print JSON only.")]
+Short = Annotated[
+    bool, typer.Option("--short", help="Flock: the missions' first passes only, not whole.")
+]
 
 
 def bench(
@@ -41,6 +47,7 @@ def bench(
     procs: Procs = 2,
     sizes: Sizes = "10,20,40,80,120,160,200",
     hog: Hog = False,
+    short: Short = False,
     as_json: AsJson = False,
 ) -> None:
     """Measure the reference simulation, the emulators, the per-frame codec, the bus."""
@@ -53,6 +60,7 @@ def bench(
     # in the order they run, each with its tables in `_SHOWN`
     measures: dict[str, Callable[[], Any]] = {
         "reference": bench_reference,
+        "flock": lambda: bench_flock(short=short),
         "lockstep": lambda: bench_lockstep(ticks, procs),
         "codec": bench_codec,
         "traffic": bench_traffic,
@@ -90,6 +98,10 @@ def _show_reference(ref: dict[str, Any], show: Show) -> None:
     show("Reference: the scaling targets", ref["targets"])
 
 
+def _show_flock(rows: list[dict[str, Any]], show: Show) -> None:
+    show("The flock for any n (min distance / d, largest component, tracking)", rows)
+
+
 def _show_lockstep(lock: dict[str, Any], show: Show) -> None:
     traffic = lock.pop("traffic_per_tick")
     show("Lockstep over Zenoh vs reference", [lock])
@@ -123,6 +135,7 @@ def _show_help(cli_help: dict[str, Any], show: Show) -> None:
 
 _SHOWN: dict[str, Callable[[Any, Show], None]] = {
     "reference": _show_reference,
+    "flock": _show_flock,
     "lockstep": _show_lockstep,
     "codec": _show_codec,
     "traffic": _show_traffic,
