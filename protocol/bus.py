@@ -45,6 +45,8 @@ from typing import Any, Generic, Literal, NamedTuple, Protocol, Self, TypeVar
 import zenoh
 from pydantic import BaseModel, ConfigDict, field_validator, model_validator
 
+from coopsense.protocol.checks import Rejected
+from coopsense.protocol.codec import as_json
 from coopsense.protocol.encodings import encoding_of
 
 T = TypeVar("T")
@@ -376,6 +378,17 @@ def _zenoh_encoding(opening: bytes) -> zenoh.Encoding:
     return zenoh.Encoding(encoding_of(opening))
 
 
+def json_form(payload: bytes) -> tuple[bytes, zenoh.Encoding]:
+    """A control-plane payload as JSON, with its encoding; the payload as it is if it is not
+    one (a hot-path frame has no JSON form)."""
+    try:
+        text = as_json(payload)
+    except Rejected:
+        return payload, zenoh_encoding(payload)
+    name = encoding_of(payload).removeprefix("application/octet-stream;")
+    return text, zenoh.Encoding(f"application/json;{name}")
+
+
 def _is_concrete(key: str) -> bool:
     return "*" not in key and "$" not in key
 
@@ -388,7 +401,7 @@ class IncomingQuery:
     finalised by zenoh when its last reference goes.
     """
 
-    __slots__ = ("_done", "_query", "_serving", "key", "parameters", "payload")
+    __slots__ = ("_done", "_query", "_serving", "key", "parameters", "payload", "wants_json")
 
     def __init__(self, query: zenoh.Query, serving: str) -> None:
         self._query: _ZQuery = query
@@ -396,6 +409,7 @@ class IncomingQuery:
         self._done = False
         self.key = str(query.key_expr)
         self.parameters = str(query.parameters)
+        self.wants_json = query.parameters.get("format") == "json"
         payload = query.payload
         self.payload: bytes | None = None if payload is None else payload.to_bytes()
 
@@ -409,10 +423,15 @@ class IncomingQuery:
         raise ValueError(f"query {self.key!r} on {self._serving!r}: reply needs an explicit key")
 
     def reply(self, payload: bytes, key: str | None = None, *, final: bool = True) -> None:
-        """Answer; ``final=False`` keeps the query open for more replies."""
+        """Answer; ``final=False`` keeps the query open for more replies. A query whose
+        selector asks ``format=json`` gets the control-plane message as plain JSON
+        (`protocol.codec.as_json`), encoded ``application/json;coopsense/control/<Name>/v<n>``."""
         self._check_open()
+        encoding = zenoh_encoding(payload)
+        if self.wants_json:
+            payload, encoding = json_form(payload)
         try:
-            self._query.reply(self._reply_key(key), payload, encoding=zenoh_encoding(payload))
+            self._query.reply(self._reply_key(key), payload, encoding=encoding)
         except zenoh.ZError as exc:
             self.drop()  # a querier must not wait on a reply that will never come
             raise BusError(f"reply to {self.key!r}: {exc}") from exc

@@ -104,6 +104,23 @@ def decode(
     return msg
 
 
+def as_json(data: bytes) -> bytes:
+    """A control-plane message as plain JSON, for a tool that knows no more than JSON: its
+    name and version, its scalar fields, and its arrays as nested lists (every float in a
+    message is finite, so JSON holds them all). Raises Rejected if `data` is not a valid
+    control-plane message."""
+    kind = peek_kind(data)
+    cls = _BY_KIND.get(kind) if kind is not None else None
+    if cls is None:
+        raise Rejected("unknown-kind", "not a control-plane message")
+    msg = decode(data, cls)
+    doc: dict[str, Any] = {"message": cls.__name__, "version": cls.VERSION}
+    doc |= msg.model_dump(mode="json", exclude=set(cls.ARRAYS))
+    for name in cls.ARRAYS:
+        doc[name] = np.asarray(getattr(msg, name)).tolist()
+    return json.dumps(doc, separators=(",", ":"), allow_nan=False).encode()
+
+
 def _no_constant(name: str) -> NoReturn:
     """json.loads reads NaN, Infinity and -Infinity, which JSON has not: refuse them."""
     raise Rejected("non-finite", f"header holds {name}")

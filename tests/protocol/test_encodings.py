@@ -7,6 +7,7 @@ import asyncio
 import json
 import queue
 
+import numpy as np
 import pytest
 import zenoh
 
@@ -14,7 +15,7 @@ from coopsense.protocol.bus import Bus, BusConfig
 from coopsense.protocol.codec import encode
 from coopsense.protocol.encodings import encoding_of
 from coopsense.protocol.frames import HOT_KINDS
-from coopsense.protocol.messages import ALL_MESSAGES, Stop
+from coopsense.protocol.messages import ALL_MESSAGES, MapReply, Stop
 
 WAIT = 5.0
 
@@ -89,3 +90,64 @@ async def test_a_plain_zenoh_session_reads_the_encoding_of_a_put_and_of_a_reply(
         sub.undeclare()  # type: ignore[no-untyped-call]  # zenoh's stubs leave it untyped
     finally:
         plain.close()  # type: ignore[no-untyped-call]
+
+
+@pytest.mark.asyncio
+async def test_a_query_asking_format_json_gets_the_message_as_plain_json(
+    router_endpoint: str,
+) -> None:
+    reply = MapReply(
+        source="agent/3",
+        tick=7,
+        variants=["stream"],
+        estimate=np.array([[1.5, 2.0]]),
+        confidence=np.array([[3.0, 0.0]]),
+        known=np.array([[1.0, 0.0]]),
+        books={"held": 4.25},
+    )
+    plain = await asyncio.to_thread(plain_session, router_endpoint)
+    try:
+        async with await Bus.open(BusConfig(mode="client", connect=[router_endpoint])) as bus:
+            queries = bus.queryable("enc/agent/3/map")
+
+            async def answer() -> None:
+                while True:
+                    for q in await queries.get_batch():
+                        q.reply(encode(reply))
+
+            answering = asyncio.create_task(answer())
+            try:
+                got = await asyncio.wait_for(
+                    _first_reply(plain, "enc/agent/3/map?format=json"), WAIT
+                )
+                binary = await asyncio.wait_for(_first_reply(plain, "enc/agent/3/map"), WAIT)
+            finally:
+                answering.cancel()
+    finally:
+        plain.close()  # type: ignore[no-untyped-call]
+    assert str(got.encoding) == "application/json;coopsense/control/MapReply/v1"
+    doc = json.loads(got.payload.to_bytes())
+    assert doc == {
+        "message": "MapReply",
+        "version": 1,
+        "source": "agent/3",
+        "tick": 7,
+        "variants": ["stream"],
+        "counts": {},
+        "books": {"held": 4.25},
+        "links": {},
+        "estimate": [[1.5, 2.0]],
+        "confidence": [[3.0, 0.0]],
+        "known": [[1.0, 0.0]],
+    }
+    assert str(binary.encoding) == documented("control", "MapReply", 1)  # no parameter: ours
+    assert binary.payload.to_bytes() == encode(reply)
+
+
+async def _first_reply(plain: zenoh.Session, selector: str) -> zenoh.Sample:
+    """Query `selector` until the queryable answers (bounded by the caller)."""
+    while True:
+        replies = await asyncio.to_thread(lambda: list(plain.get(selector, timeout=1.0)))
+        for r in replies:
+            if r.ok is not None:
+                return r.ok
