@@ -31,6 +31,15 @@ def start_spacing(scenario: Scenario) -> float:
     return max(s.start_spacing, scenario.lattice_distance)
 
 
+def start_offsets(scenario: Scenario) -> FloatArray:
+    """(n, 2): each sensor's place in the start square, from its corner, before the jitter:
+    row by row, ceil(sqrt(n)) to a row, `start_spacing` apart (the cell's middle)."""
+    ids = np.arange(scenario.sensors.count)
+    per_row = math.ceil(math.sqrt(scenario.sensors.count))
+    spacing = start_spacing(scenario)
+    return np.column_stack([spacing * (0.5 + ids % per_row), spacing * (0.5 + ids // per_row)])
+
+
 def initial_state(scenario: Scenario) -> tuple[FloatArray, FloatArray]:
     """Positions on a jittered square lattice at the start corner, at rest.
 
@@ -46,11 +55,10 @@ def initial_state(scenario: Scenario) -> tuple[FloatArray, FloatArray]:
     """
     s = scenario.sensors
     ids = np.arange(s.count)
-    per_row = math.ceil(math.sqrt(s.count))
-    spacing = start_spacing(scenario)
+    offsets = start_offsets(scenario)
     q = np.zeros((s.count, s.dims))
-    q[:, 0] = s.start_corner[0] + spacing * (0.5 + ids % per_row)
-    q[:, 1] = s.start_corner[1] + spacing * (0.5 + ids // per_row)
+    q[:, 0] = s.start_corner[0] + offsets[:, 0]
+    q[:, 1] = s.start_corner[1] + offsets[:, 1]
     draw = uniform(scenario.seed, Stream.START, ids[:, None], np.arange(s.dims)[None, :])
     q += s.start_jitter * (2.0 * draw - 1.0)
     return q, np.zeros_like(q)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from coopsense.protocol.scenario import FieldSpec, GridSpec
+from coopsense.protocol.scenario import FieldSpec, GridSpec, Scenario
 
 FloatArray = NDArray[np.float64]
 
@@ -37,3 +37,8 @@ def field_values(spec: FieldSpec, z: FloatArray) -> FloatArray:
     for comp in spec.components:
         out += comp.weight * gaussian_density(z, np.asarray(comp.mean), np.asarray(comp.cov))
     return out
+
+
+def truth(scenario: Scenario) -> FloatArray:
+    """The true field at every cell centre of the scenario's grid, shape (C,)."""
+    return field_values(scenario.field, cell_centres(scenario.grid))

@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from coopsense.agents.coverage import CoveragePath, mission_ticks
-from coopsense.broker_sim.dynamics import start_spacing
+from coopsense.broker_sim.dynamics import start_offsets
 from coopsense.broker_sim.field import cell_centres
 from coopsense.broker_sim.reference import run_reference
 from coopsense.protocol.scenario import Scenario
@@ -93,14 +93,9 @@ def scaled_scenario(n: int, dims: int = 2, *, cells_per_axis: int | None = None)
 
 def _start_centre(scenario: Scenario) -> np.ndarray:
     """Centre of the (unjittered) start square when its corner is the area's lower-left."""
-    n = scenario.sensors.count
-    per_row = math.ceil(math.sqrt(n))
-    ids = np.arange(n)
-    sp = start_spacing(scenario)
     g = scenario.grid
-    x = g.x_min + sp * (0.5 + ids % per_row)
-    y = g.y_min + sp * (0.5 + ids // per_row)
-    return np.array([x.mean(), y.mean()])
+    offsets = start_offsets(scenario)
+    return np.array([(g.x_min + offsets[:, 0]).mean(), (g.y_min + offsets[:, 1]).mean()])
 
 
 def short_ticks(scenario: Scenario, turns: int = 2, after: int = 100) -> int:

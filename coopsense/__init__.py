@@ -27,7 +27,8 @@ import importlib
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from coopsense.api import emulate, rmse, simulate, truth
+    from coopsense.api import emulate, rmse, simulate
+    from coopsense.broker_sim.field import truth
     from coopsense.broker_sim.reference import ReferenceResult
     from coopsense.cli.mission.orchestrate import EmulatorResult
     from coopsense.protocol.scenario import Scenario, load_scenario
@@ -37,7 +38,7 @@ _API = {
     "load_scenario": "coopsense.protocol.scenario",
     "simulate": "coopsense.api",
     "emulate": "coopsense.api",
-    "truth": "coopsense.api",
+    "truth": "coopsense.broker_sim.field",
     "rmse": "coopsense.api",
     "ReferenceResult": "coopsense.broker_sim.reference",
     "EmulatorResult": "coopsense.cli.mission.orchestrate",

@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from coopsense.broker_sim import metrics
-from coopsense.broker_sim.field import cell_centres, field_values
+from coopsense.broker_sim.field import truth
 from coopsense.broker_sim.reference import ReferenceResult, run_reference
 from coopsense.cli.mission.orchestrate import EmulatorResult, run_emulated
 from coopsense.protocol.scenario import Scenario
@@ -53,11 +53,6 @@ def emulate(
     fails for good. Not from inside a running event loop: `await run_emulated(...)` there."""
     sc = scenario if scenario is not None else Scenario()
     return asyncio.run(run_emulated(sc, procs=procs, progress=progress))
-
-
-def truth(scenario: Scenario) -> FloatArray:
-    """The true field at every cell centre of the scenario's grid."""
-    return field_values(scenario.field, cell_centres(scenario.grid))
 
 
 def rmse(

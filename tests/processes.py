@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
+from coopsense.cli.mission.processes import logged, world_at
 from coopsense.cli.mission.processes import spawn_part as spawn
-from coopsense.cli.mission.processes import world_at
 from coopsense.protocol.bus import Inbox, LivelinessEvent, Received
 from coopsense.protocol.codec import decode
 from coopsense.protocol.messages import WorldState
@@ -21,14 +21,12 @@ async def world_final(states: Inbox[Received]) -> None:
 
 
 def log_line(path: Path, text: str, timeout: float) -> str:
-    """The first line of a process's log that holds `text`, once it is written."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        for line in path.read_text().splitlines():
-            if text in line:
-                return line
-        time.sleep(0.2)
-    pytest.fail(f"no {text!r} in {path} within {timeout} s:\n{path.read_text()}")
+    """The first line of a process's log that holds `text`, once it is written (the
+    library's `logged`); the test fails with the log if none comes within `timeout`."""
+    try:
+        return logged(path, text, timeout)
+    except TimeoutError as err:
+        pytest.fail(f"{err}:\n{path.read_text()}")
 
 
 def wait_for_json(path: Path, timeout: float) -> dict[str, object]:

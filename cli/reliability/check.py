@@ -6,6 +6,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
+RMSE_BOUND = 1.25  # the map bound of the kill rows: a map at most this times its reference's
+
 
 @dataclass
 class Check:

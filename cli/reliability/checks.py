@@ -28,12 +28,12 @@ from numpy.typing import NDArray
 
 from coopsense.agents.fusion import STREAM
 from coopsense.broker_sim import metrics
-from coopsense.broker_sim.field import cell_centres, field_values
+from coopsense.broker_sim.field import truth
 from coopsense.broker_sim.reference import run_reference
 from coopsense.cli.mission.flood import flood
 from coopsense.cli.mission.orchestrate import EmulatorResult, run_emulated, split_ids
 from coopsense.cli.mission.supervisor import MissionFailedError
-from coopsense.cli.reliability.check import Check
+from coopsense.cli.reliability.check import RMSE_BOUND, Check
 from coopsense.cli.reliability.router import router_restarted
 from coopsense.cli.reliability.routers import routers_chain, routers_cut, routers_mesh
 from coopsense.protocol.access import AccessPlan
@@ -85,14 +85,10 @@ def emulate(
     return asyncio.run(asyncio.wait_for(run, timeout))
 
 
-def truth_of(sc: Scenario) -> FloatArray:
-    return field_values(sc.field, cell_centres(sc.grid))
-
-
 def stream_rmse(result: EmulatorResult, ids: Sequence[int]) -> FloatArray:
     """RMSE of these sensors' streaming maps, over the cells the swarm observed."""
     seen = result.centralized_confidence > 0
-    return metrics.map_rmse(result.maps[STREAM][list(ids)], truth_of(result.scenario), seen)
+    return metrics.map_rmse(result.maps[STREAM][list(ids)], truth(result.scenario), seen)
 
 
 def snapshot_maps(replies: list[MapReply], n: int, c: int) -> FloatArray:
@@ -129,7 +125,7 @@ def kill_a_fifth() -> Check:
     survivors = [i for i in range(SENSORS) if i not in killed]
     clean = run_reference(sc, metrics_every=0)
     seen = clean.centralized_confidence > 0
-    base = metrics.map_rmse(clean.maps[STREAM][survivors], truth_of(sc), seen)
+    base = metrics.map_rmse(clean.maps[STREAM][survivors], truth(sc), seen)
     ratio = stream_rmse(result, survivors) / base
     kill_at = logged(result, "kill")[0]["wall"] if logged(result, "kill") else math.nan
     gone = {f["sensors"][0]: f["wall"] for f in logged(result, "gone")}
@@ -151,7 +147,7 @@ def kill_a_fifth() -> Check:
         and sorted(gone) == killed
         and frames[killed].max() < 0.5 * np.median(frames[survivors])
     )
-    check.held = noticed <= 1.0 and shape.largest_component == 1.0 and ratio.max() <= 1.25
+    check.held = noticed <= 1.0 and shape.largest_component == 1.0 and ratio.max() <= RMSE_BOUND
     return check
 
 
@@ -203,10 +199,10 @@ def _degraded(name: str, swarm: str, injected: str, sc: Scenario, faults: list[F
         "+- its spread), disagreement between sensors at most the field's spread / 4",
     )
     result = emulate(sc, swarm, faults)
-    truth = truth_of(sc)
+    true = truth(sc)
     seen = result.centralized_confidence > 0
     maps = result.maps[STREAM][:, seen]
-    spread = float(truth.max() - truth.min())
+    spread = float(true.max() - true.min())
     dropped, delivered = int(result.radio.dropped.sum()), int(result.radio.delivered.sum())
     worst = float(np.nanmax(np.abs(maps))) if maps.size else math.inf
     split = metrics.disagreement(result.maps[STREAM], seen)
@@ -224,7 +220,7 @@ def _degraded(name: str, swarm: str, injected: str, sc: Scenario, faults: list[F
     )
     check.held = (
         not np.isnan(maps).any()
-        and worst <= float(np.abs(truth).max()) + spread
+        and worst <= float(np.abs(true).max()) + spread
         and split <= spread / 4
     )
     return check
@@ -362,7 +358,7 @@ _FREEZE_LEASE = 2.0  # seconds: the swarm's lease in the freeze check
 _FREEZE_TICKS = 900
 
 
-def _pids(swarm: str, part: str) -> list[int]:
+def pids_of(swarm: str, part: str) -> list[int]:
     """The pids of this mission's worker processes running `part` (a pgrep pattern)."""
     pgrep = shutil.which("pgrep")
     if pgrep is None:
@@ -387,7 +383,7 @@ def _signal_at_tick(
     sent: list[int],
 ) -> Callable[[str, AccessPlan | None], Coroutine[Any, Any, None]]:
     """A `during` that, once the world is at `tick`, hands the pid of the worker running
-    `part` (a pgrep pattern, see `_pids`) to `send`."""
+    `part` (a pgrep pattern, see `pids_of`) to `send`."""
 
     async def during(endpoint: str, plan: AccessPlan | None) -> None:
         del plan
@@ -395,7 +391,7 @@ def _signal_at_tick(
             states = bus.subscribe(Keys(swarm).world_state)
             while max(decode(m.payload, WorldState).tick for m in await states.get_batch()) < tick:
                 pass
-            for pid in _pids(swarm, part)[:1]:
+            for pid in pids_of(swarm, part)[:1]:
                 sent.append(pid)
                 await send(pid)
 
@@ -440,7 +436,7 @@ def sigkill_a_worker(*, realtime: bool = False) -> Check:
         "worst rejoined RMSE / others' median": round(ratio, 4),
     }
     check.happened = bool(sent) and restarts >= 1
-    check.held = gone == back == _BATCH and ratio <= 1.25
+    check.held = gone == back == _BATCH and ratio <= RMSE_BOUND
     return check
 
 
@@ -487,7 +483,7 @@ def sigstop_a_worker() -> Check:
         "worst rejoined RMSE / others' median": round(ratio, 4),
     }
     check.happened = bool(declared)
-    check.held = gone == back == _BATCH and ratio <= 1.25
+    check.held = gone == back == _BATCH and ratio <= RMSE_BOUND
     return check
 
 
@@ -512,9 +508,9 @@ def world_killed() -> Check:
     except MissionFailedError as err:
         said = str(err)
     deadline = time.monotonic() + 10
-    while _pids(swarm, "(world|agents)") and time.monotonic() < deadline:
+    while pids_of(swarm, "(world|agents)") and time.monotonic() < deadline:
         time.sleep(0.1)
-    left = _pids(swarm, "(world|agents)")
+    left = pids_of(swarm, "(world|agents)")
     check.measured = {"the run said": said or "(no error)", "processes left": len(left)}
     check.happened = bool(sent)
     check.held = "world" in said and not left

@@ -23,11 +23,11 @@ from numpy.typing import NDArray
 from coopsense.agents.coverage import mission_ticks
 from coopsense.agents.fusion import STREAM
 from coopsense.broker_sim import metrics
-from coopsense.broker_sim.field import cell_centres, field_values
+from coopsense.broker_sim.field import truth
 from coopsense.broker_sim.reference import run_reference
 from coopsense.cli.mission.orchestrate import EmulatorResult, collect_at_end, split_ids
 from coopsense.cli.mission.processes import logged, spawn_part, world_at
-from coopsense.cli.reliability.check import Check
+from coopsense.cli.reliability.check import RMSE_BOUND, Check
 from coopsense.protocol.bus import Bus, BusConfig, free_tcp_endpoint
 from coopsense.protocol.codec import encode
 from coopsense.protocol.keys import Keys
@@ -88,9 +88,6 @@ def router_restarted(sc: Scenario, swarm: str, kill_at: int, gap: float) -> Chec
     return check
 
 
-RMSE_BOUND = 1.25  # the kill row's
-
-
 def _lockstep(run: _Run, check: Check) -> bool:
     """Lockstep waits: the mission equals the reference's bit for bit."""
     result = run.result
@@ -114,9 +111,8 @@ def _realtime(run: _Run, check: Check) -> bool:
     known = ~np.isnan(stream)
     shared: NDArray[np.bool_] = np.all(known, axis=0)
     lost = int(((result.centralized_confidence > 0) & ~shared).sum())
-    truth = field_values(result.scenario.field, cell_centres(result.scenario.grid))
-    centre = float(metrics.map_rmse(result.centralized, truth, shared))
-    worst = float(metrics.map_rmse(stream, truth, shared).max())
+    centre = float(metrics.map_rmse(result.centralized, truth(result.scenario), shared))
+    worst = float(metrics.map_rmse(stream, truth(result.scenario), shared).max())
     check.measured |= {
         "ticks missed per sensor (the gap's ticks)": (
             f"{missed:.1f} ({run.outage * result.scenario.emulator.tick_rate:.1f})"

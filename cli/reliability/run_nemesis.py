@@ -33,9 +33,10 @@ import numpy as np
 
 from coopsense.agents.fusion import STREAM
 from coopsense.broker_sim import metrics
+from coopsense.broker_sim.field import truth
 from coopsense.cli.mission.orchestrate import EmulatorResult, split_ids
-from coopsense.cli.reliability.check import Check
-from coopsense.cli.reliability.checks import SENSORS, _pids, emulate, scenario, truth_of
+from coopsense.cli.reliability.check import RMSE_BOUND, Check
+from coopsense.cli.reliability.checks import SENSORS, emulate, pids_of, scenario
 from coopsense.cli.reliability.nemesis import Nemesis, Signal, describe, plan
 from coopsense.protocol.access import AccessPlan
 from coopsense.protocol.bus import Bus, BusConfig
@@ -47,7 +48,6 @@ TICK_RATE = 4.0  # ticks/s: phases of 38 ms, as the latency check's (10/s is loa
 QUIET_TICKS = 40  # 10 s at 4 ticks/s: sensing off, the consensus settles
 SIGNAL_LEASE = 2.0  # seconds: the swarm's lease when signals are sent (a SIGSTOP: 3 of them)
 BOOKS_BOUND = 1e-9
-RMSE_BOUND = 1.25
 _SLACK_SECONDS = 2.0  # a sensor seen gone this long around its planned down time is explained
 
 
@@ -222,11 +222,11 @@ def _books(result: EmulatorResult, sent: list[dict[str, Any]]) -> Verdict:
 def _rmse(result: EmulatorResult) -> Verdict:
     """The worst surviving map against the fusion centre's, and (to read it by) how much of
     the centre's information the swarm still holds: each crash takes its sensor's share."""
-    truth = truth_of(result.scenario)
+    true = truth(result.scenario)
     seen = result.centralized_confidence > 0
     alive = result.alive_at_end
-    centre = float(metrics.map_rmse(result.centralized, truth, seen))
-    worst = float(metrics.map_rmse(result.maps[STREAM][alive], truth, seen).max()) if alive else 0
+    centre = float(metrics.map_rmse(result.centralized, true, seen))
+    worst = float(metrics.map_rmse(result.maps[STREAM][alive], true, seen).max()) if alive else 0
     ratio = worst / centre if centre > 0 else math.inf
     held = result.confidence[STREAM][alive].sum(axis=0)[seen] / result.centralized_confidence[seen]
     share = float(np.median(held)) if held.size else 0.0
@@ -269,7 +269,7 @@ def _signaller(
 
 
 async def _send_signal(swarm: str, s: Signal, part: str, note: dict[str, Any]) -> None:
-    pids = _pids(swarm, part)[:1]
+    pids = pids_of(swarm, part)[:1]
     if not pids:
         note["what"] = f"no worker found for {part}"
         return

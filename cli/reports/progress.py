@@ -48,21 +48,20 @@ class ProgressBar:
         self.done = 0
         self.total = 0
         # Built here, not at import, so it writes to whatever sys.stderr is by then.
-        self._console = console if console is not None else Console(stderr=True)
-        self._clock = clock
-        self._started = clock()
-        self._lines = LineReport(description, self._console, clock) if not quiet else None
+        shown = console if console is not None else Console(stderr=True)
+        self._lines: LineReport | None = None
         self._progress: Progress | None = None
         self._task: TaskID | None = None
-        if not quiet and self._console.is_terminal:
-            self._lines = None
+        if not quiet and not shown.is_terminal:
+            self._lines = LineReport(description, shown, clock)
+        elif not quiet:
             self._progress = Progress(
                 TextColumn("{task.description}"),
                 BarColumn(),
                 MofNCompleteColumn(),
                 TimeElapsedColumn(),
                 TimeRemainingColumn(),
-                console=self._console,
+                console=shown,
                 transient=True,
             )
 
