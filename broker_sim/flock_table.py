@@ -28,7 +28,7 @@ passes, turns included. `coopsense bench flock [--short]` prints the table.
 from __future__ import annotations
 
 import math
-import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -119,7 +119,6 @@ class FlockRow:
     coverage: float
     max_tracking_error: float
     mean_tracking_error: float
-    seconds: float
 
     @property
     def failures(self) -> list[str]:
@@ -154,9 +153,7 @@ def swept_cells(scenario: Scenario, ticks: int) -> np.ndarray:
 
 def run_row(scenario: Scenario, ticks: int | None = None) -> FlockRow:
     """Run `scenario` (its first `ticks` ticks, or all of it) and measure the targets."""
-    start = time.perf_counter()
     result = run_reference(scenario, filters=[], ticks=ticks)
-    seconds = time.perf_counter() - start
     rec = result.metrics
     tick = np.asarray(rec.tick)
     settled = np.asarray(rec.tracking_error)[tick >= TRACKING_SETTLE_TICKS]
@@ -171,17 +168,15 @@ def run_row(scenario: Scenario, ticks: int | None = None) -> FlockRow:
         coverage=float(result.observed[swept].mean()),
         max_tracking_error=float(settled.max()) if len(settled) else math.nan,
         mean_tracking_error=float(settled.mean()) if len(settled) else math.nan,
-        seconds=seconds,
     )
 
 
 def flock_table(
     ns: tuple[int, ...] = TABLE_N, dims: tuple[int, ...] = (2, 3), *, short: bool = False
-) -> list[FlockRow]:
-    """The table: one row per (n, dims), whole missions or (`short`) their first passes."""
-    rows = []
+) -> Iterator[FlockRow]:
+    """The table: one row per (n, dims), whole missions or (`short`) their first passes,
+    each row run when the caller asks for it (so the caller may time it)."""
     for m in dims:
         for n in ns:
             sc = scaled_scenario(n, m)
-            rows.append(run_row(sc, short_ticks(sc) if short else None))
-    return rows
+            yield run_row(sc, short_ticks(sc) if short else None)
