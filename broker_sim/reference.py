@@ -29,6 +29,7 @@ from coopsense.broker_sim import metrics
 from coopsense.broker_sim.centralized import CentralizedFusion
 from coopsense.broker_sim.dynamics import initial_state, integrate
 from coopsense.broker_sim.geometry import directed_edges
+from coopsense.broker_sim.heap import retain_freed_memory
 from coopsense.broker_sim.loss import LossModel
 from coopsense.broker_sim.sensing import Readings, Sensing
 from coopsense.broker_sim.stream_reference import RunningSumSwarm
@@ -88,6 +89,7 @@ class ReferenceSimulation:
     def __init__(
         self, scenario: Scenario, *, with_loss: bool = False, filters: Sequence[str] | None = None
     ) -> None:
+        retain_freed_memory()  # each round's temporaries reuse the last round's pages
         self.scenario = scenario
         self.n = scenario.sensors.count
         self.sensing = Sensing(scenario)

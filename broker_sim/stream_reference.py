@@ -21,21 +21,21 @@ a leading axis is not pairwise: `_sequential_sum`). A link keeps its rho and dir
 slot of its own for its whole life, so that links coming and going move no rows.
 
 Credits go in the order a sensor node adds them (agents.edges.add_in_order): for each
-receiver and cell, ((0 + d_1) + d_2) + ... over its senders ascending, then mass + that. Rows
-of the (y, z) arrays are read and written as 16-byte items through complex128 views, as
-agents.rows does, at the speed of 1-D indexing; no complex arithmetic is ever done on them.
+receiver and cell, ((0 + d_1) + d_2) + ... over its senders ascending, then mass + that; the
+links are kept sorted by (receiver, sender), and np.add.at adds in index order. Rows of the
+(y, z) arrays are read and written as 16-byte items through complex128 views, as agents.rows
+does, at the speed of 1-D indexing; the only complex arithmetic on them is addition, which is
+the two float additions of y and z.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from itertools import pairwise
 from typing import Final
 
 import numpy as np
 from numpy.typing import NDArray
 
-from coopsense.agents.edges import by_rank
 from coopsense.agents.link_memory import LinkMemory
 from coopsense.agents.push import push_cells, refresh_phase
 from coopsense.agents.streaming import epoch_of
@@ -190,14 +190,11 @@ class RunningSumSwarm:
         self.out_degree = np.zeros(n)
         # per sensor, twice (y, z): a pushed cell's mass splits into 1 + |D| shares
         self._divisor = np.ones((n, 2))
-        # the links by rank in their receiver's run (`by_rank`), each one's rank, how many
-        self._by_rank = np.zeros(0, dtype=np.int64)
-        self._rank = np.zeros(0, dtype=np.int64)
-        self._ranks = 0
         self.closing = DeadLinks()
         self.reclaimed = np.zeros(2)
         # scratch of the credit sums, one item per (sensor, cell), all zero between rounds
         self._total = np.zeros(n * n_cells, dtype=np.complex128)
+        self._links = np.zeros(0, dtype=np.int64)
         self._buffers = _Buffers()
 
     @property
@@ -247,7 +244,6 @@ class RunningSumSwarm:
         self.src, self.dst, self.slot = new_src, new_dst, slot
         self.out_degree = np.bincount(new_src, minlength=self.n).astype(np.float64)
         self._divisor = np.repeat(1.0 + self.out_degree, 2).reshape(-1, 2)
-        self._by_rank, self._rank, self._ranks = _rank_order(new_dst)
 
     def _grow(self, more: int) -> IntArray:
         """`more` new slots and a quarter again, so that their rows are copied at few of the
@@ -348,15 +344,12 @@ class RunningSumSwarm:
         """The senders of the dead links `settled` (ascending) take back their rest: each
         sender's in close order, summed from 0, then mass + that; after the round's credits."""
         dead, c = self.closing, self.c
-        ranks = by_rank(dead.src.take(settled))  # rank k: the k-th settled link of every sender
-        links = settled.take(np.concatenate(ranks)).tolist()
+        links = settled.tolist()  # each sender's in close order: its terms in that order
         keys = np.concatenate([dead.src[k] * c + dead.cells[k] for k in links])
-        ends = np.cumsum([len(dead.cells[k]) for k in links])  # of each link's entries
-        last = np.cumsum([len(r) for r in ranks]) - 1  # each rank's last link
-        bounds = np.concatenate([[0], ends[last]]).astype(np.int64)
-        self._credit(keys, np.concatenate([dead.rest[k] for k in links]), bounds)
+        rest = np.concatenate([dead.rest[k] for k in links])
+        self._credit(keys, rest)
         # the books: every cell of every link, sequentially, in (sender, receiver, close) order
-        total = _sequential_sum(np.concatenate([dead.rest[k] for k in settled.tolist()]))
+        total = _sequential_sum(rest)
         self.stranded -= total
         self.reclaimed += total
 
@@ -370,7 +363,7 @@ class RunningSumSwarm:
         link k's frame arrived (None: all); `counter`: the round's number in the mission."""
         self._push(counter)
         if len(self.src):
-            self._deliver(self._by_rank if delivered is None else self._delivered(delivered))
+            self._deliver(self._all_links() if delivered is None else np.flatnonzero(delivered))
 
     def _push(self, counter: int) -> None:
         """Split the pushed cells' mass as agents.streaming's `_push` does: a sensor keeps one
@@ -391,12 +384,14 @@ class RunningSumSwarm:
         self.pushed += len(flat)
         self._dirty |= push.take(self._slot_src, axis=0)
 
-    def _delivered(self, delivered: BoolArray) -> IntArray:
-        """The delivered links, by rank (`_by_rank` order)."""
-        return self._by_rank[delivered.take(self._by_rank)]
+    def _all_links(self) -> IntArray:
+        """0 .. links - 1 (kept: most rounds deliver every link)."""
+        if len(self._links) != len(self.src):
+            self._links = np.arange(len(self.src), dtype=np.int64)
+        return self._links
 
     def _deliver(self, links: IntArray) -> None:
-        """Credit sigma - rho on the dirty cells of `links` (in `_by_rank` order), whose frames
+        """Credit sigma - rho on the dirty cells of `links` (ascending), whose frames
         arrived; their rho catch up with their senders' sigma on every cell."""
         c, slots = self.c, self.slot.take(links)
         f, starts = _entries(self._dirty.take(slots, axis=0), c)
@@ -412,23 +407,20 @@ class RunningSumSwarm:
         diff = _pairs(rho.take(at, out=buffers.items("diff", e), mode=CLIP))
         np.subtract(_pairs(new), diff, out=diff)
         rho[at] = new
-        # the entries come rank by rank (no receiver twice in one), in receiver order
-        ranks = np.searchsorted(self._rank.take(links), np.arange(self._ranks + 1))
+        # the entries come link by link, so every receiver's cells in sender order
         keys = _rebased(f, starts, self.dst.take(links), c, buffers.ints("keys", e))
-        self._credit(keys, diff, starts[ranks])
+        self._credit(keys, diff)
 
-    def _credit(self, keys: IntArray, values: FloatArray, bounds: IntArray) -> None:
-        """mass[key] += the sum of its values, each (sensor, cell) item's summed from 0 in slice
-        order (slice r: values[bounds[r]:bounds[r + 1]], no key twice in one), then mass + that:
-        agents.edges.add_in_order's order, the one a sensor node credits in."""
+    def _credit(self, keys: IntArray, values: FloatArray) -> None:
+        """mass[key] += the sum of its values, each (sensor, cell) item's summed from 0 in the
+        order its values come (every key's in sender order), then mass + that:
+        agents.edges.add_in_order's order, the one a sensor node credits in.
+
+        np.add.at adds unbuffered, element after element in index order, so a key met twice
+        gets ((0 + d_1) + d_2); on the (y, z) items a complex add is the two float adds.
+        """
         total = self._total
-        for r, (a, b) in enumerate(pairwise(bounds.tolist())):
-            k, into = keys[a:b], self._buffers.items("sum", b - a)
-            if r == 0:  # the first slice's items are all 0 yet: no need to read them
-                np.add(values[a:b], 0.0, out=_pairs(into))
-            else:
-                np.add(_pairs(total.take(k, out=into, mode=CLIP)), values[a:b], out=_pairs(into))
-            total[k] = into
+        np.add.at(total, keys, _items(np.ascontiguousarray(values)))
         # + 0.0 elsewhere, as the sensors (and a dense sum) add it
         self.mass.reshape(-1, copy=False)[:] += total.view(np.float64)
         total[keys] = 0
@@ -482,19 +474,6 @@ def _rebased(
     """The entries (`_entries`) of row r as indices into row rows[r] of a (., c) array:
     rows[r] * c + cell (rows all 0: the cells); into `out` if given."""
     return np.add(f, np.repeat((rows - np.arange(len(rows))) * c, np.diff(starts)), out=out)
-
-
-def _rank_order(dst: IntArray) -> tuple[IntArray, IntArray, int]:
-    """For links sorted by receiver `dst`: the links by rank in their receiver's run (the k-th
-    sender of every receiver, for k = 0, 1, ...: `by_rank`), each link's rank, and how many
-    ranks there are (the largest in-degree)."""
-    ranks = by_rank(dst)
-    if not ranks:
-        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), 0
-    order = np.concatenate(ranks).astype(np.int64)
-    rank = np.empty(len(dst), dtype=np.int64)
-    rank[order] = np.repeat(np.arange(len(ranks)), [len(r) for r in ranks])
-    return order, rank, len(ranks)
 
 
 def _lookup(
