@@ -20,6 +20,12 @@ the credit order below, and the books' sums, which numpy always did row after ro
 a leading axis is not pairwise: `_sequential_sum`). A link keeps its rho and dirty rows in a
 slot of its own for its whole life, so that links coming and going move no rows.
 
+Most links never lose a frame, and such a link is in step: its rho is its sender's sigma to
+the bit, and a round's frame credits it with its sender's pushes of the round (sigma after
+less sigma before, one array per sender, shared by all its links in step). Only a link that
+lost a frame since (`behind`) copies its sender's sigma into its rho row and marks its dirty
+cells, until a frame arrives and it is in step again; without loss no link ever does.
+
 Credits go in the order a sensor node adds them (agents.edges.add_in_order): for each
 receiver and cell, ((0 + d_1) + d_2) + ... over its senders ascending, then mass + that; the
 links are kept sorted by (receiver, sender), and np.add.at adds in index order. Rows of the
@@ -181,11 +187,20 @@ class RunningSumSwarm:
         # Per link, in a slot of its own for its whole life (so that links coming and going
         # move no rows): rho, what its receiver has credited so far, starting at the baseline;
         # and dirty[., c], its sender pushed c since rho there was taken (elsewhere sigma[src]
-        # equals rho to the bit, and the link carries nothing). Free slots hold anything.
+        # equals rho to the bit, and the link carries nothing). A link whose every frame
+        # arrived since its birth or its last lag is in step: its rho is its sender's sigma
+        # to the bit, so it needs neither row (they hold anything), and what a frame credits
+        # on it is its sender's sigma now less before the round's push, the same on every
+        # such link of one sender. Only a link `behind` (a frame lost since) keeps its rows.
         self.slot = np.zeros(0, dtype=np.int64)  # of link k
         self._rho = np.zeros((0, n_cells, 2))
         self._dirty = np.zeros((0, n_cells), dtype=bool)
+        self._behind = np.zeros(0, dtype=bool)
         self._slot_src = np.zeros(0, dtype=np.int64)  # the sender of a slot's link
+        # the round's pushes: (sensor, cell) flat indices ascending, sigma after less before
+        self._pushed = np.zeros(0, dtype=np.int64)
+        self._pushed_by = np.zeros(n + 1, dtype=np.int64)  # where each sensor's start
+        self._pushed_diff = np.zeros(0, dtype=np.complex128)
         self._free = np.zeros(0, dtype=np.int64)
         self.out_degree = np.zeros(n)
         # per sensor, twice (y, z): a pushed cell's mass splits into 1 + |D| shares
@@ -200,12 +215,17 @@ class RunningSumSwarm:
     @property
     def rho(self) -> FloatArray:
         """(links, C, 2): rho of every live link, in link order (a copy)."""
-        return self._rho.take(self.slot, axis=0)
+        behind = self._behind.take(self.slot)
+        return np.where(
+            behind[:, None, None],
+            self._rho.take(self.slot, axis=0),
+            self.sigma.take(self.src, axis=0),
+        )
 
     @property
     def dirty(self) -> BoolArray:
         """(links, C): where each live link's sender pushed since rho was taken (a copy)."""
-        return self._dirty.take(self.slot, axis=0)
+        return self._dirty.take(self.slot, axis=0) & self._behind.take(self.slot)[:, None]
 
     def inject(self, sensor: IntArray, cell: IntArray, value: FloatArray, var: FloatArray) -> None:
         flat, size = sensor * self.c + cell, self.n * self.c
@@ -237,9 +257,7 @@ class RunningSumSwarm:
             free = np.concatenate([free, self._grow(len(born) - len(free))])
         slot = np.empty(len(new_key), dtype=np.int64)
         slot[kept], slot[born], self._free = self.slot[was], free[: len(born)], free[len(born) :]
-        for k, j in zip(slot[born].tolist(), new_src[born].tolist(), strict=True):
-            self._rho[k] = self.sigma[j]  # row by row: a gather of all of them is far slower
-        self._dirty[slot[born]] = False
+        self._behind[slot[born]] = False  # in step from birth: rho starts at sigma
         self._slot_src[slot[born]] = new_src[born]
         self.src, self.dst, self.slot = new_src, new_dst, slot
         self.out_degree = np.bincount(new_src, minlength=self.n).astype(np.float64)
@@ -253,6 +271,7 @@ class RunningSumSwarm:
         rho, dirty = np.empty((new, self.c, 2)), np.zeros((new, self.c), dtype=bool)
         rho[:old], dirty[:old] = self._rho, self._dirty
         self._rho, self._dirty = rho, dirty
+        self._behind = np.concatenate([self._behind, np.zeros(new - old, dtype=bool)])
         self._slot_src = np.concatenate([self._slot_src, np.zeros(new - old, dtype=np.int64)])
         return np.arange(old, new, dtype=np.int64)
 
@@ -262,7 +281,7 @@ class RunningSumSwarm:
         if not len(died):
             return
         slots = self.slot.take(died)
-        f, starts = _entries(self._dirty.take(slots, axis=0), self.c)
+        f, starts = _entries(self._lagging(slots), self.c)
         rest = self._owed(self.src.take(died), slots, f, starts)
         ends = starts[1:-1]
         cells, rests = (
@@ -361,9 +380,27 @@ class RunningSumSwarm:
     def round(self, delivered: BoolArray | None, counter: int) -> None:
         """Every sensor splits the cells it pushes (agents.push) and sends; `delivered[k]`:
         link k's frame arrived (None: all); `counter`: the round's number in the mission."""
+        if delivered is not None:
+            self._fall_behind(np.flatnonzero(~delivered))
         self._push(counter)
         if len(self.src):
             self._deliver(self._all_links() if delivered is None else np.flatnonzero(delivered))
+
+    def _fall_behind(self, lost: IntArray) -> None:
+        """Links `lost` miss this round's frame: those in step take rows of their own, rho
+        their sender's sigma before the push (as it is now) and nothing dirty yet."""
+        slots = self.slot.take(lost)
+        slots = slots[~self._behind.take(slots)]
+        if len(slots):
+            self._rho[slots] = self.sigma.take(self._slot_src.take(slots), axis=0)
+            self._dirty[slots] = False
+            self._behind[slots] = True
+
+    def _lagging(self, slots: IntArray) -> BoolArray:
+        """The dirty rows of the links in `slots` (a copy), none for a link in step."""
+        rows = self._dirty.take(slots, axis=0)
+        rows[~self._behind.take(slots)] = False
+        return rows
 
     def _push(self, counter: int) -> None:
         """Split the pushed cells' mass as agents.streaming's `_push` does: a sensor keeps one
@@ -373,16 +410,25 @@ class RunningSumSwarm:
             self.tolerance, self.refresh,
         )  # fmt: skip
         flat = np.flatnonzero(push)  # (sensor, cell) items, sensor by sensor
+        self._pushed = flat
+        self._pushed_by = np.searchsorted(flat, np.arange(self.n + 1) * self.c)
         if not len(flat):
+            self._pushed_diff = np.zeros(0, dtype=np.complex128)
             return
         mass, sigma = _items(self.mass), _items(self.sigma)
         # (the divisor's rows are pairs too: numpy broadcasts over rows of 2 slowly)
         share = _pairs(mass.take(flat)) / _pairs(_items(self._divisor).take(flat // self.c))
         mass[flat] = _items(share)
-        sigma[flat] = _items(_pairs(sigma.take(flat)) + share)
+        before = sigma.take(flat)
+        after = _pairs(before) + share
+        sigma[flat] = _items(after)
+        # what a link in step is credited: after - rho, and its rho is `before` to the bit
+        self._pushed_diff = _items(np.subtract(after, _pairs(before), out=after))
         self.last_pushed.reshape(-1, copy=False)[flat] = est.reshape(-1).take(flat)
         self.pushed += len(flat)
-        self._dirty |= push.take(self._slot_src, axis=0)
+        behind = self.slot[self._behind.take(self.slot)]
+        if len(behind):
+            self._dirty[behind] |= push.take(self._slot_src.take(behind), axis=0)
 
     def _all_links(self) -> IntArray:
         """0 .. links - 1 (kept: most rounds deliver every link)."""
@@ -391,25 +437,38 @@ class RunningSumSwarm:
         return self._links
 
     def _deliver(self, links: IntArray) -> None:
-        """Credit sigma - rho on the dirty cells of `links` (ascending), whose frames
-        arrived; their rho catch up with their senders' sigma on every cell."""
+        """Credit sigma - rho on the dirty cells of `links` (ascending), whose frames arrived;
+        their rho catch up with their senders' sigma on every cell, and they are in step.
+
+        A link in step is credited its sender's pushes of the round (`_pushed_diff`); a link
+        behind, sigma - rho on its dirty cells. Both go into one list, link by link, so that
+        every receiver's cells get their senders' terms in sender order."""
         c, slots = self.c, self.slot.take(links)
-        f, starts = _entries(self._dirty.take(slots, axis=0), c)
-        self._dirty[slots] = False
-        if not len(f):
+        behind = self._behind.take(slots)
+        src = self.src.take(links)
+        start = self._pushed_by.take(src)
+        count = self._pushed_by.take(src + 1) - start
+        cells, values = self._pushed, self._pushed_diff
+        if behind.any():
+            late = np.flatnonzero(behind)
+            f, starts = _entries(self._dirty.take(slots[late], axis=0), c)
+            self._behind[slots[late]] = False
+            start[late] = len(cells) + starts[:-1]
+            count[late] = np.diff(starts)
+            # their cells as (sender, cell) indices, as the pushes are
+            cells = np.concatenate([cells, _rebased(f, starts, src[late], c)])
+            values = np.concatenate([values, _items(self._owed(src[late], slots[late], f, starts))])
+        total = int(count.sum())
+        if not total:
             return
-        e, buffers = len(f), self._buffers
-        at = buffers.ints("at", e)
-        new = _items(self.sigma).take(
-            _rebased(f, starts, self.src.take(links), c, at), out=buffers.items("new", e), mode=CLIP
-        )
-        rho, at = _items(self._rho), _rebased(f, starts, slots, c, at)
-        diff = _pairs(rho.take(at, out=buffers.items("diff", e), mode=CLIP))
-        np.subtract(_pairs(new), diff, out=diff)
-        rho[at] = new
-        # the entries come link by link, so every receiver's cells in sender order
-        keys = _rebased(f, starts, self.dst.take(links), c, buffers.ints("keys", e))
-        self._credit(keys, diff)
+        at = _expand(start, count, total, self._buffers)
+        keys = self._buffers.ints("keys", total)
+        np.take(cells, at, out=keys, mode=CLIP)
+        # sender's (j, cell) index to the receiver's (i, cell): + (i - j) * C per entry
+        shift = (self.dst.take(links) - src) * c
+        keys += np.repeat(shift, count)
+        credits = values.take(at, out=self._buffers.items("new", total), mode=CLIP)
+        self._credit(keys, _pairs(credits))
 
     def _credit(self, keys: IntArray, values: FloatArray) -> None:
         """mass[key] += the sum of its values, each (sensor, cell) item's summed from 0 in the
@@ -434,7 +493,7 @@ class RunningSumSwarm:
 
     def in_flight(self) -> FloatArray:
         """(y, z) sent on live links and not yet credited."""
-        f, starts = _entries(self._dirty.take(self.slot, axis=0), self.c)  # link by link
+        f, starts = _entries(self._lagging(self.slot), self.c)  # link by link
         return _sequential_sum(self._owed(self.src, self.slot, f, starts))
 
     def held(self) -> FloatArray:
@@ -474,6 +533,16 @@ def _rebased(
     """The entries (`_entries`) of row r as indices into row rows[r] of a (., c) array:
     rows[r] * c + cell (rows all 0: the cells); into `out` if given."""
     return np.add(f, np.repeat((rows - np.arange(len(rows))) * c, np.diff(starts)), out=out)
+
+
+def _expand(start: IntArray, count: IntArray, total: int, buffers: _Buffers) -> IntArray:
+    """start[k], start[k] + 1, ..., start[k] + count[k] - 1 for every k in turn (`total`: the
+    sum of `count`), into a buffer: the positions of blocks laid end to end."""
+    out = buffers.ints("expand", total)
+    ends = np.cumsum(count)
+    out[:] = np.repeat(start - (ends - count), count)
+    out += np.arange(total)
+    return out
 
 
 def _lookup(
