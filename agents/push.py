@@ -26,6 +26,7 @@ from numpy.typing import NDArray
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 BoolArray = NDArray[np.bool_]
+PhaseArray = NDArray[np.int32]
 
 
 def round_counter(tick: int, round_: int, rounds: int) -> int:
@@ -41,11 +42,12 @@ def estimates(mass: FloatArray, held: BoolArray | None = None) -> FloatArray:
     return out
 
 
-def refresh_phase(ids: IntArray, n_cells: int, refresh: int) -> IntArray:
+def refresh_phase(ids: IntArray, n_cells: int, refresh: int) -> PhaseArray:
     """(rows, C): cell c of the row of sensor i is refreshed in the rounds k with
     (k + phase) % refresh == 0, phase = (c + i) % refresh: each round refreshes every
     `refresh`-th cell, the next round the next ones, and neighbours are staggered."""
-    return (np.arange(n_cells)[None, :] + ids[:, None]) % refresh
+    # int32 (refresh is at most 1e6): the phase is compared with every round's due residue
+    return ((np.arange(n_cells)[None, :] + ids[:, None]) % refresh).astype(np.int32)
 
 
 def push_cells(
@@ -53,7 +55,7 @@ def push_cells(
     last_pushed: FloatArray,
     sends: BoolArray,
     counter: int,
-    phase: IntArray,
+    phase: PhaseArray,
     tolerance: float,
     refresh: int,
 ) -> tuple[BoolArray, FloatArray]:
@@ -71,9 +73,11 @@ def push_cells(
         # fmax and fmin pass over the NaN of unknown cells; a row that knows nothing has none
         spread = np.fmax.reduce(est, axis=-1) - np.fmin.reduce(est, axis=-1)
         spread[~np.isfinite(spread)] = 0.0
-        # NaN (never pushed) compares False, so it counts as moved
-        still = np.abs(est - last_pushed) <= (tolerance * spread)[:, None]
-        due = phase == (-counter) % refresh
-        push = held & (~still | due)
+        # NaN (never pushed) compares False, so it counts as moved: push = not still
+        gap = np.subtract(est, last_pushed)
+        push = np.less_equal(np.abs(gap, out=gap), (tolerance * spread)[:, None])
+        np.logical_not(push, out=push)
+        push |= phase == (-counter) % refresh  # or due
+        push &= held
     push &= sends[:, None]
     return push, est

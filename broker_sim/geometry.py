@@ -14,8 +14,29 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
 
+# Up to this many points every distance is computed at once: fewer numpy calls than the passes
+DENSE_UP_TO = 128
+
+
 def pairs_within(q: FloatArray, r: float) -> tuple[IntArray, IntArray]:
-    """Unordered pairs (i, j), i < j, with ||q_i - q_j|| <= r (eq 6)."""
+    """Unordered pairs (i, j), i < j, with ||q_i - q_j|| <= r (eq 6), sorted by (i, j).
+
+    Both ways of finding them compute the same squared distances, so they find the same pairs.
+    """
+    i, j = _pairs_dense(q, r) if len(q) <= DENSE_UP_TO else _pairs_swept(q, r)
+    order = np.lexsort((j, i))
+    return i[order], j[order]
+
+
+def _pairs_dense(q: FloatArray, r: float) -> tuple[IntArray, IntArray]:
+    """The pairs from the whole (n, n) matrix of squared distances."""
+    d_sq = np.sum((q[None, :, :] - q[:, None, :]) ** 2, axis=2)  # [i, j]: of q_j - q_i
+    i, j = np.nonzero(np.triu(d_sq <= r * r, 1))
+    return i.astype(np.int64), j.astype(np.int64)
+
+
+def _pairs_swept(q: FloatArray, r: float) -> tuple[IntArray, IntArray]:
+    """The pairs from passes along x (the module docstring), in no particular order."""
     n = len(q)
     order = np.argsort(q[:, 0], kind="stable")
     qs = q[order]

@@ -68,9 +68,9 @@ class Sensing:
         sensor, cell = sensor[inside], cell[inside]
         dist_sq = np.sum((self.centres[cell] - xy[sensor]) ** 2, axis=1)
         keep = dist_sq <= self.scenario.sensors.sensing_range**2
-        sensor, cell, dist_sq = sensor[keep], cell[keep], dist_sq[keep]
-        order = np.lexsort((cell, sensor))
-        return sensor[order], cell[order], dist_sq[order]
+        # already sorted by (sensor, cell): rows are sensors, and the stencil runs over y then
+        # x, as cell numbers do (cell = y * cells_x + x)
+        return sensor[keep], cell[keep], dist_sq[keep]
 
     def read(
         self, q: FloatArray, tick: int, ids: IntArray | None = None, *, sensing: bool = True

@@ -2,7 +2,12 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from coopsense.broker_sim.geometry import directed_edges, pairs_within
+from coopsense.broker_sim.geometry import (
+    _pairs_dense,
+    _pairs_swept,
+    directed_edges,
+    pairs_within,
+)
 
 
 def brute_pairs(q: np.ndarray, r: float) -> set[tuple[int, int]]:
@@ -19,9 +24,12 @@ def brute_pairs(q: np.ndarray, r: float) -> set[tuple[int, int]]:
 )
 def test_pairs_within_equals_brute_force(n: int, dims: int, r: float, seed: int) -> None:
     q = np.random.default_rng(seed).uniform(-3, 3, size=(n, dims))
+    want = brute_pairs(q, r)
+    for i, j in (pairs_within(q, r), _pairs_dense(q, r), _pairs_swept(q, r)):
+        assert set(zip(i.tolist(), j.tolist(), strict=True)) == want
+        assert len(i) == len(want)
     i, j = pairs_within(q, r)
-    assert set(zip(i.tolist(), j.tolist(), strict=True)) == brute_pairs(q, r)
-    assert len(i) == len(brute_pairs(q, r))
+    assert list(zip(i.tolist(), j.tolist(), strict=True)) == sorted(want)
 
 
 def test_directed_edges_go_both_ways_sorted_by_destination() -> None:

@@ -20,6 +20,16 @@ def test_a_sensor_observes_exactly_the_cells_within_its_sensing_range() -> None:
     assert not np.any(sensor == 3)  # far outside: nothing observed, not a zero reading
 
 
+def test_observations_come_sorted_by_sensor_then_cell() -> None:
+    sc = Scenario.model_validate({"grid": {"cells_x": 31, "cells_y": 17}})  # not square
+    sensing = Sensing(sc)
+    q = np.random.default_rng(3).uniform(-7.0, 7.0, size=(40, 2))  # some at the edges
+    sensor, cell, _ = sensing.observed(q)
+    assert len(cell) > 40
+    key = sensor * sc.grid.n_cells + cell
+    assert np.all(np.diff(key) > 0)
+
+
 def test_noise_depends_on_seed_tick_and_sensor_only() -> None:
     sensing = Sensing(Scenario())
     q = np.array([[0.0, 0.0], [1.0, 1.0], [2.0, -1.0]])
