@@ -12,6 +12,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from coopsense.protocol.scenario import ConsensusSpec
+
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 Index = NDArray[np.integer[Any]]  # cell indices, of any integer dtype
@@ -32,6 +34,14 @@ def maps_of(filters: Iterable[str]) -> tuple[str, ...]:
     chosen = set(filters)
     per_tick = [f"{f}-{u}" for f in ("ratio", "design1", "design2") if f in chosen for u in UPDATES]
     return (STREAM, *per_tick) if STREAM in chosen else tuple(per_tick)
+
+
+def scenario_maps(
+    consensus: ConsensusSpec, filters: Iterable[str] | None = None
+) -> tuple[str, ...]:
+    """Every map a sensor of a scenario holds: the built-in filters' (`maps_of` of `filters`,
+    None: `consensus.maps`), then the user filters' (`consensus.user_maps`)."""
+    return (*maps_of(consensus.maps if filters is None else filters), *consensus.user_maps)
 
 
 def answer_map(filter_name: str) -> str:

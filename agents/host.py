@@ -74,7 +74,12 @@ class SensorHost:
         self.every = scenario.emulator.checkpoint_every
         self.dir = checkpoint_dir or Path(tempfile.gettempdir()) / f"coopsense-{swarm}-checkpoints"
         self.dir.mkdir(parents=True, exist_ok=True)
-        self.ctx = Context(scenario.sensors.count, scenario.grid.n_cells, scenario.sensors.dims)
+        self.ctx = Context(
+            scenario.sensors.count,
+            scenario.grid.n_cells,
+            scenario.sensors.dims,
+            len(scenario.consensus.user_filters),
+        )
         self.shared = SharedFrames(self.ctx)  # frames checked once for all these sensors
         self.rejects = RejectLog(f"sensor host {self.name}")
         self.inbox = bus.subscribe(self.keys.tick(self.name))

@@ -30,14 +30,17 @@ from numpy.typing import NDArray
 
 from coopsense.agents.cellgraph import local_cell_graph
 from coopsense.agents.coverage import CoveragePath
+from coopsense.agents.filter_loader import load_filters
 from coopsense.agents.filters import PaperConsensus, RatioConsensus
 from coopsense.agents.flocking import FlockingParams, flocking_control
-from coopsense.agents.fusion import STREAM, TemporalFusion, maps_of
+from coopsense.agents.fusion import STREAM, TemporalFusion, scenario_maps
 from coopsense.agents.link_memory import LinkMemory
 from coopsense.agents.streaming import NEVER, RunningSumSensor, epoch_of
+from coopsense.agents.user_filter import GuardedFilter
 from coopsense.protocol.frames import Beacon, ControlMsg, RoundFrame, TickMsg, WireMessage
 from coopsense.protocol.messages import MapReply, f64
 from coopsense.protocol.scenario import Scenario
+from coopsense.protocol.user_arrays import pack, unpack
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -97,7 +100,7 @@ class SensorNode:
         self.path = CoveragePath(scenario)
         self.params = FlockingParams.from_scenario(scenario)
         self.realtime = scenario.emulator.timing == "realtime"
-        self.map_names = maps_of(cons.maps)
+        self.map_names = scenario_maps(cons)
         self.runs_paper, self.runs_ratio = cons.paper, "ratio" in cons.maps
         per_tick = [f for f in ("design1", "design2") if self.runs_paper]
         per_tick += ["ratio"] * self.runs_ratio
@@ -115,6 +118,10 @@ class SensorNode:
         self.current: _TickState | None = None
         self._msg: TickMsg | None = None
         self.counts: Counter[str] = Counter()
+        # the user filters (agents.filter_api), one instance each, in the scenario's order
+        self.users = [
+            GuardedFilter(f, scenario, sensor_id, self.counts) for f in load_filters(scenario)
+        ]
         self.neighbours: list[int] = []
         self.incarnations: dict[int, int] = {}  # per sender: the newest incarnation heard
         self.counts["incarnation"] = incarnation  # a gauge
@@ -285,6 +292,8 @@ class SensorNode:
         self._first_tick(msg.tick)
         if self.stream is not None:
             self.stream.inject(msg.cells, msg.values, msg.variances)
+        for user in self.users:
+            user.sense(msg.tick, msg.cells, msg.values, msg.variances)
         self.counts["frames-out"] += 1
         blocks: dict[str, NDArray[Any]] = {"q": msg.q, "p": msg.p}
         if self.runs_paper:  # the paper filters' graphs and weights need them
@@ -301,6 +310,8 @@ class SensorNode:
         if self.stream is not None:
             self._choose_receivers(msg)
         u = self._control(msg, beacons, nbrs)
+        for user in self.users:
+            user.begin_tick(msg.tick, nbrs)
         self.current = _TickState(
             msg=msg,
             neighbours=nbrs,
@@ -363,11 +374,23 @@ class SensorNode:
             self._paper_round(st, st.paper, frames, rows)
         if st.ratio is not None:
             self._ratio_round(st, st.ratio, frames, rows)
+        if self.users:
+            self._user_round(frames)
         if self.round < self.rounds:
             self.round += 1
             self.counts["frames-out"] += 1
             return [self._round_frame()]
         return self._finish()
+
+    def _user_round(self, frames: list[RoundFrame]) -> None:
+        """Give each user filter its section of every neighbour's frame, in id order."""
+        for f in frames:
+            sections = unpack(f.blocks)
+            for slot, user in enumerate(self.users):
+                if slot in sections:
+                    user.receive(f.sender, sections[slot])
+        for user in self.users:
+            user.end_round(self.tick, self.round)
 
     def _ratio_round(
         self, st: _TickState, ratio: RatioConsensus, frames: list[RoundFrame], rows: list[int]
@@ -527,6 +550,8 @@ class SensorNode:
             e_r, w_r = st.ratio.results()
             has = np.flatnonzero(w_r[0] > 0)
             self.fusion["ratio"].update(has, e_r[0, has], w_r[0, has])
+        for user in self.users:
+            user.end_tick(self.tick)
         self.completed_tick = self.tick
         self.phase, self.current = Phase.IDLE, None
         self.counts["ticks"] += 1
@@ -552,6 +577,9 @@ class SensorNode:
             b = st.ratio.state[0, :, 1]
             held = np.flatnonzero(b > 0)
             blocks |= {"ratio.cells": held, "ratio.state": st.ratio.state[0, held]}
+        if self.users:
+            made = [(k, u.frame(self.tick, self.round)) for k, u in enumerate(self.users)]
+            blocks |= pack({k: section for k, section in made if section is not None})
         return RoundFrame(
             self.id,
             self.tick,
@@ -571,6 +599,8 @@ class SensorNode:
             out[f"{f}-normal"] = (tf.normal(), tf.normal_count.copy())
         if self.stream is not None:
             out[STREAM] = self.stream.estimate()
+        for name, user in zip(self.scenario.consensus.user_maps, self.users, strict=True):
+            out[name] = user.estimate()
         return {v: out[v] for v in self.map_names}
 
     def map_reply(self) -> MapReply:

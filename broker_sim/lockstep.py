@@ -47,7 +47,9 @@ def run_lockstep_inprocess(
     possible); returns the nodes, the world and the radio."""
     world, radio = WorldModel(scenario), RadioModel(scenario)
     n = scenario.sensors.count
-    ctx = Context(n, scenario.grid.n_cells, scenario.sensors.dims)
+    ctx = Context(
+        n, scenario.grid.n_cells, scenario.sensors.dims, len(scenario.consensus.user_filters)
+    )
     nodes = [SensorNode(scenario, i) for i in range(n)]
     groups = [list(g) for g in np.array_split(np.arange(n), max(1, min(hosts, n))) if len(g)]
     for tick in range(ticks):

@@ -62,7 +62,8 @@ class RadioActor:
         self.keys = Keys(swarm)
         self.model = RadioModel(scenario)
         self.n = scenario.sensors.count
-        self.ctx = Context(self.n, scenario.grid.n_cells, scenario.sensors.dims)
+        users = len(scenario.consensus.user_filters)
+        self.ctx = Context(self.n, scenario.grid.n_cells, scenario.sensors.dims, users)
         self.rejects = RejectLog("radio")
         self.inbox = bus.subscribe(self.keys.tx("*"))
         bus.subscribe(self.keys.world_state, into=self.inbox)

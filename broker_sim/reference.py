@@ -22,9 +22,10 @@ from numpy.typing import NDArray
 
 from coopsense.agents.cellgraph import CellGraph, build_cell_graph
 from coopsense.agents.coverage import CoveragePath, mission_ticks
+from coopsense.agents.filter_loader import load_filters
 from coopsense.agents.filters import PaperConsensus, RatioConsensus
 from coopsense.agents.flocking import FlockingParams, flocking_control
-from coopsense.agents.fusion import STREAM, TemporalFusion, maps_of
+from coopsense.agents.fusion import STREAM, TemporalFusion, scenario_maps
 from coopsense.broker_sim import metrics
 from coopsense.broker_sim.centralized import CentralizedFusion
 from coopsense.broker_sim.dynamics import initial_state, integrate
@@ -32,6 +33,7 @@ from coopsense.broker_sim.geometry import directed_edges
 from coopsense.broker_sim.loss import LossModel
 from coopsense.broker_sim.sensing import Readings, Sensing
 from coopsense.broker_sim.stream_reference import RunningSumSwarm
+from coopsense.broker_sim.user_reference import UserFilterSwarm
 from coopsense.protocol.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
@@ -100,7 +102,7 @@ class ReferenceSimulation:
         c = scenario.grid.n_cells
         self.centre = CentralizedFusion(c)
         chosen = scenario.consensus.maps if filters is None else tuple(filters)
-        self.map_names = maps_of(chosen)
+        self.map_names = scenario_maps(scenario.consensus, chosen)
         self.paper = "design1" in chosen or "design2" in chosen
         self.ratio = "ratio" in chosen
         per_tick = [f for f in ("design1", "design2") if self.paper] + ["ratio"] * self.ratio
@@ -110,6 +112,8 @@ class ReferenceSimulation:
             if STREAM in chosen
             else None
         )
+        # the user filters, per sensor in Python as a node runs them
+        self.users = [UserFilterSwarm(f, scenario) for f in load_filters(scenario)]
         self.tick = 0
         self.frames_sent = 0
         self.frames_lost = 0
@@ -139,6 +143,8 @@ class ReferenceSimulation:
         if self.stream is not None:
             self.stream.begin_tick(t, self.q, self.p, links.src, links.dst, geo.src, geo.dst, sc)
 
+        for user in self.users:
+            user.begin_tick(t, readings, links.src, links.dst)
         paper = self._paper_filters(readings, links) if self.paper else None
         ratio = self._ratio_filter(readings, links) if self.ratio else None
         for round_ in range(1, sc.consensus.iterations + 1):
@@ -157,6 +163,8 @@ class ReferenceSimulation:
                 rc, _, degree = ratio
                 kept_l = links.src if ok is None else links.src[ok]
                 rc.step(ok, rc.state[kept_l], degree[kept_l])
+            for user in self.users:
+                user.round(t, round_, ok)
 
         flat = readings.sensor * c + readings.cell
         if paper is not None:
@@ -169,6 +177,8 @@ class ReferenceSimulation:
             has = w_r > 0
             rows, cols = np.nonzero(has)
             self.fusion["ratio"].update(rows * c + active[cols], e_r[has], w_r[has])
+        for user in self.users:
+            user.end_tick(t)
 
         self.q, self.p = integrate(self.q, self.p, u, sc.dt)
         self.tick += 1
@@ -204,6 +214,8 @@ class ReferenceSimulation:
         for f, tf in self.fusion.items():
             out[f"{f}-weighted"] = tf.weighted().reshape(shape)
             out[f"{f}-normal"] = tf.normal().reshape(shape)
+        for name, user in zip(self.scenario.consensus.user_maps, self.users, strict=True):
+            out[name] = user.estimate()[0]
         return {v: out[v] for v in self.map_names}
 
     def confidences(self) -> dict[str, FloatArray]:
@@ -212,6 +224,8 @@ class ReferenceSimulation:
         for f, tf in self.fusion.items():
             out[f"{f}-weighted"] = tf.confidence().reshape(shape)
             out[f"{f}-normal"] = tf.normal_count.reshape(shape).copy()
+        for name, user in zip(self.scenario.consensus.user_maps, self.users, strict=True):
+            out[name] = user.estimate()[1]
         return {v: out[v] for v in self.map_names}
 
     def record(self, rec: TickMetrics, q_before: FloatArray) -> None:

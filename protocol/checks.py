@@ -33,6 +33,7 @@ class Context:
     n_sensors: int
     n_cells: int
     dims: int
+    user_filters: int = 0  # how many user filters run (scenario.consensus.user_filters)
 
 
 _UNSIGNED: dict[np.dtype[Any], np.dtype[Any]] = {

@@ -18,6 +18,7 @@ from typing import Any, ClassVar, Self, TypeVar
 import numpy as np
 from numpy.typing import NDArray
 
+from coopsense.protocol import user_arrays
 from coopsense.protocol.checks import (
     Context,
     Rejected,
@@ -153,8 +154,8 @@ def _finite(name: str, values: AnyArray) -> None:
         raise Rejected("non-finite", f"{name} holds a NaN or an infinity")
 
 
-def _layout(kind: int, blocks: list[tuple[int, str, str, int]]) -> Layout:
-    return Layout(kind, 1, [Block(i, name, dtype, width) for i, name, dtype, width in blocks])
+def _layout(kind: int, blocks: list[tuple[int, str, str, int]], version: int = 1) -> Layout:
+    return Layout(kind, version, [Block(i, name, dtype, width) for i, name, dtype, width in blocks])
 
 
 class _Moving(WireMessage):
@@ -270,7 +271,7 @@ class RoundFrame(WireMessage):
     it took from each sender, the baselines of cells its receivers may not hold yet, and the
     close handshake of dead links. paper.*: the paper filters' state on the cells it observes,
     with their per-cell degrees. ratio.*: the per-tick ratio filter's mass on the cells it
-    holds.
+    holds. user.*: the user filters' named arrays (protocol.user_arrays).
     """
 
     __slots__ = ()
@@ -290,6 +291,10 @@ class RoundFrame(WireMessage):
             (11, "stream.closed_cells", "<i4", 1),
             (12, "stream.reclaimed_to", "<i4", 1),
             (13, "stream.reclaimed_epoch", "<i8", 1),
+            (14, "user.sections", "<i4", 3),  # (slot, cells, arrays)
+            (15, "user.cells", "<i4", 1),
+            (16, "user.arrays", "<i4", 2),  # (name bytes, columns)
+            (17, "user.names", "|u1", 1),
             (20, "paper.cells", "<i4", 1),
             (21, "ratio.cells", "<i4", 1),
             (40, "stream.sigma", "<f8", 2),
@@ -298,7 +303,9 @@ class RoundFrame(WireMessage):
             (50, "paper.degree", "<f8", 1),
             (51, "paper.state", "<f8", 4),
             (60, "ratio.state", "<f8", 2),
+            (70, "user.values", "<f8", 1),
         ],
+        version=2,  # 2: the user filters' section (protocol.user_arrays)
     )
 
     @property
@@ -348,6 +355,8 @@ class RoundFrame(WireMessage):
         if "ratio.cells" in blocks or "ratio.state" in blocks:
             self._cells("ratio.cells", ctx)
             self._rows("ratio.cells", "ratio.state")
+        if not blocks.keys().isdisjoint(user_arrays.BLOCKS):
+            user_arrays.check(blocks, _USER_EMPTY, ctx)
 
     def _blocks_of(self, ids: str, sizes: str, cells: str, ctx: Context) -> None:
         """`ids` (strictly increasing sensors) each own a block of `sizes[k]` of `cells`."""
@@ -376,6 +385,7 @@ class RoundFrame(WireMessage):
 _BASE_BLOCKS = frozenset(
     ("stream.base_to", "stream.base_sizes", "stream.base_cells", "stream.base")
 )
+_USER_EMPTY = {b: RoundFrame.LAYOUT.by_name[b].empty for b in user_arrays.BLOCKS}
 _CLOSED_BLOCKS = frozenset(
     ("stream.closed_to", "stream.closed_link", "stream.closed_cells", "stream.closed_rho")
 )

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import tomllib
 from pathlib import Path
 from typing import Annotated, Literal, Self
@@ -194,6 +195,18 @@ TemporalUpdate = Literal["weighted", "normal"]
 FILTERS: tuple[ConsensusVariant, ...] = ("stream", "ratio", "design1", "design2")
 
 
+_MAP_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+_BUILT_IN_MAPS = frozenset(
+    (*FILTERS, *(f"{f}-{u}" for f in FILTERS for u in ("weighted", "normal")), "centralized")
+)
+
+
+def user_map_name(spec: str) -> str:
+    """The map name of a user filter's spec: the class of `path.py:Class`, or the entry
+    point's name."""
+    return spec.rpartition(":")[2].strip() if ":" in spec else spec.strip()
+
+
 class ConsensusSpec(_Model):
     """The spatial consensus filters (eqs 7-27), the ratio filter and the streaming filter.
 
@@ -240,6 +253,13 @@ class ConsensusSpec(_Model):
     quiet_ticks: Annotated[int, Field(ge=0)] = Field(
         0, description="last ticks of the mission with sensing off, so the consensus settles"
     )
+    user_filters: tuple[str, ...] = Field(
+        (),
+        description="filters of your own that every sensor runs beside `maps` "
+        "(agents/filter_api.py): each `path/to/file.py:ClassName` or the name of an installed "
+        "entry point of the group coopsense.filters; its map is named by the class (or the "
+        "entry point); every part loads the same ones",
+    )
 
     @field_validator("maps", mode="before")
     @classmethod
@@ -256,6 +276,24 @@ class ConsensusSpec(_Model):
         if not value:
             raise ValueError("name at least one map: stream, ratio, design1, design2 or all")
         return tuple(f for f in FILTERS if f in value)
+
+    @field_validator("user_filters")
+    @classmethod
+    def _user_names(cls, value: tuple[str, ...]) -> tuple[str, ...]:
+        names = [user_map_name(spec) for spec in value]
+        for spec, name in zip(value, names, strict=True):
+            if not _MAP_NAME.fullmatch(name):
+                raise ValueError(f"{spec!r}: name a class (path.py:ClassName) or an entry point")
+            if name in _BUILT_IN_MAPS:
+                raise ValueError(f"{spec!r}: {name} is the name of a built-in map")
+        if len(set(names)) != len(names):
+            raise ValueError(f"two user filters have one name: {', '.join(names)}")
+        return value
+
+    @property
+    def user_maps(self) -> tuple[str, ...]:
+        """The maps of the user filters (`user_map_name` of each), in their order."""
+        return tuple(user_map_name(spec) for spec in self.user_filters)
 
     @model_validator(mode="after")
     def _answer_runs(self) -> Self:

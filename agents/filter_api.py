@@ -1,0 +1,81 @@
+"""The filter interface: one sensor's share of a distributed estimator, sans-IO.
+
+Subclass `SensorFilter` and name it with `--filter path/to/file.py:ClassName` (or in the
+scenario, `consensus.user_filters`, or as an entry point of the group `coopsense.filters`):
+every sensor then runs one instance of it beside the built-in filters, in the emulator
+(`agents.node.SensorNode`) and in the reference simulation alike, and its map is reported
+beside the centralized one under the class's name. DESIGN.md §3.10 has the whole contract.
+
+A tick calls, in this order (the same in the reference and in a node, so a deterministic
+filter gives the same maps in both, to the last bit in lockstep):
+
+    sense(tick, cells, values, variances)    the sensor's readings (eqs 3-5)
+    begin_tick(tick, neighbours)             N_i(t): the sensors whose beacon it heard
+    for each round l = 1..L:
+        frame(tick, l) -> (cells, arrays)    what it sends: `arrays` as declared in ARRAYS
+        receive(sender, cells, arrays)       each neighbour's frame heard, senders in id order
+        end_round(tick, l)
+    end_tick(tick)
+
+`estimate()` may be asked at any time. A method that raises, or a frame that is not as
+declared, is counted (`user-filter-error`, `user-frame-rejected`) and that output dropped: the
+sensor goes on.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Mapping
+from typing import Any, ClassVar
+
+import numpy as np
+from numpy.typing import NDArray
+
+from coopsense.protocol.scenario import Scenario
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+Frame = tuple[NDArray[np.integer[Any]], Mapping[str, FloatArray]]
+
+
+class SensorFilter(ABC):
+    """One sensor's state of a filter, built from the scenario and the sensor's id.
+
+    `ARRAYS` declares the named float64 arrays a frame carries, name -> columns, each with one
+    row per cell sent (columns 1: a 1-D array of one value per cell); a received frame is
+    checked against it. Names are ASCII letters, digits and _.
+    """
+
+    ARRAYS: ClassVar[Mapping[str, int]] = {}
+
+    def __init__(self, scenario: Scenario, sensor_id: int) -> None:
+        self.scenario = scenario
+        self.sensor_id = sensor_id
+        self.n_cells = scenario.grid.n_cells
+
+    @abstractmethod
+    def sense(self, tick: int, cells: IntArray, values: FloatArray, variances: FloatArray) -> None:
+        """This tick's readings: the cells observed (sorted), the values m and their
+        variances V (eq 5); empty in a quiet tick."""
+
+    def begin_tick(self, tick: int, neighbours: IntArray) -> None:  # noqa: B027 - optional hooks
+        """The tick's neighbours N_i(t) (sorted ids), heard in its beacon round."""
+
+    @abstractmethod
+    def frame(self, tick: int, round_: int) -> Frame:
+        """What this sensor sends in round `round_`: the cells it speaks of (strictly
+        increasing, below the grid's cells) and one array per name of ARRAYS, one row a cell."""
+
+    @abstractmethod
+    def receive(self, sender: int, cells: IntArray, arrays: Mapping[str, FloatArray]) -> None:
+        """A neighbour's frame of this round, as checked (read-only arrays)."""
+
+    def end_round(self, tick: int, round_: int) -> None:  # noqa: B027 - optional hooks
+        """Every frame of round `round_` that came is received."""
+
+    def end_tick(self, tick: int) -> None:  # noqa: B027 - optional hooks
+        """The tick's last round is over."""
+
+    @abstractmethod
+    def estimate(self) -> tuple[FloatArray, FloatArray]:
+        """(map, confidence) over the grid's cells, (C,) each; NaN where nothing is known."""

@@ -1,0 +1,106 @@
+"""Finding a user filter from its spec: `path/to/file.py:ClassName`, or an entry point name.
+
+`load_filter` imports the class once per process (by spec) and checks it is a filter;
+`check_filters` also builds one per spec, so that a bad spec is refused before a mission
+starts, with a one-line reason naming it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import re
+import sys
+from functools import cache
+from importlib.metadata import entry_points
+from pathlib import Path
+
+from coopsense.agents.filter_api import SensorFilter
+from coopsense.protocol.scenario import Scenario
+
+ENTRY_POINT_GROUP = "coopsense.filters"
+_ARRAY_NAME = re.compile(r"[A-Za-z0-9_]+")
+
+
+class FilterSpecError(ValueError):
+    """A user filter's spec that names no usable filter; the message says why, in one line."""
+
+
+@cache
+def load_filter(spec: str) -> type[SensorFilter]:
+    """The filter class `spec` names: `path.py:ClassName` (a relative path from the working
+    directory) or an installed entry point of the group coopsense.filters. Raises
+    FilterSpecError."""
+    if ":" in spec:
+        path, _, name = spec.rpartition(":")
+        found = getattr(_module(path.strip()), name.strip(), None)
+        if found is None:
+            raise FilterSpecError(f"{path} has no class {name}")
+    else:
+        points = entry_points(group=ENTRY_POINT_GROUP).select(name=spec.strip())
+        if not points:
+            raise FilterSpecError(
+                f"neither path.py:ClassName nor an installed filter (entry point group "
+                f"{ENTRY_POINT_GROUP})"
+            )
+        try:
+            found = next(iter(points)).load()
+        except Exception as err:  # noqa: BLE001 - the user's code: any error is a bad spec
+            raise FilterSpecError(f"loading its entry point raised {_said(err)}") from None
+    if not (isinstance(found, type) and issubclass(found, SensorFilter)):
+        raise FilterSpecError(
+            f"{found!r} is not a filter: subclass coopsense.agents.filter_api.SensorFilter"
+        )
+    arrays = getattr(found, "ARRAYS", None)
+    if not isinstance(arrays, dict) or not all(
+        isinstance(k, str) and _ARRAY_NAME.fullmatch(k) and type(v) is int and v >= 1
+        for k, v in arrays.items()
+    ):
+        raise FilterSpecError("its ARRAYS must map names (letters, digits, _) to columns >= 1")
+    return found
+
+
+def _module(path: str) -> object:
+    file = Path(path).expanduser()
+    if not file.is_file():
+        raise FilterSpecError(f"no such file {path}")
+    name = "coopsense_user_filter_" + hashlib.sha256(str(file.resolve()).encode()).hexdigest()[:12]
+    loader = importlib.util.spec_from_file_location(name, file)
+    if loader is None or loader.loader is None:
+        raise FilterSpecError(f"{path} is not a Python file")
+    module = importlib.util.module_from_spec(loader)
+    sys.modules[name] = module  # dataclasses and pickling look their module up here
+    try:
+        loader.loader.exec_module(module)
+    except Exception as err:  # noqa: BLE001 - the user's code: any error is a bad spec
+        del sys.modules[name]
+        raise FilterSpecError(f"importing {path} raised {_said(err)}") from None
+    return module
+
+
+def _said(err: BaseException) -> str:
+    """An exception in one line."""
+    text = " ".join(str(err).split())
+    return f"{type(err).__name__}: {text}" if text else type(err).__name__
+
+
+def load_filters(scenario: Scenario) -> list[type[SensorFilter]]:
+    """The classes of `scenario.consensus.user_filters`, in order. Raises FilterSpecError
+    naming the spec."""
+    out = []
+    for spec in scenario.consensus.user_filters:
+        try:
+            out.append(load_filter(spec))
+        except FilterSpecError as err:
+            raise FilterSpecError(f"{spec!r}: {err}") from None
+    return out
+
+
+def check_filters(scenario: Scenario) -> None:
+    """Load every user filter of `scenario` and build one (as sensor 0): raise
+    FilterSpecError naming the spec if any cannot be."""
+    for spec, cls in zip(scenario.consensus.user_filters, load_filters(scenario), strict=True):
+        try:
+            cls(scenario, 0)
+        except Exception as err:  # noqa: BLE001 - the user's code: any error is a bad spec
+            raise FilterSpecError(f"{spec!r}: building it raised {_said(err)}") from None

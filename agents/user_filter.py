@@ -1,0 +1,115 @@
+"""A user filter as the sensor runs it: every call guarded, every frame checked.
+
+`GuardedFilter` wraps one sensor's instance of a `SensorFilter` for the node and the reference
+alike, so both treat a misbehaving filter the same way: a method that raises is counted
+(`user-filter-error`) and its output dropped (no frame that round; a NaN map); a frame of its
+own that is not as its ARRAYS declare is counted `user-frame-invalid` and not sent, and one
+received that is not is counted `user-frame-rejected` and not given to it. The sensor and
+the other filters go on.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from coopsense.agents.filter_api import FloatArray, IntArray, SensorFilter
+from coopsense.protocol.scenario import Scenario
+from coopsense.protocol.user_arrays import Section, declared
+
+
+def _frozen(values: NDArray[Any], dtype: type) -> NDArray[Any]:
+    out = np.array(values, dtype=dtype)  # a copy: the filter may change its own arrays later
+    out.flags.writeable = False
+    return out
+
+
+class GuardedFilter:
+    """Sensor `sensor_id`'s instance of `cls`, counting its failures in `counts`."""
+
+    def __init__(
+        self, cls: type[SensorFilter], scenario: Scenario, sensor_id: int, counts: Counter[str]
+    ) -> None:
+        self.counts = counts
+        self.n_cells = scenario.grid.n_cells
+        self.arrays = tuple(cls.ARRAYS.items())
+        self.filter: SensorFilter | None = None
+        try:
+            self.filter = cls(scenario, sensor_id)
+        except Exception:  # noqa: BLE001 - the user's code must not crash the sensor
+            self.counts["user-filter-error"] += 1
+
+    def _call(self, method: Callable[..., Any] | None, *args: Any) -> Any:
+        if method is None:
+            return None
+        try:
+            return method(*args)
+        except Exception:  # noqa: BLE001 - the user's code must not crash the sensor
+            self.counts["user-filter-error"] += 1
+            return None
+
+    def _method(self, name: str) -> Callable[..., Any] | None:
+        return None if self.filter is None else getattr(self.filter, name)
+
+    def sense(self, tick: int, cells: IntArray, values: FloatArray, variances: FloatArray) -> None:
+        args = (_frozen(cells, np.int64), _frozen(values, np.float64))
+        self._call(self._method("sense"), tick, *args, _frozen(variances, np.float64))
+
+    def begin_tick(self, tick: int, neighbours: IntArray) -> None:
+        self._call(self._method("begin_tick"), tick, _frozen(neighbours, np.int64))
+
+    def end_round(self, tick: int, round_: int) -> None:
+        self._call(self._method("end_round"), tick, round_)
+
+    def end_tick(self, tick: int) -> None:
+        self._call(self._method("end_tick"), tick)
+
+    def frame(self, tick: int, round_: int) -> Section | None:
+        """This round's frame, checked as a receiver would (None: nothing to send)."""
+        made = self._call(self._method("frame"), tick, round_)
+        if made is None:
+            return None
+        try:
+            cells, arrays = made
+            section = Section(
+                _frozen(cells, np.int64),
+                {name: _frozen(arrays[name], np.float64) for name, _ in self.arrays},
+            )
+        except (TypeError, ValueError, KeyError):
+            self.counts["user-frame-invalid"] += 1
+            return None
+        c = section.cells
+        ok = c.ndim == 1 and declared(section, self.arrays)
+        ok = ok and (not len(c) or (c[0] >= 0 and c[-1] < self.n_cells))
+        ok = ok and bool((np.diff(c) > 0).all())
+        ok = ok and all(bool(np.isfinite(a).all()) for a in section.arrays.values())
+        if not ok:
+            self.counts["user-frame-invalid"] += 1
+            return None
+        return section
+
+    def receive(self, sender: int, section: Section) -> None:
+        """A neighbour's section, given to the filter if it is as declared."""
+        if not declared(section, self.arrays):
+            self.counts["user-frame-rejected"] += 1
+            return
+        self._call(
+            self._method("receive"), sender, _frozen(section.cells, np.int64), section.arrays
+        )
+
+    def estimate(self) -> tuple[FloatArray, FloatArray]:
+        """(map, confidence), (C,) each; NaN and 0 if the filter cannot say."""
+        got = self._call(self._method("estimate"))
+        try:
+            est, conf = (np.array(a, dtype=np.float64) for a in got)
+            if est.shape == conf.shape == (self.n_cells,) and not np.isinf(est).any():
+                return est, np.nan_to_num(conf, nan=0.0, posinf=0.0, neginf=0.0)
+        except (TypeError, ValueError):
+            pass
+        if got is not None:
+            self.counts["user-filter-error"] += 1
+        return np.full(self.n_cells, np.nan), np.zeros(self.n_cells)

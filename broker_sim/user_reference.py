@@ -1,0 +1,61 @@
+"""A user filter over the whole swarm, for the reference: one instance per sensor, in Python.
+
+The reference's built-in filters are vectorised over the swarm; a user filter is not: each
+sensor has its own `GuardedFilter`, called in the order a node calls it (`agents.filter_api`),
+and fed by the reference's neighbour sets and delivery decisions, so a deterministic filter
+gives the emulator's maps in lockstep, to the last bit.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+
+import numpy as np
+from numpy.typing import NDArray
+
+from coopsense.agents.filter_api import FloatArray, IntArray, SensorFilter
+from coopsense.agents.user_filter import GuardedFilter
+from coopsense.broker_sim.sensing import Readings
+from coopsense.protocol.scenario import Scenario
+
+
+class UserFilterSwarm:
+    """Every sensor's instance of the user filter `cls`; `counts` adds up their failures."""
+
+    def __init__(self, cls: type[SensorFilter], scenario: Scenario) -> None:
+        self.counts: Counter[str] = Counter()
+        n = scenario.sensors.count
+        self.sensors = [GuardedFilter(cls, scenario, i, self.counts) for i in range(n)]
+        self.heard: list[tuple[IntArray, IntArray]] = []  # per sensor: (its sources, link rows)
+
+    def begin_tick(self, tick: int, readings: Readings, src: IntArray, dst: IntArray) -> None:
+        """The tick's readings and its beacon links (src -> dst, heard at the beacon)."""
+        order = np.lexsort((src, dst))  # per receiver, its senders in id order
+        starts = np.searchsorted(dst[order], np.arange(len(self.sensors) + 1))
+        self.heard = []
+        for i, sensor in enumerate(self.sensors):
+            mine = readings.sensor == i
+            sensor.sense(tick, readings.cell[mine], readings.value[mine], readings.variance[mine])
+            rows = order[starts[i] : starts[i + 1]]
+            self.heard.append((src[rows], rows))
+            sensor.begin_tick(tick, src[rows])
+
+    def round(self, tick: int, round_: int, ok: NDArray[np.bool_] | None) -> None:
+        """One round: every sensor's frame, then each one heard (`ok` per beacon link; None:
+        all) given to its receiver."""
+        frames = [sensor.frame(tick, round_) for sensor in self.sensors]
+        for sensor, (sources, rows) in zip(self.sensors, self.heard, strict=True):
+            for j, row in zip(sources.tolist(), rows.tolist(), strict=True):
+                section = frames[j]
+                if section is not None and (ok is None or ok[row]):
+                    sensor.receive(j, section)
+            sensor.end_round(tick, round_)
+
+    def end_tick(self, tick: int) -> None:
+        for sensor in self.sensors:
+            sensor.end_tick(tick)
+
+    def estimate(self) -> tuple[FloatArray, FloatArray]:
+        """(maps, confidences), (n, C) each."""
+        got = [sensor.estimate() for sensor in self.sensors]
+        return np.vstack([e for e, _ in got]), np.vstack([c for _, c in got])
