@@ -73,8 +73,8 @@ class Counts(RejectLog):
 
 I4, I8, F8, U1 = "<i4", "<i8", "<f8", "|u1"
 I8_MAX = 2**63 - 1
-SMALL = Context(n_sensors=20, n_cells=625, dims=2)
-BIG = Context(n_sensors=200, n_cells=5000, dims=3)
+SMALL = Context(n_sensors=20, n_cells=625, dims=2, user_filters=3)
+BIG = Context(n_sensors=200, n_cells=5000, dims=3, user_filters=40)
 
 # finite doubles a generator is unlikely to draw but a codec must keep bit for bit
 SPECIAL = np.array(
@@ -218,6 +218,7 @@ def round_frame(g: Gen) -> Sample:
         "paper.degree": g.floats(paper),
         "paper.state": g.floats(paper, 4),
         "ratio.state": g.floats(ratio, 2),
+        **user_sections(g),
     }
     sender = int(g.rng.integers(0, g.ctx.n_sensors))
     return Sample(
@@ -230,6 +231,36 @@ def round_frame(g: Gen) -> Sample:
         round=int(g.rng.integers(1, 1001)),
         degree=int(g.rng.integers(0, 2**16)),
     )
+
+
+def user_sections(g: Gen) -> dict[str, AnyArray]:
+    """The user filters' section (protocol.user_arrays): some filters' slots, each with its
+    cells (the first section at least 2) and 1 to 3 arrays of 1 to 3 columns, every array's
+    name of 1 to 8 letters, digits or _ (so every block has rows)."""
+    slots = g.sorted_below(g.ctx.user_filters, min(g.rows(), g.ctx.user_filters))
+    alphabet = np.frombuffer(
+        b"abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_", "u1"
+    )
+    heads, cells, shapes, names, values = [], [], [], [], []
+    for k, slot in enumerate(slots.tolist()):
+        n_cells, n_arrays = g.rows(2 if k == 0 else None), int(g.rng.integers(1, 4))
+        heads.append((slot, n_cells, n_arrays))
+        cells.append(g.cells(n_cells))
+        for _ in range(n_arrays):
+            name, cols = (
+                g.rng.choice(alphabet, size=int(g.rng.integers(1, 9))),
+                int(g.rng.integers(1, 4)),
+            )
+            shapes.append((len(name), cols))
+            names.append(name)
+            values.append(g.floats(n_cells * cols))
+    return {
+        "user.sections": np.array(heads, I4),
+        "user.cells": np.concatenate(cells).astype(I4),
+        "user.arrays": np.array(shapes, I4),
+        "user.names": np.concatenate(names).astype(U1),
+        "user.values": np.concatenate(values).astype(F8),
+    }
 
 
 def tick(g: Gen) -> Sample:

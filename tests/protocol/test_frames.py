@@ -87,6 +87,10 @@ DOC: dict[type[WireMessage], tuple[int, list[tuple[int, str, str, int]]]] = {
             (11, "stream.closed_cells", "i4", 1),
             (12, "stream.reclaimed_to", "i4", 1),
             (13, "stream.reclaimed_epoch", "i8", 1),
+            (14, "user.sections", "i4", 3),
+            (15, "user.cells", "i4", 1),
+            (16, "user.arrays", "i4", 2),
+            (17, "user.names", "u1", 1),
             (20, "paper.cells", "i4", 1),
             (21, "ratio.cells", "i4", 1),
             (40, "stream.sigma", "f8", 2),
@@ -95,6 +99,7 @@ DOC: dict[type[WireMessage], tuple[int, list[tuple[int, str, str, int]]]] = {
             (50, "paper.degree", "f8", 1),
             (51, "paper.state", "f8", 4),
             (60, "ratio.state", "f8", 2),
+            (70, "user.values", "f8", 1),
         ],
     ),
     Batch: (6, [(1, "ids", "i4", 1), (2, "sizes", "i4", 1), (3, "data", "u1", 1)]),
@@ -111,6 +116,8 @@ DOC: dict[type[WireMessage], tuple[int, list[tuple[int, str, str, int]]]] = {
     ),
 }
 ITEM = {"i4": 4, "i8": 8, "f8": 8, "u1": 1}
+# each kind's schema version, as WIRE.md's header table says: 2 for a round frame (user.*)
+VERSION = {TickMsg: 1, ControlMsg: 1, Beacon: 1, RoundFrame: 2, Batch: 1, Delivery: 1}
 HEAD = "<2sBBBBHIIIHH"  # magic, format, kind, schema, flags, k, id, inc, tick, round, degree
 FIELDS = ("magic", "format", "kind", "schema", "flags", "k", "id", "inc", "tick", "round", "degree")
 
@@ -120,7 +127,18 @@ def by_hand(s: Sample) -> bytes:
     kind, doc = DOC[s.cls]
     present = [(i, name, dt, w) for i, name, dt, w in doc if len(s.blocks.get(name, ()))]
     head = struct.pack(
-        HEAD, b"CS", 2, kind, 1, 0, len(present), s.ident, s.incarnation, s.tick, s.round, s.degree
+        HEAD,
+        b"CS",
+        2,
+        kind,
+        VERSION[s.cls],
+        0,
+        len(present),
+        s.ident,
+        s.incarnation,
+        s.tick,
+        s.round,
+        s.degree,
     )
     entries = b"".join(struct.pack("<HHI", i, 0, len(s.blocks[name])) for i, name, _, _ in present)
     data = b""
@@ -167,7 +185,7 @@ def same_message(s: Sample, got: WireMessage) -> None:
 def test_each_kind_lays_out_its_blocks_as_docs_wire_md_says() -> None:
     for cls, (kind, doc) in DOC.items():
         layout = cls.LAYOUT
-        assert (layout.kind, layout.version) == (kind, 1)
+        assert (layout.kind, layout.version) == (kind, VERSION[cls])
         got = [(b.id, b.name, b.np_dtype.str[1:], b.width) for b in layout.order]
         assert got == doc, cls.__name__
     assert LAYOUTS.keys() == {kind for kind, _ in DOC.values()}
@@ -252,6 +270,8 @@ def samples() -> dict[str, Sample]:
 
 
 SAMPLES = samples()
+# the most rows of any block of the round frame's sample: a limit that it just meets
+MOST_ROWS = max(len(b) for b in SAMPLES["round-frame"].blocks.values())
 
 
 def header(name: str, value: int | bytes | Callable[[Sample, int], int]) -> Corrupt:
@@ -419,7 +439,8 @@ def structure_cases(kind: str) -> list[Case]:
         Case("kind=255", kind, header("kind", 255), "unknown-kind"),
         Case("kind=another", kind, header("kind", other_kind), "unexpected-kind"),
         Case("schema=0", kind, header("schema", 0), "wrong-version", "schema"),
-        Case("schema=2", kind, header("schema", 2), "wrong-version", "schema"),
+        Case("schema-1", kind, header("schema", lambda s, v: v - 1), "wrong-version", "schema"),
+        Case("schema+1", kind, header("schema", lambda s, v: v + 1), "wrong-version", "schema"),
         Case("k+1", kind, header("k", lambda s, k: k + 1), "truncated", "block"),
         Case("k-1", kind, header("k", lambda s, k: k - 1), "malformed", "after the last"),
         Case("k=0", kind, header("k", 0), "malformed", "after the last"),
@@ -464,10 +485,10 @@ FRAME_STRUCTURE = [
     Case(
         "entry.rows>max_rows",
         "round-frame",
-        entry(0, "rows", lambda r: 64),
+        entry(0, "rows", lambda r: MOST_ROWS + 1),
         "oversized",
         "stream.cells",
-        limits=Limits(max_rows=63),
+        limits=Limits(max_rows=MOST_ROWS),
     ),
     Case("padding=1", "round-frame", pad_nonzero, "malformed", "padding"),
     Case("padding-removed", "round-frame", pad_removed, "truncated"),
@@ -476,7 +497,7 @@ FRAME_STRUCTURE = [
     Case("bytes-cut-to-23", "round-frame", cut(23), "truncated", "header"),
     Case("bytes-cut-to-24", "round-frame", cut(24), "truncated", "directory"),
     Case("bytes-cut-mid-directory", "round-frame", cut(24 + 8 * 10 + 3), "truncated"),
-    Case("bytes-cut-1", "round-frame", cut(-1), "truncated", "ratio.state"),
+    Case("bytes-cut-1", "round-frame", cut(-1), "truncated", "user.values"),
     Case("bytes-trailing-1", "round-frame", grow(b"\x00"), "malformed", "after the last"),
     Case(
         "bytes>max_bytes",
@@ -628,6 +649,70 @@ def frame_payload(kind: str) -> list[Case]:
         *non_finite(kind, "paper.state", (-1, 3), "paper.cells, paper.degree, paper.state"),
         *sorted_ids(kind, "ratio.cells", "cells", "ratio.cells, ratio.state"),
         *non_finite(kind, "ratio.state", (0, 0), "ratio.cells, ratio.state"),
+        *user_section(kind),
+    ]
+
+
+def past_slots(a: AnyArray, s: Sample) -> AnyArray:
+    a[-1, 0] = s.ctx.user_filters
+    return a
+
+
+def bad_name(a: AnyArray, s: Sample) -> AnyArray:
+    a[0] = ord("-")
+    return a
+
+
+def user_section(kind: str) -> list[Case]:
+    """The user filters' section: slots, sizes, cells, names and values."""
+    split = "user.sections must split"
+    return [
+        Case(
+            "user.sections:slot=F",
+            kind,
+            block("user.sections", past_slots),
+            "out-of-range",
+            "slots",
+        ),
+        Case(
+            "user.sections:slot<0",
+            kind,
+            block("user.sections", put((0, 0), -1)),
+            "out-of-range",
+            "slots",
+        ),
+        Case(
+            "user.sections:cells+1", kind, block("user.sections", add((0, 1), 1)), "invalid", split
+        ),
+        Case(
+            "user.sections:arrays+1",
+            kind,
+            block("user.sections", add((-1, 2), 1)),
+            "invalid",
+            split,
+        ),
+        at_least(kind, "user.sections", (0, 1), 0, "user.sections"),
+        Case("user.cells:=C", kind, block("user.cells", past_cells), "out-of-range", "user.cells"),
+        Case(
+            "user.cells:unsorted-in-block",
+            kind,
+            block("user.cells", unsort),
+            "invalid",
+            "within each",
+        ),
+        Case("user.cells:row-short", kind, block("user.cells", drop), "invalid", split),
+        at_least(kind, "user.arrays", (0, 1), 1, "user.arrays"),
+        Case(
+            "user.arrays:name+1",
+            kind,
+            block("user.arrays", add((0, 0), 1)),
+            "invalid",
+            "user.names",
+        ),
+        Case("user.names:-", kind, block("user.names", bad_name), "invalid", "ASCII"),
+        Case("user.names:row-short", kind, block("user.names", drop), "invalid", "user.names"),
+        Case("user.values:nan", kind, block("user.values", put(0, NAN)), "non-finite", "NaN"),
+        Case("user.values:row-short", kind, block("user.values", drop), "invalid", "user.values"),
     ]
 
 
@@ -750,7 +835,7 @@ def test_a_directory_entry_with_no_rows_gets_a_verdict_not_a_crash(
     cls: type[WireMessage], block_id: int
 ) -> None:
     # the encoder leaves an empty block out; a sender may still list one with 0 rows
-    head = struct.pack(HEAD, b"CS", 2, cls.LAYOUT.kind, 1, 0, 1, 3, 0, 11, 2, 4)
+    head = struct.pack(HEAD, b"CS", 2, cls.LAYOUT.kind, VERSION[cls], 0, 1, 3, 0, 11, 2, 4)
     data = head + struct.pack("<HHI", block_id, 0, 0)
     expect = (Beacon, RoundFrame) if cls in (Beacon, RoundFrame) else (cls,)
     log = RejectLog("t")
