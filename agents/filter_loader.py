@@ -23,7 +23,12 @@ _ARRAY_NAME = re.compile(r"[A-Za-z0-9_]+")
 
 
 class FilterSpecError(ValueError):
-    """A user filter's spec that names no usable filter; the message says why, in one line."""
+    """A user filter's spec that names no usable filter; the message says why, in one line
+    (`spec`: the spec, once known)."""
+
+    def __init__(self, why: str, spec: str = "") -> None:
+        super().__init__(f"{spec!r}: {why}" if spec else why)
+        self.why, self.spec = why, spec
 
 
 @cache
@@ -35,7 +40,7 @@ def load_filter(spec: str) -> type[SensorFilter]:
         path, _, name = spec.rpartition(":")
         found = getattr(_module(path.strip()), name.strip(), None)
         if found is None:
-            raise FilterSpecError(f"{path} has no class {name}")
+            raise FilterSpecError(f"the file has no class {name.strip()}")
     else:
         points = entry_points(group=ENTRY_POINT_GROUP).select(name=spec.strip())
         if not points:
@@ -49,7 +54,8 @@ def load_filter(spec: str) -> type[SensorFilter]:
             raise FilterSpecError(f"loading its entry point raised {_said(err)}") from None
     if not (isinstance(found, type) and issubclass(found, SensorFilter)):
         raise FilterSpecError(
-            f"{found!r} is not a filter: subclass coopsense.agents.filter_api.SensorFilter"
+            f"{getattr(found, '__name__', found)} is not a filter: make it a subclass of "
+            "coopsense.agents.filter_api.SensorFilter"
         )
     arrays = getattr(found, "ARRAYS", None)
     if not isinstance(arrays, dict) or not all(
@@ -67,14 +73,14 @@ def _module(path: str) -> object:
     name = "coopsense_user_filter_" + hashlib.sha256(str(file.resolve()).encode()).hexdigest()[:12]
     loader = importlib.util.spec_from_file_location(name, file)
     if loader is None or loader.loader is None:
-        raise FilterSpecError(f"{path} is not a Python file")
+        raise FilterSpecError("not a Python file")
     module = importlib.util.module_from_spec(loader)
     sys.modules[name] = module  # dataclasses and pickling look their module up here
     try:
         loader.loader.exec_module(module)
     except Exception as err:  # noqa: BLE001 - the user's code: any error is a bad spec
         del sys.modules[name]
-        raise FilterSpecError(f"importing {path} raised {_said(err)}") from None
+        raise FilterSpecError(f"importing the file raised {_said(err)}") from None
     return module
 
 
@@ -92,7 +98,7 @@ def load_filters(scenario: Scenario) -> list[type[SensorFilter]]:
         try:
             out.append(load_filter(spec))
         except FilterSpecError as err:
-            raise FilterSpecError(f"{spec!r}: {err}") from None
+            raise FilterSpecError(err.why, spec) from None
     return out
 
 
@@ -103,4 +109,4 @@ def check_filters(scenario: Scenario) -> None:
         try:
             cls(scenario, 0)
         except Exception as err:  # noqa: BLE001 - the user's code: any error is a bad spec
-            raise FilterSpecError(f"{spec!r}: building it raised {_said(err)}") from None
+            raise FilterSpecError(f"building it raised {_said(err)}", spec) from None

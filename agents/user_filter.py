@@ -23,7 +23,9 @@ from coopsense.protocol.user_arrays import Section, declared
 
 
 def _frozen(values: NDArray[Any], dtype: type) -> NDArray[Any]:
-    out = np.array(values, dtype=dtype)  # a copy: the filter may change its own arrays later
+    out: NDArray[Any] = np.array(
+        values, dtype=dtype
+    )  # a copy: the filter may change its own arrays later
     out.flags.writeable = False
     return out
 
@@ -55,7 +57,13 @@ class GuardedFilter:
     def _method(self, name: str) -> Callable[..., Any] | None:
         return None if self.filter is None else getattr(self.filter, name)
 
-    def sense(self, tick: int, cells: IntArray, values: FloatArray, variances: FloatArray) -> None:
+    def sense(
+        self,
+        tick: int,
+        cells: NDArray[np.integer[Any]],
+        values: FloatArray,
+        variances: FloatArray,
+    ) -> None:
         args = (_frozen(cells, np.int64), _frozen(values, np.float64))
         self._call(self._method("sense"), tick, *args, _frozen(variances, np.float64))
 

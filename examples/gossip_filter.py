@@ -10,6 +10,7 @@ its own by the mean over itself and the neighbours it heard there. Its map is a 
 from __future__ import annotations
 
 from collections.abc import Mapping
+from typing import ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -23,7 +24,7 @@ Floats = NDArray[np.float64]
 class Gossip(SensorFilter):
     """Per cell, the mean of (a, b) over itself and the neighbours heard, every round."""
 
-    ARRAYS = {"ab": 2}  # one row per cell sent: (a, b)
+    ARRAYS: ClassVar[Mapping[str, int]] = {"ab": 2}  # one row per cell sent: (a, b)
 
     def __init__(self, scenario: Scenario, sensor_id: int) -> None:
         super().__init__(scenario, sensor_id)

@@ -14,6 +14,7 @@ from typing import Annotated, Any
 
 import typer
 
+from coopsense.agents.filter_loader import FilterSpecError, check_filters
 from coopsense.cli.commands.gathered import Command, gathered, option
 from coopsense.cli.exits import EXIT_INTERRUPTED, EXIT_USAGE
 from coopsense.protocol.scenario import Scenario, ScenarioError, load_scenario, parse_scenario
@@ -22,6 +23,15 @@ ScenarioFile = Annotated[
     Path | None, typer.Option("--scenario", "-s", help="Scenario file (.toml or .json).")
 ]
 Seed = Annotated[int | None, typer.Option("--seed", help="Override the scenario's seed.")]
+Filters = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--filter",
+        help="A filter of your own that every sensor runs too: path/to/file.py:ClassName or "
+        "an installed entry point (group coopsense.filters); repeat it for more. Added to the "
+        "scenario's consensus.user_filters.",
+    ),
+]
 
 
 def fail(message: str, code: int = EXIT_USAGE) -> typer.Exit:
@@ -35,10 +45,15 @@ Override = tuple[str, str, Any]
 
 
 def scenario_from(
-    path: Path | None, seed: int | None = None, overrides: Sequence[Override] = ()
+    path: Path | None,
+    seed: int | None = None,
+    overrides: Sequence[Override] = (),
+    filters: Sequence[str] | None = None,
 ) -> Scenario:
-    """The scenario file (or the paper scenario), with command-line overrides applied. A bad
-    value of an option is reported under the option's name, as the user typed it."""
+    """The scenario file (or the paper scenario), with command-line overrides applied and the
+    `filters` of --filter added to its user filters, every one loaded and built once (so a
+    bad one is refused before anything starts). A bad value of an option is reported under
+    the option's name, as the user typed it."""
     given = [o for o in [("--seed", "seed", seed), *overrides] if o[2] is not None]
     try:
         base = load_scenario(path) if path is not None else Scenario()
@@ -49,23 +64,47 @@ def scenario_from(
             for part in parents:
                 node = node.setdefault(part, {})
             node[leaf] = value
-        return parse_scenario(data, source="the scenario with its command-line options")
+        typed = {_absolute(spec): spec for spec in filters or ()}
+        if filters:
+            data["consensus"]["user_filters"] += [_absolute(spec) for spec in filters]
+            given.append(("--filter", "consensus.user_filters", " ".join(filters)))
+        sc = parse_scenario(data, source="the scenario with its command-line options")
     except ScenarioError as err:
         for where, why in err.problems:
             for flag, dotted, value in given:
                 if where == dotted or where.startswith(dotted + "."):
                     raise fail(f"{flag} {value}: {why}") from None
         raise fail(str(err)) from None
+    try:
+        check_filters(sc)
+    except FilterSpecError as err:
+        if err.spec in typed:
+            raise fail(f"--filter {typed[err.spec]!r}: {err.why}") from None
+        raise fail(f"consensus.user_filters {err}") from None
+    return sc
+
+
+def _absolute(spec: str) -> str:
+    """`path.py:Class` with the path made absolute if it names a file (every part, whatever
+    its working directory, then loads the same one); anything else as typed."""
+    path, colon, name = spec.rpartition(":")
+    if colon and Path(path).expanduser().is_file():
+        return f"{Path(path).expanduser().resolve()}:{name}"
+    return spec
 
 
 def scenario_options(command: Command) -> Command:
-    """Give a command --scenario/-s and --seed, read into its `sc: Scenario` parameter (a bad
-    file or seed exits 2 naming it, before the command runs)."""
+    """Give a command --scenario/-s, --seed and --filter, read into its `sc: Scenario`
+    parameter (a bad file, seed or filter exits 2 naming it, before the command runs)."""
 
-    def read(scenario: Path | None, seed: int | None) -> Scenario:
-        return scenario_from(scenario, seed)
+    def read(scenario: Path | None, seed: int | None, user_filter: list[str] | None) -> Scenario:
+        return scenario_from(scenario, seed, filters=user_filter)
 
-    options = [option("scenario", ScenarioFile, None), option("seed", Seed, None)]
+    options = [
+        option("scenario", ScenarioFile, None),
+        option("seed", Seed, None),
+        option("user_filter", Filters, None),
+    ]
     return gathered("sc", options, read)(command)
 
 

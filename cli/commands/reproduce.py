@@ -20,7 +20,7 @@ import typer
 from rich.console import Console
 
 from coopsense.broker_sim.consensus_demo import consensus_demo, demo_metrics
-from coopsense.cli.commands.common import scenario_from
+from coopsense.cli.commands.common import Filters, scenario_from
 from coopsense.cli.mission.paper import (
     NORMAL_VARIANT,
     PAPER_VARIANT,
@@ -105,11 +105,12 @@ def reproduce(
     out: Out = DEFAULT_OUT,
     scenario_file: ScenarioPath = None,
     seed: SeedFrom0 = None,
+    user_filter: Filters = None,
     quiet: Quiet = False,
     as_json: AsJson = False,
 ) -> None:
     """Regenerate the paper's figures 4-9 from the reference simulation."""
-    scenario = scenario_from(scenario_file, seed)
+    scenario = scenario_from(scenario_file, seed, filters=user_filter)
     report = reproduce_paper(scenario, out, quiet=quiet)
     if as_json:
         typer.echo(json.dumps(report, indent=2, allow_nan=False))

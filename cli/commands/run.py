@@ -17,6 +17,7 @@ import typer
 from rich.console import Console
 
 from coopsense.cli.commands.common import (
+    Filters,
     ScenarioFile,
     Seed,
     fail,
@@ -87,6 +88,7 @@ def run(
     loss_model: LossModel = None,
     maps: Maps = None,
     variant: Variant = None,
+    user_filter: Filters = None,
     timing: Timing = None,
     tick_rate: TickRate = None,
     latency_ms: LatencyMs = None,
@@ -113,6 +115,7 @@ def run(
             ("--latency-ms", "radio.latency_ms", latency_ms),
             ("--jitter-ms", "radio.jitter_ms", jitter_ms),
         ],
+        filters=user_filter,
     )
     name = conn.swarm_name
     endpoints = conn.bus(mode="router").listen

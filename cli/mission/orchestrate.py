@@ -28,7 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from coopsense.agents.coverage import mission_ticks
-from coopsense.agents.fusion import maps_of
+from coopsense.agents.fusion import scenario_maps
 from coopsense.agents.streaming import lost_mass, swarm_mass_error
 from coopsense.cli.mission.secrets import make_tls, write_users
 from coopsense.cli.mission.supervisor import MissionFailedError, RestartIntensity, Supervisor
@@ -498,7 +498,7 @@ def _assemble(
     """The result; a sensor not alive at the end has NaN maps, no counts and no books."""
     n, c = scenario.sensors.count, scenario.grid.n_cells
     maps, confidence = {}, {}
-    for v in maps_of(scenario.consensus.maps):
+    for v in scenario_maps(scenario.consensus):
         maps[v] = np.full((n, c), np.nan)
         confidence[v] = np.zeros((n, c))
         for i, r in replies.items():
