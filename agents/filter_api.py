@@ -18,8 +18,9 @@ filter gives the same maps in both, to the last bit in lockstep):
     end_tick(tick)
 
 `estimate()` may be asked at any time. A method that raises, or a frame that is not as
-declared, is counted (`user-filter-error`, `user-frame-rejected`) and that output dropped: the
-sensor goes on.
+declared, is counted (`user-filter-error/<name>`, `user-frame-invalid/<name>`,
+`user-frame-rejected/<name>`, in the sensor's counts) and that output dropped: the sensor and
+the other filters go on.
 """
 
 from __future__ import annotations
@@ -43,10 +44,12 @@ class SensorFilter(ABC):
 
     `ARRAYS` declares the named float64 arrays a frame carries, name -> columns, each with one
     row per cell sent (columns 1: a 1-D array of one value per cell); a received frame is
-    checked against it. Names are ASCII letters, digits and _.
+    checked against it. Names are ASCII letters, digits and _. A DETERMINISTIC filter's
+    lockstep maps are compared with the reference's (`coopsense run` reports how far apart).
     """
 
     ARRAYS: ClassVar[Mapping[str, int]] = {}
+    DETERMINISTIC: ClassVar[bool] = True  # a pure function of what it is fed (no clock, no RNG)
 
     def __init__(self, scenario: Scenario, sensor_id: int) -> None:
         self.scenario = scenario

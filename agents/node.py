@@ -120,7 +120,8 @@ class SensorNode:
         self.counts: Counter[str] = Counter()
         # the user filters (agents.filter_api), one instance each, in the scenario's order
         self.users = [
-            GuardedFilter(f, scenario, sensor_id, self.counts) for f in load_filters(scenario)
+            GuardedFilter(f, scenario, sensor_id, self.counts, name)
+            for f, name in zip(load_filters(scenario), cons.user_maps, strict=True)
         ]
         self.neighbours: list[int] = []
         self.incarnations: dict[int, int] = {}  # per sender: the newest incarnation heard

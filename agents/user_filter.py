@@ -2,7 +2,7 @@
 
 `GuardedFilter` wraps one sensor's instance of a `SensorFilter` for the node and the reference
 alike, so both treat a misbehaving filter the same way: a method that raises is counted
-(`user-filter-error`) and its output dropped (no frame that round; a NaN map); a frame of its
+(`user-filter-error/<name>`) and its output dropped (no frame that round; a NaN map); a frame of its
 own that is not as its ARRAYS declare is counted `user-frame-invalid` and not sent, and one
 received that is not is counted `user-frame-rejected` and not given to it. The sensor and
 the other filters go on.
@@ -21,6 +21,8 @@ from coopsense.agents.filter_api import FloatArray, IntArray, SensorFilter
 from coopsense.protocol.scenario import Scenario
 from coopsense.protocol.user_arrays import Section, declared
 
+FAILURES = ("user-filter-error", "user-frame-invalid", "user-frame-rejected")
+
 
 def _frozen(values: NDArray[Any], dtype: type) -> NDArray[Any]:
     out: NDArray[Any] = np.array(
@@ -31,19 +33,28 @@ def _frozen(values: NDArray[Any], dtype: type) -> NDArray[Any]:
 
 
 class GuardedFilter:
-    """Sensor `sensor_id`'s instance of `cls`, counting its failures in `counts`."""
+    """Sensor `sensor_id`'s instance of `cls`, counting its failures in `counts` as
+    `<kind>/<name>` (`name`: its map's name; the kinds are FAILURES)."""
 
     def __init__(
-        self, cls: type[SensorFilter], scenario: Scenario, sensor_id: int, counts: Counter[str]
+        self,
+        cls: type[SensorFilter],
+        scenario: Scenario,
+        sensor_id: int,
+        counts: Counter[str],
+        name: str,
     ) -> None:
-        self.counts = counts
+        self.counts, self.name = counts, name
         self.n_cells = scenario.grid.n_cells
         self.arrays = tuple(cls.ARRAYS.items())
         self.filter: SensorFilter | None = None
         try:
             self.filter = cls(scenario, sensor_id)
         except Exception:  # noqa: BLE001 - the user's code must not crash the sensor
-            self.counts["user-filter-error"] += 1
+            self._count("user-filter-error")
+
+    def _count(self, kind: str) -> None:
+        self.counts[f"{kind}/{self.name}"] += 1
 
     def _call(self, method: Callable[..., Any] | None, *args: Any) -> Any:
         if method is None:
@@ -51,7 +62,7 @@ class GuardedFilter:
         try:
             return method(*args)
         except Exception:  # noqa: BLE001 - the user's code must not crash the sensor
-            self.counts["user-filter-error"] += 1
+            self._count("user-filter-error")
             return None
 
     def _method(self, name: str) -> Callable[..., Any] | None:
@@ -88,7 +99,7 @@ class GuardedFilter:
                 {name: _frozen(arrays[name], np.float64) for name, _ in self.arrays},
             )
         except (TypeError, ValueError, KeyError):
-            self.counts["user-frame-invalid"] += 1
+            self._count("user-frame-invalid")
             return None
         c = section.cells
         ok = c.ndim == 1 and declared(section, self.arrays)
@@ -96,14 +107,14 @@ class GuardedFilter:
         ok = ok and bool((np.diff(c) > 0).all())
         ok = ok and all(bool(np.isfinite(a).all()) for a in section.arrays.values())
         if not ok:
-            self.counts["user-frame-invalid"] += 1
+            self._count("user-frame-invalid")
             return None
         return section
 
     def receive(self, sender: int, section: Section) -> None:
         """A neighbour's section, given to the filter if it is as declared."""
         if not declared(section, self.arrays):
-            self.counts["user-frame-rejected"] += 1
+            self._count("user-frame-rejected")
             return
         self._call(
             self._method("receive"), sender, _frozen(section.cells, np.int64), section.arrays
@@ -119,5 +130,5 @@ class GuardedFilter:
         except (TypeError, ValueError):
             pass
         if got is not None:
-            self.counts["user-filter-error"] += 1
+            self._count("user-filter-error")
         return np.full(self.n_cells, np.nan), np.zeros(self.n_cells)

@@ -30,6 +30,13 @@ def map_rmse(estimate: FloatArray, truth: FloatArray, observed: BoolArray) -> Fl
     return np.asarray(np.sqrt(np.mean(err * err, axis=-1)), dtype=np.float64)
 
 
+def max_difference(a: FloatArray, b: FloatArray) -> float:
+    """max |a - b| over every entry of two maps of one shape, NaN (unknown) counting as 0."""
+    if not a.size:
+        return 0.0
+    return float(np.max(np.abs(np.nan_to_num(a, nan=0.0) - np.nan_to_num(b, nan=0.0))))
+
+
 def max_error(estimate: FloatArray, truth: FloatArray, observed: BoolArray) -> FloatArray:
     """Per-sensor max |E_i^k - F^k| over the observed cells (NaN counts as 0)."""
     if not observed.any():

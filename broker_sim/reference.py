@@ -113,7 +113,10 @@ class ReferenceSimulation:
             else None
         )
         # the user filters, per sensor in Python as a node runs them
-        self.users = [UserFilterSwarm(f, scenario) for f in load_filters(scenario)]
+        self.users = [
+            UserFilterSwarm(f, scenario, name)
+            for f, name in zip(load_filters(scenario), scenario.consensus.user_maps, strict=True)
+        ]
         self.tick = 0
         self.frames_sent = 0
         self.frames_lost = 0

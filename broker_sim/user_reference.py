@@ -20,12 +20,13 @@ from coopsense.protocol.scenario import Scenario
 
 
 class UserFilterSwarm:
-    """Every sensor's instance of the user filter `cls`; `counts` adds up their failures."""
+    """Every sensor's instance of the user filter `cls` (its map `name`); `counts` adds up
+    their failures."""
 
-    def __init__(self, cls: type[SensorFilter], scenario: Scenario) -> None:
+    def __init__(self, cls: type[SensorFilter], scenario: Scenario, name: str) -> None:
         self.counts: Counter[str] = Counter()
         n = scenario.sensors.count
-        self.sensors = [GuardedFilter(cls, scenario, i, self.counts) for i in range(n)]
+        self.sensors = [GuardedFilter(cls, scenario, i, self.counts, name) for i in range(n)]
         self.heard: list[tuple[IntArray, IntArray]] = []  # per sensor: (its sources, link rows)
 
     def begin_tick(self, tick: int, readings: Readings, src: IntArray, dst: IntArray) -> None:

@@ -26,6 +26,7 @@ from coopsense.cli.reports.summary import (
     variants_table,
 )
 from coopsense.cli.reports.tables import fitted
+from coopsense.cli.reports.user_filters import user_filter_report
 
 _LOGGED = ("kind", "tick", "wall", "sensors")
 
@@ -62,6 +63,7 @@ def report_of(result: EmulatorResult, out: Path) -> dict[str, Any]:
             },
             "default_variant": answer_map(sc.consensus.answer),
             "variants": variants,
+            "user_filters": user_filter_report(result),
             "swarm": _swarm(shapes, observed),
             "radio": {
                 "frames_sent": int(radio.sent.sum()),
@@ -142,6 +144,8 @@ def write_figures(result: EmulatorResult, out: Path) -> list[Path]:
     shown = {f"{default}, sensor {i}": result.maps[default][i]}
     if "design2-weighted" in result.maps and default != "design2-weighted":
         shown[f"design2-weighted (paper), sensor {i}"] = result.maps["design2-weighted"][i]
+    for name in sc.consensus.user_maps:  # a user filter's map beside centralized
+        shown[f"{name}, sensor {i}"] = result.maps[name][i]
     shown["centralized fusion"] = result.centralized
     written = figures.truth_and_maps(out / "truth_and_maps.png", grid, truth, shown)
     written += figures.error_surfaces(out / "error.png", grid, truth, shown, kind="heatmap")
@@ -199,4 +203,9 @@ def print_report(report: dict[str, Any], console: Console) -> None:
             for f in report["faults"]
         ]
         console.print(fitted(pairs_table(rows, "Faults and the swarm's answers"), console))
+    for name, said in report["user_filters"].items():
+        diff = said["reference_max_difference"]
+        failed = ", ".join(f"{k} {v}" for k, v in said["failures"].items() if v) or "no failures"
+        versus = "not compared" if diff is None else f"max |reference - emulator| {fmt(diff)}"
+        console.print(f"user filter {name}: {versus}; {failed}", highlight=False)
     console.print(f"default map: {report['default_variant']}; outputs in {report['out']}")
