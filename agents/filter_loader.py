@@ -54,7 +54,7 @@ def load_filter(spec: str) -> type[SensorFilter]:
             raise FilterSpecError(f"loading its entry point raised {_said(err)}") from None
     if not (isinstance(found, type) and issubclass(found, SensorFilter)):
         raise FilterSpecError(
-            f"{getattr(found, '__name__', found)} is not a filter: make it a subclass of "
+            f"{spec.rpartition(':')[2].strip()} is not a filter: make it a subclass of "
             "coopsense.agents.filter_api.SensorFilter"
         )
     arrays = getattr(found, "ARRAYS", None)

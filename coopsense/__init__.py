@@ -19,6 +19,7 @@ starts without it:
     ref = coopsense.simulate(sc)                     # the reference simulation
     live = coopsense.emulate(sc)                     # over Zenoh, in worker processes
     print(coopsense.rmse(live.maps["stream"], sc))   # each sensor's map RMSE
+    class MyFilter(coopsense.SensorFilter): ...      # a filter of your own (agents/filter_api.py)
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ import importlib
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
+    from coopsense.agents.filter_api import SensorFilter
     from coopsense.api import emulate, rmse, simulate
     from coopsense.broker_sim.field import truth
     from coopsense.broker_sim.reference import ReferenceResult
@@ -34,6 +36,7 @@ if TYPE_CHECKING:
     from coopsense.protocol.scenario import Scenario, load_scenario
 
 _API = {
+    "SensorFilter": "coopsense.agents.filter_api",
     "Scenario": "coopsense.protocol.scenario",
     "load_scenario": "coopsense.protocol.scenario",
     "simulate": "coopsense.api",
@@ -47,6 +50,7 @@ __all__ = [
     "EmulatorResult",
     "ReferenceResult",
     "Scenario",
+    "SensorFilter",
     "emulate",
     "load_scenario",
     "rmse",

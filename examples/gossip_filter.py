@@ -15,8 +15,7 @@ from typing import ClassVar
 import numpy as np
 from numpy.typing import NDArray
 
-from coopsense.agents.filter_api import SensorFilter
-from coopsense.protocol.scenario import Scenario
+from coopsense import Scenario, SensorFilter
 
 Floats = NDArray[np.float64]
 

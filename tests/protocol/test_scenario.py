@@ -85,3 +85,22 @@ def test_unusable_files_are_refused_clearly(
 def test_a_missing_file_is_refused_clearly(tmp_path: Path) -> None:
     with pytest.raises(ScenarioError, match="cannot read"):
         load_scenario(tmp_path / "nope.toml")
+
+
+@pytest.mark.parametrize(
+    ("specs", "why"),
+    [
+        (["a.py:stream"], "built-in map"),
+        (["centralized"], "built-in map"),
+        (["a.py:Mine", "b.py:Mine"], "two user filters have one name"),
+        (["a.py:no-dash"], "name a class"),
+    ],
+)
+def test_user_filters_need_names_of_their_own(specs: list[str], why: str) -> None:
+    with pytest.raises(ScenarioError, match=why):
+        parse_scenario({"consensus": {"user_filters": specs}})
+
+
+def test_a_user_filters_map_is_named_by_its_class_or_entry_point() -> None:
+    sc = parse_scenario({"consensus": {"user_filters": ["/x/c:/f.py:Mine", "gossip"]}})
+    assert sc.consensus.user_maps == ("Mine", "gossip")

@@ -96,6 +96,9 @@ def test_run_writes_its_summary_figures_and_maps(tmp_path: Path) -> None:
         (["--loss", "1.5"], "--loss 1.5: Input should be less than or equal to 1"),
         (["--swarm", "a/b"], "swarm name"),
         (["--scenario", "/nonexistent.toml"], "cannot read"),
+        (["--filter", "nocolon"], "--filter 'nocolon': neither path.py:ClassName nor"),
+        (["--filter", "gone.py:X"], "--filter 'gone.py:X': no such file gone.py"),
+        (["--filter", "a.py:stream"], "--filter a.py:stream: "),
     ],
 )
 def test_bad_input_exits_2_with_a_clear_message(args: list[str], message: str) -> None:
