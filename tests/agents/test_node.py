@@ -296,3 +296,44 @@ def test_a_nodes_own_cell_graph_is_the_general_one_seen_from_it(
     assert np.array_equal(link_src[local.row], entry_sensor[g.src])
     nbr_cells = np.concatenate([cells[i] for i in nbrs]) if nbrs else np.zeros(0, np.int64)
     assert np.array_equal(nbr_cells[local.pos], entry_cell[g.src])
+
+
+RAISES = """
+import numpy as np
+from coopsense import SensorFilter
+
+class Raises(SensorFilter):
+    ARRAYS = {"v": 2}
+    def sense(self, tick, cells, values, variances):
+        if tick >= 2:
+            raise RuntimeError("sense")
+    def frame(self, tick, round_):
+        if tick >= 2:
+            return np.array([5, 1]), {"v": np.zeros((2, 2))}  # not sorted: never sent
+        return np.array([1, 5]), {"v": np.ones((2, 2))}
+    def receive(self, sender, cells, arrays):
+        raise RuntimeError("receive")
+    def end_tick(self, tick):
+        raise RuntimeError("end_tick")
+    def estimate(self):
+        raise RuntimeError("estimate")
+"""
+
+
+def test_a_user_filter_that_fails_mid_mission_is_counted_and_the_sensor_goes_on(
+    tmp_path: Any,
+) -> None:
+    path = tmp_path / "raises.py"
+    path.write_text(RAISES)
+    sc = small(ticks=4, consensus={"user_filters": [f"{path}:Raises"]})
+    nodes, _, _ = run_lockstep_inprocess(sc, 4)
+    ref = run_reference(sc)
+    for node in nodes:
+        assert node.completed_tick == 3
+        assert np.array_equal(node.maps()[STREAM][0], ref.maps[STREAM][node.id], equal_nan=True)
+        assert np.isnan(node.maps()["Raises"][0]).all()
+        heard = node.counts["frames-in"] > 0
+        # ticks 0-1: 5 rounds of frames received (each raised), 4 end_ticks, 2 senses,
+        # 3 estimates (2 maps() here, 1 above); ticks 2-3: 10 frames not sent
+        assert node.counts["user-frame-invalid/Raises"] == 10
+        assert node.counts["user-filter-error/Raises"] >= 4 + 2 + 2 + (10 if heard else 0)
