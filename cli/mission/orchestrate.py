@@ -495,13 +495,17 @@ def _assemble(
     radio: RadioStats,
     procs: int,
 ) -> EmulatorResult:
-    """The result; a sensor not alive at the end has NaN maps, no counts and no books."""
+    """The result; a sensor not alive at the end has NaN maps, no counts and no books, and
+    so has a map that a sensor does not hold (its process given another scenario's maps or
+    user filters)."""
     n, c = scenario.sensors.count, scenario.grid.n_cells
     maps, confidence = {}, {}
     for v in scenario_maps(scenario.consensus):
         maps[v] = np.full((n, c), np.nan)
         confidence[v] = np.zeros((n, c))
         for i, r in replies.items():
+            if v not in r.variants:
+                continue
             k = r.variants.index(v)
             maps[v][i] = np.where(r.known[k] > 0, r.estimate[k], np.nan)
             confidence[v][i] = r.confidence[k]
