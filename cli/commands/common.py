@@ -94,8 +94,19 @@ def _absolute(spec: str) -> str:
 
 
 def scenario_options(command: Command) -> Command:
-    """Give a command --scenario/-s, --seed and --filter, read into its `sc: Scenario`
-    parameter (a bad file, seed or filter exits 2 naming it, before the command runs)."""
+    """Give a command --scenario/-s and --seed, read into its `sc: Scenario` parameter (a bad
+    file or seed exits 2 naming it, before the command runs)."""
+
+    def read(scenario: Path | None, seed: int | None) -> Scenario:
+        return scenario_from(scenario, seed)
+
+    options = [option("scenario", ScenarioFile, None), option("seed", Seed, None)]
+    return gathered("sc", options, read)(command)
+
+
+def mission_scenario_options(command: Command) -> Command:
+    """`scenario_options` and --filter, for a command that runs a part of the mission (a bad
+    filter exits 2 naming it, before the command runs)."""
 
     def read(scenario: Path | None, seed: int | None, user_filter: list[str] | None) -> Scenario:
         return scenario_from(scenario, seed, filters=user_filter)

@@ -18,9 +18,9 @@ from coopsense.agents.host import ClaimRefusedError, run_sensors
 from coopsense.broker_sim.host import BrokerRole, run_broker
 from coopsense.cli.commands.common import (
     fail,
+    mission_scenario_options,
     parse_ids,
     run_until_signal,
-    scenario_options,
 )
 from coopsense.cli.commands.connection import Connection, connection_options
 from coopsense.cli.mission.frozen import start_again_after_a_freeze
@@ -83,7 +83,7 @@ def router(
 
 
 @connection_options()
-@scenario_options
+@mission_scenario_options
 def world(
     conn: Connection,
     sc: Scenario,
@@ -106,7 +106,7 @@ def world(
 
 
 @connection_options()
-@scenario_options
+@mission_scenario_options
 def agents(
     conn: Connection,
     sc: Scenario,

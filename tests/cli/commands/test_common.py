@@ -3,7 +3,9 @@ from pathlib import Path
 
 import pytest
 import typer
+from typer.testing import CliRunner
 
+from coopsense.cli.app import app
 from coopsense.cli.commands.common import parse_ids, scenario_from
 from coopsense.protocol.scenario import Scenario
 
@@ -40,3 +42,23 @@ def test_id_ranges() -> None:
     for bad in ("3-1", "x", "0-10", "1,1"):
         with pytest.raises(typer.Exit):
             parse_ids(bad, 10)
+
+
+@pytest.mark.parametrize("part", [["world"], ["agents", "--ids", "0-3"]])
+def test_a_bad_filter_exits_2_naming_it_before_the_part_starts(part: list[str]) -> None:
+    result = CliRunner().invoke(app, [*part, "--filter", "nowhere.py:Mine"])
+    assert result.exit_code == 2
+    assert "coopsense: --filter 'nowhere.py:Mine': no such file nowhere.py" in result.stderr
+
+
+def test_filter_is_added_to_the_scenarios_user_filters_with_its_path_made_absolute(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    example = Path(__file__).resolve().parents[3] / "examples" / "gossip_filter.py"
+    (tmp_path / "mine.py").write_text(example.read_text() + "\n\nclass Again(Gossip):\n    pass\n")
+    monkeypatch.chdir(tmp_path)
+    scenario = tmp_path / "s.json"
+    scenario.write_text(json.dumps({"consensus": {"user_filters": [f"{example}:Gossip"]}}))
+    sc = scenario_from(scenario, filters=["mine.py:Again"])
+    assert sc.consensus.user_filters == (f"{example}:Gossip", f"{tmp_path / 'mine.py'}:Again")
+    assert sc.consensus.user_maps == ("Gossip", "Again")
