@@ -36,7 +36,7 @@ _ERROR_CMAP = colormaps["coolwarm"].with_extremes(bad=_UNKNOWN)
 _CONF_CMAP = colormaps["magma"].with_extremes(bad=_UNKNOWN)
 
 
-def _image(grid: GridSpec, values: FloatArray) -> FloatArray:
+def map_image(grid: GridSpec, values: FloatArray) -> FloatArray:
     """A flat map as a (cells_y, cells_x) image, row iy, column ix."""
     return np.asarray(values, dtype=np.float64).reshape(grid.cells_y, grid.cells_x)
 
@@ -52,7 +52,7 @@ def _extent(grid: GridSpec) -> tuple[float, float, float, float]:
     )
 
 
-def _finite_range(arrays: Sequence[FloatArray]) -> tuple[float, float]:
+def finite_range(arrays: Sequence[FloatArray]) -> tuple[float, float]:
     """min and max over the finite values of all arrays; (0, 1) if there are none."""
     flat = [np.ravel(np.asarray(a, dtype=np.float64)) for a in arrays]
     values = np.concatenate(flat) if flat else np.zeros(0)
@@ -65,12 +65,12 @@ def _finite_range(arrays: Sequence[FloatArray]) -> tuple[float, float]:
 
 def _symmetric_limit(arrays: Sequence[FloatArray]) -> float:
     """max |value| over the finite values, so error panels centre on zero; 1 if none."""
-    lo, hi = _finite_range(arrays)
+    lo, hi = finite_range(arrays)
     limit = max(abs(lo), abs(hi))
     return limit if limit > 0 else 1.0
 
 
-def _show_map(
+def show_map(
     fig: Figure,
     ax: Any,
     grid: GridSpec,
@@ -81,8 +81,11 @@ def _show_map(
     cmap: Any = _FIELD_CMAP,
     colorbar: bool = True,
 ) -> Any:
+    """Draw a flat map on `ax` as an image over the area, on the colour range [vmin, vmax]
+    (`cmap`: the field's by default, grey where unknown), with a colour bar when `colorbar`
+    (default True); returns the image, whose data a caller may replace frame by frame."""
     im = ax.imshow(
-        _image(grid, values),
+        map_image(grid, values),
         origin="lower",
         extent=_extent(grid),
         vmin=vmin,
@@ -100,7 +103,7 @@ def _show_map(
     return im
 
 
-def _include(ax: Any, points: FloatArray, pad: float = 0.3) -> None:
+def include_points(ax: Any, points: FloatArray, pad: float = 0.3) -> None:
     """Widen the axes to show these (k, >= 2) points too: sensors may leave the area."""
     if len(points) == 0:
         return
@@ -131,12 +134,12 @@ def truth_and_maps(
 ) -> list[Path]:
     """Fig 5: the true field beside one or more built maps, all on the truth's colour scale."""
     panels = {"original field F": truth, **maps}
-    vmin, vmax = _finite_range(list(panels.values()))
+    vmin, vmax = finite_range(list(panels.values()))
     rows, cols = _grid_shape(len(panels))
     fig = Figure(figsize=(4.2 * cols, 3.8 * rows), layout="constrained")
     for k, (label, values) in enumerate(panels.items()):
         ax = fig.add_subplot(rows, cols, k + 1)
-        _show_map(fig, ax, grid, values, vmin=vmin, vmax=vmax)
+        show_map(fig, ax, grid, values, vmin=vmin, vmax=vmax)
         ax.set_title(label, fontsize=9)
     fig.suptitle(title)
     return _save(fig, path)
@@ -158,18 +161,18 @@ def flock_snapshots(
     (row t: the leader at the start of tick t), `snapshots` holds (t, map after t ticks).
     All snapshots share one colour range (`vrange`, or that of their finite values).
     """
-    vmin, vmax = vrange if vrange is not None else _finite_range([m for _, m in snapshots])
+    vmin, vmax = vrange if vrange is not None else finite_range([m for _, m in snapshots])
     rows, cols = _grid_shape(max(len(snapshots), 1))
     fig = Figure(figsize=(4.2 * cols, 3.8 * rows), layout="constrained")
     for k, (tick, partial) in enumerate(snapshots):
         ax = fig.add_subplot(rows, cols, k + 1)
-        _show_map(fig, ax, grid, partial, vmin=vmin, vmax=vmax, colorbar=k == len(snapshots) - 1)
+        show_map(fig, ax, grid, partial, vmin=vmin, vmax=vmax, colorbar=k == len(snapshots) - 1)
         t = int(np.clip(tick, 0, len(trajectory) - 1))
         path_so_far = leader[: max(t, 1), :2]
         ax.plot(path_so_far[:, 0], path_so_far[:, 1], "-", color="red", lw=1.2, label="leader")
         q = trajectory[t, :, :2]
         ax.plot(q[:, 0], q[:, 1], "o", ms=3.5, mfc="white", mec="black", mew=0.7, label="sensors")
-        _include(ax, q)
+        include_points(ax, q)
         ax.set_title(f"tick {t}", fontsize=9)
         if k == 0:
             ax.legend(loc="upper left", fontsize=7, framealpha=0.8)
@@ -241,7 +244,7 @@ def error_surfaces(
             surf = ax.plot_surface(
                 gx,
                 gy,
-                np.ma.masked_invalid(_image(grid, err)),
+                np.ma.masked_invalid(map_image(grid, err)),
                 cmap=_ERROR_CMAP,
                 vmin=-limit,
                 vmax=limit,
@@ -257,7 +260,7 @@ def error_surfaces(
             fig.colorbar(surf, ax=ax, shrink=0.6)
         else:
             ax = fig.add_subplot(rows, cols, k + 1)
-            _show_map(fig, ax, grid, err, vmin=-limit, vmax=limit, cmap=_ERROR_CMAP)
+            show_map(fig, ax, grid, err, vmin=-limit, vmax=limit, cmap=_ERROR_CMAP)
         ax.set_title(label, fontsize=9)
     fig.suptitle(title)
     return _save(fig, path)
@@ -278,8 +281,8 @@ def confidence_maps(
     for k, (label, conf) in enumerate(confidences.items()):
         ax = fig.add_subplot(rows, cols, k + 1)
         values = np.where(np.asarray(conf) > 0, conf, np.nan)
-        vmin, vmax = _finite_range([values])
-        _show_map(fig, ax, grid, values, vmin=vmin, vmax=vmax, cmap=_CONF_CMAP)
+        vmin, vmax = finite_range([values])
+        show_map(fig, ax, grid, values, vmin=vmin, vmax=vmax, cmap=_CONF_CMAP)
         ax.set_title(label, fontsize=9)
     fig.suptitle(title)
     return _save(fig, path)
@@ -297,14 +300,14 @@ def trajectories(
     """Every sensor's path (start: circle, end: square) and the leader's, over the truth."""
     fig = Figure(figsize=(6.4, 5.6), layout="constrained")
     ax = fig.add_subplot(1, 1, 1)
-    vmin, vmax = _finite_range([truth])
-    _show_map(fig, ax, grid, truth, vmin=vmin, vmax=vmax)
+    vmin, vmax = finite_range([truth])
+    show_map(fig, ax, grid, truth, vmin=vmin, vmax=vmax)
     xy = trajectory[:, :, :2]
     for i in range(xy.shape[1]):
         ax.plot(xy[:, i, 0], xy[:, i, 1], "-", lw=0.5, color="white", alpha=0.7)
     ax.plot(xy[0, :, 0], xy[0, :, 1], "o", ms=3, color="white", mec="black", mew=0.5)
     ax.plot(xy[-1, :, 0], xy[-1, :, 1], "s", ms=3, color="white", mec="black", mew=0.5)
-    _include(ax, xy.reshape(-1, 2))
+    include_points(ax, xy.reshape(-1, 2))
     if len(leader):
         ax.plot(leader[:, 0], leader[:, 1], "--", lw=1.0, color="red", label="leader")
         ax.legend(loc="upper left", fontsize=8, framealpha=0.8)
@@ -344,7 +347,7 @@ def consensus_convergence(
     ax = fig.add_subplot(rows, cols, 1)
     _draw_around_cell(ax, grid, positions, cell, comm_range, sensing_range)
     extra = [np.asarray([truth])] if truth is not None else []
-    lo, hi = _finite_range([*histories.values(), *extra])
+    lo, hi = finite_range([*histories.values(), *extra])
     pad = 0.05 * (hi - lo)
     for k, (name, hist) in enumerate(histories.items()):
         ax = fig.add_subplot(rows, cols, k + 2)
@@ -425,13 +428,13 @@ def sensor_map(
     """Two panels: the estimate (grey where unknown) and its confidence (grey where zero)."""
     fig = Figure(figsize=(8.6, 3.9), layout="constrained")
     ax = fig.add_subplot(1, 2, 1)
-    vmin, vmax = _finite_range([estimate])
-    _show_map(fig, ax, grid, estimate, vmin=vmin, vmax=vmax)
+    vmin, vmax = finite_range([estimate])
+    show_map(fig, ax, grid, estimate, vmin=vmin, vmax=vmax)
     ax.set_title(f"estimate ({variant})", fontsize=9)
     ax = fig.add_subplot(1, 2, 2)
     conf = np.where(confidence > 0, confidence, np.nan)
-    vmin, vmax = _finite_range([conf])
-    _show_map(fig, ax, grid, conf, vmin=vmin, vmax=vmax, cmap=_CONF_CMAP)
+    vmin, vmax = finite_range([conf])
+    show_map(fig, ax, grid, conf, vmin=vmin, vmax=vmax, cmap=_CONF_CMAP)
     ax.set_title("confidence", fontsize=9)
     fig.suptitle(title)
     return fig

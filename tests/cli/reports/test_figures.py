@@ -54,8 +54,8 @@ def _assert_png(written: list[Path], path: Path) -> None:
 
 def test_image_puts_x_along_columns_and_y_along_rows() -> None:
     c = cell_centres(GRID)
-    img_x = figures._image(GRID, c[:, 0])
-    img_y = figures._image(GRID, c[:, 1])
+    img_x = figures.map_image(GRID, c[:, 0])
+    img_y = figures.map_image(GRID, c[:, 1])
     assert img_x.shape == (GRID.cells_y, GRID.cells_x)
     assert np.allclose(img_x[0], np.linspace(GRID.x_min, GRID.x_max, GRID.cells_x))
     assert np.allclose(img_y[:, 0], np.linspace(GRID.y_min, GRID.y_max, GRID.cells_y))
