@@ -28,7 +28,7 @@ from coopsense.cli.exits import EXIT_FAILED, EXIT_INTERRUPTED
 from coopsense.cli.mission.orchestrate import EmulatorResult, run_emulated
 from coopsense.cli.mission.supervisor import MissionFailedError
 from coopsense.cli.reports.progress import ProgressBar
-from coopsense.cli.reports.run_report import print_report, write_outputs
+from coopsense.cli.reports.run_report import animation_ticks, print_report, write_outputs
 from coopsense.protocol.bus import BusError, local_endpoint
 from coopsense.protocol.scenario import Scenario
 
@@ -74,6 +74,13 @@ Procs = Annotated[int, typer.Option("--procs", min=1, help="Sensor worker proces
 Out = Annotated[Path, typer.Option("--out", help="Folder for figures and metrics.json.")]
 AsJson = Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")]
 Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar or table.")]
+Animation = Annotated[
+    bool,
+    typer.Option(
+        "--animation/--no-animation",
+        help="Write flock.gif: the flock building a sensor's map, 40 pictures over the mission.",
+    ),
+]
 
 
 @connection_options(only=("listen", "swarm"))
@@ -95,6 +102,7 @@ def run(
     out: Out = DEFAULT_OUT,
     as_json: AsJson = False,
     quiet: Quiet = False,
+    animation: Animation = True,
 ) -> None:
     """Run the mission over Zenoh: router, world, radio, fusion centre and sensors."""
     model = loss_model or ("bernoulli" if loss is not None else None)
@@ -117,8 +125,9 @@ def run(
     name = conn.swarm_name
     endpoints = conn.bus(mode="router").listen
     started = time.monotonic()
-    result = _run_with_progress(sc, name, endpoints, procs, quiet=quiet, as_json=as_json)
-    report = write_outputs(result, out, started)
+    snapshots = animation_ticks(sc) if animation else []
+    result = _run_with_progress(sc, name, endpoints, procs, snapshots, quiet=quiet, as_json=as_json)
+    report = write_outputs(result, out, started, animation=animation)
     if as_json:
         typer.echo(json.dumps(report, indent=2, allow_nan=False))
     elif not quiet:
@@ -130,13 +139,14 @@ def _run_with_progress(
     name: str,
     endpoints: list[str],
     procs: int,
+    snapshot_ticks: list[int],
     *,
     quiet: bool,
     as_json: bool,
 ) -> EmulatorResult:
-    """Run the mission of `run` under a progress bar (none when `quiet` or `as_json`), saying
-    on stderr where the router listens (unless `quiet`); exits 1 when it fails, 130 when it is
-    interrupted."""
+    """Run the mission of `run` under a progress bar (none when `quiet` or `as_json`), taking
+    every sensor's maps at `snapshot_ticks`, saying on stderr where the router listens (unless
+    `quiet`); exits 1 when it fails, 130 when it is interrupted."""
     with ProgressBar("mission", quiet=quiet or as_json) as bar:
 
         def announce(endpoint: str) -> None:
@@ -156,6 +166,7 @@ def _run_with_progress(
                 on_router=announce,
                 progress=bar,
                 stop=stop,
+                snapshot_ticks=snapshot_ticks,
             )
             holder.append(await run)
             return 0

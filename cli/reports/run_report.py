@@ -12,11 +12,14 @@ import numpy as np
 from numpy.typing import NDArray
 from rich.console import Console
 
+from coopsense.agents.coverage import mission_ticks
 from coopsense.agents.fusion import answer_map
 from coopsense.broker_sim import metrics
 from coopsense.broker_sim.field import cell_centres, field_values
 from coopsense.cli.mission.orchestrate import EmulatorResult
+from coopsense.cli.mission.snapshot import map_of
 from coopsense.cli.reports import figures
+from coopsense.cli.reports.animation import AnimationError, Frame, frame_ticks, write_gif
 from coopsense.cli.reports.summary import (
     CENTRALIZED,
     fmt,
@@ -26,11 +29,13 @@ from coopsense.cli.reports.summary import (
     variants_table,
 )
 from coopsense.cli.reports.tables import fitted
+from coopsense.protocol.scenario import Scenario
 
 _LOGGED = ("kind", "tick", "wall", "sensors")
 
 
 SHOWN_SENSOR = 0
+ANIMATION = "flock.gif"
 
 
 def report_of(result: EmulatorResult, out: Path) -> dict[str, Any]:
@@ -159,16 +164,71 @@ def write_figures(result: EmulatorResult, out: Path) -> list[Path]:
     return written
 
 
+def animation_ticks(scenario: Scenario) -> list[int]:
+    """The ticks at which a run takes the maps its animation shows: `animation.frame_ticks`
+    of the mission but the last, whose picture is the final map."""
+    return frame_ticks(mission_ticks(scenario))[:-1]
+
+
+def flock_frames(result: EmulatorResult, sensor: int = SHOWN_SENSOR) -> list[Frame]:
+    """The animation's frames: at every snapshot `sensor` (default SHOWN_SENSOR) answered, and
+    at the end if it was alive then, its answer map, the sensors where they were after that
+    many ticks and the leader at the start of the next."""
+    variant = answer_map(result.scenario.consensus.answer)
+    taken: dict[int, NDArray[np.float64]] = {}
+    for replies in result.snapshots.values():
+        for reply in replies:
+            if reply.source == f"sensor/{sensor}" and variant in reply.variants:
+                taken[reply.tick + 1] = map_of(reply, variant)[0]  # tick: the last it finished
+    if sensor in result.alive_at_end:
+        taken[result.ticks] = result.maps[variant][sensor]
+    last, frames = len(result.trajectory) - 1, []
+    for tick, values in sorted(taken.items()):
+        t = min(tick, last)
+        leader = result.leader[min(t, len(result.leader) - 1), :2] if len(result.leader) else None
+        frames.append(Frame(t, result.trajectory[t, :, :2], leader, values))
+    return frames
+
+
+def write_animation(result: EmulatorResult, out: Path) -> list[Path]:
+    """`out`/flock.gif from `flock_frames`, on the true field's colour range (that of fig 5's
+    original); nothing when there are no frames. Raises AnimationError as `write_gif`."""
+    frames = flock_frames(result)
+    if not frames:
+        return []
+    sc = result.scenario
+    truth = field_values(sc.field, cell_centres(sc.grid))
+    return write_gif(
+        out / ANIMATION,
+        sc.grid,
+        frames,
+        leader_path=result.leader,
+        vrange=figures.finite_range([truth]),
+        ticks=result.ticks,
+        label=f"sensor {SHOWN_SENSOR}'s map ({answer_map(sc.consensus.answer)})",
+    )
+
+
 def _ids(ids: list[int]) -> str:
     return f"sensors {', '.join(map(str, ids))}" if ids else ""
 
 
-def write_outputs(result: EmulatorResult, out: Path, started: float) -> dict[str, Any]:
-    """Write a finished mission's metrics.json, figures and maps.npz into `out`; return the
-    report (`started`: the command's start, on the monotonic clock)."""
+def write_outputs(
+    result: EmulatorResult, out: Path, started: float, *, animation: bool = False
+) -> dict[str, Any]:
+    """Write a finished mission's metrics.json, figures and maps.npz into `out`, and with
+    `animation` (default False) flock.gif from its snapshots (`write_animation`); return the
+    report (`started`: the command's start, on the monotonic clock). An animation that cannot
+    be written is a warning: the mission's other outputs are still written."""
     out.mkdir(parents=True, exist_ok=True)
     report = report_of(result, out)
     report["figures"] = [p.name for p in write_figures(result, out)]
+    report["animation"] = None
+    if animation:
+        try:
+            report["animation"] = next((p.name for p in write_animation(result, out)), None)
+        except AnimationError as err:
+            report["warnings"].append(f"no animation: {err}")
     report["command_seconds"] = time.monotonic() - started
     arrays: dict[str, Any] = dict(result.maps)
     arrays |= {"centralized": result.centralized, "trajectory": result.trajectory}

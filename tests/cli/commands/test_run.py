@@ -10,10 +10,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from PIL import Image, ImageSequence
 from typer.testing import CliRunner
 
 from coopsense.agents.fusion import MAPS
 from coopsense.cli.app import app
+from coopsense.cli.reports.animation import frame_ticks
 from coopsense.cli.reports.run_report import warnings_of
 from coopsense.protocol.bus import free_tcp_endpoint
 
@@ -80,6 +82,9 @@ def test_run_writes_its_summary_figures_and_maps(tmp_path: Path) -> None:
     assert 0 < saved["swarm"]["coverage"] <= 1
     for name in saved["figures"]:
         assert (out / name).read_bytes()[:4] == b"\x89PNG"
+    assert saved["animation"] == "flock.gif"  # by default: the flock building its map
+    with Image.open(out / "flock.gif") as gif:
+        assert 1 < sum(1 for _ in ImageSequence.Iterator(gif)) <= len(frame_ticks(30))
     with np.load(out / "maps.npz") as saved_maps:
         assert set(saved_maps.files) == {*MAPS, "centralized", "trajectory"}  # the maps' names
     assert saved["faults"] == []
@@ -87,6 +92,19 @@ def test_run_writes_its_summary_figures_and_maps(tmp_path: Path) -> None:
         w for w in saved["warnings"] if w.startswith("the flock split")
     ]  # all 6 sensors built maps to the end
     assert workers_of("e2e") == []
+
+
+@pytest.mark.slow
+def test_no_animation_writes_no_gif(tmp_path: Path) -> None:
+    scenario = tmp_path / "small.json"
+    scenario.write_text(json.dumps(SMALL))
+    out = tmp_path / "out"
+    args = ["run", "--scenario", str(scenario), "--out", str(out), "--json", "--no-animation"]
+    result = CliRunner().invoke(app, [*args, "--swarm", "e2e-still"])
+    assert result.exit_code == 0, result.output
+    assert json.loads(result.stdout)["animation"] is None
+    assert (out / "metrics.json").exists()
+    assert not (out / "flock.gif").exists()
 
 
 @pytest.mark.parametrize(
