@@ -13,7 +13,8 @@ replay can build them from a recording:
 `write_gif` draws every frame on one figure whose axes, colour range and layout stay fixed, so
 that only the flock and the map move: the map (grey where unknown) with a colour bar, the sensors
 as white dots, the leader as a red star with its path so far, and the tick in the title. It
-writes the GIF with matplotlib's Pillow writer (no new dependency).
+saves the GIF with Pillow, as matplotlib's PillowWriter does (Pillow comes with matplotlib),
+but draws each picture by blitting and puts all on one palette, for a fifth of the time.
 """
 
 from __future__ import annotations
@@ -104,51 +105,72 @@ def write_gif(
         raise AnimationError("there are no frames to animate")
     target = _writable(path)
     vmin, vmax = vrange if vrange is not None else finite_range([f.values for f in frames])
-    fig = Figure(figsize=_FIGSIZE, dpi=DPI, layout="constrained")
-    ax = fig.add_subplot(1, 1, 1)
-    image = show_map(fig, ax, grid, frames[0].values, vmin=vmin, vmax=vmax)
-    image.colorbar.set_label("estimate (grey: unknown)")
-    for f in frames:  # one view for all frames: sensors may leave the area
-        include_points(ax, f.sensors)
-        if f.leader is not None:
-            include_points(ax, f.leader[None, :])
-    (trail,) = ax.plot([], [], "-", color="red", lw=1.2, label="leader's path")
-    (leader,) = ax.plot([], [], "*", ms=13, mfc="red", mec="black", mew=0.6, label="leader")
-    (sensors,) = ax.plot([], [], "o", ms=5, mfc="white", mec="black", mew=0.8, label="sensors")
-    fig.legend(loc="outside lower center", ncols=3, fontsize=8, frameon=False)
     of = f" of {ticks}" if ticks is not None else ""
     widest = max(len(str(f.tick)) for f in frames)
 
     def title(tick: int) -> str:
         return f"{label}, tick {tick:>{widest}}{of}"
 
-    # Lay the figure out once, with the widest title, and draw what does not move; each
-    # picture then redraws only the moving artists over that background (blitting): a whole
-    # redraw per picture costs ten times as much.
-    ax.set_title(title(max(f.tick for f in frames)), fontsize=10)
-    moving = [image, *ax.spines.values(), trail, sensors, leader, ax.title]
-    for artist in moving:
-        artist.set_animated(True)
-    canvas: Any = FigureCanvasAgg(fig)  # matplotlib types neither its draw nor its blitting
-    canvas.draw()
-    fig.set_layout_engine("none")
-    background = canvas.copy_from_bbox(fig.bbox)
-    pictures = []
-    for f in frames:
-        image.set_data(map_image(grid, f.values))
-        sensors.set_data(f.sensors[:, 0], f.sensors[:, 1])
-        if f.leader is not None:
-            leader.set_data([f.leader[0]], [f.leader[1]])
-        if leader_path is not None:
-            shown = np.asarray(leader_path)[: f.tick + 1, :2]
-            trail.set_data(shown[:, 0], shown[:, 1])
-        ax.set_title(title(f.tick), fontsize=10)
-        canvas.restore_region(background)
-        for artist in moving:
-            fig.draw_artist(artist)
-        pictures.append(Image.fromarray(np.asarray(canvas.buffer_rgba())[:, :, :3]))
+    scene = _Scene(grid, frames, (vmin, vmax), title(max(f.tick for f in frames)))
+    pictures = [scene.picture(f, leader_path, title(f.tick)) for f in frames]
     _save_gif(target, pictures, fps)
     return [target]
+
+
+class _Scene:
+    """The figure of an animation, laid out once (with the widest `title`, so the axes never
+    jump) around every frame's positions, its still parts drawn once: each picture redraws
+    only the moving artists over them (blitting; a whole redraw costs ten times as much)."""
+
+    def __init__(
+        self,
+        grid: GridSpec,
+        frames: Sequence[Frame],
+        vrange: tuple[float, float],
+        title: str,
+    ) -> None:
+        self.grid = grid
+        fig = Figure(figsize=_FIGSIZE, dpi=DPI, layout="constrained")
+        ax = fig.add_subplot(1, 1, 1)
+        self.image = show_map(fig, ax, grid, frames[0].values, vmin=vrange[0], vmax=vrange[1])
+        self.image.colorbar.set_label("estimate (grey: unknown)")
+        for f in frames:  # one view for all frames: sensors may leave the area
+            include_points(ax, f.sensors)
+            if f.leader is not None:
+                include_points(ax, f.leader[None, :])
+        (self.trail,) = ax.plot([], [], "-", color="red", lw=1.2, label="leader's path")
+        (self.leader,) = ax.plot(
+            [], [], "*", ms=13, mfc="red", mec="black", mew=0.6, label="leader"
+        )
+        (self.sensors,) = ax.plot(
+            [], [], "o", ms=5, mfc="white", mec="black", mew=0.8, label="sensors"
+        )
+        fig.legend(loc="outside lower center", ncols=3, fontsize=8, frameon=False)
+        self.title = ax.set_title(title, fontsize=10)
+        self.moving = [self.image, *ax.spines.values(), self.trail, self.sensors, self.leader]
+        self.moving.append(self.title)
+        for artist in self.moving:
+            artist.set_animated(True)
+        self.fig = fig
+        canvas: Any = FigureCanvasAgg(fig)  # matplotlib types neither its draw nor blitting
+        canvas.draw()
+        fig.set_layout_engine("none")
+        self.canvas, self.background = canvas, canvas.copy_from_bbox(fig.bbox)
+
+    def picture(self, f: Frame, leader_path: FloatArray | None, title: str) -> Image.Image:
+        """The RGB picture of frame `f` (`leader_path` as `write_gif`'s), titled `title`."""
+        self.image.set_data(map_image(self.grid, f.values))
+        self.sensors.set_data(f.sensors[:, 0], f.sensors[:, 1])
+        where = ([], []) if f.leader is None else ([f.leader[0]], [f.leader[1]])
+        self.leader.set_data(*where)
+        if leader_path is not None:
+            shown = np.asarray(leader_path)[: f.tick + 1, :2]
+            self.trail.set_data(shown[:, 0], shown[:, 1])
+        self.title.set_text(title)
+        self.canvas.restore_region(self.background)
+        for artist in self.moving:
+            self.fig.draw_artist(artist)
+        return Image.fromarray(np.asarray(self.canvas.buffer_rgba())[:, :, :3])
 
 
 def _save_gif(path: Path, pictures: list[Image.Image], fps: float) -> None:

@@ -107,6 +107,20 @@ def test_a_picture_shows_the_sensors_and_the_leader_where_its_frame_puts_them(
         assert (r > 180, g < 80, b < 80) == (True, True, True), (k, r, g, b)  # the red star
 
 
+def test_the_leaders_path_is_drawn_up_to_the_frames_tick(tmp_path: Path) -> None:
+    path = np.array([[-5.0 + t, -5.0] for t in range(11)])  # row t: x = -5 + t, y = -5
+    frames = [Frame(5, np.zeros((0, 2)), None, np.full(GRID.n_cells, np.nan))]
+    write_gif(tmp_path / "trail.gif", GRID, frames, leader_path=path)
+    (shown,) = pictures(tmp_path / "trail.gif")
+    area = map_area(shown)
+    # a thin line: its reddest pixel within one pixel of the point, where it was drawn
+    row, col = pixel_of(area, -3.5, -5.0)  # between ticks 1 and 2: drawn
+    near = shown[row - 1 : row + 2, col - 1 : col + 2].reshape(-1, 3).astype(int)
+    assert np.any((near[:, 0] > 180) & (near[:, 1] < 80) & (near[:, 2] < 80)), near
+    row, col = pixel_of(area, 3.5, -5.0)  # between ticks 8 and 9: not yet
+    assert np.all(is_grey(shown[row - 1 : row + 2, col - 1 : col + 2]))
+
+
 def test_frame_ticks_spread_over_the_mission_and_end_at_its_end() -> None:
     ticks = frame_ticks(940)
     assert len(ticks) == 40
