@@ -7,7 +7,7 @@ alive in time.
 from __future__ import annotations
 
 import asyncio
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from typing import Literal
 
 from coopsense.broker_sim.fusion_centre import FusionCentreActor
@@ -31,10 +31,11 @@ async def run_broker(
     swarm: str,
     roles: Iterable[BrokerRole] = ("world", "radio", "fusion"),
     stop: asyncio.Event | None = None,
-    beside: Iterable[Callable[[Bus], Part]] = (),
+    beside: Iterable[Callable[[Bus, Sequence[Part]], Part]] = (),
 ) -> int:
-    """Run the `roles` (and the parts `beside` makes, on the same bus) until stopped."""
+    """Run the `roles` (and the parts `beside` makes, on the same bus, each told the roles'
+    parts) until stopped."""
     async with await Bus.open(config.with_lease(scenario.emulator.lease)) as bus:
         parts = [_MAKERS[r](bus, scenario, swarm) for r in dict.fromkeys(roles)]
-        parts += [make(bus) for make in beside]
+        parts += [make(bus, list(parts)) for make in beside]
         return await run_parts(bus, swarm, parts, stop or asyncio.Event())

@@ -26,6 +26,7 @@ import heapq
 import itertools
 import time
 from collections import defaultdict
+from collections.abc import Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -83,6 +84,11 @@ class RadioActor:
         self.ended_at: int | None = None  # the tick of the world's final state, once it came
         self.link = Link()  # this session's link to the router
         self.departures = Departures()  # tokens gone, not yet taken for their parts' going
+        # told each delivery decision (tick, round, receiver -> its (sender, frame)s): a
+        # recorder of the same process (`cli.mission.recording`); None: nobody
+        self.decided: (
+            Callable[[int, int, Mapping[int, Sequence[tuple[int, bytes]]]], None] | None
+        ) = None
 
     async def run(self) -> None:
         async with presence(self.bus, self.keys.alive("radio", 0), self._serve_stats()):
@@ -239,6 +245,8 @@ class RadioActor:
 
     def _publish(self, tick: int, round_: int, to: dict[int, list[tuple[int, bytes]]]) -> None:
         """One Delivery per live host with a receiver in `to` (receiver -> its frames)."""
+        if self.decided is not None:
+            self.decided(tick, round_, to)
         for name, ids in self.hosts.items():
             mine = {r: to[r] for r in ids if r in to}
             if not mine:

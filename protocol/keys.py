@@ -162,6 +162,11 @@ class Keys:
     def fault_acks(self) -> str:
         return f"{self.prefix}/admin/fault/ack/*"
 
+    @property
+    def recorded(self) -> str:
+        """Where the recorder says that its recording is whole (`messages.Recorded`)."""
+        return f"{self.prefix}/record/done"
+
     def _parts(self, key: str) -> list[str]:
         parts = key.split("/")
         if len(parts) < 4 or parts[0] != ROOT or parts[1] != self.swarm:

@@ -297,6 +297,16 @@ class HostStats(Message):
     crashed: list[dict[str, Any]] = Field(default_factory=list)
 
 
+class Recorded(Message):
+    """The recorder -> whoever waits for it, on record/done: the mission's recording is whole
+    (its end written and the file closed) at `path`, `messages` messages in `size` bytes."""
+
+    KIND = 15
+    path: Annotated[str, Field(max_length=4096)]
+    messages: NonNegInt
+    size: NonNegInt
+
+
 ALL_MESSAGES: tuple[type[Message], ...] = (
     WorldState,
     ReadingsMsg,
@@ -307,4 +317,5 @@ ALL_MESSAGES: tuple[type[Message], ...] = (
     Fault,
     FaultAck,
     HostStats,
+    Recorded,
 )

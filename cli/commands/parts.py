@@ -9,6 +9,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import time
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Annotated
 
@@ -25,7 +26,8 @@ from coopsense.cli.commands.common import (
 from coopsense.cli.commands.connection import Connection, connection_options
 from coopsense.cli.mission.frozen import start_again_after_a_freeze
 from coopsense.cli.mission.outputs import OutputWriter
-from coopsense.protocol.bus import BusConfig, BusError, Router, free_tcp_endpoint
+from coopsense.protocol.bus import Bus, BusConfig, BusError, Router, free_tcp_endpoint
+from coopsense.protocol.lifecycle import Part
 from coopsense.protocol.scenario import Scenario
 
 log = logging.getLogger("coopsense.world")
@@ -41,6 +43,15 @@ WorldOut = Annotated[
         "--out",
         help="At the mission's end, write the summary, metrics.json, figures and "
         "maps.npz here, as `coopsense run` does (needs the world role).",
+    ),
+]
+Record = Annotated[
+    Path | None,
+    typer.Option(
+        "--record",
+        help="Record the mission into this .mcap file (what is sent, the radio's decisions, "
+        "the parts' replies at the end): `coopsense replay` and Foxglove read it (needs the "
+        "world role).",
     ),
 ]
 Ids = Annotated[str, typer.Option("--ids", help="Sensor ids to run, e.g. 0-9,12.")]
@@ -89,6 +100,7 @@ def world(
     sc: Scenario,
     role: Role = None,
     out: WorldOut = None,
+    record: Record = None,
 ) -> None:
     """Run the world, the radio and the fusion centre (or some of them)."""
     started = time.monotonic()
@@ -98,10 +110,22 @@ def world(
         raise fail(f"--role {unknown[0]!r}: choose world, radio or fusion")
     if out is not None and "world" not in roles:
         raise fail(f"--out {out}: only the process with the world role knows the mission's end")
+    if record is not None and "world" not in roles:
+        raise fail(f"--record {record}: only the process with the world role records")
+    if record is not None:
+        # mcap and foxglove load only for a recording: every other command starts without them
+        from coopsense.cli.mission.recording import recorder_beside, recording_path  # noqa: PLC0415
+
+        if (why := recording_path(record)) is not None:
+            raise fail(f"--record {record}: {why}")
     conf = conn.bus()
     chosen: list[BrokerRole] = [r for r in ("world", "radio", "fusion") if r in roles]
     name = conn.swarm_name
-    beside = [] if out is None else [lambda bus: OutputWriter(bus, sc, name, out, started)]
+    beside: list[Callable[[Bus, Sequence[Part]], Part]] = []
+    if out is not None:
+        beside.append(lambda bus, _: OutputWriter(bus, sc, name, out, started))
+    if record is not None:
+        beside.append(recorder_beside(sc, name, record.absolute()))
     raise typer.Exit(_serve(lambda stop: run_broker(conf, sc, name, chosen, stop, beside)))
 
 

@@ -73,6 +73,14 @@ JitterMs = Annotated[
 Procs = Annotated[int, typer.Option("--procs", min=1, help="Sensor worker processes.")]
 Out = Annotated[Path, typer.Option("--out", help="Folder for figures and metrics.json.")]
 AsJson = Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")]
+Record = Annotated[
+    Path | None,
+    typer.Option(
+        "--record",
+        help="Record the mission into this .mcap file: `coopsense replay` rebuilds the "
+        "summary from it, `coopsense inspect` lists it, Foxglove shows it.",
+    ),
+]
 Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar or table.")]
 
 
@@ -95,6 +103,7 @@ def run(
     out: Out = DEFAULT_OUT,
     as_json: AsJson = False,
     quiet: Quiet = False,
+    record: Record = None,
 ) -> None:
     """Run the mission over Zenoh: router, world, radio, fusion centre and sensors."""
     model = loss_model or ("bernoulli" if loss is not None else None)
@@ -114,10 +123,18 @@ def run(
             ("--jitter-ms", "radio.jitter_ms", jitter_ms),
         ],
     )
+    if record is not None:
+        from coopsense.cli.mission.recording import recording_path  # noqa: PLC0415 - mcap, lazily
+
+        if (why := recording_path(record)) is not None:
+            raise fail(f"--record {record}: {why}")
+        record = record.absolute()  # the world worker writes it
     name = conn.swarm_name
     endpoints = conn.bus(mode="router").listen
     started = time.monotonic()
-    result = _run_with_progress(sc, name, endpoints, procs, quiet=quiet, as_json=as_json)
+    result = _run_with_progress(
+        sc, name, endpoints, procs, quiet=quiet, as_json=as_json, record=record
+    )
     report = write_outputs(result, out, started)
     if as_json:
         typer.echo(json.dumps(report, indent=2, allow_nan=False))
@@ -133,10 +150,11 @@ def _run_with_progress(
     *,
     quiet: bool,
     as_json: bool,
+    record: Path | None = None,
 ) -> EmulatorResult:
     """Run the mission of `run` under a progress bar (none when `quiet` or `as_json`), saying
-    on stderr where the router listens (unless `quiet`); exits 1 when it fails, 130 when it is
-    interrupted."""
+    on stderr where the router listens (unless `quiet`), recording it into `record` (None: not
+    recorded); exits 1 when it fails, 130 when it is interrupted."""
     with ProgressBar("mission", quiet=quiet or as_json) as bar:
 
         def announce(endpoint: str) -> None:
@@ -156,6 +174,7 @@ def _run_with_progress(
                 on_router=announce,
                 progress=bar,
                 stop=stop,
+                record=record,
             )
             holder.append(await run)
             return 0

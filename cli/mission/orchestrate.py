@@ -33,7 +33,15 @@ from coopsense.agents.streaming import lost_mass, swarm_mass_error
 from coopsense.cli.mission.secrets import make_tls, write_users
 from coopsense.cli.mission.supervisor import MissionFailedError, RestartIntensity, Supervisor
 from coopsense.protocol.access import ADMIN, BROKER, AccessPlan, router_settings
-from coopsense.protocol.bus import Bus, BusConfig, Router, free_tcp_endpoint, local_endpoint
+from coopsense.protocol.bus import (
+    Bus,
+    BusConfig,
+    Inbox,
+    Received,
+    Router,
+    free_tcp_endpoint,
+    local_endpoint,
+)
 from coopsense.protocol.codec import decode, encode
 from coopsense.protocol.fault_schedule import FaultSchedule
 from coopsense.protocol.keys import DEFAULT_SWARM, Keys
@@ -42,7 +50,9 @@ from coopsense.protocol.messages import (
     HistoryReply,
     HostStats,
     MapReply,
+    Message,
     RadioStats,
+    Recorded,
     Stop,
     WorldState,
 )
@@ -50,6 +60,7 @@ from coopsense.protocol.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
 _QUERY_TIMEOUT = 10.0
+_RECORD_TIMEOUT = 3 * _QUERY_TIMEOUT  # the recorder asks what `collect` asks, then writes
 
 
 @dataclass
@@ -268,6 +279,23 @@ async def _follow(
                 return [int(i) for i in state.ids]
 
 
+async def _recording_whole(
+    recorded: Inbox[Received], path: Path | None, supervisor: Supervisor
+) -> None:
+    """Wait (at most `_RECORD_TIMEOUT` s) for the world to say its recording is whole."""
+    deadline = time.monotonic() + _RECORD_TIMEOUT
+    while time.monotonic() < deadline:
+        supervisor.check()
+        try:
+            async with asyncio.timeout(0.25):
+                items = await recorded.get_batch()
+        except TimeoutError:
+            continue
+        if any(decode(item.payload, Recorded).path == str(path) for item in items):
+            return
+    raise MissionFailedError(f"the recording {path} was not finished in {_RECORD_TIMEOUT:g} s")
+
+
 @contextlib.asynccontextmanager
 async def _beside(work: Coroutine[Any, Any, Any] | None) -> AsyncIterator[None]:
     """Run `work` (if any) as a task while the block runs; cancel it when the block ends."""
@@ -343,19 +371,22 @@ def _start_parts(
     scenario: Scenario,
     groups: Sequence[Sequence[int]],
     checkpoints: Path,
+    record: Path | None = None,
 ) -> None:
-    """Start the world (and in real time the radio apart) and one worker per sensor group."""
+    """Start the world (and in real time the radio apart) and one worker per sensor group;
+    the world records the mission into `record` (None: no recording)."""
 
     def spawn(name: str, args: list[str], user: str) -> None:
         launcher.commands[name] = (args, user)
         supervisor.add(name)
 
+    recording = [] if record is None else ["--record", str(record)]
     if scenario.emulator.timing == "realtime":
         # the radio gets a process of its own: its work would make the clock slip
-        spawn("world", ["world", "--role", "world", "--role", "fusion"], BROKER)
+        spawn("world", ["world", "--role", "world", "--role", "fusion", *recording], BROKER)
         spawn("radio", ["world", "--role", "radio"], BROKER)
     else:
-        spawn("world", ["world"], BROKER)
+        spawn("world", ["world", *recording], BROKER)
     for k, ids in enumerate(groups):
         spec = f"{ids[0]}-{ids[-1]}"
         saved = ["--checkpoint-dir", str(checkpoints)]  # this mission's own
@@ -408,6 +439,7 @@ async def run_emulated(
     during: Callable[[str, AccessPlan | None], Coroutine[Any, Any, Any]] | None = None,
     secure: bool = False,
     intensity: RestartIntensity | None = None,
+    record: Path | None = None,
 ) -> EmulatorResult:
     """Run the mission over Zenoh in worker processes; raises MissionFailedError on failure.
 
@@ -420,7 +452,9 @@ async def run_emulated(
     listens on `listen` (a free loopback port if empty; the workers connect to the first) and
     `on_router(endpoint)` is told where, before the mission starts. A sensor batch that dies
     is started again within the restart `intensity` (`cli.mission.supervisor`); any other worker
-    that dies fails the mission.
+    that dies fails the mission. With `record` (an absolute .mcap path) the world worker records
+    the mission there (`cli.mission.recording`), and the parts are stopped only once the
+    recording is whole.
     """
     stop = stop or asyncio.Event()
     keys = Keys(swarm)
@@ -438,13 +472,16 @@ async def run_emulated(
         supervisor = Supervisor(launcher.start, lambda name: name.startswith("sensors-"), intensity)
         bus = await _open_admin_bus(router, reach, plan)
         try:
-            _start_parts(launcher, supervisor, scenario, groups, tmp_dir / "checkpoints")
+            recorded = bus.subscribe(keys.recorded, maxlen=4) if record is not None else None
+            _start_parts(launcher, supervisor, scenario, groups, tmp_dir / "checkpoints", record)
             snapshots: dict[int, list[MapReply]] = {}
             async with _beside(during(reach, plan) if during else None):
                 alive = await _follow(
                     bus, keys, total, supervisor, progress, stop, faults, snapshot_ticks, snapshots
                 )
             result = await collect(bus, keys, scenario, alive, len(groups))
+            if recorded is not None:
+                await _recording_whole(recorded, record, supervisor)
         finally:
             codes = await _shut_down(bus, keys, supervisor.workers, router)
     bad = {name: code for name, code in codes.items() if code not in (0, None)}
@@ -455,10 +492,30 @@ async def run_emulated(
     return result
 
 
-async def collect(
+@dataclass
+class Ending:
+    """What a finished mission's parts answer (`gather`): the final maps of the sensors alive
+    at the end, by id, the centre's map, the world's history, the radio's and the sensor
+    hosts' counts. `EmulatorResult` is made of it (`result_of`), live or from a recording."""
+
+    maps: dict[int, MapReply]
+    fusion: MapReply
+    history: HistoryReply
+    radio: RadioStats
+    hosts: list[HostStats]
+
+    def messages(self, keys: Keys) -> list[tuple[str, Message]]:
+        """Each reply with the key it answers on."""
+        said: list[tuple[str, Message]] = [(keys.agent_map(i), m) for i, m in self.maps.items()]
+        said += [(keys.fusion_map, self.fusion), (keys.world_history, self.history)]
+        said += [(keys.radio_stats, self.radio)]
+        return said + [(keys.host_stats(h.host), h) for h in self.hosts]
+
+
+async def gather(
     bus: Bus, keys: Keys, scenario: Scenario, alive: Sequence[int], hosts: int | None
-) -> EmulatorResult:
-    """A finished mission's result, asked of its parts: the final maps of the sensors `alive`
+) -> Ending:
+    """Ask a finished mission's parts for its `Ending`: the final maps of the sensors `alive`
     at the end, the centre's map, the world's history, the radio's and the sensor hosts'
     counts (`hosts` of them; None: those that answer). Raises MissionFailedError when a part
     does not answer in time."""
@@ -471,20 +528,43 @@ async def collect(
     history = decode(await _fetch_one(bus, keys.world_history, lambda _: True), HistoryReply)
     radio = decode(await _fetch_one(bus, keys.radio_stats, lambda _: True), RadioStats)
     host_stats = await _host_stats(bus, keys, hosts)
-    result = _assemble(scenario, replies, fusion, history, radio, len(host_stats))
-    result.hosts = host_stats
-    result.faults = list(history.faults)
+    return Ending(replies, fusion, history, radio, host_stats)
+
+
+def result_of(scenario: Scenario, ending: Ending) -> EmulatorResult:
+    """The mission's result, made of what its parts answered at the end."""
+    result = _assemble(
+        scenario, ending.maps, ending.fusion, ending.history, ending.radio, len(ending.hosts)
+    )
+    result.hosts = list(ending.hosts)
+    result.faults = list(ending.history.faults)
     return result
+
+
+async def collect(
+    bus: Bus, keys: Keys, scenario: Scenario, alive: Sequence[int], hosts: int | None
+) -> EmulatorResult:
+    """A finished mission's result, asked of its parts (`gather`, then `result_of`)."""
+    return result_of(scenario, await gather(bus, keys, scenario, alive, hosts))
+
+
+async def final_state(bus: Bus, keys: Keys) -> WorldState:
+    """The world's final state (the mission's end), once it comes."""
+    states = bus.subscribe(keys.world_state, maxlen=64)
+    try:
+        while True:
+            for item in await states.get_batch():
+                state = decode(item.payload, WorldState)
+                if state.final:
+                    return state
+    finally:
+        states.close()
 
 
 async def collect_at_end(bus: Bus, keys: Keys, scenario: Scenario) -> EmulatorResult:
     """Wait for the world's final state (the mission's end), then `collect` the result."""
-    states = bus.subscribe(keys.world_state, maxlen=64)
-    while True:
-        for item in await states.get_batch():
-            state = decode(item.payload, WorldState)
-            if state.final:
-                return await collect(bus, keys, scenario, state.ids.tolist(), None)
+    state = await final_state(bus, keys)
+    return await collect(bus, keys, scenario, state.ids.tolist(), None)
 
 
 def _assemble(

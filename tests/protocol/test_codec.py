@@ -33,6 +33,7 @@ from coopsense.protocol.messages import (
     Message,
     RadioStats,
     ReadingsMsg,
+    Recorded,
     Stop,
     WorldState,
     f64,
@@ -172,6 +173,10 @@ def host_stats(d: Draw) -> HostStats:
     )
 
 
+def recorded(d: Draw) -> Recorded:
+    return Recorded(path=d.text(), messages=d.integer(0, 2**40), size=d.integer(0, 2**62 - 1))
+
+
 MAKERS: dict[type[Message], Callable[[Draw], Message]] = {
     WorldState: world_state,
     ReadingsMsg: readings,
@@ -182,6 +187,7 @@ MAKERS: dict[type[Message], Callable[[Draw], Message]] = {
     Fault: fault,
     FaultAck: fault_ack,
     HostStats: host_stats,
+    Recorded: recorded,
 }
 
 

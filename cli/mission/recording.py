@@ -1,0 +1,146 @@
+"""`coopsense world --record FILE.mcap` (and `coopsense run --record`): the recorder's shell.
+
+A part beside the world that taps the world process's bus: it subscribes to what the swarm
+sends (the hosts' ticks, controls and frames, the world's states and readings, faults, their
+acknowledgements, stop), hears the radio's delivery decisions from the radio actor of its
+own process, and at the mission's end asks the parts what a replay needs (`orchestrate.gather`)
+and records their replies too; then it closes the file and says so on `record/done`
+(`messages.Recorded`), so that whoever stops the swarm can wait for a whole recording. What it
+writes, and how, is `broker_sim.recorder` (sans-IO).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import time
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+
+from coopsense.broker_sim.radio import RadioActor
+from coopsense.broker_sim.recorder import Recorder
+from coopsense.cli.mission.orchestrate import final_state, gather
+from coopsense.cli.mission.supervisor import MissionFailedError
+from coopsense.protocol.bus import Bus, InboxClosed
+from coopsense.protocol.codec import encode
+from coopsense.protocol.keys import Keys
+from coopsense.protocol.lifecycle import Part
+from coopsense.protocol.messages import Recorded
+from coopsense.protocol.scenario import Scenario
+
+log = logging.getLogger("coopsense.world")
+SUFFIX = ".mcap"
+
+
+def recording_path(path: Path) -> str | None:
+    """Why `path` cannot take a recording (None if it can): it must end in .mcap and not be a
+    folder; its folder is made if missing."""
+    if path.suffix != SUFFIX:
+        return f"a recording is an {SUFFIX} file"
+    if path.is_dir():
+        return "is a folder"
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with path.open("ab"):
+            pass
+    except OSError as err:
+        return err.strerror or str(err)
+    return None
+
+
+class RecordingPart:
+    """Records the swarm's mission into `path` (overwritten): see the module docstring.
+
+    `radio` is the radio actor of this process, whose delivery decisions are recorded (None:
+    the radio runs elsewhere, and the recording has no `radio/decisions`)."""
+
+    def __init__(
+        self, bus: Bus, scenario: Scenario, swarm: str, path: Path, radio: RadioActor | None
+    ) -> None:
+        self.bus, self.scenario, self.keys, self.path = bus, scenario, Keys(swarm), path
+        self.file = path.open("wb")
+        self.recorder: Recorder | None = Recorder(self.file, scenario, swarm, time.time_ns())
+        keys = self.keys
+        self.inbox = bus.subscribe(keys.tick("*"))
+        for key in (keys.control("*"), keys.tx("*"), keys.world_state, keys.fusion_readings):
+            bus.subscribe(key, into=self.inbox)
+        for key in (keys.fault, keys.fault_acks, keys.stop):
+            bus.subscribe(key, into=self.inbox)
+        if radio is not None:
+            radio.decided = self._decided
+        self.stopped = asyncio.Event()
+
+    def _decided(
+        self, tick: int, round_: int, to: Mapping[int, Sequence[tuple[int, bytes]]]
+    ) -> None:
+        if self.recorder is not None:
+            heard = {r: [s for s, _ in frames] for r, frames in to.items()}
+            self.recorder.decision(tick, round_, heard, time.time_ns())
+
+    def _drain(self, items: Sequence[tuple[str, bytes]]) -> None:
+        if self.recorder is not None:
+            now = time.time_ns()
+            for key, payload in items:
+                self.recorder.sample(key, payload, now)
+
+    async def run(self) -> None:
+        ending = asyncio.create_task(self._record_the_end())
+        try:
+            while True:
+                try:
+                    self._drain(await self.inbox.get_batch())
+                except InboxClosed:
+                    break
+            await self.stopped.wait()
+        finally:
+            ending.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await ending
+
+    async def _record_the_end(self) -> None:
+        """At the mission's end: what the parts answer, recorded; the file closed; said."""
+        state = await final_state(self.bus, self.keys)
+        try:
+            ending = await gather(self.bus, self.keys, self.scenario, state.ids.tolist(), None)
+        except MissionFailedError as err:
+            log.error("the mission ended, but the recording has no end: %s", err)
+            return
+        self._drain(self.inbox.get_nowait_all())  # what came before the replies goes first
+        if self.recorder is None:
+            return
+        now = time.time_ns()
+        for key, msg in ending.messages(self.keys):
+            self.recorder.message(key, msg, now)
+        messages = self.recorder.messages
+        self._close()
+        size = self.path.stat().st_size
+        self.bus.put(
+            self.keys.recorded, encode(Recorded(path=str(self.path), messages=messages, size=size))
+        )
+        log.info("recorded %d messages, %d bytes, in %s", messages, size, self.path)
+
+    def _close(self) -> None:
+        recorder, self.recorder = self.recorder, None
+        if recorder is not None:
+            recorder.finish()
+            self.file.close()
+
+    def stop(self) -> None:
+        """End the recording (a mission stopped before its end leaves one without the parts'
+        replies: a replay says so)."""
+        self.inbox.close()
+        self._close()
+        self.stopped.set()
+
+
+def recorder_beside(
+    scenario: Scenario, swarm: str, path: Path
+) -> Callable[[Bus, Sequence[Part]], Part]:
+    """The maker of the recording part that `broker.run_broker` runs beside its parts."""
+
+    def make(bus: Bus, parts: Sequence[Part]) -> Part:
+        radio = next((p for p in parts if isinstance(p, RadioActor)), None)
+        return RecordingPart(bus, scenario, swarm, path, radio)
+
+    return make
