@@ -57,6 +57,14 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "Fetch one sensor's map from a running swarm and write it as PNG or JSON.",
     ),
     "fault": ("coopsense.cli.commands.fault", "Inject a fault into a running swarm."),
+    "replay": (
+        "coopsense.cli.commands.recordings",
+        "Rebuild a recorded mission's summary, metrics.json and figures, without a swarm.",
+    ),
+    "inspect": (
+        "coopsense.cli.commands.recordings",
+        "Print what a recording holds: channels, schemas, message counts, time span, ticks.",
+    ),
     "reliability": (
         "coopsense.cli.commands.reliability",
         "Inject faults into small emulated missions and write the reliability report.",
