@@ -15,20 +15,21 @@ from coopsense.cli.bench.flock import bench_flock
 from coopsense.cli.bench.help import bench_help
 from coopsense.cli.bench.lockstep import bench_lockstep
 from coopsense.cli.bench.realtime import bench_realtime
+from coopsense.cli.bench.record import bench_record
 from coopsense.cli.bench.reference import bench_reference
 from coopsense.cli.bench.traffic import bench_traffic
 from coopsense.cli.reports.summary import json_safe
 from coopsense.cli.reports.tables import fitted, rows_table
 
 Which = Literal[
-    "all", "reference", "flock", "lockstep", "codec", "traffic", "bus", "realtime", "help"
+    "all", "reference", "flock", "lockstep", "record", "codec", "traffic", "bus", "realtime", "help"
 ]
 # draws a table: its title, its rows
 Show = Callable[[str, list[dict[str, Any]]], None]
 
 
 WhichArg = Annotated[Which, typer.Argument(help="Which benchmark to run.")]
-Ticks = Annotated[int, typer.Option("--ticks", min=1, help="Lockstep ticks.")]
+Ticks = Annotated[int, typer.Option("--ticks", min=1, help="Lockstep and record: ticks.")]
 Procs = Annotated[int, typer.Option("--procs", min=1, help="Sensor processes.")]
 Sizes = Annotated[str, typer.Option("--sizes", help="Real time: swarm sizes, e.g. 10,20,40.")]
 Hog = Annotated[
@@ -62,6 +63,7 @@ def bench(
         "reference": bench_reference,
         "flock": lambda: bench_flock(short=short),
         "lockstep": lambda: bench_lockstep(ticks, procs),
+        "record": lambda: bench_record(ticks, procs),
         "codec": bench_codec,
         "traffic": bench_traffic,
         "bus": bench_bus,
@@ -109,6 +111,18 @@ def _show_lockstep(lock: dict[str, Any], show: Show) -> None:
     lock["traffic_per_tick"] = traffic
 
 
+def _show_record(rec: dict[str, Any], show: Show) -> None:
+    runs = [
+        {"run": k + 1, "without --record": off, "with --record": on}
+        for k, (off, on) in enumerate(
+            zip(rec["ticks_per_s_without"], rec["ticks_per_s_with"], strict=True)
+        )
+    ]
+    show("Lockstep ticks per second, alternated", runs)
+    summary = {k: v for k, v in rec.items() if not k.startswith("ticks_per_s_")}
+    show("What recording costs", [summary])
+
+
 def _show_codec(codec: dict[str, Any], show: Show) -> None:
     show("Per frame of the paper mission (us)", codec["rows"])
 
@@ -137,6 +151,7 @@ _SHOWN: dict[str, Callable[[Any, Show], None]] = {
     "reference": _show_reference,
     "flock": _show_flock,
     "lockstep": _show_lockstep,
+    "record": _show_record,
     "codec": _show_codec,
     "traffic": _show_traffic,
     "bus": _show_bus,
