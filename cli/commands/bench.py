@@ -37,6 +37,7 @@ Hog = Annotated[
     typer.Option("--hog", help="Real time: keep one core busy all along (overload)."),
 ]
 AsJson = Annotated[bool, typer.Option("--json", help="Print JSON only.")]
+Rounds = Annotated[int, typer.Option("--rounds", min=1, help="Record: runs each way (alternated).")]
 Short = Annotated[
     bool, typer.Option("--short", help="Flock: the missions' first passes only, not whole.")
 ]
@@ -50,6 +51,7 @@ def bench(
     hog: Hog = False,
     short: Short = False,
     as_json: AsJson = False,
+    rounds: Rounds = 2,
 ) -> None:
     """Measure the reference simulation, the emulators, the per-frame codec, the bus."""
     chosen = _parse_sizes(sizes)
@@ -63,7 +65,7 @@ def bench(
         "reference": bench_reference,
         "flock": lambda: bench_flock(short=short),
         "lockstep": lambda: bench_lockstep(ticks, procs),
-        "record": lambda: bench_record(ticks, procs),
+        "record": lambda: bench_record(ticks, procs, rounds),
         "codec": bench_codec,
         "traffic": bench_traffic,
         "bus": bench_bus,
