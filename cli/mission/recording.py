@@ -22,7 +22,7 @@ from coopsense.broker_sim.radio import RadioActor
 from coopsense.broker_sim.recorder import Recorder
 from coopsense.cli.mission.orchestrate import final_state, gather
 from coopsense.cli.mission.supervisor import MissionFailedError
-from coopsense.protocol.bus import Bus, InboxClosed
+from coopsense.protocol.bus import Bus, BusError, InboxClosed
 from coopsense.protocol.codec import encode
 from coopsense.protocol.keys import Keys
 from coopsense.protocol.lifecycle import Part
@@ -103,7 +103,7 @@ class RecordingPart:
         state = await final_state(self.bus, self.keys)
         try:
             ending = await gather(self.bus, self.keys, self.scenario, state.ids.tolist(), None)
-        except MissionFailedError as err:
+        except (MissionFailedError, BusError) as err:  # a part silent, or the bus closing
             log.error("the mission ended, but the recording has no end: %s", err)
             return
         self._drain(self.inbox.get_nowait_all())  # what came before the replies goes first
