@@ -206,13 +206,17 @@ class Recorder:
         }
         self._write_json(topic, doc, time_ns)
 
-    def _foxglove(self, rest: str, name: str, data: bytes, time_ns: int) -> None:
+    def _foxglove(
+        self, rest: str, name: str, data: bytes, time_ns: int, family: str | None = None
+    ) -> None:
+        """Write a Foxglove message of schema `foxglove.<name>` on `rest` (its family: `rest`
+        unless said)."""
         topic = self._topic(rest)
         cid = self._channels.get(topic)
         if cid is None:
             fs = foxglove_view.schema(name)
             sid = self._schema(fs.name, fs.encoding, fs.data)
-            cid = self._channel(topic, fs.encoding, sid, rest)
+            cid = self._channel(topic, fs.encoding, sid, family or rest)
         self._add(cid, data, time_ns)
 
     def _grids(self, key: str, msg: MapReply, time_ns: int) -> None:
@@ -226,10 +230,13 @@ class Recorder:
             self._foxglove("foxglove/maps/truth", "Grid", grid_bytes, time_ns)
         for k, variant in enumerate(msg.variants):
             values = np.where(msg.known[k] > 0, msg.estimate[k], np.nan)
-            rest = (
-                "foxglove/maps/centralized" if centre else f"foxglove/maps/{variant}/{msg.source}"
-            )
-            self._foxglove(rest, "Grid", foxglove_view.map_grid(grid, values, time_ns), time_ns)
+            if centre:
+                rest = family = "foxglove/maps/centralized"
+            else:  # source: sensor/<i>
+                rest = f"foxglove/maps/{variant}/{msg.source}"
+                family = f"foxglove/maps/{variant}/sensor/*"
+            grid_bytes = foxglove_view.map_grid(grid, values, time_ns)
+            self._foxglove(rest, "Grid", grid_bytes, time_ns, family)
 
     def finish(self) -> None:
         """Write the summary and the footer: the recording is whole."""

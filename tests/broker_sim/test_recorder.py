@@ -134,6 +134,7 @@ def test_foxglove_gets_scenes_and_grids_with_its_own_schemas() -> None:
         assert (row[1], row[2]) == ("protobuf", "foxglove.Grid")
     # the grid carries the map's float64s as they are, NaN where the sensor knows nothing
     (grid,) = got[f"{KEYS.prefix}/foxglove/maps/stream/sensor/1"]
+    assert grid[0] == "foxglove/maps/stream/sensor/*"
     expected = np.where(np.arange(12) % 2 > 0, np.arange(12.0), np.nan).tobytes()
     assert expected in grid[4]
 
