@@ -17,6 +17,8 @@ the key with its host or sensor replaced by `*`):
   the senders each receiver heard, instead of the delivered bundles (which repeat each frame
   once per host that hears it: about seven times the bytes);
 - `scenario`: the mission's scenario, once, first;
+- `snapshot/agent/*/map` (not a Zenoh key): the shown sensor's map as it answered at the
+  animation's ticks (`cli.mission.animated`), for a replay's animation;
 - `foxglove/sensors`, `foxglove/leader` (foxglove.SceneUpdate, a tick each) and
   `foxglove/maps/...` (foxglove.Grid, at the end: the truth, the centralized map and every
   sensor's maps), for Foxglove's 3D panel (`broker_sim.foxglove_view`).
@@ -63,6 +65,14 @@ DECISION_SCHEMA: dict[str, Any] = {
 }
 _BY_KIND: dict[int, type[Message]] = {m.KIND: m for m in ALL_MESSAGES}
 _HOST_FAMILIES = {"tick": "world/tick/*", "control": "world/control/*", "tx": "radio/tx/*"}
+
+
+SNAPSHOT = "snapshot"  # the topics of maps taken as the mission goes, under the swarm's prefix
+
+
+def snapshot_topic(keys: Keys, sensor: int) -> str:
+    """Where a recording keeps `sensor`'s maps taken as the mission goes (not a Zenoh key)."""
+    return f"{keys.prefix}/{SNAPSHOT}/agent/{sensor}/map"
 
 
 class Recorder:
@@ -138,6 +148,8 @@ class Recorder:
         else:
             return _HOST_FAMILIES.get(kind, f"radio/{kind}/*")
         parts = rest.split("/")
+        if parts[0] == SNAPSHOT:
+            return f"{SNAPSHOT}/agent/*/map"
         if len(parts) == 3 and parts[0] in ("agent", "host"):
             return f"{parts[0]}/*/{parts[2]}"
         if rest.startswith("admin/fault/ack/"):

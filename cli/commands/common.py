@@ -175,3 +175,13 @@ def run_until_signal(main: Callable[[asyncio.Event], Coroutine[Any, Any, int]]) 
 
 def echo_err(message: str) -> None:
     print(message, file=sys.stderr, flush=True)
+
+
+# `run` and `replay` both write a mission's animation
+Animation = Annotated[
+    bool,
+    typer.Option(
+        "--animation/--no-animation",
+        help="Write flock.gif: the flock building a sensor's map, 40 pictures over the mission.",
+    ),
+]

@@ -18,7 +18,7 @@ from rich import box
 from rich.console import Console
 from rich.table import Table
 
-from coopsense.cli.commands.common import fail
+from coopsense.cli.commands.common import Animation, fail
 from coopsense.cli.mission.replay import (
     Contents,
     RecordingError,
@@ -51,18 +51,23 @@ def _read(file: Path) -> Contents:
 
 
 def replay(
-    file: File, out: Out = DEFAULT_OUT, as_json: AsJson = False, quiet: Quiet = False
+    file: File,
+    out: Out = DEFAULT_OUT,
+    as_json: AsJson = False,
+    quiet: Quiet = False,
+    animation: Animation = True,
 ) -> None:
-    """Rebuild a recorded mission's summary, metrics.json and figures, without a swarm."""
+    """Rebuild a recorded mission's summary, metrics.json, figures and animation, without a
+    swarm."""
     started = time.monotonic()
     contents = _read(file)
     try:
         result = result_of_recording(contents)
     except RecordingError as err:
         raise fail(f"{file}: {err}") from None
-    # the figures are write_outputs' (run_report.write_figures): one place for what a replay
-    # draws, where an animation of the recorded positions and maps would join them
-    report = write_outputs(result, out, started)
+    # what `run` writes, by the same code: the animation from the shown sensor's maps that
+    # the recorder took at the same ticks as `run` takes its snapshots
+    report = write_outputs(result, out, started, animation=animation)
     if as_json:
         typer.echo(json.dumps(report, indent=2, allow_nan=False))
     elif not quiet:

@@ -17,6 +17,7 @@ import typer
 from rich.console import Console
 
 from coopsense.cli.commands.common import (
+    Animation,
     Filters,
     ScenarioFile,
     Seed,
@@ -26,10 +27,11 @@ from coopsense.cli.commands.common import (
 )
 from coopsense.cli.commands.connection import Connection, connection_options
 from coopsense.cli.exits import EXIT_FAILED, EXIT_INTERRUPTED
+from coopsense.cli.mission.animated import animation_ticks
 from coopsense.cli.mission.orchestrate import EmulatorResult, run_emulated
 from coopsense.cli.mission.supervisor import MissionFailedError
 from coopsense.cli.reports.progress import ProgressBar
-from coopsense.cli.reports.run_report import animation_ticks, print_report, write_outputs
+from coopsense.cli.reports.run_report import print_report, write_outputs
 from coopsense.protocol.bus import BusError, local_endpoint
 from coopsense.protocol.scenario import Scenario
 
@@ -83,13 +85,6 @@ Record = Annotated[
     ),
 ]
 Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar or table.")]
-Animation = Annotated[
-    bool,
-    typer.Option(
-        "--animation/--no-animation",
-        help="Write flock.gif: the flock building a sensor's map, 40 pictures over the mission.",
-    ),
-]
 
 
 @connection_options(only=("listen", "swarm"))

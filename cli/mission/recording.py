@@ -3,10 +3,11 @@
 A part beside the world that taps the world process's bus: it subscribes to what the swarm
 sends (the hosts' ticks, controls and frames, the world's states and readings, faults, their
 acknowledgements, stop), hears the radio's delivery decisions from the radio actor of its
-own process, and at the mission's end asks the parts what a replay needs (`orchestrate.gather`)
-and records their replies too; then it closes the file and says so on `record/done`
-(`messages.Recorded`), so that whoever stops the swarm can wait for a whole recording. What it
-writes, and how, is `broker_sim.recorder` (sans-IO).
+own process, asks the shown sensor for its map at the animation's ticks
+(`cli.mission.animated`) as `coopsense run` does, and at the mission's end asks the parts what a
+replay needs (`orchestrate.gather`) and records their replies too; then it closes the file and
+says so on `record/done` (`messages.Recorded`), so that whoever stops the swarm can wait for a
+whole recording. What it writes, and how, is `broker_sim.recorder` (sans-IO).
 """
 
 from __future__ import annotations
@@ -19,18 +20,22 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 from coopsense.broker_sim.radio import RadioActor
-from coopsense.broker_sim.recorder import Recorder
+from coopsense.broker_sim.recorder import Recorder, snapshot_topic
+from coopsense.cli.mission.animated import SHOWN_SENSOR, animation_ticks
 from coopsense.cli.mission.orchestrate import final_state, gather
+from coopsense.cli.mission.processes import world_at
 from coopsense.cli.mission.supervisor import MissionFailedError
 from coopsense.protocol.bus import Bus, BusError, InboxClosed
-from coopsense.protocol.codec import encode
+from coopsense.protocol.checks import Rejected
+from coopsense.protocol.codec import decode, encode
 from coopsense.protocol.keys import Keys
 from coopsense.protocol.lifecycle import Part
-from coopsense.protocol.messages import Recorded
+from coopsense.protocol.messages import MapReply, Recorded
 from coopsense.protocol.scenario import Scenario
 
 log = logging.getLogger("coopsense.world")
 SUFFIX = ".mcap"
+SNAPSHOT_TIMEOUT = 5.0  # s a snapshot waits for the shown sensor's answer
 
 
 def recording_path(path: Path) -> str | None:
@@ -69,6 +74,7 @@ class RecordingPart:
             bus.subscribe(key, into=self.inbox)
         if radio is not None:
             radio.decided = self._decided
+        self.states = bus.subscribe(keys.world_state)  # for the snapshots' ticks
         self.stopped = asyncio.Event()
 
     def _decided(
@@ -85,7 +91,8 @@ class RecordingPart:
                 self.recorder.sample(key, payload, now)
 
     async def run(self) -> None:
-        ending = asyncio.create_task(self._record_the_end())
+        tasks = [asyncio.create_task(self._record_the_end())]
+        tasks.append(asyncio.create_task(self._record_snapshots()))
         try:
             while True:
                 try:
@@ -94,9 +101,28 @@ class RecordingPart:
                     break
             await self.stopped.wait()
         finally:
-            ending.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await ending
+            for task in tasks:
+                task.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await task
+
+    async def _record_snapshots(self) -> None:
+        """The shown sensor's map at each of the animation's ticks, once the world is there
+        (a sensor that does not answer in time, or answers nonsense, leaves that one out)."""
+        topic = snapshot_topic(self.keys, SHOWN_SENSOR)
+        try:
+            for tick in animation_ticks(self.scenario):
+                await world_at(self.states, tick)
+                replies = await self.bus.get(
+                    self.keys.agent_map(SHOWN_SENSOR), timeout=SNAPSHOT_TIMEOUT
+                )
+                for reply in replies:
+                    with contextlib.suppress(Rejected):
+                        msg = decode(reply.payload, MapReply)
+                        if self.recorder is not None:
+                            self.recorder.message(topic, msg, time.time_ns())
+        except (InboxClosed, BusError, Rejected):
+            return  # the mission (or the bus) ended first, or a state that is not one
 
     async def _record_the_end(self) -> None:
         """At the mission's end: what the parts answer, recorded; the file closed; said."""

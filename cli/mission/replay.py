@@ -20,7 +20,7 @@ from mcap.exceptions import InvalidMagic, McapError
 from mcap.reader import make_reader
 from pydantic import ValidationError
 
-from coopsense.broker_sim.recorder import METADATA
+from coopsense.broker_sim.recorder import METADATA, SNAPSHOT
 from coopsense.cli.mission.orchestrate import EmulatorResult, Ending, result_of
 from coopsense.protocol.jsonform import from_doc
 from coopsense.protocol.keys import KeyError_, Keys
@@ -59,6 +59,7 @@ class Contents:
     last_tick: int | None = None
     final_ids: list[int] | None = None
     replies: dict[str, dict[str, Any]] = field(default_factory=dict)
+    snapshots: list[dict[str, Any]] = field(default_factory=list)  # maps taken as it went
 
     @property
     def messages(self) -> int:
@@ -127,6 +128,8 @@ def _read(stream: IO[bytes]) -> Contents:
                 contents.final_ids = [int(i) for i in state.ids]
         elif _is_reply(keys, topic):
             contents.replies[topic] = _doc(message.data, topic)
+        elif topic.startswith(f"{keys.prefix}/{SNAPSHOT}/"):
+            contents.snapshots.append(_doc(message.data, topic))
     if scenario is None:
         raise RecordingError("a coopsense recording without its scenario")
     for cid, listed in channels.items():
@@ -166,7 +169,15 @@ def ending_of(contents: Contents) -> Ending:
 
 
 def result_of_recording(contents: Contents) -> EmulatorResult:
-    """The mission's result as the live run made it, from the recording's replies. Not
-    recorded, so left at their defaults: the snapshots and the workers' restarts (which only
-    `coopsense run`'s supervisor knows)."""
-    return result_of(contents.scenario, ending_of(contents))
+    """The mission's result as the live run made it, from the recording's replies, with the
+    shown sensor's maps taken as it went as its snapshots (by the tick each was taken at,
+    as the live run keys them). Not recorded, so left at its default: the workers' restarts
+    (which only `coopsense run`'s supervisor knows)."""
+    result = result_of(contents.scenario, ending_of(contents))
+    try:
+        taken = [from_doc(doc, MapReply) for doc in contents.snapshots]
+    except (ValidationError, ValueError, KeyError_) as err:
+        raise RecordingError(f"a map taken as the mission went does not validate: {err}") from None
+    for reply in taken:
+        result.snapshots.setdefault(reply.tick + 1, []).append(reply)
+    return result

@@ -35,7 +35,6 @@ from coopsense.protocol.scenario import GridSpec
 
 FloatArray = NDArray[np.float64]
 
-FRAMES = 40  # pictures of a run's animation: a smooth enough fill for a small file
 FPS = 8  # 40 frames in 5 s
 DPI = 80
 _FIGSIZE = (5.6, 5.2)  # inches: 448 x 416 pixels at DPI
@@ -69,15 +68,6 @@ class Frame:
             if leader.shape != (2,):
                 raise ValueError(f"leader must be (2,), not {leader.shape}")
             object.__setattr__(self, "leader", leader)
-
-
-def frame_ticks(ticks: int, count: int = FRAMES) -> list[int]:
-    """`count` (default FRAMES) ticks spread evenly over a mission of `ticks`, the last one
-    `ticks` itself, none 0 (the map is empty then); fewer when the mission is shorter."""
-    if ticks < 1 or count < 1:
-        return []
-    spread = np.rint(np.linspace(ticks / count, ticks, count)).astype(int)
-    return sorted({int(t) for t in spread if t >= 1})
 
 
 def write_gif(

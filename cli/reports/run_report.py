@@ -12,14 +12,14 @@ import numpy as np
 from numpy.typing import NDArray
 from rich.console import Console
 
-from coopsense.agents.coverage import mission_ticks
 from coopsense.agents.fusion import answer_map
 from coopsense.broker_sim import metrics
 from coopsense.broker_sim.field import cell_centres, field_values
+from coopsense.cli.mission.animated import SHOWN_SENSOR
 from coopsense.cli.mission.orchestrate import EmulatorResult
 from coopsense.cli.mission.snapshot import map_of
 from coopsense.cli.reports import figures
-from coopsense.cli.reports.animation import AnimationError, Frame, frame_ticks, write_gif
+from coopsense.cli.reports.animation import AnimationError, Frame, write_gif
 from coopsense.cli.reports.summary import (
     CENTRALIZED,
     fmt,
@@ -30,12 +30,10 @@ from coopsense.cli.reports.summary import (
 )
 from coopsense.cli.reports.tables import fitted
 from coopsense.cli.reports.user_filters import user_filter_report
-from coopsense.protocol.scenario import Scenario
 
 _LOGGED = ("kind", "tick", "wall", "sensors")
 
 
-SHOWN_SENSOR = 0
 ANIMATION = "flock.gif"
 
 
@@ -166,12 +164,6 @@ def write_figures(result: EmulatorResult, out: Path) -> list[Path]:
         out / "trajectories.png", grid, truth, result.trajectory, result.leader
     )
     return written
-
-
-def animation_ticks(scenario: Scenario) -> list[int]:
-    """The ticks at which a run takes the maps its animation shows: `animation.frame_ticks`
-    of the mission but the last, whose picture is the final map."""
-    return frame_ticks(mission_ticks(scenario))[:-1]
 
 
 def flock_frames(result: EmulatorResult, sensor: int = SHOWN_SENSOR) -> list[Frame]:

@@ -6,6 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from mcap.reader import make_reader
+from PIL import Image, ImageSequence
 from typer.testing import CliRunner
 
 from coopsense.cli.app import app
@@ -52,6 +53,10 @@ def test_a_replay_s_summary_equals_the_live_run_s(
         for name in a.files:
             np.testing.assert_array_equal(a[name], b[name])
     assert sorted(p.name for p in tmp_path.glob("*.png")) == sorted(ran["figures"])
+    # the animation, from the shown sensor's maps the recorder took at run's snapshot ticks
+    with Image.open(live / "flock.gif") as a, Image.open(tmp_path / "flock.gif") as b:
+        pictures = [sum(1 for _ in ImageSequence.Iterator(gif)) for gif in (a, b)]
+    assert 1 < pictures[0] == pictures[1]
 
 
 def _frames_in(path: Path) -> int:

@@ -15,7 +15,7 @@ from typer.testing import CliRunner
 
 from coopsense.agents.fusion import MAPS
 from coopsense.cli.app import app
-from coopsense.cli.reports.animation import frame_ticks
+from coopsense.cli.mission.animated import frame_ticks
 from coopsense.cli.reports.run_report import warnings_of
 from coopsense.protocol.bus import free_tcp_endpoint
 

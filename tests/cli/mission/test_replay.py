@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from mcap.writer import Writer
 
-from coopsense.broker_sim.recorder import Recorder
+from coopsense.broker_sim.recorder import Recorder, snapshot_topic
 from coopsense.cli.mission.orchestrate import Ending, result_of
 from coopsense.cli.mission.replay import (
     RecordingError,
@@ -15,7 +15,7 @@ from coopsense.cli.mission.replay import (
     result_of_recording,
 )
 from coopsense.protocol.codec import encode
-from coopsense.protocol.messages import HostStats, RadioStats, i64
+from coopsense.protocol.messages import HostStats, MapReply, RadioStats, i64
 from tests.broker_sim.test_recorder import KEYS, SC, T0, history, map_reply, state
 
 
@@ -32,11 +32,13 @@ def ending() -> Ending:
     return Ending(maps, map_reply("fusion"), history(), radio, hosts)
 
 
-def recording(*, with_end: bool = True) -> bytes:
+def recording(*, with_end: bool = True, snapshots: tuple[MapReply, ...] = ()) -> bytes:
     out = io.BytesIO()
     rec = Recorder(out, SC, "rec", T0)
     rec.sample(KEYS.tick("0-1"), b"CS\x02\x06" + bytes(16), T0 + 10)
     rec.sample(KEYS.world_state, encode(state(0)), T0 + 20)
+    for snap in snapshots:
+        rec.message(snapshot_topic(KEYS, 0), snap, T0 + 25)
     rec.sample(KEYS.world_state, encode(state(1, final=True)), T0 + 30)
     if with_end:
         for key, msg in ending().messages(KEYS):
@@ -72,6 +74,18 @@ def test_the_result_is_the_one_the_live_replies_make() -> None:
     assert got.alive_at_end == live.alive_at_end == [0, 1, 2]
     replayed = ending_of(read_recording(io.BytesIO(recording())))
     assert sorted(replayed.maps) == [0, 1, 2]
+
+
+def test_maps_taken_as_the_mission_went_come_back_as_its_snapshots() -> None:
+    taken = map_reply("sensor/0").model_copy(update={"tick": 0})
+    contents = read_recording(io.BytesIO(recording(snapshots=(taken,))))
+    assert {c.family for c in contents.channels} >= {"snapshot/agent/*/map"}
+    got = result_of_recording(contents)
+    assert list(got.snapshots) == [1]  # taken when the sensor had finished tick 0
+    (reply,) = got.snapshots[1]
+    assert reply.source == "sensor/0"
+    np.testing.assert_array_equal(reply.estimate, taken.estimate)
+    assert result_of_recording(read_recording(io.BytesIO(recording()))).snapshots == {}
 
 
 def test_a_recording_without_its_end_says_so() -> None:

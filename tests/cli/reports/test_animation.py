@@ -13,7 +13,8 @@ import pytest
 from numpy.typing import NDArray
 from PIL import Image, ImageSequence
 
-from coopsense.cli.reports.animation import AnimationError, Frame, frame_ticks, write_gif
+from coopsense.cli.mission.animated import frame_ticks
+from coopsense.cli.reports.animation import AnimationError, Frame, write_gif
 from coopsense.protocol.scenario import GridSpec
 
 GRID = GridSpec()  # -6..6 in 25 cells each way: the area spans -6.25..6.25

@@ -9,13 +9,9 @@ from PIL import Image, ImageSequence
 
 from coopsense.agents.fusion import STREAM
 from coopsense.broker_sim.reference import ReferenceSimulation
+from coopsense.cli.mission.animated import SHOWN_SENSOR, animation_ticks
 from coopsense.cli.mission.orchestrate import run_emulated
-from coopsense.cli.reports.run_report import (
-    SHOWN_SENSOR,
-    animation_ticks,
-    flock_frames,
-    write_animation,
-)
+from coopsense.cli.reports.run_report import flock_frames, write_animation
 from coopsense.protocol.scenario import Scenario
 from tests.cli.mission.test_orchestrate import assert_equals_reference
 
