@@ -59,7 +59,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "fault": ("coopsense.cli.commands.fault", "Inject a fault into a running swarm."),
     "replay": (
         "coopsense.cli.commands.recordings",
-        "Rebuild a recorded mission's summary, metrics.json and figures, without a swarm.",
+        "Rebuild a recorded mission's summary, metrics.json, figures and GIF, without a swarm.",
     ),
     "inspect": (
         "coopsense.cli.commands.recordings",

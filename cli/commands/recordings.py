@@ -57,8 +57,7 @@ def replay(
     quiet: Quiet = False,
     animation: Animation = True,
 ) -> None:
-    """Rebuild a recorded mission's summary, metrics.json, figures and animation, without a
-    swarm."""
+    """Rebuild a recorded mission's summary, metrics.json, figures and GIF, without a swarm."""
     started = time.monotonic()
     contents = _read(file)
     try:
