@@ -20,6 +20,7 @@ import typer
 
 from coopsense.cli.commands.common import (
     fail,
+    output_folder,
     parse_ids,
     scenario_options,
 )
@@ -54,10 +55,8 @@ def access(
     """Write the users, passwords and ACL rules that close a swarm to strangers."""
     name = conn.swarm_name
     batches = _parse_batches(batch, sc.sensors.count)
-    if out.exists() and not out.is_dir():
-        raise fail(f"--out {out}: not a folder")
+    output_folder(out)
     plan = AccessPlan.create(name, batches)
-    out.mkdir(parents=True, exist_ok=True)
     users = write_users(plan, out / "users.txt")
     transport: dict[str, Any] = {"auth": {"usrpwd": {"dictionary_file": str(users.resolve())}}}
     if tls_host:

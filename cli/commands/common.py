@@ -44,6 +44,18 @@ def fail(message: str, code: int = EXIT_USAGE) -> typer.Exit:
 Override = tuple[str, str, Any]
 
 
+def output_folder(out: Path, option: str = "--out") -> Path:
+    """`out`, made (with its parents) before anything runs, so that a folder that cannot be
+    written is a one-line error naming it (exit 2), not a traceback after a whole mission."""
+    if out.exists() and not out.is_dir():
+        raise fail(f"{option} {out}: not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise fail(f"{option} {out}: {err.strerror or err}") from None
+    return out
+
+
 def scenario_from(
     path: Path | None,
     seed: int | None = None,

@@ -20,6 +20,7 @@ from coopsense.broker_sim.host import BrokerRole, run_broker
 from coopsense.cli.commands.common import (
     fail,
     mission_scenario_options,
+    output_folder,
     parse_ids,
     run_until_signal,
 )
@@ -110,6 +111,8 @@ def world(
         raise fail(f"--role {unknown[0]!r}: choose world, radio or fusion")
     if out is not None and "world" not in roles:
         raise fail(f"--out {out}: only the process with the world role knows the mission's end")
+    if out is not None:
+        output_folder(out)
     if record is not None and "world" not in roles:
         raise fail(f"--record {record}: only the process with the world role records")
     if record is not None:

@@ -18,7 +18,7 @@ from rich import box
 from rich.console import Console
 from rich.table import Table
 
-from coopsense.cli.commands.common import Animation, fail
+from coopsense.cli.commands.common import Animation, fail, output_folder
 from coopsense.cli.mission.replay import (
     Contents,
     RecordingError,
@@ -59,6 +59,7 @@ def replay(
 ) -> None:
     """Rebuild a recorded mission's summary, metrics.json, figures and GIF, without a swarm."""
     started = time.monotonic()
+    output_folder(out)
     contents = _read(file)
     try:
         result = result_of_recording(contents)

@@ -20,7 +20,7 @@ import typer
 from rich.console import Console
 
 from coopsense.broker_sim.consensus_demo import consensus_demo, demo_metrics
-from coopsense.cli.commands.common import Filters, scenario_from
+from coopsense.cli.commands.common import Filters, output_folder, scenario_from
 from coopsense.cli.mission.paper import (
     NORMAL_VARIANT,
     PAPER_VARIANT,
@@ -111,7 +111,7 @@ def reproduce(
 ) -> None:
     """Regenerate the paper's figures 4-9 from the reference simulation."""
     scenario = scenario_from(scenario_file, seed, filters=user_filter)
-    report = reproduce_paper(scenario, out, quiet=quiet)
+    report = reproduce_paper(scenario, output_folder(out), quiet=quiet)
     if as_json:
         typer.echo(json.dumps(report, indent=2, allow_nan=False))
     elif not quiet:

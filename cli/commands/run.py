@@ -22,6 +22,7 @@ from coopsense.cli.commands.common import (
     ScenarioFile,
     Seed,
     fail,
+    output_folder,
     run_until_signal,
     scenario_from,
 )
@@ -135,6 +136,7 @@ def run(
         if (why := recording_path(record)) is not None:
             raise fail(f"--record {record}: {why}")
         record = record.absolute()  # the world worker writes it
+    output_folder(out)  # before the mission: a folder that cannot be written loses nothing
     name = conn.swarm_name
     endpoints = conn.bus(mode="router").listen
     started = time.monotonic()

@@ -6,7 +6,7 @@ import typer
 from typer.testing import CliRunner
 
 from coopsense.cli.app import app
-from coopsense.cli.commands.common import parse_ids, scenario_from
+from coopsense.cli.commands.common import output_folder, parse_ids, scenario_from
 from coopsense.protocol.scenario import Scenario
 
 
@@ -62,3 +62,30 @@ def test_filter_is_added_to_the_scenarios_user_filters_with_its_path_made_absolu
     sc = scenario_from(scenario, filters=["mine.py:Again"])
     assert sc.consensus.user_filters == (f"{example}:Gossip", f"{tmp_path / 'mine.py'}:Again")
     assert sc.consensus.user_maps == ("Gossip", "Again")
+
+
+@pytest.mark.parametrize(
+    "command",
+    [
+        ["run"],
+        ["reproduce"],
+        ["world", "-e", "tcp/127.0.0.1:9"],
+        ["replay", "missing.mcap"],
+        ["access", "--batch", "0-9", "--batch", "10-19"],
+    ],
+)
+def test_an_out_that_is_a_file_exits_2_naming_it_before_anything_runs(
+    command: list[str], tmp_path: Path
+) -> None:
+    taken = tmp_path / "taken"
+    taken.write_text("mine")
+    result = CliRunner().invoke(app, [*command, "--out", str(taken)])
+    assert result.exit_code == 2, result.output
+    assert result.output.strip().splitlines() == [f"coopsense: --out {taken}: not a folder"]
+    assert taken.read_text() == "mine"  # lost nothing
+
+
+def test_an_out_folder_is_made_with_its_parents(tmp_path: Path) -> None:
+    deep = tmp_path / "a" / "b"
+    assert output_folder(deep) == deep
+    assert deep.is_dir()
