@@ -90,6 +90,9 @@ class RadioActor:
         self.decided: (
             Callable[[int, int, Mapping[int, Sequence[tuple[int, bytes]]]], None] | None
         ) = None
+        # told each sample it takes in (key, payload), as it came: the same recorder, which
+        # then needs no subscription of its own to the frames (a second copy of each)
+        self.heard: Callable[[str, bytes], None] | None = None
 
     async def run(self) -> None:
         async with presence(self.bus, self.keys.alive("radio", 0), self._serve_stats()):
@@ -106,6 +109,8 @@ class RadioActor:
                     return
                 self._on_liveliness(self.alive.get_nowait_all())
                 for item in items:
+                    if self.heard is not None:
+                        self.heard(item.key, item.payload)
                     self._on_item(item)
                 if self.realtime:
                     self._send_due()

@@ -80,9 +80,10 @@ class Recorder:
     after `finish`).
 
     `scenario` and `swarm` say whose it is (the scenario is written first, at `time_ns`);
-    `compression` is MCAP's chunk compression (default lz4: on the paper mission 1.4 ms of
-    CPU a tick where zstd takes 2.8, for files 11% larger; about 1.3x smaller than none),
-    `chunk_size` the bytes a chunk gathers before it is compressed (default 1 MiB)."""
+    `compression` is MCAP's chunk compression (default none: the frames, most of the bytes, are
+    float data that lz4 shrinks only 1.3x, for 30 us of CPU a message against 17 without, and
+    the recorder shares the world's process; the mcap CLI's `mcap compress` does it afterwards),
+    `chunk_size` the bytes a chunk gathers before it is written (default 1 MiB)."""
 
     def __init__(
         self,
@@ -91,7 +92,7 @@ class Recorder:
         swarm: str,
         time_ns: int,
         *,
-        compression: CompressionType = CompressionType.LZ4,
+        compression: CompressionType = CompressionType.NONE,
         chunk_size: int = 1 << 20,
     ) -> None:
         self.scenario, self.keys = scenario, Keys(swarm)

@@ -68,12 +68,16 @@ class RecordingPart:
         self.recorder: Recorder | None = Recorder(self.file, scenario, swarm, time.time_ns())
         keys = self.keys
         self.inbox = bus.subscribe(keys.tick("*"))
-        for key in (keys.control("*"), keys.tx("*"), keys.world_state, keys.fusion_readings):
+        for key in (keys.control("*"), keys.fusion_readings, keys.fault_acks, keys.stop):
             bus.subscribe(key, into=self.inbox)
-        for key in (keys.fault, keys.fault_acks, keys.stop):
-            bus.subscribe(key, into=self.inbox)
+        # what the radio takes in (frames, states, faults) it hands over when it is here
+        self.from_radio: list[tuple[str, bytes]] = []
         if radio is not None:
             radio.decided = self._decided
+            radio.heard = self._heard
+        else:
+            for key in (keys.tx("*"), keys.world_state, keys.fault):
+                bus.subscribe(key, into=self.inbox)
         self.states = bus.subscribe(keys.world_state)  # for the snapshots' ticks
         self.stopped = asyncio.Event()
 
@@ -84,10 +88,14 @@ class RecordingPart:
             heard = {r: [s for s, _ in frames] for r, frames in to.items()}
             self.recorder.decision(tick, round_, heard, time.time_ns())
 
+    def _heard(self, key: str, payload: bytes) -> None:
+        self.from_radio.append((key, payload))  # written with the next batch, off its path
+
     def _drain(self, items: Sequence[tuple[str, bytes]]) -> None:
+        taken, self.from_radio = self.from_radio, []
         if self.recorder is not None:
             now = time.time_ns()
-            for key, payload in items:
+            for key, payload in (*taken, *items):
                 self.recorder.sample(key, payload, now)
 
     async def run(self) -> None:
