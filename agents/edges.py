@@ -61,10 +61,14 @@ def ranges(sorted_ids: IntArray, ids: IntArray) -> tuple[IntArray, IntArray]:
 
 
 def expand(starts: IntArray, counts: IntArray) -> tuple[IntArray, IntArray]:
-    """For blocks (start, count): (block index, position) of every element, block by block."""
+    """For blocks (start, count): (block index, position) of every element, block by block.
+
+    Positions are start[k], start[k] + 1, ..., start[k] + count[k] - 1 for every k in turn,
+    as one repeat of each block's shift plus a count (on the reference's hot path)."""
     block = np.repeat(np.arange(len(counts)), counts)
     offsets = np.cumsum(counts) - counts
-    pos = starts[block] + (np.arange(int(counts.sum())) - offsets[block])
+    pos = np.repeat(starts - offsets, counts)
+    pos += np.arange(len(pos))
     return block, pos
 
 

@@ -42,6 +42,7 @@ from typing import Final
 import numpy as np
 from numpy.typing import NDArray
 
+from coopsense.agents.edges import expand
 from coopsense.agents.link_memory import LinkMemory
 from coopsense.agents.push import push_cells, refresh_phase
 from coopsense.agents.streaming import epoch_of
@@ -458,15 +459,14 @@ class RunningSumSwarm:
             # their cells as (sender, cell) indices, as the pushes are
             cells = np.concatenate([cells, _rebased(f, starts, src[late], c)])
             values = np.concatenate([values, _items(self._owed(src[late], slots[late], f, starts))])
-        total = int(count.sum())
-        if not total:
+        link, at = expand(start, count)
+        if not len(at):
             return
-        at = _expand(start, count, total, self._buffers)
+        total = len(at)
         keys = self._buffers.ints("keys", total)
         np.take(cells, at, out=keys, mode=CLIP)
         # sender's (j, cell) index to the receiver's (i, cell): + (i - j) * C per entry
-        shift = (self.dst.take(links) - src) * c
-        keys += np.repeat(shift, count)
+        keys += ((self.dst.take(links) - src) * c).take(link)
         credits = values.take(at, out=self._buffers.items("new", total), mode=CLIP)
         self._credit(keys, _pairs(credits))
 
@@ -527,22 +527,10 @@ def _entries(mask: BoolArray, c: int) -> tuple[IntArray, IntArray]:
     return f, np.searchsorted(f, np.arange(len(mask) + 1) * c)
 
 
-def _rebased(
-    f: IntArray, starts: IntArray, rows: IntArray, c: int, out: IntArray | None = None
-) -> IntArray:
+def _rebased(f: IntArray, starts: IntArray, rows: IntArray, c: int) -> IntArray:
     """The entries (`_entries`) of row r as indices into row rows[r] of a (., c) array:
-    rows[r] * c + cell (rows all 0: the cells); into `out` if given."""
-    return np.add(f, np.repeat((rows - np.arange(len(rows))) * c, np.diff(starts)), out=out)
-
-
-def _expand(start: IntArray, count: IntArray, total: int, buffers: _Buffers) -> IntArray:
-    """start[k], start[k] + 1, ..., start[k] + count[k] - 1 for every k in turn (`total`: the
-    sum of `count`), into a buffer: the positions of blocks laid end to end."""
-    out = buffers.ints("expand", total)
-    ends = np.cumsum(count)
-    out[:] = np.repeat(start - (ends - count), count)
-    out += np.arange(total)
-    return out
+    rows[r] * c + cell (rows all 0: the cells)."""
+    return f + np.repeat((rows - np.arange(len(rows))) * c, np.diff(starts))
 
 
 def _lookup(

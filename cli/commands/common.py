@@ -189,7 +189,8 @@ def echo_err(message: str) -> None:
     print(message, file=sys.stderr, flush=True)
 
 
-# `run` and `replay` both write a mission's animation
+# `run` and `replay` both write a mission's outputs, animation included
+Out = Annotated[Path, typer.Option("--out", help="Folder for figures and metrics.json.")]
 Animation = Annotated[
     bool,
     typer.Option(

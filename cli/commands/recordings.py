@@ -18,7 +18,7 @@ from rich import box
 from rich.console import Console
 from rich.table import Table
 
-from coopsense.cli.commands.common import Animation, fail, output_folder
+from coopsense.cli.commands.common import Animation, Out, fail, output_folder
 from coopsense.cli.mission.replay import (
     Contents,
     RecordingError,
@@ -32,7 +32,6 @@ from coopsense.cli.reports.tables import fitted
 DEFAULT_OUT = Path("out/replay")
 
 File = Annotated[Path, typer.Argument(help="A recording made with --record (.mcap).")]
-Out = Annotated[Path, typer.Option("--out", help="Folder for figures and metrics.json.")]
 AsJson = Annotated[bool, typer.Option("--json", help="Print it as JSON.")]
 Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="No table.")]
 

@@ -19,6 +19,7 @@ from rich.console import Console
 from coopsense.cli.commands.common import (
     Animation,
     Filters,
+    Out,
     ScenarioFile,
     Seed,
     fail,
@@ -75,7 +76,6 @@ JitterMs = Annotated[
     float | None, typer.Option("--jitter-ms", help="Real time: +- on the delay (ms).")
 ]
 Procs = Annotated[int, typer.Option("--procs", min=1, help="Sensor worker processes.")]
-Out = Annotated[Path, typer.Option("--out", help="Folder for figures and metrics.json.")]
 AsJson = Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")]
 Record = Annotated[
     Path | None,
