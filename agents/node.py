@@ -49,6 +49,7 @@ Frame = Beacon | RoundFrame
 
 _LATE_BEACON_TICKS = 2  # real time: how old a late beacon may be and still place a neighbour
 _FUSION_PARTS = ("weighted_num", "weighted_den", "normal_sum", "normal_count")
+_STREAM_MASS = "stream.mass"  # a checkpoint's streaming mass, (cells, 2)
 
 
 class Phase(Enum):
@@ -224,11 +225,9 @@ class SensorNode:
         return out
 
     def checkpoint(self) -> bytes:
-        """What a restart restores (`restore`): every per-tick filter's temporal fusion, as npz.
-
-        The streaming filter's mass is not in it: the neighbours hold what it had shared, and
-        restoring it would count that twice; a restarted sensor's stream map refills from them.
-        """
+        """What a restart restores (`restore`), as npz: every per-tick filter's temporal fusion
+        and the streaming filter's mass (a restart counts it anew rather than lose the sensor's
+        share of every cell: `agents.streaming`)."""
         arrays: dict[str, FloatArray] = {
             "completed_tick": np.array([self.completed_tick]),
             # a sensor started again in a new process must come back as a newer incarnation
@@ -237,6 +236,8 @@ class SensorNode:
         for name, tf in self.fusion.items():
             for part in _FUSION_PARTS:
                 arrays[f"{name}.{part}"] = getattr(tf, part)
+        if self.stream is not None:
+            arrays[_STREAM_MASS] = self.stream.mass
         buffer = io.BytesIO()
         np.savez(buffer, **arrays)  # type: ignore[arg-type]
         return buffer.getvalue()
@@ -269,15 +270,19 @@ class SensorNode:
                 tick = int(np.asarray(saved["completed_tick"]).ravel()[0])
                 kept = saved["incarnation"] if "incarnation" in saved else np.array([-1])
                 incarnation = int(np.asarray(kept).ravel()[0])
+                mass = np.asarray(saved[_STREAM_MASS]) if _STREAM_MASS in saved else None
         except (OSError, KeyError, EOFError, IndexError, ValueError, zipfile.BadZipFile) as err:
             raise ValueError(f"not a checkpoint of these maps: {err}") from None
         for (name, part), value in arrays.items():
-            if value.shape != (self.n_cells,) or value.dtype != np.float64:
-                raise ValueError(f"{name}.{part} does not fit this sensor")
-            if not np.isfinite(value).all():
-                raise ValueError(f"{name}.{part} holds a NaN or an infinity")
+            _check_fits(f"{name}.{part}", value, (self.n_cells,))
+        if self.stream is not None and mass is not None:
+            _check_fits(_STREAM_MASS, mass, (self.n_cells, 2))
+            if (mass[:, 1] < 0).any():
+                raise ValueError(f"{_STREAM_MASS} holds a negative information")
         for (name, part), value in arrays.items():
             setattr(self.fusion[name], part, value.copy())
+        if self.stream is not None and mass is not None:
+            self.stream.restore(mass)
         return tick, incarnation
 
     def resync(self) -> None:
@@ -622,3 +627,11 @@ class SensorNode:
             books={} if stream is None else stream.books(),
             links={} if stream is None else stream.link_books(),
         )
+
+
+def _check_fits(name: str, value: NDArray[Any], shape: tuple[int, ...]) -> None:
+    """Raise ValueError unless a checkpoint's array `name` is finite float64 of `shape`."""
+    if value.shape != shape or value.dtype != np.float64:
+        raise ValueError(f"{name} does not fit this sensor")
+    if not np.isfinite(value).all():
+        raise ValueError(f"{name} holds a NaN or an infinity")

@@ -37,13 +37,20 @@ report, or sigma_final - baseline once i has taken j's frames past the close wit
 reporting the link (it never held it). What stays stranded is what was on a link whose ends
 never hear each other again: total injected = mass held + in flight on live links + stranded.
 
-A sensor that crashes takes its mass with it, and a new incarnation of it starts every link
-afresh. Its neighbours, hearing the new incarnation, forget their links with the old one in
-both directions (`forget`): what was on them is stranded, and each end keeps the link's total
-in its books (`link_books`' "forgot_out" and "forgot_in"), so the swarm's books still match
-up. The new incarnation takes no link born before its first tick (`since`): those were the
-old one's. `swarm_mass_error` then balances to rounding once each crashed incarnation's books,
-taken at its crash, are counted: its mass held then as lost.
+A sensor that crashes takes its mass with it. Its new incarnation starts from the mass of its
+last checkpoint (`restore`), counted in the books as put in anew (`restored`), and starts every
+link afresh. Were it not restored, the loss would compound: a crash takes the sensor's share of
+every cell the swarm knows (1/N near consensus), so after k crashes a cell no one has read for
+a while holds (1 - 1/N)^k of its information and its next reading outweighs all the earlier
+ones. Near consensus a sensor's mass has the swarm's ratio y / z in every cell, so restoring it
+gives such a cell back, to rounding, the share it lost; only what changed between the
+checkpoint and the crash is lost or counted twice. Its neighbours, hearing the new incarnation,
+forget their links with the old one in both directions (`forget`): what was on them is
+stranded, and each end keeps the link's total in its books (`link_books`' "forgot_out" and
+"forgot_in"), so the swarm's books still match up. The new incarnation takes no link born
+before its first tick (`since`): those were the old one's. `swarm_mass_error` then balances to
+rounding once each crashed incarnation's books, taken at its crash, are counted: its mass held
+then as lost, and each restored mass as put in.
 """
 
 from __future__ import annotations
@@ -172,6 +179,7 @@ class RunningSumSensor:
     sent: FloatArray = field(default_factory=lambda: np.zeros(2))
     credited: FloatArray = field(default_factory=lambda: np.zeros(2))  # reclaimed included
     reclaimed: FloatArray = field(default_factory=lambda: np.zeros(2))
+    restored: FloatArray = field(default_factory=lambda: np.zeros(2))  # from a checkpoint
 
     def __post_init__(self) -> None:
         c = self.n_cells
@@ -192,6 +200,12 @@ class RunningSumSensor:
         self.mass[cells, 0] += value / variance
         self.mass[cells, 1] += 1.0 / variance
         self.injected += [float(np.sum(value / variance)), float(np.sum(1.0 / variance))]
+
+    def restore(self, mass: FloatArray) -> None:
+        """Start from a checkpoint's `mass` (cells, 2), before the first tick: the books count
+        it as injected anew (`restored`); every link starts afresh all the same."""
+        self.mass = mass.copy()
+        self.restored += mass.sum(axis=0)
 
     # -- sending --------------------------------------------------------------------------
 
@@ -505,6 +519,8 @@ class RunningSumSensor:
             "credited_y": float(self.credited[0]),
             "credited_z": float(self.credited[1]),
             "reclaimed_z": float(self.reclaimed[1]),
+            "restored_y": float(self.restored[0]),
+            "restored_z": float(self.restored[1]),
             "closing": float(sum(map(len, self.closing.values()))),
         }
 
@@ -557,14 +573,30 @@ def swarm_mass_error(
         for i, epoch, sent in [*book["out"], *book["closing"], *book.get("forgot_out", ())]:
             in_flight += sent - credited.get((j, int(i), int(epoch)), 0.0)
     ledgers = [*books.values(), *(b for _, b, _ in crashed)]
-    total_in = sum(b["injected_z"] for b in ledgers)
+    total_in = sum(_taken_in(b) for b in ledgers)
     balance = sum(b["held_z"] for b in ledgers) + in_flight
     return abs(balance - total_in) / total_in if total_in > 0 else 0.0
 
 
+def _taken_in(book: Books) -> float:
+    """Information (z) a sensor put into the swarm: its readings and any restored mass."""
+    return book["injected_z"] + book.get("restored_z", 0.0)
+
+
 def lost_mass(books: dict[int, Books], crashed: Sequence[tuple[int, Books, LinkBooks]]) -> float:
     """The information (z) crashed incarnations held at their crash, relative to what the
-    whole swarm injected (theirs included)."""
-    total_in = sum(b["injected_z"] for b in [*books.values(), *(b for _, b, _ in crashed)])
+    whole swarm took in (theirs included, restored mass too)."""
+    total_in = sum(_taken_in(b) for b in [*books.values(), *(b for _, b, _ in crashed)])
     lost = sum(b["held_z"] for _, b, _ in crashed)
     return lost / total_in if total_in > 0 else 0.0
+
+
+def restored_mass(
+    books: dict[int, Books], crashed: Sequence[tuple[int, Books, LinkBooks]]
+) -> float:
+    """The information (z) incarnations restored from checkpoints, relative to what the whole
+    swarm took in."""
+    ledgers = [*books.values(), *(b for _, b, _ in crashed)]
+    total_in = sum(_taken_in(b) for b in ledgers)
+    restored = sum(b.get("restored_z", 0.0) for b in ledgers)
+    return restored / total_in if total_in > 0 else 0.0

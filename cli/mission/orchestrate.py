@@ -29,7 +29,7 @@ from numpy.typing import NDArray
 
 from coopsense.agents.coverage import mission_ticks
 from coopsense.agents.fusion import scenario_maps
-from coopsense.agents.streaming import lost_mass, swarm_mass_error
+from coopsense.agents.streaming import lost_mass, restored_mass, swarm_mass_error
 from coopsense.cli.mission.secrets import make_tls, write_users
 from coopsense.cli.mission.supervisor import MissionFailedError, RestartIntensity, Supervisor
 from coopsense.protocol.access import ADMIN, BROKER, AccessPlan, router_settings
@@ -109,6 +109,12 @@ class EmulatorResult:
         swarm injected (`agents.streaming.lost_mass`)."""
         books = {i: b for i, b in enumerate(self.sensor_books) if b}
         return lost_mass(books, self.crashed_books())
+
+    def restored_mass(self) -> float:
+        """The information restarted sensors took back from their checkpoints, as a share of
+        what the swarm took in (`agents.streaming.restored_mass`)."""
+        books = {i: b for i, b in enumerate(self.sensor_books) if b}
+        return restored_mass(books, self.crashed_books())
 
     @property
     def ticks_per_second(self) -> float:

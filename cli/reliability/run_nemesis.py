@@ -203,7 +203,7 @@ def _no_death(result: EmulatorResult, nem: Nemesis, sent: list[dict[str, Any]]) 
 
 
 def _books(result: EmulatorResult, sent: list[dict[str, Any]]) -> Verdict:
-    error, lost = result.mass_error(), result.lost_mass()
+    error, lost, restored = result.mass_error(), result.lost_mass(), result.restored_mass()
     crashed = len(result.crashed_books())
     if sent:
         return Verdict(
@@ -214,14 +214,15 @@ def _books(result: EmulatorResult, sent: list[dict[str, Any]]) -> Verdict:
         )
     return Verdict(
         "books error (lost with the killed)",
-        f"{error:.1e} ({lost:.1%} held by the {crashed} killed at their crash)",
+        f"{error:.1e} ({lost:.1%} held by the {crashed} killed at their crash, {restored:.1%} "
+        "restored from their checkpoints)",
         error < BOOKS_BOUND,
     )
 
 
 def _rmse(result: EmulatorResult) -> Verdict:
     """The worst surviving map against the fusion centre's, and (to read it by) how much of
-    the centre's information the swarm still holds: each crash takes its sensor's share."""
+    the centre's information the swarm holds (crashes take some, restarts give some back)."""
     true = truth(result.scenario)
     seen = result.centralized_confidence > 0
     alive = result.alive_at_end

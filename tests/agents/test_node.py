@@ -236,8 +236,12 @@ def test_a_checkpoint_restores_every_filters_map_and_refuses_a_foreign_one() -> 
     saved = node.checkpoint()
     reborn = SensorNode(small(consensus=EVERY), 0, incarnation=1)
     assert reborn.restore(saved) == 0
-    for variant in VARIANTS:
+    for variant in (*VARIANTS, STREAM):
         assert np.array_equal(reborn.maps()[variant][0], node.maps()[variant][0], equal_nan=True)
+    assert node.stream is not None
+    assert reborn.stream is not None
+    assert node.stream.mass[:, 1].sum() > 0  # the tick's readings: there was a mass to restore
+    assert reborn.stream.books()["restored_z"] == node.stream.mass[:, 1].sum()
     other_grid = SensorNode(small(consensus=EVERY, grid={"cells_x": 10, "cells_y": 10}), 0)
     with pytest.raises(ValueError, match="does not fit"):
         other_grid.restore(saved)

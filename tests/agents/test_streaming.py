@@ -5,7 +5,13 @@ from typing import Any
 
 import numpy as np
 
-from coopsense.agents.streaming import RunningSumSensor, epoch_of, lost_mass, swarm_mass_error
+from coopsense.agents.streaming import (
+    RunningSumSensor,
+    epoch_of,
+    lost_mass,
+    restored_mass,
+    swarm_mass_error,
+)
 from coopsense.protocol.frames import RoundFrame
 
 
@@ -216,3 +222,66 @@ def test_the_books_balance_over_a_crash_and_a_restart_once_the_crashed_mass_coun
     injected = sum(b["injected_z"] for b in books.values()) + crashed[0][1]["injected_z"]
     assert np.isclose(lost_mass(books, crashed), held / injected)
     assert 0 < lost_mass(books, crashed) < 1
+
+
+def crash_and_restart(
+    sensors: list[RunningSumSensor], k: int, tick: int, mass: np.ndarray | None
+) -> tuple[list[RunningSumSensor], tuple[int, dict[str, float], dict[str, Any]]]:
+    """Sensor k crashes; a new incarnation starts at `tick`, from `mass` if given; the others
+    forget their links with the old one, as a node does on hearing the new incarnation."""
+    crashed = crash_books(sensors[k])
+    reborn = RunningSumSensor(sensors[k].n_cells, me=k, refresh=10**6)
+    reborn.since = epoch_of(tick, 0)
+    if mass is not None:
+        reborn.restore(mass)
+    for s in sensors:
+        if s.me != k:
+            s.forget(k)
+    return [reborn if s.me == k else s for s in sensors], crashed
+
+
+def test_a_restart_from_a_checkpointed_mass_balances_the_books_counted_as_put_in() -> None:
+    sensors = swarm(3)
+    all_to_all = {0: [1, 2], 1: [0, 2], 2: [0, 1]}
+    for r in range(1, 4):
+        exchange(sensors, 0, r, all_to_all, lost={(0, 2)} if r == 2 else set())
+    checkpoint = sensors[2].mass.copy()
+    exchange(sensors, 0, 4, all_to_all)  # the crash comes a round after the checkpoint
+    sensors, crash = crash_and_restart(sensors, 2, 1, checkpoint)
+    crashed = [crash]
+    for r in range(30):
+        exchange(sensors, 1 + r // 5, r % 5 + 1, all_to_all)
+    books = {s.me: s.books() for s in sensors}
+    links = {s.me: s.link_books() for s in sensors}
+    assert swarm_mass_error(books, links, crashed) < 1e-12
+    books[2]["restored_z"] = 0.0
+    assert swarm_mass_error(books, links, crashed) > 1e-3  # the restored mass is in the books
+    put_in = 1 / 0.5 + 1 / 1.5 + 1 / 2.5 + checkpoint[:, 1].sum()  # readings, then restored
+    assert np.isclose(
+        restored_mass({s.me: s.books() for s in sensors}, crashed), checkpoint[:, 1].sum() / put_in
+    )
+
+
+def test_restarts_from_checkpoints_keep_the_information_that_lost_restarts_compound() -> None:
+    """Near consensus, every crash without a restored mass takes 1/N of every cell's
+    information; with the mass of a checkpoint taken at consensus, none, and the map stays."""
+    n, crashes = 4, 6
+    links = {i: [j for j in range(n) if j != i] for i in range(n)}
+    start = total(swarm(n))  # what the readings put in
+    expected = start[0, 0] / start[0, 1]
+    held: dict[bool, float] = {}
+    for restored in (False, True):
+        sensors = swarm(n)
+        for r in range(200):
+            exchange(sensors, r // 5, r % 5 + 1, links)
+        for c in range(crashes):
+            k, tick = c % n, 40 + 10 * c
+            mass = sensors[k].mass.copy() if restored else None
+            sensors, _ = crash_and_restart(sensors, k, tick, mass)
+            for r in range(50):
+                exchange(sensors, tick + r // 5, r % 5 + 1, links)
+        held[restored] = float(total(sensors)[0, 1] / start[0, 1])
+        for s in sensors:
+            assert np.isclose(s.estimate()[0][0], expected, rtol=1e-9)
+    assert np.isclose(held[False], (1 - 1 / n) ** crashes, rtol=1e-6)
+    assert np.isclose(held[True], 1.0, rtol=1e-6)
