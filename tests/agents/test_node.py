@@ -1,5 +1,6 @@
 """One sensor node, sans-IO; and a swarm of them in lockstep, which equals the reference."""
 
+import io
 from typing import Any
 
 import numpy as np
@@ -242,6 +243,14 @@ def test_a_checkpoint_restores_every_filters_map_and_refuses_a_foreign_one() -> 
     assert reborn.stream is not None
     assert node.stream.mass[:, 1].sum() > 0  # the tick's readings: there was a mass to restore
     assert reborn.stream.books()["restored_z"] == node.stream.mass[:, 1].sum()
+    for bad, match in ((-1.0, "negative information"), (np.nan, "NaN")):
+        with np.load(io.BytesIO(saved)) as arrays:
+            damaged = dict(arrays)
+        damaged["stream.mass"][0, 1] = bad
+        buffer = io.BytesIO()
+        np.savez(buffer, **damaged)
+        with pytest.raises(ValueError, match=match):
+            SensorNode(small(consensus=EVERY), 0, incarnation=2).restore(buffer.getvalue())
     other_grid = SensorNode(small(consensus=EVERY, grid={"cells_x": 10, "cells_y": 10}), 0)
     with pytest.raises(ValueError, match="does not fit"):
         other_grid.restore(saved)
