@@ -1,0 +1,73 @@
+"""The built-in ratio filter written against the filter interface equals the built-in one to
+the last bit: in the reference (vectorised against per-sensor Python) and in the emulator's
+nodes, under loss."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import coopsense
+from coopsense.agents import interface_ratio
+from coopsense.agents.filter_loader import load_filter
+from coopsense.agents.interface_ratio import RatioFilter, RatioNormalFilter
+from coopsense.broker_sim.lockstep import run_lockstep_inprocess
+
+FILE = Path(interface_ratio.__file__).resolve()
+AS_USER = {"RatioFilter": "ratio-weighted", "RatioNormalFilter": "ratio-normal"}
+
+
+def scenario(ticks: int, loss: float) -> coopsense.Scenario:
+    return coopsense.Scenario.model_validate(
+        {
+            "seed": 3,
+            "ticks": ticks,
+            "sensors": {"count": 7},
+            "radio": {"loss": {"model": "bernoulli", "p": loss}},
+            "consensus": {
+                "maps": ["ratio"],
+                "user_filters": [f"{FILE}:{name}" for name in AS_USER],
+            },
+        }
+    )
+
+
+@pytest.mark.parametrize("loss", [0.0, 0.3])
+def test_in_the_reference_it_equals_the_vectorised_built_in(loss: float) -> None:
+    ref = coopsense.simulate(scenario(60, loss))
+    for user, built_in in AS_USER.items():
+        assert np.isfinite(ref.maps[built_in]).any()  # the filter made a map to compare
+        assert np.array_equal(ref.maps[user], ref.maps[built_in], equal_nan=True)
+
+
+def test_in_the_nodes_it_equals_the_built_in_under_loss() -> None:
+    sc = scenario(15, 0.3)
+    nodes, _, radio = run_lockstep_inprocess(sc, sc.ticks or 0, hosts=2)
+    assert sum(radio.dropped.values()) > 0  # the loss decided something
+    for node in nodes:
+        maps = node.maps()
+        assert node.counts["frames-in"] > 0
+        for user, built_in in AS_USER.items():
+            assert np.isfinite(maps[built_in][0]).any()
+            assert np.array_equal(maps[user][0], maps[built_in][0], equal_nan=True)
+
+
+def test_a_sensor_with_no_mass_still_sends_its_degree_for_the_metropolis_weights() -> None:
+    sc = coopsense.Scenario()
+    a, b = RatioFilter(sc, 0), RatioFilter(sc, 1)
+    a.sense(0, np.array([5]), np.array([2.0]), np.array([0.5]))
+    b.sense(0, np.array([], dtype=np.int64), np.zeros(0), np.zeros(0))  # b read nothing
+    a.begin_tick(0, np.array([1]))  # |N_a| = 1
+    b.begin_tick(0, np.array([0, 2]))  # |N_b| = 2
+    cells, arrays = b.frame(0, 1)
+    a.receive(1, cells.astype(np.int64), arrays)
+    a.end_round(0, 1)
+    # eq 27: w_ab = 1 / (1 + max(1, 2)) = 1/3, so a keeps 2/3 of its (m / V, 1 / V) = (4, 2)
+    assert np.allclose(a.consensus.state[0, 5], [4.0 * 2 / 3, 2.0 * 2 / 3], rtol=1e-15, atol=0)
+
+
+def test_our_entry_points_name_it_as_a_user_would() -> None:
+    assert load_filter("ratio_via_interface") is RatioFilter
+    assert load_filter("ratio_normal_via_interface") is RatioNormalFilter
