@@ -10,6 +10,8 @@ A tick calls, in this order (the same in the reference and in a node, so a deter
 filter gives the same maps in both, to the last bit in lockstep):
 
     sense(tick, cells, values, variances)    the sensor's readings (eqs 3-5)
+    beacon(tick) -> (cells, arrays)          what its beacon carries (only if BEACON)
+    heard_beacon(sender, cells, arrays)      each neighbour's beacon part, in id order
     begin_tick(tick, neighbours)             N_i(t): the sensors whose beacon it heard
     for each round l = 1..L:
         frame(tick, l) -> (cells, arrays)    what it sends: `arrays` as declared in ARRAYS
@@ -44,11 +46,15 @@ class SensorFilter(ABC):
 
     `ARRAYS` declares the named float64 arrays a frame carries, name -> columns, each with one
     row per cell sent (columns 1: a 1-D array of one value per cell); a received frame is
-    checked against it. Names are ASCII letters, digits and _. A DETERMINISTIC filter's
-    lockstep maps are compared with the reference's (`coopsense run` reports how far apart).
+    checked against it. `BEACON` declares, the same way, what the filter puts in the sensor's
+    beacon (round 0), for what its neighbours need before the first round (the cells it
+    observes and how well, say); empty: no beacon part. Names are ASCII letters, digits and _.
+    A DETERMINISTIC filter's lockstep maps are compared with the reference's (`coopsense run`
+    reports how far apart).
     """
 
     ARRAYS: ClassVar[Mapping[str, int]] = {}
+    BEACON: ClassVar[Mapping[str, int]] = {}
     DETERMINISTIC: ClassVar[bool] = True  # a pure function of what it is fed (no clock, no RNG)
 
     def __init__(self, scenario: Scenario, sensor_id: int) -> None:
@@ -60,6 +66,17 @@ class SensorFilter(ABC):
     def sense(self, tick: int, cells: IntArray, values: FloatArray, variances: FloatArray) -> None:
         """This tick's readings: the cells observed (sorted), the values m and their
         variances V (eq 5); empty in a quiet tick."""
+
+    def beacon(self, tick: int) -> Frame:  # noqa: ARG002 - a default, for filters without one
+        """What this sensor's beacon carries for the filter, after `sense`: the cells it speaks
+        of (strictly increasing) and one array per name of BEACON. Asked only if BEACON is
+        not empty."""
+        return np.zeros(0, dtype=np.int64), {}
+
+    def heard_beacon(  # noqa: B027 - optional hooks
+        self, sender: int, cells: IntArray, arrays: Mapping[str, FloatArray]
+    ) -> None:
+        """A neighbour's beacon part (as checked), before `begin_tick`, senders in id order."""
 
     def begin_tick(self, tick: int, neighbours: IntArray) -> None:  # noqa: B027 - optional hooks
         """The tick's neighbours N_i(t) (sorted ids), heard in its beacon round."""

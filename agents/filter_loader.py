@@ -57,12 +57,15 @@ def load_filter(spec: str) -> type[SensorFilter]:
             f"{spec.rpartition(':')[2].strip()} is not a filter: make it a subclass of "
             "coopsense.agents.filter_api.SensorFilter"
         )
-    arrays = getattr(found, "ARRAYS", None)
-    if not isinstance(arrays, dict) or not all(
-        isinstance(k, str) and _ARRAY_NAME.fullmatch(k) and type(v) is int and v >= 1
-        for k, v in arrays.items()
-    ):
-        raise FilterSpecError("its ARRAYS must map names (letters, digits, _) to columns >= 1")
+    for declared in ("ARRAYS", "BEACON"):
+        arrays = getattr(found, declared, None)
+        if not isinstance(arrays, dict) or not all(
+            isinstance(k, str) and _ARRAY_NAME.fullmatch(k) and type(v) is int and v >= 1
+            for k, v in arrays.items()
+        ):
+            raise FilterSpecError(
+                f"its {declared} must map names (letters, digits, _) to columns >= 1"
+            )
     return found
 
 

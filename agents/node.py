@@ -304,6 +304,10 @@ class SensorNode:
         blocks: dict[str, NDArray[Any]] = {"q": msg.q, "p": msg.p}
         if self.runs_paper:  # the paper filters' graphs and weights need them
             blocks |= {"paper.cells": msg.cells, "paper.variances": msg.variances}
+        if self.users:
+            made = [(k, u.beacon(msg.tick)) for k, u in enumerate(self.users)]
+            if parts := {k: section for k, section in made if section is not None}:
+                blocks |= pack(parts)
         return [Beacon(self.id, msg.tick, blocks, incarnation=self.incarnation)]
 
     def _after_beacons(self, beacons: list[Beacon]) -> list[WireMessage]:
@@ -316,8 +320,8 @@ class SensorNode:
         if self.stream is not None:
             self._choose_receivers(msg)
         u = self._control(msg, beacons, nbrs)
-        for user in self.users:
-            user.begin_tick(msg.tick, nbrs)
+        if self.users:
+            self._user_beacons(msg.tick, beacons, nbrs)
         self.current = _TickState(
             msg=msg,
             neighbours=nbrs,
@@ -387,6 +391,17 @@ class SensorNode:
             self.counts["frames-out"] += 1
             return [self._round_frame()]
         return self._finish()
+
+    def _user_beacons(self, tick: int, beacons: list[Beacon], nbrs: IntArray) -> None:
+        """Give each user filter its part of every neighbour's beacon, in id order, then
+        N_i(t)."""
+        for b in beacons:
+            sections = unpack(b.blocks)
+            for slot, user in enumerate(self.users):
+                if slot in sections:
+                    user.heard_beacon(b.sender, sections[slot])
+        for user in self.users:
+            user.begin_tick(tick, nbrs)
 
     def _user_round(self, frames: list[RoundFrame]) -> None:
         """Give each user filter its section of every neighbour's frame, in id order."""

@@ -47,6 +47,7 @@ class GuardedFilter:
         self.counts, self.name = counts, name
         self.n_cells = scenario.grid.n_cells
         self.arrays = tuple(cls.ARRAYS.items())
+        self.beacon_arrays = tuple(cls.BEACON.items())
         self.filter: SensorFilter | None = None
         try:
             self.filter = cls(scenario, sensor_id)
@@ -89,20 +90,30 @@ class GuardedFilter:
 
     def frame(self, tick: int, round_: int) -> Section | None:
         """This round's frame, checked as a receiver would (None: nothing to send)."""
-        made = self._call(self._method("frame"), tick, round_)
+        return self._section(self._call(self._method("frame"), tick, round_), self.arrays)
+
+    def beacon(self, tick: int) -> Section | None:
+        """This tick's beacon part, checked as a receiver would (None: nothing to send, or a
+        filter with no BEACON arrays)."""
+        if not self.beacon_arrays:
+            return None
+        return self._section(self._call(self._method("beacon"), tick), self.beacon_arrays)
+
+    def _section(self, made: Any, arrays: tuple[tuple[str, int], ...]) -> Section | None:
+        """`made`, a filter's (cells, arrays), as a Section if it is as `arrays` declares."""
         if made is None:
             return None
         try:
-            cells, arrays = made
+            cells, given = made
             section = Section(
                 _frozen(cells, np.int64),
-                {name: _frozen(arrays[name], np.float64) for name, _ in self.arrays},
+                {name: _frozen(given[name], np.float64) for name, _ in arrays},
             )
         except (TypeError, ValueError, KeyError):
             self._count("user-frame-invalid")
             return None
         c = section.cells
-        ok = c.ndim == 1 and declared(section, self.arrays)
+        ok = c.ndim == 1 and declared(section, arrays)
         ok = ok and (not len(c) or (c[0] >= 0 and c[-1] < self.n_cells))
         ok = ok and bool((np.diff(c) > 0).all())
         ok = ok and all(bool(np.isfinite(a).all()) for a in section.arrays.values())
@@ -113,12 +124,19 @@ class GuardedFilter:
 
     def receive(self, sender: int, section: Section) -> None:
         """A neighbour's section, given to the filter if it is as declared."""
-        if not declared(section, self.arrays):
+        self._give("receive", sender, section, self.arrays)
+
+    def heard_beacon(self, sender: int, section: Section) -> None:
+        """A neighbour's beacon part, given to the filter if it is as declared."""
+        self._give("heard_beacon", sender, section, self.beacon_arrays)
+
+    def _give(
+        self, method: str, sender: int, section: Section, arrays: tuple[tuple[str, int], ...]
+    ) -> None:
+        if not declared(section, arrays):
             self._count("user-frame-rejected")
             return
-        self._call(
-            self._method("receive"), sender, _frozen(section.cells, np.int64), section.arrays
-        )
+        self._call(self._method(method), sender, _frozen(section.cells, np.int64), section.arrays)
 
     def estimate(self) -> tuple[FloatArray, FloatArray]:
         """(map, confidence), (C,) each; NaN and 0 if the filter cannot say."""

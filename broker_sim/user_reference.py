@@ -30,15 +30,22 @@ class UserFilterSwarm:
         self.heard: list[tuple[IntArray, IntArray]] = []  # per sensor: (its sources, link rows)
 
     def begin_tick(self, tick: int, readings: Readings, src: IntArray, dst: IntArray) -> None:
-        """The tick's readings and its beacon links (src -> dst, heard at the beacon)."""
+        """The tick's readings, every sensor's beacon part, and its beacon links (src -> dst,
+        heard at the beacon): each receiver is given its sources' parts in id order."""
         order = np.lexsort((src, dst))  # per receiver, its senders in id order
         starts = np.searchsorted(dst[order], np.arange(len(self.sensors) + 1))
-        self.heard = []
         for i, sensor in enumerate(self.sensors):
             mine = readings.sensor == i
             sensor.sense(tick, readings.cell[mine], readings.value[mine], readings.variance[mine])
+        beacons = [sensor.beacon(tick) for sensor in self.sensors]
+        self.heard = []
+        for i, sensor in enumerate(self.sensors):
             rows = order[starts[i] : starts[i + 1]]
             self.heard.append((src[rows], rows))
+            for j in src[rows].tolist():
+                part = beacons[j]
+                if part is not None:
+                    sensor.heard_beacon(j, part)
             sensor.begin_tick(tick, src[rows])
 
     def round(self, tick: int, round_: int, ok: NDArray[np.bool_] | None) -> None:

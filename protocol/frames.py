@@ -235,17 +235,24 @@ class ControlMsg(WireMessage):
 
 class Beacon(_Moving):
     """Round 0 of a tick: who I am and where (q, p); with the paper's filters, also the cells I
-    observe and how well (eq 5), which their consensus graphs and weights need."""
+    observe and how well (eq 5), which their consensus graphs and weights need; user.*: what
+    the user filters put in the beacon (their BEACON arrays, protocol.user_arrays)."""
 
     __slots__ = ()
     LAYOUT = _layout(
         3,
         [
             (1, "paper.cells", "<i4", 1),
+            (14, "user.sections", "<i4", 3),
+            (15, "user.cells", "<i4", 1),
+            (16, "user.arrays", "<i4", 2),
+            (17, "user.names", "|u1", 1),
             (20, "q", "<f8", 1),
             (21, "p", "<f8", 1),
             (22, "paper.variances", "<f8", 1),
+            (70, "user.values", "<f8", 1),
         ],
+        version=2,  # 2: the user filters' section (protocol.user_arrays)
     )
 
     @property
@@ -261,6 +268,8 @@ class Beacon(_Moving):
         self._rows("paper.cells", "paper.variances")
         self._cells("paper.cells", ctx)
         self._positive("paper.variances")
+        if not self.blocks.keys().isdisjoint(user_arrays.BLOCKS):
+            user_arrays.check(self.blocks, _USER_EMPTY, ctx)
 
 
 class RoundFrame(WireMessage):
@@ -385,6 +394,7 @@ class RoundFrame(WireMessage):
 _BASE_BLOCKS = frozenset(
     ("stream.base_to", "stream.base_sizes", "stream.base_cells", "stream.base")
 )
+# the same dtypes and widths in a beacon and a round frame
 _USER_EMPTY = {b: RoundFrame.LAYOUT.by_name[b].empty for b in user_arrays.BLOCKS}
 _CLOSED_BLOCKS = frozenset(
     ("stream.closed_to", "stream.closed_link", "stream.closed_cells", "stream.closed_rho")

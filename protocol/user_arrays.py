@@ -1,8 +1,9 @@
-"""The user filters' section of a round frame: named float64 arrays over cells, per filter.
+"""The user filters' section of a beacon or a round frame: named float64 arrays over cells.
 
-A user filter (`agents.filter_api`) sends, each round, the cells it speaks of and named arrays
-of one row per cell. A round frame carries every user filter's part as one generic section of
-five blocks (docs/WIRE.md):
+A user filter (`agents.filter_api`) sends, each round (and in the beacon, if it declares
+BEACON arrays), the cells it speaks of and named arrays of one row per cell. A beacon or a
+round frame carries every user filter's part as one generic section of five blocks
+(docs/WIRE.md):
 
     user.sections  i4 x 3   per filter present: (slot, cells, arrays); slots strictly increasing
     user.cells     i4       each section's cells, strictly increasing within the section

@@ -29,6 +29,9 @@ class Raises(Still):
 class BadArrays(Still):
     ARRAYS = {"no-dash": 1}
 
+class BadBeacon(Still):
+    BEACON = {"v": 0}
+
 class NotOne:
     pass
 """
@@ -55,6 +58,7 @@ def test_a_file_and_a_class_give_the_class(module: Path) -> None:
         ("{m}:NotOne", "NotOne is not a filter"),
         ("{m}:np", "np is not a filter"),
         ("{m}:BadArrays", "its ARRAYS must map names"),
+        ("{m}:BadBeacon", "its BEACON must map names"),
         ("/no/such/file.py:X", "no such file /no/such/file.py"),
         ("not_installed", "neither path.py:ClassName nor an installed filter"),
     ],

@@ -130,3 +130,46 @@ def test_a_map_of_the_wrong_shape_is_a_failure() -> None:
     f.made = (np.arange(C, dtype=float), np.ones(C))
     assert g.estimate()[0].tolist() == list(range(C))
     assert counts == {"user-filter-error/mine": 1}
+
+
+class Beaconing(Scripted):
+    """Scripted, with a beacon part of its own: what the test puts in `beacon_made`."""
+
+    BEACON: ClassVar[Mapping[str, int]] = {"v": 1}
+
+    def __init__(self, scenario: Scenario, sensor_id: int) -> None:
+        super().__init__(scenario, sensor_id)
+        self.beacon_made: Any = None
+        self.beacons: list[tuple[int, NDArray[np.int64], dict[str, Floats]]] = []
+
+    def beacon(self, tick: int) -> Any:
+        return self.beacon_made
+
+    def heard_beacon(
+        self, sender: int, cells: NDArray[np.int64], arrays: Mapping[str, Floats]
+    ) -> None:
+        self.beacons.append((sender, cells, dict(arrays)))
+
+
+def test_a_beacon_part_is_checked_against_beacon_as_a_frame_is_against_arrays() -> None:
+    counts: Counter[str] = Counter()
+    g = GuardedFilter(Beaconing, SC, 1, counts, "mine")
+    f = g.filter
+    assert isinstance(f, Beaconing)
+    f.beacon_made = (np.array([2, 5]), {"v": np.array([0.5, 0.25])})
+    part = g.beacon(0)
+    assert part is not None
+    assert part.arrays["v"].tolist() == [0.5, 0.25]
+    f.beacon_made = (np.array([2, 5]), {"a": np.zeros(2)})  # a frame's array, not BEACON's
+    assert g.beacon(0) is None
+    g.heard_beacon(3, Section(np.array([4], np.int32), {"v": np.ones(1)}))
+    g.heard_beacon(3, Section(np.array([4], np.int32), {"a": np.zeros(1), "b": np.zeros((1, 2))}))
+    assert [(s, c.tolist()) for s, c, _ in f.beacons] == [(3, [4])]
+    assert counts == {"user-frame-invalid/mine": 1, "user-frame-rejected/mine": 1}
+
+
+def test_a_filter_without_beacon_arrays_puts_nothing_in_the_beacon() -> None:
+    g, f, counts = guarded()
+    f.made = (np.array([1]), {"a": np.zeros(1), "b": np.zeros((1, 2))})  # what frame() says
+    assert g.beacon(0) is None
+    assert not counts

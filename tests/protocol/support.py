@@ -282,6 +282,7 @@ def beacon(g: Gen) -> Sample:
         "q": g.position(),
         "p": g.position(),
         "paper.variances": g.floats(k, positive=True),
+        **user_sections(g),
     }
     sender = int(g.rng.integers(0, g.ctx.n_sensors))
     return Sample(Beacon, sender, g.u32(), blocks, g.ctx, incarnation=g.u32())

@@ -66,9 +66,14 @@ DOC: dict[type[WireMessage], tuple[int, list[tuple[int, str, str, int]]]] = {
         3,
         [
             (1, "paper.cells", "i4", 1),
+            (14, "user.sections", "i4", 3),
+            (15, "user.cells", "i4", 1),
+            (16, "user.arrays", "i4", 2),
+            (17, "user.names", "u1", 1),
             (20, "q", "f8", 1),
             (21, "p", "f8", 1),
             (22, "paper.variances", "f8", 1),
+            (70, "user.values", "f8", 1),
         ],
     ),
     RoundFrame: (
@@ -116,8 +121,9 @@ DOC: dict[type[WireMessage], tuple[int, list[tuple[int, str, str, int]]]] = {
     ),
 }
 ITEM = {"i4": 4, "i8": 8, "f8": 8, "u1": 1}
-# each kind's schema version, as WIRE.md's header table says: 2 for a round frame (user.*)
-VERSION = {TickMsg: 1, ControlMsg: 1, Beacon: 1, RoundFrame: 2, Batch: 1, Delivery: 1}
+# each kind's schema version, as WIRE.md's header table says: 2 for a beacon and a round frame
+# (user.*)
+VERSION = {TickMsg: 1, ControlMsg: 1, Beacon: 2, RoundFrame: 2, Batch: 1, Delivery: 1}
 HEAD = "<2sBBBBHIIIHH"  # magic, format, kind, schema, flags, k, id, inc, tick, round, degree
 FIELDS = ("magic", "format", "kind", "schema", "flags", "k", "id", "inc", "tick", "round", "degree")
 
@@ -756,6 +762,7 @@ OTHER_KINDS = [
     *position("beacon", "p"),
     *sorted_ids("beacon", "paper.cells", "cells", "paper.cells, paper.variances"),
     *variances("beacon", "paper.variances", "paper.cells, paper.variances"),
+    *user_section("beacon"),
     Case("id=1", "batch", header("id", 1), "invalid", "0 in a batch"),
     Case("ids:unsorted", "batch", block("ids", unsort), "invalid", "sorted"),
     *ids_anywhere("batch", "ids", "ids, sizes"),
