@@ -90,17 +90,22 @@ def _write_mission_figures(
     ratio = f"ratio filter, weighted average, sensor {i}"
     if sc.consensus.default_variant == "ratio":
         ratio += " (the default)"
+    # the user filters' maps go beside ours wherever maps are compared
+    yours = {
+        f"{name} (your filter), sensor {i}": result.maps[name][i] for name in sc.consensus.user_maps
+    }
     compared = {
         normal: result.maps[NORMAL_VARIANT][i],
         "centralized fusion": result.centralized,
         paper: result.maps[PAPER_VARIANT][i],
         ratio: result.maps["ratio-weighted"][i],
+        **yours,
     }
     written = figures.truth_and_maps(
         out / names["fig5"],
         grid,
         result.truth,
-        {paper: result.maps[PAPER_VARIANT][i], ratio: result.maps["ratio-weighted"][i]},
+        {paper: result.maps[PAPER_VARIANT][i], ratio: result.maps["ratio-weighted"][i], **yours},
     )
     written += figures.flock_snapshots(
         out / names["fig6"],
