@@ -35,7 +35,13 @@ from coopsense.cli.mission.orchestrate import EmulatorResult, run_emulated, spli
 from coopsense.cli.mission.supervisor import MissionFailedError
 from coopsense.cli.reliability.check import RMSE_BOUND, Check
 from coopsense.cli.reliability.router import router_restarted
-from coopsense.cli.reliability.routers import routers_chain, routers_cut, routers_mesh
+from coopsense.cli.reliability.routers import (
+    routers_chain,
+    routers_chain_realtime,
+    routers_cut,
+    routers_mesh,
+    routers_partition,
+)
 from coopsense.protocol.access import AccessPlan
 from coopsense.protocol.bus import Bus, BusConfig, BusError
 from coopsense.protocol.codec import decode
@@ -674,8 +680,10 @@ ALL: dict[str, Callable[[], Check]] = {
     "router": router_restart,
     "router-rt": router_restart_realtime,
     "routers-chain": routers_chain,
+    "routers-chain-rt": routers_chain_realtime,
     "routers-mesh": routers_mesh,
     "routers-cut": routers_cut,
+    "routers-partition": routers_partition,
     "flood": bad_traffic,
     "acl": strangers,
 }

@@ -26,8 +26,16 @@ stops the swarm and writes what it saw as JSON::
         --scenario s.json --swarm x --ready ready.txt --out result.json [--progress tick.txt]
 
 With ``--progress``, it keeps in that file the last tick it has seen (rewritten whole, at most
-ten times a second), for a check that acts mid-mission (`last_tick`). The package is imported
-by name, so this runs from any directory (the processes in the hosts run in their log folder).
+ten times a second), for a check that acts mid-mission (`last_tick`). ``snapshot`` writes, once,
+the maps of every sensor the host reaches at that moment (as ``{"sensors": {id: map}}``), for a
+check that looks at one side of a partition mid-mission; with ``--ready`` and ``--go`` it
+connects, says so in the first file, and takes the maps once the second one exists::
+
+    python -m coopsense.cli.reliability.netns snapshot -e tcp/127.0.0.1:7447 --swarm x \\
+        --out maps.json [--ready ready.txt --go go.txt]
+
+The package is imported by name, so this runs from any directory (the processes in the hosts
+run in their log folder).
 """
 
 from __future__ import annotations
@@ -68,6 +76,8 @@ STAR: tuple[Link, ...] = (("a", "b"), ("a", "c"))
 CHAIN: tuple[Link, ...] = (("a", "b"), ("b", "c"))
 MESH: tuple[Link, ...] = (("a", "b"), ("b", "c"), ("a", "c"))
 _IP_TIMEOUT = 10.0
+_SNAPSHOT_SECONDS = 5.0  # for the sensors a snapshot reaches to answer
+_GO_SECONDS = 120.0  # for a snapshot's go
 
 # The missions over the hosts: 6 sensors mowing a 4 x 4 area on a 9 x 9 grid, 70 ticks (a few
 # seconds); half of the sensors on each of B and C (`coopsense agents --ids`).
@@ -435,6 +445,29 @@ async def follow(
     return 0 if result["final"] else 1
 
 
+async def snapshot(
+    endpoint: str, swarm: str, out: Path, ready: Path | None = None, go: Path | None = None
+) -> int:
+    """Write the maps of every sensor that answers within _SNAPSHOT_SECONDS (those this host
+    reaches now), keyed by sensor id; a sensor beyond a cut link is simply absent. With
+    ``ready`` and ``go``: connected, write ``ready``, then wait for ``go`` to exist (at most
+    _GO_SECONDS) before asking, so that a check takes the maps at a moment of its own and not
+    a process's start later. 1 if ``go`` never came."""
+    keys = Keys(swarm)
+    async with await Bus.open(BusConfig(mode="client", connect=[endpoint])) as bus:
+        if ready is not None and go is not None:
+            await asyncio.to_thread(ready.write_text, "connected\n")
+            deadline = time.monotonic() + _GO_SECONDS
+            while not await asyncio.to_thread(go.exists):
+                if time.monotonic() > deadline:
+                    return 1
+                await asyncio.sleep(0.02)
+        replies = await bus.get(keys.agent_map("*"), timeout=_SNAPSHOT_SECONDS)
+    maps = {str(keys.sensor_of(r.key)): _map_json(decode(r.payload, MapReply)) for r in replies}
+    await asyncio.to_thread(out.write_text, json.dumps({"sensors": maps}))
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog=f"python -m {FOLLOWER}")
     commands = parser.add_subparsers(dest="command", required=True)
@@ -446,7 +479,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     cmd.add_argument("--ready", type=Path, required=True)
     cmd.add_argument("--out", type=Path, required=True)
     cmd.add_argument("--progress", type=Path, default=None)
+    shot = commands.add_parser("snapshot", help="write the maps of the sensors reached now")
+    shot.add_argument("-e", "--connect", required=True)
+    shot.add_argument("--swarm", required=True)
+    shot.add_argument("--out", type=Path, required=True)
+    shot.add_argument("--ready", type=Path, default=None)
+    shot.add_argument("--go", type=Path, default=None)
     args = parser.parse_args(argv)
+    if args.command == "snapshot":
+        return asyncio.run(snapshot(args.connect, args.swarm, args.out, args.ready, args.go))
     return asyncio.run(
         follow(
             args.connect,

@@ -10,18 +10,33 @@ host's router, on its loopback.
 
 - `routers_joined(links)` (`routers_chain`, `routers_mesh`): the mission in lockstep equals the
   reference bit for bit, as with one router, and its frames crossed the inter-router links.
+- `routers_joined(CHAIN, RT_RATE)` (`routers_chain_realtime`): the same chain with the world in
+  real time, which waits for no late control: the mission ends, every part exits 0, the frames
+  crossed both links, the books balance, and every stream map's RMSE is within RMSE_BOUND of the
+  fusion centre's.
 - `router_link_cut` (`routers_cut`): in the mesh, the link A-B brought down mid-mission (``ip
-  link set DEV down`` at both ends) and up again is a partition the swarm rides out: B's traffic
-  goes round by C while it lasts, the mission ends, no map holds a NaN, the streaming books
-  balance, every sensor's maps agree within 1e-9 of the map's scale after the quiet ticks, and
-  lockstep still equals the reference.
+  link set DEV down`` at both ends) and up again is ridden out: B's traffic goes round by C
+  while it lasts, the mission ends, no map holds a NaN, the streaming books balance, every
+  sensor's maps agree within 1e-9 of the map's scale after the quiet ticks, and lockstep still
+  equals the reference.
+- `chain_partitioned` (`routers_partition`): in the chain, the link B-C brought down for
+  SPLIT_SECONDS is a real partition: C's sensors reach neither the world nor B's. The world is
+  every sensor's clock (in real time as in lockstep), so the side cut from it takes no tick: the
+  world declares C's sensors gone after the lease and goes on with B's, which agree among
+  themselves; C's batch finds the world gone and exits, is started again (as a site's
+  supervisor would), and after the heal its sensors rejoin from their checkpoints. Their
+  books at the cut (a snapshot from C) count as a crashed incarnation's, and the swarm's
+  balance; after the quiet ticks every map agrees within 1e-9 of the map's scale.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import re
 import secrets
+import subprocess
 import tempfile
 import time
 from collections.abc import Sequence
@@ -33,10 +48,11 @@ import numpy as np
 
 from coopsense.agents.coverage import mission_ticks
 from coopsense.agents.fusion import STREAM
-from coopsense.agents.streaming import swarm_mass_error
-from coopsense.broker_sim.metrics import disagreement
+from coopsense.agents.streaming import lost_mass, swarm_mass_error
+from coopsense.broker_sim.field import truth
+from coopsense.broker_sim.metrics import disagreement, map_rmse
 from coopsense.broker_sim.reference import ReferenceResult, run_reference
-from coopsense.cli.reliability.check import Check
+from coopsense.cli.reliability.check import RMSE_BOUND, Check
 from coopsense.cli.reliability.netns import (
     CHAIN,
     FOLLOWER,
@@ -54,6 +70,7 @@ from coopsense.cli.reliability.netns import (
     link_of,
     wait_for,
 )
+from coopsense.protocol.keys import ids_of, spec_of
 from coopsense.protocol.scenario import Scenario, load_scenario
 
 PORT = 7447
@@ -61,6 +78,7 @@ LOCAL = f"tcp/127.0.0.1:{PORT}"  # where the parts of a host reach its router
 # Routers notice a dead link after their transport lease (zenoh's default: 10 s); 2 s here.
 ROUTER_LEASE = "transport/link/tx/lease=2000"
 PARTS = ("follower", "world", "agents-b", "agents-c")
+WORLD_GONE = "went away with the mission under way"  # a batch's last words, the world lost
 CROSSED = 10_000  # bytes each way: a link that carried a mission's frames carried this many
 
 # 6 sensors, as in SCENARIO, but long enough to cut a link and mend it mid-mission: 800 ticks
@@ -73,12 +91,33 @@ PARTITION: dict[str, Any] = {
     "consensus": {"maps": "all", "quiet_ticks": 400},
     "emulator": {**cast("dict[str, Any]", SCENARIO["emulator"]), "lease": 2.0},
 }
+# The chain cut at B-C, a real partition: C's sensors reach neither the world nor B's. Sensing
+# only for the first 80 ticks (the mowing takes 70), so that each side's agreement can be seen;
+# 900 ticks, enough for the consensus to settle after the heal at lockstep's pace here.
+SPLIT_SCENARIO: dict[str, Any] = {
+    **SCENARIO,
+    "name": "routers-split",
+    "ticks": 900,
+    "consensus": {"maps": "all", "quiet_ticks": 820},
+    "emulator": {
+        **cast("dict[str, Any]", SCENARIO["emulator"]),
+        "lease": 2.0,
+        "checkpoint_every": 10,
+    },
+}
+SPLIT: Link = ("b", "c")
+SPLIT_AT_TICK = 120
+SPLIT_SECONDS = 8.0  # 4 router leases: well past C's batch's finding the world gone (4 s)
+SETTLE_TICKS = 300  # the ticks at least left after the heal for the consensus to settle
+AGREE = 1e-9  # of the map's scale: the sensors' maps agree within this, as one map
 CUT: Link = ("a", "b")  # the world's link to B: B's traffic goes round by C while it is down
 CUT_AT_TICK = 20
 DOWN_SECONDS = 4.0  # twice the routers' lease: they notice, and route round
 
+RT_RATE = 4.0  # ticks a second: the real-time rows' rate; SCENARIO's 70 ticks take 17.5 s
+
 _START_SECONDS = 20.0  # for a router, the follower or a sensor batch to be up
-_TICK_SECONDS = 60.0  # for the mission to reach CUT_AT_TICK
+_TICK_SECONDS = 60.0  # for the mission to reach CUT_AT_TICK (SPLIT_AT_TICK)
 _FOLLOW_SECONDS = 180.0  # the follower's own bound on the mission
 _JOINED_SECONDS = 120.0  # for the parts of the short mission to exit
 _CUT_SECONDS = 240.0  # for the parts of the long one
@@ -95,32 +134,51 @@ def routers_mesh() -> Check:
     return routers_joined(MESH)
 
 
+def routers_chain_realtime() -> Check:
+    """A router per host, joined as a chain A-B-C, the world in real time at RT_RATE."""
+    return routers_joined(CHAIN, RT_RATE)
+
+
 def routers_cut() -> Check:
     """The mesh's link A-B cut and mended mid-mission."""
     return router_link_cut()
 
 
+def routers_partition() -> Check:
+    """The chain's link B-C cut and mended mid-mission: C's sensors cut off from the world."""
+    return chain_partitioned()
+
+
 # -- the checks -------------------------------------------------------------------------------
 
 
-def routers_joined(links: Sequence[Link]) -> Check:
-    """The mission (SCENARIO) over a router per host, the routers joined by `links`."""
+def routers_joined(links: Sequence[Link], rate: float | None = None) -> Check:
+    """The mission (SCENARIO) over a router per host, the routers joined by `links`: in
+    lockstep, or in real time at `rate` ticks a second."""
     wanted = tuple(link_of(x, y) for x, y in links)
     layout = _NAMES.get(wanted, "layout " + _show(wanted))
     carried = carrying(wanted)
+    timing = "lockstep" if rate is None else f"real time, {rate:g} ticks/s"
     check = Check(
-        f"a router per host, joined as a {layout}",
+        f"a router per host, joined as a {layout}" + ("" if rate is None else " (real time)"),
         f"3 network namespaces, a router in each, the routers joined by {_show(wanted)}; the "
         "world in A, 3 sensors in each of B and C, each part on its own host's router only "
-        "(lockstep)",
+        f"({timing})",
         "the mission ends and every part exits 0, the routers alive; the sensors connect only "
         f"to their own host's router; over {_show(carried)} more than {CROSSED} bytes each way; "
-        "maps equal the reference's (1e-9), the fusion centre's (1e-12); no unknown cell in the "
-        "answer's map; the books balance to 1e-9",
+        + (
+            "maps equal the reference's (1e-9), the fusion centre's (1e-12); no unknown cell in "
+            "the answer's map; the books balance to 1e-9"
+            if rate is None
+            else "no unknown cell in the stream maps; the books balance to 1e-9; every sensor's "
+            f"stream map RMSE at most {RMSE_BOUND}x the fusion centre's (real time does not "
+            "wait for a late control: no bit-equality with the reference)"
+        ),
     )
+    spec = SCENARIO if rate is None else _realtime(SCENARIO, rate)
     with tempfile.TemporaryDirectory(prefix="coopsense-routers-") as tmp:
         folder = Path(tmp)
-        scenario_file, sc = _write(folder, SCENARIO)
+        scenario_file, sc = _write(folder, spec)
         with Hosts.create(_logs(folder), wanted) as hosts:
             start_routers(hosts)
             out = start_mission(hosts, folder, scenario_file, _swarm("routers"))
@@ -140,17 +198,31 @@ def routers_joined(links: Sequence[Link]) -> Check:
             f"bytes over {x.upper()}-{y.upper()} (in / out at {x.upper()})": f"{i} / {o}"
             for (x, y), (i, o) in traffic.items()
         },
-        **mission.figures(),
     }
     check.happened = on_own and crossed
-    check.held = (
-        check.happened
-        and mission.ran(codes, alive, total)
-        and mission.unknown(default_map(sc.consensus.answer)) == 0
-        and mission.equal
-        and mission.centre_equal
-        and mission.books < 1e-9
-    )
+    ran = mission.ran(codes, alive, total) and mission.books < 1e-9
+    if rate is None:
+        check.measured |= mission.figures()
+        check.held = (
+            check.happened
+            and ran
+            and mission.unknown(default_map(sc.consensus.answer)) == 0
+            and mission.equal
+            and mission.centre_equal
+        )
+    else:
+        worst, centre = mission.rmse()
+        check.measured |= {
+            "sensors that answered": f"{mission.answered} of {sc.sensors.count}",
+            "stream map cells unknown": mission.unknown(STREAM),
+            "books error": f"{mission.books:.1e}",
+            "worst stream RMSE / fusion centre's": (
+                f"{worst:.4f} / {centre:.4f} = {worst / centre:.3f}"
+            ),
+        }
+        check.held = (
+            check.happened and ran and mission.unknown(STREAM) == 0 and worst <= RMSE_BOUND * centre
+        )
     return check
 
 
@@ -232,6 +304,124 @@ def _cut_mission() -> tuple[
             return sc, cut, peers, finish(hosts, out, _CUT_SECONDS)
 
 
+def chain_partitioned() -> Check:
+    """SPLIT_SCENARIO over the chain, the link SPLIT down at SPLIT_AT_TICK for SPLIT_SECONDS."""
+    x, y = (h.upper() for h in SPLIT)
+    near, far = ids_of(GROUPS["b"]), ids_of(GROUPS["c"])
+    sensing = SPLIT_SCENARIO["ticks"] - SPLIT_SCENARIO["consensus"]["quiet_ticks"]
+    check = Check(
+        "a partition between routers, then heal",
+        f"a router per host (3 network namespaces) joined as a chain A-B-C; link {x}-{y} "
+        f"brought down at both ends (ip link set DEV down) at tick {SPLIT_AT_TICK} of "
+        f"{SPLIT_SCENARIO['ticks']} and up again {SPLIT_SECONDS:g} s later: sensors "
+        f"{spec_of(far)} in C reach neither the world nor sensors {spec_of(near)} in B; sensing "
+        f"off from tick {sensing} so that agreement can be seen; C's batch started again when "
+        "it exits, as a site's supervisor would (lockstep: the world is every sensor's clock, so "
+        "the side cut from it does not run, in real time as in lockstep)",
+        f"C's sensors declared gone after the lease and back after the heal; from C during the "
+        f"cut only sensors {spec_of(far)} answer, and they take no tick (their books then are "
+        "counted as a crashed incarnation's, what they held as lost); from A a second before "
+        f"the heal only sensors {spec_of(near)}, with no NaN, and they agree within {AGREE:g} "
+        "of the map's scale; C's batch, the world gone, exits and its sensors rejoin from "
+        "their checkpoints; the mission ends and every part exits 0 (C's again), the routers "
+        "alive; no NaN in the stream maps; the books balance to 1e-9; after the quiet ticks "
+        f"all the stream maps agree within {AGREE:g} of the map's scale",
+    )
+    sc, split, peers, (result, codes, alive), logs = _split_mission()
+    ticks = mission_ticks(sc)
+    mission = _Mission(result, sc)
+    books = books_error(result, split.far)
+    scale = float(np.nanmax(np.abs(mission.central))) if mission.seen.any() else float("nan")
+    reached, cut_off = (sorted(int(i) for i in shot) for shot in (split.near, split.far))
+    stalled = sorted({m["tick"] for m in split.far.values()})
+    near_ticks = sorted({m["tick"] for m in split.near.values()})
+    near_maps = _stream_rows(split.near, near)
+    near_spread = disagreement(near_maps, mission.seen) / scale
+    stream = mission.maps.get(STREAM)
+    spread = disagreement(stream, mission.seen) / scale if stream is not None else float("nan")
+    gone, back = (_sensors_said(logs["world"], what) for what in ("is gone", "is back"))
+    rejoined = logs.get("agents-c-again", "").count("checkpoint of tick")
+    check.measured = {
+        "cut / mended at tick": f"{split.at_cut} / {split.at_heal} (of {ticks})",
+        f"{x}-{y} seen down, then up": f"{split.seen_down}, {split.seen_up}",
+        "sensors declared gone / back (the world's log)": f"{spec_of(gone)} / {spec_of(back)}",
+        "C's batch exited (code, s after the cut)": (
+            f"{split.far_exit}, {split.far_after:.1f}"
+            + (" (the world gone)" if WORLD_GONE in logs["agents-c"] else "")
+        ),
+        "C's sensors rejoined from a checkpoint": rejoined,
+        "sensors reached from C during the cut (at tick)": (
+            f"{spec_of(cut_off) or 'none'} ({', '.join(map(str, stalled))})"
+        ),
+        "what they held then, lost": f"{lost_share(result, split.far):.1%}",
+        "sensors reached from A before the heal (at tick)": (
+            f"{spec_of(reached) or 'none'} ({', '.join(map(str, near_ticks))})"
+        ),
+        "their stream disagreement / scale": f"{near_spread:.1e}",
+        "ticks": f"{result['last_tick']} of {ticks}",
+        "exit codes (follower, world, agents B, C again)": list(codes.values()),
+        "routers alive at the end": alive,
+        "sensors' connections": _show_peers(peers),
+        "sensors that answered": f"{mission.answered} of {sc.sensors.count}",
+        "stream map cells unknown": mission.unknown(STREAM),
+        "books error": f"{books:.1e}",
+        "stream disagreement / scale at the end": f"{spread:.1e}",
+        "worst stream RMSE / fusion centre's (shown, not judged)": "{:.4f} / {:.4f}".format(
+            *mission.rmse()
+        ),
+    }
+    check.happened = (
+        split.seen_down
+        and split.seen_up
+        and split.far_exit is not None
+        and gone == far
+        and cut_off == far
+        and reached == near
+        and SPLIT_AT_TICK <= split.at_cut <= split.at_heal <= ticks - SETTLE_TICKS
+        and _on_own_router(peers)
+    )
+    check.held = (
+        back == far
+        and rejoined == len(far)
+        and len(stalled) == 1
+        and stalled[0] <= split.at_cut + 1
+        and near_spread <= AGREE
+        and not np.isnan(near_maps).any()
+        and mission.ran(codes, alive, ticks)
+        and mission.unknown(STREAM) == 0
+        and books < 1e-9
+        and spread <= AGREE
+    )
+    return check
+
+
+def _split_mission() -> tuple[
+    Scenario,
+    Split,
+    dict[str, set[str]],
+    tuple[dict[str, Any], dict[str, int | None], bool],
+    dict[str, str],
+]:
+    """Run SPLIT_SCENARIO over the chain with the link SPLIT cut and mended: the scenario, the
+    split, the sensors' connections, what `finish` gives and the parts' logs."""
+    with tempfile.TemporaryDirectory(prefix="coopsense-routers-split-") as tmp:
+        folder = Path(tmp)
+        scenario_file, sc = _write(folder, SPLIT_SCENARIO)
+        progress, swarm = folder / "tick", _swarm("split")
+        with Hosts.create(_logs(folder), CHAIN) as hosts:
+            start_routers(hosts)
+            out = start_mission(hosts, folder, scenario_file, swarm, progress)
+            peers = sensor_peers(hosts)
+            shots = [Snapshot.start(hosts, host, folder, swarm) for host in ("c", "a")]
+            what = f"the follower to see tick {SPLIT_AT_TICK}"
+            wait_for(lambda: last_tick(progress) >= SPLIT_AT_TICK, _TICK_SECONDS, what, hosts)
+            split = split_and_heal(hosts, folder, scenario_file, swarm, progress, shots)
+            far = "agents-c-again" if "agents-c-again" in hosts.procs else "agents-c"
+            done = finish(hosts, out, _CUT_SECONDS, ("follower", "world", "agents-b", far))
+            logs = {name: hosts.log(name, lines=100_000) for name in hosts.procs}
+            return sc, split, peers, done, logs
+
+
 # -- the hosts' parts -------------------------------------------------------------------------
 
 
@@ -267,7 +457,7 @@ def start_mission(
 ) -> Path:
     """The follower and the world in A, the sensor batches in B and C, each on its host's
     router; returns where the follower writes its result."""
-    common = ["-e", LOCAL, "--scenario", str(scenario), "--swarm", swarm]
+    common = _common(scenario, swarm)
     ready, out = folder / "ready", folder / "result.json"
     watch = ["--timeout", f"{_FOLLOW_SECONDS:g}", "--ready", str(ready), "--out", str(out)]
     watch += [] if progress is None else ["--progress", str(progress)]
@@ -277,9 +467,23 @@ def start_mission(
     if not ready.exists():
         raise RuntimeError(f"the follower in A exited {follower.poll()}\n{hosts.logs()}")
     hosts.python("a", "world", "-m", "coopsense", "world", *common)
-    for host, ids in GROUPS.items():
-        hosts.python(host, f"agents-{host}", "-m", "coopsense", "agents", "--ids", ids, *common)
+    for host in GROUPS:
+        start_batch(hosts, host, f"agents-{host}", folder, scenario, swarm)
     return out
+
+
+def start_batch(
+    hosts: Hosts, host: str, name: str, folder: Path, scenario: Path, swarm: str
+) -> None:
+    """`host`'s sensor batch (GROUPS) on its host's router, its checkpoints in `folder`: the
+    same command line each time, as a site's supervisor starts it again."""
+    where = ["--checkpoint-dir", str(folder / f"checkpoints-{host}")]
+    ids = ["--ids", GROUPS[host], *where]
+    hosts.python(host, name, "-m", "coopsense", "agents", *ids, *_common(scenario, swarm))
+
+
+def _common(scenario: Path, swarm: str) -> list[str]:
+    return ["-e", LOCAL, "--scenario", str(scenario), "--swarm", swarm]
 
 
 def sensor_peers(hosts: Hosts) -> dict[str, set[str]]:
@@ -327,13 +531,95 @@ def cut_and_mend(hosts: Hosts, progress: Path) -> Cut:
     return Cut(at_cut, at_heal, seen_down, seen_up, running, before, during)
 
 
+@dataclass
+class Split:
+    """What the cut and mend of SPLIT did, as seen from the hosts and the follower."""
+
+    at_cut: int
+    at_heal: int
+    seen_down: bool
+    seen_up: bool
+    far_exit: int | None  # C's batch's exit code during the cut (None: it ran on)
+    far_after: float  # seconds from the cut to its exit
+    far: dict[str, Any]  # sensor -> map: what host C reached at the cut
+    near: dict[str, Any]  # sensor -> map: what host A reached at the end of the cut
+
+
+def split_and_heal(
+    hosts: Hosts,
+    folder: Path,
+    scenario: Path,
+    swarm: str,
+    progress: Path,
+    shots: Sequence[Snapshot],
+) -> Split:
+    """Bring SPLIT down for SPLIT_SECONDS and up again. Meanwhile take the maps C reaches at
+    once (`shots`: C's snapshot, then A's), start C's batch again once it exits (as a site's
+    supervisor would), and take the maps A reaches a second before the heal."""
+    far_shot, near_shot = shots
+    hosts.set_link(*SPLIT, up=False)
+    cut, at_cut = time.monotonic(), last_tick(progress)
+    seen_down = not hosts.link_up(*SPLIT)
+    far = far_shot.take()  # no tick comes to C from now on: its sensors hold what they had
+    batch = hosts.procs["agents-c"]
+    with contextlib.suppress(subprocess.TimeoutExpired):
+        batch.wait(timeout=max(0.0, cut + SPLIT_SECONDS - 3.0 - time.monotonic()))
+    far_exit, far_after = batch.poll(), time.monotonic() - cut
+    if far_exit is not None:
+        start_batch(hosts, "c", "agents-c-again", folder, scenario, swarm)
+    time.sleep(max(0.0, cut + SPLIT_SECONDS - 1.0 - time.monotonic()))
+    near = near_shot.take()
+    time.sleep(max(0.0, cut + SPLIT_SECONDS - time.monotonic()))  # the rest of the cut
+    hosts.set_link(*SPLIT, up=True)
+    at_heal, seen_up = last_tick(progress), hosts.link_up(*SPLIT)
+    return Split(at_cut, at_heal, seen_down, seen_up, far_exit, far_after, far, near)
+
+
+@dataclass
+class Snapshot:
+    """A snapshot (`netns.snapshot`) started in a host ahead of time: connected, it takes
+    the maps of the sensors that host reaches when told to (`take`)."""
+
+    hosts: Hosts
+    name: str
+    folder: Path
+
+    @classmethod
+    def start(cls, hosts: Hosts, host: str, folder: Path, swarm: str) -> Snapshot:
+        """Start it in `host` and wait until it is connected to the host's router."""
+        shot = cls(hosts, f"snapshot-{host}", folder)
+        ready, go, out = (str(shot.path(end)) for end in ("ready", "go", "json"))
+        args = ["snapshot", "-e", LOCAL, "--swarm", swarm, "--out", out, "--ready", ready]
+        proc = hosts.python(host, shot.name, "-m", FOLLOWER, *args, "--go", go)
+        up = f"{shot.name} to connect"
+        wait_for(lambda: Path(ready).exists() or proc.poll() is not None, _START_SECONDS, up, hosts)
+        if proc.poll() is not None:
+            raise RuntimeError(f"{shot.name} exited {proc.poll()}\n{hosts.logs()}")
+        return shot
+
+    def path(self, end: str) -> Path:
+        return self.folder / f"{self.name}.{end}"
+
+    def take(self) -> dict[str, Any]:
+        """Tell it to take the maps; sensor -> map (as the follower writes them)."""
+        proc = self.hosts.procs[self.name]
+        self.path("go").write_text("go\n")
+        done = f"{self.name} to take the maps"
+        wait_for(lambda: proc.poll() is not None, _START_SECONDS, done, self.hosts)
+        out = self.path("json")
+        if proc.returncode != 0 or not out.exists():
+            raise RuntimeError(f"{self.name} exited {proc.returncode}\n{self.hosts.logs()}")
+        maps: dict[str, Any] = json.loads(out.read_text())["sensors"]
+        return maps
+
+
 def finish(
-    hosts: Hosts, out: Path, timeout: float
+    hosts: Hosts, out: Path, timeout: float, parts: Sequence[str] = PARTS
 ) -> tuple[dict[str, Any], dict[str, int | None], bool]:
-    """Wait for the parts to end (the routers stay): what the follower saw, the parts' exit
+    """Wait for the `parts` to end (the routers stay): what the follower saw, the parts' exit
     codes, and whether every router is still alive. TimeoutError if the follower is still
     running after `timeout` s, RuntimeError if it saw no end of the mission."""
-    codes = hosts.wait_all(PARTS, timeout=timeout)
+    codes = hosts.wait_all(parts, timeout=timeout)
     alive = all(hosts.procs[f"router-{h}"].poll() is None for h in HOSTS)
     if codes["follower"] is None or not out.exists():
         raise TimeoutError(
@@ -376,14 +662,22 @@ class _Mission:
         )
 
     def ran(self, codes: dict[str, int | None], alive: bool, ticks: int) -> bool:
-        """Every part exited 0, the routers stayed, the mission reached its last tick, every
-        sensor answered with its maps."""
+        """Every part waited for (`codes`) exited 0, the routers stayed, the mission reached
+        its last tick, every sensor answered with its maps."""
         return (
-            all(codes[p] == 0 for p in PARTS)
+            all(code == 0 for code in codes.values())
             and alive
             and self.result["last_tick"] == ticks
             and self.answered == self.sc.sensors.count
         )
+
+    def rmse(self) -> tuple[float, float]:
+        """The worst sensor's stream map RMSE against the truth and the fusion centre's, over
+        the cells the centre has seen (an unknown cell counts as 0)."""
+        true = truth(self.sc)
+        stream = self.maps.get(STREAM, np.full((1, self.seen.size), np.nan))
+        worst = float(map_rmse(stream, true, self.seen).max())
+        return worst, float(map_rmse(self.central, true, self.seen))
 
     def unknown(self, variant: str) -> int:
         """Cells of `variant`'s map some sensor does not know (all of them if it is missing)."""
@@ -429,11 +723,27 @@ def sensor_maps(result: dict[str, Any], n: int) -> tuple[int, dict[str, FloatArr
     return sum(1 for i in sensors if 0 <= i < n), maps
 
 
-def books_error(result: dict[str, Any]) -> float:
-    """The streaming filter's swarm-wide books error (`agents.streaming.swarm_mass_error`)."""
-    books = {int(i): m["books"] for i, m in result["sensors"].items() if m["books"]}
-    links = {int(i): m["links"] for i, m in result["sensors"].items()}
-    return float(swarm_mass_error(books, links)) if books else float("nan")
+def books_error(result: dict[str, Any], gone: dict[str, Any] | None = None) -> float:
+    """The streaming filter's swarm-wide books error (`agents.streaming.swarm_mass_error`);
+    `gone` (sensor -> map) holds the books of incarnations that went, taken at their going,
+    counted as crashed ones are: what they held then, lost."""
+    books, links = _ledgers(result["sensors"])
+    crashed = [(int(i), m["books"], m["links"]) for i, m in (gone or {}).items() if m["books"]]
+    return float(swarm_mass_error(books, links, crashed)) if books else float("nan")
+
+
+def lost_share(result: dict[str, Any], gone: dict[str, Any]) -> float:
+    """What the incarnations that went (`gone`, as in `books_error`) held at their going, as
+    a share of what the swarm injected (`agents.streaming.lost_mass`)."""
+    books, _ = _ledgers(result["sensors"])
+    crashed = [(int(i), m["books"], m["links"]) for i, m in gone.items() if m["books"]]
+    return float(lost_mass(books, crashed))
+
+
+def _ledgers(maps: dict[str, Any]) -> tuple[dict[int, Any], dict[int, Any]]:
+    """Each sensor's books and link books, from its map (as the follower writes them)."""
+    books = {int(i): m["books"] for i, m in maps.items() if m["books"]}
+    return books, {int(i): m["links"] for i, m in maps.items()}
 
 
 # -- helpers ----------------------------------------------------------------------------------
@@ -460,6 +770,23 @@ def carrying(links: Sequence[Link]) -> list[Link]:
     return [link for link in wanted if link in carried]
 
 
+def _stream_rows(maps: dict[str, Any], ids: Sequence[int]) -> FloatArray:
+    """(len(ids), cells) stream maps of the sensors `ids` among `maps` (sensor -> map, as the
+    follower writes them), NaN where unknown (a whole row for one missing)."""
+    rows = []
+    for i in ids:
+        got = maps.get(str(i))
+        row = known_or_nan(got, got["variants"].index(STREAM)) if got is not None else None
+        rows.append(row)
+    cells = next((len(r) for r in rows if r is not None), 1)
+    return np.array([r if r is not None else np.full(cells, np.nan) for r in rows])
+
+
+def _sensors_said(log: str, what: str) -> list[int]:
+    """The sensors a log says ``sensor N <what>`` of (the world's "is gone", "is back")."""
+    return sorted({int(n) for n in re.findall(rf"sensor (\d+) {what}", log)})
+
+
 def _on_own_router(peers: dict[str, set[str]]) -> bool:
     return all(p == {f"127.0.0.1:{PORT}"} for p in peers.values())
 
@@ -470,6 +797,13 @@ def _show(links: Sequence[Link]) -> str:
 
 def _show_peers(peers: dict[str, set[str]]) -> str:
     return "; ".join(f"{h.upper()}: {', '.join(sorted(p))}" for h, p in peers.items())
+
+
+def _realtime(spec: dict[str, Any], rate: float) -> dict[str, Any]:
+    """`spec` with the world in real time at `rate` ticks a second."""
+    emulator = cast("dict[str, Any]", spec["emulator"])
+    timed = {"timing": "realtime", "tick_rate": rate}
+    return {**spec, "name": f"{spec['name']}-rt", "emulator": {**emulator, **timed}}
 
 
 def _write(folder: Path, spec: dict[str, Any]) -> tuple[Path, Scenario]:

@@ -1,6 +1,7 @@
 """Several routers, one per host (network namespaces), as checks (cli/reliability/routers.py):
-joined as a chain or a full mesh, the mission equals the reference; a link of the mesh cut and
-mended mid-mission is ridden out. Skipped where network namespaces cannot be used."""
+joined as a chain or a full mesh, the mission equals the reference, and in real time its maps
+stay sound; a link of the mesh cut and mended mid-mission is ridden out, and so is the chain cut
+in two (a real partition), which heals. Skipped where network namespaces cannot be used."""
 
 from __future__ import annotations
 
@@ -47,6 +48,25 @@ def test_a_router_per_host_joined_as_a_mesh_equals_the_reference() -> None:
     check = run(routers.routers_mesh)
     assert check.measured["maps equal the reference's (1e-9)"] is True
     assert check.measured["books error"] != "nan"
+
+
+def test_a_router_per_host_joined_as_a_chain_in_real_time_keeps_its_maps_sound() -> None:
+    check = run(routers.routers_chain_realtime)
+    assert "real time, 4 ticks/s" in check.injected
+    for (x, y), at in ((("a", "b"), "A"), (("b", "c"), "B")):
+        carried = check.measured[f"bytes over {x.upper()}-{y.upper()} (in / out at {at})"]
+        assert min(int(n) for n in carried.split(" / ")) > routers.CROSSED
+
+
+def test_a_partition_between_routers_is_ridden_out_and_heals() -> None:
+    check = run(routers.routers_partition)
+    measured = check.measured
+    assert measured["B-C seen down, then up"] == "True, True"
+    # C's sensors were cut off (gone, out of A's reach), then back; A reached only B's.
+    assert measured["sensors declared gone / back (the world's log)"] == "3-5 / 3-5"
+    assert measured["sensors reached from C during the cut (at tick)"].startswith("3-5 (")
+    assert measured["sensors reached from A before the heal (at tick)"].startswith("0-2 (")
+    assert measured["C's sensors rejoined from a checkpoint"] == 3
 
 
 def test_a_link_between_routers_cut_and_mended_mid_mission_is_ridden_out() -> None:
