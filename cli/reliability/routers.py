@@ -309,6 +309,7 @@ def chain_partitioned() -> Check:
     x, y = (h.upper() for h in SPLIT)
     near, far = ids_of(GROUPS["b"]), ids_of(GROUPS["c"])
     sensing = SPLIT_SCENARIO["ticks"] - SPLIT_SCENARIO["consensus"]["quiet_ticks"]
+    agree = _show_scale(AGREE)
     check = Check(
         "a partition between routers, then heal",
         f"a router per host (3 network namespaces) joined as a chain A-B-C; link {x}-{y} "
@@ -321,11 +322,11 @@ def chain_partitioned() -> Check:
         f"C's sensors declared gone after the lease and back after the heal; from C during the "
         f"cut only sensors {spec_of(far)} answer, and they take no tick (their books then are "
         "counted as a crashed incarnation's, what they held as lost); from A a second before "
-        f"the heal only sensors {spec_of(near)}, with no NaN, and they agree within {AGREE:g} "
+        f"the heal only sensors {spec_of(near)}, with no NaN, and they agree within {agree} "
         "of the map's scale; C's batch, the world gone, exits and its sensors rejoin from "
         "their checkpoints; the mission ends and every part exits 0 (C's again), the routers "
         "alive; no NaN in the stream maps; the books balance to 1e-9; after the quiet ticks "
-        f"all the stream maps agree within {AGREE:g} of the map's scale",
+        f"all the stream maps agree within {agree} of the map's scale",
     )
     sc, split, peers, (result, codes, alive), logs = _split_mission()
     ticks = mission_ticks(sc)
@@ -789,6 +790,12 @@ def _sensors_said(log: str, what: str) -> list[int]:
 
 def _on_own_router(peers: dict[str, set[str]]) -> bool:
     return all(p == {f"127.0.0.1:{PORT}"} for p in peers.values())
+
+
+def _show_scale(share: float) -> str:
+    """A power of ten as the rows write it: 1e-9, not 1e-09."""
+    mantissa, exponent = f"{share:e}".split("e")
+    return f"{float(mantissa):g}e{int(exponent)}"
 
 
 def _show(links: Sequence[Link]) -> str:
