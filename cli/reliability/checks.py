@@ -35,13 +35,8 @@ from coopsense.cli.mission.orchestrate import EmulatorResult, run_emulated, spli
 from coopsense.cli.mission.supervisor import MissionFailedError
 from coopsense.cli.reliability.check import RMSE_BOUND, Check
 from coopsense.cli.reliability.router import router_restarted
-from coopsense.cli.reliability.routers import (
-    routers_chain,
-    routers_chain_realtime,
-    routers_cut,
-    routers_mesh,
-    routers_partition,
-)
+from coopsense.cli.reliability.router_cuts import routers_cut, routers_partition
+from coopsense.cli.reliability.routers import routers_chain, routers_chain_realtime, routers_mesh
 from coopsense.protocol.access import AccessPlan
 from coopsense.protocol.bus import Bus, BusConfig, BusError
 from coopsense.protocol.codec import decode
