@@ -13,25 +13,22 @@ from coopsense.cli.reliability.check import Check
 from coopsense.cli.reliability.checks import append_row, report, write_report
 from coopsense.cli.reliability.run_nemesis import nemesis_plan, run_nemesis
 
-# 60 s of faults, then the final heal, 2 s to rejoin and 10 s of quiet ticks: about 90 s of
-# wall time with the start and the collection. The issue asks 3 minutes; a minute of faults
-# already draws most kinds (about 12 faults, one every 2-6 s; seed 1: kills, restarts, a
-# pause, loss, a partition), and the slow tests share CI time. The 30-minute soak is run by
-# hand (docs/RELIABILITY.md).
-SECONDS = 60.0
+# 3 minutes of faults (the issue's), then the final heal, 2 s to rejoin and 10 s of quiet ticks:
+# about 3.5 minutes of wall time with the start and the collection; seed 1 draws 68 faults of
+# every kind (11 kills and their restarts, 4 pauses, 15 loss and 12 latency settings, 7
+# partitions and 8 heals). The 30-minute soak is run by hand (docs/RELIABILITY.md).
+SECONDS = 180.0
 SEED = 1
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(400)
-def test_a_minute_of_random_faults_leaves_no_nan_no_unexplained_death_exact_books_good_maps() -> (
-    None
-):
+@pytest.mark.timeout(600)
+def test_three_minutes_of_random_faults_leave_no_nan_no_stray_death_exact_books_good_maps() -> None:
     run = run_nemesis(SECONDS, SEED)
     said = "; ".join(f"{v.name}: {v.measured}" for v in run.verdicts) + run.error
     assert run.happened, f"not every planned fault was logged: {run.history}"
     kinds = {h["kind"] for h in run.history}
-    assert {"kill", "restart", "gone", "back", "heal"} <= kinds
+    assert {"kill", "restart", "pause", "loss", "latency", "partition", "gone", "back"} <= kinds
     assert run.verdicts, said
     for v in run.verdicts:
         assert v.passed is True, f"{v.name}: {v.measured} ({said})"
