@@ -39,7 +39,7 @@ from mcap.writer import CompressionType, Writer
 from coopsense.broker_sim import foxglove_view
 from coopsense.broker_sim.field import cell_centres, field_values
 from coopsense.protocol.checks import Rejected
-from coopsense.protocol.codec import decode, peek_kind
+from coopsense.protocol.codec import decode
 from coopsense.protocol.jsonform import schema_of, to_doc
 from coopsense.protocol.keys import KeyError_, Keys
 from coopsense.protocol.messages import ALL_MESSAGES, HistoryReply, MapReply, Message, WorldState
@@ -63,7 +63,6 @@ DECISION_SCHEMA: dict[str, Any] = {
     "required": ["tick", "round", "receivers", "senders"],
     "additionalProperties": False,
 }
-_BY_KIND: dict[int, type[Message]] = {m.KIND: m for m in ALL_MESSAGES}
 _HOST_FAMILIES = {"tick": "world/tick/*", "control": "world/control/*", "tx": "radio/tx/*"}
 
 
@@ -169,12 +168,8 @@ class Recorder:
                 cid = self._channel(key, WIRE_ENCODING, 0, family)
             self._add(cid, payload, time_ns)
             return True
-        kind = peek_kind(payload)
-        cls = _BY_KIND.get(kind) if kind is not None else None
         try:
-            if cls is None:
-                raise Rejected("unknown-kind", "not a control-plane message")
-            msg = decode(payload, cls)
+            msg = decode(payload, ALL_MESSAGES)  # in either form (protocol.codec)
         except Rejected:
             self.skipped += 1
             return False

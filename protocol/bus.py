@@ -46,7 +46,7 @@ import zenoh
 from pydantic import BaseModel, ConfigDict, field_validator, model_validator
 
 from coopsense.protocol.checks import Rejected
-from coopsense.protocol.codec import as_json
+from coopsense.protocol.codec import as_json, is_json_form
 from coopsense.protocol.encodings import encoding_of
 
 T = TypeVar("T")
@@ -370,6 +370,8 @@ class _Closable(Protocol):
 
 def zenoh_encoding(payload: bytes) -> zenoh.Encoding:
     """The Zenoh encoding a payload is published with (`protocol.encodings`)."""
+    if is_json_form(payload):  # a control-plane message in its JSON form: named inside
+        return _named_encoding(encoding_of(payload))
     return _zenoh_encoding(bytes(payload[:5]))
 
 
@@ -378,15 +380,19 @@ def _zenoh_encoding(opening: bytes) -> zenoh.Encoding:
     return zenoh.Encoding(encoding_of(opening))
 
 
+@functools.lru_cache(maxsize=64)
+def _named_encoding(name: str) -> zenoh.Encoding:
+    return zenoh.Encoding(name)
+
+
 def json_form(payload: bytes) -> tuple[bytes, zenoh.Encoding]:
-    """A control-plane payload as JSON, with its encoding; the payload as it is if it is not
-    one (a hot-path frame has no JSON form)."""
+    """A control-plane payload in its JSON form, with its encoding; the payload as it is if it
+    is not one (a hot-path frame has no JSON form)."""
     try:
         text = as_json(payload)
     except Rejected:
         return payload, zenoh_encoding(payload)
-    name = encoding_of(payload).removeprefix("application/octet-stream;")
-    return text, zenoh.Encoding(f"application/json;{name}")
+    return text, zenoh_encoding(text)
 
 
 def _is_concrete(key: str) -> bool:
@@ -424,7 +430,7 @@ class IncomingQuery:
 
     def reply(self, payload: bytes, key: str | None = None, *, final: bool = True) -> None:
         """Answer; ``final=False`` keeps the query open for more replies. A query whose
-        selector asks ``format=json`` gets the control-plane message as plain JSON
+        selector asks ``format=json`` gets the control-plane message in its JSON form
         (`protocol.codec.as_json`), encoded ``application/json;coopsense/control/<Name>/v<n>``."""
         self._check_open()
         encoding = zenoh_encoding(payload)

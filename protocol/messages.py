@@ -4,7 +4,8 @@ These are the messages sent once a tick or less (world state, readings for the f
 faults, stop) and the answers to queries (maps, history, radio counts); the hot path's
 messages (ticks, controls, frames, bundles) are `protocol.frames`, without pydantic. Array
 fields are numpy arrays, declared with `Arr(dtype, ndim)`; they travel as raw little-endian
-bytes (see `protocol.codec`), never as JSON. Every message is validated where it is built and
+bytes in the binary form and as nested lists of exact numbers in the JSON form
+(`protocol.codec`). Every message is validated where it is built and
 where it is decoded: array dtypes and ranks, finite floats, and consistent lengths.
 `check(ctx)` adds what only the swarm knows: sensor ids below n, cell indices below C, the
 motion's dimension.

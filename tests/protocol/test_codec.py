@@ -1,9 +1,10 @@
-"""The control plane's codec (docs/WIRE.md, format 1).
+"""The control plane's codec (docs/WIRE.md, format 1, and the JSON form).
 
 Generated messages of every kind round trip field by field (arrays bit for bit) and are laid
 out byte by byte as WIRE.md says; each field of a valid message corrupted on its own is
 refused, through `inbound.accept`, and counted under the reason that names it; random changes
-to valid messages never make the decoder raise anything but a verdict.
+to valid messages never make the decoder raise anything but a verdict. The same holds of the
+JSON form, which `encode` gives what is published.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ import pytest
 from pydantic import ValidationError
 
 from coopsense.protocol.checks import Context, Rejected
-from coopsense.protocol.codec import decode, encode
+from coopsense.protocol.codec import PUBLISHED, as_json, decode, encode, encode_binary, encode_json
 from coopsense.protocol.inbound import RejectLog, accept
 from coopsense.protocol.messages import (
     ALL_MESSAGES,
@@ -216,7 +217,7 @@ def test_kinds_are_unique_and_every_kind_is_generated() -> None:
 def test_generated_messages_of_every_kind_round_trip_field_by_field(cls: type[Message]) -> None:
     for seed in range(15):
         msg = MAKERS[cls](Draw(seed))
-        data = encode(msg)
+        data = encode_binary(msg)
         scalars, arrays = parts(msg)
         assert data == by_hand(scalars, arrays, cls.KIND), seed
         log = RejectLog("t")
@@ -232,11 +233,11 @@ def test_generated_messages_of_every_kind_round_trip_field_by_field(cls: type[Me
             else:
                 assert got == want, name
                 assert json.dumps(got) == json.dumps(want), name  # floats bit for bit too
-        assert encode(back) == data
+        assert encode_binary(back) == data
 
 
 def test_arrays_travel_as_raw_little_endian_bytes() -> None:
-    data = encode(WorldState(tick=0, ids=i32([0]), q=f64([[1.5, -2.0]])))
+    data = encode_binary(WorldState(tick=0, ids=i32([0]), q=f64([[1.5, -2.0]])))
     assert struct.pack("<2d", 1.5, -2.0) in data
     assert b"1.5" not in data  # not as JSON text
 
@@ -443,7 +444,7 @@ CASES = [
         WORLD,
         lambda d: d + bytes(8),
         "oversized",
-        limits=Limits(max_bytes=len(encode(SAMPLES[WORLD]))),
+        limits=Limits(max_bytes=len(encode_binary(SAMPLES[WORLD]))),
     ),
     Case("variances:0", "readings", array("variances", put(0, 0.0)), "invalid", "positive"),
     Case("variances:-0.0", "readings", array("variances", put(1, -0.0)), "invalid", "positive"),
@@ -504,7 +505,7 @@ def test_the_cases_have_unique_names() -> None:
 def test_each_field_corrupted_alone_is_refused_for_its_reason(case: Case) -> None:
     msg = SAMPLES[case.sample]
     cls = type(msg)
-    good = encode(msg)
+    good = encode_binary(msg)
     log = Verdicts()
     # the same decoder, with the same limits, takes the message as it was ...
     assert accept(good, cls, CTX, log, limits=case.limits) is not None, log.details
@@ -522,7 +523,7 @@ def test_random_changes_to_valid_messages_get_a_documented_verdict_and_reach_eve
     for cls, make in MAKERS.items():
         for seed in range(3):
             msg = make(Draw(100 + seed))
-            good = encode(msg)
+            good = encode_binary(msg)
             for _ in range(50):
                 data = mutate(rng, good, start=6)  # past the magic, format, kind, schema
                 log = Counts("fuzz")
@@ -557,7 +558,7 @@ def test_a_long_missions_history_with_its_whole_fault_log_round_trips() -> None:
         wall_seconds=1800.0,
         faults=faults,
     )
-    data = encode(msg)
+    data = encode_binary(msg)
     assert len(json.dumps(faults)) > 64 * 1024  # the old limit's worth, and more
     assert decode(data, HistoryReply).faults == faults
 
@@ -571,3 +572,180 @@ def test_a_scalar_nan_or_infinity_is_refused_even_spelled_as_a_string(bad: objec
         MapReply.model_validate({**fields, **arrays, "books": {"held": bad}})
     with pytest.raises(ValidationError, match="finite number"):
         MapReply.model_validate({**fields, **arrays, "links": {"0": [[0.0, bad]]}})
+
+
+# -- the JSON form -----------------------------------------------------------------------------
+
+
+def test_what_is_published_travels_as_json_and_query_replies_in_the_binary_form() -> None:
+    for cls, make in MAKERS.items():
+        msg = make(Draw(3))
+        want = encode_json(msg) if cls in PUBLISHED else encode_binary(msg)
+        assert encode(msg) == want, cls.__name__
+    assert {m.__name__ for m in PUBLISHED} == {
+        "WorldState",
+        "ReadingsMsg",
+        "Stop",
+        "Fault",
+        "FaultAck",
+        "Recorded",
+    }
+
+
+@pytest.mark.parametrize("cls", MAKERS, ids=lambda c: c.__name__)
+def test_every_kind_round_trips_through_its_json_form_bit_for_bit(cls: type[Message]) -> None:
+    for seed in range(15):
+        msg = MAKERS[cls](Draw(seed))
+        data = encode_json(msg)
+        assert data.startswith(b'{"message":"%s","version":1' % cls.__name__.encode())
+        log = RejectLog("t")
+        back = accept(data, cls, CTX, log)  # decoded, validated and checked
+        assert back is not None, dict(log.counts)
+        for name in cls.model_fields:
+            want, got = getattr(msg, name), getattr(back, name)
+            if name in cls.ARRAYS:
+                assert got.dtype == cls.ARRAYS[name].np_dtype, name
+                assert got.shape == want.shape, name
+                assert got.tobytes() == want.tobytes(), name  # bit for bit: -0.0 and all
+            else:
+                assert json.dumps(got) == json.dumps(want), name
+        assert encode_binary(back) == encode_binary(msg)  # the two forms say the same
+        assert as_json(encode_binary(msg)) == data
+
+
+def test_the_json_form_is_the_plain_document_the_readme_describes() -> None:
+    msg = WorldState(tick=4, ids=i32([0, 3]), q=f64([[1.5, -0.0], [5e-324, 2.0]]))
+    assert json.loads(encode_json(msg)) == {
+        "message": "WorldState",
+        "version": 1,
+        "tick": 4,
+        "final": False,
+        "ids": [0, 3],
+        "q": [[1.5, -0.0], [5e-324, 2.0]],
+        "shapes": {"ids": [2], "q": [2, 2]},
+    }
+    assert json.loads(encode_json(Stop(reason="over"))) == {
+        "message": "Stop",
+        "version": 1,
+        "reason": "over",
+    }
+
+
+def test_a_document_written_by_hand_in_any_member_order_is_read() -> None:
+    """What a sensor in another language writes: no shapes, ints for floats, any order."""
+    text = b'{"reason":"low battery","version":1,"message":"Stop"}'
+    assert decode(text, Stop) == Stop(reason="low battery")
+    doc = {"q": [[1, 2.5]], "ids": [7], "message": "WorldState", "tick": 3, "version": 1}
+    got = decode(json.dumps(doc).encode(), WorldState)
+    assert got.q.tolist() == [[1.0, 2.5]]
+    assert got.q.dtype == np.dtype("<f8")
+    assert got.final is False
+
+
+def test_an_empty_array_keeps_its_width_through_shapes() -> None:
+    empty = WorldState(tick=0, ids=i32([]), q=f64(np.zeros((0, 2))))
+    assert decode(encode_json(empty), WorldState).q.shape == (0, 2)
+    bare = b'{"message":"WorldState","version":1,"tick":0,"ids":[],"q":[]}'
+    log = RejectLog("t")
+    assert accept(bare, WorldState, CTX, log) is None  # (0, 0): not this swarm's dims
+    assert dict(log.counts) == {"out-of-range": 1}
+
+
+GOOD_JSON = encode_json(SAMPLES[WORLD])
+
+
+def json_case(change: Callable[[dict[str, Any]], None]) -> bytes:
+    doc = json.loads(GOOD_JSON)
+    change(doc)
+    return json.dumps(doc).encode()
+
+
+def _set(name: str, value: Any) -> Callable[[dict[str, Any]], None]:
+    return lambda doc: doc.__setitem__(name, value)
+
+
+def _drop(name: str) -> Callable[[dict[str, Any]], None]:
+    return lambda doc: doc.pop(name)
+
+
+JSON_CASES: dict[str, tuple[bytes, str]] = {
+    "not JSON": (b"{not json", "malformed"),
+    "a list": (b"[1, 2, 3, 4, 5, 6]", "bad-magic"),  # not the JSON opening: a binary form
+    "not an object": (b'{"message"}', "malformed"),
+    "no name": (json_case(_drop("message")), "malformed"),
+    "a name not ours": (json_case(_set("message", "Telemetry")), "unknown-kind"),
+    "another kind": (json_case(_set("message", "Stop")), "unexpected-kind"),
+    "version 2": (json_case(_set("version", 2)), "wrong-version"),
+    "version as text": (json_case(_set("version", "1")), "wrong-version"),
+    "version true": (json_case(_set("version", True)), "wrong-version"),
+    "no version": (json_case(_drop("version")), "wrong-version"),
+    "a member not ours": (json_case(_set("colour", "red")), "invalid"),
+    "a field missing": (json_case(_drop("tick")), "invalid"),
+    "an array missing": (json_case(_drop("q")), "invalid"),
+    "a bool in an int array": (json_case(_set("ids", [0, True, 7, 19])), "malformed"),
+    "a float in an int array": (json_case(_set("ids", [0, 3.0, 7, 19])), "malformed"),
+    "text in a float array": (json_case(_set("q", [["1", 2.0]] * 4)), "malformed"),
+    "null in a float array": (json_case(_set("q", [[None, 2.0]] * 4)), "malformed"),
+    "a ragged array": (json_case(_set("q", [[1.0, 2.0]] * 3 + [[1.0]])), "malformed"),
+    "a flat array of rank 2": (json_case(_set("q", [1.0] * 8)), "malformed"),
+    "an array of rank 2 for 1": (json_case(_set("ids", [[0], [3], [7], [19]])), "malformed"),
+    "an array as an object": (json_case(_set("ids", {"0": 1})), "malformed"),
+    "an id beyond int32": (json_case(_set("ids", [0, 2**31, 7, 19])), "invalid"),
+    "an id beyond every int": (json_case(_set("ids", [0, 2**64, 7, 19])), "invalid"),
+    "an id beyond the swarm": (json_case(_set("ids", [0, 3, 7, 20])), "out-of-range"),
+    "shapes not fitting": (json_case(_set("shapes", {"q": [2, 4]})), "malformed"),
+    "shapes of no array": (json_case(_set("shapes", {"tick": [1]})), "malformed"),
+    "shapes as a list": (json_case(_set("shapes", [[4]])), "malformed"),
+    "NaN": (GOOD_JSON.replace(b'"tick":5', b'"tick":NaN'), "non-finite"),
+    "NaN in an array": (
+        json_case(_set("q", [[0.5, "@"]] * 4)).replace(b'"@"', b"NaN"),
+        "non-finite",
+    ),
+    "1e400": (GOOD_JSON.replace(b'"tick":5', b'"tick":1e400'), "non-finite"),
+    "an integer of 5000 digits": (
+        GOOD_JSON.replace(b'"tick":5', b'"tick":' + b"9" * 5000),
+        "malformed",
+    ),
+    "nested too deep": (
+        GOOD_JSON.replace(b'"final":false', b'"final":' + b"[" * 100_000 + b"]" * 100_000),
+        "malformed",
+    ),
+    "not UTF-8": (GOOD_JSON.replace(b'"tick"', b'"t\xffck"'), "malformed"),
+}
+
+
+@pytest.mark.parametrize("name", JSON_CASES)
+def test_a_bad_json_form_is_refused_for_its_reason(name: str) -> None:
+    bad, reason = JSON_CASES[name]
+    log = Verdicts()
+    assert accept(GOOD_JSON, WorldState, CTX, log) is not None, log.details
+    assert accept(bad, WorldState, CTX, log) is None
+    assert dict(log.counts) == {reason: 1}, log.details
+
+
+def test_a_json_form_over_the_limits_is_refused() -> None:
+    log = Verdicts()
+    small = Limits(max_bytes=len(GOOD_JSON) - 1)
+    assert accept(GOOD_JSON, WorldState, CTX, log, limits=small) is None
+    few_rows = Limits(max_rows=7)  # the sample's q has 8 values
+    assert accept(GOOD_JSON, WorldState, CTX, log, limits=few_rows) is None
+    assert dict(log.counts) == {"oversized": 2}, log.details
+
+
+def test_random_changes_to_json_forms_get_a_documented_verdict() -> None:
+    rng = np.random.default_rng(22)
+    seen: Counter[str] = Counter()
+    for cls, make in MAKERS.items():
+        for seed in range(3):
+            good = encode_json(make(Draw(200 + seed)))
+            for _ in range(50):
+                data = mutate(rng, good, start=1)  # past the opening brace
+                log = Counts("fuzz")
+                with contextlib.suppress(Rejected):  # the decoder raises nothing else
+                    decode(data, cls)
+                if accept(data, cls, CTX, log) is not None:
+                    seen["accepted"] += 1
+                assert set(log.counts) <= DOCUMENTED, dict(log.counts)
+                seen.update(log.counts)
+    assert seen["malformed"] >= 50, seen
+    assert seen["accepted"] >= 10, seen
