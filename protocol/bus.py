@@ -395,6 +395,22 @@ def json_form(payload: bytes) -> tuple[bytes, zenoh.Encoding]:
     return text, zenoh_encoding(text)
 
 
+# What our own queries attach: they read replies in the binary form (maps are large, and JSON
+# would cost every part that answers and asks). A query without it (a generic tool's, zenoh's
+# z_get) gets the JSON form, which it can print.
+BINARY_REPLIES = b"coopsense/binary"
+
+
+def _wants_json(query: zenoh.Query) -> bool:
+    """Whether a query's replies go in the JSON form: if its selector says ``format=json``,
+    or if it neither says ``format=binary`` nor attaches BINARY_REPLIES."""
+    said = query.parameters.get("format")
+    if said is not None:
+        return said != "binary"
+    attached = query.attachment
+    return attached is None or attached.to_bytes() != BINARY_REPLIES
+
+
 def _is_concrete(key: str) -> bool:
     return "*" not in key and "$" not in key
 
@@ -415,7 +431,7 @@ class IncomingQuery:
         self._done = False
         self.key = str(query.key_expr)
         self.parameters = str(query.parameters)
-        self.wants_json = query.parameters.get("format") == "json"
+        self.wants_json = _wants_json(query)
         payload = query.payload
         self.payload: bytes | None = None if payload is None else payload.to_bytes()
 
@@ -429,9 +445,10 @@ class IncomingQuery:
         raise ValueError(f"query {self.key!r} on {self._serving!r}: reply needs an explicit key")
 
     def reply(self, payload: bytes, key: str | None = None, *, final: bool = True) -> None:
-        """Answer; ``final=False`` keeps the query open for more replies. A query whose
-        selector asks ``format=json`` gets the control-plane message in its JSON form
-        (`protocol.codec.as_json`), encoded ``application/json;coopsense/control/<Name>/v<n>``."""
+        """Answer; ``final=False`` keeps the query open for more replies. A control-plane
+        message goes in its JSON form (`protocol.codec.as_json`), encoded
+        ``application/json;coopsense/control/<Name>/v<n>``, unless the query asks for the
+        binary form (`_wants_json`)."""
         self._check_open()
         encoding = zenoh_encoding(payload)
         if self.wants_json:
@@ -795,7 +812,8 @@ class Bus:
         timeout: float,  # noqa: ASYNC109 (zenoh's own query timeout, which finalises the query)
         payload: bytes | None = None,
     ) -> list[Received]:
-        """Query ``selector``; the replies that arrived within ``timeout`` seconds.
+        """Query ``selector``; the replies that arrived within ``timeout`` seconds, in the
+        binary form unless the selector says ``format=json`` (`BINARY_REPLIES`).
 
         An empty list means nobody answered in time: zenoh's own "Timeout" error is not raised.
         Raises `QueryError` if a queryable replied with an error. Zenoh consolidates replies on
@@ -829,6 +847,7 @@ class Bus:
                 zenoh.handlers.Callback(on_reply, on_finalised),
                 timeout=timeout,
                 payload=payload,
+                attachment=BINARY_REPLIES,
             )
         except zenoh.ZError as exc:
             raise BusError(f"get {selector!r}: {exc}") from exc

@@ -104,14 +104,16 @@ async def test_a_plain_zenoh_session_reads_the_encoding_of_a_put_and_of_a_reply(
                 answering.cancel()
             sample = replies[0].ok
             assert sample is not None, "the reply was an error"
-            assert str(sample.encoding) == documented("control", "Stop", 1)
+            # a plain query gets the JSON form, which a generic tool prints
+            assert str(sample.encoding) == "application/json;coopsense/control/Stop/v1"
+            assert json.loads(sample.payload.to_bytes())["reason"] == "over"
         sub.undeclare()  # type: ignore[no-untyped-call]  # zenoh's stubs leave it untyped
     finally:
         plain.close()  # type: ignore[no-untyped-call]
 
 
 @pytest.mark.asyncio
-async def test_a_query_asking_format_json_gets_the_message_as_plain_json(
+async def test_a_plain_query_gets_json_and_ours_or_one_asking_format_binary_the_binary_form(
     router_endpoint: str,
 ) -> None:
     reply = MapReply(
@@ -138,7 +140,11 @@ async def test_a_query_asking_format_json_gets_the_message_as_plain_json(
                 got = await asyncio.wait_for(
                     _first_reply(plain, "enc/agent/3/map?format=json"), WAIT
                 )
-                binary = await asyncio.wait_for(_first_reply(plain, "enc/agent/3/map"), WAIT)
+                plain_get = await asyncio.wait_for(_first_reply(plain, "enc/agent/3/map"), WAIT)
+                binary = await asyncio.wait_for(
+                    _first_reply(plain, "enc/agent/3/map?format=binary"), WAIT
+                )
+                ours = await bus.get("enc/agent/3/map", timeout=WAIT)
             finally:
                 answering.cancel()
     finally:
@@ -159,8 +165,12 @@ async def test_a_query_asking_format_json_gets_the_message_as_plain_json(
         "known": [[1.0, 0.0]],
         "shapes": {"estimate": [1, 2], "confidence": [1, 2], "known": [1, 2]},
     }
-    assert str(binary.encoding) == documented("control", "MapReply", 1)  # no parameter: ours
+    # no parameter: the same JSON, as zenoh's z_get prints it
+    assert str(plain_get.encoding) == str(got.encoding)
+    assert plain_get.payload.to_bytes() == got.payload.to_bytes()
+    assert str(binary.encoding) == documented("control", "MapReply", 1)
     assert binary.payload.to_bytes() == encode(reply)
+    assert [r.payload for r in ours] == [encode(reply)]  # our own parts read the binary form
 
 
 async def _first_reply(plain: zenoh.Session, selector: str) -> zenoh.Sample:
