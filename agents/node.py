@@ -21,6 +21,7 @@ import contextlib
 import io
 import zipfile
 from collections import Counter
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from enum import Enum
 from typing import Any
@@ -40,7 +41,7 @@ from coopsense.agents.user_filter import GuardedFilter
 from coopsense.protocol.frames import Beacon, ControlMsg, RoundFrame, TickMsg, WireMessage
 from coopsense.protocol.messages import MapReply, f64
 from coopsense.protocol.scenario import Scenario
-from coopsense.protocol.user_arrays import pack, unpack
+from coopsense.protocol.user_arrays import Section, pack, unpack
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -395,23 +396,27 @@ class SensorNode:
     def _user_beacons(self, tick: int, beacons: list[Beacon], nbrs: IntArray) -> None:
         """Give each user filter its part of every neighbour's beacon, in id order, then
         N_i(t)."""
-        for b in beacons:
-            sections = unpack(b.blocks)
-            for slot, user in enumerate(self.users):
-                if slot in sections:
-                    user.heard_beacon(b.sender, sections[slot])
+        self._hand_out(beacons, GuardedFilter.heard_beacon)
         for user in self.users:
             user.begin_tick(tick, nbrs)
 
     def _user_round(self, frames: list[RoundFrame]) -> None:
         """Give each user filter its section of every neighbour's frame, in id order."""
-        for f in frames:
-            sections = unpack(f.blocks)
-            for slot, user in enumerate(self.users):
-                if slot in sections:
-                    user.receive(f.sender, sections[slot])
+        self._hand_out(frames, GuardedFilter.receive)
         for user in self.users:
             user.end_round(self.tick, self.round)
+
+    def _hand_out(
+        self,
+        messages: Sequence[Beacon | RoundFrame],
+        give: Callable[[GuardedFilter, int, Section], None],
+    ) -> None:
+        """`give` each user filter its section of every message (senders in id order)."""
+        for m in messages:
+            sections = unpack(m.blocks)
+            for slot, user in enumerate(self.users):
+                if slot in sections:
+                    give(user, m.ident, sections[slot])
 
     def _ratio_round(
         self, st: _TickState, ratio: RatioConsensus, frames: list[RoundFrame], rows: list[int]

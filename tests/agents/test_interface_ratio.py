@@ -13,45 +13,23 @@ import coopsense
 from coopsense.agents import interface_ratio
 from coopsense.agents.filter_loader import load_filter
 from coopsense.agents.interface_ratio import RatioFilter, RatioNormalFilter
-from coopsense.broker_sim.lockstep import run_lockstep_inprocess
+from tests.agents import interface_support
 
 FILE = Path(interface_ratio.__file__).resolve()
 AS_USER = {"RatioFilter": "ratio-weighted", "RatioNormalFilter": "ratio-normal"}
 
 
 def scenario(ticks: int, loss: float) -> coopsense.Scenario:
-    return coopsense.Scenario.model_validate(
-        {
-            "seed": 3,
-            "ticks": ticks,
-            "sensors": {"count": 7},
-            "radio": {"loss": {"model": "bernoulli", "p": loss}},
-            "consensus": {
-                "maps": ["ratio"],
-                "user_filters": [f"{FILE}:{name}" for name in AS_USER],
-            },
-        }
-    )
+    return interface_support.scenario(3, ticks, loss, ["ratio"], FILE, list(AS_USER))
 
 
 @pytest.mark.parametrize("loss", [0.0, 0.3])
 def test_in_the_reference_it_equals_the_vectorised_built_in(loss: float) -> None:
-    ref = coopsense.simulate(scenario(60, loss))
-    for user, built_in in AS_USER.items():
-        assert np.isfinite(ref.maps[built_in]).any()  # the filter made a map to compare
-        assert np.array_equal(ref.maps[user], ref.maps[built_in], equal_nan=True)
+    interface_support.equal_in_the_reference(scenario(60, loss), AS_USER)
 
 
 def test_in_the_nodes_it_equals_the_built_in_under_loss() -> None:
-    sc = scenario(15, 0.3)
-    nodes, _, radio = run_lockstep_inprocess(sc, sc.ticks or 0, hosts=2)
-    assert sum(radio.dropped.values()) > 0  # the loss decided something
-    for node in nodes:
-        maps = node.maps()
-        assert node.counts["frames-in"] > 0
-        for user, built_in in AS_USER.items():
-            assert np.isfinite(maps[built_in][0]).any()
-            assert np.array_equal(maps[user][0], maps[built_in][0], equal_nan=True)
+    interface_support.equal_in_the_nodes(scenario(15, 0.3), AS_USER)
 
 
 def test_a_sensor_with_no_mass_still_sends_its_degree_for_the_metropolis_weights() -> None:
