@@ -564,10 +564,7 @@ def swarm_mass_error(
     share created, shows here; the local books cannot see it.
     """
     every = [*links.items(), *((i, lb) for i, _, lb in crashed)]
-    credited: dict[tuple[int, int, int], float] = {}
-    for i, book in every:
-        for j, epoch, z in [*book["into"], *book["closed"], *book.get("forgot_in", ())]:
-            credited[(int(j), i, int(epoch))] = z
+    credited = _credited(every)
     in_flight = 0.0
     for j, book in every:
         for i, epoch, sent in [*book["out"], *book["closing"], *book.get("forgot_out", ())]:
@@ -576,6 +573,35 @@ def swarm_mass_error(
     total_in = sum(_taken_in(b) for b in ledgers)
     balance = sum(b["held_z"] for b in ledgers) + in_flight
     return abs(balance - total_in) / total_in if total_in > 0 else 0.0
+
+
+def stranded_mass(
+    books: dict[int, Books],
+    links: dict[int, LinkBooks],
+    crashed: Sequence[tuple[int, Books, LinkBooks]] = (),
+) -> float:
+    """What the links forgotten on a restart carried uncredited (sent less credited, as
+    `swarm_mass_error` counts it), relative to what the whole swarm took in: stranded for
+    good, since neither end will ever take it back."""
+    every = [*links.items(), *((i, lb) for i, _, lb in crashed)]
+    credited = _credited(every)
+    stranded = sum(
+        sent - credited.get((j, int(i), int(epoch)), 0.0)
+        for j, book in every
+        for i, epoch, sent in book.get("forgot_out", ())
+    )
+    total_in = sum(_taken_in(b) for b in [*books.values(), *(b for _, b, _ in crashed)])
+    return stranded / total_in if total_in > 0 else 0.0
+
+
+def _credited(every: list[tuple[int, LinkBooks]]) -> dict[tuple[int, int, int], float]:
+    """(sender, receiver, epoch) -> what the receiver credited on that link, from every
+    receiver's link books."""
+    credited: dict[tuple[int, int, int], float] = {}
+    for i, book in every:
+        for j, epoch, z in [*book["into"], *book["closed"], *book.get("forgot_in", ())]:
+            credited[(int(j), i, int(epoch))] = z
+    return credited
 
 
 def _taken_in(book: Books) -> float:

@@ -29,7 +29,12 @@ from numpy.typing import NDArray
 
 from coopsense.agents.coverage import mission_ticks
 from coopsense.agents.fusion import scenario_maps
-from coopsense.agents.streaming import lost_mass, restored_mass, swarm_mass_error
+from coopsense.agents.streaming import (
+    lost_mass,
+    restored_mass,
+    stranded_mass,
+    swarm_mass_error,
+)
 from coopsense.cli.mission.secrets import make_tls, write_users
 from coopsense.cli.mission.supervisor import MissionFailedError, RestartIntensity, Supervisor
 from coopsense.protocol.access import ADMIN, BROKER, AccessPlan, router_settings
@@ -109,6 +114,12 @@ class EmulatorResult:
         swarm injected (`agents.streaming.lost_mass`)."""
         books = {i: b for i, b in enumerate(self.sensor_books) if b}
         return lost_mass(books, self.crashed_books())
+
+    def stranded_mass(self) -> float:
+        """What the links forgotten on restarts carried uncredited, as a share of what the
+        swarm took in (`agents.streaming.stranded_mass`)."""
+        books = {i: b for i, b in enumerate(self.sensor_books) if b}
+        return stranded_mass(books, self.sensor_links, self.crashed_books())
 
     def restored_mass(self) -> float:
         """The information restarted sensors took back from their checkpoints, as a share of

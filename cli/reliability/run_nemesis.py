@@ -215,7 +215,8 @@ def _books(result: EmulatorResult, sent: list[dict[str, Any]]) -> Verdict:
     return Verdict(
         "books error (lost with the killed)",
         f"{error:.1e} ({lost:.1%} held by the {crashed} killed at their crash, {restored:.1%} "
-        "restored from their checkpoints)",
+        f"restored from their checkpoints, {result.stranded_mass():.1%} stranded on the links "
+        "with them)",
         error < BOOKS_BOUND,
     )
 

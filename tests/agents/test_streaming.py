@@ -10,6 +10,7 @@ from coopsense.agents.streaming import (
     epoch_of,
     lost_mass,
     restored_mass,
+    stranded_mass,
     swarm_mass_error,
 )
 from coopsense.protocol.frames import RoundFrame
@@ -222,6 +223,9 @@ def test_the_books_balance_over_a_crash_and_a_restart_once_the_crashed_mass_coun
     injected = sum(b["injected_z"] for b in books.values()) + crashed[0][1]["injected_z"]
     assert np.isclose(lost_mass(books, crashed), held / injected)
     assert 0 < lost_mass(books, crashed) < 1
+    # what was in flight with the old incarnation was stranded when its links were forgotten
+    assert 0 < stranded_mass(books, links, crashed) < 1
+    assert stranded_mass({}, {s.me: s.link_books() for s in swarm(3)}) == 0.0
 
 
 def crash_and_restart(
