@@ -98,6 +98,9 @@ class SensorHost:
         self.outbox: list[tuple[int, WireMessage]] = []
         self._flush_due = False
         self.world = bus.watch_liveliness(self.keys.alive("world", 0))
+        # the sensors' tokens: one that goes is not sent to any more (`SensorNode.neighbour_gone`)
+        self.sensor_tokens = bus.watch_liveliness(self.keys.alive("sensor", "*"), history=False)
+        self._token_prefix = self.keys.alive("sensor", "")
         self.world_seen = False
         self.world_gone_at: float | None = None  # when its token went, if it has
         self.last_tick = mission_ticks(scenario) - 1
@@ -295,6 +298,7 @@ class SensorHost:
                     for item in wait.result():
                         self._on_item(item)
                     wait = asyncio.create_task(self.inbox.get_batch())
+                self._on_sensor_tokens()
                 await self._apply_due()
                 self._checkpoint_due()
                 self._say_if_waiting()
@@ -313,6 +317,16 @@ class SensorHost:
         self.inbox.close()
         self.stats_queries.close()
         self.world.close()
+        self.sensor_tokens.close()
+
+    def _on_sensor_tokens(self) -> None:
+        """Tell every actor here of each sensor whose token went."""
+        for event in self.sensor_tokens.get_nowait_all():
+            ident = event.key.removeprefix(self._token_prefix)
+            if event.alive or not ident.isdigit():
+                continue
+            for actor in self.actors.values():
+                actor.node.neighbour_gone(int(ident))
 
     async def _serve_stats(self) -> None:
         query: IncomingQuery

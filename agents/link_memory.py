@@ -40,6 +40,13 @@ class LinkMemory:
         self.beacon_p[rows, cols] = p
         self.beacon_tick[rows, cols] = t
 
+    def gone(self, cols: IntArray) -> None:
+        """The sensors `cols` are gone (their token went: crashed, frozen): forget when they
+        were heard, so that no hold keeps them among the receivers and no late beacon in the
+        flock; a beacon heard from one again brings it back."""
+        self.last_heard[:, cols] = NEVER
+        self.beacon_tick[:, cols] = NEVER
+
     def guess(self, t: int, dt: float) -> FloatArray:
         """(rows, n, dims): where each sensor's last beacon, dead-reckoned, puts it at tick t."""
         return self.beacon_q + self.beacon_p * (dt * (t - self.beacon_tick))[..., None]

@@ -225,6 +225,16 @@ class SensorNode:
             out.append(f)
         return out
 
+    def neighbour_gone(self, j: int) -> None:
+        """Sensor j's liveliness token went (it crashed, froze or lost its router): from the
+        next tick on, send it nothing until its beacon is heard again. Held among the
+        receivers over its missed beacons (`LinkMemory.receivers`), it would be pushed a share
+        of every pushed cell each round that no one credits: stranded once its next
+        incarnation's links start afresh. The tick under way keeps its receivers."""
+        if j != self.id and 0 <= j < self.memory.last_heard.shape[1]:
+            self.memory.gone(np.array([j], dtype=np.int64))
+            self.counts["neighbours-gone"] += 1
+
     def checkpoint(self) -> bytes:
         """What a restart restores (`restore`), as npz: every per-tick filter's temporal fusion
         and the streaming filter's mass (a restart counts it anew rather than lose the sensor's

@@ -117,8 +117,9 @@ def kill_a_fifth() -> Check:
     check = Check(
         "kill 20% of the sensors",
         "sensors 2 and 7 of 10 crash-stop at tick 60 of 150 (lockstep)",
-        "survivors stay connected; the swarm sees each loss within 1 s; every survivor's map "
-        "RMSE at most 1.25x the fault-free run's (same seed)",
+        "survivors stay connected; the swarm sees each loss within 1 s, and every survivor "
+        "is told of it (the token's going: it sends the killed nothing more); every survivor's "
+        "map RMSE at most 1.25x the fault-free run's (same seed)",
     )
     sc = scenario(150, consensus={"quiet_ticks": 20})
     killed = [2, 7]
@@ -134,12 +135,16 @@ def kill_a_fifth() -> Check:
     q = result.trajectory[-1][survivors]
     shape = metrics.formation(q, result.leader[-1], sc.sensors.comm_range, sc.lattice_distance)
     frames = result.radio.sent
+    told = sum(int(result.sensor_counts[i].get("neighbours-gone", 0)) for i in survivors)
     check.measured = {
         "alive at the end": len(result.alive_at_end),
         "frames sent by the killed / by a survivor (median)": (
             f"{int(frames[killed].max())} / {int(np.median(frames[survivors]))}"
         ),
         "loss seen after (s)": round(noticed, 3),
+        "losses survivors were told of / killed x survivors": (
+            f"{told} / {len(killed) * len(survivors)}"
+        ),
         "survivors' largest component": shape.largest_component,
         "worst survivor RMSE / fault-free": round(float(ratio.max()), 4),
     }
@@ -149,6 +154,7 @@ def kill_a_fifth() -> Check:
         and frames[killed].max() < 0.5 * np.median(frames[survivors])
     )
     check.held = noticed <= 1.0 and shape.largest_component == 1.0 and ratio.max() <= RMSE_BOUND
+    check.held &= told >= len(killed) * len(survivors)
     return check
 
 

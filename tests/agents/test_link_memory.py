@@ -53,3 +53,14 @@ def test_over_a_lossy_link_a_lost_beacon_is_held_for_the_hold_ticks() -> None:
     mem.last_missed[0, 1] = 5  # a frame of its was lost at tick 5
     held = [chosen(mem, t, realtime=False) for t in range(6, 6 + HOLD)]
     assert held == [True, True, False]  # last heard at 5: kept while 5 >= t - HOLD + 1
+
+
+def test_a_sensor_whose_token_went_is_not_held_until_its_beacon_comes_again() -> None:
+    mem = memory_heard_at(5)
+    mem.last_missed[0, 1] = 5  # lossy lately, as a crash looks from here: held...
+    assert chosen(mem, 6, realtime=True)
+    mem.gone(np.array([1]))  # ... but its token went: it is not
+    assert not chosen(mem, 6, realtime=False)
+    assert not chosen(mem, 6, realtime=True)
+    mem.note_beacons(7, np.array([0]), np.array([1]), np.array([[1.0, 0.0]]), np.zeros((1, 2)))
+    assert chosen(mem, 7, realtime=False)  # a new incarnation's beacon brings it back

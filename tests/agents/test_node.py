@@ -350,3 +350,16 @@ def test_a_user_filter_that_fails_mid_mission_is_counted_and_the_sensor_goes_on(
         # 3 estimates (2 maps() here, 1 above); ticks 2-3: 10 frames not sent
         assert node.counts["user-frame-invalid/Raises"] == 10
         assert node.counts["user-filter-error/Raises"] >= 4 + 2 + 2 + (10 if heard else 0)
+
+
+def test_a_neighbour_whose_token_went_is_forgotten_and_no_id_can_crash_the_node() -> None:
+    node = SensorNode(small(), 0)
+    node.on_tick(tick_msg(0))
+    node.on_bundle(0, 0, [beacon_from(1, 0, incarnation=0)])
+    assert node.memory.last_heard[0, 1] == 0
+    for odd in (0, -1, 10**6):  # itself, and ids no sensor has: nothing to do
+        node.neighbour_gone(odd)
+    assert node.counts["neighbours-gone"] == 0
+    node.neighbour_gone(1)
+    assert node.memory.last_heard[0, 1] < 0
+    assert node.counts["neighbours-gone"] == 1
