@@ -41,6 +41,7 @@ from coopsense.protocol.frames import Batch, ControlMsg, Delivery, TickMsg, Wire
 from coopsense.protocol.inbound import RejectLog, SharedFrames, accept
 from coopsense.protocol.keys import KeyError_, Keys, spec_of
 from coopsense.protocol.lifecycle import (
+    Departures,
     Link,
     StatedFailure,
     Waiting,
@@ -100,7 +101,7 @@ class SensorHost:
         self.world = bus.watch_liveliness(self.keys.alive("world", 0))
         # the sensors' tokens: one that goes is not sent to any more (`SensorNode.neighbour_gone`)
         self.sensor_tokens = bus.watch_liveliness(self.keys.alive("sensor", "*"), history=False)
-        self._token_prefix = self.keys.alive("sensor", "")
+        self.departures = Departures()  # tokens gone, not yet taken for their sensors' going
         self.world_seen = False
         self.world_gone_at: float | None = None  # when its token went, if it has
         self.last_tick = mission_ticks(scenario) - 1
@@ -320,13 +321,15 @@ class SensorHost:
         self.sensor_tokens.close()
 
     def _on_sensor_tokens(self) -> None:
-        """Tell every actor here of each sensor whose token went."""
-        for event in self.sensor_tokens.get_nowait_all():
-            ident = event.key.removeprefix(self._token_prefix)
-            if event.alive or not ident.isdigit():
+        """Tell every actor here of each sensor whose token went, once its going is settled
+        (`Departures`: not while this process's own link to the router is down)."""
+        events = self.sensor_tokens.get_nowait_all()
+        prefix = self.keys.alive("sensor", "")
+        for who, alive in self.departures.changes(events, prefix, self.link, time.monotonic()):
+            if alive or not who.isdigit():
                 continue
             for actor in self.actors.values():
-                actor.node.neighbour_gone(int(ident))
+                actor.node.neighbour_gone(int(who))
 
     async def _serve_stats(self) -> None:
         query: IncomingQuery

@@ -31,7 +31,6 @@ from collections.abc import Callable, Mapping, Sequence
 import numpy as np
 
 from coopsense.broker_sim.radio_model import RadioModel
-from coopsense.broker_sim.world_model import Departures
 from coopsense.protocol.bus import (
     Bus,
     InboxClosed,
@@ -46,7 +45,7 @@ from coopsense.protocol.fault_schedule import FaultSchedule, when
 from coopsense.protocol.frames import Batch, Beacon, RoundFrame, deliveries
 from coopsense.protocol.inbound import RejectLog, accept
 from coopsense.protocol.keys import KeyError_, Keys, ids_of
-from coopsense.protocol.lifecycle import Link, acknowledge, presence
+from coopsense.protocol.lifecycle import Departures, Link, acknowledge, presence
 from coopsense.protocol.messages import Fault, FaultAck, RadioStats, WorldState
 from coopsense.protocol.scenario import Scenario
 

@@ -25,7 +25,7 @@ import time
 
 import numpy as np
 
-from coopsense.broker_sim.world_model import Departures, WorldModel
+from coopsense.broker_sim.world_model import WorldModel
 from coopsense.protocol.bus import (
     Bus,
     InboxClosed,
@@ -39,7 +39,14 @@ from coopsense.protocol.codec import encode
 from coopsense.protocol.frames import Batch, ControlMsg, batch
 from coopsense.protocol.inbound import RejectLog, accept
 from coopsense.protocol.keys import KeyError_, Keys, ids_of, spec_of
-from coopsense.protocol.lifecycle import Link, StatedFailure, Waiting, acknowledge, presence
+from coopsense.protocol.lifecycle import (
+    Departures,
+    Link,
+    StatedFailure,
+    Waiting,
+    acknowledge,
+    presence,
+)
 from coopsense.protocol.messages import Fault, FaultAck, HistoryReply, WorldState, f64, i32
 from coopsense.protocol.scenario import Scenario
 

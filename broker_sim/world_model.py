@@ -17,8 +17,7 @@ start).
 from __future__ import annotations
 
 from collections import Counter
-from collections.abc import Callable, Sequence
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -29,12 +28,8 @@ from coopsense.broker_sim.sensing import Sensing
 from coopsense.protocol.fault_schedule import FaultSchedule, when
 from coopsense.protocol.frames import ControlMsg, TickMsg
 from coopsense.protocol.keys import spec_of
-from coopsense.protocol.lifecycle import Link
 from coopsense.protocol.messages import Fault, FaultAck, ReadingsMsg, WorldState, f64, i32
 from coopsense.protocol.scenario import Scenario
-
-if TYPE_CHECKING:  # the events' type only: the model itself does no I/O
-    from coopsense.protocol.bus import LivelinessEvent
 
 FloatArray = NDArray[np.float64]
 
@@ -194,45 +189,3 @@ class WorldModel:
     def _note(self, what: str, sensor: int, wall: float) -> None:
         """A sensor's token went or came: logged with the faults, as what the swarm saw."""
         self.faults.append({"tick": self.tick, "wall": wall, "kind": what, "sensors": [sensor]})
-
-
-class Departures:
-    """Tokens gone but not yet taken for their parts' going, for a shell that tells its model
-    only of real departures: a token also goes when the shell's own link to the router breaks
-    (the router killed, restarted), and comes back, the same part, once the link is back.
-
-    `went` and `came` as the tokens go and come; `due(settled)` gives, sorted, those gone for
-    good, `settled(lost_at)` saying whether a loss at that time is (`Link.settled`)."""
-
-    def __init__(self) -> None:
-        self.lost: dict[str, float] = {}  # who -> when its token went
-
-    def went(self, who: str, now: float) -> None:
-        self.lost.setdefault(who, now)
-
-    def came(self, who: str) -> bool:
-        """The token is back; True if its loss was pending (its part never went)."""
-        return self.lost.pop(who, None) is not None
-
-    def due(self, settled: Callable[[float], bool]) -> list[str]:
-        gone = sorted(who for who, at in self.lost.items() if settled(at))
-        for who in gone:
-            del self.lost[who]
-        return gone
-
-    def changes(
-        self, events: Sequence[LivelinessEvent], prefix: str, link: Link, now: float
-    ) -> list[tuple[str, bool]]:
-        """What liveliness events under `prefix` mean for the parts, in order: (who, True) for
-        a token that came, its part alive again at once; (who, False) for one that went, only
-        once `link.settled` says so (now, or at a later call)."""
-        out: list[tuple[str, bool]] = []
-        for event in events:
-            who = event.key.removeprefix(prefix)
-            if event.alive:
-                self.came(who)
-                out.append((who, True))
-            else:
-                self.went(who, now)
-        gone = self.due(lambda lost_at: link.settled(lost_at, now))
-        return out + [(who, False) for who in gone]

@@ -11,10 +11,10 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-from collections.abc import AsyncIterator, Coroutine, Sequence
+from collections.abc import AsyncIterator, Callable, Coroutine, Sequence
 from typing import Any, Protocol
 
-from coopsense.protocol.bus import Bus, Token
+from coopsense.protocol.bus import Bus, LivelinessEvent, Token
 from coopsense.protocol.codec import encode
 from coopsense.protocol.keys import Keys
 from coopsense.protocol.messages import FaultAck
@@ -89,6 +89,48 @@ class Link:
         if self.since <= lost_at:
             return now - lost_at >= settle
         return now - self.since >= max(REJOIN, settle)
+
+
+class Departures:
+    """Tokens gone but not yet taken for their parts' going, for a shell that tells its model
+    only of real departures: a token also goes when the shell's own link to the router breaks
+    (the router killed, restarted), and comes back, the same part, once the link is back.
+
+    `went` and `came` as the tokens go and come; `due(settled)` gives, sorted, those gone for
+    good, `settled(lost_at)` saying whether a loss at that time is (`Link.settled`)."""
+
+    def __init__(self) -> None:
+        self.lost: dict[str, float] = {}  # who -> when its token went
+
+    def went(self, who: str, now: float) -> None:
+        self.lost.setdefault(who, now)
+
+    def came(self, who: str) -> bool:
+        """The token is back; True if its loss was pending (its part never went)."""
+        return self.lost.pop(who, None) is not None
+
+    def due(self, settled: Callable[[float], bool]) -> list[str]:
+        gone = sorted(who for who, at in self.lost.items() if settled(at))
+        for who in gone:
+            del self.lost[who]
+        return gone
+
+    def changes(
+        self, events: Sequence[LivelinessEvent], prefix: str, link: Link, now: float
+    ) -> list[tuple[str, bool]]:
+        """What liveliness events under `prefix` mean for the parts, in order: (who, True) for
+        a token that came, its part alive again at once; (who, False) for one that went, only
+        once `link.settled` says so (now, or at a later call)."""
+        out: list[tuple[str, bool]] = []
+        for event in events:
+            who = event.key.removeprefix(prefix)
+            if event.alive:
+                self.came(who)
+                out.append((who, True))
+            else:
+                self.went(who, now)
+        gone = self.due(lambda lost_at: link.settled(lost_at, now))
+        return out + [(who, False) for who in gone]
 
 
 class Part(Protocol):

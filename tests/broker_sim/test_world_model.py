@@ -3,7 +3,7 @@
 
 from __future__ import annotations
 
-from coopsense.broker_sim.world_model import Departures, WorldModel
+from coopsense.broker_sim.world_model import WorldModel
 from coopsense.protocol.messages import Fault
 from coopsense.protocol.scenario import Scenario
 
@@ -151,14 +151,3 @@ def test_a_fault_that_is_not_the_worlds_is_answered_and_logged_at_its_tick() -> 
     assert model.apply_due(0.0) == [loss]
     assert model.live.all()
     assert kinds(model) == [("loss", [], 3)]
-
-
-def test_departures_give_only_the_tokens_that_stayed_away_once_settled() -> None:
-    away = Departures()
-    for who in ("sensor/0", "sensor/1", "host/0-1"):
-        away.went(who, now=10.0)
-    assert away.due(lambda _lost_at: False) == []  # the link is down: nobody is gone yet
-    assert away.came("sensor/1")  # back with the link: it never went
-    assert not away.came("sensor/1")
-    assert away.due(lambda lost_at: lost_at <= 10.0) == ["host/0-1", "sensor/0"]
-    assert away.due(lambda _lost_at: True) == []

@@ -5,7 +5,15 @@ import logging
 
 import pytest
 
-from coopsense.protocol.lifecycle import REJOIN, SETTLE, Link, Waiting, causes, run_parts
+from coopsense.protocol.lifecycle import (
+    REJOIN,
+    SETTLE,
+    Departures,
+    Link,
+    Waiting,
+    causes,
+    run_parts,
+)
 from tests.conftest import OpenClient
 
 
@@ -94,3 +102,14 @@ def test_another_router_is_a_break_even_if_no_look_saw_the_link_down() -> None:
     assert link.observe(frozenset({"r2"}), 3.0)
     assert link.since == 3.0
     assert not link.observe(frozenset({"r2"}), 4.0)
+
+
+def test_departures_give_only_the_tokens_that_stayed_away_once_settled() -> None:
+    away = Departures()
+    for who in ("sensor/0", "sensor/1", "host/0-1"):
+        away.went(who, now=10.0)
+    assert away.due(lambda _lost_at: False) == []  # the link is down: nobody is gone yet
+    assert away.came("sensor/1")  # back with the link: it never went
+    assert not away.came("sensor/1")
+    assert away.due(lambda lost_at: lost_at <= 10.0) == ["host/0-1", "sensor/0"]
+    assert away.due(lambda _lost_at: True) == []
