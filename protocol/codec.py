@@ -45,7 +45,6 @@ from coopsense.protocol.messages import (
     Fault,
     FaultAck,
     Message,
-    ReadingsMsg,
     Recorded,
     Stop,
     WorldState,
@@ -64,10 +63,11 @@ _DOC_MEMBERS = frozenset({"message", "version", "shapes"})
 assert all(_DOC_MEMBERS.isdisjoint(m.model_fields) for m in ALL_MESSAGES)
 
 # What is put on the bus travels as JSON: a generic tool (zenoh's z_sub) shows it, and a sensor
-# in another language reads and writes it with the JSON it has. Query replies stay binary.
-PUBLISHED: frozenset[type[Message]] = frozenset(
-    {WorldState, ReadingsMsg, Stop, Fault, FaultAck, Recorded}
-)
+# in another language reads and writes it with the JSON it has. Query replies go binary to our
+# parts (protocol.bus.BINARY_REPLIES). The fusion centre's readings, every sensor's every tick,
+# stay binary too: as JSON they doubled (20.6 -> 38.7 kB a tick) and cost the world 1.6 ms a
+# tick, 3-6% of a lockstep mission's ticks per second; a tool reads them with the codec.
+PUBLISHED: frozenset[type[Message]] = frozenset({WorldState, Stop, Fault, FaultAck, Recorded})
 
 
 def encode(msg: Message) -> bytes:

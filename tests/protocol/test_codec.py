@@ -584,7 +584,6 @@ def test_what_is_published_travels_as_json_and_query_replies_in_the_binary_form(
         assert encode(msg) == want, cls.__name__
     assert {m.__name__ for m in PUBLISHED} == {
         "WorldState",
-        "ReadingsMsg",
         "Stop",
         "Fault",
         "FaultAck",
