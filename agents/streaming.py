@@ -569,7 +569,7 @@ def swarm_mass_error(
     for j, book in every:
         for i, epoch, sent in [*book["out"], *book["closing"], *book.get("forgot_out", ())]:
             in_flight += sent - credited.get((j, int(i), int(epoch)), 0.0)
-    ledgers = [*books.values(), *(b for _, b, _ in crashed)]
+    ledgers = _ledgers(books, crashed)
     total_in = sum(_taken_in(b) for b in ledgers)
     balance = sum(b["held_z"] for b in ledgers) + in_flight
     return abs(balance - total_in) / total_in if total_in > 0 else 0.0
@@ -590,8 +590,7 @@ def stranded_mass(
         for j, book in every
         for i, epoch, sent in book.get("forgot_out", ())
     )
-    total_in = sum(_taken_in(b) for b in [*books.values(), *(b for _, b, _ in crashed)])
-    return stranded / total_in if total_in > 0 else 0.0
+    return _share(stranded, books, crashed)
 
 
 def _credited(every: list[tuple[int, LinkBooks]]) -> dict[tuple[int, int, int], float]:
@@ -604,6 +603,21 @@ def _credited(every: list[tuple[int, LinkBooks]]) -> dict[tuple[int, int, int], 
     return credited
 
 
+def _ledgers(
+    books: dict[int, Books], crashed: Sequence[tuple[int, Books, LinkBooks]]
+) -> list[Books]:
+    """Every incarnation's books: the running sensors', then the crashed ones' at their crash."""
+    return [*books.values(), *(b for _, b, _ in crashed)]
+
+
+def _share(
+    z: float, books: dict[int, Books], crashed: Sequence[tuple[int, Books, LinkBooks]]
+) -> float:
+    """`z` relative to what the whole swarm took in (0 if nothing was)."""
+    total_in = sum(_taken_in(b) for b in _ledgers(books, crashed))
+    return z / total_in if total_in > 0 else 0.0
+
+
 def _taken_in(book: Books) -> float:
     """Information (z) a sensor put into the swarm: its readings and any restored mass."""
     return book["injected_z"] + book.get("restored_z", 0.0)
@@ -612,9 +626,7 @@ def _taken_in(book: Books) -> float:
 def lost_mass(books: dict[int, Books], crashed: Sequence[tuple[int, Books, LinkBooks]]) -> float:
     """The information (z) crashed incarnations held at their crash, relative to what the
     whole swarm took in (theirs included, restored mass too)."""
-    total_in = sum(_taken_in(b) for b in [*books.values(), *(b for _, b, _ in crashed)])
-    lost = sum(b["held_z"] for _, b, _ in crashed)
-    return lost / total_in if total_in > 0 else 0.0
+    return _share(sum(b["held_z"] for _, b, _ in crashed), books, crashed)
 
 
 def restored_mass(
@@ -622,7 +634,5 @@ def restored_mass(
 ) -> float:
     """The information (z) incarnations restored from checkpoints, relative to what the whole
     swarm took in."""
-    ledgers = [*books.values(), *(b for _, b, _ in crashed)]
-    total_in = sum(_taken_in(b) for b in ledgers)
-    restored = sum(b.get("restored_z", 0.0) for b in ledgers)
-    return restored / total_in if total_in > 0 else 0.0
+    restored = sum(b.get("restored_z", 0.0) for b in _ledgers(books, crashed))
+    return _share(restored, books, crashed)

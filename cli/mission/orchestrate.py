@@ -97,8 +97,11 @@ class EmulatorResult:
     def mass_error(self) -> float:
         """The streaming filter's swarm-wide books (`agents.streaming.swarm_mass_error`),
         the books of the sensors killed (`HostStats.crashed`) counted, their mass as lost."""
-        books = {i: b for i, b in enumerate(self.sensor_books) if b}
-        return swarm_mass_error(books, self.sensor_links, self.crashed_books())
+        return swarm_mass_error(self.running_books(), self.sensor_links, self.crashed_books())
+
+    def running_books(self) -> dict[int, dict[str, float]]:
+        """Sensor -> its streaming books at the end, for the sensors that answered."""
+        return {i: b for i, b in enumerate(self.sensor_books) if b}
 
     def crashed_books(self) -> list[tuple[int, dict[str, float], dict[str, Any]]]:
         """(sensor, books, link books) of every sensor killed in the mission, at its crash."""
@@ -112,20 +115,17 @@ class EmulatorResult:
     def lost_mass(self) -> float:
         """The information the killed sensors held at their crash, as a share of what the
         swarm injected (`agents.streaming.lost_mass`)."""
-        books = {i: b for i, b in enumerate(self.sensor_books) if b}
-        return lost_mass(books, self.crashed_books())
+        return lost_mass(self.running_books(), self.crashed_books())
 
     def stranded_mass(self) -> float:
         """What the links forgotten on restarts carried uncredited, as a share of what the
         swarm took in (`agents.streaming.stranded_mass`)."""
-        books = {i: b for i, b in enumerate(self.sensor_books) if b}
-        return stranded_mass(books, self.sensor_links, self.crashed_books())
+        return stranded_mass(self.running_books(), self.sensor_links, self.crashed_books())
 
     def restored_mass(self) -> float:
         """The information restarted sensors took back from their checkpoints, as a share of
         what the swarm took in (`agents.streaming.restored_mass`)."""
-        books = {i: b for i, b in enumerate(self.sensor_books) if b}
-        return restored_mass(books, self.crashed_books())
+        return restored_mass(self.running_books(), self.crashed_books())
 
     @property
     def ticks_per_second(self) -> float:

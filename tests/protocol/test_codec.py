@@ -224,15 +224,9 @@ def test_generated_messages_of_every_kind_round_trip_field_by_field(cls: type[Me
         back = accept(data, cls, CTX, log)  # decoded, validated and checked
         assert back is not None, dict(log.counts)
         assert type(back) is cls
-        for name in cls.model_fields:
-            want, got = getattr(msg, name), getattr(back, name)
-            if name in cls.ARRAYS:
-                assert got.dtype == cls.ARRAYS[name].np_dtype, name
-                assert got.shape == want.shape, name
-                assert got.tobytes() == want.tobytes(), name  # bit for bit: -0.0 and all
-            else:
-                assert got == want, name
-                assert json.dumps(got) == json.dumps(want), name  # floats bit for bit too
+        same_fields(msg, back)
+        for name in set(cls.model_fields) - set(cls.ARRAYS):
+            assert getattr(back, name) == getattr(msg, name), name
         assert encode_binary(back) == data
 
 
@@ -600,14 +594,7 @@ def test_every_kind_round_trips_through_its_json_form_bit_for_bit(cls: type[Mess
         log = RejectLog("t")
         back = accept(data, cls, CTX, log)  # decoded, validated and checked
         assert back is not None, dict(log.counts)
-        for name in cls.model_fields:
-            want, got = getattr(msg, name), getattr(back, name)
-            if name in cls.ARRAYS:
-                assert got.dtype == cls.ARRAYS[name].np_dtype, name
-                assert got.shape == want.shape, name
-                assert got.tobytes() == want.tobytes(), name  # bit for bit: -0.0 and all
-            else:
-                assert json.dumps(got) == json.dumps(want), name
+        same_fields(msg, back)
         assert encode_binary(back) == encode_binary(msg)  # the two forms say the same
         assert as_json(encode_binary(msg)) == data
 
@@ -748,3 +735,17 @@ def test_random_changes_to_json_forms_get_a_documented_verdict() -> None:
                 seen.update(log.counts)
     assert seen["malformed"] >= 50, seen
     assert seen["accepted"] >= 10, seen
+
+
+def same_fields(msg: Message, back: Message) -> None:
+    """`back` carries every field of `msg`: arrays of the declared dtype and shape with the very
+    bytes (-0.0 and all), scalars the same JSON (floats bit for bit too)."""
+    cls = type(msg)
+    for name in cls.model_fields:
+        want, got = getattr(msg, name), getattr(back, name)
+        if name in cls.ARRAYS:
+            assert got.dtype == cls.ARRAYS[name].np_dtype, name
+            assert got.shape == want.shape, name
+            assert got.tobytes() == want.tobytes(), name
+        else:
+            assert json.dumps(got) == json.dumps(want), name
