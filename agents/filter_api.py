@@ -9,27 +9,34 @@ beside the centralized one under the class's name. DESIGN.md §3.10 has the whol
 A tick calls, in this order (the same in the reference and in a node, so a deterministic
 filter gives the same maps in both, to the last bit in lockstep):
 
+    start(tick)                              once, the first tick this incarnation hears of
     sense(tick, cells, values, variances)    the sensor's readings (eqs 3-5)
     beacon(tick) -> (cells, arrays)          what its beacon carries (only if BEACON)
     heard_beacon(sender, cells, arrays)      each neighbour's beacon part, in id order
     begin_tick(tick, neighbours)             N_i(t): the sensors whose beacon it heard
+    links(tick, receivers)                   D_i(t): whom to send to (only if LINKS)
     for each round l = 1..L:
-        frame(tick, l) -> (cells, arrays)    what it sends: `arrays` as declared in ARRAYS
-        receive(sender, cells, arrays)       each neighbour's frame heard, senders in id order
+        frame(tick, l) -> (cells, arrays)    what it sends: `arrays` as ARRAYS, then LISTS
+        receive(sender, cells, arrays)       each frame heard (HEARS says whose), in id order
         end_round(tick, l)
     end_tick(tick)
 
-`estimate()` may be asked at any time. A method that raises, or a frame that is not as
-declared, is counted (`user-filter-error/<name>`, `user-frame-invalid/<name>`,
-`user-frame-rejected/<name>`, in the sensor's counts) and that output dropped: the sensor and
-the other filters go on.
+`estimate()` may be asked at any time. Besides, as they happen: `forget(sender)` when a
+sender's new incarnation is heard (it restarted: what the filter kept of the old one is
+stale), and in real time `skip(tick, ...)` for a tick the sensor fell too far behind to run
+and `receive_late(sender, tick, round_, ...)` for a frame of a round gone by. `state()` is
+what a checkpoint keeps, given back by `restore` to a sensor started again.
+
+A method that raises, or a frame that is not as declared, is counted
+(`user-filter-error/<name>`, `user-frame-invalid/<name>`, `user-frame-rejected/<name>`, in the
+sensor's counts) and that output dropped: the sensor and the other filters go on.
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -38,7 +45,8 @@ from coopsense.protocol.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
-Frame = tuple[NDArray[np.integer[Any]], Mapping[str, FloatArray]]
+Frame = tuple[NDArray[np.integer[Any]], Mapping[str, NDArray[Any]]]
+Arrays = Mapping[str, NDArray[Any]]  # as received: ARRAYS float64, then LISTS as declared
 
 
 class SensorFilter(ABC):
@@ -48,19 +56,37 @@ class SensorFilter(ABC):
     row per cell sent (columns 1: a 1-D array of one value per cell); a received frame is
     checked against it. `BEACON` declares, the same way, what the filter puts in the sensor's
     beacon (round 0), for what its neighbours need before the first round (the cells it
-    observes and how well, say); empty: no beacon part. Names are ASCII letters, digits and _.
+    observes and how well, say); empty: no beacon part. `LISTS` declares free-form arrays a
+    frame carries after its ARRAYS, name -> (dtype, columns), dtype "int64" or "float64", any
+    rows (whom a frame is for, sequence numbers, a protocol's own records). Names are ASCII
+    letters, digits and _.
+
+    `HEARS` says whose frames `receive` is given: "neighbours", those of N_i(t) (the sensors
+    whose beacon this tick was heard); "in_range", every frame the radio delivered this round,
+    from any sensor in range (a beacon may be lost while frames still come). With `LINKS`, the
+    filter is told D_i(t) each tick (`links`), whom its frames are for under the link rule the
+    streaming filter uses (DESIGN.md §3.4): the sensors heard lately, held over lost beacons
+    while dead-reckoning keeps them in range, and dropped once their liveliness token goes.
+
     A DETERMINISTIC filter's lockstep maps are compared with the reference's (`coopsense run`
     reports how far apart).
     """
 
     ARRAYS: ClassVar[Mapping[str, int]] = {}
+    LISTS: ClassVar[Mapping[str, tuple[str, int]]] = {}
     BEACON: ClassVar[Mapping[str, int]] = {}
+    HEARS: ClassVar[Literal["neighbours", "in_range"]] = "neighbours"
+    LINKS: ClassVar[bool] = False
     DETERMINISTIC: ClassVar[bool] = True  # a pure function of what it is fed (no clock, no RNG)
 
     def __init__(self, scenario: Scenario, sensor_id: int) -> None:
         self.scenario = scenario
         self.sensor_id = sensor_id
         self.n_cells = scenario.grid.n_cells
+
+    def start(self, tick: int) -> None:  # noqa: B027 - optional hooks
+        """The first tick this incarnation of the sensor hears of, before anything else of it
+        (0 in a mission from the start; later for a sensor started while one is under way)."""
 
     @abstractmethod
     def sense(self, tick: int, cells: IntArray, values: FloatArray, variances: FloatArray) -> None:
@@ -81,20 +107,46 @@ class SensorFilter(ABC):
     def begin_tick(self, tick: int, neighbours: IntArray) -> None:  # noqa: B027 - optional hooks
         """The tick's neighbours N_i(t) (sorted ids), heard in its beacon round."""
 
+    def links(self, tick: int, receivers: IntArray) -> None:  # noqa: B027 - optional hooks
+        """D_i(t), whom this tick's frames are for (sorted ids); called only if LINKS."""
+
     @abstractmethod
     def frame(self, tick: int, round_: int) -> Frame:
         """What this sensor sends in round `round_`: the cells it speaks of (strictly
         increasing, below the grid's cells) and one array per name of ARRAYS, one row a cell."""
 
     @abstractmethod
-    def receive(self, sender: int, cells: IntArray, arrays: Mapping[str, FloatArray]) -> None:
-        """A neighbour's frame of this round, as checked (read-only arrays)."""
+    def receive(self, sender: int, cells: IntArray, arrays: Arrays) -> None:
+        """A frame of this round, as checked (read-only arrays): from a neighbour, or with
+        HEARS "in_range" from any sensor heard."""
 
     def end_round(self, tick: int, round_: int) -> None:  # noqa: B027 - optional hooks
         """Every frame of round `round_` that came is received."""
 
     def end_tick(self, tick: int) -> None:  # noqa: B027 - optional hooks
         """The tick's last round is over."""
+
+    def skip(  # noqa: B027 - optional hooks
+        self, tick: int, cells: IntArray, values: FloatArray, variances: FloatArray
+    ) -> None:
+        """Real time: a tick this sensor fell too far behind to run, with its readings; no
+        beacon or round of it follows."""
+
+    def receive_late(  # noqa: B027 - optional hooks
+        self, sender: int, tick: int, round_: int, cells: IntArray, arrays: Arrays
+    ) -> None:
+        """Real time: a frame of round `round_` of `tick`, a round gone by, as checked; each
+        sender's in the order it sent them."""
+
+    def forget(self, sender: int) -> None:  # noqa: B027 - optional hooks
+        """`sender` restarted: its new incarnation was heard, and what it knew is gone."""
+
+    def state(self) -> Mapping[str, FloatArray]:
+        """What a checkpoint keeps of the filter (names as in ARRAYS; float64 arrays)."""
+        return {}
+
+    def restore(self, state: Mapping[str, FloatArray]) -> None:  # noqa: B027 - optional hooks
+        """A checkpoint's `state()`, given back to a sensor started again, before `start`."""
 
     @abstractmethod
     def estimate(self) -> tuple[FloatArray, FloatArray]:

@@ -9,17 +9,16 @@ from __future__ import annotations
 
 import hashlib
 import importlib.util
-import re
 import sys
 from functools import cache
 from importlib.metadata import entry_points
 from pathlib import Path
 
 from coopsense.agents.filter_api import SensorFilter
+from coopsense.agents.user_filter import NAME
 from coopsense.protocol.scenario import Scenario
 
 ENTRY_POINT_GROUP = "coopsense.filters"
-_ARRAY_NAME = re.compile(r"[A-Za-z0-9_]+")
 
 
 class FilterSpecError(ValueError):
@@ -57,16 +56,47 @@ def load_filter(spec: str) -> type[SensorFilter]:
             f"{spec.rpartition(':')[2].strip()} is not a filter: make it a subclass of "
             "coopsense.agents.filter_api.SensorFilter"
         )
+    _check_declarations(found)
+    return found
+
+
+def _check_declarations(found: type[SensorFilter]) -> None:
+    """Raise FilterSpecError unless the class's ARRAYS, BEACON, LISTS, HEARS and LINKS are
+    as `SensorFilter` says."""
     for declared in ("ARRAYS", "BEACON"):
         arrays = getattr(found, declared, None)
         if not isinstance(arrays, dict) or not all(
-            isinstance(k, str) and _ARRAY_NAME.fullmatch(k) and type(v) is int and v >= 1
-            for k, v in arrays.items()
+            _named(k) and _columns(v) for k, v in arrays.items()
         ):
             raise FilterSpecError(
                 f"its {declared} must map names (letters, digits, _) to columns >= 1"
             )
-    return found
+    lists = getattr(found, "LISTS", None)
+    if not isinstance(lists, dict) or not all(
+        _named(k) and isinstance(v, tuple) and len(v) == 2 and v[0] in _LIST_DTYPES
+        and _columns(v[1])
+        for k, v in lists.items()
+    ):  # fmt: skip
+        raise FilterSpecError(
+            'its LISTS must map names (letters, digits, _) to ("int64" or "float64", columns >= 1)'
+        )
+    if set(lists) & set(found.ARRAYS):
+        raise FilterSpecError("a name is in both its ARRAYS and its LISTS")
+    if getattr(found, "HEARS", None) not in ("neighbours", "in_range"):
+        raise FilterSpecError('its HEARS must be "neighbours" or "in_range"')
+    if type(getattr(found, "LINKS", None)) is not bool:
+        raise FilterSpecError("its LINKS must be True or False")
+
+
+_LIST_DTYPES = ("int64", "float64")
+
+
+def _named(key: object) -> bool:
+    return isinstance(key, str) and NAME.fullmatch(key) is not None
+
+
+def _columns(value: object) -> bool:
+    return type(value) is int and value >= 1
 
 
 def _module(path: str) -> object:

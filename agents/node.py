@@ -51,6 +51,7 @@ Frame = Beacon | RoundFrame
 _LATE_BEACON_TICKS = 2  # real time: how old a late beacon may be and still place a neighbour
 _FUSION_PARTS = ("weighted_num", "weighted_den", "normal_sum", "normal_count")
 _STREAM_MASS = "stream.mass"  # a checkpoint's streaming mass, (cells, 2)
+_USER = "user."  # a checkpoint's user filter state: user.<map name>.<its name>
 
 
 class Phase(Enum):
@@ -125,6 +126,8 @@ class SensorNode:
             GuardedFilter(f, scenario, sensor_id, self.counts, name)
             for f, name in zip(load_filters(scenario), cons.user_maps, strict=True)
         ]
+        self.user_links = any(user.wants_links for user in self.users)
+        self.started = False  # whether this incarnation heard of its first tick
         self.neighbours: list[int] = []
         self.incarnations: dict[int, int] = {}  # per sender: the newest incarnation heard
         self.counts["incarnation"] = incarnation  # a gauge
@@ -152,6 +155,8 @@ class SensorNode:
         self._first_tick(msg.tick)
         if self.stream is not None:
             self.stream.inject(msg.cells, msg.values, msg.variances)
+        for user in self.users:
+            user.skip(msg.tick, msg.cells, msg.values, msg.variances)
         self.counts["skipped-ticks"] += 1
 
     def _heard(self, tick: int) -> None:
@@ -164,9 +169,15 @@ class SensorNode:
 
     def _first_tick(self, tick: int) -> None:
         """The first tick this incarnation hears of: a link into it born before was not its
-        own but a previous incarnation's (`RunningSumSensor.since`)."""
+        own but a previous incarnation's (`RunningSumSensor.since`); the user filters are told
+        (`SensorFilter.start`)."""
+        if self.started:
+            return
+        self.started = True
         if self.stream is not None and self.stream.since == NEVER:
             self.stream.since = epoch_of(tick, 0)
+        for user in self.users:
+            user.start(tick)
 
     def on_bundle(self, tick: int, round_: int, frames: list[Frame]) -> list[WireMessage]:
         """The frames delivered for (tick, round); an empty list is a round nobody was heard."""
@@ -200,7 +211,7 @@ class SensorNode:
         self._stream_round(frames_in)
         state = self.current
         assert state is not None
-        return self._after_round([f for f in frames_in if f.sender in state.row_of])
+        return self._after_round([f for f in frames_in if f.sender in state.row_of], frames_in)
 
     def on_timeout(self) -> list[WireMessage]:
         """The bundle of the current phase did not come in time: go on without it."""
@@ -222,6 +233,8 @@ class SensorNode:
                 self.incarnations[f.sender] = f.incarnation
                 if self.stream is not None:
                     self.stream.forget(f.sender)
+                for user in self.users:
+                    user.forget(f.sender)
             out.append(f)
         return out
 
@@ -249,6 +262,8 @@ class SensorNode:
                 arrays[f"{name}.{part}"] = getattr(tf, part)
         if self.stream is not None:
             arrays[_STREAM_MASS] = self.stream.mass
+        for name, user in zip(self.scenario.consensus.user_maps, self.users, strict=True):
+            arrays |= {f"{_USER}{name}.{key}": value for key, value in user.state().items()}
         buffer = io.BytesIO()
         np.savez(buffer, **arrays)  # type: ignore[arg-type]
         return buffer.getvalue()
@@ -282,6 +297,7 @@ class SensorNode:
                 kept = saved["incarnation"] if "incarnation" in saved else np.array([-1])
                 incarnation = int(np.asarray(kept).ravel()[0])
                 mass = np.asarray(saved[_STREAM_MASS]) if _STREAM_MASS in saved else None
+                users = {k: np.asarray(saved[k]) for k in saved.files if k.startswith(_USER)}
         except (OSError, KeyError, EOFError, IndexError, ValueError, zipfile.BadZipFile) as err:
             raise ValueError(f"not a checkpoint of these maps: {err}") from None
         for (name, part), value in arrays.items():
@@ -294,6 +310,11 @@ class SensorNode:
             setattr(self.fusion[name], part, value.copy())
         if self.stream is not None and mass is not None:
             self.stream.restore(mass)
+        for name, user in zip(self.scenario.consensus.user_maps, self.users, strict=True):
+            prefix = f"{_USER}{name}."
+            mine = {k[len(prefix) :]: v for k, v in users.items() if k.startswith(prefix)}
+            if mine:
+                user.restore(mine)
         return tick, incarnation
 
     def resync(self) -> None:
@@ -328,7 +349,7 @@ class SensorNode:
         self.neighbours = nbrs.tolist()
         self.counts["neighbours"] = len(nbrs)  # a gauge, for `coopsense watch`
         self._note_beacons(msg.tick, beacons)
-        if self.stream is not None:
+        if self.stream is not None or self.user_links:
             self._choose_receivers(msg)
         u = self._control(msg, beacons, nbrs)
         if self.users:
@@ -387,7 +408,9 @@ class SensorNode:
         mass[0, msg.cells] = RatioConsensus.mass(msg.values, msg.variances)
         return RatioConsensus(mass, np.zeros(k, dtype=np.int64), np.array([float(k)]))
 
-    def _after_round(self, frames: list[RoundFrame]) -> list[WireMessage]:
+    def _after_round(self, frames: list[RoundFrame], heard: list[RoundFrame]) -> list[WireMessage]:
+        """The per-tick filters' round on the neighbours' `frames`; the user filters' on
+        theirs or, if they hear all in range, on every frame `heard`."""
         st = self.current
         assert st is not None
         rows = [st.row_of[f.sender] for f in frames]  # sorted by sender; all neighbours
@@ -396,7 +419,7 @@ class SensorNode:
         if st.ratio is not None:
             self._ratio_round(st, st.ratio, frames, rows)
         if self.users:
-            self._user_round(frames)
+            self._user_round(frames, heard)
         if self.round < self.rounds:
             self.round += 1
             self.counts["frames-out"] += 1
@@ -406,25 +429,33 @@ class SensorNode:
     def _user_beacons(self, tick: int, beacons: list[Beacon], nbrs: IntArray) -> None:
         """Give each user filter its part of every neighbour's beacon, in id order, then
         N_i(t)."""
-        self._hand_out(beacons, GuardedFilter.heard_beacon)
+        every = list(enumerate(self.users))
+        self._hand_out(every, beacons, GuardedFilter.heard_beacon)
         for user in self.users:
             user.begin_tick(tick, nbrs)
+            user.links(tick, self.receivers)
 
-    def _user_round(self, frames: list[RoundFrame]) -> None:
-        """Give each user filter its section of every neighbour's frame, in id order."""
-        self._hand_out(frames, GuardedFilter.receive)
+    def _user_round(self, frames: list[RoundFrame], heard: list[RoundFrame]) -> None:
+        """Give each user filter its section of every neighbour's frame, or of every frame
+        heard if it hears all in range, in id order."""
+        for in_range in (False, True):
+            users = [(k, u) for k, u in enumerate(self.users) if u.hears_in_range is in_range]
+            if users:
+                self._hand_out(users, heard if in_range else frames, GuardedFilter.receive)
         for user in self.users:
             user.end_round(self.tick, self.round)
 
     def _hand_out(
         self,
+        users: Sequence[tuple[int, GuardedFilter]],
         messages: Sequence[Beacon | RoundFrame],
         give: Callable[[GuardedFilter, int, Section], None],
     ) -> None:
-        """`give` each user filter its section of every message (senders in id order)."""
+        """`give` each of `users` (slot, filter) its section of every message (senders in
+        id order)."""
         for m in messages:
             sections = unpack(m.blocks)
-            for slot, user in enumerate(self.users):
+            for slot, user in users:
                 if slot in sections:
                     give(user, m.ident, sections[slot])
 
@@ -503,7 +534,7 @@ class SensorNode:
                 mem.last_missed[0, f.sender] = max(int(mem.last_missed[0, f.sender]), f.tick)
                 one = np.array([f.sender], dtype=np.int64)
                 mem.note_beacons(f.tick, np.zeros(1, dtype=np.int64), one, f.q[None], f.p[None])
-        if self.stream is None:
+        if self.stream is None and not self.users:
             return
         # each sender's frames in the order it sent them: the one that no longer names me
         # must not come before the ones that still did
@@ -516,9 +547,19 @@ class SensorNode:
         ]
         for k in range(max(map(len, queues), default=0)):
             batch = [q[k] for q in queues if k < len(q)]
-            before = self.stream.stale
-            self.stream.receive(batch, self.tick)
-            self.counts["late-credited"] += len(batch) - (self.stream.stale - before)
+            if self.stream is not None:
+                before = self.stream.stale
+                self.stream.receive(batch, self.tick)
+                self.counts["late-credited"] += len(batch) - (self.stream.stale - before)
+            for f in batch:
+                self._user_late(f)
+
+    def _user_late(self, f: RoundFrame) -> None:
+        """Give each user filter its section of a frame of a round gone by."""
+        sections = unpack(f.blocks)
+        for slot, user in enumerate(self.users):
+            if slot in sections:
+                user.receive_late(f.sender, f.tick, f.round, sections[slot])
 
     def _paper_round(
         self, st: _TickState, pt: _PaperTick, frames: list[RoundFrame], rows: list[int]

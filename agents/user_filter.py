@@ -10,8 +10,9 @@ the other filters go on.
 
 from __future__ import annotations
 
+import re
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
@@ -19,8 +20,9 @@ from numpy.typing import NDArray
 
 from coopsense.agents.filter_api import FloatArray, IntArray, SensorFilter
 from coopsense.protocol.scenario import Scenario
-from coopsense.protocol.user_arrays import Section, declared
+from coopsense.protocol.user_arrays import Declared, DeclaredLists, Section, declared
 
+NAME = re.compile(r"[A-Za-z0-9_]+")  # of an array, a list, a state's part
 FAILURES = ("user-filter-error", "user-frame-invalid", "user-frame-rejected")
 
 
@@ -47,7 +49,10 @@ class GuardedFilter:
         self.counts, self.name = counts, name
         self.n_cells = scenario.grid.n_cells
         self.arrays = tuple(cls.ARRAYS.items())
+        self.lists = tuple(cls.LISTS.items())
         self.beacon_arrays = tuple(cls.BEACON.items())
+        self.hears_in_range = cls.HEARS == "in_range"
+        self.wants_links = cls.LINKS
         self.filter: SensorFilter | None = None
         try:
             self.filter = cls(scenario, sensor_id)
@@ -79,8 +84,28 @@ class GuardedFilter:
         args = (_frozen(cells, np.int64), _frozen(values, np.float64))
         self._call(self._method("sense"), tick, *args, _frozen(variances, np.float64))
 
+    def start(self, tick: int) -> None:
+        self._call(self._method("start"), tick)
+
+    def skip(
+        self,
+        tick: int,
+        cells: NDArray[np.integer[Any]],
+        values: FloatArray,
+        variances: FloatArray,
+    ) -> None:
+        args = (_frozen(cells, np.int64), _frozen(values, np.float64))
+        self._call(self._method("skip"), tick, *args, _frozen(variances, np.float64))
+
     def begin_tick(self, tick: int, neighbours: IntArray) -> None:
         self._call(self._method("begin_tick"), tick, _frozen(neighbours, np.int64))
+
+    def links(self, tick: int, receivers: IntArray) -> None:
+        if self.wants_links:
+            self._call(self._method("links"), tick, _frozen(receivers, np.int64))
+
+    def forget(self, sender: int) -> None:
+        self._call(self._method("forget"), sender)
 
     def end_round(self, tick: int, round_: int) -> None:
         self._call(self._method("end_round"), tick, round_)
@@ -90,7 +115,8 @@ class GuardedFilter:
 
     def frame(self, tick: int, round_: int) -> Section | None:
         """This round's frame, checked as a receiver would (None: nothing to send)."""
-        return self._section(self._call(self._method("frame"), tick, round_), self.arrays)
+        made = self._call(self._method("frame"), tick, round_)
+        return self._section(made, self.arrays, self.lists)
 
     def beacon(self, tick: int) -> Section | None:
         """This tick's beacon part, checked as a receiver would (None: nothing to send, or a
@@ -99,44 +125,76 @@ class GuardedFilter:
             return None
         return self._section(self._call(self._method("beacon"), tick), self.beacon_arrays)
 
-    def _section(self, made: Any, arrays: tuple[tuple[str, int], ...]) -> Section | None:
-        """`made`, a filter's (cells, arrays), as a Section if it is as `arrays` declares."""
+    def _section(self, made: Any, arrays: Declared, lists: DeclaredLists = ()) -> Section | None:
+        """`made`, a filter's (cells, arrays), as a Section if it is as `arrays` and `lists`
+        declare (a list declared int64 must hold integers)."""
         if made is None:
             return None
         try:
             cells, given = made
-            section = Section(
-                _frozen(cells, np.int64),
-                {name: _frozen(given[name], np.float64) for name, _ in arrays},
-            )
-        except (TypeError, ValueError, KeyError):
+            out = {name: _frozen(given[name], np.float64) for name, _ in arrays}
+            for name, (dtype, _) in lists:
+                value = np.asarray(given[name])
+                if dtype == "int64" and value.dtype.kind not in "iu" and value.size:
+                    raise TypeError(f"{name} must hold integers")
+                out[name] = _frozen(value, np.dtype(dtype).type)
+            section = Section(_frozen(cells, np.int64), out)
+        except (TypeError, ValueError, KeyError, OverflowError):
             self._count("user-frame-invalid")
             return None
         c = section.cells
-        ok = c.ndim == 1 and declared(section, arrays)
+        ok = c.ndim == 1 and declared(section, arrays, lists)
         ok = ok and (not len(c) or (c[0] >= 0 and c[-1] < self.n_cells))
         ok = ok and bool((np.diff(c) > 0).all())
-        ok = ok and all(bool(np.isfinite(a).all()) for a in section.arrays.values())
+        ok = ok and all(
+            bool(np.isfinite(a).all()) for a in section.arrays.values() if a.dtype == np.float64
+        )
         if not ok:
             self._count("user-frame-invalid")
             return None
         return section
 
     def receive(self, sender: int, section: Section) -> None:
-        """A neighbour's section, given to the filter if it is as declared."""
-        self._give("receive", sender, section, self.arrays)
+        """A section of this round's frame, given to the filter if it is as declared."""
+        self._give("receive", (sender,), section, self.arrays, self.lists)
+
+    def receive_late(self, sender: int, tick: int, round_: int, section: Section) -> None:
+        """A section of a frame of a round gone by (real time), given if it is as declared."""
+        self._give("receive_late", (sender, tick, round_), section, self.arrays, self.lists)
 
     def heard_beacon(self, sender: int, section: Section) -> None:
         """A neighbour's beacon part, given to the filter if it is as declared."""
-        self._give("heard_beacon", sender, section, self.beacon_arrays)
+        self._give("heard_beacon", (sender,), section, self.beacon_arrays)
 
     def _give(
-        self, method: str, sender: int, section: Section, arrays: tuple[tuple[str, int], ...]
+        self,
+        method: str,
+        head: tuple[int, ...],
+        section: Section,
+        arrays: Declared,
+        lists: DeclaredLists = (),
     ) -> None:
-        if not declared(section, arrays):
+        if not declared(section, arrays, lists):
             self._count("user-frame-rejected")
             return
-        self._call(self._method(method), sender, _frozen(section.cells, np.int64), section.arrays)
+        cells = _frozen(section.cells, np.int64)
+        self._call(self._method(method), *head, cells, section.arrays)
+
+    def state(self) -> dict[str, FloatArray]:
+        """What a checkpoint keeps of the filter: its float64 arrays by name (none if its
+        `state` raises or gives anything else, counted)."""
+        got = self._call(self._method("state"))
+        try:
+            out = {k: np.array(v, dtype=np.float64) for k, v in dict(got or {}).items()}
+            if not all(isinstance(k, str) and NAME.fullmatch(k) for k in out):
+                raise TypeError("state names: letters, digits and _")
+        except (TypeError, ValueError):
+            self._count("user-filter-error")
+            return {}
+        return out
+
+    def restore(self, state: Mapping[str, FloatArray]) -> None:
+        self._call(self._method("restore"), {k: _frozen(v, np.float64) for k, v in state.items()})
 
     def estimate(self) -> tuple[FloatArray, FloatArray]:
         """(map, confidence), (C,) each; NaN and 0 if the filter cannot say."""

@@ -41,10 +41,15 @@ def _quiet(_kind: str, _data: bytes) -> None:
 
 
 def run_lockstep_inprocess(
-    scenario: Scenario, ticks: int, tally: Tally = _quiet, hosts: int = 1
+    scenario: Scenario,
+    ticks: int,
+    tally: Tally = _quiet,
+    hosts: int = 1,
+    between_ticks: Callable[[int, list[SensorNode]], None] | None = None,
 ) -> tuple[list[SensorNode], WorldModel, RadioModel]:
     """Run `ticks` ticks of the mission with the sensors in `hosts` hosts (as evenly as
-    possible); returns the nodes, the world and the radio."""
+    possible); returns the nodes, the world and the radio. `between_ticks(tick, nodes)` is
+    called before each tick: it may replace a node (a sensor started again, say)."""
     world, radio = WorldModel(scenario), RadioModel(scenario)
     n = scenario.sensors.count
     ctx = Context(
@@ -53,6 +58,8 @@ def run_lockstep_inprocess(
     nodes = [SensorNode(scenario, i) for i in range(n)]
     groups = [list(g) for g in np.array_split(np.arange(n), max(1, min(hosts, n))) if len(g)]
     for tick in range(ticks):
+        if between_ticks is not None:
+            between_ticks(tick, nodes)
         tick_msgs, state, readings = world.begin_tick()
         tally("world/state", encode(state))
         tally("fusion/readings", encode(readings))

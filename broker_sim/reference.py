@@ -34,6 +34,7 @@ from coopsense.broker_sim.heap import retain_freed_memory
 from coopsense.broker_sim.loss import LossModel
 from coopsense.broker_sim.sensing import Readings, Sensing
 from coopsense.broker_sim.stream_reference import RunningSumSwarm
+from coopsense.broker_sim.swarm_links import SwarmLinks
 from coopsense.broker_sim.user_reference import UserFilterSwarm
 from coopsense.protocol.scenario import Scenario
 
@@ -109,16 +110,15 @@ class ReferenceSimulation:
         self.ratio = "ratio" in chosen
         per_tick = [f for f in ("design1", "design2") if self.paper] + ["ratio"] * self.ratio
         self.fusion = {f: TemporalFusion(self.n * c) for f in per_tick}
-        self.stream = (
-            RunningSumSwarm(self.n, c, scenario.sensors.dims, scenario)
-            if STREAM in chosen
-            else None
-        )
+        self.stream = RunningSumSwarm(self.n, c, scenario) if STREAM in chosen else None
         # the user filters, per sensor in Python as a node runs them
         self.users = [
             UserFilterSwarm(f, scenario, name)
             for f, name in zip(load_filters(scenario), scenario.consensus.user_maps, strict=True)
         ]
+        # whom each sensor sends to: the streaming filter's links, and a LINKS user filter's
+        wants_links = self.stream is not None or any(u.wants_links for u in self.users)
+        self.links = SwarmLinks(self.n, scenario) if wants_links else None
         self.tick = 0
         self.frames_sent = 0
         self.frames_lost = 0
@@ -145,19 +145,15 @@ class ReferenceSimulation:
         heard_index = np.flatnonzero(heard) if heard is not None else np.arange(len(src))
         links = geo if heard is None else _Link(src[heard], dst[heard], geo.dist[heard])
         u = flocking_control(self.q, self.p, links.src, links.dst, q_t, p_t, self.params)
-        if self.stream is not None:
-            self.stream.begin_tick(t, self.q, self.p, links.src, links.dst, geo.src, geo.dst, sc)
-
-        for user in self.users:
-            user.begin_tick(t, readings, links.src, links.dst)
+        chosen = self._begin_links(t, readings, links, geo)
         paper = self._paper_filters(readings, links) if self.paper else None
         ratio = self._ratio_filter(readings, links) if self.ratio else None
         for round_ in range(1, sc.consensus.iterations + 1):
             # every sensor transmits to all in range; only links heard at the beacon count
             ok_geo = self._heard(t, round_, geo)
             ok = None if ok_geo is None else ok_geo[heard_index]
-            if self.stream is not None:
-                self.stream.round_on_radio(t, ok_geo, geo.src, geo.dst, round_)
+            if self.stream is not None and chosen is not None:
+                self.stream.round_on_radio(t, chosen, ok_geo, geo.src, geo.dst, round_)
             if paper is not None:
                 graph, cf = paper
                 kept_e = graph.src if ok is None else graph.src[ok[graph.link]]
@@ -169,7 +165,9 @@ class ReferenceSimulation:
                 kept_l = links.src if ok is None else links.src[ok]
                 rc.step(ok, rc.state[kept_l], degree[kept_l])
             for user in self.users:
-                user.round(t, round_, ok)
+                user.round(t, round_, ok, ok_geo, geo.src, geo.dst)
+            if chosen is not None:
+                chosen.after_round(t, ok_geo, geo.src, geo.dst)
 
         flat = readings.sensor * c + readings.cell
         if paper is not None:
@@ -187,6 +185,22 @@ class ReferenceSimulation:
 
         self.q, self.p = integrate(self.q, self.p, u, sc.dt)
         self.tick += 1
+
+    def _begin_links(
+        self, t: int, readings: Readings, links: _Link, geo: _Link
+    ) -> SwarmLinks | None:
+        """After the beacon round: choose every D_j (if a filter sends on links), relink the
+        streaming filter and begin the user filters' tick; returns the links chosen."""
+        chosen = self.links
+        if chosen is not None:
+            chosen.begin_tick(t, self.q, self.p, links.src, links.dst, geo.src, geo.dst)
+            if self.stream is not None:
+                self.stream.begin_tick(chosen)
+        told = chosen is not None and any(user.wants_links for user in self.users)
+        receivers = chosen.receivers() if told and chosen is not None else None
+        for user in self.users:
+            user.begin_tick(t, readings, links.src, links.dst, receivers)
+        return chosen
 
     def _paper_filters(self, readings: Readings, links: _Link) -> tuple[CellGraph, PaperConsensus]:
         """CF1/CF2 under both designs over the observation entries (one tick)."""

@@ -43,9 +43,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from coopsense.agents.edges import expand
-from coopsense.agents.link_memory import LinkMemory
 from coopsense.agents.push import push_cells, refresh_phase
 from coopsense.agents.streaming import epoch_of
+from coopsense.broker_sim.swarm_links import SwarmLinks, lookup
 from coopsense.protocol.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
@@ -112,7 +112,7 @@ class DeadLinks:
         self.cells: list[IntArray] = []
         self.rest: list[FloatArray] = []
         # where the frames back (receiver -> sender) and forth are among a tick's in-range
-        # pairs (`_lookup`), and the pairs they were looked up in (None: not yet)
+        # pairs (`lookup`), and the pairs they were looked up in (None: not yet)
         self._geo: tuple[IntArray, IntArray] | None = None
         self.back_at = self.forth_at = np.zeros(0, dtype=np.int64)
         self.back_in_range = self.forth_in_range = np.zeros(0, dtype=bool)
@@ -143,8 +143,8 @@ class DeadLinks:
         a tick: looked up once); whether any link has an end in range of the other."""
         if self._geo is None or self._geo[0] is not geo_src or self._geo[1] is not geo_dst:
             self._geo = geo_src, geo_dst
-            self.back_at, self.back_in_range = _lookup(geo_src, geo_dst, self.dst, self.src, n)
-            self.forth_at, self.forth_in_range = _lookup(geo_src, geo_dst, self.src, self.dst, n)
+            self.back_at, self.back_in_range = lookup(geo_src, geo_dst, self.dst, self.src, n)
+            self.forth_at, self.forth_in_range = lookup(geo_src, geo_dst, self.src, self.dst, n)
         return bool(self.back_in_range.any() or self.forth_in_range.any())
 
     def keep(self, mask: BoolArray) -> None:
@@ -160,7 +160,7 @@ class DeadLinks:
 class RunningSumSwarm:
     """Mass, running sums and per-link rho/baseline of every sensor."""
 
-    def __init__(self, n: int, n_cells: int, dims: int, scenario: Scenario) -> None:
+    def __init__(self, n: int, n_cells: int, scenario: Scenario) -> None:
         self.n, self.c = n, n_cells
         cons = scenario.consensus
         self.rounds, self.tolerance, self.refresh = (
@@ -171,12 +171,6 @@ class RunningSumSwarm:
         self.phase = refresh_phase(np.arange(n, dtype=np.int64), n_cells, self.refresh)
         self.last_pushed = np.full((n, n_cells), np.nan)  # each cell's estimate at its last push
         self.pushed = 0  # cell-pushes so far, over all sensors
-        # who heard whom lately, and where their beacons put them (rows: hearers)
-        self.memory = LinkMemory(n, n, dims)
-        self._geo_index = np.zeros(0, dtype=np.int64)
-        self._in_range = np.zeros(0, dtype=bool)
-        self._back_index = np.zeros(0, dtype=np.int64)
-        self._back_in_range = np.zeros(0, dtype=bool)
         self.mass = np.zeros((n, n_cells, 2))
         self.sigma = np.zeros((n, n_cells, 2))
         self.injected = np.zeros(2)
@@ -293,55 +287,22 @@ class RunningSumSwarm:
             self.stranded += _sequential_sum(r)
         self.closing.add(self.src.take(died), self.dst.take(died), cells, rests, self.n)
 
-    def begin_tick(
-        self,
-        t: int,
-        q: FloatArray,
-        p: FloatArray,
-        heard_src: IntArray,
-        heard_dst: IntArray,
-        geo_src: IntArray,
-        geo_dst: IntArray,
-        sc: Scenario,
-    ) -> None:
-        """After the beacon round: note who heard whom, then choose every D_j and relink.
-
-        `heard_*` are the beacon deliveries, `geo_*` every pair in range (sorted by dst, src).
-        """
-        self.memory.note_beacons(t, heard_dst, heard_src, q[heard_src], p[heard_src])
-        hearer, heard_from = self.receivers(t, q, sc)
-        self.relink(heard_from, hearer)
-        # a link held over from an earlier tick may be out of range now: never delivered
-        self._geo_index, self._in_range = _lookup(geo_src, geo_dst, self.src, self.dst, self.n)
-        # and the frames each sender j expects back from its receivers i (i -> j)
-        self._back_index, self._back_in_range = _lookup(
-            geo_src, geo_dst, self.dst, self.src, self.n
-        )
-
-    def receivers(self, t: int, q: FloatArray, sc: Scenario) -> tuple[IntArray, IntArray]:
-        """(hearer j, sender i) pairs: i is in D_j this tick (`LinkMemory.receivers`)."""
-        hold, r = sc.consensus.link_hold_ticks, sc.sensors.comm_range
-        chosen = self.memory.receivers(t, q, np.arange(self.n), hold, r, sc.dt)
-        hearer, heard_from = np.nonzero(chosen)
-        return hearer.astype(np.int64), heard_from.astype(np.int64)
+    def begin_tick(self, links: SwarmLinks) -> None:
+        """After the beacon round: relink to the links chosen for the tick."""
+        self.relink(links.dst, links.src)
 
     def round_on_radio(
         self,
         t: int,
+        links: SwarmLinks,
         ok_geo: BoolArray | None,
         geo_src: IntArray,
         geo_dst: IntArray,
         round_: int = 1,
     ) -> None:
         """One round, its frames delivered on the in-range pairs `ok_geo` says (None: all)."""
-        delivered = self._in_range if ok_geo is None else self._in_range & ok_geo[self._geo_index]
-        self.round(delivered, t * self.rounds + round_ - 1)
+        self.round(links.delivered(ok_geo), t * self.rounds + round_ - 1)
         self._handshake(epoch_of(t, round_), ok_geo, geo_src, geo_dst)
-        got = slice(None) if ok_geo is None else ok_geo
-        self.memory.last_heard[geo_dst[got], geo_src[got]] = t
-        back = self._back_in_range
-        heard_back = back if ok_geo is None else back & ok_geo[self._back_index]
-        self.memory.last_missed[self.src[~heard_back], self.dst[~heard_back]] = t
 
     def _handshake(
         self, seq: int, ok_geo: BoolArray | None, geo_src: IntArray, geo_dst: IntArray
@@ -531,15 +492,3 @@ def _rebased(f: IntArray, starts: IntArray, rows: IntArray, c: int) -> IntArray:
     """The entries (`_entries`) of row r as indices into row rows[r] of a (., c) array:
     rows[r] * c + cell (rows all 0: the cells)."""
     return f + np.repeat((rows - np.arange(len(rows))) * c, np.diff(starts))
-
-
-def _lookup(
-    geo_src: IntArray, geo_dst: IntArray, src: IntArray, dst: IntArray, n: int
-) -> tuple[IntArray, BoolArray]:
-    """Index of each pair (src, dst) among the in-range pairs (sorted by dst, src), and
-    whether it is there at all."""
-    keys, want = geo_dst * n + geo_src, dst * n + src
-    if not len(keys):
-        return np.zeros(len(want), dtype=np.int64), np.zeros(len(want), dtype=bool)
-    index = np.minimum(np.searchsorted(keys, want), len(keys) - 1)
-    return index.astype(np.int64), np.asarray(keys[index] == want, dtype=bool)

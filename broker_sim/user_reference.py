@@ -2,13 +2,16 @@
 
 The reference's built-in filters are vectorised over the swarm; a user filter is not: each
 sensor has its own `GuardedFilter`, called in the order a node calls it (`agents.filter_api`),
-and fed by the reference's neighbour sets and delivery decisions, so a deterministic filter
-gives the emulator's maps in lockstep, to the last bit.
+and fed by the reference's neighbour sets, links (`broker_sim.swarm_links`) and delivery
+decisions, so a deterministic filter gives the emulator's maps in lockstep, to the last bit.
+A filter that hears all in range is given every frame delivered on a pair in range, as the
+radio delivers it to a node; one that does not, its neighbours' only.
 """
 
 from __future__ import annotations
 
 from collections import Counter
+from itertools import pairwise
 
 import numpy as np
 from numpy.typing import NDArray
@@ -17,6 +20,8 @@ from coopsense.agents.filter_api import FloatArray, IntArray, SensorFilter
 from coopsense.agents.user_filter import GuardedFilter
 from coopsense.broker_sim.sensing import Readings
 from coopsense.protocol.scenario import Scenario
+
+BoolArray = NDArray[np.bool_]
 
 
 class UserFilterSwarm:
@@ -28,12 +33,25 @@ class UserFilterSwarm:
         n = scenario.sensors.count
         self.sensors = [GuardedFilter(cls, scenario, i, self.counts, name) for i in range(n)]
         self.heard: list[tuple[IntArray, IntArray]] = []  # per sensor: (its sources, link rows)
+        self.in_range = cls.HEARS == "in_range"
+        self.wants_links = cls.LINKS
 
-    def begin_tick(self, tick: int, readings: Readings, src: IntArray, dst: IntArray) -> None:
-        """The tick's readings, every sensor's beacon part, and its beacon links (src -> dst,
-        heard at the beacon): each receiver is given its sources' parts in id order."""
+    def begin_tick(
+        self,
+        tick: int,
+        readings: Readings,
+        src: IntArray,
+        dst: IntArray,
+        receivers: list[IntArray] | None = None,
+    ) -> None:
+        """The tick's readings, every sensor's beacon part, its beacon links (src -> dst,
+        heard at the beacon) and, with LINKS, its receivers (per sensor, D_j): each receiver
+        is given its sources' parts in id order."""
         order = np.lexsort((src, dst))  # per receiver, its senders in id order
         starts = np.searchsorted(dst[order], np.arange(len(self.sensors) + 1))
+        if tick == 0:
+            for sensor in self.sensors:
+                sensor.start(tick)
         for i, sensor in enumerate(self.sensors):
             mine = readings.sensor == i
             sensor.sense(tick, readings.cell[mine], readings.value[mine], readings.variance[mine])
@@ -47,12 +65,30 @@ class UserFilterSwarm:
                 if part is not None:
                     sensor.heard_beacon(j, part)
             sensor.begin_tick(tick, src[rows])
+            if receivers is not None:
+                sensor.links(tick, receivers[i])
 
-    def round(self, tick: int, round_: int, ok: NDArray[np.bool_] | None) -> None:
-        """One round: every sensor's frame, then each one heard (`ok` per beacon link; None:
-        all) given to its receiver."""
+    def round(
+        self,
+        tick: int,
+        round_: int,
+        ok: BoolArray | None,
+        ok_geo: BoolArray | None,
+        geo_src: IntArray,
+        geo_dst: IntArray,
+    ) -> None:
+        """One round: every sensor's frame, then each one heard given to its receiver: from
+        the beacon links (`ok` per beacon link; None: all), or if the filter hears all in
+        range, from the pairs in range (`geo_*`, sorted by dst, src; `ok_geo` per pair)."""
         frames = [sensor.frame(tick, round_) for sensor in self.sensors]
-        for sensor, (sources, rows) in zip(self.sensors, self.heard, strict=True):
+        heard = self.heard
+        if self.in_range:
+            delivered = np.arange(len(geo_src)) if ok_geo is None else np.flatnonzero(ok_geo)
+            src, dst = geo_src[delivered], geo_dst[delivered]
+            starts = np.searchsorted(dst, np.arange(len(self.sensors) + 1))
+            heard = [(src[a:b], np.arange(a, b)) for a, b in pairwise(starts.tolist())]
+            ok = None  # every pair kept is one delivered
+        for sensor, (sources, rows) in zip(self.sensors, heard, strict=True):
             for j, row in zip(sources.tolist(), rows.tolist(), strict=True):
                 section = frames[j]
                 if section is not None and (ok is None or ok[row]):

@@ -245,14 +245,15 @@ class Beacon(_Moving):
             (1, "paper.cells", "<i4", 1),
             (14, "user.sections", "<i4", 3),
             (15, "user.cells", "<i4", 1),
-            (16, "user.arrays", "<i4", 2),
+            (16, "user.arrays", "<i4", 4),
             (17, "user.names", "|u1", 1),
+            (18, "user.ints", "<i8", 1),
             (20, "q", "<f8", 1),
             (21, "p", "<f8", 1),
             (22, "paper.variances", "<f8", 1),
             (70, "user.values", "<f8", 1),
         ],
-        version=2,  # 2: the user filters' section (protocol.user_arrays)
+        version=3,  # 2: the user filters' section; 3: its free arrays (protocol.user_arrays)
     )
 
     @property
@@ -302,8 +303,9 @@ class RoundFrame(WireMessage):
             (13, "stream.reclaimed_epoch", "<i8", 1),
             (14, "user.sections", "<i4", 3),  # (slot, cells, arrays)
             (15, "user.cells", "<i4", 1),
-            (16, "user.arrays", "<i4", 2),  # (name bytes, columns)
+            (16, "user.arrays", "<i4", 4),  # (name bytes, columns, rows, kind)
             (17, "user.names", "|u1", 1),
+            (18, "user.ints", "<i8", 1),
             (20, "paper.cells", "<i4", 1),
             (21, "ratio.cells", "<i4", 1),
             (40, "stream.sigma", "<f8", 2),
@@ -314,7 +316,7 @@ class RoundFrame(WireMessage):
             (60, "ratio.state", "<f8", 2),
             (70, "user.values", "<f8", 1),
         ],
-        version=2,  # 2: the user filters' section (protocol.user_arrays)
+        version=3,  # 2: the user filters' section; 3: its free arrays (protocol.user_arrays)
     )
 
     @property

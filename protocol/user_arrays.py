@@ -1,20 +1,23 @@
-"""The user filters' section of a beacon or a round frame: named float64 arrays over cells.
+"""The user filters' section of a beacon or a round frame: named arrays, over cells or free.
 
 A user filter (`agents.filter_api`) sends, each round (and in the beacon, if it declares
-BEACON arrays), the cells it speaks of and named arrays of one row per cell. A beacon or a
-round frame carries every user filter's part as one generic section of five blocks
-(docs/WIRE.md):
+BEACON arrays), the cells it speaks of and named arrays: float64 ones of one row per cell
+(its ARRAYS), and in a round frame free-form ones of any rows, float64 or int64 (its LISTS:
+receivers, sequence numbers, whatever its protocol needs). A beacon or a round frame carries
+every user filter's part as one generic section of six blocks (docs/WIRE.md):
 
     user.sections  i4 x 3   per filter present: (slot, cells, arrays); slots strictly increasing
     user.cells     i4       each section's cells, strictly increasing within the section
-    user.arrays    i4 x 2   per array: (bytes of its name, columns >= 1)
+    user.arrays    i4 x 4   per array: (bytes of its name, columns >= 1, rows >= 0, kind)
     user.names     u1       the names, end to end: ASCII letters, digits and _
-    user.values    f8       each array's rows x columns, row-major, end to end
+    user.ints      i8       each int64 array's rows x columns (kind 1), row-major, end to end
+    user.values    f8       each float64 array's rows x columns (kind 0), the same way
 
 `slot` is the filter's index in `scenario.consensus.user_filters`. `check` is the structure,
 against the swarm (cells below C, slots below the number of user filters, sizes that add up;
-finiteness is the frame's float tail check); whether the names and columns are the ones the
-filter declares is its receiver's check (`agents.user_filter`), which knows the filter.
+finiteness is the frame's float tail check); whether the names, kinds, columns and rows are
+the ones the filter declares is its receiver's check (`declared`, by `agents.user_filter`),
+which knows the filter.
 """
 
 from __future__ import annotations
@@ -36,47 +39,69 @@ from coopsense.protocol.checks import (
 
 AnyArray = NDArray[Any]
 FloatArray = NDArray[np.float64]
-BLOCKS = ("user.sections", "user.cells", "user.arrays", "user.names", "user.values")
+BLOCKS = (
+    "user.sections",
+    "user.cells",
+    "user.arrays",
+    "user.names",
+    "user.ints",
+    "user.values",
+)
+FLOAT, INT = 0, 1  # an array's kind: float64 (user.values) or int64 (user.ints)
+KINDS = {FLOAT: np.dtype(np.float64), INT: np.dtype(np.int64)}
+_WIRE_DTYPE = {FLOAT: "<f8", INT: "<i8"}
 _NAME_BYTES = frozenset(b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789_")
 
 
 class Section:
-    """One filter's part of a frame: its cells and its arrays (name -> (cells, columns),
-    a width-1 array as (cells,))."""
+    """One filter's part of a frame: its cells and its named arrays, float64 or int64, each
+    (rows, columns), a width-1 array as (rows,)."""
 
     __slots__ = ("arrays", "cells")
 
-    def __init__(self, cells: NDArray[np.integer[Any]], arrays: Mapping[str, FloatArray]) -> None:
+    def __init__(self, cells: NDArray[np.integer[Any]], arrays: Mapping[str, AnyArray]) -> None:
         self.cells = cells
         self.arrays = dict(arrays)
 
 
+def _kind(arr: AnyArray) -> int:
+    return INT if arr.dtype.kind in "iu" else FLOAT
+
+
 def pack(sections: Mapping[int, Section]) -> dict[str, AnyArray]:
-    """The blocks of `sections` (slot -> Section, each array with one row per cell)."""
+    """The blocks of `sections` (slot -> Section): integer arrays as int64, the rest float64."""
     slots = sorted(sections)
-    heads, cells, shapes, names, values = [], [], [], [], []
+    heads, cells, shapes, names = [], [], [], []
+    values: dict[int, list[AnyArray]] = {FLOAT: [], INT: []}
     for slot in slots:
         sec = sections[slot]
         heads.append((slot, len(sec.cells), len(sec.arrays)))
         cells.append(np.asarray(sec.cells, dtype="<i4"))
         for name, arr in sec.arrays.items():
-            raw = name.encode("ascii")
-            shapes.append((len(raw), 1 if arr.ndim == 1 else arr.shape[1]))
+            raw, kind = name.encode("ascii"), _kind(arr)
+            shapes.append((len(raw), 1 if arr.ndim == 1 else arr.shape[1], len(arr), kind))
             names.append(raw)
-            values.append(np.ascontiguousarray(arr, dtype="<f8").ravel())
-    return {
+            values[kind].append(np.ascontiguousarray(arr, dtype=_WIRE_DTYPE[kind]))
+    blocks = {
         "user.sections": np.array(heads, dtype="<i4").reshape(-1, 3),
         "user.cells": np.concatenate(cells) if cells else np.zeros(0, "<i4"),
-        "user.arrays": np.array(shapes, dtype="<i4").reshape(-1, 2),
+        "user.arrays": np.array(shapes, dtype="<i4").reshape(-1, 4),
         "user.names": np.frombuffer(b"".join(names), dtype=np.uint8),
-        "user.values": np.concatenate(values) if values else np.zeros(0),
+        "user.values": _joined(values[FLOAT], "<f8"),
     }
+    if values[INT]:  # left out when no filter sends integers
+        blocks["user.ints"] = _joined(values[INT], "<i8")
+    return blocks
+
+
+def _joined(arrays: list[AnyArray], dtype: str) -> AnyArray:
+    return np.concatenate([a.ravel() for a in arrays]) if arrays else np.zeros(0, dtype)
 
 
 def check(blocks: Mapping[str, AnyArray], empty: Mapping[str, AnyArray], ctx: Context) -> None:
     """Raise Rejected unless the section's blocks fit together and the swarm (`empty`: each
     block's empty array, for the absent ones)."""
-    sections, cells, shapes, names, values = (blocks.get(b, empty[b]) for b in BLOCKS)
+    sections, cells, shapes, names, ints, values = (blocks.get(b, empty[b]) for b in BLOCKS)
     if len(sections):
         strictly_increasing("user.sections slots", sections[:, 0])
         ids_in("user.sections slots", sections[:, 0], ctx.user_filters)
@@ -86,14 +111,18 @@ def check(blocks: Mapping[str, AnyArray], empty: Mapping[str, AnyArray], ctx: Co
     ids_in("user.cells", cells, ctx.n_cells)
     increasing_in_blocks("user.cells", cells, sections[:, 1])
     if len(shapes):
-        at_least("user.arrays", shapes, 1)
+        at_least("user.arrays columns", shapes[:, 1], 1)
+        at_least("user.arrays rows", shapes[:, 2], 0)
+        if not np.isin(shapes[:, 3], list(KINDS)).all():
+            raise Rejected("invalid", "user.arrays kind: 0 (float64) or 1 (int64)")
     if int(shapes[:, 0].sum()) != len(names):
         raise Rejected("invalid", "user.arrays must split user.names")
     if not set(names.tobytes()) <= _NAME_BYTES:
         raise Rejected("invalid", "user.names: ASCII letters, digits and _ only")
-    rows = np.repeat(sections[:, 1].astype(np.int64), sections[:, 2])
-    if int((rows * shapes[:, 1]).sum()) != len(values):
-        raise Rejected("invalid", "user.values must hold every array's rows x columns")
+    sizes = shapes[:, 1].astype(np.int64) * shapes[:, 2]
+    for kind, block, got in ((FLOAT, "user.values", values), (INT, "user.ints", ints)):
+        if int(sizes[shapes[:, 3] == kind].sum()) != len(got):
+            raise Rejected("invalid", f"{block} must hold its arrays' rows x columns")
 
 
 def unpack(blocks: Mapping[str, AnyArray]) -> dict[int, Section]:
@@ -101,29 +130,46 @@ def unpack(blocks: Mapping[str, AnyArray]) -> dict[int, Section]:
     sections = blocks.get("user.sections")
     if sections is None:
         return {}
-    cells, shapes = blocks["user.cells"], blocks.get("user.arrays", np.zeros((0, 2), "<i4"))
+    cells = blocks.get("user.cells", np.zeros(0, "<i4"))
+    shapes = blocks.get("user.arrays", np.zeros((0, 4), "<i4"))
     names = blocks.get("user.names", np.zeros(0, np.uint8)).tobytes()
-    values = blocks.get("user.values", np.zeros(0))
-    out, c_at, a_at, n_at, v_at = {}, 0, 0, 0, 0
+    values = {
+        FLOAT: blocks.get("user.values", np.zeros(0)),
+        INT: blocks.get("user.ints", np.zeros(0, np.int64)),
+    }
+    at = {FLOAT: 0, INT: 0}
+    out, c_at, a_at, n_at = {}, 0, 0, 0
     for slot, n_cells, n_arrays in sections.tolist():
-        arrays: dict[str, FloatArray] = {}
-        for name_len, cols in shapes[a_at : a_at + n_arrays].tolist():
+        arrays: dict[str, AnyArray] = {}
+        for name_len, cols, rows, kind in shapes[a_at : a_at + n_arrays].tolist():
             name = names[n_at : n_at + name_len].decode("ascii")
-            flat = values[v_at : v_at + n_cells * cols]
-            arrays[name] = flat if cols == 1 else flat.reshape(n_cells, cols)
-            n_at, v_at = n_at + name_len, v_at + n_cells * cols
+            flat = values[kind][at[kind] : at[kind] + rows * cols]
+            arrays[name] = flat if cols == 1 else flat.reshape(rows, cols)
+            n_at, at[kind] = n_at + name_len, at[kind] + rows * cols
         out[slot] = Section(cells[c_at : c_at + n_cells], arrays)
         c_at, a_at = c_at + n_cells, a_at + n_arrays
     return out
 
 
-def declared(section: Section, arrays: Sequence[tuple[str, int]]) -> bool:
-    """Whether `section` carries exactly the `arrays` (name, columns) declared, in order."""
-    if list(section.arrays) != [name for name, _ in arrays]:
+Declared = Sequence[tuple[str, int]]  # per-cell float64 arrays: (name, columns)
+DeclaredLists = Sequence[tuple[str, tuple[str, int]]]  # free ones: (name, (dtype, columns))
+
+
+def declared(section: Section, arrays: Declared, lists: DeclaredLists = ()) -> bool:
+    """Whether `section` carries exactly the `arrays` (name, columns) declared, one float64 row
+    per cell, then the `lists` (name, (dtype name, columns)), any rows, in that order."""
+    if list(section.arrays) != [name for name, _ in arrays] + [name for name, _ in lists]:
         return False
     rows = len(section.cells)
-    for (_, cols), arr in zip(arrays, section.arrays.values(), strict=True):
-        want = (rows,) if cols == 1 else (rows, cols)
-        if arr.shape != want:
+    given = list(section.arrays.values())
+    for (_, cols), arr in zip(arrays, given, strict=False):
+        if arr.dtype != np.float64 or arr.shape != ((rows,) if cols == 1 else (rows, cols)):
+            return False
+    for (_, (dtype, cols)), arr in zip(lists, given[len(arrays) :], strict=True):
+        if arr.dtype != np.dtype(dtype) or not _shaped(arr, cols):
             return False
     return True
+
+
+def _shaped(arr: AnyArray, cols: int) -> bool:
+    return arr.ndim == 1 if cols == 1 else (arr.ndim == 2 and arr.shape[1] == cols)

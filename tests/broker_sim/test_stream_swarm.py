@@ -120,7 +120,7 @@ def test_the_sparse_filter_equals_the_dense_one_to_the_bit(seed: int) -> None:
     sc = Scenario.model_validate(
         {"consensus": {"iterations": rounds, "push_tolerance": tolerance, "push_refresh": 3}}
     )
-    swarm, dense = RunningSumSwarm(n, c, 2, sc), Dense(n, c, sc)
+    swarm, dense = RunningSumSwarm(n, c, sc), Dense(n, c, sc)
     pairs = [(j, i) for j in range(n) for i in range(n) if i != j]
     links: set[tuple[int, int]] = set()
     for t in range(25):

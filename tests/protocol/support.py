@@ -235,31 +235,42 @@ def round_frame(g: Gen) -> Sample:
 
 def user_sections(g: Gen) -> dict[str, AnyArray]:
     """The user filters' section (protocol.user_arrays): some filters' slots, each with its
-    cells (the first section at least 2) and 1 to 3 arrays of 1 to 3 columns, every array's
-    name of 1 to 8 letters, digits or _ (so every block has rows)."""
+    cells (the first section at least 2) and 1 to 3 arrays of 1 to 3 columns, the first of
+    each section one float64 row per cell, the others free float64 or int64 of 1 to 4 rows
+    (the first section's second one int64), every array's name of 1 to 8 letters, digits or _
+    (so every block has rows)."""
     slots = g.sorted_below(g.ctx.user_filters, min(g.rows(), g.ctx.user_filters))
     alphabet = np.frombuffer(
         b"abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_", "u1"
     )
-    heads, cells, shapes, names, values = [], [], [], [], []
+    heads, cells, shapes, names = [], [], [], []
+    values: dict[int, list[AnyArray]] = {0: [], 1: []}
     for k, slot in enumerate(slots.tolist()):
-        n_cells, n_arrays = g.rows(2 if k == 0 else None), int(g.rng.integers(1, 4))
+        n_cells, n_arrays = (
+            g.rows(2 if k == 0 else None),
+            int(g.rng.integers(2 if k == 0 else 1, 4)),
+        )
         heads.append((slot, n_cells, n_arrays))
         cells.append(g.cells(n_cells))
-        for _ in range(n_arrays):
+        for a in range(n_arrays):
             name, cols = (
                 g.rng.choice(alphabet, size=int(g.rng.integers(1, 9))),
                 int(g.rng.integers(1, 4)),
             )
-            shapes.append((len(name), cols))
+            rows = n_cells if a == 0 else int(g.rng.integers(1, 5))
+            kind = 0 if a == 0 else (1 if k == 0 and a == 1 else int(g.rng.integers(0, 2)))
+            shapes.append((len(name), cols, rows, kind))
             names.append(name)
-            values.append(g.floats(n_cells * cols))
+            values[kind].append(
+                g.floats(rows * cols) if kind == 0 else g.at_least(-(2**63), rows * cols)
+            )
     return {
         "user.sections": np.array(heads, I4),
         "user.cells": np.concatenate(cells).astype(I4),
         "user.arrays": np.array(shapes, I4),
         "user.names": np.concatenate(names).astype(U1),
-        "user.values": np.concatenate(values).astype(F8),
+        "user.ints": np.concatenate(values[1]).astype(I8),
+        "user.values": np.concatenate(values[0]).astype(F8),
     }
 
 

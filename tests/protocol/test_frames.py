@@ -68,8 +68,9 @@ DOC: dict[type[WireMessage], tuple[int, list[tuple[int, str, str, int]]]] = {
             (1, "paper.cells", "i4", 1),
             (14, "user.sections", "i4", 3),
             (15, "user.cells", "i4", 1),
-            (16, "user.arrays", "i4", 2),
+            (16, "user.arrays", "i4", 4),
             (17, "user.names", "u1", 1),
+            (18, "user.ints", "i8", 1),
             (20, "q", "f8", 1),
             (21, "p", "f8", 1),
             (22, "paper.variances", "f8", 1),
@@ -94,8 +95,9 @@ DOC: dict[type[WireMessage], tuple[int, list[tuple[int, str, str, int]]]] = {
             (13, "stream.reclaimed_epoch", "i8", 1),
             (14, "user.sections", "i4", 3),
             (15, "user.cells", "i4", 1),
-            (16, "user.arrays", "i4", 2),
+            (16, "user.arrays", "i4", 4),
             (17, "user.names", "u1", 1),
+            (18, "user.ints", "i8", 1),
             (20, "paper.cells", "i4", 1),
             (21, "ratio.cells", "i4", 1),
             (40, "stream.sigma", "f8", 2),
@@ -121,9 +123,9 @@ DOC: dict[type[WireMessage], tuple[int, list[tuple[int, str, str, int]]]] = {
     ),
 }
 ITEM = {"i4": 4, "i8": 8, "f8": 8, "u1": 1}
-# each kind's schema version, as WIRE.md's header table says: 2 for a beacon and a round frame
-# (user.*)
-VERSION = {TickMsg: 1, ControlMsg: 1, Beacon: 2, RoundFrame: 2, Batch: 1, Delivery: 1}
+# each kind's schema version, as WIRE.md's header table says: 3 for a beacon and a round frame
+# (user.*, with its free arrays)
+VERSION = {TickMsg: 1, ControlMsg: 1, Beacon: 3, RoundFrame: 3, Batch: 1, Delivery: 1}
 HEAD = "<2sBBBBHIIIHH"  # magic, format, kind, schema, flags, k, id, inc, tick, round, degree
 FIELDS = ("magic", "format", "kind", "schema", "flags", "k", "id", "inc", "tick", "round", "degree")
 
@@ -719,6 +721,21 @@ def user_section(kind: str) -> list[Case]:
         Case("user.names:row-short", kind, block("user.names", drop), "invalid", "user.names"),
         Case("user.values:nan", kind, block("user.values", put(0, NAN)), "non-finite", "NaN"),
         Case("user.values:row-short", kind, block("user.values", drop), "invalid", "user.values"),
+        Case("user.ints:row-short", kind, block("user.ints", drop), "invalid", "user.ints"),
+        Case(
+            "user.arrays:kind=2",
+            kind,
+            block("user.arrays", put((-1, 3), 2)),
+            "invalid",
+            "kind",
+        ),
+        Case(
+            "user.arrays:rows+1",
+            kind,
+            block("user.arrays", add((-1, 2), 1)),
+            "invalid",
+            "rows x columns",
+        ),
     ]
 
 

@@ -1,0 +1,117 @@
+"""The built-in streaming filter (DESIGN.md §3.4) as a `SensorFilter`: the interface carries it.
+
+A sensor node runs the streaming filter through blocks of its own in the round frame, and the
+reference runs it vectorised over the swarm's links. `StreamFilter` is the same filter written
+against the interface a user's filter has, and nothing more: the same running sums
+(`agents.streaming.RunningSumSensor`) fed the same readings and frames in the same order, so
+in lockstep its map equals the built-in `stream` to the last bit, in the reference and in the
+emulator. Run it as any user filter: `--filter stream_via_interface` (an entry point of ours)
+or `--filter path/to/interface_stream.py:StreamFilter`.
+
+What the streaming filter needs beyond a per-tick filter, the interface hands over: frames
+from every sensor in range, not only N_i (HEARS "in_range"); whom to send to, D_i(t), chosen
+by the link rule from the beacons heard (LINKS); its frame's records that are not rows per cell
+(receivers with their links' epochs and bases, what it took from whom, baselines, the close
+handshake) as free-form arrays (LISTS, named as the built-in's blocks `stream.<name>`);
+`start` (its first tick: links into it born before were a previous incarnation's), `forget`
+(a neighbour's new incarnation), `skip` and `receive_late` (real time), and its mass in a
+checkpoint (`state`, `restore`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any, ClassVar, Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from coopsense.agents.filter_api import Arrays, FloatArray, Frame, IntArray, SensorFilter
+from coopsense.agents.streaming import RunningSumSensor, epoch_of
+from coopsense.protocol.frames import RoundFrame
+from coopsense.protocol.scenario import Scenario
+
+_PREFIX = "stream."
+_PER_CELL = ("stream.cells", "stream.sigma")  # the cells, and the running sums on them
+# every other block of the built-in's, as a list of the same dtype and width
+_LISTS = {
+    b.name.removeprefix(_PREFIX): ("float64" if b.np_dtype == np.float64 else "int64", b.width)
+    for b in RoundFrame.LAYOUT.order
+    if b.name.startswith(_PREFIX) and b.name not in _PER_CELL
+}
+
+
+class StreamFilter(SensorFilter):
+    """Streaming ratio consensus with running sums: (y / z, z) of the mass held."""
+
+    ARRAYS: ClassVar[Mapping[str, int]] = {"sigma": 2}
+    LISTS: ClassVar[Mapping[str, tuple[str, int]]] = _LISTS
+    HEARS: ClassVar[Literal["neighbours", "in_range"]] = "in_range"
+    LINKS: ClassVar[bool] = True
+
+    def __init__(self, scenario: Scenario, sensor_id: int) -> None:
+        super().__init__(scenario, sensor_id)
+        self.stream = RunningSumSensor.of(scenario, sensor_id)
+        self.receivers = np.zeros(0, dtype=np.int64)
+        self.now, self.round = 0, 0  # the tick and round under way
+        self.heard: list[RoundFrame] = []
+
+    def start(self, tick: int) -> None:
+        self.stream.since = epoch_of(tick, 0)
+
+    def sense(self, tick: int, cells: IntArray, values: FloatArray, variances: FloatArray) -> None:
+        self.now = tick
+        self.stream.inject(cells, values, variances)
+
+    def skip(self, tick: int, cells: IntArray, values: FloatArray, variances: FloatArray) -> None:
+        self.sense(tick, cells, values, variances)
+
+    def links(self, tick: int, receivers: IntArray) -> None:
+        self.receivers = receivers
+
+    def frame(self, tick: int, round_: int) -> Frame:
+        self.round = round_
+        blocks = self.stream.send(tick, round_, self.receivers)
+        lists = {k: _block(blocks, _PREFIX + k) for k in _LISTS}
+        return blocks["stream.cells"], {"sigma": blocks["stream.sigma"]} | lists
+
+    def receive(self, sender: int, cells: IntArray, arrays: Arrays) -> None:
+        self.heard.append(_as_frame(sender, self.now, self.round, cells, arrays))
+
+    def end_round(self, tick: int, round_: int) -> None:
+        """Credit every frame of the round at once, senders in id order, as a node does."""
+        heard, self.heard = self.heard, []
+        self.stream.receive(heard, tick)
+
+    def receive_late(
+        self, sender: int, tick: int, round_: int, cells: IntArray, arrays: Arrays
+    ) -> None:
+        self.stream.receive([_as_frame(sender, tick, round_, cells, arrays)], self.now)
+
+    def forget(self, sender: int) -> None:
+        self.stream.forget(sender)
+
+    def state(self) -> Mapping[str, FloatArray]:
+        return {"mass": self.stream.mass}
+
+    def restore(self, state: Mapping[str, FloatArray]) -> None:
+        mass = state["mass"]
+        if mass.shape != (self.n_cells, 2) or not np.isfinite(mass).all() or (mass[:, 1] < 0).any():
+            raise ValueError("a checkpoint's mass that does not fit this sensor")
+        self.stream.restore(mass)
+
+    def estimate(self) -> tuple[FloatArray, FloatArray]:
+        return self.stream.estimate()
+
+
+def _block(blocks: Mapping[str, NDArray[Any]], name: str) -> NDArray[Any]:
+    """A block of the built-in's frame, or an empty one of its layout."""
+    found = blocks.get(name)
+    return RoundFrame.LAYOUT.by_name[name].empty if found is None else found
+
+
+def _as_frame(sender: int, tick: int, round_: int, cells: IntArray, arrays: Arrays) -> RoundFrame:
+    """The frame the built-in's blocks would have made, for `RunningSumSensor.receive`."""
+    blocks = {"stream.cells": cells, "stream.sigma": arrays["sigma"]}
+    blocks |= {_PREFIX + k: arrays[k] for k in _LISTS}
+    return RoundFrame(sender, tick, blocks, round_=round_)
