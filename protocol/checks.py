@@ -104,6 +104,10 @@ def increasing_in_blocks(name: str, values: NDArray[Any], sizes: NDArray[Any]) -
     if len(values) < 2:
         return
     step_up = values[1:] > values[:-1]
+    if len(sizes) <= 1:  # one block (a frame's one user filter, say): no starts to skip
+        if not step_up.all():
+            raise Rejected("invalid", f"{name} must be strictly increasing within each block")
+        return
     starts = np.cumsum(sizes)[:-1]
     starts = starts[(starts > 0) & (starts < len(values))]
     step_up[starts - 1] = True  # a block's first value need not exceed the one before it

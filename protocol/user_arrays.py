@@ -106,22 +106,20 @@ def check(blocks: Mapping[str, AnyArray], empty: Mapping[str, AnyArray], ctx: Co
         strictly_increasing("user.sections slots", sections[:, 0])
         ids_in("user.sections slots", sections[:, 0], ctx.user_filters)
         at_least("user.sections", sections[:, 1:], 0)
-    if int(sections[:, 1].sum()) != len(cells) or int(sections[:, 2].sum()) != len(shapes):
+    heads = sections.tolist()  # a few rows, one a filter: Python ints, which cannot wrap around
+    if sum(h[1] for h in heads) != len(cells) or sum(h[2] for h in heads) != len(shapes):
         raise Rejected("invalid", "user.sections must split user.cells and user.arrays")
     ids_in("user.cells", cells, ctx.n_cells)
     increasing_in_blocks("user.cells", cells, sections[:, 1])
-    if len(shapes):
-        at_least("user.arrays columns", shapes[:, 1], 1)
-        at_least("user.arrays rows", shapes[:, 2], 0)
-        if not np.isin(shapes[:, 3], list(KINDS)).all():
-            raise Rejected("invalid", "user.arrays kind: 0 (float64) or 1 (int64)")
-    if int(shapes[:, 0].sum()) != len(names):
+    per_array = shapes.tolist()
+    if any(cols < 1 or rows < 0 or kind not in KINDS for _, cols, rows, kind in per_array):
+        raise Rejected("invalid", "user.arrays: columns >= 1, rows >= 0, kind 0 or 1")
+    if sum(name_bytes for name_bytes, _, _, _ in per_array) != len(names):
         raise Rejected("invalid", "user.arrays must split user.names")
     if not set(names.tobytes()) <= _NAME_BYTES:
         raise Rejected("invalid", "user.names: ASCII letters, digits and _ only")
-    sizes = shapes[:, 1].astype(np.int64) * shapes[:, 2]
     for kind, block, got in ((FLOAT, "user.values", values), (INT, "user.ints", ints)):
-        if int(sizes[shapes[:, 3] == kind].sum()) != len(got):
+        if sum(c * r for _, c, r, k in per_array if k == kind) != len(got):
             raise Rejected("invalid", f"{block} must hold its arrays' rows x columns")
 
 

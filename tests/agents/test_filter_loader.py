@@ -32,6 +32,23 @@ class BadArrays(Still):
 class BadBeacon(Still):
     BEACON = {"v": 0}
 
+class BadLists(Still):
+    LISTS = {"to": ("int32", 1)}
+
+class ListsAsArrays(Still):
+    LISTS = {"x": ("int64", 1)}
+
+class BadHears(Still):
+    HEARS = "everyone"
+
+class BadLinks(Still):
+    LINKS = 1
+
+class Streaming(Still):
+    LISTS = {"to": ("int64", 1), "rho": ("float64", 2)}
+    HEARS = "in_range"
+    LINKS = True
+
 class NotOne:
     pass
 """
@@ -49,6 +66,7 @@ def test_a_file_and_a_class_give_the_class(module: Path) -> None:
     assert cls.__name__ == "Still"
     assert cls.ARRAYS == {"x": 1}
     check_filters(Scenario.model_validate({"consensus": {"user_filters": [f"{module}:Still"]}}))
+    assert load_filter(f"{module}:Streaming").LINKS is True
 
 
 @pytest.mark.parametrize(
@@ -59,6 +77,10 @@ def test_a_file_and_a_class_give_the_class(module: Path) -> None:
         ("{m}:np", "np is not a filter"),
         ("{m}:BadArrays", "its ARRAYS must map names"),
         ("{m}:BadBeacon", "its BEACON must map names"),
+        ("{m}:BadLists", "its LISTS must map names"),
+        ("{m}:ListsAsArrays", "a name is in both its ARRAYS and its LISTS"),
+        ("{m}:BadHears", "its HEARS must be"),
+        ("{m}:BadLinks", "its LINKS must be True or False"),
         ("/no/such/file.py:X", "no such file /no/such/file.py"),
         ("not_installed", "neither path.py:ClassName nor an installed filter"),
     ],

@@ -1,6 +1,7 @@
 """One sensor node, sans-IO; and a swarm of them in lockstep, which equals the reference."""
 
 import io
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -8,6 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from coopsense.agents import interface_stream
 from coopsense.agents.cellgraph import build_cell_graph, local_cell_graph
 from coopsense.agents.fusion import STREAM, VARIANTS
 from coopsense.agents.node import Phase, SensorNode, _PaperTick, _TickState
@@ -363,3 +365,31 @@ def test_a_neighbour_whose_token_went_is_forgotten_and_no_id_can_crash_the_node(
     node.neighbour_gone(1)
     assert node.memory.last_heard[0, 1] < 0
     assert node.counts["neighbours-gone"] == 1
+
+
+def test_in_real_time_a_skipped_tick_and_a_late_frame_reach_a_user_filter_too() -> None:
+    """The streaming filter through the interface beside the built-in: a tick skipped, and a
+    frame that comes a tick late, change both the same way."""
+    spec = f"{Path(interface_stream.__file__).resolve()}:StreamFilter"
+    sc = small(emulator={"timing": "realtime"}, consensus={"user_filters": [spec]})
+    a, b = SensorNode(sc, 0), SensorNode(sc, 1)
+    a.skip_tick(tick_msg(0, 0))  # a fell behind: tick 0's readings, no rounds
+    for name in (STREAM, "StreamFilter"):
+        assert a.maps()[name][1][[5, 6]].tolist() == [1 / 0.5, 1 / 0.25]  # 1 / V each
+    beacon_a, beacon_b = a.on_tick(tick_msg(1, 0))[0], b.on_tick(tick_msg(1, 1))[0]
+    frame_b = b.on_bundle(1, 0, [beacon_a])[1]  # b heard a: its frame is for a
+    assert isinstance(frame_b, RoundFrame)
+    assert 0 in frame_b.get("stream.to").tolist()
+    a.on_bundle(1, 0, [beacon_b])
+    for round_ in range(1, a.rounds + 1):
+        a.on_bundle(1, round_, [])  # b's frame did not come in time
+    a.on_tick(tick_msg(2, 0))
+    before = a.maps()[STREAM][1]
+    a.on_bundle(2, 0, [frame_b])  # ... but a tick late
+    assert a.counts["skipped-ticks"] == 1
+    assert a.counts["late-credited"] == 1
+    maps = a.maps()
+    assert not [k for k in a.counts if k.startswith("user-")]
+    assert np.array_equal(maps["StreamFilter"][0], maps[STREAM][0], equal_nan=True)
+    assert np.array_equal(maps["StreamFilter"][1], maps[STREAM][1])
+    assert (maps[STREAM][1][[5, 6]] > before[[5, 6]]).all()  # b's share came with it

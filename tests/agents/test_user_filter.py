@@ -173,3 +173,122 @@ def test_a_filter_without_beacon_arrays_puts_nothing_in_the_beacon() -> None:
     f.made = (np.array([1]), {"a": np.zeros(1), "b": np.zeros((1, 2))})  # what frame() says
     assert g.beacon(0) is None
     assert not counts
+
+
+class Listing(Scripted):
+    """A frame with free-form lists besides its per-cell arrays; records every hook."""
+
+    LISTS: ClassVar[Mapping[str, tuple[str, int]]] = {"to": ("int64", 1), "w": ("float64", 2)}
+
+    def __init__(self, scenario: Scenario, sensor_id: int) -> None:
+        super().__init__(scenario, sensor_id)
+        self.calls: list[tuple[Any, ...]] = []
+        self.saved: Any = {"mass": np.ones((2, 2))}
+
+    def start(self, tick: int) -> None:
+        self.calls.append(("start", tick))
+
+    def skip(self, tick: int, cells: NDArray[np.int64], values: Floats, variances: Floats) -> None:
+        self.calls.append(("skip", tick, cells.tolist()))
+
+    def links(self, tick: int, receivers: NDArray[np.int64]) -> None:
+        self.calls.append(("links", tick, receivers.tolist()))
+
+    def forget(self, sender: int) -> None:
+        self.calls.append(("forget", sender))
+
+    def receive_late(
+        self,
+        sender: int,
+        tick: int,
+        round_: int,
+        cells: NDArray[np.int64],
+        arrays: Mapping[str, NDArray[Any]],
+    ) -> None:
+        self.calls.append(("late", sender, tick, round_, arrays["to"].tolist()))
+
+    def state(self) -> Any:
+        return self.saved
+
+    def restore(self, state: Mapping[str, Floats]) -> None:
+        self.calls.append(("restore", {k: v.tolist() for k, v in state.items()}))
+
+
+def listing() -> tuple[GuardedFilter, Listing, Counter[str]]:
+    counts: Counter[str] = Counter()
+    g = GuardedFilter(Listing, SC, 1, counts, "mine")
+    assert isinstance(g.filter, Listing)
+    return g, g.filter, counts
+
+
+PER_CELL = {"a": np.zeros(1), "b": np.zeros((1, 2))}
+
+
+def test_lists_of_any_rows_travel_after_the_per_cell_arrays_with_their_dtypes() -> None:
+    g, f, counts = listing()
+    f.made = (np.array([3]), PER_CELL | {"to": [4, 6, 9], "w": np.zeros((0, 2))})
+    section = g.frame(0, 1)
+    assert section is not None
+    assert list(section.arrays) == ["a", "b", "to", "w"]
+    assert section.arrays["to"].dtype == np.int64
+    assert section.arrays["to"].tolist() == [4, 6, 9]
+    assert section.arrays["w"].shape == (0, 2)
+    assert not counts
+
+
+@pytest.mark.parametrize(
+    "lists",
+    [
+        {"to": [0.5], "w": np.zeros((1, 2))},  # not integers
+        {"to": [1], "w": np.zeros((1, 3))},  # columns not as declared
+        {"to": [1], "w": np.array([[np.nan, 0.0]])},  # a float list is finite
+        {"to": [[1]], "w": np.zeros((1, 2))},  # a width-1 list is 1-D
+        {"to": [1]},  # a list missing
+        {"to": [2**70], "w": np.zeros((1, 2))},  # past int64
+    ],
+)
+def test_a_list_not_as_declared_is_counted_and_the_frame_not_sent(lists: dict[str, Any]) -> None:
+    g, f, counts = listing()
+    f.made = (np.array([3]), PER_CELL | lists)
+    assert g.frame(0, 1) is None
+    assert counts == {"user-frame-invalid/mine": 1}
+
+
+def test_a_received_list_of_another_dtype_or_width_is_rejected() -> None:
+    g, f, counts = listing()
+    good = {"to": np.array([1], np.int64), "w": np.zeros((2, 2))}
+    g.receive(2, Section(np.array([3], np.int32), PER_CELL | good))
+    g.receive(2, Section(np.array([3], np.int32), PER_CELL | good | {"to": np.array([1.0])}))
+    g.receive(2, Section(np.array([3], np.int32), PER_CELL | good | {"w": np.zeros((2, 1))}))
+    assert [s for s, _, _ in f.got] == [2]
+    assert counts == {"user-frame-rejected/mine": 2}
+
+
+def test_every_hook_reaches_the_filter_and_links_only_when_it_asks() -> None:
+    g, f, _ = listing()
+    g.start(4)
+    g.skip(5, np.array([7]), np.ones(1), np.ones(1))
+    g.links(5, np.array([0, 2]))  # Listing has no LINKS: not told
+    g.forget(3)
+    late = {"to": np.array([8], np.int64), "w": np.zeros((0, 2))}
+    g.receive_late(2, 4, 3, Section(np.array([3], np.int32), PER_CELL | late))
+    g.restore({"mass": np.zeros(2)})
+    assert f.calls == [
+        ("start", 4),
+        ("skip", 5, [7]),
+        ("forget", 3),
+        ("late", 2, 4, 3, [8]),
+        ("restore", {"mass": [0.0, 0.0]}),
+    ]
+    g.wants_links = True
+    g.links(6, np.array([0, 2]))
+    assert f.calls[-1] == ("links", 6, [0, 2])
+
+
+def test_a_state_that_is_not_float_arrays_by_plain_names_is_counted_and_kept_out() -> None:
+    g, f, counts = listing()
+    assert g.state()["mass"].tolist() == [[1.0, 1.0], [1.0, 1.0]]
+    for bad in ({"no/slash": np.zeros(1)}, {"m": "text"}, 7):
+        f.saved = bad
+        assert g.state() == {}
+    assert counts == {"user-filter-error/mine": 3}

@@ -17,7 +17,10 @@ def sections() -> dict[int, Section]:
         0: Section(
             np.array([1, 4]), {"x": np.array([0.5, -0.0]), "yz": np.arange(4.0).reshape(2, 2)}
         ),
-        2: Section(np.array([9]), {"w": np.array([7.0])}),
+        2: Section(
+            np.array([9]),
+            {"w": np.array([7.0]), "to": np.array([-(2**62), 3, 2**62]), "e": np.zeros((0, 2))},
+        ),
     }
 
 
@@ -32,9 +35,14 @@ def test_sections_travel_in_a_round_frame_and_come_back_bit_for_bit() -> None:
         for name, values in section.arrays.items():
             assert got[slot].arrays[name].tobytes() == values.tobytes()
             assert got[slot].arrays[name].shape == values.shape
+    assert got[2].arrays["to"].dtype == np.int64
     assert declared(got[0], [("x", 1), ("yz", 2)])
     assert not declared(got[0], [("x", 1), ("yz", 3)])
     assert not declared(got[0], [("yz", 2), ("x", 1)])
+    assert declared(got[2], [("w", 1)], [("to", ("int64", 1)), ("e", ("float64", 2))])
+    assert not declared(got[2], [("w", 1)], [("to", ("float64", 1)), ("e", ("float64", 2))])
+    assert not declared(got[2], [("w", 1), ("to", 1)], [("e", ("float64", 2))])
+    assert not declared(got[2], [("w", 1)], [("to", ("int64", 1))])
 
 
 def test_a_slot_past_the_user_filters_of_the_swarm_is_out_of_range() -> None:
