@@ -377,6 +377,8 @@ def test_in_real_time_a_skipped_tick_and_a_late_frame_reach_a_user_filter_too() 
     for name in (STREAM, "StreamFilter"):
         assert a.maps()[name][1][[5, 6]].tolist() == [1 / 0.5, 1 / 0.25]  # 1 / V each
     beacon_a, beacon_b = a.on_tick(tick_msg(1, 0))[0], b.on_tick(tick_msg(1, 1))[0]
+    assert isinstance(beacon_a, Beacon)
+    assert isinstance(beacon_b, Beacon)
     frame_b = b.on_bundle(1, 0, [beacon_a])[1]  # b heard a: its frame is for a
     assert isinstance(frame_b, RoundFrame)
     assert 0 in frame_b.get("stream.to").tolist()
