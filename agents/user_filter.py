@@ -75,27 +75,28 @@ class GuardedFilter:
         return None if self.filter is None else getattr(self.filter, name)
 
     def sense(
+        self, tick: int, cells: NDArray[np.integer[Any]], values: FloatArray, variances: FloatArray
+    ) -> None:
+        self._readings("sense", tick, cells, values, variances)
+
+    def skip(
+        self, tick: int, cells: NDArray[np.integer[Any]], values: FloatArray, variances: FloatArray
+    ) -> None:
+        self._readings("skip", tick, cells, values, variances)
+
+    def _readings(
         self,
+        method: str,
         tick: int,
         cells: NDArray[np.integer[Any]],
         values: FloatArray,
         variances: FloatArray,
     ) -> None:
         args = (_frozen(cells, np.int64), _frozen(values, np.float64))
-        self._call(self._method("sense"), tick, *args, _frozen(variances, np.float64))
+        self._call(self._method(method), tick, *args, _frozen(variances, np.float64))
 
     def start(self, tick: int) -> None:
         self._call(self._method("start"), tick)
-
-    def skip(
-        self,
-        tick: int,
-        cells: NDArray[np.integer[Any]],
-        values: FloatArray,
-        variances: FloatArray,
-    ) -> None:
-        args = (_frozen(cells, np.int64), _frozen(values, np.float64))
-        self._call(self._method("skip"), tick, *args, _frozen(variances, np.float64))
 
     def begin_tick(self, tick: int, neighbours: IntArray) -> None:
         self._call(self._method("begin_tick"), tick, _frozen(neighbours, np.int64))
