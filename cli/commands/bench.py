@@ -11,6 +11,7 @@ from rich.console import Console
 
 from coopsense.cli.bench.bus import bench_bus
 from coopsense.cli.bench.codec import bench_codec
+from coopsense.cli.bench.filters import bench_filters
 from coopsense.cli.bench.flock import bench_flock
 from coopsense.cli.bench.help import bench_help
 from coopsense.cli.bench.lockstep import bench_lockstep
@@ -22,14 +23,26 @@ from coopsense.cli.reports.summary import json_safe
 from coopsense.cli.reports.tables import fitted, rows_table
 
 Which = Literal[
-    "all", "reference", "flock", "lockstep", "record", "codec", "traffic", "bus", "realtime", "help"
+    "all",
+    "reference",
+    "flock",
+    "lockstep",
+    "record",
+    "filters",
+    "codec",
+    "traffic",
+    "bus",
+    "realtime",
+    "help",
 ]
 # draws a table: its title, its rows
 Show = Callable[[str, list[dict[str, Any]]], None]
 
 
 WhichArg = Annotated[Which, typer.Argument(help="Which benchmark to run.")]
-Ticks = Annotated[int, typer.Option("--ticks", min=1, help="Lockstep and record: ticks.")]
+Ticks = Annotated[
+    int, typer.Option("--ticks", min=1, help="Lockstep, record and filters (at most 60): ticks.")
+]
 Procs = Annotated[int, typer.Option("--procs", min=1, help="Sensor processes.")]
 Sizes = Annotated[str, typer.Option("--sizes", help="Real time: swarm sizes, e.g. 10,20,40.")]
 Hog = Annotated[
@@ -37,7 +50,9 @@ Hog = Annotated[
     typer.Option("--hog", help="Real time: keep one core busy all along (overload)."),
 ]
 AsJson = Annotated[bool, typer.Option("--json", help="Print JSON only.")]
-Rounds = Annotated[int, typer.Option("--rounds", min=1, help="Record: runs each way (alternated).")]
+Rounds = Annotated[
+    int, typer.Option("--rounds", min=1, help="Record and filters: runs each way (alternated).")
+]
 Short = Annotated[
     bool, typer.Option("--short", help="Flock: the missions' first passes only, not whole.")
 ]
@@ -66,6 +81,7 @@ def bench(
         "flock": lambda: bench_flock(short=short),
         "lockstep": lambda: bench_lockstep(ticks, procs),
         "record": lambda: bench_record(ticks, procs, rounds),
+        "filters": lambda: bench_filters(min(ticks, 60), rounds),
         "codec": bench_codec,
         "traffic": bench_traffic,
         "bus": bench_bus,
@@ -125,6 +141,10 @@ def _show_record(rec: dict[str, Any], show: Show) -> None:
     show("What recording costs", [summary])
 
 
+def _show_filters(rows: list[dict[str, Any]], show: Show) -> None:
+    show("Our filters through the interface: CPU ms per tick, alone and with the copy", rows)
+
+
 def _show_codec(codec: dict[str, Any], show: Show) -> None:
     show("Per frame of the paper mission (us)", codec["rows"])
 
@@ -154,6 +174,7 @@ _SHOWN: dict[str, Callable[[Any, Show], None]] = {
     "flock": _show_flock,
     "lockstep": _show_lockstep,
     "record": _show_record,
+    "filters": _show_filters,
     "codec": _show_codec,
     "traffic": _show_traffic,
     "bus": _show_bus,
