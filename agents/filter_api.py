@@ -24,8 +24,10 @@ filter gives the same maps in both, to the last bit in lockstep):
 `estimate()` may be asked at any time. Besides, as they happen: `forget(sender)` when a
 sender's new incarnation is heard (it restarted: what the filter kept of the old one is
 stale), and in real time `skip(tick, ...)` for a tick the sensor fell too far behind to run
-and `receive_late(sender, tick, round_, ...)` for a frame of a round gone by. `state()` is
-what a checkpoint keeps, given back by `restore` to a sensor started again.
+and `receive_late(sender, tick, round_, ...)` for a frame of another round than the one under
+way. `state()` is what a checkpoint keeps, given back by `restore` to a sensor started again.
+The harness calls these names on the filter's class (an instance attribute of the same name
+does not hide the method), so a filter's own fields take other names.
 
 A method that raises, or a frame that is not as declared, is counted
 (`user-filter-error/<name>`, `user-frame-invalid/<name>`, `user-frame-rejected/<name>`, in the
@@ -135,18 +137,21 @@ class SensorFilter(ABC):
     def receive_late(  # noqa: B027 - optional hooks
         self, sender: int, tick: int, round_: int, cells: IntArray, arrays: Arrays
     ) -> None:
-        """Real time: a frame of round `round_` of `tick`, a round gone by, as checked; each
-        sender's in the order it sent them."""
+        """Real time: a frame of round `round_` of `tick`, another round than the one under
+        way (late, mostly; or from a sensor ahead), as checked; each sender's in the order it
+        sent them."""
 
     def forget(self, sender: int) -> None:  # noqa: B027 - optional hooks
         """`sender` restarted: its new incarnation was heard, and what it knew is gone."""
 
     def state(self) -> Mapping[str, FloatArray]:
-        """What a checkpoint keeps of the filter (names as in ARRAYS; float64 arrays)."""
+        """What a checkpoint keeps of the filter: float64 arrays, by names of letters, digits
+        and _."""
         return {}
 
     def restore(self, state: Mapping[str, FloatArray]) -> None:  # noqa: B027 - optional hooks
-        """A checkpoint's `state()`, given back to a sensor started again, before `start`."""
+        """A checkpoint's `state()`, given back to a sensor started again before it runs a
+        tick (`start`, and frames, may come before it when they reach the sensor first)."""
 
     @abstractmethod
     def estimate(self) -> tuple[FloatArray, FloatArray]:

@@ -69,7 +69,7 @@ def _check_declarations(found: type[SensorFilter]) -> None:
             _named(k) and _columns(v) for k, v in arrays.items()
         ):
             raise FilterSpecError(
-                f"its {declared} must map names (letters, digits, _) to columns >= 1"
+                f"its {declared} must map names (letters, digits, _) to columns from 1 to 2**31 - 1"
             )
     lists = getattr(found, "LISTS", None)
     if not isinstance(lists, dict) or not all(
@@ -96,7 +96,10 @@ def _named(key: object) -> bool:
 
 
 def _columns(value: object) -> bool:
-    return type(value) is int and value >= 1
+    return type(value) is int and 1 <= value <= _MAX_COLUMNS
+
+
+_MAX_COLUMNS = 2**31 - 1  # what the wire's i4 holds (protocol.user_arrays)
 
 
 def _module(path: str) -> object:

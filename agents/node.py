@@ -297,8 +297,14 @@ class SensorNode:
                 kept = saved["incarnation"] if "incarnation" in saved else np.array([-1])
                 incarnation = int(np.asarray(kept).ravel()[0])
                 mass = np.asarray(saved[_STREAM_MASS]) if _STREAM_MASS in saved else None
-                users = {k: np.asarray(saved[k]) for k in saved.files if k.startswith(_USER)}
-        except (OSError, KeyError, EOFError, IndexError, ValueError, zipfile.BadZipFile) as err:
+                users = {
+                    k: np.array(saved[k], dtype=np.float64)
+                    for k in saved.files
+                    if k.startswith(_USER)
+                }
+        except (
+            OSError, KeyError, EOFError, IndexError, TypeError, ValueError, zipfile.BadZipFile
+        ) as err:  # fmt: skip
             raise ValueError(f"not a checkpoint of these maps: {err}") from None
         for (name, part), value in arrays.items():
             _check_fits(f"{name}.{part}", value, (self.n_cells,))

@@ -10,9 +10,11 @@ the other filters go on.
 
 from __future__ import annotations
 
+import inspect
 import re
 from collections import Counter
 from collections.abc import Callable, Mapping
+from types import MappingProxyType
 from typing import Any
 
 import numpy as np
@@ -21,8 +23,12 @@ from numpy.typing import NDArray
 from coopsense.agents.filter_api import FloatArray, IntArray, SensorFilter
 from coopsense.protocol.scenario import Scenario
 from coopsense.protocol.user_arrays import Declared, DeclaredLists, Section, declared
+from coopsense.protocol.wire import DEFAULT_LIMITS
 
 NAME = re.compile(r"[A-Za-z0-9_]+")  # of an array, a list, a state's part
+# a filter's section of one frame, at most: several fit in a message with the built-ins' blocks
+MAX_SECTION_BYTES = DEFAULT_LIMITS.max_bytes // 8
+_INT64_MAX = np.iinfo(np.int64).max
 FAILURES = ("user-filter-error", "user-frame-invalid", "user-frame-rejected")
 
 
@@ -54,6 +60,7 @@ class GuardedFilter:
         self.hears_in_range = cls.HEARS == "in_range"
         self.wants_links = cls.LINKS
         self.filter: SensorFilter | None = None
+        self._bound: dict[str, Callable[..., Any] | None] = {}
         try:
             self.filter = cls(scenario, sensor_id)
         except Exception:  # noqa: BLE001 - the user's code must not crash the sensor
@@ -72,7 +79,16 @@ class GuardedFilter:
             return None
 
     def _method(self, name: str) -> Callable[..., Any] | None:
-        return None if self.filter is None else getattr(self.filter, name)
+        """The filter's method `name`, as its class defines it: an attribute of the instance
+        of the same name (a filter's own `state` array, say) does not hide it."""
+        if name not in self._bound:
+            found = None
+            if self.filter is not None:
+                raw = inspect.getattr_static(type(self.filter), name, None)
+                bound = raw.__get__(self.filter, type(self.filter)) if raw is not None else None
+                found = bound if callable(bound) else None
+            self._bound[name] = found
+        return self._bound[name]
 
     def sense(
         self, tick: int, cells: NDArray[np.integer[Any]], values: FloatArray, variances: FloatArray
@@ -136,15 +152,16 @@ class GuardedFilter:
             out = {name: _frozen(given[name], np.float64) for name, _ in arrays}
             for name, (dtype, _) in lists:
                 value = np.asarray(given[name])
-                if dtype == "int64" and value.dtype.kind not in "iu" and value.size:
-                    raise TypeError(f"{name} must hold integers")
+                if dtype == "int64" and value.size and not _int64s(value):
+                    raise TypeError(f"{name} must hold int64 integers")
                 out[name] = _frozen(value, np.dtype(dtype).type)
             section = Section(_frozen(cells, np.int64), out)
-        except (TypeError, ValueError, KeyError, OverflowError):
+        except Exception:  # noqa: BLE001 - whatever the user's code made, it must not crash us
             self._count("user-frame-invalid")
             return None
         c = section.cells
-        ok = c.ndim == 1 and declared(section, arrays, lists)
+        size = c.nbytes + sum(a.nbytes for a in out.values())
+        ok = c.ndim == 1 and size <= MAX_SECTION_BYTES and declared(section, arrays, lists)
         ok = ok and (not len(c) or (c[0] >= 0 and c[-1] < self.n_cells))
         ok = ok and bool((np.diff(c) > 0).all())
         ok = ok and all(
@@ -179,7 +196,9 @@ class GuardedFilter:
             self._count("user-frame-rejected")
             return
         cells = _frozen(section.cells, np.int64)
-        self._call(self._method(method), *head, cells, section.arrays)
+        # read-only, so that what one receiver does to it no other sees (the reference hands
+        # every receiver the same section)
+        self._call(self._method(method), *head, cells, MappingProxyType(section.arrays))
 
     def state(self) -> dict[str, FloatArray]:
         """What a checkpoint keeps of the filter: its float64 arrays by name (none if its
@@ -189,13 +208,19 @@ class GuardedFilter:
             out = {k: np.array(v, dtype=np.float64) for k, v in dict(got or {}).items()}
             if not all(isinstance(k, str) and NAME.fullmatch(k) for k in out):
                 raise TypeError("state names: letters, digits and _")
-        except (TypeError, ValueError):
+        except Exception:  # noqa: BLE001 - whatever the user's code gave, it must not crash us
             self._count("user-filter-error")
             return {}
         return out
 
-    def restore(self, state: Mapping[str, FloatArray]) -> None:
-        self._call(self._method("restore"), {k: _frozen(v, np.float64) for k, v in state.items()})
+    def restore(self, state: Mapping[str, NDArray[Any]]) -> None:
+        """A checkpoint's state for the filter, as float64 (one that is not is counted)."""
+        try:
+            frozen = {k: _frozen(v, np.float64) for k, v in state.items()}
+        except Exception:  # noqa: BLE001 - a damaged checkpoint must not crash the sensor
+            self._count("user-filter-error")
+            return
+        self._call(self._method("restore"), frozen)
 
     def estimate(self) -> tuple[FloatArray, FloatArray]:
         """(map, confidence), (C,) each; NaN and 0 if the filter cannot say."""
@@ -204,8 +229,15 @@ class GuardedFilter:
             est, conf = (np.array(a, dtype=np.float64) for a in got)
             if est.shape == conf.shape == (self.n_cells,) and not np.isinf(est).any():
                 return est, np.nan_to_num(conf, nan=0.0, posinf=0.0, neginf=0.0)
-        except (TypeError, ValueError):
+        except Exception:  # noqa: BLE001, S110 - whatever it gave, it is no map: counted below
             pass
         if got is not None:
             self._count("user-filter-error")
         return np.full(self.n_cells, np.nan), np.zeros(self.n_cells)
+
+
+def _int64s(value: NDArray[Any]) -> bool:
+    """Whether an array of a filter's holds integers that int64 holds as they are."""
+    if value.dtype.kind == "i":
+        return True
+    return value.dtype.kind == "u" and int(value.max()) <= _INT64_MAX

@@ -112,15 +112,31 @@ def check(blocks: Mapping[str, AnyArray], empty: Mapping[str, AnyArray], ctx: Co
     ids_in("user.cells", cells, ctx.n_cells)
     increasing_in_blocks("user.cells", cells, sections[:, 1])
     per_array = shapes.tolist()
-    if any(cols < 1 or rows < 0 or kind not in KINDS for _, cols, rows, kind in per_array):
-        raise Rejected("invalid", "user.arrays: columns >= 1, rows >= 0, kind 0 or 1")
+    if any(n < 1 or c < 1 or r < 0 or kind not in KINDS for n, c, r, kind in per_array):
+        raise Rejected("invalid", "user.arrays: name bytes >= 1, columns >= 1, rows >= 0, kind 0/1")
     if sum(name_bytes for name_bytes, _, _, _ in per_array) != len(names):
         raise Rejected("invalid", "user.arrays must split user.names")
-    if not set(names.tobytes()) <= _NAME_BYTES:
+    raw = names.tobytes()
+    if not set(raw) <= _NAME_BYTES:
         raise Rejected("invalid", "user.names: ASCII letters, digits and _ only")
+    _names_once(raw, [h[2] for h in heads], [a[0] for a in per_array])
     for kind, block, got in ((FLOAT, "user.values", values), (INT, "user.ints", ints)):
         if sum(c * r for _, c, r, k in per_array if k == kind) != len(got):
             raise Rejected("invalid", f"{block} must hold its arrays' rows x columns")
+
+
+def _names_once(raw: bytes, arrays: list[int], name_bytes: list[int]) -> None:
+    """Raise Rejected unless each section names each of its arrays once (`arrays`: per
+    section, how many; `name_bytes`: per array, its name's length in `raw`)."""
+    at, k = 0, 0
+    for count in arrays:
+        seen = set()
+        for size in name_bytes[k : k + count]:
+            seen.add(raw[at : at + size])
+            at += size
+        if len(seen) != count:
+            raise Rejected("invalid", "user.names: a section names an array twice")
+        k += count
 
 
 def unpack(blocks: Mapping[str, AnyArray]) -> dict[int, Section]:

@@ -38,6 +38,9 @@ class BadLists(Still):
 class ListsAsArrays(Still):
     LISTS = {"x": ("int64", 1)}
 
+class WideLists(Still):
+    LISTS = {"to": ("int64", 2**31)}
+
 class BadHears(Still):
     HEARS = "everyone"
 
@@ -78,6 +81,7 @@ def test_a_file_and_a_class_give_the_class(module: Path) -> None:
         ("{m}:BadArrays", "its ARRAYS must map names"),
         ("{m}:BadBeacon", "its BEACON must map names"),
         ("{m}:BadLists", "its LISTS must map names"),
+        ("{m}:WideLists", "its LISTS must map names"),
         ("{m}:ListsAsArrays", "a name is in both its ARRAYS and its LISTS"),
         ("{m}:BadHears", "its HEARS must be"),
         ("{m}:BadLinks", "its LINKS must be True or False"),

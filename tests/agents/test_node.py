@@ -395,3 +395,28 @@ def test_in_real_time_a_skipped_tick_and_a_late_frame_reach_a_user_filter_too() 
     assert np.array_equal(maps["StreamFilter"][0], maps[STREAM][0], equal_nan=True)
     assert np.array_equal(maps["StreamFilter"][1], maps[STREAM][1])
     assert (maps[STREAM][1][[5, 6]] > before[[5, 6]]).all()  # b's share came with it
+
+
+def test_a_user_filters_state_rides_in_the_checkpoint_and_a_damaged_one_changes_nothing() -> None:
+    spec = f"{Path(interface_stream.__file__).resolve()}:StreamFilter"
+    sc = small(consensus={"user_filters": [spec]})
+    node = SensorNode(sc, 0)
+    node.on_tick(tick_msg(0))
+    for round_ in range(node.rounds + 1):
+        node.on_bundle(0, round_, [])
+    saved = node.checkpoint()
+    with np.load(io.BytesIO(saved)) as arrays:
+        assert arrays["user.StreamFilter.mass"].tolist() == stream_of(node).mass.tolist()
+        damaged = dict(arrays)
+    reborn = SensorNode(sc, 0, incarnation=1)
+    assert reborn.restore(saved) == 0
+    restored, kept = reborn.maps()["StreamFilter"][0], node.maps()["StreamFilter"][0]
+    assert np.array_equal(restored, kept, equal_nan=True)
+    damaged["user.StreamFilter.mass"] = np.zeros(2, dtype=[("x", "f8"), ("y", "i4")])
+    buffer = io.BytesIO()
+    np.savez(buffer, **damaged)
+    untouched = SensorNode(sc, 0, incarnation=2)
+    with pytest.raises(ValueError, match="not a checkpoint"):
+        untouched.restore(buffer.getvalue())
+    assert stream_of(untouched).books()["restored_z"] == 0  # nothing half restored
+    assert np.isnan(untouched.maps()["StreamFilter"][0]).all()

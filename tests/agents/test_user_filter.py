@@ -79,6 +79,10 @@ def test_a_good_frame_is_taken_as_a_frozen_copy() -> None:
         (np.array([1]), {"a": np.zeros(1), "b": np.zeros((1, 3))}),  # b's columns
         (np.array([1]), {"a": np.array([np.nan]), "b": np.zeros((1, 2))}),  # not finite
         ("nonsense", {}),
+        (np.array([1]), np.array([0.5])),  # arrays, not a mapping of them
+        (np.array([1]), {"a": [10**400], "b": np.zeros((1, 2))}),  # past float64
+        # more than a section may weigh, to leave room in the message for the other filters
+        (np.arange(2), {"a": np.zeros(2), "b": np.zeros((2, 2**17))}),
     ],
 )
 def test_a_frame_not_as_declared_is_counted_and_not_sent(made: Any) -> None:
@@ -245,6 +249,8 @@ def test_lists_of_any_rows_travel_after_the_per_cell_arrays_with_their_dtypes() 
         {"to": [[1]], "w": np.zeros((1, 2))},  # a width-1 list is 1-D
         {"to": [1]},  # a list missing
         {"to": [2**70], "w": np.zeros((1, 2))},  # past int64
+        {"to": np.array([2**63], np.uint64), "w": np.zeros((1, 2))},  # past int64, unsigned
+        {"to": np.array([True]), "w": np.zeros((1, 2))},  # not integers either
     ],
 )
 def test_a_list_not_as_declared_is_counted_and_the_frame_not_sent(lists: dict[str, Any]) -> None:
@@ -292,3 +298,52 @@ def test_a_state_that_is_not_float_arrays_by_plain_names_is_counted_and_kept_out
         f.saved = bad
         assert g.state() == {}
     assert counts == {"user-filter-error/mine": 3}
+
+
+def test_what_a_receiver_is_given_is_read_only_so_no_other_receiver_sees_a_change() -> None:
+    class Scribbles(Scripted):
+        def receive(
+            self, sender: int, cells: NDArray[np.int64], arrays: Mapping[str, Floats]
+        ) -> None:
+            super().receive(sender, cells, arrays)
+            arrays["a"] = np.ones(1)  # type: ignore[index]  # a mapping is not for writing
+
+    counts: Counter[str] = Counter()
+    one = GuardedFilter(Scribbles, SC, 1, counts, "mine")
+    other = GuardedFilter(Scripted, SC, 2, counts, "mine")
+    shared = Section(np.array([2], np.int32), {"a": np.zeros(1), "b": np.zeros((1, 2))})
+    one.receive(3, shared)  # the reference hands every receiver the same section
+    other.receive(3, shared)
+    assert isinstance(other.filter, Scripted)
+    assert other.filter.got[0][2]["a"].tolist() == [0.0]
+    assert counts == {"user-filter-error/mine": 1}
+
+
+def test_a_hook_is_the_classs_method_even_when_the_instance_has_an_attribute_of_its_name() -> None:
+    class Keeps(Listing):
+        def __init__(self, scenario: Scenario, sensor_id: int) -> None:
+            super().__init__(scenario, sensor_id)
+            self.start = 3  # type: ignore[assignment,method-assign]  # an old filter's own field
+
+    counts: Counter[str] = Counter()
+    g = GuardedFilter(Keeps, SC, 1, counts, "mine")
+    g.start(5)
+    assert isinstance(g.filter, Keeps)
+    assert g.filter.calls == [("start", 5)]
+    assert not counts
+
+
+@pytest.mark.parametrize(
+    "saved",
+    [
+        {"mass": 10**400},  # past float64
+        {"mass": np.zeros(2, dtype=[("x", "f8"), ("y", "i4")])},  # not numbers at all
+    ],
+)
+def test_a_state_or_a_checkpoint_that_is_not_float64_is_counted_never_raised(saved: Any) -> None:
+    g, f, counts = listing()
+    f.saved = saved
+    assert g.state() == {}
+    g.restore(saved)
+    assert [c for c in f.calls if c[0] == "restore"] == []
+    assert counts == {"user-filter-error/mine": 2}

@@ -237,8 +237,8 @@ def user_sections(g: Gen) -> dict[str, AnyArray]:
     """The user filters' section (protocol.user_arrays): some filters' slots, each with its
     cells (the first section at least 2) and 1 to 3 arrays of 1 to 3 columns, the first of
     each section one float64 row per cell, the others free float64 or int64 of 1 to 4 rows
-    (the first section's second one int64), every array's name of 1 to 8 letters, digits or _
-    (so every block has rows)."""
+    (the first section's second one int64), every array's name of 1 to 8 letters, digits or _,
+    none twice in a section (so every block has rows)."""
     slots = g.sorted_below(g.ctx.user_filters, min(g.rows(), g.ctx.user_filters))
     alphabet = np.frombuffer(
         b"abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_", "u1"
@@ -253,10 +253,11 @@ def user_sections(g: Gen) -> dict[str, AnyArray]:
         heads.append((slot, n_cells, n_arrays))
         cells.append(g.cells(n_cells))
         for a in range(n_arrays):
-            name, cols = (
-                g.rng.choice(alphabet, size=int(g.rng.integers(1, 9))),
-                int(g.rng.integers(1, 4)),
+            # its index first: no name twice in a section
+            name = np.concatenate(
+                [[alphabet[a]], g.rng.choice(alphabet, size=int(g.rng.integers(0, 8)))]
             )
+            cols = int(g.rng.integers(1, 4))
             rows = n_cells if a == 0 else int(g.rng.integers(1, 5))
             kind = 0 if a == 0 else (1 if k == 0 and a == 1 else int(g.rng.integers(0, 2)))
             shapes.append((len(name), cols, rows, kind))

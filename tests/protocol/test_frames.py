@@ -711,6 +711,7 @@ def user_section(kind: str) -> list[Case]:
         Case("user.cells:row-short", kind, block("user.cells", drop), "invalid", split),
         at_least(kind, "user.arrays", (0, 1), 1, "user.arrays"),
         at_least(kind, "user.arrays", (0, 2), 0, "user.arrays"),
+        at_least(kind, "user.arrays", (0, 0), 1, "user.arrays"),
         Case(
             "user.arrays:name+1",
             kind,

@@ -55,3 +55,12 @@ def test_a_slot_past_the_user_filters_of_the_swarm_is_out_of_range() -> None:
 def test_a_frame_without_user_filters_carries_no_section() -> None:
     frame = RoundFrame(1, 5, pack({}), round_=2, degree=1)
     assert unpack(read_frame(frame.encode(), CTX).blocks) == {}
+
+
+def test_a_section_that_names_an_array_twice_is_refused() -> None:
+    blocks = pack({0: Section(np.array([1]), {"a": np.zeros(1), "b": np.ones(1)})})
+    blocks["user.names"] = np.frombuffer(b"aa", dtype=np.uint8)  # a, then a again
+    frame = RoundFrame(1, 5, blocks, round_=2, degree=1)
+    with pytest.raises(Rejected, match="twice") as err:
+        read_frame(frame.encode(), CTX)
+    assert err.value.reason == "invalid"
