@@ -17,6 +17,7 @@ from pathlib import Path
 from coopsense.agents.filter_api import SensorFilter
 from coopsense.agents.user_filter import NAME
 from coopsense.protocol.scenario import Scenario
+from coopsense.protocol.user_arrays import KINDS
 
 ENTRY_POINT_GROUP = "coopsense.filters"
 
@@ -88,7 +89,7 @@ def _check_declarations(found: type[SensorFilter]) -> None:
         raise FilterSpecError("its LINKS must be True or False")
 
 
-_LIST_DTYPES = ("int64", "float64")
+_LIST_DTYPES = tuple(str(dtype) for dtype in KINDS.values())  # what the wire carries
 
 
 def _named(key: object) -> bool:

@@ -21,10 +21,9 @@ checkpoint (`state`, `restore`).
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any, ClassVar, Literal
+from typing import ClassVar, Literal
 
 import numpy as np
-from numpy.typing import NDArray
 
 from coopsense.agents.filter_api import Arrays, FloatArray, Frame, IntArray, SensorFilter
 from coopsense.agents.streaming import RunningSumSensor, epoch_of
@@ -71,9 +70,9 @@ class StreamFilter(SensorFilter):
 
     def frame(self, tick: int, round_: int) -> Frame:
         self.round = round_
-        blocks = self.stream.send(tick, round_, self.receivers)
-        lists = {k: _block(blocks, _PREFIX + k) for k in _LISTS}
-        return blocks["stream.cells"], {"sigma": blocks["stream.sigma"]} | lists
+        sent = RoundFrame(self.sensor_id, tick, self.stream.send(tick, round_, self.receivers))
+        lists = {k: sent.get(_PREFIX + k) for k in _LISTS}  # an absent block: an empty one
+        return sent.get("stream.cells"), {"sigma": sent.get("stream.sigma")} | lists
 
     def receive(self, sender: int, cells: IntArray, arrays: Arrays) -> None:
         self.heard.append(_as_frame(sender, self.now, self.round, cells, arrays))
@@ -102,12 +101,6 @@ class StreamFilter(SensorFilter):
 
     def estimate(self) -> tuple[FloatArray, FloatArray]:
         return self.stream.estimate()
-
-
-def _block(blocks: Mapping[str, NDArray[Any]], name: str) -> NDArray[Any]:
-    """A block of the built-in's frame, or an empty one of its layout."""
-    found = blocks.get(name)
-    return RoundFrame.LAYOUT.by_name[name].empty if found is None else found
 
 
 def _as_frame(sender: int, tick: int, round_: int, cells: IntArray, arrays: Arrays) -> RoundFrame:

@@ -127,6 +127,10 @@ class SensorNode:
             for f, name in zip(load_filters(scenario), cons.user_maps, strict=True)
         ]
         self.user_links = any(user.wants_links for user in self.users)
+        # (slot, filter) pairs: every user filter, those fed N_i's frames, those fed all heard
+        self.slotted = list(enumerate(self.users))
+        self.slotted_near = [(k, u) for k, u in self.slotted if not u.hears_in_range]
+        self.slotted_in_range = [(k, u) for k, u in self.slotted if u.hears_in_range]
         self.started = False  # whether this incarnation heard of its first tick
         self.neighbours: list[int] = []
         self.incarnations: dict[int, int] = {}  # per sender: the newest incarnation heard
@@ -435,8 +439,7 @@ class SensorNode:
     def _user_beacons(self, tick: int, beacons: list[Beacon], nbrs: IntArray) -> None:
         """Give each user filter its part of every neighbour's beacon, in id order, then
         N_i(t)."""
-        every = list(enumerate(self.users))
-        self._hand_out(every, beacons, GuardedFilter.heard_beacon)
+        self._hand_out(self.slotted, beacons, lambda u, m, part: u.heard_beacon(m.ident, part))
         for user in self.users:
             user.begin_tick(tick, nbrs)
             user.links(tick, self.receivers)
@@ -444,10 +447,9 @@ class SensorNode:
     def _user_round(self, frames: list[RoundFrame], heard: list[RoundFrame]) -> None:
         """Give each user filter its section of every neighbour's frame, or of every frame
         heard if it hears all in range, in id order."""
-        for in_range in (False, True):
-            users = [(k, u) for k, u in enumerate(self.users) if u.hears_in_range is in_range]
-            if users:
-                self._hand_out(users, heard if in_range else frames, GuardedFilter.receive)
+
+        self._hand_out(self.slotted_near, frames, _give_now)
+        self._hand_out(self.slotted_in_range, heard, _give_now)
         for user in self.users:
             user.end_round(self.tick, self.round)
 
@@ -455,15 +457,17 @@ class SensorNode:
         self,
         users: Sequence[tuple[int, GuardedFilter]],
         messages: Sequence[Beacon | RoundFrame],
-        give: Callable[[GuardedFilter, int, Section], None],
+        give: Callable[[GuardedFilter, Beacon | RoundFrame, Section], None],
     ) -> None:
         """`give` each of `users` (slot, filter) its section of every message (senders in
         id order)."""
+        if not users:
+            return
         for m in messages:
             sections = unpack(m.blocks)
             for slot, user in users:
                 if slot in sections:
-                    give(user, m.ident, sections[slot])
+                    give(user, m, sections[slot])
 
     def _ratio_round(
         self, st: _TickState, ratio: RatioConsensus, frames: list[RoundFrame], rows: list[int]
@@ -557,15 +561,7 @@ class SensorNode:
                 before = self.stream.stale
                 self.stream.receive(batch, self.tick)
                 self.counts["late-credited"] += len(batch) - (self.stream.stale - before)
-            for f in batch:
-                self._user_late(f)
-
-    def _user_late(self, f: RoundFrame) -> None:
-        """Give each user filter its section of a frame of a round gone by."""
-        sections = unpack(f.blocks)
-        for slot, user in enumerate(self.users):
-            if slot in sections:
-                user.receive_late(f.sender, f.tick, f.round, sections[slot])
+            self._hand_out(self.slotted, batch, _give_late)
 
     def _paper_round(
         self, st: _TickState, pt: _PaperTick, frames: list[RoundFrame], rows: list[int]
@@ -704,6 +700,16 @@ class SensorNode:
             books={} if stream is None else stream.books(),
             links={} if stream is None else stream.link_books(),
         )
+
+
+def _give_now(user: GuardedFilter, f: Beacon | RoundFrame, section: Section) -> None:
+    """A user filter's section of a frame of the round under way."""
+    user.receive(f.ident, section)
+
+
+def _give_late(user: GuardedFilter, f: Beacon | RoundFrame, section: Section) -> None:
+    """A user filter's section of a frame of another round than the one under way."""
+    user.receive_late(f.ident, f.tick, f.round, section)
 
 
 def _check_fits(name: str, value: NDArray[Any], shape: tuple[int, ...]) -> None:

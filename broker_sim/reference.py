@@ -117,7 +117,8 @@ class ReferenceSimulation:
             for f, name in zip(load_filters(scenario), scenario.consensus.user_maps, strict=True)
         ]
         # whom each sensor sends to: the streaming filter's links, and a LINKS user filter's
-        wants_links = self.stream is not None or any(u.wants_links for u in self.users)
+        self.users_told_links = any(u.wants_links for u in self.users)
+        wants_links = self.stream is not None or self.users_told_links
         self.links = SwarmLinks(self.n, scenario) if wants_links else None
         self.tick = 0
         self.frames_sent = 0
@@ -196,7 +197,7 @@ class ReferenceSimulation:
             chosen.begin_tick(t, self.q, self.p, links.src, links.dst, geo.src, geo.dst)
             if self.stream is not None:
                 self.stream.begin_tick(chosen)
-        told = chosen is not None and any(user.wants_links for user in self.users)
+        told = chosen is not None and self.users_told_links
         receivers = chosen.receivers() if told and chosen is not None else None
         for user in self.users:
             user.begin_tick(t, readings, links.src, links.dst, receivers)

@@ -511,15 +511,18 @@ def test_each_field_corrupted_alone_is_refused_for_its_reason(case: Case) -> Non
     assert case.says in log.details[0]
 
 
-def test_random_changes_to_valid_messages_get_a_documented_verdict_and_reach_every_check() -> None:
-    rng = np.random.default_rng(21)
+def fuzzed(
+    rng: np.random.Generator, encoder: Callable[[Message], bytes], first_seed: int, start: int
+) -> Counter[str]:
+    """Verdicts on 50 random changes (from byte `start` on) to each of three messages of every
+    kind, encoded by `encoder`; each is a documented reason, and the decoder raises nothing
+    but Rejected."""
     seen: Counter[str] = Counter()
     for cls, make in MAKERS.items():
         for seed in range(3):
-            msg = make(Draw(100 + seed))
-            good = encode_binary(msg)
+            good = encoder(make(Draw(first_seed + seed)))
             for _ in range(50):
-                data = mutate(rng, good, start=6)  # past the magic, format, kind, schema
+                data = mutate(rng, good, start=start)
                 log = Counts("fuzz")
                 with contextlib.suppress(Rejected):  # the decoder raises nothing else
                     decode(data, cls)
@@ -527,6 +530,12 @@ def test_random_changes_to_valid_messages_get_a_documented_verdict_and_reach_eve
                     seen["accepted"] += 1
                 assert set(log.counts) <= DOCUMENTED, dict(log.counts)
                 seen.update(log.counts)
+    return seen
+
+
+def test_random_changes_to_valid_messages_get_a_documented_verdict_and_reach_every_check() -> None:
+    # past the magic, format, kind, schema
+    seen = fuzzed(np.random.default_rng(21), encode_binary, 100, start=6)
     # the changes get past the preamble: the JSON, its descriptors and the values are reached
     for reason in ["malformed", "truncated", "invalid"]:
         assert seen[reason] >= 20, seen
@@ -719,20 +728,7 @@ def test_a_json_form_over_the_limits_is_refused() -> None:
 
 
 def test_random_changes_to_json_forms_get_a_documented_verdict() -> None:
-    rng = np.random.default_rng(22)
-    seen: Counter[str] = Counter()
-    for cls, make in MAKERS.items():
-        for seed in range(3):
-            good = encode_json(make(Draw(200 + seed)))
-            for _ in range(50):
-                data = mutate(rng, good, start=1)  # past the opening brace
-                log = Counts("fuzz")
-                with contextlib.suppress(Rejected):  # the decoder raises nothing else
-                    decode(data, cls)
-                if accept(data, cls, CTX, log) is not None:
-                    seen["accepted"] += 1
-                assert set(log.counts) <= DOCUMENTED, dict(log.counts)
-                seen.update(log.counts)
+    seen = fuzzed(np.random.default_rng(22), encode_json, 200, start=1)  # past the brace
     assert seen["malformed"] >= 50, seen
     assert seen["accepted"] >= 10, seen
 
