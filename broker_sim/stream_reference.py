@@ -491,4 +491,5 @@ def _entries(mask: BoolArray, c: int) -> tuple[IntArray, IntArray]:
 def _rebased(f: IntArray, starts: IntArray, rows: IntArray, c: int) -> IntArray:
     """The entries (`_entries`) of row r as indices into row rows[r] of a (., c) array:
     rows[r] * c + cell (rows all 0: the cells)."""
-    return f + np.repeat((rows - np.arange(len(rows))) * c, np.diff(starts))
+    rebased: IntArray = f + np.repeat((rows - np.arange(len(rows))) * c, np.diff(starts))
+    return rebased

@@ -76,7 +76,7 @@ def reproduce_paper(scenario: Scenario, out: Path, *, quiet: bool = False) -> di
         "figures": [p.name for p in written],
         "out": str(out),
     }
-    report = json_safe(report)
+    report = dict(json_safe(report))
     # allow_nan=False: a NaN that slipped past _json_safe fails here rather than in a reader.
     (out / "metrics.json").write_text(
         json.dumps(report, indent=2, allow_nan=False) + "\n", encoding="utf-8"
