@@ -3,19 +3,27 @@
 `SensorHost` is the sensors' way onto Zenoh. It is named by the ids it runs (`keys.spec_of`)
 and speaks on that name's keys: the world's ticks for its sensors come in one `Batch`
 (world/tick/<host>), the radio's deliveries for one (tick, round) in one `Delivery`
-(radio/rx/<host>); what its actors say in one loop turn goes out as one Batch of frames
+(radio/rx/<host>); what its sensors say in one loop turn goes out as one Batch of frames
 (radio/tx/<host>) and one of controls (world/control/<host>). The messages of a swarm per
 phase are then a few per host, not a few per sensor: on this 2-core machine a message costs
-about as much CPU as a sensor's whole round, and counting per sensor set the emulator's speed.
-Every message is checked where it comes in; frames heard by several of its sensors are
-checked once (`SharedFrames`).
+about as much CPU as a sensor's whole round. Every message is checked where it comes in;
+frames heard by several of its sensors are checked once (`SharedFrames`).
+
+It drives its sensors' phases (`agents.nodes.SensorNodes`, sans-IO): every sensor that ends a
+phase in one loop turn does so in the same call, so their arithmetic is done in rows at once.
+Lockstep: a Delivery ends its receivers' phase; a sensor whose phase hears nothing says its
+frame again every second (`Resender`) and, after `round_timeout`, goes on without it. Real
+time: each sensor has its phase clock (`PhaseClock`, sans-IO), which holds its bundles until
+its phase's deadline; the host sleeps until the earliest deadline. The sensors of a host take
+a tick at the same moment, so their phases end together. A sensor is still an actor of its own
+(`agents.actor`: its task, token, map queryable, pauses).
 
 It applies the faults that name its sensors (admin/fault): kill is a crash-stop (the actor
 and all it held are gone; its token goes with it), restart brings a killed sensor back as a
-new incarnation with its last checkpoint restored, pause freezes one (`SensorActor.pause`).
-Every `emulator.checkpoint_every` ticks each sensor's checkpoint is written to
-`checkpoint_dir` (write to a temporary file, then rename: a crash mid-write leaves the previous
-checkpoint whole). A fault for sensors this process does not run is ignored.
+new incarnation with its last checkpoint restored, pause freezes one. Every
+`emulator.checkpoint_every` ticks each sensor's checkpoint is written to `checkpoint_dir`
+(write to a temporary file, then rename: a crash mid-write leaves the previous checkpoint
+whole). A fault for sensors this process does not run is ignored.
 """
 
 from __future__ import annotations
@@ -26,12 +34,15 @@ import logging
 import os
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from coopsense.agents.actor import Heard, SensorActor
 from coopsense.agents.coverage import mission_ticks
-from coopsense.agents.node import SensorNode
+from coopsense.agents.nodes import Phase, Said, SensorNodes
+from coopsense.agents.phase_clock import PhaseClock
+from coopsense.agents.resender import Resender
 from coopsense.protocol.bus import Bus, BusConfig, InboxClosed, IncomingQuery, Received, Token
 from coopsense.protocol.checks import Context
 from coopsense.protocol.claims import SETTLE, Claim, refused
@@ -54,11 +65,25 @@ from coopsense.protocol.scenario import Scenario
 
 log = logging.getLogger("coopsense.sensors")
 _CHECK_EVERY = 0.5  # seconds between looks at faults due and checkpoints
+_RESEND = 1.0  # lockstep: seconds in a phase with nothing heard before its frame goes again
+_BUSY_SHARE = 0.9  # real time: the share of a tick its phases take
 WORLD_GRACE = 2.0  # seconds a batch waits, once the world's token went, for a Stop
 
 
+@dataclass
+class _Running:
+    """What the host keeps of one running sensor besides its row: its actor, and in lockstep
+    when its phase last heard something (a give-up counts from then) and what to say again."""
+
+    actor: SensorActor
+    task: asyncio.Task[None]
+    since: float
+    resender: Resender
+    resent_at: float = 0.0
+
+
 class SensorHost:
-    """The sensors `ids` of one process, with their traffic, faults and checkpoints."""
+    """The sensors `ids` of one process, with their traffic, phases, faults and checkpoints."""
 
     def __init__(
         self,
@@ -81,6 +106,11 @@ class SensorHost:
             scenario.sensors.dims,
             len(scenario.consensus.user_filters),
         )
+        self.realtime = scenario.emulator.timing == "realtime"
+        self.round_timeout = scenario.emulator.round_timeout
+        phase = _BUSY_SHARE * scenario.emulator.tick_seconds / (scenario.consensus.iterations + 1)
+        self.nodes = SensorNodes(scenario, self.ids)
+        self.clocks: dict[int, PhaseClock[Heard]] = {i: PhaseClock(phase) for i in self.ids}
         self.shared = SharedFrames(self.ctx)  # frames checked once for all these sensors
         self.rejects = RejectLog(f"sensor host {self.name}")
         self.inbox = bus.subscribe(self.keys.tick(self.name))
@@ -89,17 +119,15 @@ class SensorHost:
         self.tx = bus.publisher(self.keys.tx(self.name), block=True)
         self.control = bus.publisher(self.keys.control(self.name), block=True)
         self.stats_queries = bus.queryable(self.keys.host_stats(self.name))
-        self.actors: dict[int, SensorActor] = {}
-        self.tasks: dict[int, asyncio.Task[None]] = {}
+        self.running: dict[int, _Running] = {}
         self.incarnation = dict.fromkeys(self.ids, 0)
         self.saved_tick = dict.fromkeys(self.ids, -1)
         self.stopping = False
         self.pending = FaultSchedule()  # faults taken, not applied yet
         self.crashed: list[dict[str, Any]] = []  # the books of the sensors killed here
         self.outbox: list[tuple[int, WireMessage]] = []
-        self._flush_due = False
         self.world = bus.watch_liveliness(self.keys.alive("world", 0))
-        # the sensors' tokens: one that goes is not sent to any more (`SensorNode.neighbour_gone`)
+        # the sensors' tokens: one that goes is not sent to any more (`SensorNodes.neighbour_gone`)
         self.sensor_tokens = bus.watch_liveliness(self.keys.alive("sensor", "*"), history=False)
         self.departures = Departures()  # tokens gone, not yet taken for their sensors' going
         self.world_seen = False
@@ -108,20 +136,26 @@ class SensorHost:
         self.ticked = False  # a tick came from the world
         self.joined: set[int] = set()  # sensors that took their first tick in this process
         self.waiting = Waiting(time.monotonic())
-        self.link = Link()  # this process's link to the router, which its actors share
+        self.link = Link()  # this process's link to the router, which its sensors share
+        self._checked_at = 0.0
+        self.killed: list[asyncio.Task[None]] = []  # the tasks of actors killed, ending
 
-    # -- the actors' traffic ------------------------------------------------------------------
+    # -- the sensors' traffic ---------------------------------------------------------------
 
-    def post(self, sensor: int, messages: list[WireMessage]) -> None:
-        """What an actor says; sent with everything else said in this loop turn."""
-        self.outbox += [(sensor, m) for m in messages]
-        if not self._flush_due:
-            self._flush_due = True
-            asyncio.get_running_loop().call_soon(self._flush)
+    def _say(self, said: Said, *, note: bool = True) -> None:
+        """What sensors said, to go out at the end of this loop turn."""
+        for sensor, messages in said:
+            running = self.running.get(sensor)
+            if running is None or not messages:
+                continue
+            if note:
+                running.resender.note(messages)
+            self.outbox += [(sensor, m) for m in messages]
 
     def _flush(self) -> None:
-        self._flush_due = False
         out, self.outbox = self.outbox, []
+        if not out:
+            return
         frames = [(i, m.encode()) for i, m in out if not isinstance(m, ControlMsg)]
         controls = [(i, m.encode()) for i, m in out if isinstance(m, ControlMsg)]
         with contextlib.suppress(Exception):  # a bus closing under us: the mission is over
@@ -130,7 +164,14 @@ class SensorHost:
             if controls:
                 self.control.put(batch(controls))
 
-    def _on_item(self, item: Received) -> None:
+    def _live(self, sensor: int) -> _Running | None:
+        """The sensor, if it runs here and is not paused."""
+        running = self.running.get(sensor)
+        if running is None or running.actor.paused:
+            return None
+        return running
+
+    def _on_item(self, item: Received, now: float) -> None:
         if item.key == self.keys.fault:
             fault = accept(item.payload, Fault, self.ctx, self.rejects, key=item.key)
             mine = [] if fault is None else [i for i in fault.sensors if i in self.incarnation]
@@ -138,25 +179,24 @@ class SensorHost:
                 self._ack(fault, mine)
             return
         if item.key == self.keys.tick(self.name):
-            self._on_ticks(item)
+            self._on_ticks(item, now)
         else:
-            self._on_delivery(item)
+            self._on_delivery(item, now)
 
-    def _rejoin(self, actor: SensorActor, tick: int) -> None:
+    def _rejoin(self, sensor: int, tick: int) -> None:
         """This process started while the mission was under way (after a crash, say): the
         sensor comes back as a newer incarnation, from its checkpoint if there is one."""
-        i = actor.id
-        at = actor.node.rejoin(tick, self._load(i))
-        self.incarnation[i] = actor.node.incarnation
+        at = self.nodes.rejoin(sensor, tick, self._load(sensor))
+        self.incarnation[sensor] = self.nodes[sensor].incarnation
         restored = f"its checkpoint of tick {at} restored" if at is not None else "no checkpoint"
         log.warning(
             "sensor %d rejoins the mission at tick %d as incarnation %d (%s)",
-            i, tick, self.incarnation[i], restored,
+            sensor, tick, self.incarnation[sensor], restored,
         )  # fmt: skip
 
     def _ack(self, fault: Fault, mine: list[int]) -> None:
         """Take a fault that names sensors of this batch, or refuse it, and say which."""
-        running = [i for i in mine if i in self.actors]
+        running = [i for i in mine if i in self.running]
         now = max(self._sensor_ticks().values(), default=0)
         refusal = {
             "kill": ("" if running else f"sensors {spec_of(mine)} are not running"),
@@ -178,11 +218,11 @@ class SensorHost:
             ack = FaultAck.of(fault, f"sensors-{self.name}", said)
         acknowledge(self.bus, self.keys, ack)
 
-    def _on_ticks(self, item: Received) -> None:
+    def _on_ticks(self, item: Received, now: float) -> None:
         ticks = accept(item.payload, Batch, self.ctx, self.rejects, key=item.key)
         if ticks is None:
             return
-        now = time.monotonic()
+        taken: list[TickMsg] = []
         for sensor, raw in ticks.messages():
             tick = accept(raw, TickMsg, self.ctx, self.rejects, key=item.key)
             if tick is None:
@@ -190,32 +230,175 @@ class SensorHost:
             if tick.sensor != sensor:
                 self.rejects.reject("impersonation", f"tick of {tick.sensor} as {sensor}", item.key)
                 continue
-            actor = self.actors.get(sensor)
-            if actor is None:
+            running = self.running.get(sensor)
+            if running is None:
                 if sensor not in self.incarnation:
                     self.rejects.reject("not-mine", f"a tick for sensor {sensor}", item.key)
+                continue
+            if running.actor.paused:
+                self.nodes[sensor].counts["dropped-while-paused"] += 1
                 continue
             if sensor not in self.joined:
                 self.joined.add(sensor)
                 if tick.tick > 0 and self.incarnation[sensor] == 0:
-                    self._rejoin(actor, tick.tick)
-            actor.take_tick(tick, now)
+                    self._rejoin(sensor, tick.tick)
+            running.since = now
+            taken.append(tick)
             self.ticked = True
+        if not taken:
+            return
+        self._apply_due()  # a kill at this tick comes before it
+        taken = [m for m in taken if self._live(m.sensor) is not None]
+        if self.realtime:
+            self._start_on_clocks(taken, now)
+            return
+        again = [m for m in taken if self._has(m)]
+        self._say(self.nodes.on_ticks(taken))
+        for m in again:
+            running = self.running[m.sensor]
+            resent = running.resender.on_tick_again(self.nodes[m.sensor], m.tick)
+            self._resend(m.sensor, resent)
 
-    def _on_delivery(self, item: Received) -> None:
+    def _has(self, msg: TickMsg) -> bool:
+        """Whether the sensor has this tick already: done, or in hand (the world sent it again)."""
+        st = self.nodes[msg.sensor]
+        return msg.tick <= st.completed_tick or (st.phase is not Phase.IDLE and msg.tick == st.tick)
+
+    def _resend(self, sensor: int, messages: list[WireMessage]) -> None:
+        if messages:
+            self.nodes[sensor].counts["resent"] += len(messages)
+            self.outbox += [(sensor, m) for m in messages]
+
+    def _on_delivery(self, item: Received, now: float) -> None:
         got = accept(item.payload, Delivery, self.ctx, self.rejects, key=item.key)
         if got is None:
             return
         take = self.shared.take
+        bundles = []
         for receiver, frames in got.bundles():
-            actor = self.actors.get(receiver)
-            if actor is None:
+            running = self.running.get(receiver)
+            if running is None:
                 if receiver not in self.incarnation:
                     self.rejects.reject("not-mine", f"frames for sensor {receiver}", item.key)
                 continue
+            if running.actor.paused:
+                self.nodes[receiver].counts["dropped-while-paused"] += 1
+                continue
             # each checked as it comes, once for all the sensors here that hear it
-            checked = [take(raw, s, actor.rejects, item.key) for s, raw in frames]
-            actor.take_bundle(Heard(got.tick, got.round, [f for f in checked if f is not None]))
+            rejects = running.actor.rejects
+            checked = [take(raw, s, rejects, item.key) for s, raw in frames]
+            heard = [f for f in checked if f is not None]
+            if self.realtime:
+                self.clocks[receiver].hold(Heard(got.tick, got.round, heard))
+            else:
+                running.since = now
+                bundles.append((receiver, got.tick, got.round, heard))
+        if bundles:
+            self._say(self.nodes.on_bundles(bundles))
+            self._apply_due()  # a kill at the next tick comes as soon as this one is done
+
+    # -- real time: the phase clocks ----------------------------------------------------------
+
+    def _start_on_clocks(self, ticks: list[TickMsg], now: float) -> None:
+        """Real time: these ticks came now. A sensor that fell behind sheds load: of its
+        ticks waiting, only the newest runs, the older ones give their readings and nothing
+        else; a tick overtaken ends with what came."""
+        newest: dict[int, TickMsg] = {}
+        older: list[TickMsg] = []
+        for msg in ticks:
+            had = newest.get(msg.sensor)
+            if had is not None:
+                older.append(had)
+            newest[msg.sensor] = msg
+        if older:
+            self.nodes.skip_ticks(older)
+        overtaken = [i for i in newest if self.nodes[i].phase is not Phase.IDLE]
+        while overtaken:  # end each phase with what came, every sensor's at once
+            for i in overtaken:
+                self.nodes[i].counts["overtaken-phases"] += 1
+            self._end_phases(overtaken, now)
+            overtaken = [i for i in overtaken if self.nodes[i].phase is not Phase.IDLE]
+        self._say(self.nodes.on_ticks(newest.values()))
+        for i, msg in newest.items():
+            st = self.nodes[i]
+            if st.tick == msg.tick and st.phase is not Phase.IDLE:
+                self.clocks[i].start(now)
+
+    def _end_phases(self, sensors: list[int], now: float) -> None:
+        """End these sensors' current phases with the frames their clocks hold for them (and
+        every late one)."""
+        bundles = []
+        for i in sensors:
+            st = self.nodes[i]
+            slot = (st.tick, st.round)
+            frames = [f for heard in self.clocks[i].end_phase(now, slot) for f in heard.frames]
+            bundles.append((i, st.tick, st.round, frames))
+        self._say(self.nodes.on_bundles(bundles))
+        for i in sensors:
+            if self.nodes[i].phase is Phase.IDLE:
+                self.clocks[i].idle()
+
+    def _on_clocks(self, now: float) -> None:
+        """Real time: end every phase whose deadline came; between ticks, hand over at once
+        what came for the ticks done, so that what was sent in a mission's last rounds is not
+        left in flight."""
+        idle = [i for i in self._live_ids() if self.nodes[i].phase is Phase.IDLE]
+        late = []
+        for i in idle:
+            for slot, held in self.clocks[i].late(self.nodes[i].completed_tick):
+                late.append((i, *slot, [f for heard in held for f in heard.frames]))
+        if late:
+            self._say(self.nodes.on_bundles(late))
+        due = [
+            i
+            for i in self._live_ids()
+            if self.nodes[i].phase is not Phase.IDLE and self.clocks[i].phase_over(now)
+        ]
+        if due:
+            self._end_phases(due, now)
+
+    def _live_ids(self) -> list[int]:
+        return [i for i, r in self.running.items() if not r.actor.paused]
+
+    # -- lockstep: what is said again, and when to go on without -------------------------------
+
+    def _gives_up_at(self, since: float) -> float:
+        """When the phase waited for since `since` goes on without its bundle: `round_timeout`
+        after that or after the link last came back, whichever is later; not while it is
+        down."""
+        if self.link.since is None:
+            return time.monotonic() + self.round_timeout
+        return max(since, self.link.since) + self.round_timeout
+
+    def _on_silence(self, now: float) -> None:
+        """Lockstep: a phase that heard nothing for `_RESEND` s says its frame again; one that
+        heard nothing for `round_timeout`, goes on without its bundle."""
+        late = []
+        for i, running in self.running.items():
+            st = self.nodes[i]
+            if running.actor.paused or st.phase is Phase.IDLE:
+                continue
+            if now >= self._gives_up_at(running.since):
+                late.append(i)
+                running.since = now
+            elif now - max(running.since, running.resent_at) >= _RESEND:
+                running.resent_at = now
+                self._resend(i, running.resender.on_silence(st))
+        if late:
+            self._say(self.nodes.on_timeouts(late))
+
+    def _next_wait(self, now: float) -> float:
+        """Seconds until the loop must look again (a phase deadline, a resend, a check)."""
+        wait = max(self._checked_at + _CHECK_EVERY - now, 0.0)
+        if self.realtime:
+            for i in self._live_ids():
+                wait = min(wait, self.clocks[i].wait_for(now, wait))
+            return wait
+        for running in self.running.values():
+            if self.nodes[running.actor.id].phase is not Phase.IDLE:
+                wait = min(wait, max(running.since, running.resent_at) + _RESEND - now)
+                wait = min(wait, self._gives_up_at(running.since) - now)
+        return max(wait, 0.0)
 
     # -- the host's own loop ------------------------------------------------------------------
 
@@ -237,7 +420,7 @@ class SensorHost:
             return False
         # the world ends the mission once it has every control of the last tick: its rounds
         # may still be under way when it goes, the radio with it
-        done = min((a.node.tick for a in self.actors.values()), default=self.last_tick)
+        done = min((self.nodes[i].tick for i in self.running), default=self.last_tick)
         if done >= self.last_tick:
             log.warning("sensors %s: the world went away after the mission's end", self.name)
             return True
@@ -257,20 +440,16 @@ class SensorHost:
                 self.name, self.swarm, self.bus.config.where, now - self.waiting.since, self.swarm,
             )  # fmt: skip
 
-    def _start(self, i: int, checkpoint: bytes | None = None) -> None:
-        def make(restored: bytes | None) -> SensorActor:
-            return SensorActor(
-                self.bus, self.scenario, self.swarm, i, self.post, self.incarnation[i],
-                restored, self.link,
-            )  # fmt: skip
+    def _start(self, i: int) -> None:
+        actor = SensorActor(self.bus, self.swarm, i, self.nodes, self.clocks[i], self._resumed)
+        task = asyncio.create_task(actor.run(), name=f"sensor-{i}")
+        self.running[i] = _Running(actor, task, time.monotonic(), Resender())
 
-        try:
-            actor = make(checkpoint)
-        except ValueError as err:  # a damaged checkpoint: start afresh rather than not at all
-            log.error("sensor %d: checkpoint not restored: %s", i, err)
-            actor = make(None)
-        self.actors[i] = actor
-        self.tasks[i] = asyncio.create_task(actor.run(), name=f"sensor-{i}")
+    def _resumed(self, sensor: int) -> None:
+        """A pause is over: drop what waited in its clock and the tick in hand, and wait for
+        the next tick."""
+        self.nodes[sensor].counts["dropped-while-paused"] += self.clocks[sensor].clear()
+        self.nodes.resync(sensor)
 
     async def run(self) -> None:
         alive = self.keys.alive("host", self.name)
@@ -283,35 +462,45 @@ class SensorHost:
         wait = asyncio.create_task(self.inbox.get_batch())
         try:
             while not self.stopping:
+                now = time.monotonic()
+                tasks = [r.task for r in self.running.values()]
                 done, _ = await asyncio.wait(
-                    [wait, *self.tasks.values()],
-                    timeout=_CHECK_EVERY,
+                    [wait, *tasks],
+                    timeout=self._next_wait(now),
                     return_when=asyncio.FIRST_COMPLETED,
                 )
-                for i, task in list(self.tasks.items()):
-                    if task in done:
-                        del self.tasks[i]
-                        if task.exception() is not None:
-                            raise RuntimeError(f"sensor {i} failed") from task.exception()
+                for i, running in list(self.running.items()):
+                    if running.task in done and running.task.exception() is not None:
+                        raise RuntimeError(f"sensor {i} failed") from running.task.exception()
+                now = time.monotonic()
+                self._apply_due()
                 if wait in done:
                     if isinstance(wait.exception(), InboxClosed):
                         return  # we are stopping
                     for item in wait.result():
-                        self._on_item(item)
+                        self._on_item(item, now)
                     wait = asyncio.create_task(self.inbox.get_batch())
-                self._on_sensor_tokens()
-                await self._apply_due()
-                self._checkpoint_due()
-                self._say_if_waiting()
-                if self._world_went():
-                    return
+                if self.realtime:
+                    self._on_clocks(time.monotonic())
+                else:
+                    self._on_silence(now)
+                self._flush()
+                if now - self._checked_at >= _CHECK_EVERY:
+                    self._checked_at = now
+                    self._on_sensor_tokens()
+                    self._checkpoint_due()
+                    self._say_if_waiting()
+                    self._flush()
+                    if self._world_went():
+                        return
         finally:
             wait.cancel()
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await wait
-            for actor in self.actors.values():
-                actor.stop()
-            await asyncio.gather(*self.tasks.values(), return_exceptions=True)
+            for running in self.running.values():
+                running.actor.stop()
+            ending = [*(r.task for r in self.running.values()), *self.killed]
+            await asyncio.gather(*ending, return_exceptions=True)
 
     def stop(self) -> None:
         self.stopping = True
@@ -321,15 +510,14 @@ class SensorHost:
         self.sensor_tokens.close()
 
     def _on_sensor_tokens(self) -> None:
-        """Tell every actor here of each sensor whose token went, once its going is settled
+        """Tell the sensors here of each sensor whose token went, once its going is settled
         (`Departures`: not while this process's own link to the router is down)."""
         events = self.sensor_tokens.get_nowait_all()
         prefix = self.keys.alive("sensor", "")
         for who, alive in self.departures.changes(events, prefix, self.link, time.monotonic()):
             if alive or not who.isdigit():
                 continue
-            for actor in self.actors.values():
-                actor.node.neighbour_gone(int(who))
+            self.nodes.neighbour_gone(int(who))
 
     async def _serve_stats(self) -> None:
         query: IncomingQuery
@@ -347,42 +535,48 @@ class SensorHost:
 
     def _sensor_ticks(self) -> dict[int, int]:
         """The tick each running sensor does next (its completed tick + 1)."""
-        return {i: a.node.completed_tick + 1 for i, a in self.actors.items()}
+        return {i: self.nodes[i].completed_tick + 1 for i in self.running}
 
-    async def _apply_due(self) -> None:
+    def _apply_due(self) -> None:
         """Apply the faults that are due (`FaultSchedule.due_at_sensors`: a kill or pause
         `at_tick` T waits until the sensor has done tick T - 1, so a lockstep run with a kill is
         reproducible; a restart applies at once), each seeing what the one before did."""
         for fault in self.pending.due_at_sensors(self._sensor_ticks):
-            await self._apply(fault)
+            self._apply(fault)
 
-    async def _apply(self, fault: Fault) -> None:
+    def _apply(self, fault: Fault) -> None:
         mine = [i for i in fault.sensors if i in self.incarnation]
         for i in mine:
-            if fault.kind == "kill" and i in self.actors:
-                actor = self.actors.pop(i)
-                actor.stop()
-                task = self.tasks.pop(i, None)
-                if task is not None:
-                    await asyncio.gather(task, return_exceptions=True)
-                self.crashed.append(crash_record(actor.node))
+            if fault.kind == "kill" and i in self.running:
+                running = self.running.pop(i)
+                running.actor.stop()  # its task ends by itself, its token with it
+                self.killed.append(running.task)
+                self.clocks[i].clear()
+                self.crashed.append(self.nodes.kill(i))
                 log.warning("sensor %d killed", i)
-            elif fault.kind == "restart" and i not in self.actors:
+            elif fault.kind == "restart" and i not in self.running:
                 self.incarnation[i] += 1
-                self._start(i, self._load(i))
+                self.nodes.set_incarnation(i, self.incarnation[i])
+                checkpoint = self._load(i)
+                if checkpoint is not None:
+                    try:
+                        self.nodes.restore(i, checkpoint)
+                    except ValueError as err:  # damaged: start afresh rather than not at all
+                        log.error("sensor %d: checkpoint not restored: %s", i, err)
+                self._start(i)
                 log.warning("sensor %d restarted as incarnation %d", i, self.incarnation[i])
-            elif fault.kind == "pause" and i in self.actors:
-                self.actors[i].pause(fault.seconds)
+            elif fault.kind == "pause" and i in self.running:
+                self.running[i].actor.pause(fault.seconds)
                 log.warning("sensor %d paused for %g s", i, fault.seconds)
 
     def _path(self, i: int) -> Path:
         return self.dir / f"sensor-{i}.npz"
 
     def _checkpoint_due(self) -> None:
-        for i, actor in self.actors.items():
-            done = actor.node.completed_tick
+        for i in self.running:
+            done = self.nodes[i].completed_tick
             if done >= 0 and done // self.every > self.saved_tick[i] // self.every:
-                self._save(i, actor.node.checkpoint())
+                self._save(i, self.nodes.checkpoint(i))
                 self.saved_tick[i] = done
 
     def _save(self, i: int, data: bytes) -> None:
@@ -396,18 +590,6 @@ class SensorHost:
             return self._path(i).read_bytes()
         except FileNotFoundError:
             return None
-
-
-def crash_record(node: SensorNode) -> dict[str, Any]:
-    """What a killed sensor held, at its crash, for the books (`HostStats.crashed`)."""
-    stream = node.stream
-    return {
-        "sensor": node.id,
-        "incarnation": node.incarnation,
-        "tick": node.completed_tick,
-        "books": {} if stream is None else stream.books(),
-        "links": {} if stream is None else stream.link_books(),
-    }
 
 
 class WorldGoneError(StatedFailure):

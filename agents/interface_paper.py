@@ -4,9 +4,9 @@ A sensor node runs design 1 and design 2 through blocks of their own in the beac
 round frame, and the reference runs them vectorised over the swarm. These classes are the same
 filters written against the interface a user's filter has: the beacon carries the cells the
 sensor observes and their variances (eq 5), from which each neighbour builds its per-cell
-graph (`agents.cellgraph.local_cell_graph`) and the design weights (eqs 15, 20-21) before the
-first round; each round frame carries the four consensus columns and the per-cell degrees
-|N_j^k| that the Metropolis weights of CF2 (eq 27) need. The same `PaperConsensus` step runs
+graph and the design weights (eqs 15, 20-21) before the first round; each round frame carries
+the four consensus columns and the per-cell degrees |N_j^k| that the Metropolis weights of CF2
+(eq 27) need. The same maths (`agents.tick_filters.PaperRows`, for a group of one sensor) runs
 on the same inputs in the same order, so in lockstep the maps equal the built-in
 `design1-weighted`, `design1-normal`, `design2-weighted` and `design2-normal` to the last bit,
 in the reference and in the emulator. Installed as the entry points `design1_via_interface`,
@@ -20,13 +20,15 @@ from typing import ClassVar
 
 import numpy as np
 
-from coopsense.agents.cellgraph import local_cell_graph
 from coopsense.agents.filter_api import FloatArray, Frame, IntArray, SensorFilter
-from coopsense.agents.filters import PaperConsensus
+from coopsense.agents.frame_table import Column, FrameTable
 from coopsense.agents.fusion import TemporalFusion
+from coopsense.agents.tick_filters import PaperRows
+from coopsense.protocol.frames import Beacon, RoundFrame
 from coopsense.protocol.scenario import Scenario
 
 _NONE = np.zeros(0, dtype=np.int64)
+_ONE_ROW = np.zeros(1, dtype=np.int64)
 
 
 class Design1Filter(SensorFilter):
@@ -35,16 +37,15 @@ class Design1Filter(SensorFilter):
 
     ARRAYS: ClassVar[Mapping[str, int]] = {"state": 4, "degree": 1}
     BEACON: ClassVar[Mapping[str, int]] = {"variance": 1}
-    DESIGN: ClassVar[int] = 0  # 0: design 1, 1: design 2 (`PaperConsensus.results`)
+    DESIGN: ClassVar[int] = 0  # 0: design 1, 1: design 2 (`PaperRows.results`)
 
     def __init__(self, scenario: Scenario, sensor_id: int) -> None:
         super().__init__(scenario, sensor_id)
         self.fusion = TemporalFusion(self.n_cells)
         self.cells, self.values, self.variances = _NONE, np.zeros(0), np.zeros(0)
         self.beacons: dict[int, tuple[IntArray, FloatArray]] = {}
-        self.frames: list[tuple[IntArray, FloatArray, FloatArray]] = []
-        self.consensus: PaperConsensus | None = None
-        self.edge_keys = _NONE  # per edge-entry: its source sensor * C + its cell
+        self.frames: list[tuple[int, IntArray, FloatArray, FloatArray]] = []
+        self.paper: PaperRows | None = None
 
     def sense(self, tick: int, cells: IntArray, values: FloatArray, variances: FloatArray) -> None:
         self.cells, self.values, self.variances = cells, values, variances
@@ -59,47 +60,62 @@ class Design1Filter(SensorFilter):
     def begin_tick(self, tick: int, neighbours: IntArray) -> None:
         """The tick's graph into my cells from my neighbours' beacons, and its weights."""
         heard = [self.beacons.get(int(j), (_NONE, np.zeros(0))) for j in neighbours]
-        their_cells = [cells for cells, _ in heard]
-        graph = local_cell_graph(self.cells, their_cells)
-        nbr_cells = np.concatenate([_NONE, *their_cells])
-        nbr_vars = np.concatenate([np.zeros(0), *(v for _, v in heard)])
+        beacons = _table(
+            Beacon, neighbours, {"paper.cells": [c for c, _ in heard],
+                                 "paper.variances": [v for _, v in heard]},
+        )  # fmt: skip
+        k = len(neighbours)
         sc = self.scenario
-        self.consensus = PaperConsensus(
-            self.values,
-            self.variances,
-            graph.degree,
-            graph.dst,
-            nbr_vars[graph.pos],
-            sc.c1w,
-            sc.c2w,
-        )
-        self.edge_keys = neighbours[graph.row] * self.n_cells + nbr_cells[graph.pos]
+        self.paper = PaperRows(
+            sc.sensors.count, self.n_cells, np.zeros(len(self.cells), dtype=np.int64),
+            self.cells.astype(np.int64), self.values, self.variances, np.zeros(k, dtype=np.int64),
+            neighbours.astype(np.int64), beacons, np.arange(k, dtype=np.int64), sc.c1w, sc.c2w,
+        )  # fmt: skip
 
     def frame(self, tick: int, round_: int) -> Frame:
-        assert self.consensus is not None
-        return self.cells, {"state": self.consensus.state, "degree": self.consensus.degree}
+        assert self.paper is not None
+        pc = self.paper.consensus
+        return self.cells, {"state": pc.state, "degree": pc.degree}
 
     def receive(self, sender: int, cells: IntArray, arrays: Mapping[str, FloatArray]) -> None:
-        self.frames.append((sender * self.n_cells + cells, arrays["state"], arrays["degree"]))
+        self.frames.append((sender, cells, arrays["state"], arrays["degree"]))
 
     def end_round(self, tick: int, round_: int) -> None:
         """One step over the edge-entries whose source's frame came (eqs 7, 26)."""
-        assert self.consensus is not None
-        frames, self.frames = self.frames, []
-        keys = np.concatenate([_NONE, *(k for k, _, _ in frames)])
-        rows = np.concatenate([np.zeros((0, 4)), *(s for _, s, _ in frames)])
-        degs = np.concatenate([np.zeros(0), *(d for _, _, d in frames)])
-        pos = np.minimum(np.searchsorted(keys, self.edge_keys), max(len(keys) - 1, 0))
-        keep = keys[pos] == self.edge_keys if len(keys) else np.zeros(len(pos), dtype=bool)
-        self.consensus.step(keep, rows[pos[keep]], degs[pos[keep]])
+        assert self.paper is not None
+        got, self.frames = self.frames, []
+        frames = _table(
+            RoundFrame, np.array([s for s, _, _, _ in got], dtype=np.int64),
+            {"paper.cells": [c for _, c, _, _ in got], "paper.state": [s for _, _, s, _ in got],
+             "paper.degree": [d for _, _, _, d in got]},
+        )  # fmt: skip
+        k = len(got)
+        self.paper.step(frames, np.zeros(k, dtype=np.int64), np.arange(k, dtype=np.int64))
 
     def end_tick(self, tick: int) -> None:
-        assert self.consensus is not None
-        estimate, confidence = self.consensus.results()[self.DESIGN]
+        assert self.paper is not None
+        estimate, confidence = self.paper.results()[self.DESIGN]
         self.fusion.update(self.cells, estimate, confidence)
 
     def estimate(self) -> tuple[FloatArray, FloatArray]:
         return self.fusion.weighted(), self.fusion.confidence()
+
+
+def _table(
+    kind: type[Beacon] | type[RoundFrame],
+    senders: IntArray,
+    parts: Mapping[str, list[FloatArray] | list[IntArray]],
+    degree: IntArray | None = None,
+) -> FrameTable:
+    """A table of frames of these senders (in that order) from each block's parts."""
+    layout = kind.LAYOUT
+    columns = {
+        name: Column.of_parts(got, layout.by_name[name].empty) for name, got in parts.items()
+    }
+    k = len(senders)
+    zeros = np.zeros(k, dtype=np.int64)
+    return FrameTable(layout, senders, zeros, zeros, zeros, zeros if degree is None else degree,
+                      columns)  # fmt: skip
 
 
 class Design1NormalFilter(Design1Filter):

@@ -3,7 +3,7 @@
 A sensor node runs the streaming filter through blocks of its own in the round frame, and the
 reference runs it vectorised over the swarm's links. `StreamFilter` is the same filter written
 against the interface a user's filter has, and nothing more: the same running sums
-(`agents.streaming.RunningSumSensor`) fed the same readings and frames in the same order, so
+(`agents.stream_rows.StreamRows`, one row) fed the same readings and frames in the same order, so
 in lockstep its map equals the built-in `stream` to the last bit, in the reference and in the
 emulator. Run it as any user filter: `--filter stream_via_interface` (an entry point of ours)
 or `--filter path/to/interface_stream.py:StreamFilter`.
@@ -26,7 +26,8 @@ from typing import ClassVar, Literal
 import numpy as np
 
 from coopsense.agents.filter_api import Arrays, FloatArray, Frame, IntArray, SensorFilter
-from coopsense.agents.streaming import RunningSumSensor, epoch_of
+from coopsense.agents.frame_table import FrameTable
+from coopsense.agents.stream_rows import StreamRows
 from coopsense.protocol.frames import RoundFrame
 from coopsense.protocol.scenario import Scenario
 
@@ -50,29 +51,33 @@ class StreamFilter(SensorFilter):
 
     def __init__(self, scenario: Scenario, sensor_id: int) -> None:
         super().__init__(scenario, sensor_id)
-        self.stream = RunningSumSensor.of(scenario, sensor_id)
-        self.receivers = np.zeros(0, dtype=np.int64)
+        self.stream = StreamRows.of(scenario, np.array([sensor_id], dtype=np.int64))
+        self.receivers = np.zeros((1, scenario.sensors.count), dtype=bool)
         self.now, self.round = 0, 0  # the tick and round under way
         self.heard: list[RoundFrame] = []
 
     def start(self, tick: int) -> None:
-        self.stream.since = epoch_of(tick, 0)
+        self.stream.start(0, tick)
 
     def sense(self, tick: int, cells: IntArray, values: FloatArray, variances: FloatArray) -> None:
         self.now = tick
-        self.stream.inject(cells, values, variances)
+        self.stream.inject(np.zeros(len(cells), dtype=np.int64), cells, values, variances)
 
     def skip(self, tick: int, cells: IntArray, values: FloatArray, variances: FloatArray) -> None:
         self.sense(tick, cells, values, variances)
 
     def links(self, tick: int, receivers: IntArray) -> None:
-        self.receivers = receivers
+        self.receivers[:] = False
+        self.receivers[0, receivers] = True
 
     def frame(self, tick: int, round_: int) -> Frame:
         self.round = round_
-        sent = RoundFrame(self.sensor_id, tick, self.stream.send(tick, round_, self.receivers))
-        lists = {k: sent.get(_PREFIX + k) for k in _LISTS}  # an absent block: an empty one
-        return sent.get("stream.cells"), {"sigma": sent.get("stream.sigma")} | lists
+        columns = self.stream.send(_ROW, tick, round_, self.receivers)
+        sent = {name: col.of(0) for name, col in columns.items()}
+        lists = {
+            k: sent.get(_PREFIX + k, RoundFrame.LAYOUT.by_name[_PREFIX + k].empty) for k in _LISTS
+        }
+        return sent["stream.cells"], {"sigma": sent["stream.sigma"]} | lists
 
     def receive(self, sender: int, cells: IntArray, arrays: Arrays) -> None:
         self.heard.append(_as_frame(sender, self.now, self.round, cells, arrays))
@@ -80,31 +85,41 @@ class StreamFilter(SensorFilter):
     def end_round(self, tick: int, round_: int) -> None:
         """Credit every frame of the round at once, senders in id order, as a node does."""
         heard, self.heard = self.heard, []
-        self.stream.receive(heard, tick)
+        self._credit(heard, tick)
 
     def receive_late(
         self, sender: int, tick: int, round_: int, cells: IntArray, arrays: Arrays
     ) -> None:
-        self.stream.receive([_as_frame(sender, tick, round_, cells, arrays)], self.now)
+        self._credit([_as_frame(sender, tick, round_, cells, arrays)], self.now)
+
+    def _credit(self, frames: list[RoundFrame], tick: int) -> None:
+        if frames:
+            table = FrameTable.of_frames(frames, RoundFrame.LAYOUT)
+            k = np.arange(len(frames), dtype=np.int64)
+            self.stream.receive(table, np.zeros(len(frames), dtype=np.int64), k, tick)
 
     def forget(self, sender: int) -> None:
-        self.stream.forget(sender)
+        self.stream.forget(0, sender)
 
     def state(self) -> Mapping[str, FloatArray]:
-        return {"mass": self.stream.mass}
+        return {"mass": self.stream.mass[0]}
 
     def restore(self, state: Mapping[str, FloatArray]) -> None:
         mass = state["mass"]
         if mass.shape != (self.n_cells, 2) or not np.isfinite(mass).all() or (mass[:, 1] < 0).any():
             raise ValueError("a checkpoint's mass that does not fit this sensor")
-        self.stream.restore(mass)
+        self.stream.restore(0, mass)
 
     def estimate(self) -> tuple[FloatArray, FloatArray]:
-        return self.stream.estimate()
+        est, conf = self.stream.estimate(_ROW)
+        return est[0], conf[0]
+
+
+_ROW = np.zeros(1, dtype=np.int64)
 
 
 def _as_frame(sender: int, tick: int, round_: int, cells: IntArray, arrays: Arrays) -> RoundFrame:
-    """The frame the built-in's blocks would have made, for `RunningSumSensor.receive`."""
+    """The frame the built-in's blocks would have made, for `StreamRows.receive`."""
     blocks = {"stream.cells": cells, "stream.sigma": arrays["sigma"]}
     blocks |= {_PREFIX + k: arrays[k] for k in _LISTS}
     return RoundFrame(sender, tick, blocks, round_=round_)

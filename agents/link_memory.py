@@ -47,9 +47,11 @@ class LinkMemory:
         self.last_heard[:, cols] = NEVER
         self.beacon_tick[:, cols] = NEVER
 
-    def guess(self, t: int, dt: float) -> FloatArray:
-        """(rows, n, dims): where each sensor's last beacon, dead-reckoned, puts it at tick t."""
-        return self.beacon_q + self.beacon_p * (dt * (t - self.beacon_tick))[..., None]
+    def guess(self, t: int, dt: float, rows: IntArray | slice = slice(None)) -> FloatArray:
+        """(rows, n, dims): where each sensor's last beacon, dead-reckoned, puts it at tick t,
+        for the memory rows `rows` (default: all)."""
+        q, p, at = self.beacon_q[rows], self.beacon_p[rows], self.beacon_tick[rows]
+        return q + p * (dt * (t - at))[..., None]
 
     def receivers(
         self,
@@ -60,9 +62,11 @@ class LinkMemory:
         r: float,
         dt: float,
         *,
+        rows: IntArray | slice = slice(None),
         late_beacons: bool = False,
     ) -> BoolArray:
-        """(rows, n): column i is in the row's D this tick; `me[row]` is the row's own column.
+        """(rows, n): column i is in the row's D this tick, for the memory rows `rows`
+        (default: all); `me[k]` is the k-th row's own column, q[k] its position.
 
         i is in D if its beacon was heard this tick; or, over a lost beacon, for up to `hold`
         ticks, if that link lost frames lately and i's last beacon, dead-reckoned, puts it
@@ -73,11 +77,12 @@ class LinkMemory:
         not shut out of the consensus, and one that left a clean link is not sent shares it
         will never hear (they would be stranded until the two meet again).
         """
-        now = self.beacon_tick == t
-        recent = (self.last_heard >= t - hold + 1) & (self.last_missed >= t - hold)
+        at, heard, missed = self.beacon_tick[rows], self.last_heard[rows], self.last_missed[rows]
+        now = at == t
+        recent = (heard >= t - hold + 1) & (missed >= t - hold)
         if late_beacons:
-            recent |= (self.beacon_tick >= t - 2) & (self.last_missed >= t - 2)
-        near = np.linalg.norm(self.guess(t, dt) - q[:, None, :], axis=-1) <= 0.9 * r
+            recent |= (at >= t - 2) & (missed >= t - 2)
+        near = np.linalg.norm(self.guess(t, dt, rows) - q[:, None, :], axis=-1) <= 0.9 * r
         chosen = now | (recent & near)
         chosen[np.arange(len(me)), me] = False
         return np.asarray(chosen, dtype=bool)

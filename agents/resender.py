@@ -1,12 +1,12 @@
 """What a sensor said last, to say again in lockstep when it may have been lost (sans-IO).
 
 Every put while the router is away is lost; the world sends a tick again while it waits for
-its control, and a phase that hears nothing for a while says its frame again. Told the node's
+its control, and a phase that hears nothing for a while says its frame again. Told the sensor's
 state, it answers what to send again; the actor only sends it."""
 
 from __future__ import annotations
 
-from coopsense.agents.node import Phase, SensorNode
+from coopsense.agents.nodes import Phase, SensorState
 from coopsense.protocol.frames import ControlMsg, WireMessage
 
 
@@ -28,14 +28,14 @@ class Resender:
             else:
                 self.frame = m
 
-    def on_tick_again(self, node: SensorNode, tick: int) -> list[WireMessage]:
+    def on_tick_again(self, node: SensorState, tick: int) -> list[WireMessage]:
         """The world sent a tick this sensor has (done, or in hand) again."""
         out: list[WireMessage] = []
         if self.control is not None and self.control.tick == tick:
             out.append(self.control)
         return out + self.on_silence(node)
 
-    def on_silence(self, node: SensorNode) -> list[WireMessage]:
+    def on_silence(self, node: SensorState) -> list[WireMessage]:
         """Nothing came for a while in the phase in hand: its frame again."""
         frame = self.frame
         if node.phase is Phase.IDLE or frame is None:

@@ -12,8 +12,9 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import numpy as np
+from numpy.typing import NDArray
 
-from coopsense.agents.node import Frame, SensorNode
+from coopsense.agents.nodes import Frame, SensorNodes
 from coopsense.broker_sim.radio_model import RadioModel
 from coopsense.broker_sim.world_model import WorldModel
 from coopsense.protocol.checks import Context
@@ -45,50 +46,69 @@ def run_lockstep_inprocess(
     ticks: int,
     tally: Tally = _quiet,
     hosts: int = 1,
-    between_ticks: Callable[[int, list[SensorNode]], None] | None = None,
-) -> tuple[list[SensorNode], WorldModel, RadioModel]:
+    between_ticks: Callable[[int, list[SensorNodes]], None] | None = None,
+) -> tuple[list[SensorNodes], WorldModel, RadioModel]:
     """Run `ticks` ticks of the mission with the sensors in `hosts` hosts (as evenly as
-    possible); returns the nodes, the world and the radio. `between_ticks(tick, nodes)` is
-    called before each tick: it may replace a node (a sensor started again, say)."""
+    possible); returns the hosts' sensors, the world and the radio. `between_ticks(tick,
+    hosts)` is called before each tick: it may restart a sensor, say."""
     world, radio = WorldModel(scenario), RadioModel(scenario)
     n = scenario.sensors.count
     ctx = Context(
         n, scenario.grid.n_cells, scenario.sensors.dims, len(scenario.consensus.user_filters)
     )
-    nodes = [SensorNode(scenario, i) for i in range(n)]
-    groups = [list(g) for g in np.array_split(np.arange(n), max(1, min(hosts, n))) if len(g)]
+    groups = [g.tolist() for g in np.array_split(np.arange(n), max(1, min(hosts, n))) if len(g)]
+    swarm = [SensorNodes(scenario, ids) for ids in groups]
     for tick in range(ticks):
         if between_ticks is not None:
-            between_ticks(tick, nodes)
+            between_ticks(tick, swarm)
         tick_msgs, state, readings = world.begin_tick()
         tally("world/state", encode(state))
         tally("fusion/readings", encode(readings))
         radio.on_state(state)
         by_sensor = {m.sensor: m.encode() for m in tick_msgs}
-        outbox: list[WireMessage] = []
-        for ids in groups:
+        outbox: list[tuple[int, WireMessage]] = []
+        for ids, nodes in zip(groups, swarm, strict=True):
             raw = batch([(i, by_sensor[i]) for i in ids if i in by_sensor])
             tally("world/tick", raw)
-            for sensor, data in read(raw, (Batch,), ctx).messages():
-                outbox += nodes[sensor].on_tick(read(data, (TickMsg,), ctx))
+            msgs = [read(data, (TickMsg,), ctx) for _, data in read(raw, (Batch,), ctx).messages()]
+            outbox += [(i, m) for i, said in nodes.on_ticks(msgs) for m in said]
         for round_ in range(scenario.consensus.iterations + 1):
             for ids in groups:
-                mine = [m for m in outbox if m.ident in ids]
+                mine = [m for i, m in outbox if i in ids]
                 _send(mine, ControlMsg, "world/control", tally, ctx, world=world)
                 _send(mine, (Beacon, RoundFrame), "radio/tx", tally, ctx, radio=radio)
             assert radio.complete(tick, round_)
             to = radio.deliver(tick, round_).to
             outbox = []
-            for ids in groups:
+            for ids, nodes in zip(groups, swarm, strict=True):
                 for raw in deliveries(tick, round_, {r: to[r] for r in ids if r in to}):
                     tally("radio/rx", raw)
-                    for receiver, got in read(raw, (Delivery,), ctx).bundles():
-                        taken: list[Frame] = [read_frame(f, ctx) for _, f in got]
-                        outbox += nodes[receiver].on_bundle(tick, round_, taken)
+                    bundles = [
+                        (receiver, tick, round_, [read_frame(f, ctx) for _, f in got])
+                        for receiver, got in read(raw, (Delivery,), ctx).bundles()
+                    ]
+                    taken: list[tuple[int, list[Frame]]] = [(r, fs) for r, _, _, fs in bundles]
+                    said = nodes.on_bundles((r, tick, round_, fs) for r, fs in taken)
+                    outbox += [(i, m) for i, s in said for m in s]
         assert not outbox
         assert world.ready()
         world.end_tick()
-    return nodes, world, radio
+    return swarm, world, radio
+
+
+def swarm_maps(
+    swarm: list[SensorNodes], n: int
+) -> dict[str, tuple[NDArray[np.float64], NDArray[np.float64]]]:
+    """Every map of every sensor of `swarm`'s hosts: map -> ((n, C) estimates, confidences)."""
+    every = {i: nodes.maps(i) for nodes in swarm for i in nodes.ids}
+    names = swarm[0].map_names
+    return {
+        v: (
+            np.vstack([every[i][v][0] for i in range(n)]),
+            np.vstack([every[i][v][1] for i in range(n)]),
+        )
+        for v in names
+    }
 
 
 def _send(

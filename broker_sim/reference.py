@@ -1,6 +1,7 @@
-"""The reference simulation: the whole swarm, synchronous and vectorised, as the oracle.
+"""The reference simulation: the whole swarm as one batch of rows, with an in-memory radio.
 
-Each tick does what the emulator does, in the same order and with the same functions:
+Each tick does what the emulator does, with the same code (`agents.sensor_rows`), in the same
+order:
 1. the leader's state from the coverage path; every sensor's readings (eqs 3-5);
 2. the beacon round: every sensor is heard by those within r whose delivery is not lost;
 3. the flocking control from what was heard (eq 40);
@@ -9,7 +10,9 @@ Each tick does what the emulator does, in the same order and with the same funct
 5. temporal fusion of every per-tick filter (eqs 28-30, and the normal average);
 6. the world integrates (eq 31).
 The fusion centre folds in every reading (not through the radio). Loss is off unless
-`with_loss`: then the scenario's loss model decides each delivery from (seed, tick, round, link).
+`with_loss`: then the scenario's loss model decides each delivery from (seed, tick, round,
+link). The radio here is the emulator's rule without the transport: a frame reaches every
+other sensor within r of its sender's true position, unless its delivery is lost.
 """
 
 from __future__ import annotations
@@ -20,22 +23,16 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from coopsense.agents.cellgraph import CellGraph, build_cell_graph
 from coopsense.agents.coverage import CoveragePath, mission_ticks
-from coopsense.agents.filter_loader import load_filters
-from coopsense.agents.filters import PaperConsensus, RatioConsensus
-from coopsense.agents.flocking import FlockingParams, flocking_control
-from coopsense.agents.fusion import STREAM, TemporalFusion, scenario_maps
+from coopsense.agents.fusion import STREAM
+from coopsense.agents.sensor_rows import Readings, SensorRows
 from coopsense.broker_sim import metrics
 from coopsense.broker_sim.centralized import CentralizedFusion
 from coopsense.broker_sim.dynamics import initial_state, integrate
 from coopsense.broker_sim.geometry import directed_edges
 from coopsense.broker_sim.heap import retain_freed_memory
 from coopsense.broker_sim.loss import LossModel
-from coopsense.broker_sim.sensing import Readings, Sensing
-from coopsense.broker_sim.stream_reference import RunningSumSwarm
-from coopsense.broker_sim.swarm_links import SwarmLinks
-from coopsense.broker_sim.user_reference import UserFilterSwarm
+from coopsense.broker_sim.sensing import Sensing
 from coopsense.protocol.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
@@ -78,13 +75,6 @@ class ReferenceResult:
     frames_lost: int = 0
 
 
-@dataclass
-class _Link:
-    src: IntArray
-    dst: IntArray
-    dist: FloatArray
-
-
 class ReferenceSimulation:
     """Steps a mission tick by tick; `run()` does the whole of it. `filters` are the filters
     that run (None: the scenario's `consensus.maps`)."""
@@ -97,163 +87,67 @@ class ReferenceSimulation:
         self.n = scenario.sensors.count
         self.sensing = Sensing(scenario)
         self.path = CoveragePath(scenario)
-        self.params = FlockingParams.from_scenario(scenario)
         self.loss = LossModel(scenario.radio.loss, scenario.seed, scenario.sensors.comm_range)
         self.with_loss = with_loss
         self.quiet_from = mission_ticks(scenario) - scenario.consensus.quiet_ticks
         self.q, self.p = initial_state(scenario)
-        c = scenario.grid.n_cells
-        self.centre = CentralizedFusion(c)
-        chosen = scenario.consensus.maps if filters is None else tuple(filters)
-        self.map_names = scenario_maps(scenario.consensus, chosen)
-        self.paper = "design1" in chosen or "design2" in chosen
-        self.ratio = "ratio" in chosen
-        per_tick = [f for f in ("design1", "design2") if self.paper] + ["ratio"] * self.ratio
-        self.fusion = {f: TemporalFusion(self.n * c) for f in per_tick}
-        self.stream = RunningSumSwarm(self.n, c, scenario) if STREAM in chosen else None
-        # the user filters, per sensor in Python as a node runs them
-        self.users = [
-            UserFilterSwarm(f, scenario, name)
-            for f, name in zip(load_filters(scenario), scenario.consensus.user_maps, strict=True)
-        ]
-        # whom each sensor sends to: the streaming filter's links, and a LINKS user filter's
-        self.users_told_links = any(u.wants_links for u in self.users)
-        wants_links = self.stream is not None or self.users_told_links
-        self.links = SwarmLinks(self.n, scenario) if wants_links else None
+        self.centre = CentralizedFusion(scenario.grid.n_cells)
+        self.all = np.arange(self.n, dtype=np.int64)
+        chosen = None if filters is None else tuple(filters)
+        self.rows = SensorRows(scenario, self.all, filters=chosen)
+        self.stream = self.rows.stream
+        self.map_names = self.rows.map_names
         self.tick = 0
         self.frames_sent = 0
         self.frames_lost = 0
+        for i in range(self.n):
+            self.rows.start(i, 0)
 
-    def _heard(self, tick: int, round_: int, links: _Link) -> NDArray[np.bool_] | None:
-        self.frames_sent += len(links.src)
+    def _heard(
+        self, tick: int, round_: int, src: IntArray, dst: IntArray, dist: FloatArray
+    ) -> tuple[IntArray, IntArray]:
+        """The deliveries of a (tick, round): (receiver, sender) of each frame not lost,
+        sorted by receiver, then sender."""
+        self.frames_sent += len(src)
         if not self.with_loss:
-            return None
-        ok = self.loss.delivered(tick, round_, links.src, links.dst, links.dist)
+            return dst, src
+        ok = self.loss.delivered(tick, round_, src, dst, dist)
         self.frames_lost += int((~ok).sum())
-        return ok
+        return dst[ok], src[ok]
 
     def step(self) -> None:
         """One tick of the mission (see the module docstring for its order)."""
-        sc, t, c = self.scenario, self.tick, self.scenario.grid.n_cells
-        q_t, p_t = self.path.leader(t)
+        sc, t, rows = self.scenario, self.tick, self.rows
         readings = self.sensing.read(self.q, t, sensing=t < self.quiet_from)
         self.centre.add(readings.cell, readings.value, readings.variance)
-        if self.stream is not None:
-            self.stream.inject(readings.sensor, readings.cell, readings.value, readings.variance)
+        at = np.searchsorted(readings.sensor, np.arange(self.n + 1)).astype(np.int64)
+        mine = Readings(at, readings.cell, readings.value, readings.variance)
+        beacons = rows.begin(self.all, t, self.q, self.p, mine)
+        # who is in range of whom: the same for all the tick's rounds (sorted by dst, src)
         src, dst = directed_edges(self.q, sc.sensors.comm_range)
-        geo = _Link(src, dst, np.linalg.norm(self.q[src] - self.q[dst], axis=1))
-        heard = self._heard(t, 0, geo)
-        heard_index = np.flatnonzero(heard) if heard is not None else np.arange(len(src))
-        links = geo if heard is None else _Link(src[heard], dst[heard], geo.dist[heard])
-        u = flocking_control(self.q, self.p, links.src, links.dst, q_t, p_t, self.params)
-        chosen = self._begin_links(t, readings, links, geo)
-        paper = self._paper_filters(readings, links) if self.paper else None
-        ratio = self._ratio_filter(readings, links) if self.ratio else None
+        dist = np.linalg.norm(self.q[src] - self.q[dst], axis=1)
+        u, frames = rows.after_beacons(self.all, beacons, *self._heard(t, 0, src, dst, dist))
         for round_ in range(1, sc.consensus.iterations + 1):
-            # every sensor transmits to all in range; only links heard at the beacon count
-            ok_geo = self._heard(t, round_, geo)
-            ok = None if ok_geo is None else ok_geo[heard_index]
-            if self.stream is not None and chosen is not None:
-                self.stream.round_on_radio(t, chosen, ok_geo, geo.src, geo.dst, round_)
-            if paper is not None:
-                graph, cf = paper
-                kept_e = graph.src if ok is None else graph.src[ok[graph.link]]
-                cf.step(
-                    None if ok is None else ok[graph.link], cf.state[kept_e], graph.degree[kept_e]
-                )
-            if ratio is not None:
-                rc, _, degree = ratio
-                kept_l = links.src if ok is None else links.src[ok]
-                rc.step(ok, rc.state[kept_l], degree[kept_l])
-            for user in self.users:
-                user.round(t, round_, ok, ok_geo, geo.src, geo.dst)
-            if chosen is not None:
-                chosen.after_round(t, ok_geo, geo.src, geo.dst)
-
-        flat = readings.sensor * c + readings.cell
-        if paper is not None:
-            (e1, w1), (e2, w2) = paper[1].results()
-            self.fusion["design1"].update(flat, e1, w1)
-            self.fusion["design2"].update(flat, e2, w2)
-        if ratio is not None:
-            rc, active, _ = ratio
-            e_r, w_r = rc.results()
-            has = w_r > 0
-            rows, cols = np.nonzero(has)
-            self.fusion["ratio"].update(rows * c + active[cols], e_r[has], w_r[has])
-        for user in self.users:
-            user.end_tick(t)
-
+            # every sensor's frame is table row `sender`: the pairs name frames by sender
+            heard = self._heard(t, round_, src, dst, dist)
+            got = rows.after_round(self.all, frames, *heard)
+            if got is not None:
+                frames = got
         self.q, self.p = integrate(self.q, self.p, u, sc.dt)
         self.tick += 1
 
-    def _begin_links(
-        self, t: int, readings: Readings, links: _Link, geo: _Link
-    ) -> SwarmLinks | None:
-        """After the beacon round: choose every D_j (if a filter sends on links), relink the
-        streaming filter and begin the user filters' tick; returns the links chosen."""
-        chosen = self.links
-        if chosen is not None:
-            chosen.begin_tick(t, self.q, self.p, links.src, links.dst, geo.src, geo.dst)
-            if self.stream is not None:
-                self.stream.begin_tick(chosen)
-        told = chosen is not None and self.users_told_links
-        receivers = chosen.receivers() if told and chosen is not None else None
-        for user in self.users:
-            user.begin_tick(t, readings, links.src, links.dst, receivers)
-        return chosen
-
-    def _paper_filters(self, readings: Readings, links: _Link) -> tuple[CellGraph, PaperConsensus]:
-        """CF1/CF2 under both designs over the observation entries (one tick)."""
-        sc = self.scenario
-        graph = build_cell_graph(links.src, links.dst, readings.sensor, readings.cell)
-        paper = PaperConsensus(
-            readings.value,
-            readings.variance,
-            graph.degree,
-            graph.dst,
-            readings.variance[graph.src],
-            sc.c1w,
-            sc.c2w,
-        )
-        return graph, paper
-
-    def _ratio_filter(
-        self, readings: Readings, links: _Link
-    ) -> tuple[RatioConsensus, IntArray, FloatArray]:
-        """The per-tick ratio filter over (sensor, active cell), every sensor relaying."""
-        active, col = np.unique(readings.cell, return_inverse=True)
-        mass = np.zeros((self.n, len(active), 2))
-        mass[readings.sensor, col] = RatioConsensus.mass(readings.value, readings.variance)
-        radio_degree = np.bincount(links.dst, minlength=self.n).astype(np.float64)
-        return RatioConsensus(mass, links.dst, radio_degree), active, radio_degree
-
     def maps(self) -> dict[str, FloatArray]:
-        shape = (self.n, self.scenario.grid.n_cells)
-        out = {} if self.stream is None else {STREAM: self.stream.estimate()[0]}
-        for f, tf in self.fusion.items():
-            out[f"{f}-weighted"] = tf.weighted().reshape(shape)
-            out[f"{f}-normal"] = tf.normal().reshape(shape)
-        for name, user in zip(self.scenario.consensus.user_maps, self.users, strict=True):
-            out[name] = user.estimate()[0]
-        return {v: out[v] for v in self.map_names}
+        return {v: est for v, (est, _) in self.rows.maps_of(self.all).items()}
 
     def confidences(self) -> dict[str, FloatArray]:
-        shape = (self.n, self.scenario.grid.n_cells)
-        out = {} if self.stream is None else {STREAM: self.stream.estimate()[1]}
-        for f, tf in self.fusion.items():
-            out[f"{f}-weighted"] = tf.confidence().reshape(shape)
-            out[f"{f}-normal"] = tf.normal_count.reshape(shape).copy()
-        for name, user in zip(self.scenario.consensus.user_maps, self.users, strict=True):
-            out[name] = user.estimate()[1]
-        return {v: out[v] for v in self.map_names}
+        return {v: conf for v, (_, conf) in self.rows.maps_of(self.all).items()}
 
     def record(self, rec: TickMetrics, q_before: FloatArray) -> None:
         c = self.scenario.grid.n_cells
         observed = self.centre.observed
         truth = self.sensing.truth[observed]
         rec.tick.append(self.tick - 1)
-        for f, tf in self.fusion.items():
+        for f, tf in self.rows.fusion.items():
             for update, (num, den) in (
                 ("weighted", (tf.weighted_num, tf.weighted_den)),
                 ("normal", (tf.normal_sum, tf.normal_count)),
@@ -267,8 +161,9 @@ class ReferenceSimulation:
             est, _ = self.stream.estimate()
             est = np.where(np.isnan(est[:, observed]), 0.0, est[:, observed])
             rec.rmse.setdefault(STREAM, []).append(np.sqrt(np.mean((est - truth) ** 2, axis=1)))
-            rec.stream_mass_error.append(self.stream.mass_error())
-            rec.stranded_fraction.append(self.stream.stranded_fraction())
+            error, stranded = self.stream.swarm_books()
+            rec.stream_mass_error.append(error)
+            rec.stranded_fraction.append(stranded)
         rec.centralized_rmse.append(
             float(metrics.map_rmse(self.centre.estimate(), self.sensing.truth, observed))
         )

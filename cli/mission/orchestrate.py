@@ -29,7 +29,7 @@ from numpy.typing import NDArray
 
 from coopsense.agents.coverage import mission_ticks
 from coopsense.agents.fusion import scenario_maps
-from coopsense.agents.streaming import (
+from coopsense.agents.stream_books import (
     lost_mass,
     restored_mass,
     stranded_mass,

@@ -35,7 +35,7 @@ import numpy as np
 
 from coopsense.agents.coverage import mission_ticks
 from coopsense.agents.fusion import STREAM
-from coopsense.agents.streaming import lost_mass
+from coopsense.agents.stream_books import lost_mass
 from coopsense.broker_sim.metrics import disagreement
 from coopsense.cli.reliability.check import Check
 from coopsense.cli.reliability.netns import (

@@ -32,7 +32,7 @@ import numpy as np
 
 from coopsense.agents.coverage import mission_ticks
 from coopsense.agents.fusion import STREAM
-from coopsense.agents.streaming import swarm_mass_error
+from coopsense.agents.stream_books import swarm_mass_error
 from coopsense.broker_sim.field import truth
 from coopsense.broker_sim.metrics import map_rmse
 from coopsense.broker_sim.reference import ReferenceResult, run_reference

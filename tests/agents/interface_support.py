@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 import coopsense
+from coopsense.agents.nodes import SensorNodes
 from coopsense.broker_sim.lockstep import run_lockstep_inprocess
 
 
@@ -40,12 +41,19 @@ def equal_in_the_reference(sc: coopsense.Scenario, as_user: Mapping[str, str]) -
 
 def equal_in_the_nodes(sc: coopsense.Scenario, as_user: Mapping[str, str]) -> None:
     """The same in every node of an in-process lockstep mission; its loss dropped frames."""
-    nodes, _, radio = run_lockstep_inprocess(sc, sc.ticks or 0, hosts=2)
+    swarm, _, radio = run_lockstep_inprocess(sc, sc.ticks or 0, hosts=2)
     assert sum(radio.dropped.values()) > 0  # the loss decided something
-    for node in nodes:
-        maps = node.maps()
-        assert node.counts["frames-in"] > 0
-        assert not [k for k in node.counts if k.startswith("user-")]  # nothing refused
-        for user, built_in in as_user.items():
-            assert np.isfinite(maps[built_in][0]).any()
-            assert np.array_equal(maps[user][0], maps[built_in][0], equal_nan=True), user
+    for nodes in swarm:
+        for i in nodes.ids:
+            check_sensor(nodes, i, as_user)
+
+
+def check_sensor(nodes: SensorNodes, i: int, as_user: Mapping[str, str]) -> None:
+    """Sensor i heard frames, its user filters refused nothing, and their maps equal their
+    built-ins'."""
+    maps, counts = nodes.maps(i), nodes[i].counts
+    assert counts["frames-in"] > 0
+    assert not [k for k in counts if k.startswith("user-")]  # nothing refused
+    for user, built_in in as_user.items():
+        assert np.isfinite(maps[built_in][0]).any()
+        assert np.array_equal(maps[user][0], maps[built_in][0], equal_nan=True), user

@@ -43,7 +43,9 @@ def test_a_sensor_with_no_mass_still_sends_its_degree_for_the_metropolis_weights
     a.receive(1, cells.astype(np.int64), arrays)
     a.end_round(0, 1)
     # eq 27: w_ab = 1 / (1 + max(1, 2)) = 1/3, so a keeps 2/3 of its (m / V, 1 / V) = (4, 2)
-    assert np.allclose(a.consensus.state[0, 5], [4.0 * 2 / 3, 2.0 * 2 / 3], rtol=1e-15, atol=0)
+    assert np.allclose(
+        a.ratio.consensus.state[0, 5], [4.0 * 2 / 3, 2.0 * 2 / 3], rtol=1e-15, atol=0
+    )
 
 
 def test_our_entry_points_name_it_as_a_user_would() -> None:

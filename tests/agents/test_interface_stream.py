@@ -1,19 +1,19 @@
 """The built-in streaming filter written against the filter interface equals the built-in one
 to the last bit: in the reference (vectorised over links against per-sensor Python) and in the
-emulator's nodes, under loss."""
+emulator's nodes, under loss (one maths, `StreamRows`, fed through two ways: these tests check
+the interface's plumbing; the maths itself answers to tests/agents/oracle.py)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 import coopsense
 from coopsense.agents import interface_stream
 from coopsense.agents.filter_loader import load_filter
 from coopsense.agents.interface_stream import StreamFilter
-from coopsense.agents.node import SensorNode
+from coopsense.agents.nodes import SensorNodes
 from coopsense.broker_sim.lockstep import run_lockstep_inprocess
 from tests.agents import interface_support
 
@@ -43,20 +43,27 @@ def test_a_sensor_started_again_from_its_checkpoint_still_equals_the_built_in() 
     sc = scenario(16, 0.3, seed=4)
     restarted = 3
 
-    def restart(tick: int, nodes: list[SensorNode]) -> None:
+    def restart(tick: int, swarm: list[SensorNodes]) -> None:
         if tick == 8:  # sensor 3 comes back from its checkpoint as a new incarnation
-            saved = nodes[restarted].checkpoint()
-            nodes[restarted] = SensorNode(sc, restarted)
-            assert nodes[restarted].rejoin(tick, saved) == 7
+            host = next(h for h in swarm if restarted in h.ids)
+            saved = host.checkpoint(restarted)
+            host.kill(restarted)
+            assert host.rejoin(restarted, tick, saved) == 7
 
-    nodes, _, _ = run_lockstep_inprocess(sc, sc.ticks or 0, hosts=2, between_ticks=restart)
-    again = nodes[restarted]
-    assert again.incarnation == 8
-    assert again.stream is not None
-    assert again.stream.restored[1] > 0  # its mass came back
+    swarm, _, _ = run_lockstep_inprocess(sc, sc.ticks or 0, hosts=2, between_ticks=restart)
+    host = next(h for h in swarm if restarted in h.ids)
+    assert host[restarted].incarnation == 8
+    stream = host.rows.stream
+    assert stream is not None
+    assert stream.restored[host[restarted].row, 1] > 0  # its mass came back
     # its neighbours forgot their links with the old incarnation
-    assert sum(len(n.stream.forgot_out) for n in nodes if n.stream and n is not again) > 0
-    for node in nodes:
-        maps = node.maps()
-        assert not [k for k in node.counts if k.startswith("user-")]
-        assert np.array_equal(maps["StreamFilter"][0], maps["stream"][0], equal_nan=True)
+    forgot = [
+        len(h.rows.stream.dead[h[i].row].forgot_out)
+        for h in swarm
+        for i in h.ids
+        if h.rows.stream is not None and i != restarted
+    ]
+    assert sum(forgot) > 0
+    for nodes in swarm:
+        for i in nodes.ids:
+            interface_support.check_sensor(nodes, i, AS_USER)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import coopsense
-from coopsense.broker_sim.lockstep import run_lockstep_inprocess
+from coopsense.broker_sim.lockstep import run_lockstep_inprocess, swarm_maps
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "gossip_filter.py"
 SPEC = f"{EXAMPLE}:Gossip"
@@ -46,11 +46,11 @@ def test_its_map_is_in_the_reference_beside_the_built_in_ones_and_better_than_no
 def test_the_in_process_emulator_equals_the_reference_bit_for_bit_under_loss() -> None:
     sc = scenario(ticks=12)
     ref = coopsense.simulate(sc)
-    nodes, _, radio = run_lockstep_inprocess(sc, sc.ticks or 0, hosts=2)
+    swarm, _, radio = run_lockstep_inprocess(sc, sc.ticks or 0, hosts=2)
     assert sum(radio.dropped.values()) > 0  # the loss decided something
-    emulated = np.vstack([node.maps()["Gossip"][0] for node in nodes])
+    emulated = swarm_maps(swarm, sc.sensors.count)["Gossip"][0]
     assert np.array_equal(emulated, ref.maps["Gossip"], equal_nan=True)
-    assert sum(node.counts["frames-in"] for node in nodes) > 0
+    assert sum(h[i].counts["frames-in"] for h in swarm for i in h.ids) > 0
 
 
 @pytest.mark.slow

@@ -1,51 +1,127 @@
-"""The running-sums filter, sensor by sensor, by hand: nothing lost, nothing counted twice,
-and frames that carry only what their receivers do not hold yet."""
+"""agents/stream_rows.py, sensor by sensor, by hand: nothing lost, nothing counted twice, and
+frames that carry only what their receivers do not hold yet. Each sensor here is a batch of
+one row (`One`); the batch of many is held to the plain oracle in test_sensor_rows.py."""
+
+from __future__ import annotations
 
 from typing import Any
 
 import numpy as np
 
-from coopsense.agents.streaming import (
-    RunningSumSensor,
-    epoch_of,
+from coopsense.agents.frame_table import FrameTable
+from coopsense.agents.stream_books import (
     lost_mass,
     restored_mass,
     stranded_mass,
     swarm_mass_error,
 )
+from coopsense.agents.stream_rows import StreamRows, epoch_of
 from coopsense.protocol.frames import RoundFrame
 
+ROW = np.zeros(1, dtype=np.int64)
 
-def swarm(n: int = 3, cells: int = 2, tolerance: float = 0.0) -> list[RunningSumSensor]:
-    sensors = [RunningSumSensor(cells, me=i, tolerance=tolerance, refresh=10**6) for i in range(n)]
+
+class One:
+    """One sensor's filter: a batch of one row, seen as a sensor."""
+
+    def __init__(self, n: int, cells: int, me: int, tolerance: float = 0.0) -> None:
+        self.me, self.n_cells = me, cells
+        self.rows = StreamRows(n, cells, np.array([me]), tolerance=tolerance, refresh=10**6)
+
+    @property
+    def mass(self) -> np.ndarray:
+        return np.asarray(self.rows.mass[0], dtype=np.float64)
+
+    @property
+    def sigma(self) -> np.ndarray:
+        return np.asarray(self.rows.sigma[0], dtype=np.float64)
+
+    @property
+    def reclaimed(self) -> np.ndarray:
+        return np.asarray(self.rows.reclaimed[0], dtype=np.float64)
+
+    @property
+    def into(self) -> dict[int, int]:
+        """sender -> the epoch of its link into me."""
+        slots = self.rows.in_slot[0]
+        return {j: int(self.rows.ins.epoch[s]) for j, s in enumerate(slots.tolist()) if s >= 0}
+
+    @property
+    def closing(self) -> dict[int, Any]:
+        return self.rows.dead[0].closing
+
+    @property
+    def closed(self) -> dict[tuple[int, int], Any]:
+        return self.rows.dead[0].closed
+
+    @property
+    def since(self) -> int:
+        return int(self.rows.since[0])
+
+    @since.setter
+    def since(self, seq: int) -> None:
+        self.rows.since[0] = seq
+
+    def inject(self, cells: np.ndarray, values: np.ndarray, variances: np.ndarray) -> None:
+        self.rows.inject(np.zeros(len(cells), dtype=np.int64), cells, values, variances)
+
+    def restore(self, mass: np.ndarray) -> None:
+        self.rows.restore(0, mass)
+
+    def forget(self, j: int) -> None:
+        self.rows.forget(0, j)
+
+    def send(self, tick: int, round_: int, receivers: list[int]) -> RoundFrame:
+        to = np.zeros((1, self.rows.n), dtype=bool)
+        to[0, receivers] = True
+        columns = self.rows.send(ROW, tick, round_, to)
+        blocks = {k: c.of(0) for k, c in columns.items() if len(c.of(0))}
+        return RoundFrame(self.me, tick, blocks, round_=round_)
+
+    def receive(self, frames: list[RoundFrame], tick: int) -> None:
+        if frames:
+            table = FrameTable.of_frames(frames, RoundFrame.LAYOUT)
+            k = np.arange(len(frames), dtype=np.int64)
+            self.rows.receive(table, np.zeros(len(frames), dtype=np.int64), k, tick)
+
+    def estimate(self) -> tuple[np.ndarray, np.ndarray]:
+        est, conf = self.rows.estimate(ROW)
+        return est[0], conf[0]
+
+    def books(self) -> dict[str, float]:
+        return self.rows.books(0)
+
+    def link_books(self) -> dict[str, Any]:
+        return self.rows.link_books(0)
+
+
+def swarm(n: int = 3, cells: int = 2, tolerance: float = 0.0) -> list[One]:
+    sensors = [One(n, cells, i, tolerance=tolerance) for i in range(n)]
     for i, s in enumerate(sensors):
         s.inject(np.array([0]), np.array([10.0 + i]), np.array([0.5 + i]))
     return sensors
 
 
-def total(sensors: list[RunningSumSensor]) -> np.ndarray:
+def total(sensors: list[One]) -> np.ndarray:
     return np.asarray(np.sum([s.mass for s in sensors], axis=0), dtype=np.float64)
 
 
 def exchange(
-    sensors: list[RunningSumSensor],
+    sensors: list[One],
     tick: int,
     round_: int,
     links: dict[int, list[int]],
     lost: set[tuple[int, int]] = frozenset(),  # type: ignore[assignment]
 ) -> dict[int, RoundFrame]:
     """Every sensor sends to its `links`; all hear all (in range), but for the `lost` pairs."""
-    frames = {
-        j: RoundFrame(j, tick, s.send(tick, round_, np.array(links.get(j, []))), round_=round_)
-        for j, s in enumerate(sensors)
-    }
-    for i, s in enumerate(sensors):
-        heard = [f for j, f in sorted(frames.items()) if j != i and (j, i) not in lost]
+    frames = {s.me: s.send(tick, round_, links.get(s.me, [])) for s in sensors}
+    for s in sensors:
+        heard = [f for j, f in sorted(frames.items()) if j != s.me and (j, s.me) not in lost]
         s.receive(heard, tick)
     return frames
 
 
-def in_flight(sensors: list[RunningSumSensor]) -> float:
+def in_flight(sensors: list[One]) -> float:
     """What the links carry (z), from both ends' books: held + in flight = injected."""
     books = {s.me: s.books() for s in sensors}
     links = {s.me: s.link_books() for s in sensors}
@@ -147,7 +223,7 @@ def test_a_dead_links_rest_goes_back_to_its_sender_once_and_a_reborn_one_starts_
     exchange([a, b], 1, 4, {1: [0]})
     assert np.isclose(a.reclaimed[1], stranded)  # taken back once, not twice
     exchange([a, b], 2, 1, {0: [1], 1: [0]})  # reborn: a fresh epoch and baseline
-    assert b.into[0].epoch != 1
+    assert b.into[0] != 1
     assert np.allclose(total([a, b]), start, rtol=1e-12)
 
 
@@ -182,7 +258,7 @@ def test_a_held_cell_keeps_its_mass_and_the_ratio_stays_unbiased() -> None:
         assert abs(s.estimate()[0][0] - expected) <= 1e-3 * 2.0
 
 
-def crash_books(s: RunningSumSensor) -> tuple[int, dict[str, float], dict[str, Any]]:
+def crash_books(s: One) -> tuple[int, dict[str, float], dict[str, Any]]:
     return (s.me, s.books(), s.link_books())
 
 
@@ -201,7 +277,7 @@ def test_the_books_balance_over_a_crash_and_a_restart_once_the_crashed_mass_coun
     for r in (2, 3):
         exchange(alive, 1, r, {0: [1], 1: [0, 2]})
     # 2 restarts as a new incarnation, first tick 2: it takes no link born before
-    reborn = RunningSumSensor(2, me=2, refresh=10**6)
+    reborn = One(3, 2, 2)
     reborn.since = epoch_of(2, 0)
     reborn.inject(np.array([0]), np.array([14.0]), np.array([1.5]))
     # 0 hears the new incarnation (its beacon, say) and forgets every link with the old one,
@@ -229,12 +305,12 @@ def test_the_books_balance_over_a_crash_and_a_restart_once_the_crashed_mass_coun
 
 
 def crash_and_restart(
-    sensors: list[RunningSumSensor], k: int, tick: int, mass: np.ndarray | None
-) -> tuple[list[RunningSumSensor], tuple[int, dict[str, float], dict[str, Any]]]:
+    sensors: list[One], k: int, tick: int, mass: np.ndarray | None
+) -> tuple[list[One], tuple[int, dict[str, float], dict[str, Any]]]:
     """Sensor k crashes; a new incarnation starts at `tick`, from `mass` if given; the others
     forget their links with the old one, as a node does on hearing the new incarnation."""
     crashed = crash_books(sensors[k])
-    reborn = RunningSumSensor(sensors[k].n_cells, me=k, refresh=10**6)
+    reborn = One(len(sensors), sensors[k].n_cells, k)
     reborn.since = epoch_of(tick, 0)
     if mass is not None:
         reborn.restore(mass)

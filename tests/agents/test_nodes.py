@@ -1,22 +1,22 @@
-"""One sensor node, sans-IO; and a swarm of them in lockstep, which equals the reference."""
+"""agents/nodes.py: a host's sensors, sans-IO; and a swarm of hosts in lockstep, which equals
+the reference bit for bit. A lone sensor here is a host of one (`Node`)."""
 
 import io
+from collections import Counter
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
 from coopsense.agents import interface_stream
-from coopsense.agents.cellgraph import build_cell_graph, local_cell_graph
 from coopsense.agents.fusion import STREAM, VARIANTS
-from coopsense.agents.node import Phase, SensorNode, _PaperTick, _TickState
-from coopsense.agents.streaming import RunningSumSensor, swarm_mass_error
-from coopsense.broker_sim.lockstep import run_lockstep_inprocess
+from coopsense.agents.nodes import Frame, Phase, SensorNodes, SensorState
+from coopsense.agents.stream_books import swarm_mass_error
+from coopsense.agents.stream_rows import StreamRows
+from coopsense.broker_sim.lockstep import run_lockstep_inprocess, swarm_maps
 from coopsense.broker_sim.reference import run_reference
-from coopsense.protocol.frames import Beacon, ControlMsg, RoundFrame, TickMsg
+from coopsense.protocol.frames import Beacon, ControlMsg, RoundFrame, TickMsg, WireMessage
 from coopsense.protocol.scenario import Scenario
 
 
@@ -24,9 +24,75 @@ def small(**extra: Any) -> Scenario:
     return Scenario.model_validate({"seed": 3, "ticks": 60, "sensors": {"count": 9}, **extra})
 
 
-def stream_of(node: SensorNode) -> RunningSumSensor:
+class Node:
+    """Sensor `sensor` alone in a host of its own, driven as one state machine."""
+
+    def __init__(self, sc: Scenario, sensor: int, incarnation: int = 0) -> None:
+        self.nodes = SensorNodes(sc, [sensor])
+        self.id = sensor
+        self.rounds = sc.consensus.iterations
+        if incarnation:
+            self.nodes.set_incarnation(sensor, incarnation)
+
+    @property
+    def state(self) -> SensorState:
+        return self.nodes[self.id]
+
+    @property
+    def phase(self) -> Phase:
+        return self.state.phase
+
+    @property
+    def counts(self) -> Counter[str]:
+        return self.state.counts
+
+    @property
+    def completed_tick(self) -> int:
+        return self.state.completed_tick
+
+    @property
+    def neighbours(self) -> list[int]:
+        return self.state.neighbours
+
+    @property
+    def stream(self) -> StreamRows | None:
+        return self.nodes.rows.stream
+
+    def _said(self, said: list[tuple[int, list[WireMessage]]]) -> list[WireMessage]:
+        return [m for i, ms in said if i == self.id for m in ms]
+
+    def on_tick(self, msg: TickMsg) -> list[WireMessage]:
+        return self._said(self.nodes.on_ticks([msg]))
+
+    def skip_tick(self, msg: TickMsg) -> None:
+        self.nodes.skip_ticks([msg])
+
+    def on_bundle(self, tick: int, round_: int, frames: list[Frame]) -> list[WireMessage]:
+        return self._said(self.nodes.on_bundles([(self.id, tick, round_, frames)]))
+
+    def on_timeout(self) -> list[WireMessage]:
+        return self._said(self.nodes.on_timeouts([self.id]))
+
+    def maps(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        return self.nodes.maps(self.id)
+
+    def checkpoint(self) -> bytes:
+        return self.nodes.checkpoint(self.id)
+
+    def restore(self, data: bytes) -> int:
+        return self.nodes.restore(self.id, data)
+
+    def neighbour_gone(self, j: int) -> None:
+        self.nodes.neighbour_gone(j)
+
+
+def stream_of(node: Node) -> StreamRows:
     assert node.stream is not None
     return node.stream
+
+
+def sensors_of(swarm: list[SensorNodes]) -> list[tuple[SensorNodes, int]]:
+    return [(nodes, i) for nodes in swarm for i in nodes.ids]
 
 
 @pytest.mark.slow
@@ -39,19 +105,19 @@ def test_nodes_in_lockstep_equal_the_reference_bit_for_bit(
     loss: dict[str, object], maps: str | list[str], hosts: int
 ) -> None:
     sc = small(radio={"loss": loss}, consensus={"quiet_ticks": 10, "maps": maps})
-    nodes, world, radio = run_lockstep_inprocess(sc, sc.ticks or 0, hosts=hosts)
+    swarm, world, radio = run_lockstep_inprocess(sc, sc.ticks or 0, hosts=hosts)
     ref = run_reference(sc, with_loss=True, metrics_every=0)
+    assert len(swarm) == hosts
     assert sum(radio.delivered.values()) > 0
     if loss["model"] != "none":
         assert sum(radio.dropped.values()) == ref.frames_lost > 0
     assert np.array_equal(np.array(world.trajectory), ref.trajectory)
-    assert sum(n.counts["receivers"] for n in nodes) > 0  # the streaming filter had links
-    assert set(nodes[0].maps()) == set(ref.maps)
+    assert sum(nodes[i].counts["receivers"] for nodes, i in sensors_of(swarm)) > 0  # links
+    emulated = swarm_maps(swarm, sc.sensors.count)
+    assert set(emulated) == set(ref.maps)
     for v in ref.maps:
-        mine = np.array([n.maps()[v][0] for n in nodes])
-        assert np.array_equal(mine, ref.maps[v], equal_nan=True), v
-        conf = np.array([n.maps()[v][1] for n in nodes])
-        assert np.array_equal(conf, ref.confidence[v]), v
+        assert np.array_equal(emulated[v][0], ref.maps[v], equal_nan=True), v
+        assert np.array_equal(emulated[v][1], ref.confidence[v]), v
 
 
 @pytest.mark.slow
@@ -61,10 +127,12 @@ def test_with_a_push_tolerance_frames_carry_fewer_cells_and_stay_exact() -> None
     carried = {}
     for tolerance in (0.0, 1e-3):
         sc = small(consensus={"push_tolerance": tolerance})
-        nodes, _, _ = run_lockstep_inprocess(sc, 40)
-        carried[tolerance] = sum(stream_of(n).carried for n in nodes)
+        swarm, _, _ = run_lockstep_inprocess(sc, 40)
+        stream = swarm[0].rows.stream
+        assert stream is not None
+        carried[tolerance] = int(stream.counts["carried"].sum())
         ref = run_reference(sc, metrics_every=0, ticks=40)
-        mine = np.array([n.maps()[STREAM][0] for n in nodes])
+        mine = swarm_maps(swarm, sc.sensors.count)[STREAM][0]
         assert np.array_equal(mine, ref.maps[STREAM], equal_nan=True)
     assert carried[1e-3] < 0.9 * carried[0.0]  # early in the mission: few cells settled yet
 
@@ -77,31 +145,44 @@ def test_mass_held_plus_in_flight_equals_mass_injected_across_the_swarm(
     loss: dict[str, object],
 ) -> None:
     sc = small(radio={"loss": loss})
-    nodes, _, radio = run_lockstep_inprocess(sc, sc.ticks or 0)
+    swarm, _, radio = run_lockstep_inprocess(sc, sc.ticks or 0, hosts=2)
     assert sum(radio.dropped.values()) > 0
-    books = {n.id: stream_of(n).books() for n in nodes}
+    books, links = swarm_books(swarm)
     assert sum(b["links_died"] for b in books.values()) > 0  # links came and went
     assert sum(b["reclaimed_z"] for b in books.values()) > 0  # and their rest came back
-    error = swarm_mass_error(books, {n.id: stream_of(n).link_books() for n in nodes})
-    assert error < 1e-9
+    assert swarm_mass_error(books, links) < 1e-9
+
+
+def swarm_books(
+    swarm: list[SensorNodes],
+) -> tuple[dict[int, dict[str, float]], dict[int, dict[str, Any]]]:
+    """Every sensor's books and link books, as its map reply carries them."""
+    books, links = {}, {}
+    for nodes, i in sensors_of(swarm):
+        reply = nodes.map_reply(i)
+        books[i], links[i] = reply.books, reply.links
+    return books, links
 
 
 def test_the_swarm_books_catch_a_credit_counted_twice_which_local_books_cannot() -> None:
-    nodes, _, _ = run_lockstep_inprocess(small(), 20)
+    swarm_, _, _ = run_lockstep_inprocess(small(), 20)
 
     def errors() -> tuple[float, float]:
-        books = {n.id: stream_of(n).books() for n in nodes}
-        swarm = swarm_mass_error(books, {n.id: stream_of(n).link_books() for n in nodes})
+        books, links = swarm_books(swarm_)
+        swarm = swarm_mass_error(books, links)
         local = sum(b["held_z"] + b["sent_z"] - b["credited_z"] for b in books.values())
         return swarm, abs(local - sum(b["injected_z"] for b in books.values()))
 
     assert max(errors()) < 1e-6
     # a buggy receiver credits again what it already took on one of its links
-    receiver = stream_of(next(n for n in nodes if stream_of(n).into))
-    link = next(iter(receiver.into.values()))
-    again = np.where(link.known[:, None], link.rho - link.start, 0.0)
-    receiver.mass += again
-    receiver.credited += again.sum(axis=0)
+    stream = swarm_[0].rows.stream
+    assert stream is not None
+    slot = int(np.flatnonzero(stream.ins.live)[0])
+    row = int(stream.ins.row[slot])
+    ins = stream.ins.cells
+    again = np.where(ins["known"][slot][:, None], ins["rho"][slot] - ins["start"][slot], 0.0)
+    stream.mass[row] += again
+    stream.credited[row] += again.sum(axis=0)
     swarm, local = errors()
     assert local < 1e-6  # the local books still balance ...
     assert swarm > 1e-3  # ... the swarm's do not
@@ -122,7 +203,7 @@ EVERY = {"maps": "all"}
 
 
 def test_a_lone_node_runs_a_tick_through_its_phases() -> None:
-    node = SensorNode(small(consensus=EVERY), 0)
+    node = Node(small(consensus=EVERY), 0)
     out = node.on_tick(tick_msg(0))
     phase: Phase = node.phase
     assert [type(m) for m in out] == [Beacon]
@@ -140,20 +221,20 @@ def test_a_lone_node_runs_a_tick_through_its_phases() -> None:
 
 
 def test_a_node_runs_only_the_maps_its_scenario_asks_for_and_frames_carry_only_theirs() -> None:
-    node = SensorNode(small(), 0)
+    node = Node(small(), 0)
     assert list(node.maps()) == [STREAM]
     out = node.on_tick(tick_msg(0))
     assert set(out[0].blocks) == {"q", "p"}  # no paper cells in a beacon
     frame = node.on_bundle(0, 0, [])[1]
     assert isinstance(frame, RoundFrame)
     assert all(name.startswith("stream.") for name in frame.blocks)
-    paper = SensorNode(small(consensus={"maps": ["design2"]}), 0)
+    paper = Node(small(consensus={"maps": ["design2"]}), 0)
     assert list(paper.maps()) == ["design2-weighted", "design2-normal"]
     assert paper.stream is None
 
 
 def test_stale_frames_and_bundles_are_counted_not_mixed_in() -> None:
-    node = SensorNode(small(consensus=EVERY), 0)
+    node = Node(small(consensus=EVERY), 0)
     node.on_tick(tick_msg(4))
     node.on_bundle(4, 0, [])
     blocks = {
@@ -174,7 +255,7 @@ def test_stale_frames_and_bundles_are_counted_not_mixed_in() -> None:
 
 
 def test_a_tick_that_arrives_early_waits_its_turn() -> None:
-    node = SensorNode(small(), 0)
+    node = Node(small(), 0)
     node.on_tick(tick_msg(0))
     assert node.on_tick(tick_msg(1)) == []  # queued behind tick 0
     node.on_bundle(0, 0, [])
@@ -188,7 +269,7 @@ def test_a_tick_that_arrives_early_waits_its_turn() -> None:
 
 
 def test_ticks_never_heard_of_are_counted_missed_from_the_first_tick_heard() -> None:
-    node = SensorNode(small(), 0)
+    node = Node(small(), 0)
     node.skip_tick(tick_msg(7))  # an incarnation's first tick: nothing before it was its own
     node.on_tick(tick_msg(8))
     assert node.counts["missed-ticks"] == 0
@@ -200,7 +281,7 @@ def test_ticks_never_heard_of_are_counted_missed_from_the_first_tick_heard() -> 
 
 
 def test_timeouts_move_the_tick_on() -> None:
-    node = SensorNode(small(), 0)
+    node = Node(small(), 0)
     node.on_tick(tick_msg(0))
     for _ in range(node.rounds + 1):
         node.on_timeout()
@@ -219,7 +300,7 @@ def beacon_from(sender: int, tick: int, incarnation: int) -> Beacon:
 
 
 def test_frames_of_an_old_incarnation_are_dropped_once_a_newer_one_is_heard() -> None:
-    node = SensorNode(small(consensus=EVERY), 0)
+    node = Node(small(consensus=EVERY), 0)
     node.on_tick(tick_msg(0))
     node.on_bundle(0, 0, [beacon_from(1, 0, incarnation=1)])
     assert node.neighbours == [1]
@@ -232,19 +313,19 @@ def test_frames_of_an_old_incarnation_are_dropped_once_a_newer_one_is_heard() ->
 
 
 def test_a_checkpoint_restores_every_filters_map_and_refuses_a_foreign_one() -> None:
-    node = SensorNode(small(consensus=EVERY), 0)
+    node = Node(small(consensus=EVERY), 0)
     node.on_tick(tick_msg(0))
     for round_ in range(node.rounds + 1):
         node.on_bundle(0, round_, [])
     saved = node.checkpoint()
-    reborn = SensorNode(small(consensus=EVERY), 0, incarnation=1)
+    reborn = Node(small(consensus=EVERY), 0, incarnation=1)
     assert reborn.restore(saved) == 0
     for variant in (*VARIANTS, STREAM):
         assert np.array_equal(reborn.maps()[variant][0], node.maps()[variant][0], equal_nan=True)
     assert node.stream is not None
     assert reborn.stream is not None
-    assert node.stream.mass[:, 1].sum() > 0  # the tick's readings: there was a mass to restore
-    assert reborn.stream.books()["restored_z"] == node.stream.mass[:, 1].sum()
+    assert node.stream.mass[0, :, 1].sum() > 0  # the tick's readings: a mass to restore
+    assert reborn.stream.books(0)["restored_z"] == node.stream.mass[0, :, 1].sum()
     for bad, match in ((-1.0, "negative information"), (np.nan, "NaN")):
         with np.load(io.BytesIO(saved)) as arrays:
             damaged = dict(arrays)
@@ -252,65 +333,12 @@ def test_a_checkpoint_restores_every_filters_map_and_refuses_a_foreign_one() -> 
         buffer = io.BytesIO()
         np.savez(buffer, **damaged)
         with pytest.raises(ValueError, match=match):
-            SensorNode(small(consensus=EVERY), 0, incarnation=2).restore(buffer.getvalue())
-    other_grid = SensorNode(small(consensus=EVERY, grid={"cells_x": 10, "cells_y": 10}), 0)
+            Node(small(consensus=EVERY), 0, incarnation=2).restore(buffer.getvalue())
+    other_grid = Node(small(consensus=EVERY, grid={"cells_x": 10, "cells_y": 10}), 0)
     with pytest.raises(ValueError, match="does not fit"):
         other_grid.restore(saved)
     with pytest.raises(ValueError, match="not a checkpoint"):
         reborn.restore(b"not an npz")
-
-
-@pytest.mark.parametrize("loss", [{"model": "none"}, {"model": "bernoulli", "p": 0.3}])
-def test_the_paper_gather_by_beacon_positions_equals_the_search(
-    loss: dict[str, object], monkeypatch: pytest.MonkeyPatch
-) -> None:
-    fast = SensorNode._paper_round
-    calls = []
-
-    def both(
-        self: SensorNode, st: _TickState, pt: _PaperTick, frames: list[RoundFrame], rows: list[int]
-    ) -> None:
-        before = pt.consensus.state.copy()
-        SensorNode._paper_round_by_search(self, pt, frames)
-        by_search = pt.consensus.state
-        pt.consensus.state = before
-        fast(self, st, pt, frames, rows)
-        assert np.array_equal(pt.consensus.state, by_search)
-        calls.append(len(frames) < len(st.neighbours))
-
-    monkeypatch.setattr(SensorNode, "_paper_round", both)
-    sc = Scenario.model_validate(
-        {"seed": 4, "sensors": {"count": 9}, "radio": {"loss": loss}, "consensus": EVERY}
-    )
-    run_lockstep_inprocess(sc, 12)
-    assert calls
-    assert any(calls) == (loss["model"] != "none")  # lost frames took the partial path
-
-
-@settings(max_examples=200, deadline=None)
-@given(
-    st.integers(0, 6),
-    st.lists(st.sets(st.integers(0, 30), max_size=12), min_size=0, max_size=6),
-    st.sets(st.integers(0, 30), max_size=12),
-)
-def test_a_nodes_own_cell_graph_is_the_general_one_seen_from_it(
-    me: int, nbr_sets: list[set[int]], own: set[int]
-) -> None:
-    nbrs = [i for i in range(7) if i != me][: len(nbr_sets)]
-    cells = {i: np.array(sorted(c), dtype=np.int64) for i, c in zip(nbrs, nbr_sets, strict=False)}
-    cells[me] = np.array(sorted(own), dtype=np.int64)
-    sensors = sorted(cells)
-    entry_sensor = np.concatenate([np.full(len(cells[i]), i) for i in sensors]).astype(np.int64)
-    entry_cell = np.concatenate([cells[i] for i in sensors]).astype(np.int64)
-    link_src = np.array(nbrs, dtype=np.int64)
-    g = build_cell_graph(link_src, np.full(len(nbrs), me, dtype=np.int64), entry_sensor, entry_cell)
-    mine = int(np.searchsorted(entry_sensor, me))
-    local = local_cell_graph(cells[me].astype(np.int32), [cells[i].astype(np.int32) for i in nbrs])
-    assert np.array_equal(local.dst, g.dst - mine)
-    assert np.array_equal(local.degree, g.degree[mine : mine + len(cells[me])])
-    assert np.array_equal(link_src[local.row], entry_sensor[g.src])
-    nbr_cells = np.concatenate([cells[i] for i in nbrs]) if nbrs else np.zeros(0, np.int64)
-    assert np.array_equal(nbr_cells[local.pos], entry_cell[g.src])
 
 
 RAISES = """
@@ -341,12 +369,13 @@ def test_a_user_filter_that_fails_mid_mission_is_counted_and_the_sensor_goes_on(
     path = tmp_path / "raises.py"
     path.write_text(RAISES)
     sc = small(ticks=4, consensus={"user_filters": [f"{path}:Raises"]})
-    nodes, _, _ = run_lockstep_inprocess(sc, 4)
+    swarm, _, _ = run_lockstep_inprocess(sc, 4)
     ref = run_reference(sc)
-    for node in nodes:
+    for nodes, i in sensors_of(swarm):
+        node = nodes[i]
         assert node.completed_tick == 3
-        assert np.array_equal(node.maps()[STREAM][0], ref.maps[STREAM][node.id], equal_nan=True)
-        assert np.isnan(node.maps()["Raises"][0]).all()
+        assert np.array_equal(nodes.maps(i)[STREAM][0], ref.maps[STREAM][i], equal_nan=True)
+        assert np.isnan(nodes.maps(i)["Raises"][0]).all()
         heard = node.counts["frames-in"] > 0
         # ticks 0-1: 5 rounds of frames received (each raised), 4 end_ticks, 2 senses,
         # 3 estimates (2 maps() here, 1 above); ticks 2-3: 10 frames not sent
@@ -355,15 +384,16 @@ def test_a_user_filter_that_fails_mid_mission_is_counted_and_the_sensor_goes_on(
 
 
 def test_a_neighbour_whose_token_went_is_forgotten_and_no_id_can_crash_the_node() -> None:
-    node = SensorNode(small(), 0)
+    node = Node(small(), 0)
     node.on_tick(tick_msg(0))
     node.on_bundle(0, 0, [beacon_from(1, 0, incarnation=0)])
-    assert node.memory.last_heard[0, 1] == 0
+    memory = node.nodes.rows.memory
+    assert memory.last_heard[0, 1] == 0
     for odd in (0, -1, 10**6):  # itself, and ids no sensor has: nothing to do
         node.neighbour_gone(odd)
     assert node.counts["neighbours-gone"] == 0
     node.neighbour_gone(1)
-    assert node.memory.last_heard[0, 1] < 0
+    assert memory.last_heard[0, 1] < 0
     assert node.counts["neighbours-gone"] == 1
 
 
@@ -372,7 +402,7 @@ def test_in_real_time_a_skipped_tick_and_a_late_frame_reach_a_user_filter_too() 
     frame that comes a tick late, change both the same way."""
     spec = f"{Path(interface_stream.__file__).resolve()}:StreamFilter"
     sc = small(emulator={"timing": "realtime"}, consensus={"user_filters": [spec]})
-    a, b = SensorNode(sc, 0), SensorNode(sc, 1)
+    a, b = Node(sc, 0), Node(sc, 1)
     a.skip_tick(tick_msg(0, 0))  # a fell behind: tick 0's readings, no rounds
     for name in (STREAM, "StreamFilter"):
         assert a.maps()[name][1][[5, 6]].tolist() == [1 / 0.5, 1 / 0.25]  # 1 / V each
@@ -400,23 +430,23 @@ def test_in_real_time_a_skipped_tick_and_a_late_frame_reach_a_user_filter_too() 
 def test_a_user_filters_state_rides_in_the_checkpoint_and_a_damaged_one_changes_nothing() -> None:
     spec = f"{Path(interface_stream.__file__).resolve()}:StreamFilter"
     sc = small(consensus={"user_filters": [spec]})
-    node = SensorNode(sc, 0)
+    node = Node(sc, 0)
     node.on_tick(tick_msg(0))
     for round_ in range(node.rounds + 1):
         node.on_bundle(0, round_, [])
     saved = node.checkpoint()
     with np.load(io.BytesIO(saved)) as arrays:
-        assert arrays["user.StreamFilter.mass"].tolist() == stream_of(node).mass.tolist()
+        assert arrays["user.StreamFilter.mass"].tolist() == stream_of(node).mass[0].tolist()
         damaged = dict(arrays)
-    reborn = SensorNode(sc, 0, incarnation=1)
+    reborn = Node(sc, 0, incarnation=1)
     assert reborn.restore(saved) == 0
     restored, kept = reborn.maps()["StreamFilter"][0], node.maps()["StreamFilter"][0]
     assert np.array_equal(restored, kept, equal_nan=True)
     damaged["user.StreamFilter.mass"] = np.zeros(2, dtype=[("x", "f8"), ("y", "i4")])
     buffer = io.BytesIO()
     np.savez(buffer, **damaged)
-    untouched = SensorNode(sc, 0, incarnation=2)
+    untouched = Node(sc, 0, incarnation=2)
     with pytest.raises(ValueError, match="not a checkpoint"):
         untouched.restore(buffer.getvalue())
-    assert stream_of(untouched).books()["restored_z"] == 0  # nothing half restored
+    assert stream_of(untouched).books(0)["restored_z"] == 0  # nothing half restored
     assert np.isnan(untouched.maps()["StreamFilter"][0]).all()

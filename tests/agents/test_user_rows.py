@@ -1,5 +1,6 @@
-"""broker_sim/user_reference.py: the reference feeds a user filter per sensor what a node
-would get: its readings, its neighbours by the true positions, their frames in id order."""
+"""agents/user_rows.py: every row's user filters, called in the interface's order and fed what a
+node would get: here in the reference, its readings, its neighbours by the true positions,
+their frames in id order."""
 
 from __future__ import annotations
 
@@ -12,7 +13,6 @@ from numpy.typing import NDArray
 
 from coopsense.agents.filter_api import SensorFilter
 from coopsense.broker_sim.reference import ReferenceSimulation
-from coopsense.broker_sim.user_reference import UserFilterSwarm
 from coopsense.protocol.scenario import Scenario
 
 Floats = NDArray[np.float64]
@@ -56,7 +56,7 @@ def test_each_sensor_hears_its_neighbours_by_the_true_positions_in_id_order_each
         {"seed": 4, "sensors": {"count": 6}, "consensus": {"user_filters": [f"{here}:Recorder"]}}
     )
     sim = ReferenceSimulation(sc)
-    swarm: UserFilterSwarm = sim.users[0]
+    users = sim.rows.users
     ticks = 3
     positions = []
     for _ in range(ticks):
@@ -64,7 +64,8 @@ def test_each_sensor_hears_its_neighbours_by_the_true_positions_in_id_order_each
         sim.step()
     r, rounds = sc.sensors.comm_range, sc.consensus.iterations
     heard = False
-    for i, guarded in enumerate(swarm.sensors):
+    for i, mine in enumerate(users.rows):
+        guarded = mine[0]
         # the reference loaded this file as a module of its own: a Recorder of that module
         assert type(guarded.filter).__name__ == "Recorder"
         calls = vars(guarded.filter)["calls"]

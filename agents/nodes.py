@@ -1,0 +1,551 @@
+"""A host's sensors, sans-IO: messages in, messages out; no zenoh, no asyncio, no clock.
+
+Each sensor runs a tick as a fixed sequence of phases, each ended by the bundle of frames the
+radio delivered for it (or by a timeout, which is an empty bundle):
+
+    IDLE --TickMsg--> BEACON --bundle(t, 0)--> ROUND 1 ... --bundle(t, L)--> IDLE
+              emits Beacon         emits ControlMsg and RoundFrame(1)      fuses over time
+
+The beacon bundle decides the tick's neighbours N_i(t) (eq 6 as the radio enforces it), the
+flocking control (eq 40) and the consensus graphs; each round bundle advances every filter
+that runs (`scenario.consensus.maps`) by one iteration with the frames that arrived. A frame of
+another tick or round is stale: it is counted and kept out of the per-tick filters, never mixed
+into the current round (in real time the streaming filter still credits it). A TickMsg that
+arrives while a tick is still running waits its turn.
+
+`SensorNodes` is that state machine for every sensor of a host at once. Each sensor keeps its
+own phase, tick, queue and counts, and is fed and answers on its own; what they compute is
+done in rows (`agents.sensor_rows`), for all the sensors that end the same phase in one call
+together, so that the arithmetic is a few numpy calls for the host rather than many per
+sensor. A sensor's numbers are its own row's, whichever others shared the call.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import zipfile
+from collections import Counter
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from coopsense.agents.frame_table import FrameTable
+from coopsense.agents.sensor_rows import Readings, SensorRows
+from coopsense.protocol.frames import Beacon, ControlMsg, RoundFrame, TickMsg, WireMessage
+from coopsense.protocol.messages import MapReply, f64
+from coopsense.protocol.scenario import Scenario
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+Frame = Beacon | RoundFrame
+Said = list[tuple[int, list[WireMessage]]]  # (sensor, what it says), in the order said
+
+_FUSION_PARTS = ("weighted_num", "weighted_den", "normal_sum", "normal_count")
+_STREAM_MASS = "stream.mass"  # a checkpoint's streaming mass, (cells, 2)
+_USER = "user."  # a checkpoint's user filter state: user.<map name>.<its name>
+
+
+class Phase(Enum):
+    IDLE = "idle"
+    BEACON = "beacon"
+    ROUND = "round"
+
+
+@dataclass
+class SensorState:
+    """One sensor's place in its ticks: what a state machine of its own would hold."""
+
+    sensor: int
+    row: int
+    counts: Counter[str]
+    incarnation: int = 0
+    phase: Phase = Phase.IDLE
+    tick: int = -1
+    round: int = 0
+    completed_tick: int = -1
+    heard_tick: int = -1  # the newest tick heard of (run, queued or skipped)
+    pending: dict[int, TickMsg] = field(default_factory=dict)
+    started: bool = False  # whether this incarnation heard of its first tick
+    neighbours: list[int] = field(default_factory=list)
+
+
+@dataclass
+class _Ended:
+    """A sensor's phase ended with these frames of it (fresh: for the phase, by sender)."""
+
+    state: SensorState
+    fresh: list[Frame]
+
+
+class SensorNodes:
+    """The sensors `ids` of one host; feed them `on_ticks`, `on_bundles`, `on_timeouts`."""
+
+    def __init__(self, scenario: Scenario, ids: Sequence[int]) -> None:
+        self.scenario = scenario
+        self.ids = sorted(ids)
+        self.rows = SensorRows(scenario, np.array(self.ids, dtype=np.int64))
+        self.n_cells = scenario.grid.n_cells
+        self.n = scenario.sensors.count
+        self.rounds = scenario.consensus.iterations
+        self.map_names = self.rows.map_names
+        self.states = {
+            i: SensorState(i, row, self.rows.counts[row]) for row, i in enumerate(self.ids)
+        }
+        # per row and sender: the newest incarnation heard from it
+        self.heard_incarnation = np.zeros((len(self.ids), self.n), dtype=np.int64)
+
+    def __getitem__(self, sensor: int) -> SensorState:
+        return self.states[sensor]
+
+    def set_incarnation(self, sensor: int, incarnation: int) -> None:
+        st = self.states[sensor]
+        st.incarnation = incarnation
+        st.counts["incarnation"] = incarnation  # a gauge
+        self.rows.incarnation[st.row] = incarnation
+
+    # -- ticks --------------------------------------------------------------------------
+
+    def on_ticks(self, msgs: Iterable[TickMsg]) -> Said:
+        """New ticks from the world: each starts now, or waits behind its sensor's running one."""
+        starting = []
+        for msg in msgs:
+            st = self.states.get(msg.sensor)
+            if st is None or msg.tick <= st.completed_tick or msg.tick in st.pending:
+                if st is not None:
+                    st.counts["stale-tick"] += 1
+                continue
+            self._heard(st, msg.tick)
+            if st.phase is not Phase.IDLE:
+                st.pending[msg.tick] = msg
+            else:
+                starting.append((st, msg))
+        return self._start(starting)
+
+    def skip_ticks(self, msgs: Iterable[TickMsg]) -> None:
+        """Real time, when the process fell behind: ticks these sensors will not run. Their
+        readings still go into the streaming filter; the per-tick filters never see them."""
+        for msg in msgs:
+            st = self.states.get(msg.sensor)
+            if st is None or msg.tick <= st.completed_tick:
+                if st is not None:
+                    st.counts["stale-tick"] += 1
+                continue
+            self._heard(st, msg.tick)
+            self._first_tick(st, msg.tick)
+            rows = np.array([st.row], dtype=np.int64)
+            self.rows.skip(rows, msg.tick, _readings([msg]))
+            st.counts["skipped-ticks"] += 1
+
+    def _heard(self, st: SensorState, tick: int) -> None:
+        """Count the ticks never heard of between the newest heard and `tick`: real time goes
+        on while the router is away, and a sensor cut off from it loses those ticks (their
+        readings too). The first tick of an incarnation counts none."""
+        if st.heard_tick >= 0 and tick > st.heard_tick + 1:
+            st.counts["missed-ticks"] += tick - st.heard_tick - 1
+        st.heard_tick = max(st.heard_tick, tick)
+
+    def _first_tick(self, st: SensorState, tick: int) -> None:
+        """The first tick this incarnation hears of: a link into it born before was not its
+        own but a previous incarnation's; the user filters are told (`SensorFilter.start`)."""
+        if not st.started:
+            st.started = True
+            self.rows.start(st.row, tick)
+
+    def _start(self, starting: list[tuple[SensorState, TickMsg]]) -> Said:
+        """Begin these sensors' ticks, those of one tick together: their beacons."""
+        said: Said = []
+        by_tick: dict[int, list[tuple[SensorState, TickMsg]]] = {}
+        for st, msg in starting:
+            by_tick.setdefault(msg.tick, []).append((st, msg))
+        for tick, group in sorted(by_tick.items()):
+            group.sort(key=lambda sm: sm[0].row)
+            for st, _ in group:
+                st.phase, st.tick, st.round = Phase.BEACON, tick, 0
+                self._first_tick(st, tick)
+                st.counts["frames-out"] += 1
+            msgs = [m for _, m in group]
+            rows = np.array([st.row for st, _ in group], dtype=np.int64)
+            q = np.array([m.q for m in msgs], dtype=np.float64).reshape(len(msgs), -1)
+            p = np.array([m.p for m in msgs], dtype=np.float64).reshape(len(msgs), -1)
+            beacons = self.rows.begin(rows, tick, q, p, _readings(msgs))
+            said += [(st.sensor, [_beacon(beacons, k)]) for k, (st, _) in enumerate(group)]
+        return said
+
+    # -- bundles ------------------------------------------------------------------------
+
+    def on_bundles(self, bundles: Iterable[tuple[int, int, int, list[Frame]]]) -> Said:
+        """The frames delivered to sensors: (sensor, tick, round, frames) each, an empty list
+        a round nobody was heard. One that ends its sensor's phase advances it; the others are
+        stale (in real time the streaming filter still credits what they carry)."""
+        ended: dict[tuple[int, int], list[_Ended]] = {}
+        late: list[tuple[SensorState, Frame]] = []
+        for sensor, tick, round_, frames in bundles:
+            st = self.states.get(sensor)
+            if st is None:
+                continue
+            self._first_tick(st, tick)
+            current = self._current_incarnations(st, frames)
+            if st.phase is Phase.IDLE or (tick, round_) != (st.tick, st.round):
+                st.counts["stale-bundle"] += 1
+                late += [(st, f) for f in current if f.sender != sensor]
+                continue
+            fresh, stale = _split(current, tick, round_, sensor)
+            st.counts["stale-frame"] += len(stale)
+            st.counts["frames-in"] += len(fresh)
+            late += [(st, f) for f in stale if f.sender != sensor]
+            ended.setdefault((tick, round_), []).append(_Ended(st, fresh))
+        if late:
+            self._take_late(late)
+        said: Said = []
+        for (_, round_), group in sorted(ended.items()):
+            said += self._after_beacons(group) if round_ == 0 else self._after_round(group)
+        return said
+
+    def on_timeouts(self, sensors: Iterable[int]) -> Said:
+        """The bundles of these sensors' phases did not come in time: go on without them."""
+        empty: list[tuple[int, int, int, list[Frame]]] = []
+        for sensor in sensors:
+            st = self.states.get(sensor)
+            if st is not None and st.phase is not Phase.IDLE:
+                st.counts["timeouts"] += 1
+                empty.append((sensor, st.tick, st.round, []))
+        return self.on_bundles(empty)
+
+    def _current_incarnations(self, st: SensorState, frames: list[Frame]) -> list[Frame]:
+        """Drop frames of an incarnation older than one heard from the same sender; on a
+        newer one, forget the links with the old: a restarted sensor starts them afresh."""
+        known = self.heard_incarnation[st.row]
+        out = []
+        for f in frames:
+            had = int(known[f.sender])
+            if f.incarnation < had:
+                st.counts["old-incarnation"] += 1
+                continue
+            if f.incarnation > had:
+                known[f.sender] = f.incarnation
+                self.rows.forget(st.row, f.sender)
+            out.append(f)
+        return out
+
+    def _after_beacons(self, group: list[_Ended]) -> Said:
+        """The beacon round's end: controls and the first round's frames."""
+        said: Said = []
+        for part, table, pair_row, pair_frame in self._tables(group, Beacon):
+            rows = np.array([e.state.row for e in part], dtype=np.int64)
+            controls, frames = self.rows.after_beacons(rows, table, pair_row, pair_frame)
+            for k, e in enumerate(part):
+                st = e.state
+                st.neighbours = [f.sender for f in e.fresh]
+                st.counts["neighbours"] = len(st.neighbours)  # a gauge, for `coopsense watch`
+                st.counts["receivers"] = int(self.rows.gauges["receivers"][st.row])
+                st.phase, st.round = Phase.ROUND, 1
+                st.counts["frames-out"] += 1
+                control = ControlMsg(
+                    st.sensor, st.tick, {"u": f64(controls[k])}, incarnation=st.incarnation
+                )
+                said.append((st.sensor, [control, _round_frame(frames, k)]))
+        return said
+
+    def _after_round(self, group: list[_Ended]) -> Said:
+        """A round's end: the next round's frames, or the tick's end (and the next tick)."""
+        said: Said = []
+        done: list[SensorState] = []
+        for part, table, pair_row, pair_frame in self._tables(group, RoundFrame):
+            rows = np.array([e.state.row for e in part], dtype=np.int64)
+            frames = self.rows.after_round(rows, table, pair_row, pair_frame)
+            for k, e in enumerate(part):
+                st = e.state
+                if frames is not None:
+                    st.round += 1
+                    st.counts["frames-out"] += 1
+                    said.append((st.sensor, [_round_frame(frames, k)]))
+                else:
+                    done.append(st)
+        starting = []
+        for st in done:
+            st.completed_tick = st.tick
+            st.phase = Phase.IDLE
+            st.counts["ticks"] += 1
+            nxt = st.pending.pop(st.tick + 1, None)
+            for old in [t for t in st.pending if t <= st.tick]:
+                del st.pending[old]
+            if nxt is not None:
+                starting.append((st, nxt))
+        return said + self._start(starting)
+
+    def _tables(
+        self, group: list[_Ended], kind: type[Beacon] | type[RoundFrame]
+    ) -> list[tuple[list[_Ended], FrameTable, IntArray, IntArray]]:
+        """The sensors of `group` by the tick they began together (one call of the rows'
+        maths each), each part with the table of every frame its sensors heard (each frame
+        once) and the (row, frame) pairs, sorted by row, then sender."""
+        parts: dict[int, list[_Ended]] = {}
+        for e in sorted(group, key=lambda e: e.state.row):
+            parts.setdefault(id(self.rows.ticks[e.state.row]), []).append(e)
+        out = []
+        for part in parts.values():
+            index: dict[int, int] = {}
+            frames: list[Frame] = []
+            pair_row, pair_frame = [], []
+            for e in part:
+                for f in e.fresh:  # by sender
+                    k = index.get(id(f))
+                    if k is None:
+                        k = index[id(f)] = len(frames)
+                        frames.append(f)
+                    pair_row.append(e.state.row)
+                    pair_frame.append(k)
+            table = FrameTable.of_frames(frames, kind.LAYOUT)
+            out.append((part, table, _ints(pair_row), _ints(pair_frame)))
+        return out
+
+    def _take_late(self, late: list[tuple[SensorState, Frame]]) -> None:
+        """Frames of a phase gone by (real time only): too late for the per-tick filters, but
+        their senders were heard, a beacon still tells where its sender was, and a running sum
+        newer than the last one taken from its sender still carries what was missed."""
+        for kind in (Beacon, RoundFrame):
+            mine = [(st, f) for st, f in late if isinstance(f, kind)]
+            if not mine:
+                continue
+            # by row, then sender, each sender's in the order sent
+            mine.sort(key=lambda sf: (sf[0].row, sf[1].sender, sf[1].tick, sf[1].round))
+            index: dict[int, int] = {}
+            frames: list[Frame] = []
+            for _, f in mine:
+                if id(f) not in index:
+                    index[id(f)] = len(frames)
+                    frames.append(f)
+            table = FrameTable.of_frames(frames, kind.LAYOUT)
+            pair_row = _ints([st.row for st, _ in mine])
+            pair_frame = _ints([index[id(f)] for _, f in mine])
+            if kind is Beacon:
+                self.rows.late_beacons(table, pair_row, pair_frame)
+                continue
+            now = {st.row: st.tick for st, _ in mine}
+            for tick in sorted(set(now.values())):
+                these = np.flatnonzero(np.array([now[r] for r in pair_row.tolist()]) == tick)
+                credited = self.rows.late_frames(table, pair_row[these], pair_frame[these], tick)
+                for (st, _), took in zip([mine[k] for k in these.tolist()], credited.tolist(),
+                                         strict=True):  # fmt: skip
+                    if took:
+                        st.counts["late-credited"] += 1
+
+    # -- faults and checkpoints ----------------------------------------------------------
+
+    def neighbour_gone(self, j: int) -> None:
+        """Sensor j's liveliness token went (it crashed, froze or lost its router): from the
+        next tick on, no sensor here sends it anything until its beacon is heard again. Held
+        among the receivers over its missed beacons (`LinkMemory.receivers`), it would be
+        pushed a share of every pushed cell each round that no one credits: stranded once its
+        next incarnation's links start afresh. The tick under way keeps its receivers."""
+        if not 0 <= j < self.n:
+            return
+        self.rows.neighbour_gone(j)
+        for st in self.states.values():
+            if st.sensor != j:
+                st.counts["neighbours-gone"] += 1
+
+    def resync(self, sensor: int) -> None:
+        """After a pause: drop the tick in hand and any queued, and wait for the next."""
+        st = self.states[sensor]
+        st.phase, st.pending = Phase.IDLE, {}
+        self.rows.drop(st.row)
+        st.counts["resyncs"] += 1
+
+    def kill(self, sensor: int) -> dict[str, Any]:
+        """Sensor `sensor` crashes: all it held goes. Returns what it held at its crash, for
+        the books (`HostStats.crashed`)."""
+        st = self.states[sensor]
+        record = self.crash_record(sensor)
+        self.rows.reset(st.row)
+        self.heard_incarnation[st.row] = 0
+        self.states[sensor] = SensorState(sensor, st.row, self.rows.counts[st.row])
+        self.set_incarnation(sensor, st.incarnation)
+        return record
+
+    def crash_record(self, sensor: int) -> dict[str, Any]:
+        st, stream = self.states[sensor], self.rows.stream
+        return {
+            "sensor": sensor,
+            "incarnation": st.incarnation,
+            "tick": st.completed_tick,
+            "books": {} if stream is None else stream.books(st.row),
+            "links": {} if stream is None else stream.link_books(st.row),
+        }
+
+    def checkpoint(self, sensor: int) -> bytes:
+        """What a restart restores (`restore`), as npz: every per-tick filter's temporal fusion
+        and the streaming filter's mass (a restart counts it anew rather than lose the sensor's
+        share of every cell: `agents.stream_rows`)."""
+        st = self.states[sensor]
+        span = slice(st.row * self.n_cells, (st.row + 1) * self.n_cells)
+        arrays: dict[str, FloatArray] = {
+            "completed_tick": np.array([st.completed_tick]),
+            # a sensor started again in a new process must come back as a newer incarnation
+            "incarnation": np.array([st.incarnation]),
+        }
+        for name, tf in self.rows.fusion.items():
+            for part in _FUSION_PARTS:
+                arrays[f"{name}.{part}"] = getattr(tf, part)[span]
+        if self.rows.stream is not None:
+            arrays[_STREAM_MASS] = self.rows.stream.mass[st.row]
+        for name, state in self.rows.users.state(st.row).items():
+            arrays |= {f"{_USER}{name}.{key}": value for key, value in state.items()}
+        buffer = io.BytesIO()
+        np.savez(buffer, **arrays)  # type: ignore[arg-type]
+        return buffer.getvalue()
+
+    def rejoin(self, sensor: int, tick: int, data: bytes | None) -> int | None:
+        """A process started while the mission is under way (the sensor's first tick is
+        `tick` > 0): the sensor comes back as an incarnation newer than any before it, the
+        newest of the first tick it takes and one past the checkpoint's; with a checkpoint,
+        restored. Returns the checkpoint's tick, or None without one (or with one that does
+        not fit)."""
+        saved, at = -1, None
+        if data is not None:
+            with contextlib.suppress(ValueError):
+                at, saved = self._restore(sensor, data)
+        self.set_incarnation(sensor, max(tick, saved + 1))
+        return at
+
+    def restore(self, sensor: int, data: bytes) -> int:
+        """Take a `checkpoint` back, before the sensor's first tick; returns the tick it was
+        taken at. Raises ValueError on a checkpoint of another grid, of other maps, or a
+        damaged one, before anything of it is restored."""
+        return self._restore(sensor, data)[0]
+
+    def _restore(self, sensor: int, data: bytes) -> tuple[int, int]:
+        """`restore`, returning the checkpoint's tick and incarnation (-1 in a checkpoint
+        older than incarnations in it)."""
+        st, rows = self.states[sensor], self.rows
+        names = [(name, part) for name in rows.fusion for part in _FUSION_PARTS]
+        try:
+            with np.load(io.BytesIO(data), allow_pickle=False) as saved:
+                arrays = {key: np.asarray(saved[f"{key[0]}.{key[1]}"]) for key in names}
+                tick = int(np.asarray(saved["completed_tick"]).ravel()[0])
+                kept = saved["incarnation"] if "incarnation" in saved else np.array([-1])
+                incarnation = int(np.asarray(kept).ravel()[0])
+                mass = np.asarray(saved[_STREAM_MASS]) if _STREAM_MASS in saved else None
+                users = {
+                    k: np.array(saved[k], dtype=np.float64)
+                    for k in saved.files
+                    if k.startswith(_USER)
+                }
+        except (
+            OSError, KeyError, EOFError, IndexError, TypeError, ValueError, zipfile.BadZipFile
+        ) as err:  # fmt: skip
+            raise ValueError(f"not a checkpoint of these maps: {err}") from None
+        for (name, part), value in arrays.items():
+            _check_fits(f"{name}.{part}", value, (self.n_cells,))
+        if rows.stream is not None and mass is not None:
+            _check_fits(_STREAM_MASS, mass, (self.n_cells, 2))
+            if (mass[:, 1] < 0).any():
+                raise ValueError(f"{_STREAM_MASS} holds a negative information")
+        span = slice(st.row * self.n_cells, (st.row + 1) * self.n_cells)
+        for (name, part), value in arrays.items():
+            getattr(rows.fusion[name], part)[span] = value
+        if rows.stream is not None and mass is not None:
+            rows.stream.restore(st.row, mass)
+        by_map: dict[str, dict[str, FloatArray]] = {}
+        for name in self.scenario.consensus.user_maps:
+            prefix = f"{_USER}{name}."
+            by_map[name] = {k[len(prefix) :]: v for k, v in users.items() if k.startswith(prefix)}
+        rows.users.restore(st.row, by_map)
+        return tick, incarnation
+
+    # -- outputs on demand ----------------------------------------------------------------
+
+    def maps(self, sensor: int) -> dict[str, tuple[FloatArray, FloatArray]]:
+        """(estimate, confidence) of every map the sensor holds; NaN where nothing is known."""
+        return self.rows.maps(self.states[sensor].row)
+
+    def map_reply(self, sensor: int) -> MapReply:
+        st = self.states[sensor]
+        maps = self.maps(sensor)
+        names = list(self.map_names)
+        est = np.vstack([maps[v][0] for v in names])
+        conf = np.vstack([maps[v][1] for v in names])
+        known = ~np.isnan(est)
+        stream = self.rows.stream
+        counts = dict(st.counts)
+        late = int(self.rows.late_beacon_neighbours[st.row])
+        if late:
+            counts["late-beacon-neighbours"] = late
+        return MapReply(
+            source=f"sensor/{sensor}",
+            tick=max(st.completed_tick, 0),
+            variants=names,
+            estimate=f64(np.where(known, est, 0.0)),
+            confidence=f64(conf),
+            known=f64(known),
+            counts=counts,
+            books={} if stream is None else stream.books(st.row),
+            links={} if stream is None else stream.link_books(st.row),
+        )
+
+
+def _split(frames: list[Frame], tick: int, round_: int, me: int) -> tuple[list[Frame], list[Frame]]:
+    """The frames of (tick, round) of others, one per sender (a duplicate changes nothing),
+    sorted by sender; and the stale ones (of another phase, or the sensor's own)."""
+    wanted = Beacon if round_ == 0 else RoundFrame
+    fresh: dict[int, Frame] = {}
+    stale: list[Frame] = []
+    for f in frames:
+        if not isinstance(f, wanted) or f.round != round_ or f.tick != tick or f.sender == me:
+            stale.append(f)
+            continue
+        fresh.setdefault(f.sender, f)
+    return [fresh[s] for s in sorted(fresh)], stale
+
+
+def _readings(msgs: Sequence[TickMsg]) -> Readings:
+    """The readings of these ticks' messages, one sensor after another."""
+    sizes = [len(m.cells) for m in msgs]
+    at = np.zeros(len(msgs) + 1, dtype=np.int64)
+    np.cumsum(sizes, out=at[1:])
+    if not at[-1]:
+        empty = np.zeros(0)
+        return Readings(at, np.zeros(0, dtype=np.int64), empty, empty)
+    return Readings(
+        at,
+        np.concatenate([m.cells for m in msgs]).astype(np.int64),
+        np.concatenate([m.values for m in msgs]),
+        np.concatenate([m.variances for m in msgs]),
+    )
+
+
+def _beacon(table: FrameTable, k: int) -> Beacon:
+    return Beacon(
+        int(table.sender[k]),
+        int(table.tick[k]),
+        table.blocks_of(k),
+        incarnation=int(table.incarnation[k]),
+    )
+
+
+def _round_frame(table: FrameTable, k: int) -> RoundFrame:
+    return RoundFrame(
+        int(table.sender[k]),
+        int(table.tick[k]),
+        table.blocks_of(k),
+        incarnation=int(table.incarnation[k]),
+        round_=int(table.round[k]),
+        degree=int(table.degree[k]),
+    )
+
+
+def _ints(values: list[int]) -> IntArray:
+    return np.array(values, dtype=np.int64)
+
+
+def _check_fits(name: str, value: NDArray[Any], shape: tuple[int, ...]) -> None:
+    """Raise ValueError unless a checkpoint's array `name` is finite float64 of `shape`."""
+    if value.shape != shape or value.dtype != np.float64:
+        raise ValueError(f"{name} does not fit this sensor")
+    if not np.isfinite(value).all():
+        raise ValueError(f"{name} holds a NaN or an infinity")
