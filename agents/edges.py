@@ -1,5 +1,4 @@
-"""Sums over edge lists, shared by the consensus filters and the flocking control, and the
-expansion of blocks into their elements that the batch kernels index by."""
+"""Sums over edge lists, shared by the consensus filters and the flocking control."""
 
 from __future__ import annotations
 
@@ -48,15 +47,3 @@ class Groups:
 def sum_by_dst(dst: IntArray, values: FloatArray, n: int) -> FloatArray:
     """Row sums of `values` grouped by `dst` (sorted ascending); shape (n, ...)."""
     return Groups(dst, n).sum(values)
-
-
-def expand(starts: IntArray, counts: IntArray) -> tuple[IntArray, IntArray]:
-    """For blocks (start, count): (block index, position) of every element, block by block.
-
-    Positions are start[k], start[k] + 1, ..., start[k] + count[k] - 1 for every k in turn,
-    as one repeat of each block's shift plus a count (on the reference's hot path)."""
-    block = np.repeat(np.arange(len(counts)), counts)
-    offsets = np.cumsum(counts) - counts
-    pos = np.repeat(starts - offsets, counts)
-    pos += np.arange(len(pos))
-    return block, pos

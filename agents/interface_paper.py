@@ -21,9 +21,9 @@ from typing import ClassVar
 import numpy as np
 
 from coopsense.agents.filter_api import FloatArray, Frame, IntArray, SensorFilter
-from coopsense.agents.frame_table import Column, FrameTable
 from coopsense.agents.fusion import TemporalFusion
 from coopsense.agents.tick_filters import PaperRows
+from coopsense.protocol.frame_table import Column, FrameTable
 from coopsense.protocol.frames import Beacon, RoundFrame
 from coopsense.protocol.scenario import Scenario
 

@@ -26,8 +26,8 @@ from typing import ClassVar, Literal
 import numpy as np
 
 from coopsense.agents.filter_api import Arrays, FloatArray, Frame, IntArray, SensorFilter
-from coopsense.agents.frame_table import FrameTable
 from coopsense.agents.stream_rows import StreamRows
+from coopsense.protocol.frame_table import FrameTable
 from coopsense.protocol.frames import RoundFrame
 from coopsense.protocol.scenario import Scenario
 

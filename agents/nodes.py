@@ -34,8 +34,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from coopsense.agents.frame_table import FrameTable
 from coopsense.agents.sensor_rows import Readings, SensorRows
+from coopsense.protocol.frame_table import FrameTable
 from coopsense.protocol.frames import Beacon, ControlMsg, RoundFrame, TickMsg, WireMessage
 from coopsense.protocol.messages import MapReply, f64
 from coopsense.protocol.scenario import Scenario

@@ -5,7 +5,7 @@ them at once (DESIGN.md §2.9): `begin` (readings folded into the streaming filt
 beacons), `after_beacons` (N_i(t) from the beacons heard, whom to send to, the flocking
 control of eq 40, the per-tick filters' graphs, the first round's frames), `after_round` (each
 round's frames credited and stepped, the next round's frames; after the last, temporal fusion).
-Frames go out and come in as tables (`agents.frame_table`); what each row heard is a list of
+Frames go out and come in as tables (`protocol.frame_table`); what each row heard is a list of
 (row, frame) pairs. A row's numbers depend only on its own state and the frames delivered to
 it, never on another row's, so a row computes the same in a batch of one sensor, of a host's
 sensors or of the whole swarm.
@@ -29,14 +29,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from coopsense.agents.coverage import CoveragePath
-from coopsense.agents.edges import expand
 from coopsense.agents.flocking import FlockingParams, flocking_control
-from coopsense.agents.frame_table import Column, FrameTable
 from coopsense.agents.fusion import STREAM, TemporalFusion, scenario_maps
 from coopsense.agents.link_memory import LinkMemory
 from coopsense.agents.stream_rows import StreamRows
 from coopsense.agents.tick_filters import PaperRows, RatioRows, delivered
 from coopsense.agents.user_rows import UserRows
+from coopsense.protocol.frame_table import Column, FrameTable, expand
 from coopsense.protocol.frames import Beacon, RoundFrame
 from coopsense.protocol.scenario import Scenario
 

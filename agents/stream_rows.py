@@ -12,7 +12,7 @@ the centralized estimate (DESIGN.md §3.4).
 `StreamRows` is that filter for R sensors at once, one row each: the reference simulation
 holds the whole swarm as one batch, a sensor host its own sensors. A row changes only through
 what its own sensor did (`inject`, `send`) and what the radio delivered to it (`receive`:
-frames as columns, `agents.frame_table`, with the (row, frame) pairs delivered); no row ever
+frames as columns, `protocol.frame_table`, with the (row, frame) pairs delivered); no row ever
 reads another's state, so a row computes the same numbers whichever batch it is in, and a
 lockstep mission equals the reference to the last bit by construction. The batch is only a
 way to do every row's arithmetic in a few numpy calls instead of many per sensor.
@@ -53,10 +53,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from coopsense.agents.edges import expand
-from coopsense.agents.frame_table import Column, FrameTable
 from coopsense.agents.push import push_cells, refresh_phase, round_counter
 from coopsense.agents.stream_kernels import credit
+from coopsense.protocol.frame_table import Column, FrameTable, expand
 from coopsense.protocol.scenario import Scenario
 
 FloatArray = NDArray[np.float64]

@@ -5,7 +5,7 @@ A group is the rows that began a tick together (all the swarm in the reference, 
 sensors in the emulator). Its entries are the rows' readings of the tick, sorted by (row,
 cell); its neighbours the beacons each row heard, as (row, sender) pairs sorted so; rows are
 numbered within the group. Each round takes the frames of the round as a table
-(`agents.frame_table`) and the (row, frame) pairs the radio delivered; an edge whose frame
+(`protocol.frame_table`) and the (row, frame) pairs the radio delivered; an edge whose frame
 did not reach its row this round leaves its terms out (DESIGN.md §2.6), and a row that
 received nothing keeps its state (its self-weight is then 1). What a row computes depends
 only on its own entries and on the frames it received, so a row gets the same numbers in any
@@ -17,9 +17,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from coopsense.agents.edges import expand
 from coopsense.agents.filters import PaperConsensus, RatioConsensus
-from coopsense.agents.frame_table import Column, FrameTable
+from coopsense.protocol.frame_table import Column, FrameTable, expand
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]

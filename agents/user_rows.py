@@ -20,8 +20,8 @@ from numpy.typing import NDArray
 
 from coopsense.agents.filter_api import FloatArray, IntArray
 from coopsense.agents.filter_loader import load_filters
-from coopsense.agents.frame_table import Column, FrameTable
 from coopsense.agents.user_filter import GuardedFilter
+from coopsense.protocol.frame_table import Column, FrameTable
 from coopsense.protocol.frames import RoundFrame
 from coopsense.protocol.scenario import Scenario
 from coopsense.protocol.user_arrays import BLOCKS, Section, pack, unpack

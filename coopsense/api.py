@@ -46,11 +46,12 @@ def simulate(
 
 
 def emulate(
-    scenario: Scenario | None = None, *, procs: int = 2, progress: Progress | None = None
+    scenario: Scenario | None = None, *, procs: int | None = None, progress: Progress | None = None
 ) -> EmulatorResult:
     """The mission of `scenario` (None: the paper's) over Zenoh, its sensors in `procs`
-    worker processes. Raises `coopsense.cli.mission.supervisor.MissionFailedError` if a part
-    fails for good. Not from inside a running event loop: `await run_emulated(...)` there."""
+    worker processes (None: the cores the world and the radio leave, at least one). Raises
+    `coopsense.cli.mission.supervisor.MissionFailedError` if a part fails for good. Not from
+    inside a running event loop: `await run_emulated(...)` there."""
     sc = scenario if scenario is not None else Scenario()
     return asyncio.run(run_emulated(sc, procs=procs, progress=progress))
 

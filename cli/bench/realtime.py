@@ -5,11 +5,14 @@ time scale 1) over Zenoh, on the paper scenario grown to n sensors (`scaled_scen
 kept at `cells_per_axis` squared), and reports the achieved tick rate, the share of phases that
 ended late because their process was too busy, the share of frames that came too late for their
 round, the share of ticks sensors skipped to catch up, the CPU all worker processes (world,
-radio, fusion centre and sensors) used and its cost per sensor tick, and the sensor processes'
-resident memory; and, after the mission's last third without sensing, how far the worst
-sensor's streaming map is from the fusion centre's (RMSE over the centre's) and the swarm's
-books. A size holds real time when the world kept at least 95% of its rate, fewer than 5% of
-the sensors' phases overran and fewer than 5% of their ticks were skipped. `hog` runs it on an
+radio, fusion centre and sensors) used and its cost per sensor tick beside what the same
+scenario costs in the reference simulation in this process (and the ratio), and the sensor
+processes' resident memory; and, after the mission's last third without sensing, how far the
+worst sensor's streaming map is from the fusion centre's (RMSE over the centre's) and the
+swarm's books. A size holds real time when every part of the criterion holds, each reported:
+fewer than 1% of frames late and fewer than 1% of phases overrun (`cli.mission.realtime_held`,
+the rule `coopsense run` warns by), no tick skipped, every streaming map within 1.01x of the
+centre's after the quiet ticks, and the world at 95% of its rate at least. `hog` runs it on an
 overloaded machine: a busy loop holds one of the cores.
 
 CPU is sampled from /proc between the mission's first and last tick, so the workers' start-up
@@ -21,13 +24,10 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import os
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Iterator
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -36,70 +36,18 @@ from coopsense.agents.fusion import STREAM
 from coopsense.broker_sim import metrics
 from coopsense.broker_sim.field import cell_centres, field_values
 from coopsense.cli.bench.fits import linear_slope, power_law_exponent
+from coopsense.cli.bench.procs import ProcSampler, reference_cpu_per_sensor_tick, swarm_marker
 from coopsense.cli.bench.reference import scaled_scenario
 from coopsense.cli.mission.orchestrate import run_emulated
+from coopsense.cli.mission.realtime_held import LATE_LIMIT, OVERRUN_LIMIT
 from coopsense.cli.mission.supervisor import MissionFailedError
 from coopsense.protocol.scenario import Scenario
 
-HOLDS_RATE = 0.95
-HOLDS_OVERRUN = 0.05
-HOLDS_SKIPPED = 0.05
+HOLDS_RATE = 0.95  # the world's achieved tick rate, of its target
+HOLDS_MAP = 1.01  # the worst streaming map's RMSE over the centre's, after the quiet ticks
 
 
-class _ProcSampler:
-    """Samples /proc for the worker processes whose command line names the swarm: each one's
-    peak resident memory, and the CPU time of all of them over time."""
-
-    def __init__(self, marker: str) -> None:
-        self.marker = marker.encode()
-        self.peak: dict[int, int] = {}
-        self.sensor_pids: set[int] = set()
-        self.cpu: list[tuple[float, float]] = []  # (monotonic time, CPU seconds of all)
-        self._hz = os.sysconf("SC_CLK_TCK")
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-
-    def __enter__(self) -> _ProcSampler:
-        self._thread.start()
-        return self
-
-    def __exit__(self, *_: object) -> None:
-        self._stop.set()
-        self._thread.join()
-
-    def _run(self) -> None:
-        while not self._stop.wait(0.2):
-            total = 0.0
-            for proc in Path("/proc").iterdir():
-                if proc.name.isdigit():
-                    with contextlib.suppress(OSError, ValueError, IndexError):
-                        total += self._sample(proc)
-            self.cpu.append((time.monotonic(), total))
-
-    def _sample(self, proc: Path) -> float:
-        cmd = (proc / "cmdline").read_bytes()
-        if self.marker not in cmd:
-            return 0.0
-        pid = int(proc.name)
-        if b"\0agents\0" in cmd:
-            self.sensor_pids.add(pid)
-        for line in (proc / "status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
-                self.peak[pid] = max(self.peak.get(pid, 0), int(line.split()[1]) * 1024)
-        fields = (proc / "stat").read_text().rsplit(")", 1)[1].split()
-        return (int(fields[11]) + int(fields[12])) / self._hz  # utime + stime
-
-    def cpu_between(self, start: float, end: float) -> float:
-        """CPU seconds all workers used from `start` to `end` (nearest samples inside)."""
-        inside = [c for t, c in self.cpu if start <= t <= end]
-        return inside[-1] - inside[0] if len(inside) > 1 else 0.0
-
-    @property
-    def sensor_rss_mib(self) -> float:
-        return sum(v for pid, v in self.peak.items() if pid in self.sensor_pids) / 2**20
-
-
-def _one(n: int, ticks: int, procs: int, cells_per_axis: int) -> dict[str, Any]:
+def _one(n: int, ticks: int, procs: int | None, cells_per_axis: int) -> dict[str, Any]:
     base = scaled_scenario(n, cells_per_axis).model_dump()
     sc = Scenario.model_validate(
         {
@@ -117,7 +65,7 @@ def _one(n: int, ticks: int, procs: int, cells_per_axis: int) -> dict[str, Any]:
         if (tick >= 1 and not window) or tick >= total:
             window.append(time.monotonic())
 
-    with _ProcSampler(f"--swarm\0{swarm}\0") as seen:
+    with ProcSampler(swarm_marker(swarm)) as seen:
         try:
             result = asyncio.run(run_emulated(sc, procs=procs, swarm=swarm, progress=on_tick))
         except MissionFailedError as err:  # a size too large to finish is a result too
@@ -133,6 +81,16 @@ def _one(n: int, ticks: int, procs: int, cells_per_axis: int) -> dict[str, Any]:
     ratio = metrics.map_rmse(result.maps[STREAM][alive], truth, observed) / bar
     rate = result.ticks_per_second
     overrun = held["phase_overrun_fraction"]
+    worst = float(np.max(ratio)) if len(alive) else None
+    reference = reference_cpu_per_sensor_tick(sc, ticks)
+    emulator = 1000 * cpu / sensor_ticks if sensor_ticks > 0 else 0.0
+    parts = {
+        "holds_late": held["late_frame_fraction"] < LATE_LIMIT,
+        "holds_overrun": overrun < OVERRUN_LIMIT,
+        "holds_skipped": held["skipped_tick_fraction"] == 0,
+        "holds_map": worst is not None and worst <= HOLDS_MAP,
+        "holds_rate": rate >= HOLDS_RATE * sc.emulator.tick_rate,
+    }
     return {
         "sensors": n,
         "cells": sc.grid.n_cells,
@@ -141,14 +99,16 @@ def _one(n: int, ticks: int, procs: int, cells_per_axis: int) -> dict[str, Any]:
         "phases_overrun": overrun,
         "frames_late": held["late_frame_fraction"],
         "ticks_skipped": held["skipped_tick_fraction"],
-        "stream_rmse_over_centre_worst": float(np.max(ratio)) if len(alive) else None,
+        "stream_rmse_over_centre_worst": worst,
         "books": result.mass_error(),
+        "sensor_processes": result.procs,
         "workers_cpu_cores": cpu / seconds if seconds > 0 else 0.0,
-        "cpu_ms_per_sensor_tick": 1000 * cpu / sensor_ticks if sensor_ticks > 0 else 0.0,
+        "cpu_ms_per_sensor_tick": emulator,
+        "reference_cpu_ms_per_sensor_tick": reference,
+        "over_reference": emulator / reference if reference > 0 else None,
         "sensor_procs_rss_mib": seen.sensor_rss_mib,
-        "holds": rate >= HOLDS_RATE * sc.emulator.tick_rate
-        and overrun < HOLDS_OVERRUN
-        and held["skipped_tick_fraction"] < HOLDS_SKIPPED,
+        **parts,
+        "holds": all(parts.values()),
     }
 
 
@@ -169,7 +129,7 @@ def _hogging(on: bool) -> Iterator[None]:
 def bench_realtime(
     sizes: tuple[int, ...] = (10, 20, 40, 80, 120, 160, 200),
     ticks: int = 60,
-    procs: int = 2,
+    procs: int | None = None,
     cells_per_axis: int = 25,
     *,
     hog: bool = False,

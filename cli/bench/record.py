@@ -51,7 +51,7 @@ def recorder_ms_per_tick(scenario: Scenario, ticks: int, folder: Path) -> float:
         return 1000 * (time.process_time() - started) / ticks
 
 
-def bench_record(ticks: int = 200, procs: int = 2, rounds: int = 2) -> dict[str, Any]:
+def bench_record(ticks: int = 200, procs: int | None = None, rounds: int = 2) -> dict[str, Any]:
     scenario = Scenario(ticks=ticks)
     rates: dict[bool, list[float]] = {False: [], True: []}
     size = 0

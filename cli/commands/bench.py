@@ -43,7 +43,15 @@ WhichArg = Annotated[Which, typer.Argument(help="Which benchmark to run.")]
 Ticks = Annotated[
     int, typer.Option("--ticks", min=1, help="Lockstep, record and filters (at most 60): ticks.")
 ]
-Procs = Annotated[int, typer.Option("--procs", min=1, help="Sensor processes.")]
+Procs = Annotated[
+    int | None,
+    typer.Option(
+        "--procs",
+        min=1,
+        help="Sensor processes [default: the cores left after the world and the radio].",
+        show_default=False,
+    ),
+]
 Sizes = Annotated[str, typer.Option("--sizes", help="Real time: swarm sizes, e.g. 10,20,40.")]
 Hog = Annotated[
     bool,
@@ -61,7 +69,7 @@ Short = Annotated[
 def bench(
     which: WhichArg = "all",
     ticks: Ticks = 200,
-    procs: Procs = 2,
+    procs: Procs = None,
     sizes: Sizes = "10,20,40,80,120,160,200",
     hog: Hog = False,
     short: Short = False,

@@ -75,7 +75,16 @@ LatencyMs = Annotated[
 JitterMs = Annotated[
     float | None, typer.Option("--jitter-ms", help="Real time: +- on the delay (ms).")
 ]
-Procs = Annotated[int, typer.Option("--procs", min=1, help="Sensor worker processes.")]
+Procs = Annotated[
+    int | None,
+    typer.Option(
+        "--procs",
+        min=1,
+        help="Sensor worker processes [default: the cores left after the world and the radio, "
+        "at least 1].",
+        show_default=False,
+    ),
+]
 AsJson = Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")]
 Record = Annotated[
     Path | None,
@@ -104,7 +113,7 @@ def run(
     tick_rate: TickRate = None,
     latency_ms: LatencyMs = None,
     jitter_ms: JitterMs = None,
-    procs: Procs = 2,
+    procs: Procs = None,
     out: Out = DEFAULT_OUT,
     as_json: AsJson = False,
     quiet: Quiet = False,
@@ -145,6 +154,9 @@ def run(
         sc, name, endpoints, procs, snapshots, quiet=quiet, as_json=as_json, record=record
     )
     report = write_outputs(result, out, started, animation=animation)
+    if not quiet:  # stderr too: a --json summary's reader sees it, and so does a log
+        for warning in report["warnings"]:
+            typer.echo(f"coopsense: warning: {warning}", err=True)
     if as_json:
         typer.echo(json.dumps(report, indent=2, allow_nan=False))
     elif not quiet:
@@ -155,7 +167,7 @@ def _run_with_progress(
     sc: Scenario,
     name: str,
     endpoints: list[str],
-    procs: int,
+    procs: int | None,
     snapshot_ticks: list[int],
     *,
     quiet: bool,

@@ -161,6 +161,12 @@ class EmulatorResult:
         }
 
 
+def default_procs() -> int:
+    """Sensor processes when not told: the cores this process may run on that the world and
+    the radio leave (one each), at least one."""
+    return max(1, len(os.sched_getaffinity(0)) - 2)
+
+
 def split_ids(n: int, procs: int) -> list[list[int]]:
     """Sensor ids spread as evenly as possible over `procs` processes (none empty)."""
     procs = max(1, min(procs, n))
@@ -444,7 +450,7 @@ async def _shut_down(
 async def run_emulated(
     scenario: Scenario,
     *,
-    procs: int = 2,
+    procs: int | None = None,
     swarm: str = DEFAULT_SWARM,
     listen: Sequence[str] = (),
     on_router: Callable[[str], None] | None = None,
@@ -460,7 +466,8 @@ async def run_emulated(
 ) -> EmulatorResult:
     """Run the mission over Zenoh in worker processes; raises MissionFailedError on failure.
 
-    `faults` are injected as the mission runs, each shortly before its `at_tick` (None: at
+    Its sensors run in `procs` processes (None: `default_procs`). `faults` are injected as the
+    mission runs, each shortly before its `at_tick` (None: at
     the start); `snapshot_ticks` are the ticks at which every sensor's maps are taken;
     `during(endpoint, plan)` runs beside the mission (a test's traffic, say) and is cancelled
     at its end. With `secure` the router listens on TLS only (a certificate authority made for
@@ -476,7 +483,7 @@ async def run_emulated(
     stop = stop or asyncio.Event()
     keys = Keys(swarm)
     total = mission_ticks(scenario)
-    groups = split_ids(scenario.sensors.count, procs)
+    groups = split_ids(scenario.sensors.count, default_procs() if procs is None else procs)
     plan = AccessPlan.create(swarm, groups) if secure else None
     with tempfile.TemporaryDirectory(prefix="coopsense-") as tmp:
         tmp_dir = Path(tmp)

@@ -17,6 +17,7 @@ from coopsense.broker_sim import metrics
 from coopsense.broker_sim.field import cell_centres, field_values
 from coopsense.cli.mission.animated import SHOWN_SENSOR
 from coopsense.cli.mission.orchestrate import EmulatorResult
+from coopsense.cli.mission.realtime_held import warning as realtime_warning
 from coopsense.cli.mission.snapshot import map_of
 from coopsense.cli.reports import figures
 from coopsense.cli.reports.animation import AnimationError, Frame, write_gif
@@ -88,6 +89,8 @@ def report_of(result: EmulatorResult, out: Path) -> dict[str, Any]:
     largest = [s.largest_component for s in shapes]
     n = sc.sensors.count
     report["warnings"] = warnings_of(n, result.alive_at_end, result.faults, largest)
+    if sc.emulator.timing == "realtime" and (late := realtime_warning(result.realtime())):
+        report["warnings"].append(late)
     return report
 
 

@@ -4,7 +4,8 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from coopsense.agents.edges import Groups, expand
+from coopsense.agents.edges import Groups
+from coopsense.protocol.frame_table import expand
 
 
 @settings(max_examples=200, deadline=None)

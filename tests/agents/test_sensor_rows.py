@@ -15,9 +15,9 @@ import pytest
 from numpy.typing import NDArray
 
 from coopsense.agents.flocking import FlockingParams
-from coopsense.agents.frame_table import FrameTable, concat
 from coopsense.agents.sensor_rows import Readings, SensorRows
 from coopsense.agents.stream_books import swarm_mass_error
+from coopsense.protocol.frame_table import FrameTable, concat
 from coopsense.protocol.scenario import Scenario
 from tests.agents.oracle import (
     PlainFrame,

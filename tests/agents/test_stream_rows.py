@@ -8,7 +8,6 @@ from typing import Any
 
 import numpy as np
 
-from coopsense.agents.frame_table import FrameTable
 from coopsense.agents.stream_books import (
     lost_mass,
     restored_mass,
@@ -16,6 +15,7 @@ from coopsense.agents.stream_books import (
     swarm_mass_error,
 )
 from coopsense.agents.stream_rows import StreamRows, epoch_of
+from coopsense.protocol.frame_table import FrameTable
 from coopsense.protocol.frames import RoundFrame
 
 ROW = np.zeros(1, dtype=np.int64)

@@ -4,8 +4,8 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from coopsense.agents.frame_table import Column, FrameTable
 from coopsense.agents.tick_filters import PaperRows
+from coopsense.protocol.frame_table import Column, FrameTable
 from coopsense.protocol.frames import Beacon
 
 CELLS = 31

@@ -90,6 +90,20 @@ class FrameTable:
         found = self.columns.get(name)
         return found is not None and bool(found.starts[-1])
 
+    def take(self, frames: IntArray) -> FrameTable:
+        """The table of these frames only (ascending), in that order."""
+        columns = {}
+        for name, col in self.columns.items():
+            counts = col.counts[frames]
+            starts = np.zeros(len(frames) + 1, dtype=np.int64)
+            np.cumsum(counts, out=starts[1:])
+            first = np.repeat(col.starts[frames] - starts[:-1], counts)
+            columns[name] = Column(col.values[first + np.arange(int(starts[-1]))], starts)
+        return FrameTable(
+            self.layout, self.sender[frames], self.incarnation[frames], self.tick[frames],
+            self.round[frames], self.degree[frames], columns,
+        )  # fmt: skip
+
     def seq(self) -> IntArray:
         """Each frame's sequence number, tick * 1024 + round (`agents.stream_rows.epoch_of`)."""
         return self.tick * 1024 + self.round
@@ -145,6 +159,19 @@ class FrameTable:
             degree,
             dict(columns),
         )
+
+
+def expand(starts: IntArray, counts: IntArray) -> tuple[IntArray, IntArray]:
+    """For blocks (start, count): (block index, position) of every element, block by block.
+
+    Positions are start[k], start[k] + 1, ..., start[k] + count[k] - 1 for every k in turn,
+    as one repeat of each block's shift plus a count (how the batch kernels index a column's
+    rows)."""
+    block = np.repeat(np.arange(len(counts)), counts)
+    offsets = np.cumsum(counts) - counts
+    pos = np.repeat(starts - offsets, counts)
+    pos += np.arange(len(pos))
+    return block, pos
 
 
 def concat(tables: Sequence[FrameTable]) -> FrameTable:
