@@ -131,3 +131,17 @@ def formation(q: FloatArray, q_t: FloatArray, r: float, d: float) -> Formation:
         tracking_error=tracking_error(q, q_t),
         lattice_energy=lattice_deviation_energy(q, i, j, d),
     )
+
+
+def living_formations(
+    trajectory: FloatArray, leader: FloatArray, alive: BoolArray, r: float, d: float
+) -> list[Formation | None]:
+    """The formation of the sensors in the mission at each tick t < len(alive): of the
+    positions trajectory[t][alive[t]] against the leader's leader[t], None at a tick with no
+    sensor in it. A sensor out of the mission (killed, gone; crash-stopped where it was) is
+    not part of the flock's shape, and is counted apart."""
+    shapes: list[Formation | None] = []
+    for t, living in enumerate(alive):
+        q = trajectory[t][living]
+        shapes.append(formation(q, leader[t], r, d) if len(q) else None)
+    return shapes

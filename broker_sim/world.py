@@ -321,6 +321,7 @@ class WorldActor:
             trajectory=f64([q.ravel() for q in m.trajectory]),
             leader=f64(m.leader).reshape(m.tick, self.scenario.sensors.dims),
             late=np.array([m.late[i] for i in range(m.n)], dtype="<i8"),
+            alive=np.array(m.alive, dtype="<u1").reshape(m.tick, m.n),
             wall_seconds=self.wall_seconds,
             faults=self.model.faults,
             published_bytes=self.published_bytes,

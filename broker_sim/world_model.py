@@ -3,8 +3,14 @@
 Per tick: `begin_tick()` gives every live sensor its state and readings, the radio the true
 positions and the fusion centre every reading; `on_control()` takes each sensor's u_i; once
 `ready()` (or the caller's timeout), `end_tick()` integrates eq 31 with the latest control of
-each sensor (zero-order hold: a sensor that sent none this tick keeps its last one) and records
-the tick.
+each sensor (zero-order hold: a live sensor that sent none this tick keeps its last one) and
+records the tick, with who was in the mission during it (`alive`).
+
+A sensor out of the mission (killed, its token gone: crashed, paused, its process dead) is
+crash-stopped (DESIGN.md §2.4): its control and its velocity are zeroed at every tick it is
+out, so its body stays exactly where it stopped, and one that comes back starts from rest
+there. A late control is a different thing: the sensor is still in the mission, and its last
+control is held.
 
 Who takes part, and the faults, are kept here too, told by the shell as they come: `on_token()`
 for each liveliness token that comes or goes, `take()` for each fault heard, then at the start
@@ -52,6 +58,7 @@ class WorldModel:
         self.late: Counter[int] = Counter()
         self.counts: Counter[str] = Counter()
         self.trajectory: list[FloatArray] = [self.q.copy()]
+        self.alive: list[NDArray[np.bool_]] = []  # per tick done: who was in the mission
         self.leader: list[FloatArray] = []
         self.present: set[str] = set()  # the parts whose token is alive: "sensor/3", "radio/0"
         self.rejoining: set[int] = set()  # sensors back, to tick again from the next tick
@@ -110,9 +117,14 @@ class WorldModel:
         return sorted(set(self.live_ids.tolist()) - self.heard)
 
     def end_tick(self) -> None:
-        """Integrate eq 31 over dt and move to the next tick."""
+        """Integrate eq 31 over dt and move to the next tick; a sensor out of the mission is
+        crash-stopped first (no control, no velocity: q + 0 dt + 0 dt^2 / 2 is q, exactly)."""
         for i in self.missing():
             self.late[i] += 1
+        out = ~self.live
+        self.u[out] = 0.0
+        self.p[out] = 0.0
+        self.alive.append(self.live.copy())
         self.leader.append(self.path.leader(self.tick)[0])
         self.q, self.p = integrate(self.q, self.p, self.u, self.scenario.dt)
         self.trajectory.append(self.q.copy())
@@ -152,13 +164,25 @@ class WorldModel:
 
     def take(self, fault: Fault) -> FaultAck:
         """A fault heard, pending until its tick; the answer says what the world does. It
-        refuses none: whether a sensor runs is its batch's to say (a kill applied there at
-        once may have taken the sensor's token before the world reads the fault)."""
-        ids = spec_of(fault.sensors)
+        refuses only a restart of sensors that are all in the mission, with no kill of theirs
+        pending (as their batch does: a restart brings back a killed sensor), which is then
+        neither applied nor logged; a kill it never refuses, since a kill applied at once at
+        the batch may have taken the sensor's token before the world reads the fault."""
+        named = fault.sensors
+        if fault.kind == "restart":
+            named = [i for i in fault.sensors if not self.live[i] or self._kill_pending(i)]
+            if not named:
+                running = f"sensors {spec_of(fault.sensors)} are in the mission"
+                said = f"{running} (a restart brings back a killed one)"
+                return FaultAck.of(fault, "world", said, taken=False)
+        ids = spec_of(named)
         self.schedule.add(fault)
         does = {"kill": f"takes sensors {ids} out", "restart": f"takes sensors {ids} back"}
         said = f"{does.get(fault.kind, 'logs it')} {when(fault, self.tick)}"
         return FaultAck.of(fault, "world", said)
+
+    def _kill_pending(self, sensor: int) -> bool:
+        return any(f.kind == "kill" and sensor in f.sensors for f in self.schedule.pending)
 
     def apply_due(self, wall: float) -> list[Fault]:
         """Apply the faults due at the current tick, in the order heard, each logged: a kill

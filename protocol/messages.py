@@ -41,6 +41,7 @@ F64 = Annotated[NDArray[np.float64], Arr("<f8", 1)]
 F64x2 = Annotated[NDArray[np.float64], Arr("<f8", 2)]
 I32 = Annotated[NDArray[np.int32], Arr("<i4", 1)]
 I64 = Annotated[NDArray[np.int64], Arr("<i8", 1)]
+U8x2 = Annotated[NDArray[np.uint8], Arr("<u1", 2)]
 
 NonNegInt = Annotated[int, Field(ge=0, lt=2**62)]
 
@@ -243,16 +244,19 @@ class FaultAck(Message):
 
 class HistoryReply(Message):
     """World -> whoever asks: the mission so far. trajectory is (ticks + 1, n * dims);
-    `faults` the faults it heard, each with the tick and wall time (s from the start) it came
-    at."""
+    `alive` (ticks, n) is 1 where a sensor was in the mission during a tick, 0 where it was
+    out (killed or gone, crash-stopped where it was); `faults` the faults it heard, each with
+    the tick and wall time (s from the start) it came at. Version 2 added `alive`."""
 
     KIND = 10
+    VERSION = 2
     ticks: NonNegInt
     n: NonNegInt
     dims: Annotated[int, Field(ge=2, le=3)]
     trajectory: F64x2
     leader: F64x2
     late: I64
+    alive: U8x2
     wall_seconds: Annotated[float, Field(ge=0, allow_inf_nan=False)]
     faults: list[dict[str, Any]] = Field(default_factory=list)
     published_bytes: NonNegInt = 0  # payload bytes the world published in the mission
@@ -262,6 +266,8 @@ class HistoryReply(Message):
             raise ValueError("trajectory must be (ticks + 1, n * dims)")
         if self.leader.shape != (self.ticks, self.dims) or len(self.late) != self.n:
             raise ValueError("leader must be (ticks, dims) and late one per sensor")
+        if self.alive.shape != (self.ticks, self.n) or bool((self.alive > 1).any()):
+            raise ValueError("alive must be (ticks, n) of 0 and 1")
 
 
 class RadioStats(Message):

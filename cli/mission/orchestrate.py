@@ -81,6 +81,7 @@ class EmulatorResult:
     trajectory: FloatArray
     leader: FloatArray
     late: NDArray[np.int64]
+    alive: NDArray[np.bool_]  # (ticks, n): in the mission during each tick (HistoryReply)
     radio: RadioStats
     wall_seconds: float
     procs: int
@@ -618,6 +619,7 @@ def _assemble(
         trajectory=history.trajectory.reshape(history.ticks + 1, history.n, dims),
         leader=history.leader.copy(),
         late=history.late.copy(),
+        alive=history.alive.astype(bool),
         radio=radio,
         wall_seconds=history.wall_seconds,
         procs=procs,

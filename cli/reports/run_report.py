@@ -49,9 +49,8 @@ def report_of(result: EmulatorResult, out: Path) -> dict[str, Any]:
     variants = {v: map_stats(m, truth, observed, bar) for v, m in result.maps.items()}
     variants[CENTRALIZED] = map_stats(result.centralized, truth, observed, bar)
     r, d = sc.sensors.comm_range, sc.lattice_distance
-    shapes = [
-        metrics.formation(result.trajectory[t], result.leader[t], r, d) for t in range(result.ticks)
-    ]
+    alive = result.alive[: result.ticks]
+    shapes = metrics.living_formations(result.trajectory, result.leader, alive, r, d)
     radio = result.radio
     report: dict[str, Any] = json_safe(
         {
@@ -67,7 +66,7 @@ def report_of(result: EmulatorResult, out: Path) -> dict[str, Any]:
             "default_variant": answer_map(sc.consensus.answer),
             "variants": variants,
             "user_filters": user_filter_report(result),
-            "swarm": _swarm(shapes, observed),
+            "swarm": _swarm(shapes, observed, alive),
             "radio": {
                 "frames_sent": int(radio.sent.sum()),
                 "frames_delivered": int(radio.delivered.sum()),
@@ -85,23 +84,33 @@ def report_of(result: EmulatorResult, out: Path) -> dict[str, Any]:
             "out": str(out),
         }
     )
-    largest = [s.largest_component for s in shapes]
+    largest = [1.0 if s is None else s.largest_component for s in shapes]
     n = sc.sensors.count
     report["warnings"] = warnings_of(n, result.alive_at_end, result.faults, largest)
     return report
 
 
-def _swarm(shapes: list[metrics.Formation], observed: NDArray[np.bool_]) -> dict[str, Any]:
-    """The flock's figures over the mission (`shapes`, its formation per tick)."""
+def _swarm(
+    shapes: list[metrics.Formation | None], observed: NDArray[np.bool_], alive: NDArray[np.bool_]
+) -> dict[str, Any]:
+    """The flock's figures over the mission: `shapes`, the formation per tick of the sensors
+    in the mission then (`metrics.living_formations`), and apart from them how many were out
+    (`alive`, per tick and sensor). Coverage is of the cells the fusion centre had readings
+    of (`observed`), which only sensors in the mission take."""
+    living = [s for s in shapes if s is not None]
+    after_100 = [s for s in shapes[100:] if s is not None]
+    out = alive.shape[1] - alive.sum(axis=1)  # per tick, the sensors out of the mission
     return {
         "coverage": metrics.coverage(observed),
-        "min_largest_component_fraction": min((s.largest_component for s in shapes), default=None),
-        "min_algebraic_connectivity": min((s.algebraic_connectivity for s in shapes), default=None),
-        "min_inter_sensor_distance": min((s.min_distance for s in shapes), default=None),
-        "final_lattice_energy": shapes[-1].lattice_energy if shapes else None,
+        "min_largest_component_fraction": min((s.largest_component for s in living), default=None),
+        "min_algebraic_connectivity": min((s.algebraic_connectivity for s in living), default=None),
+        "min_inter_sensor_distance": min((s.min_distance for s in living), default=None),
+        "final_lattice_energy": living[-1].lattice_energy if living else None,
         "max_tracking_error_after_100_ticks": max(
-            (s.tracking_error for s in shapes[100:]), default=None
+            (s.tracking_error for s in after_100), default=None
         ),
+        "most_sensors_out": int(out.max(initial=0)),
+        "sensors_out_at_end": int(out[-1]) if len(out) else 0,
     }
 
 
@@ -117,8 +126,9 @@ def warnings_of(
 ) -> list[str]:
     """What makes a mission's maps not what they seem, each naming its tick and metric: a
     flock that split (`largest`, per tick, its largest connected component's share of the
-    `n` sensors; a sensor gone stays where it stopped), or maps built by fewer sensors than
-    started (`alive_at_end`; `faults` as the world logged them say when each went)."""
+    sensors in the mission then: one out of it is not part of the flock), or maps built by
+    fewer of the `n` sensors than started (`alive_at_end`; `faults` as the world logged them
+    say when each went)."""
     said = []
     split = [t for t, share in enumerate(largest) if share < 1.0]
     if split:

@@ -41,6 +41,7 @@ def history() -> HistoryReply:
         trajectory=f64(np.zeros((3, 6))),
         leader=f64(np.ones((2, 2))),
         late=i64([0, 0, 0]),
+        alive=np.ones((2, 3), dtype="<u1"),
         wall_seconds=1.0,
     )
 

@@ -3,7 +3,10 @@
 
 from __future__ import annotations
 
+import numpy as np
+
 from coopsense.broker_sim.world_model import WorldModel
+from coopsense.protocol.frames import ControlMsg
 from coopsense.protocol.messages import Fault
 from coopsense.protocol.scenario import Scenario
 
@@ -151,3 +154,90 @@ def test_a_fault_that_is_not_the_worlds_is_answered_and_logged_at_its_tick() -> 
     assert model.apply_due(0.0) == [loss]
     assert model.live.all()
     assert kinds(model) == [("loss", [], 3)]
+
+
+# -- the bodies: a sensor out of the mission is crash-stopped, a late one holds its control ----
+
+PUSH = np.array([1.0, -0.5])
+
+
+def push_all(model: WorldModel, but: tuple[int, ...] = ()) -> None:
+    """Open the tick and send every sensor that got it (but `but`) the control PUSH."""
+    model.apply_due(0.0)
+    model.rejoin(0.0)
+    for sensor in ticked(model):
+        if sensor not in but:
+            model.on_control(ControlMsg(sensor, model.tick, {"u": PUSH}))
+    model.end_tick()
+
+
+def test_a_killed_sensor_stops_where_it_was_and_stays_there_to_the_bit() -> None:
+    model = world()
+    model.take(Fault(kind="kill", sensors=[2], at_tick=3))
+    for _ in range(3):
+        push_all(model)
+    assert np.any(model.p[2] != 0)  # it was moving when it was killed
+    stopped = model.q[2].copy()
+    for _ in range(10):
+        push_all(model)
+    assert all(np.array_equal(q[2], stopped) for q in model.trajectory[3:])
+    assert np.array_equal(model.p[2], [0.0, 0.0])
+    assert np.all(model.p[[0, 1, 3]] != 0)  # the others move on
+    alive = np.array(model.alive)
+    assert alive[:3].all()
+    assert not alive[3:, 2].any()
+    assert alive[3:, [0, 1, 3]].all()
+
+
+def test_a_paused_sensor_holds_still_and_comes_back_from_rest() -> None:
+    model = world()
+    push_all(model)
+    push_all(model)
+    model.on_token("sensor/1", alive=False, wall=0.0)  # a pause withdraws the token
+    held = model.q[1].copy()
+    push_all(model)
+    push_all(model)
+    assert np.array_equal(model.q[1], held)
+    model.on_token("sensor/1", alive=True, wall=0.0)
+    model.apply_due(0.0)
+    assert model.rejoin(0.0) == [1]
+    model.begin_tick()
+    model.end_tick()  # back, but no control yet: it starts from rest, and stays
+    assert np.array_equal(model.q[1], held)
+    push_all(model)
+    assert not np.array_equal(model.q[1], held)  # its first control moves it again
+
+
+def test_a_late_sensor_in_the_mission_keeps_its_last_control_for_the_tick() -> None:
+    model = world()
+    push_all(model)
+    q, p = model.q[3].copy(), model.p[3].copy()
+    push_all(model, but=(3,))  # its control of this tick is late
+    dt = model.scenario.dt
+    assert model.late[3] == 1
+    assert np.array_equal(model.q[3], q + p * dt + 0.5 * PUSH * dt * dt)
+    assert np.array_equal(model.p[3], p + PUSH * dt)
+
+
+def test_a_restart_of_sensors_in_the_mission_is_refused_and_not_logged() -> None:
+    model = world()
+    run_tick(model)
+    ack = model.take(Fault(kind="restart", sensors=[1, 2]))
+    assert not ack.taken
+    assert "sensors 1-2 are in the mission" in ack.detail
+    run_tick(model)
+    assert model.faults == []
+    # one of them killed: the restart takes that one back, and is logged
+    model.take(Fault(kind="kill", sensors=[2]))
+    run_tick(model)
+    ack = model.take(Fault(kind="restart", sensors=[1, 2]))
+    assert ack.taken
+    assert "takes sensors 2 back" in ack.detail
+    run_tick(model)
+    assert [k for k, _, _ in kinds(model)] == ["kill", "restart"]
+
+
+def test_a_restart_after_a_kill_still_pending_is_taken() -> None:
+    model = world()
+    model.take(Fault(kind="kill", sensors=[3], at_tick=5))
+    assert model.take(Fault(kind="restart", sensors=[3], at_tick=8)).taken

@@ -120,6 +120,7 @@ def history(d: Draw) -> HistoryReply:
         trajectory=f64(d.floats(ticks + 1, n * 2)),
         leader=f64(d.floats(ticks, 2)),
         late=i64(d.rng.integers(-(2**63), 2**63 - 1, size=n, endpoint=True)),
+        alive=d.rng.integers(0, 1, size=(ticks, n), endpoint=True).astype("<u1"),
         wall_seconds=abs(d.real()),
         faults=[{"tick": d.integer(0, 99), "wall": d.real(), "note": d.text()}],
         published_bytes=d.integer(0, 2**62 - 1),
@@ -193,11 +194,13 @@ MAKERS: dict[type[Message], Callable[[Draw], Message]] = {
 
 
 def by_hand(scalars: dict[str, Any], arrays: dict[str, np.ndarray], kind: int) -> bytes:
-    """The bytes WIRE.md's format 1 describes: the preamble, the JSON, the raw arrays."""
+    """The bytes WIRE.md's format 1 describes: the preamble (with the schema version of the
+    kind's message), the JSON, the raw arrays."""
     head = {"s": scalars, "a": [[name, list(a.shape)] for name, a in arrays.items()]}
     text = json.dumps(head, separators=(",", ":")).encode()
     raw = b"".join(a.tobytes() for a in arrays.values())
-    return struct.pack(HEAD, b"CS", 1, kind, 1, 0, len(text)) + text + raw
+    version = CLASSES[kind].VERSION
+    return struct.pack(HEAD, b"CS", 1, kind, version, 0, len(text)) + text + raw
 
 
 def parts(msg: Message) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
@@ -558,6 +561,7 @@ def test_a_long_missions_history_with_its_whole_fault_log_round_trips() -> None:
         trajectory=f64(np.zeros((ticks + 1, n * 2))),
         leader=f64(np.zeros((ticks, 2))),
         late=i64(np.zeros(n, dtype=np.int64)),
+        alive=np.ones((ticks, n), dtype="<u1"),
         wall_seconds=1800.0,
         faults=faults,
     )
@@ -599,7 +603,8 @@ def test_every_kind_round_trips_through_its_json_form_bit_for_bit(cls: type[Mess
     for seed in range(15):
         msg = MAKERS[cls](Draw(seed))
         data = encode_json(msg)
-        assert data.startswith(b'{"message":"%s","version":1' % cls.__name__.encode())
+        opening = b'{"message":"%s","version":%d' % (cls.__name__.encode(), cls.VERSION)
+        assert data.startswith(opening)
         log = RejectLog("t")
         back = accept(data, cls, CTX, log)  # decoded, validated and checked
         assert back is not None, dict(log.counts)

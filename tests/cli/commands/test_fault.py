@@ -117,9 +117,9 @@ async def test_the_parts_that_apply_a_fault_say_so_or_why_they_refuse(
         code, said, _ = await asyncio.to_thread(
             fault, ["restart", "--sensors", "1"], router_endpoint, "acks"
         )
-        assert code == 0  # the world logged it
-        assert [line.split(" from tick")[0] for line in said] == [
-            "world: takes sensors 1 back",
+        assert code == 1  # refused by all, logged by none
+        assert said == [
+            "world: refused: sensors 1 are in the mission (a restart brings back a killed one)",
             "sensors-0-1: refused: sensors 1 are running (a restart brings back a killed one)",
         ]
         # no fault, however odd, brings a part down
