@@ -149,10 +149,27 @@ def _root(
     verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Log at INFO level.")] = False,
 ) -> None:
     """Cooperative sensing by a mobile sensor swarm over Eclipse Zenoh (La & Sheng)."""
-    logging.basicConfig(
-        level=logging.INFO if verbose else logging.WARNING,
-        format="%(asctime)s %(name)s %(levelname)s %(message)s",
-    )
+    handler = logging.StreamHandler()
+    handler.setFormatter(LogLines(verbose=verbose))
+    logging.basicConfig(level=logging.INFO if verbose else logging.WARNING, handlers=[handler])
+
+
+class LogLines(logging.Formatter):
+    """How a part's log reads: a notice with its time and the part that gives it; an error
+    (a part that failed, say) as every error of ours is, one line `coopsense: ...`, with its
+    traceback (a bug's, not a failure its message explains) only when `verbose` (-v)."""
+
+    def __init__(self, *, verbose: bool) -> None:
+        super().__init__("%(asctime)s %(name)s %(levelname)s %(message)s")
+        self.verbose = verbose
+
+    def format(self, record: logging.LogRecord) -> str:
+        if record.levelno < logging.ERROR:
+            return super().format(record)
+        line = "coopsense: " + " ".join(record.getMessage().split())
+        if record.exc_info and self.verbose:
+            return f"{line}\n{self.formatException(record.exc_info)}"
+        return f"{line} (coopsense -v ... shows its traceback)" if record.exc_info else line
 
 
 def main() -> None:

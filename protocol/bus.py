@@ -29,6 +29,7 @@ What is reliable and what may be lost:
 from __future__ import annotations
 
 import asyncio
+import base64
 import contextlib
 import functools
 import json
@@ -48,6 +49,7 @@ from pydantic import BaseModel, ConfigDict, field_validator, model_validator
 from coopsense.protocol.checks import Rejected
 from coopsense.protocol.codec import as_json, is_json_form
 from coopsense.protocol.encodings import encoding_of
+from coopsense.protocol.reach import Trust, why_unreachable
 
 T = TypeVar("T")
 
@@ -103,6 +105,32 @@ def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
     return f"tcp/{host}:{port}"
 
 
+class ZenohConfigError(ValueError):
+    """zenoh refused a setting of a `BusConfig`: `field` is the field it came from
+    ("overrides", "config_file", ...), `typed` the setting as it was given (an override as
+    typed, the file's path), `why` zenoh's reason in one line; the message says all three."""
+
+    def __init__(self, field: str, typed: str, what: str, exc: BaseException) -> None:
+        self.field, self.typed, self.why = field, typed, zenoh_reason(exc)
+        super().__init__(f"{typed}: {what}: {self.why}")
+
+
+_OVERRIDE = re.compile(r"(?P<key>[^=:]+)[=:](?P<value>.*)", re.DOTALL)
+
+
+def split_override(item: str) -> tuple[str, str]:
+    """(key, JSON5 value) of an override written `key=value`, or `key:value` as zenoh-python's
+    examples take it (a key holds neither character, so the first of them splits); raises
+    ValueError if it is neither."""
+    match = _OVERRIDE.fullmatch(item)
+    if match is None or not match["key"].strip() or not match["value"].strip():
+        raise ValueError(
+            f"override {item!r} must look like 'path/to/key=json5value' "
+            "(or path/to/key:json5value, as zenoh-python's examples take it)"
+        )
+    return match["key"].strip(), match["value"].strip()
+
+
 class BusConfig(BaseModel):
     """How to open a zenoh session.
 
@@ -131,9 +159,7 @@ class BusConfig(BaseModel):
     @classmethod
     def _overrides(cls, value: list[str]) -> list[str]:
         for item in value:
-            path, sep, json5 = item.partition("=")
-            if not sep or not path.strip() or not json5.strip():
-                raise ValueError(f"override {item!r} must look like 'path/to/key=json5value'")
+            split_override(item)
         return value
 
     @field_validator("config_file")
@@ -165,32 +191,36 @@ class BusConfig(BaseModel):
         return f"the endpoints of {self.config_file}" if self.config_file else "no endpoint"
 
     def to_zenoh(self) -> zenoh.Config:
-        """Build the zenoh config; raises ValueError naming the setting zenoh rejected."""
+        """Build the zenoh config; raises ZenohConfigError naming the field and the setting
+        zenoh rejected (an unknown key of an override, a file it cannot read), in one line."""
         try:
             cfg = zenoh.Config.from_file(self.config_file) if self.config_file else zenoh.Config()
         except zenoh.ZError as exc:
-            raise ValueError(f"zenoh config file {self.config_file}: {exc}") from exc
+            file = str(self.config_file)
+            raise ZenohConfigError("config_file", file, "zenoh cannot read it", exc) from exc
         explicit = self.model_fields_set if self.config_file else set(type(self).model_fields)
-        settings: list[tuple[str, str]] = []
+        settings: list[tuple[str, str, str]] = []  # (field, zenoh's key, its JSON5 value)
         if "mode" in explicit:
-            settings.append(("mode", json.dumps(self.mode)))
+            settings.append(("mode", "mode", json.dumps(self.mode)))
         if "connect" in explicit and self.connect:
-            settings.append(("connect/endpoints", json.dumps(self.connect)))
+            settings.append(("connect", "connect/endpoints", json.dumps(self.connect)))
         if "listen" in explicit and self.listen:
-            settings.append(("listen/endpoints", json.dumps(self.listen)))
+            settings.append(("listen", "listen/endpoints", json.dumps(self.listen)))
         if "multicast_scouting" in explicit:
-            settings.append(("scouting/multicast/enabled", json.dumps(self.multicast_scouting)))
+            scouting = json.dumps(self.multicast_scouting)
+            settings.append(("multicast_scouting", "scouting/multicast/enabled", scouting))
         if self.user is not None and self.password is not None:
-            settings.append(("transport/auth/usrpwd/user", json.dumps(self.user)))
-            settings.append(("transport/auth/usrpwd/password", json.dumps(self.password)))
-        for item in self.overrides:
-            path, _, value = item.partition("=")
-            settings.append((path, value))
-        for path, value in settings:
+            settings.append(("user", "transport/auth/usrpwd/user", json.dumps(self.user)))
+            password = json.dumps(self.password)
+            settings.append(("password", "transport/auth/usrpwd/password", password))
+        typed = {len(settings) + k: item for k, item in enumerate(self.overrides)}
+        settings += [("overrides", *split_override(item)) for item in self.overrides]
+        for k, (field, path, value) in enumerate(settings):
             try:
-                cfg.insert_json5(path.strip(), value.strip())
+                cfg.insert_json5(path, value)
             except zenoh.ZError as exc:
-                raise ValueError(f"zenoh config {path}={value}: {exc}") from exc
+                given = typed.get(k, f"{path}={value}")
+                raise ZenohConfigError(field, given, "zenoh refuses it", exc) from exc
         return cfg
 
 
@@ -572,21 +602,82 @@ class Meter:
 
 
 def _open_session(config: BusConfig) -> zenoh.Session:
+    where = [f"connect {e}" for e in config.connect] + [f"listen {e}" for e in config.listen]
+    opening = f"cannot open a zenoh {config.mode} session ({', '.join(where) or 'no endpoint'})"
     try:
-        return zenoh.open(config.to_zenoh())
+        zconfig = config.to_zenoh()
+    except ZenohConfigError as err:
+        raise BusError(f"{opening}: {err}") from err
+    try:
+        return zenoh.open(zconfig)
     except zenoh.ZError as exc:
-        where = [f"connect {e}" for e in config.connect] + [f"listen {e}" for e in config.listen]
-        raise BusError(
-            f"cannot open a zenoh {config.mode} session ({', '.join(where) or 'no endpoint'}): "
-            f"{zenoh_reason(exc)}"
-        ) from exc
+        raise BusError(f"{opening}: {_why_not_open(zconfig, exc)}") from exc
+
+
+def _setting(zconfig: zenoh.Config, key: str) -> Any:
+    """A setting of a zenoh config as a Python value (None when unset or unknown)."""
+    try:
+        return json.loads(zconfig.get_json(key))
+    except (zenoh.ZError, ValueError):
+        return None
+
+
+def _why_not_open(zconfig: zenoh.Config, exc: zenoh.ZError) -> str:
+    """Why zenoh could not open a session: for a router it could not connect to, what
+    `protocol.reach` finds out of each endpoint (zenoh says the same whatever happened,
+    DESIGN.md §4.4); else zenoh's own reason."""
+    reason = zenoh_reason(exc)
+    endpoints = _setting(zconfig, "connect/endpoints")
+    if not reason.startswith("Unable to connect") or not isinstance(endpoints, list):
+        return reason
+    user = _setting(zconfig, "transport/auth/usrpwd/user")
+    login = user if isinstance(user, str) else None
+    trust = _trust(zconfig)
+    found = [(str(e), why_unreachable(str(e), login, trust)) for e in endpoints]
+    said = [(e, why) for e, why in found if why is not None]
+    if len(found) == 1 and said:
+        return said[0][1]
+    return "; ".join(f"{e}: {why}" for e, why in said) or reason
+
+
+def _trust(zconfig: zenoh.Config) -> Trust:
+    """What a tls/ session of `zconfig` trusts (its authority, by file or inline)."""
+    tls = "transport/link/tls/"
+    ca, pem = _setting(zconfig, tls + "root_ca_certificate"), None
+    inline = _setting(zconfig, tls + "root_ca_certificate_base64")
+    if isinstance(inline, str):
+        with contextlib.suppress(ValueError):
+            pem = base64.b64decode(inline).decode(errors="replace")
+    return Trust(
+        ca_file=Path(ca) if isinstance(ca, str) else None,
+        ca_pem=pem,
+        verify_name=_setting(zconfig, tls + "verify_name_on_connect") is not False,
+    )
 
 
 def zenoh_reason(exc: BaseException) -> str:
-    """Zenoh's own message without the place in its Rust sources it was raised at
-    (`... at /root/.cargo/.../orchestrator.rs:447.`) and its debug wrappers (`Single(...)`)."""
-    text = re.sub(r"\s+at\s+\S+\.rs:\d+\.?\s*$", "", str(exc).strip())
-    return re.sub(r"Single\(([^()]*)\)", r"\1", text).rstrip("!. ")
+    """Zenoh's own message in one line: without the places in its Rust sources it was raised
+    at (`... at /root/.cargo/.../orchestrator.rs:447.`), its debug wrappers (`Single(...)`,
+    `Str("...")`, `Json5Err(Message { msg: "...", ... })`) and a parser's drawing of where it
+    stopped (only its `= expected ...` line kept)."""
+    text = re.sub(r"\s+at\s+/\S+\.rs:\d+\.?", "", str(exc).strip())
+    quoted = re.search(r'(?:Str\(|msg: )"((?:[^"\\]|\\.)*)"', text)
+    if quoted is not None:
+        text = json.loads(f'"{quoted[1]}"') if _is_json_text(quoted[1]) else quoted[1]
+    drawn = re.search(r"^\s*= (.+)$", text, re.MULTILINE)
+    if drawn is not None:
+        text = drawn[1]
+    text = re.sub(r"Single\(([^()]*)\)", r"\1", text)
+    return " ".join(text.split()).rstrip("!. ")
+
+
+def _is_json_text(body: str) -> bool:
+    """Whether a Rust debug string's body reads as a JSON string's (the same escapes)."""
+    try:
+        json.loads(f'"{body}"')
+    except ValueError:
+        return False
+    return True
 
 
 def _inline(callback: Callable[[zenoh.Sample], None]) -> zenoh.handlers.Callback[zenoh.Sample]:

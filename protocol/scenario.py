@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import re
 import tomllib
 from pathlib import Path
@@ -486,19 +487,25 @@ def parse_scenario(data: object, source: str = "scenario") -> Scenario:
         raise ScenarioError(f"{source} is not a valid scenario: {said}", problems) from None
 
 
-def load_scenario(path: Path) -> Scenario:
-    """Load a scenario from a .toml or .json file. Raises ScenarioError with a clear message."""
+def load_scenario(path: str | os.PathLike[str]) -> Scenario:
+    """Load a scenario from a .toml or .json file, named by a path or a string. Raises
+    ScenarioError with a clear one-line message (a `path` that is neither is one too)."""
+    if not isinstance(path, str | os.PathLike):
+        raise ScenarioError(f"a scenario file is named by a path or a string, not {path!r}")
+    file = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        text = file.read_text(encoding="utf-8")
     except OSError as err:
-        raise ScenarioError(f"cannot read scenario file {path}: {err.strerror}") from None
+        raise ScenarioError(f"cannot read scenario file {file}: {err.strerror}") from None
+    except UnicodeDecodeError as err:
+        raise ScenarioError(f"scenario file {file} is not UTF-8 text: {err.reason}") from None
     try:
-        if path.suffix.lower() == ".json":
+        if file.suffix.lower() == ".json":
             data: object = json.loads(text)
-        elif path.suffix.lower() == ".toml":
+        elif file.suffix.lower() == ".toml":
             data = tomllib.loads(text)
         else:
-            raise ScenarioError(f"scenario file {path} must end in .toml or .json")
+            raise ScenarioError(f"scenario file {file} must end in .toml or .json")
     except (json.JSONDecodeError, tomllib.TOMLDecodeError) as err:
-        raise ScenarioError(f"scenario file {path} does not parse: {err}") from None
-    return parse_scenario(data, source=f"scenario file {path}")
+        raise ScenarioError(f"scenario file {file} does not parse: {err}") from None
+    return parse_scenario(data, source=f"scenario file {file}")

@@ -6,6 +6,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import gc
+import re
 import signal
 import sys
 from collections.abc import Callable, Coroutine, Sequence
@@ -83,9 +84,9 @@ def scenario_from(
         sc = parse_scenario(data, source="the scenario with its command-line options")
     except ScenarioError as err:
         for where, why in err.problems:
-            for flag, dotted, value in given:
-                if where == dotted or where.startswith(dotted + "."):
-                    raise fail(f"{flag} {value}: {why}") from None
+            flag_value = _option_of(where, why, given)
+            if flag_value is not None:
+                raise fail(f"{flag_value[0]} {flag_value[1]}: {why}") from None
         raise fail(str(err)) from None
     try:
         check_filters(sc)
@@ -94,6 +95,24 @@ def scenario_from(
             raise fail(f"--filter {typed[err.spec]!r}: {err.why}") from None
         raise fail(f"consensus.user_filters {err}") from None
     return sc
+
+
+def _option_of(where: str, why: str, given: Sequence[Override]) -> tuple[str, Any] | None:
+    """The option (flag, value) a scenario's problem at field `where` comes from: the one
+    that sets that field (or a field inside it); else, for a rule across the fields of a
+    section (`where` the section, as a model's own check is), the one whose field the
+    problem `why` names first. None: no option of `given` caused it."""
+    for flag, dotted, value in given:
+        if where == dotted or where.startswith(dotted + "."):
+            return flag, value
+    section = "" if where == "(scenario)" else where + "."
+    named = [
+        (found.start(), flag, value)
+        for flag, dotted, value in given
+        if dotted.startswith(section)
+        and (found := re.search(rf"\b{re.escape(dotted.rsplit('.', 1)[-1])}\b", why))
+    ]
+    return min(named)[1:] if named else None
 
 
 def _absolute(spec: str) -> str:

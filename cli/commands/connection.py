@@ -1,12 +1,13 @@
 """The connection options, declared once for every command that joins a swarm.
 
 They follow zenoh-python's examples (`examples/common`): -e/--connect, -l/--listen, -m/--mode,
--c/--config for a zenoh JSON5 file and --cfg KEY=VALUE overrides on top of it; then --user and
---password for usrpwd authentication, and --swarm, the name that keeps swarms on one router
-apart. A command takes them by decorating itself with `connection_options(...)` and declaring
-one parameter `conn: Connection`: the options appear in its --help after its own, and reach it
-checked and gathered. Adding an option is one edit: one entry of `_OPTIONS` and one field of
-`Connection`.
+-c/--config for a zenoh JSON5 file and --cfg KEY=VALUE overrides on top of it (or KEY:VALUE,
+as those examples write them); then --user and --password for usrpwd authentication, and
+--swarm, the name that keeps swarms on one router apart. A command takes them by decorating
+itself with `connection_options(...)` and declaring one parameter `conn: Connection`: the
+options appear in its --help after its own, and reach it checked (zenoh's own checks too: an
+unknown --cfg key is one line naming it) and gathered. Adding an option is one edit: one entry
+of `_OPTIONS` and one field of `Connection`.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from pydantic import ValidationError
 
 from coopsense.cli.commands.common import fail
 from coopsense.cli.commands.gathered import Command, gathered, option
-from coopsense.protocol.bus import BusConfig
+from coopsense.protocol.bus import BusConfig, ZenohConfigError
 from coopsense.protocol.keys import DEFAULT_SWARM, KeyError_, check_swarm
 
 SessionMode = Literal["peer", "client", "router"]
@@ -53,11 +54,15 @@ class Connection:
             "password": self.password,
         }
         try:
-            return BusConfig(**(fields | changes))
+            config = BusConfig(**(fields | changes))
+            config.to_zenoh()  # what only zenoh checks: an unknown --cfg key, a file it cannot read
         except ValidationError as err:
             first = err.errors()[0]
             flag = _FLAGS.get(str(first["loc"][0]) if first["loc"] else "", "--cfg")
             raise fail(f"{flag}: {first['msg'].removeprefix('Value error, ')}") from None
+        except ZenohConfigError as err:
+            raise fail(f"{_FLAGS.get(err.field, '--cfg')} {err}") from None
+        return config
 
     @property
     def swarm_name(self) -> str:
@@ -117,7 +122,10 @@ _OPTIONS = (
         "cfg",
         Annotated[
             list[str] | None,
-            typer.Option("--cfg", help="Zenoh config override KEY=JSON5VALUE, after --config."),
+            typer.Option(
+                "--cfg",
+                help="Zenoh config override KEY=JSON5VALUE (or KEY:JSON5VALUE), after --config.",
+            ),
         ],
         None,
     ),

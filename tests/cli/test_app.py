@@ -1,6 +1,7 @@
 """The command line's root: every command listed without importing its module."""
 
 import importlib
+import logging
 import subprocess
 import sys
 
@@ -8,7 +9,7 @@ import pytest
 import typer
 from typer.testing import CliRunner
 
-from coopsense.cli.app import COMMANDS, app, load_command
+from coopsense.cli.app import COMMANDS, LogLines, app, load_command
 
 HEAVY = ("numpy", "zenoh", "pydantic", "matplotlib")
 
@@ -66,3 +67,27 @@ def test_a_usage_error_is_one_line_in_our_style(args: list[str], said: str) -> N
     assert result.exit_code == 2
     assert result.stderr.startswith(f"coopsense: {said}")
     assert result.stderr.count("\n") == 1
+
+
+def _record(level: int, message: str, *, failed: bool = False) -> logging.LogRecord:
+    exc_info = None
+    if failed:
+        try:
+            raise ValueError("deep inside")
+        except ValueError:
+            exc_info = sys.exc_info()
+    return logging.LogRecord("coopsense.parts", level, "x.py", 1, message, (), exc_info)
+
+
+def test_an_error_in_a_parts_log_is_one_line_in_our_style_and_a_notice_keeps_its_part() -> None:
+    quiet = LogLines(verbose=False)
+    assert quiet.format(_record(logging.ERROR, "SensorHost failed: the world\nwent away")) == (
+        "coopsense: SensorHost failed: the world went away"
+    )
+    bug = quiet.format(_record(logging.ERROR, "SensorHost failed: oops", failed=True))
+    assert bug == "coopsense: SensorHost failed: oops (coopsense -v ... shows its traceback)"
+    loud = LogLines(verbose=True).format(_record(logging.ERROR, "failed: oops", failed=True))
+    assert loud.startswith("coopsense: failed: oops\nTraceback")
+    assert "ValueError: deep inside" in loud
+    notice = quiet.format(_record(logging.WARNING, "sensor 3 is back"))
+    assert notice.endswith(" coopsense.parts WARNING sensor 3 is back")

@@ -87,6 +87,29 @@ def test_a_missing_file_is_refused_clearly(tmp_path: Path) -> None:
         load_scenario(tmp_path / "nope.toml")
 
 
+def test_a_path_given_as_a_string_is_read_as_the_same_file(tmp_path: Path) -> None:
+    path = tmp_path / "s.toml"
+    path.write_text("seed = 9\n[sensors]\ncount = 5\n")
+    assert load_scenario(str(path)) == load_scenario(path)
+    assert load_scenario(str(path)).sensors.count == 5
+
+
+@pytest.mark.parametrize("given", [b"s.toml", 7, None])
+def test_a_file_named_by_neither_a_path_nor_a_string_is_one_line(given: object) -> None:
+    with pytest.raises(ScenarioError) as err:
+        load_scenario(given)  # type: ignore[arg-type]
+    assert str(err.value) == f"a scenario file is named by a path or a string, not {given!r}"
+
+
+def test_a_file_that_is_not_text_is_refused_in_one_line(tmp_path: Path) -> None:
+    path = tmp_path / "s.toml"
+    path.write_bytes(b"seed = \xff\xfe\n")
+    with pytest.raises(ScenarioError) as err:
+        load_scenario(path)
+    assert str(err.value).startswith(f"scenario file {path} is not UTF-8 text")
+    assert "\n" not in str(err.value)
+
+
 @pytest.mark.parametrize(
     ("specs", "why"),
     [

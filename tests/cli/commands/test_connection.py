@@ -52,7 +52,16 @@ def test_the_options_reach_the_command_gathered_and_checked(tmp_path: Path) -> N
         got.extend([conn] * times)
 
     (tmp_path / "z.json5").write_text("{}")
-    args = ["-e", "tcp/127.0.0.1:1", "-e", "tcp/127.0.0.1:2", "-m", "peer", "--cfg", "a/b=1"]
+    args = [
+        "-e",
+        "tcp/127.0.0.1:1",
+        "-e",
+        "tcp/127.0.0.1:2",
+        "-m",
+        "peer",
+        "--cfg",
+        "scouting/delay=1",
+    ]
     result = CliRunner().invoke(one, [*args, "-c", str(tmp_path / "z.json5"), "--swarm", "lab"])
     assert result.exit_code == 0, result.output
     (conn,) = got
@@ -60,11 +69,11 @@ def test_the_options_reach_the_command_gathered_and_checked(tmp_path: Path) -> N
         connect=["tcp/127.0.0.1:1", "tcp/127.0.0.1:2"],
         mode="peer",
         config=tmp_path / "z.json5",
-        cfg=["a/b=1"],
+        cfg=["scouting/delay=1"],
         swarm="lab",
     )
     bus = conn.bus()
-    assert (bus.connect, bus.mode, bus.overrides) == (conn.connect, "peer", ["a/b=1"])
+    assert (bus.connect, bus.mode, bus.overrides) == (conn.connect, "peer", ["scouting/delay=1"])
     assert conn.swarm_name == "lab"
 
 
@@ -73,13 +82,37 @@ def test_the_options_reach_the_command_gathered_and_checked(tmp_path: Path) -> N
     [
         (["--cfg", "nonsense"], "coopsense: --cfg: override 'nonsense' must look like"),
         (["--swarm", "a/b"], "coopsense: swarm name 'a/b' must be"),
+        (["--cfg", "nosuch/key=1"], "coopsense: --cfg nosuch/key=1: zenoh refuses it: unknown key"),
+        (["--cfg", "nosuch/key:1"], "coopsense: --cfg nosuch/key:1: zenoh refuses it: unknown key"),
+        (["--cfg", "mode=42"], "coopsense: --cfg mode=42: zenoh refuses it: invalid type"),
     ],
 )
-def test_a_bad_connection_option_exits_2_naming_it(args: list[str], said: str) -> None:
-    result = CliRunner().invoke(app, ["watch", "--once", *args])
+@pytest.mark.parametrize("command", [["watch", "--once"], ["router"], ["agents", "--ids", "0-9"]])
+def test_a_bad_connection_option_exits_2_naming_it(
+    command: list[str], args: list[str], said: str
+) -> None:
+    if command == ["router"] and "--swarm" in args:
+        return  # the router takes no --swarm: it carries every swarm
+    result = CliRunner().invoke(app, [*command, *args])
     assert result.exit_code == 2
     assert result.stderr.startswith(said), result.stderr
     assert result.stderr.count("\n") == 1
+
+
+def test_a_zenoh_file_zenoh_cannot_read_exits_2_naming_it(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.json5"
+    bad.write_text("{ mode: ")
+    result = CliRunner().invoke(app, ["watch", "--once", "-c", str(bad)])
+    assert result.exit_code == 2
+    assert result.stderr.startswith(f"coopsense: -c/--config {bad}: zenoh cannot read it: ")
+    assert result.stderr.count("\n") == 1
+
+
+def test_a_cfg_written_as_zenoh_pythons_examples_write_it_sets_the_same_key() -> None:
+    colon = Connection(cfg=["transport/link/tx/lease:1500"]).bus().to_zenoh()
+    equals = Connection(cfg=["transport/link/tx/lease=1500"]).bus().to_zenoh()
+    key = "transport/link/tx/lease"
+    assert colon.get_json(key) == equals.get_json(key) == "1500"
 
 
 def test_a_command_without_a_conn_parameter_is_refused_when_declared() -> None:

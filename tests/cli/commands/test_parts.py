@@ -238,6 +238,7 @@ async def test_batches_end_when_the_world_goes_with_1_mid_mission_and_0_after_it
     for ids in ("0-1", "2-3"):
         said = log_line(tmp_path / f"{ids}.log", "went away with the mission under way", 5)
         assert f"the world of swarm worldless on {router_endpoint} went away" in said
+        assert said.startswith("coopsense: SensorHost failed: ")  # every error is one line
 
 
 @pytest.mark.asyncio

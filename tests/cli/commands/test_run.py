@@ -117,12 +117,16 @@ def test_no_animation_writes_no_gif(tmp_path: Path) -> None:
         (["--filter", "nocolon"], "--filter 'nocolon': neither path.py:ClassName nor"),
         (["--filter", "gone.py:X"], "--filter 'gone.py:X': no such file gone.py"),
         (["--filter", "a.py:stream"], "--filter a.py:stream: "),
+        (["--variant", "ratio"], "--variant ratio: default_variant ratio is not among the maps"),
+        (["--maps", "ratio", "--variant", "stream"], "--variant stream: default_variant stream"),
     ],
 )
 def test_bad_input_exits_2_with_a_clear_message(args: list[str], message: str) -> None:
     result = CliRunner().invoke(app, ["run", *args])
     assert result.exit_code == 2
+    assert result.stderr.startswith("coopsense: ")
     assert message in result.stderr
+    assert result.stderr.count("\n") == 1
 
 
 @pytest.mark.slow
