@@ -50,7 +50,9 @@ def emulate(
 ) -> EmulatorResult:
     """The mission of `scenario` (None: the paper's) over Zenoh, its sensors in `procs`
     worker processes. Raises `coopsense.cli.mission.supervisor.MissionFailedError` if a part
-    fails for good. Not from inside a running event loop: `await run_emulated(...)` there."""
+    fails for good, `coopsense.cli.mission.stops.MissionStoppedError` if a Stop sent by another
+    tool ends the mission first. Not from inside a running event loop: `await
+    run_emulated(...)` there."""
     sc = scenario if scenario is not None else Scenario()
     return asyncio.run(run_emulated(sc, procs=procs, progress=progress))
 

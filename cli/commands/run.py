@@ -2,7 +2,8 @@
 
 With no arguments it runs the paper scenario in lockstep: an embedded router on a free loopback
 port, the world, radio and fusion centre in one worker process, the sensors over `--procs`
-worker processes. Exit codes: 0 done, 1 a part failed, 2 bad input, 130 interrupted.
+worker processes. Exit codes: 0 done, 1 a part failed, 2 bad input, 130 interrupted (Ctrl-C,
+or a Stop that another tool sent on admin/stop, which ends every part).
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ from coopsense.cli.commands.connection import Connection, connection_options
 from coopsense.cli.exits import EXIT_FAILED, EXIT_INTERRUPTED
 from coopsense.cli.mission.animated import animation_ticks
 from coopsense.cli.mission.orchestrate import EmulatorResult, run_emulated
+from coopsense.cli.mission.stops import MissionStoppedError
 from coopsense.cli.mission.supervisor import MissionFailedError
 from coopsense.cli.reports.progress import ProgressBar
 from coopsense.cli.reports.run_report import print_report, write_outputs
@@ -165,7 +167,7 @@ def _run_with_progress(
     """Run the mission of `run` under a progress bar (none when `quiet` or `as_json`), taking
     every sensor's maps at `snapshot_ticks`, saying on stderr where the router listens (unless
     `quiet`), recording it into `record` (None: not recorded); exits 1 when it fails, 130 when
-    it is interrupted."""
+    it is interrupted (Ctrl-C, or a Stop someone else sent on admin/stop)."""
     with ProgressBar("mission", quiet=quiet or as_json) as bar:
 
         def announce(endpoint: str) -> None:
@@ -196,6 +198,9 @@ def _run_with_progress(
             code = run_until_signal(mission)
         except MissionFailedError as err:
             raise fail(f"the mission failed: {err}", EXIT_FAILED) from None
+        except MissionStoppedError as err:
+            said = f"the mission was {err}: every part ends at a Stop, so it has no outputs"
+            raise fail(said, EXIT_INTERRUPTED) from None
         except BusError as err:
             raise fail(f"-l/--listen: {err}", EXIT_FAILED) from None
     if code == EXIT_INTERRUPTED or not holder:

@@ -36,6 +36,7 @@ from coopsense.agents.streaming import (
     swarm_mass_error,
 )
 from coopsense.cli.mission.secrets import make_tls, write_users
+from coopsense.cli.mission.stops import MissionStoppedError, stop_in, stop_within
 from coopsense.cli.mission.supervisor import MissionFailedError, RestartIntensity, Supervisor
 from coopsense.protocol.access import ADMIN, BROKER, AccessPlan, router_settings
 from coopsense.protocol.bus import (
@@ -66,6 +67,7 @@ from coopsense.protocol.scenario import Scenario
 FloatArray = NDArray[np.float64]
 _QUERY_TIMEOUT = 10.0
 _RECORD_TIMEOUT = 3 * _QUERY_TIMEOUT  # the recorder asks what `collect` asks, then writes
+_STOP_HEARD_WITHIN = 1.0  # s: a worker that ended at a Stop may be seen before its Stop is
 
 
 @dataclass
@@ -273,11 +275,21 @@ async def _follow(
 ) -> list[int]:
     """Follow the world's ticks to the end and return the ids alive then; send each fault a
     little before its tick (each part applies it at that tick) and take every sensor's maps as
-    soon as the world reaches each snapshot tick."""
+    soon as the world reaches each snapshot tick. A Stop that someone sends meanwhile ends it
+    with MissionStoppedError (the world's exit after it is not a failure)."""
     states = bus.subscribe(keys.world_state, maxlen=1024)
+    stops = bus.subscribe(keys.stop, maxlen=16)
     schedule, to_take = FaultSchedule(faults), sorted(snapshot_ticks)
+    tick = 0
     while True:
-        supervisor.check()
+        if (heard := stop_in(stops)) is not None:
+            raise MissionStoppedError(heard[0], tick, heard[1].reason)
+        try:
+            supervisor.check()
+        except MissionFailedError:
+            if (heard := await stop_within(stops, _STOP_HEARD_WITHIN)) is not None:
+                raise MissionStoppedError(heard[0], tick, heard[1].reason) from None
+            raise
         if stop.is_set():
             raise KeyboardInterrupt
         try:
@@ -286,6 +298,7 @@ async def _follow(
             continue
         for item in items:
             state = decode(item.payload, WorldState)
+            tick = state.tick
             if progress is not None:
                 progress(min(state.tick, total), total)
             # each fault goes out SEND_LEAD ticks before it is due (or at once): there in time
@@ -459,7 +472,8 @@ async def run_emulated(
     intensity: RestartIntensity | None = None,
     record: Path | None = None,
 ) -> EmulatorResult:
-    """Run the mission over Zenoh in worker processes; raises MissionFailedError on failure.
+    """Run the mission over Zenoh in worker processes; raises MissionFailedError on failure,
+    MissionStoppedError when a Stop that someone else sent ends it first.
 
     `faults` are injected as the mission runs, each shortly before its `at_tick` (None: at
     the start); `snapshot_ticks` are the ticks at which every sensor's maps are taken;
