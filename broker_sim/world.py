@@ -77,6 +77,7 @@ class WorldActor:
         self.readings_pub = bus.publisher(self.keys.fusion_readings, block=True)
         self.wall_seconds = 0.0
         self.published_bytes = 0  # by the world during the mission (ticks, states, readings)
+        self.under_way = asyncio.Event()  # the whole swarm came: the first tick begins
         self.done = asyncio.Event()
         self.stopped = asyncio.Event()
         self.counts_resent = 0
@@ -88,6 +89,7 @@ class WorldActor:
         async with presence(self.bus, self.keys.alive("world", 0), self._serve_history()):
             await self._wait_for_swarm()
             started = self.started = time.monotonic()
+            self.under_way.set()
             realtime = self.scenario.emulator.timing == "realtime"
             while not self.model.finished and not self.stopped.is_set():
                 if realtime:

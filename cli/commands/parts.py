@@ -26,6 +26,7 @@ from coopsense.cli.commands.common import (
 )
 from coopsense.cli.commands.connection import Connection, connection_options
 from coopsense.cli.mission.frozen import start_again_after_a_freeze
+from coopsense.cli.mission.notices import notices_beside
 from coopsense.cli.mission.outputs import OutputWriter
 from coopsense.protocol.bus import Bus, BusConfig, BusError, Router, free_tcp_endpoint
 from coopsense.protocol.lifecycle import Part
@@ -125,6 +126,8 @@ def world(
     chosen: list[BrokerRole] = [r for r in ("world", "radio", "fusion") if r in roles]
     name = conn.swarm_name
     beside: list[Callable[[Bus, Sequence[Part]], Part]] = []
+    if "world" in roles:  # what the mission does, on stderr: a world by hand may have no --out
+        beside.append(notices_beside(name, lambda line: typer.echo(f"coopsense: {line}", err=True)))
     if out is not None:
         beside.append(lambda bus, _: OutputWriter(bus, sc, name, out, started))
     if record is not None:

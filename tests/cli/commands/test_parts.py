@@ -264,3 +264,14 @@ async def test_batches_end_with_0_when_the_world_is_stopped_after_the_mission(
             proc.wait(timeout=30)
     assert code == 0
     log_line(tmp_path / "batch.log", "the world went away after the mission's end", 5)
+    # a world without --out says what its mission does, and when it is over
+    said = (tmp_path / "world.log").read_text().splitlines()
+    notices = [line for line in said if line.startswith("coopsense: swarm over: ")]
+    assert notices[0] == "coopsense: swarm over: the mission is under way (4 sensors, 30 ticks)"
+    assert notices[-1].startswith("coopsense: swarm over: the mission is over after 30 ticks (")
+    assert notices[-1].endswith(
+        "4 of 4 sensors in it at the end; the parts answer for their maps until stopped (Ctrl-C)"
+    )
+    progress = [int(line.split()[4]) for line in notices[1:-1]]
+    assert progress == sorted(progress)
+    assert all(line.endswith(" of 30") for line in notices[1:-1])
