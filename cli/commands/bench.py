@@ -13,11 +13,11 @@ from coopsense.cli.bench.bus import bench_bus
 from coopsense.cli.bench.codec import bench_codec
 from coopsense.cli.bench.filters import bench_filters
 from coopsense.cli.bench.flock import bench_flock
-from coopsense.cli.bench.help import bench_help
 from coopsense.cli.bench.lockstep import bench_lockstep
 from coopsense.cli.bench.realtime import bench_realtime
 from coopsense.cli.bench.record import bench_record
 from coopsense.cli.bench.reference import bench_reference
+from coopsense.cli.bench.startup import bench_startup
 from coopsense.cli.bench.traffic import bench_traffic
 from coopsense.cli.reports.summary import json_safe
 from coopsense.cli.reports.tables import fitted, rows_table
@@ -33,7 +33,7 @@ Which = Literal[
     "traffic",
     "bus",
     "realtime",
-    "help",
+    "startup",
 ]
 # draws a table: its title, its rows
 Show = Callable[[str, list[dict[str, Any]]], None]
@@ -86,7 +86,7 @@ def bench(
         "traffic": bench_traffic,
         "bus": bench_bus,
         "realtime": lambda: bench_realtime(chosen, min(ticks, 60), procs, hog=hog),
-        "help": bench_help,
+        "startup": bench_startup,
     }
     report: dict[str, Any] = {}
     for name, measure in measures.items():
@@ -165,8 +165,8 @@ def _show_realtime(rt: dict[str, Any], show: Show) -> None:
     show("Real time: summary", [summary])
 
 
-def _show_help(cli_help: dict[str, Any], show: Show) -> None:
-    show("`coopsense --help`, fresh processes", [cli_help])
+def _show_startup(startup: dict[str, Any], show: Show) -> None:
+    show("Start-up: `coopsense --help`, fresh processes", [startup])
 
 
 _SHOWN: dict[str, Callable[[Any, Show], None]] = {
@@ -179,7 +179,7 @@ _SHOWN: dict[str, Callable[[Any, Show], None]] = {
     "traffic": _show_traffic,
     "bus": _show_bus,
     "realtime": _show_realtime,
-    "help": _show_help,
+    "startup": _show_startup,
 }
 
 

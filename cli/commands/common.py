@@ -214,6 +214,7 @@ Animation = Annotated[
     bool,
     typer.Option(
         "--animation/--no-animation",
-        help="Write flock.gif: the flock building a sensor's map, 40 pictures over the mission.",
+        help="Write flock.gif: the flock building a sensor's map, up to 40 pictures over the "
+        "mission.",
     ),
 ]

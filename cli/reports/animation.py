@@ -176,10 +176,23 @@ def _save_gif(path: Path, pictures: list[Image.Image], fps: float) -> None:
     shown = [p.quantize(palette=palette, dither=Image.Dither.NONE) for p in pictures]
     try:
         shown[0].save(
-            path, save_all=True, append_images=shown[1:], duration=round(1000 / fps), loop=0
+            path,
+            save_all=True,
+            append_images=shown[1:],
+            duration=frame_durations(len(shown), fps),
+            loop=0,
         )
     except OSError as err:
         raise AnimationError(f"cannot write the animation to {path}: {err}") from None
+
+
+def frame_durations(count: int, fps: float) -> list[int]:
+    """How long each of `count` pictures shows, in ms, for `fps` pictures a second. A GIF
+    counts time in hundredths of a second, so 8 a second cannot be 125 ms each (it was 120,
+    and 40 pictures lasted 4.8 s): picture k ends at k + 1 pictures' time rounded to 10 ms,
+    so each lasts 120 or 130 ms and 40 of them last 5 s, to the hundredth."""
+    ends = [round((k + 1) * 100 / fps) * 10 for k in range(count)]
+    return [end - start for start, end in zip([0, *ends], ends, strict=False)]
 
 
 def _writable(path: Path) -> Path:

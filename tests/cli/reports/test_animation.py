@@ -14,7 +14,7 @@ from numpy.typing import NDArray
 from PIL import Image, ImageSequence
 
 from coopsense.cli.mission.animated import frame_ticks
-from coopsense.cli.reports.animation import AnimationError, Frame, write_gif
+from coopsense.cli.reports.animation import AnimationError, Frame, frame_durations, write_gif
 from coopsense.protocol.scenario import GridSpec
 
 GRID = GridSpec()  # -6..6 in 25 cells each way: the area spans -6.25..6.25
@@ -69,6 +69,20 @@ def test_the_gif_has_one_picture_per_frame(tmp_path: Path) -> None:
     with Image.open(path) as gif:
         assert gif.format == "GIF"
     assert len(pictures(path)) == 7
+
+
+def test_forty_pictures_last_five_seconds_at_eight_a_second(tmp_path: Path) -> None:
+    assert sum(frame_durations(40, 8)) == 5000
+    assert set(frame_durations(40, 8)) == {120, 130}  # a GIF counts hundredths
+    assert frame_durations(3, 10) == [100, 100, 100]
+    rng = np.random.default_rng(2)
+    frames = [Frame(t, np.zeros((0, 2)), None, rng.random(GRID.n_cells)) for t in range(40)]
+    path = tmp_path / "timed.gif"
+    write_gif(path, GRID, frames)
+    with Image.open(path) as gif:
+        shown = [p.info["duration"] for p in ImageSequence.Iterator(gif)]
+    assert len(shown) == 40
+    assert sum(shown) == 5000
 
 
 def test_the_pictures_fill_in_as_the_known_cells_grow(tmp_path: Path) -> None:

@@ -1,6 +1,7 @@
-"""Benchmark of `coopsense --help`: the wall time of a fresh process that prints the root help,
-as CI runs it (PYTHONDONTWRITEBYTECODE=1: no bytecode written, so none of ours is cached
-unless it was already), the median and the worst of `runs`."""
+"""`coopsense bench startup`: what starting the command line costs, as the wall time of a
+fresh process that prints the root help (`coopsense --help`), as CI runs it
+(PYTHONDONTWRITEBYTECODE=1: no bytecode written, so none of ours is cached unless it was
+already), the median and the worst of `runs`."""
 
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ from typing import Any
 TARGET_SECONDS = 0.5
 
 
-def bench_help(runs: int = 9) -> dict[str, Any]:
+def bench_startup(runs: int = 9) -> dict[str, Any]:
     env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1")
     seconds = []
     for _ in range(runs):
