@@ -11,7 +11,9 @@ host is named by its ids (`keys.spec_of`),
 - subscribe to (and be sent) only its host's world/tick/<host> and radio/rx/<host>, and
   admin/stop and admin/fault,
 - serve only its sensors' agent/<i>/map queries and its host's host/<host>/stats, and hold
-  only its alive/sensor/<i> and alive/host/<host> tokens,
+  only its alive/sensor/<i> and alive/host/<host> tokens and its claim/<stamp>/<host>,
+- watch (and be told of) the swarm's alive/** and claim/** tokens: whether its world is there,
+  which sensors are gone, who claims which ids (a token says only that a part is there),
 
 while broker and admin may use every key of the swarm. So a process running sensors can
 neither forge another sensor's frames nor read its traffic (the radio and the world take from a
@@ -83,6 +85,7 @@ def acl(plan: AccessPlan) -> dict[str, Any]:
     for user, ids in plan.batches.items():
         host = spec_of(ids)
         admin_in = [keys.stop, keys.fault]
+        watched = [f"{keys.prefix}/alive/**", keys.claims]
         served = [*_each(ids, keys.agent_map), keys.host_stats(host)]
         mine = [
             _rule(
@@ -119,8 +122,17 @@ def acl(plan: AccessPlan) -> dict[str, Any]:
                 f"{user}-alive",
                 ["liveliness_token"],
                 ["ingress"],
-                [*(keys.alive("sensor", i) for i in ids), keys.alive("host", host)],
+                [
+                    *(keys.alive("sensor", i) for i in ids),
+                    keys.alive("host", host),
+                    keys.claim(f"*/{host}"),
+                ],
             ),
+            # who else is there: the world (a batch ends when its world goes), the other
+            # sensors (one gone is sent nothing more) and the claims on ids (of two batches
+            # started on the same ids exactly one runs); tokens say only that a part is there
+            _rule(f"{user}-watch", ["declare_liveliness_subscriber"], ["ingress"], watched),
+            _rule(f"{user}-watched", ["liveliness_token"], ["egress"], watched),
         ]
         rules += mine
         subjects.append({"id": user, "usernames": [user]})

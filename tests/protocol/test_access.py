@@ -11,7 +11,15 @@ import pytest_asyncio
 
 from coopsense.cli.mission.secrets import write_users
 from coopsense.protocol.access import AccessPlan, acl, router_settings
-from coopsense.protocol.bus import Bus, BusConfig, BusError, Router, free_tcp_endpoint
+from coopsense.protocol.bus import (
+    Bus,
+    BusConfig,
+    BusError,
+    Inbox,
+    LivelinessEvent,
+    Router,
+    free_tcp_endpoint,
+)
 from coopsense.protocol.keys import Keys
 
 KEYS = Keys("acl")
@@ -70,6 +78,51 @@ async def test_a_sensor_batch_hears_only_its_own_hosts_traffic(
         await asyncio.sleep(SETTLE)
         keys = sorted({item.key for item in heard.get_nowait_all()})  # two subscriptions match rx
     assert keys == sorted([KEYS.rx("0-1"), KEYS.tick("0-1")])
+
+
+async def tokens(inbox: Inbox[LivelinessEvent], count: int) -> list[tuple[str, bool]]:
+    """The next `count` token events of `inbox` (bounded by SETTLE * 10)."""
+    got: list[tuple[str, bool]] = []
+    async with asyncio.timeout(SETTLE * 10):
+        while len(got) < count:
+            got += [(e.key, e.alive) for e in await inbox.get_batch()]
+    return got
+
+
+@pytest.mark.asyncio
+async def test_a_sensor_batch_sees_its_world_the_sensors_and_the_claims_come_and_go(
+    swarm: tuple[AccessPlan, str],
+) -> None:
+    # a batch ends when its world goes, sends a gone sensor nothing more, and yields its ids
+    # to an older claim: each needs the tokens of others
+    plan, endpoint = swarm
+    async with (
+        await login(plan, endpoint, "broker") as broker,
+        await login(plan, endpoint, "sensors-1") as other,
+        await login(plan, endpoint, "sensors-0") as batch,
+    ):
+        world = broker.token(KEYS.alive("world", 0))
+        sensor = other.token(KEYS.alive("sensor", 2))
+        claim = other.token(KEYS.claim("17/2-3"))
+        forged = other.token(KEYS.claim("16/0-1"))  # a claim on ids not its own
+        await asyncio.sleep(SETTLE)
+        watched = [KEYS.alive("world", 0), KEYS.alive("sensor", "*"), KEYS.claims]
+        seen = [await tokens(batch.watch_liveliness(key), 1) for key in watched]
+        assert seen == [
+            [(KEYS.alive("world", 0), True)],
+            [(KEYS.alive("sensor", 2), True)],
+            [(KEYS.claim("17/2-3"), True)],  # not the forged one: the router refused it
+        ]
+        going = batch.watch_liveliness(KEYS.alive("*", "*"), history=False)
+        await asyncio.sleep(SETTLE)
+        world.undeclare()
+        sensor.undeclare()
+        assert sorted(await tokens(going, 2)) == [
+            (KEYS.alive("sensor", 2), False),
+            (KEYS.alive("world", 0), False),
+        ]
+        claim.undeclare()
+        forged.undeclare()
 
 
 @pytest.mark.asyncio
