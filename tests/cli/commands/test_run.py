@@ -1,6 +1,6 @@
-"""`coopsense run` end to end, as a user runs it: outputs, bad input, Ctrl-C, a Stop."""
+"""`coopsense run` end to end, as a user runs it: outputs, bad input, Ctrl-C (a Stop sent by
+another tool: tests/test_readme.py, which puts the README's own)."""
 
-import asyncio
 import json
 import os
 import signal
@@ -18,8 +18,7 @@ from coopsense.agents.fusion import MAPS
 from coopsense.cli.app import app
 from coopsense.cli.mission.animated import frame_ticks
 from coopsense.cli.reports.run_report import warnings_of
-from coopsense.protocol.bus import Bus, BusConfig, BusError, free_tcp_endpoint
-from coopsense.protocol.keys import Keys
+from coopsense.protocol.bus import free_tcp_endpoint
 
 SMALL = {"seed": 1, "ticks": 30, "sensors": {"count": 6}}
 
@@ -183,52 +182,3 @@ def test_warnings_name_the_split_and_the_sensors_gone_with_their_ticks() -> None
         "(scenario.sensors, alive at the end)",
     ]
     assert warnings_of(6, list(range(6)), [], [1.0] * 5) == []
-
-
-@pytest.mark.slow
-def test_a_stop_sent_by_another_tool_ends_the_run_as_a_stop_in_one_line(tmp_path: Path) -> None:
-    scenario = tmp_path / "long.json"
-    scenario.write_text(json.dumps({**SMALL, "ticks": 100_000}))
-    endpoint = free_tcp_endpoint()
-    out = tmp_path / "out"
-    args = ["run", "--scenario", str(scenario), "--out", str(out), "--swarm", "stopped", "-q"]
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "coopsense", *args, "-l", endpoint],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    try:
-        asyncio.run(asyncio.wait_for(stop_once_under_way(endpoint, "stopped", proc), 90))
-        _, err = proc.communicate(timeout=10)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-    assert proc.returncode == 130, err
-    said = err.splitlines()
-    assert len(said) == 1, err
-    assert said[0].startswith("coopsense: the mission was stopped at tick ")
-    assert said[0].endswith(
-        "by a Stop on coopsense/stopped/admin/stop (reason 'done'): every part ends at a Stop, "
-        "so it has no outputs"
-    )
-    assert list(out.iterdir()) == []
-
-
-async def stop_once_under_way(endpoint: str, swarm: str, run: subprocess.Popen[str]) -> None:
-    """Once the world of `swarm` has begun a tick, put the README's Stop (its JSON form, as
-    zenoh-python's z_put sends it) on its admin/stop, from a plain session kept open until
-    the `run` has exited."""
-    keys = Keys(swarm)
-    while True:  # the run's router comes up first
-        try:
-            bus = await Bus.open(BusConfig(mode="client", connect=[endpoint]))
-            break
-        except BusError:
-            await asyncio.sleep(0.2)
-    async with bus:
-        states = bus.subscribe(keys.world_state)
-        await states.get_batch()
-        bus.put(keys.stop, b'{"message":"Stop","version":1,"reason":"done"}')
-        await asyncio.to_thread(run.wait)
