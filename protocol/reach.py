@@ -31,7 +31,7 @@ from pathlib import Path
 PROBE_SECONDS = 2.0  # how long a probe waits for the port to answer
 # how long it waits for a TLS handshake: a zenoh router on tcp/ never answers one (it waits
 # for the rest of a frame), so this is what a diagnosis of a tcp/ endpoint costs
-HANDSHAKE_SECONDS = 1.0
+HANDSHAKE_SECONDS = 0.5
 
 
 @dataclass(frozen=True)

@@ -15,6 +15,7 @@ from coopsense.cli.app import app
 from coopsense.cli.mission.secrets import TlsFiles, make_tls, write_users
 from coopsense.protocol.access import AccessPlan, router_settings
 from coopsense.protocol.bus import Bus, BusConfig, BusError, Router, free_tcp_endpoint
+from coopsense.protocol.reach import Trust, why_unreachable
 
 PLAN = AccessPlan.create("reach", [[0, 1]])
 
@@ -105,12 +106,13 @@ def test_tcp_to_a_tls_router_and_tls_without_its_authority_are_said_as_such(
     asyncio.run(_opens(trusting))  # with the authority it opens: it was the trust
 
 
-@pytest.mark.slow
 def test_tls_to_a_router_that_listens_on_tcp_is_said_as_such(router_endpoint: str) -> None:
+    # the probe alone: zenoh's own open would wait its 10 s TLS handshake timeout first
     where = router_endpoint.removeprefix("tcp/")
-    said = refusal(client(f"tls/{where}"))
-    assert f"no TLS handshake with {where}" in said
-    assert f"does the router listen on tcp/{where}?" in said
+    said = why_unreachable(f"tls/{where}", None, Trust())
+    assert said is not None
+    assert said.startswith(f"no TLS handshake with {where}")
+    assert said.endswith(f"does the router listen on tcp/{where}?")
 
 
 def test_a_command_says_a_wrong_password_in_one_line(guarded: str) -> None:
