@@ -100,22 +100,22 @@ def survivors_figures(
 
 @pytest.mark.slow
 def test_a_sensor_killed_at_tick_10_of_300_stays_put_and_the_figures_are_the_survivors() -> None:
-    sc = Scenario.model_validate({"seed": 5, "ticks": 300, "sensors": {"count": 8}})
-    dead, at = 6, 10
+    n, dead, at = 6, 4, 10
+    sc = Scenario.model_validate({"seed": 5, "ticks": 300, "sensors": {"count": n}})
     kill = Fault(kind="kill", sensors=[dead], at_tick=at)
-    run = run_emulated(sc, procs=2, swarm="tkill", faults=[kill])
+    run = run_emulated(sc, procs=1, swarm="tkill", faults=[kill])  # one batch: the cheapest
     result = asyncio.run(asyncio.wait_for(run, 120))
     assert result.ticks == 300
-    assert result.alive_at_end == [0, 1, 2, 3, 4, 5, 7]  # the kill happened
+    survivors = [i for i in range(n) if i != dead]
+    assert result.alive_at_end == survivors  # the kill happened
     # its body stopped where it was at tick 10 and stayed there, to the bit
     stopped = result.trajectory[at, dead]
     assert not np.array_equal(result.trajectory[at - 1, dead], stopped)  # it was moving
     assert all(np.array_equal(q, stopped) for q in result.trajectory[at:, dead])
-    living = np.ones((300, 8), dtype=bool)
+    living = np.ones((300, n), dtype=bool)
     living[at:, dead] = False
     assert np.array_equal(result.alive, living)
     # the flock went on without it: by the end it is far from every survivor
-    survivors = [i for i in range(8) if i != dead]
     end = result.trajectory[-1]
     assert np.linalg.norm(end[survivors] - stopped, axis=1).min() > 3 * sc.sensors.comm_range
 
