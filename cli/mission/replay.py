@@ -139,6 +139,16 @@ def _read(stream: IO[bytes]) -> Contents:
     return contents
 
 
+def one_line(err: Exception) -> str:
+    """A validation error in one line: its message's first problem, where it is (a recording
+    made by an older coopsense lacks a field added since, e.g. a history's `alive`)."""
+    if isinstance(err, ValidationError):
+        first = err.errors()[0]
+        where = ".".join(str(part) for part in first["loc"])
+        return f"{err.title}.{where}: {first['msg']}" if where else f"{err.title}: {first['msg']}"
+    return " ".join(str(err).split())
+
+
 def ending_of(contents: Contents) -> Ending:
     """The parts' replies at the end, as `orchestrate.gather` returned them live;
     RecordingError if the recording has no end (the mission was stopped before it)."""
@@ -165,7 +175,7 @@ def ending_of(contents: Contents) -> Ending:
             hosts=sorted(hosts, key=lambda h: h.host),
         )
     except (ValidationError, ValueError, KeyError_) as err:
-        raise RecordingError(f"a reply at the end does not validate: {err}") from None
+        raise RecordingError(f"a reply at the end does not validate: {one_line(err)}") from None
 
 
 def result_of_recording(contents: Contents) -> EmulatorResult:
@@ -177,7 +187,8 @@ def result_of_recording(contents: Contents) -> EmulatorResult:
     try:
         taken = [from_doc(doc, MapReply) for doc in contents.snapshots]
     except (ValidationError, ValueError, KeyError_) as err:
-        raise RecordingError(f"a map taken as the mission went does not validate: {err}") from None
+        said = f"a map taken as the mission went does not validate: {one_line(err)}"
+        raise RecordingError(said) from None
     for reply in taken:
         result.snapshots.setdefault(reply.tick + 1, []).append(reply)
     return result

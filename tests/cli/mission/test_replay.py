@@ -112,3 +112,12 @@ def test_an_mcap_file_of_someone_else_is_refused() -> None:
     writer.finish()  # type: ignore[no-untyped-call]
     with pytest.raises(RecordingError, match="not a coopsense recording"):
         read_recording(io.BytesIO(out.getvalue()))
+
+
+def test_a_history_of_an_older_coopsense_is_refused_in_one_line() -> None:
+    contents = read_recording(io.BytesIO(recording()))
+    del contents.replies[KEYS.world_history]["alive"]  # recorded before the history had it
+    with pytest.raises(RecordingError) as err:
+        ending_of(contents)
+    said = str(err.value)
+    assert said == "a reply at the end does not validate: HistoryReply.alive: Field required"
