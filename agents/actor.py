@@ -17,12 +17,10 @@ from coopsense.agents.nodes import SensorNodes
 from coopsense.agents.phase_clock import PhaseClock
 from coopsense.protocol.bus import Bus, IncomingQuery
 from coopsense.protocol.codec import encode
-from coopsense.protocol.frames import Beacon, RoundFrame
+from coopsense.protocol.frame_table import FrameRef
 from coopsense.protocol.inbound import RejectLog
 from coopsense.protocol.keys import Keys
 from coopsense.protocol.lifecycle import Presence, presence
-
-Frame = Beacon | RoundFrame
 
 
 class Heard:
@@ -30,9 +28,9 @@ class Heard:
 
     __slots__ = ("frames", "round", "tick")
 
-    def __init__(self, tick: int, round_: int, frames: list[Frame] | None = None) -> None:
+    def __init__(self, tick: int, round_: int, frames: list[FrameRef] | None = None) -> None:
         self.tick, self.round = tick, round_
-        self.frames: list[Frame] = frames or []
+        self.frames: list[FrameRef] = frames or []
 
 
 class SensorActor:

@@ -7,7 +7,9 @@ and speaks on that name's keys: the world's ticks for its sensors come in one `B
 (radio/tx/<host>) and one of controls (world/control/<host>). The messages of a swarm per
 phase are then a few per host, not a few per sensor: on this 2-core machine a message costs
 about as much CPU as a sensor's whole round. Every message is checked where it comes in;
-frames heard by several of its sensors are checked once (`SharedFrames`).
+the frames of a Delivery are read and checked at once, each once for all the sensors here that
+hear it (`inbound.frames_heard`), and what its sensors say is written at once
+(`frame_batch.write_frames`).
 
 It drives its sensors' phases (`agents.nodes.SensorNodes`, sans-IO): every sensor that ends a
 phase in one loop turn does so in the same call, so their arithmetic is done in rows at once.
@@ -38,18 +40,23 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+from numpy.typing import NDArray
+
 from coopsense.agents.actor import Heard, SensorActor
 from coopsense.agents.coverage import mission_ticks
 from coopsense.agents.nodes import Phase, Said, SensorNodes
 from coopsense.agents.phase_clock import PhaseClock
 from coopsense.agents.resender import Resender
+from coopsense.agents.resender import Said as Said1
 from coopsense.protocol.bus import Bus, BusConfig, InboxClosed, IncomingQuery, Received, Token
 from coopsense.protocol.checks import Context
 from coopsense.protocol.claims import SETTLE, Claim, refused
 from coopsense.protocol.codec import encode
 from coopsense.protocol.fault_schedule import FaultSchedule, when
-from coopsense.protocol.frames import Batch, ControlMsg, Delivery, TickMsg, WireMessage, batch
-from coopsense.protocol.inbound import RejectLog, SharedFrames, accept
+from coopsense.protocol.frame_batch import batch_bytes, cut, write_frames
+from coopsense.protocol.frames import Batch, ControlMsg, Delivery, TickMsg
+from coopsense.protocol.inbound import RejectLog, accept, frames_heard
 from coopsense.protocol.keys import KeyError_, Keys, spec_of
 from coopsense.protocol.lifecycle import (
     Departures,
@@ -64,6 +71,7 @@ from coopsense.protocol.messages import Fault, FaultAck, HostStats
 from coopsense.protocol.scenario import Scenario
 
 log = logging.getLogger("coopsense.sensors")
+IntArray = NDArray[np.int64]
 _CHECK_EVERY = 0.5  # seconds between looks at faults due and checkpoints
 _RESEND = 1.0  # lockstep: seconds in a phase with nothing heard before its frame goes again
 _BUSY_SHARE = 0.9  # real time: the share of a tick its phases take
@@ -111,7 +119,6 @@ class SensorHost:
         phase = _BUSY_SHARE * scenario.emulator.tick_seconds / (scenario.consensus.iterations + 1)
         self.nodes = SensorNodes(scenario, self.ids)
         self.clocks: dict[int, PhaseClock[Heard]] = {i: PhaseClock(phase) for i in self.ids}
-        self.shared = SharedFrames(self.ctx)  # frames checked once for all these sensors
         self.rejects = RejectLog(f"sensor host {self.name}")
         self.inbox = bus.subscribe(self.keys.tick(self.name))
         bus.subscribe(self.keys.rx(self.name), into=self.inbox)
@@ -125,7 +132,9 @@ class SensorHost:
         self.stopping = False
         self.pending = FaultSchedule()  # faults taken, not applied yet
         self.crashed: list[dict[str, Any]] = []  # the books of the sensors killed here
-        self.outbox: list[tuple[int, WireMessage]] = []
+        # what its sensors said this loop turn: (senders, their messages end to end, sizes)
+        self.out_frames: list[tuple[IntArray, bytes, IntArray]] = []
+        self.out_controls: list[tuple[IntArray, bytes, IntArray]] = []
         self.world = bus.watch_liveliness(self.keys.alive("world", 0))
         # the sensors' tokens: one that goes is not sent to any more (`SensorNodes.neighbour_gone`)
         self.sensor_tokens = bus.watch_liveliness(self.keys.alive("sensor", "*"), history=False)
@@ -142,27 +151,35 @@ class SensorHost:
 
     # -- the sensors' traffic ---------------------------------------------------------------
 
-    def _say(self, said: Said, *, note: bool = True) -> None:
-        """What sensors said, to go out at the end of this loop turn."""
-        for sensor, messages in said:
-            running = self.running.get(sensor)
-            if running is None or not messages:
+    def _say(self, said: Said) -> None:
+        """What sensors said, to go out at the end of this loop turn, each table written in the
+        wire format at once; in lockstep each sensor's last control and frame are kept, to be
+        said again (`Resender`)."""
+        for said_table in said.tables:
+            table = said_table
+            gone = [k for k, i in enumerate(table.sender.tolist()) if i not in self.running]
+            if gone:  # killed in the meantime: what it said goes with it
+                table = table.take(np.setdiff1d(np.arange(len(table)), gone))
+            if not len(table):
                 continue
-            if note:
-                running.resender.note(messages)
-            self.outbox += [(sensor, m) for m in messages]
+            data, sizes = write_frames(table)
+            control = table.layout.kind == ControlMsg.LAYOUT.kind
+            (self.out_controls if control else self.out_frames).append((table.sender, data, sizes))
+            if self.realtime:
+                continue
+            for k, raw in enumerate(cut(data, sizes)):
+                resender = self.running[int(table.sender[k])].resender
+                said_one = Said1(int(table.tick[k]), int(table.round[k]), bytes(raw))
+                (resender.note_control if control else resender.note_frame)(said_one)
 
     def _flush(self) -> None:
-        out, self.outbox = self.outbox, []
-        if not out:
-            return
-        frames = [(i, m.encode()) for i, m in out if not isinstance(m, ControlMsg)]
-        controls = [(i, m.encode()) for i, m in out if isinstance(m, ControlMsg)]
+        frames, self.out_frames = self.out_frames, []
+        controls, self.out_controls = self.out_controls, []
         with contextlib.suppress(Exception):  # a bus closing under us: the mission is over
             if frames:
-                self.tx.put(batch(frames))
+                self.tx.put(batch_bytes(frames))
             if controls:
-                self.control.put(batch(controls))
+                self.control.put(batch_bytes(controls))
 
     def _live(self, sensor: int) -> _Running | None:
         """The sensor, if it runs here and is not paused."""
@@ -256,46 +273,52 @@ class SensorHost:
         self._say(self.nodes.on_ticks(taken))
         for m in again:
             running = self.running[m.sensor]
-            resent = running.resender.on_tick_again(self.nodes[m.sensor], m.tick)
-            self._resend(m.sensor, resent)
+            controls, frames = running.resender.on_tick_again(self.nodes[m.sensor], m.tick)
+            self._resend(m.sensor, controls, control=True)
+            self._resend(m.sensor, frames)
 
     def _has(self, msg: TickMsg) -> bool:
         """Whether the sensor has this tick already: done, or in hand (the world sent it again)."""
         st = self.nodes[msg.sensor]
         return msg.tick <= st.completed_tick or (st.phase is not Phase.IDLE and msg.tick == st.tick)
 
-    def _resend(self, sensor: int, messages: list[WireMessage]) -> None:
+    def _resend(self, sensor: int, messages: list[bytes], *, control: bool = False) -> None:
+        """Say these messages of a sensor's again, as they were sent."""
         if messages:
             self.nodes[sensor].counts["resent"] += len(messages)
-            self.outbox += [(sensor, m) for m in messages]
+            sizes = np.array([len(m) for m in messages], dtype=np.int64)
+            part = (np.full(len(messages), sensor, dtype=np.int64), b"".join(messages), sizes)
+            (self.out_controls if control else self.out_frames).append(part)
 
     def _on_delivery(self, item: Received, now: float) -> None:
         got = accept(item.payload, Delivery, self.ctx, self.rejects, key=item.key)
         if got is None:
             return
-        take = self.shared.take
         bundles = []
-        for receiver, frames in got.bundles():
-            running = self.running.get(receiver)
-            if running is None:
-                if receiver not in self.incarnation:
-                    self.rejects.reject("not-mine", f"frames for sensor {receiver}", item.key)
-                continue
-            if running.actor.paused:
-                self.nodes[receiver].counts["dropped-while-paused"] += 1
-                continue
-            # each checked as it comes, once for all the sensors here that hear it
-            rejects = running.actor.rejects
-            checked = [take(raw, s, rejects, item.key) for s, raw in frames]
-            heard = [f for f in checked if f is not None]
+        for receiver, heard in frames_heard(got, self.ctx, self._rejects_of, item.key):
             if self.realtime:
                 self.clocks[receiver].hold(Heard(got.tick, got.round, heard))
             else:
-                running.since = now
+                self.running[receiver].since = now
                 bundles.append((receiver, got.tick, got.round, heard))
         if bundles:
             self._say(self.nodes.on_bundles(bundles))
             self._apply_due()  # a kill at the next tick comes as soon as this one is done
+
+    def _rejects_of(self, receiver: int) -> RejectLog | None:
+        """Where a frame refused for this receiver is counted; None: it takes nothing now
+        (not here: counted as not mine; paused: counted as dropped)."""
+        running = self.running.get(receiver)
+        if running is None:
+            if receiver not in self.incarnation:
+                self.rejects.reject(
+                    "not-mine", f"frames for sensor {receiver}", self.keys.rx(self.name)
+                )
+            return None
+        if running.actor.paused:
+            self.nodes[receiver].counts["dropped-while-paused"] += 1
+            return None
+        return running.actor.rejects
 
     # -- real time: the phase clocks ----------------------------------------------------------
 

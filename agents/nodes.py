@@ -35,15 +35,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from coopsense.agents.sensor_rows import Readings, SensorRows
-from coopsense.protocol.frame_table import FrameTable
+from coopsense.protocol.frame_table import Column, FrameRef, FrameTable, gathered
 from coopsense.protocol.frames import Beacon, ControlMsg, RoundFrame, TickMsg, WireMessage
 from coopsense.protocol.messages import MapReply, f64
 from coopsense.protocol.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
-Frame = Beacon | RoundFrame
-Said = list[tuple[int, list[WireMessage]]]  # (sensor, what it says), in the order said
+Bundle = tuple[int, int, int, list[FrameRef]]  # (sensor, tick, round, the frames it heard)
 
 _FUSION_PARTS = ("weighted_num", "weighted_den", "normal_sum", "normal_count")
 _STREAM_MASS = "stream.mass"  # a checkpoint's streaming mass, (cells, 2)
@@ -79,7 +78,36 @@ class _Ended:
     """A sensor's phase ended with these frames of it (fresh: for the phase, by sender)."""
 
     state: SensorState
-    fresh: list[Frame]
+    fresh: list[FrameRef]
+
+
+@dataclass
+class Said:
+    """What sensors said in one call: tables of their beacons, controls and round frames, each
+    table's rows one sensor each (its `sender`), in the order said."""
+
+    tables: list[FrameTable] = field(default_factory=list)
+
+    def __iadd__(self, other: Said) -> Said:
+        self.tables += other.tables
+        return self
+
+    def messages(self) -> list[tuple[int, WireMessage]]:
+        """Each message said, as an object (for a reader of one sensor's: tests, say)."""
+        out: list[tuple[int, WireMessage]] = []
+        for t in self.tables:
+            kind = _KIND[t.layout.kind]
+            for k in range(len(t)):
+                msg = kind(
+                    int(t.sender[k]), int(t.tick[k]), t.blocks_of(k),
+                    incarnation=int(t.incarnation[k]), round_=int(t.round[k]),
+                    degree=int(t.degree[k]),
+                )  # fmt: skip
+                out.append((msg.ident, msg))
+        return out
+
+
+_KIND: dict[int, type[WireMessage]] = {c.LAYOUT.kind: c for c in (Beacon, ControlMsg, RoundFrame)}
 
 
 class SensorNodes:
@@ -158,7 +186,7 @@ class SensorNodes:
 
     def _start(self, starting: list[tuple[SensorState, TickMsg]]) -> Said:
         """Begin these sensors' ticks, those of one tick together: their beacons."""
-        said: Said = []
+        said = Said()
         by_tick: dict[int, list[tuple[SensorState, TickMsg]]] = {}
         for st, msg in starting:
             by_tick.setdefault(msg.tick, []).append((st, msg))
@@ -172,18 +200,17 @@ class SensorNodes:
             rows = np.array([st.row for st, _ in group], dtype=np.int64)
             q = np.array([m.q for m in msgs], dtype=np.float64).reshape(len(msgs), -1)
             p = np.array([m.p for m in msgs], dtype=np.float64).reshape(len(msgs), -1)
-            beacons = self.rows.begin(rows, tick, q, p, _readings(msgs))
-            said += [(st.sensor, [_beacon(beacons, k)]) for k, (st, _) in enumerate(group)]
+            said.tables.append(self.rows.begin(rows, tick, q, p, _readings(msgs)))
         return said
 
     # -- bundles ------------------------------------------------------------------------
 
-    def on_bundles(self, bundles: Iterable[tuple[int, int, int, list[Frame]]]) -> Said:
+    def on_bundles(self, bundles: Iterable[Bundle]) -> Said:
         """The frames delivered to sensors: (sensor, tick, round, frames) each, an empty list
         a round nobody was heard. One that ends its sensor's phase advances it; the others are
         stale (in real time the streaming filter still credits what they carry)."""
         ended: dict[tuple[int, int], list[_Ended]] = {}
-        late: list[tuple[SensorState, Frame]] = []
+        late: list[tuple[SensorState, FrameRef]] = []
         for sensor, tick, round_, frames in bundles:
             st = self.states.get(sensor)
             if st is None:
@@ -201,14 +228,14 @@ class SensorNodes:
             ended.setdefault((tick, round_), []).append(_Ended(st, fresh))
         if late:
             self._take_late(late)
-        said: Said = []
+        said = Said()
         for (_, round_), group in sorted(ended.items()):
             said += self._after_beacons(group) if round_ == 0 else self._after_round(group)
         return said
 
     def on_timeouts(self, sensors: Iterable[int]) -> Said:
         """The bundles of these sensors' phases did not come in time: go on without them."""
-        empty: list[tuple[int, int, int, list[Frame]]] = []
+        empty: list[Bundle] = []
         for sensor in sensors:
             st = self.states.get(sensor)
             if st is not None and st.phase is not Phase.IDLE:
@@ -216,7 +243,7 @@ class SensorNodes:
                 empty.append((sensor, st.tick, st.round, []))
         return self.on_bundles(empty)
 
-    def _current_incarnations(self, st: SensorState, frames: list[Frame]) -> list[Frame]:
+    def _current_incarnations(self, st: SensorState, frames: list[FrameRef]) -> list[FrameRef]:
         """Drop frames of an incarnation older than one heard from the same sender; on a
         newer one, forget the links with the old: a restarted sensor starts them afresh."""
         known = self.heard_incarnation[st.row]
@@ -234,38 +261,49 @@ class SensorNodes:
 
     def _after_beacons(self, group: list[_Ended]) -> Said:
         """The beacon round's end: controls and the first round's frames."""
-        said: Said = []
+        said = Said()
         for part, table, pair_row, pair_frame in self._tables(group, Beacon):
             rows = np.array([e.state.row for e in part], dtype=np.int64)
             controls, frames = self.rows.after_beacons(rows, table, pair_row, pair_frame)
-            for k, e in enumerate(part):
+            for e in part:
                 st = e.state
                 st.neighbours = [f.sender for f in e.fresh]
                 st.counts["neighbours"] = len(st.neighbours)  # a gauge, for `coopsense watch`
                 st.counts["receivers"] = int(self.rows.gauges["receivers"][st.row])
                 st.phase, st.round = Phase.ROUND, 1
                 st.counts["frames-out"] += 1
-                control = ControlMsg(
-                    st.sensor, st.tick, {"u": f64(controls[k])}, incarnation=st.incarnation
-                )
-                said.append((st.sensor, [control, _round_frame(frames, k)]))
+            said.tables += [self._controls(part, controls), frames]
         return said
+
+    def _controls(self, part: list[_Ended], u: FloatArray) -> FrameTable:
+        """These sensors' controls of their tick, one row each."""
+        dims = u.shape[1]
+        each = np.arange(len(part) + 1, dtype=np.int64) * dims
+        states = [e.state for e in part]
+        return FrameTable(
+            ControlMsg.LAYOUT,
+            np.array([st.sensor for st in states], dtype=np.int64),
+            np.array([st.incarnation for st in states], dtype=np.int64),
+            np.array([st.tick for st in states], dtype=np.int64),
+            np.zeros(len(part), dtype=np.int64),
+            np.zeros(len(part), dtype=np.int64),
+            {"u": Column(np.ascontiguousarray(u, dtype=np.float64).reshape(-1), each)},
+        )
 
     def _after_round(self, group: list[_Ended]) -> Said:
         """A round's end: the next round's frames, or the tick's end (and the next tick)."""
-        said: Said = []
+        said = Said()
         done: list[SensorState] = []
         for part, table, pair_row, pair_frame in self._tables(group, RoundFrame):
             rows = np.array([e.state.row for e in part], dtype=np.int64)
             frames = self.rows.after_round(rows, table, pair_row, pair_frame)
-            for k, e in enumerate(part):
-                st = e.state
-                if frames is not None:
-                    st.round += 1
-                    st.counts["frames-out"] += 1
-                    said.append((st.sensor, [_round_frame(frames, k)]))
-                else:
-                    done.append(st)
+            if frames is not None:
+                for e in part:
+                    e.state.round += 1
+                    e.state.counts["frames-out"] += 1
+                said.tables.append(frames)
+            else:
+                done += [e.state for e in part]
         starting = []
         for st in done:
             st.completed_tick = st.tick
@@ -276,64 +314,50 @@ class SensorNodes:
                 del st.pending[old]
             if nxt is not None:
                 starting.append((st, nxt))
-        return said + self._start(starting)
+        said += self._start(starting)
+        return said
 
     def _tables(
         self, group: list[_Ended], kind: type[Beacon] | type[RoundFrame]
     ) -> list[tuple[list[_Ended], FrameTable, IntArray, IntArray]]:
         """The sensors of `group` by the tick they began together (one call of the rows'
-        maths each), each part with the table of every frame its sensors heard (each frame
-        once) and the (row, frame) pairs, sorted by row, then sender."""
+        maths each), each part with a table holding every frame its sensors heard and the
+        (row, frame) pairs, sorted by row, then sender."""
         parts: dict[int, list[_Ended]] = {}
         for e in sorted(group, key=lambda e: e.state.row):
             parts.setdefault(id(self.rows.ticks[e.state.row]), []).append(e)
         out = []
         for part in parts.values():
-            index: dict[int, int] = {}
-            frames: list[Frame] = []
-            pair_row, pair_frame = [], []
-            for e in part:
-                for f in e.fresh:  # by sender
-                    k = index.get(id(f))
-                    if k is None:
-                        k = index[id(f)] = len(frames)
-                        frames.append(f)
-                    pair_row.append(e.state.row)
-                    pair_frame.append(k)
-            table = FrameTable.of_frames(frames, kind.LAYOUT)
-            out.append((part, table, _ints(pair_row), _ints(pair_frame)))
+            refs = [f for e in part for f in e.fresh]  # by row, each row's by sender
+            pair_row = _ints([e.state.row for e in part for _ in e.fresh])
+            if refs:
+                table, pair_frame = gathered(refs)
+            else:
+                table, pair_frame = _empty(kind), _ints([])
+            out.append((part, table, pair_row, pair_frame))
         return out
 
-    def _take_late(self, late: list[tuple[SensorState, Frame]]) -> None:
+    def _take_late(self, late: list[tuple[SensorState, FrameRef]]) -> None:
         """Frames of a phase gone by (real time only): too late for the per-tick filters, but
         their senders were heard, a beacon still tells where its sender was, and a running sum
         newer than the last one taken from its sender still carries what was missed."""
         for kind in (Beacon, RoundFrame):
-            mine = [(st, f) for st, f in late if isinstance(f, kind)]
+            mine = [(st, f) for st, f in late if f.kind == kind.LAYOUT.kind]
             if not mine:
                 continue
             # by row, then sender, each sender's in the order sent
             mine.sort(key=lambda sf: (sf[0].row, sf[1].sender, sf[1].tick, sf[1].round))
-            index: dict[int, int] = {}
-            frames: list[Frame] = []
-            for _, f in mine:
-                if id(f) not in index:
-                    index[id(f)] = len(frames)
-                    frames.append(f)
-            table = FrameTable.of_frames(frames, kind.LAYOUT)
+            table, pair_frame = gathered([f for _, f in mine])
             pair_row = _ints([st.row for st, _ in mine])
-            pair_frame = _ints([index[id(f)] for _, f in mine])
             if kind is Beacon:
                 self.rows.late_beacons(table, pair_row, pair_frame)
                 continue
-            now = {st.row: st.tick for st, _ in mine}
-            for tick in sorted(set(now.values())):
-                these = np.flatnonzero(np.array([now[r] for r in pair_row.tolist()]) == tick)
+            now = np.array([st.tick for st, _ in mine], dtype=np.int64)
+            for tick in np.unique(now).tolist():
+                these = np.flatnonzero(now == tick)
                 credited = self.rows.late_frames(table, pair_row[these], pair_frame[these], tick)
-                for (st, _), took in zip([mine[k] for k in these.tolist()], credited.tolist(),
-                                         strict=True):  # fmt: skip
-                    if took:
-                        st.counts["late-credited"] += 1
+                for k in these[credited].tolist():
+                    mine[k][0].counts["late-credited"] += 1
 
     # -- faults and checkpoints ----------------------------------------------------------
 
@@ -489,18 +513,26 @@ class SensorNodes:
         )
 
 
-def _split(frames: list[Frame], tick: int, round_: int, me: int) -> tuple[list[Frame], list[Frame]]:
+def _split(
+    frames: list[FrameRef], tick: int, round_: int, me: int
+) -> tuple[list[FrameRef], list[FrameRef]]:
     """The frames of (tick, round) of others, one per sender (a duplicate changes nothing),
     sorted by sender; and the stale ones (of another phase, or the sensor's own)."""
-    wanted = Beacon if round_ == 0 else RoundFrame
-    fresh: dict[int, Frame] = {}
-    stale: list[Frame] = []
+    wanted = (Beacon if round_ == 0 else RoundFrame).LAYOUT.kind
+    fresh: dict[int, FrameRef] = {}
+    stale: list[FrameRef] = []
     for f in frames:
-        if not isinstance(f, wanted) or f.round != round_ or f.tick != tick or f.sender == me:
+        sender = f.sender
+        if f.kind != wanted or f.round != round_ or f.tick != tick or sender == me:
             stale.append(f)
             continue
-        fresh.setdefault(f.sender, f)
+        fresh.setdefault(sender, f)
     return [fresh[s] for s in sorted(fresh)], stale
+
+
+def _empty(kind: type[Beacon] | type[RoundFrame]) -> FrameTable:
+    none = np.zeros(0, dtype=np.int64)
+    return FrameTable(kind.LAYOUT, none, none, none, none, none, {})
 
 
 def _readings(msgs: Sequence[TickMsg]) -> Readings:
@@ -516,26 +548,6 @@ def _readings(msgs: Sequence[TickMsg]) -> Readings:
         np.concatenate([m.cells for m in msgs]).astype(np.int64),
         np.concatenate([m.values for m in msgs]),
         np.concatenate([m.variances for m in msgs]),
-    )
-
-
-def _beacon(table: FrameTable, k: int) -> Beacon:
-    return Beacon(
-        int(table.sender[k]),
-        int(table.tick[k]),
-        table.blocks_of(k),
-        incarnation=int(table.incarnation[k]),
-    )
-
-
-def _round_frame(table: FrameTable, k: int) -> RoundFrame:
-    return RoundFrame(
-        int(table.sender[k]),
-        int(table.tick[k]),
-        table.blocks_of(k),
-        incarnation=int(table.incarnation[k]),
-        round_=int(table.round[k]),
-        degree=int(table.degree[k]),
     )
 
 

@@ -2,44 +2,52 @@
 
 Every put while the router is away is lost; the world sends a tick again while it waits for
 its control, and a phase that hears nothing for a while says its frame again. Told the sensor's
-state, it answers what to send again; the actor only sends it."""
+state, it answers what to send again; the host only sends it."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 from coopsense.agents.nodes import Phase, SensorState
-from coopsense.protocol.frames import ControlMsg, WireMessage
+
+
+@dataclass(frozen=True)
+class Said:
+    """One message a sensor said, as sent: what it is for and its bytes."""
+
+    tick: int
+    round: int
+    data: bytes
 
 
 class Resender:
     """Lockstep: what a sensor said last, to say again when it may have been lost (every put
     while the router is away is). Its control of a tick goes again when the world sends that
     tick again (it does while it waits for the control); the frame of the phase in hand goes
-    again after each of the actor's resend periods of silence (a radio that never had it takes
+    again after each of the host's resend periods of silence (a radio that never had it takes
     it; one that had it and delivered the round gives the sender its share again)."""
 
     def __init__(self) -> None:
-        self.control: ControlMsg | None = None
-        self.frame: WireMessage | None = None  # the Beacon or RoundFrame of the phase in hand
+        self.control: Said | None = None
+        self.frame: Said | None = None  # the beacon or round frame of the phase in hand
 
-    def note(self, messages: list[WireMessage]) -> None:
-        for m in messages:
-            if isinstance(m, ControlMsg):
-                self.control = m
-            else:
-                self.frame = m
+    def note_control(self, said: Said) -> None:
+        self.control = said
 
-    def on_tick_again(self, node: SensorState, tick: int) -> list[WireMessage]:
-        """The world sent a tick this sensor has (done, or in hand) again."""
-        out: list[WireMessage] = []
-        if self.control is not None and self.control.tick == tick:
-            out.append(self.control)
-        return out + self.on_silence(node)
+    def note_frame(self, said: Said) -> None:
+        self.frame = said
 
-    def on_silence(self, node: SensorState) -> list[WireMessage]:
+    def on_tick_again(self, node: SensorState, tick: int) -> tuple[list[bytes], list[bytes]]:
+        """The world sent a tick this sensor has (done, or in hand) again: (controls, frames)
+        to say again."""
+        controls = [self.control.data] if self.control and self.control.tick == tick else []
+        return controls, self.on_silence(node)
+
+    def on_silence(self, node: SensorState) -> list[bytes]:
         """Nothing came for a while in the phase in hand: its frame again."""
         frame = self.frame
         if node.phase is Phase.IDLE or frame is None:
             return []
-        if (frame.tick, getattr(frame, "round", 0)) != (node.tick, node.round):
+        if (frame.tick, frame.round) != (node.tick, node.round):
             return []
-        return [frame]
+        return [frame.data]

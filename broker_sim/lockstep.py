@@ -14,27 +14,26 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import NDArray
 
-from coopsense.agents.nodes import Frame, SensorNodes
+from coopsense.agents.nodes import Said, SensorNodes
 from coopsense.broker_sim.radio_model import RadioModel
 from coopsense.broker_sim.world_model import WorldModel
 from coopsense.protocol.checks import Context
 from coopsense.protocol.codec import encode
+from coopsense.protocol.frame_batch import batch_bytes, write_frames
 from coopsense.protocol.frames import (
     Batch,
-    Beacon,
     ControlMsg,
     Delivery,
-    RoundFrame,
     TickMsg,
-    WireMessage,
     batch,
     deliveries,
     read,
-    read_frame,
 )
+from coopsense.protocol.inbound import RejectLog, frames_heard, frames_sent
 from coopsense.protocol.scenario import Scenario
 
 Tally = Callable[[str, bytes], None]
+Part = tuple[NDArray[np.int64], bytes, NDArray[np.int64]]  # (senders, messages, sizes)
 
 
 def _quiet(_kind: str, _data: bytes) -> None:
@@ -58,6 +57,7 @@ def run_lockstep_inprocess(
     )
     groups = [g.tolist() for g in np.array_split(np.arange(n), max(1, min(hosts, n))) if len(g)]
     swarm = [SensorNodes(scenario, ids) for ids in groups]
+    log = RejectLog("twin")
     for tick in range(ticks):
         if between_ticks is not None:
             between_ticks(tick, swarm)
@@ -66,34 +66,55 @@ def run_lockstep_inprocess(
         tally("fusion/readings", encode(readings))
         radio.on_state(state)
         by_sensor = {m.sensor: m.encode() for m in tick_msgs}
-        outbox: list[tuple[int, WireMessage]] = []
+        said = []
         for ids, nodes in zip(groups, swarm, strict=True):
             raw = batch([(i, by_sensor[i]) for i in ids if i in by_sensor])
             tally("world/tick", raw)
             msgs = [read(data, (TickMsg,), ctx) for _, data in read(raw, (Batch,), ctx).messages()]
-            outbox += [(i, m) for i, said in nodes.on_ticks(msgs) for m in said]
+            said.append(nodes.on_ticks(msgs))
         for round_ in range(scenario.consensus.iterations + 1):
-            for ids in groups:
-                mine = [m for i, m in outbox if i in ids]
-                _send(mine, ControlMsg, "world/control", tally, ctx, world=world)
-                _send(mine, (Beacon, RoundFrame), "radio/tx", tally, ctx, radio=radio)
+            for out in said:
+                frames, controls = written(out)
+                if controls:
+                    raw = batch_bytes(controls)
+                    tally("world/control", raw)
+                    for _, data in read(raw, (Batch,), ctx).messages():
+                        world.on_control(read(data, (ControlMsg,), ctx))
+                if frames:
+                    raw = batch_bytes(frames)
+                    tally("radio/tx", raw)
+                    mine = set(np.concatenate([ids for ids, _, _ in frames]).tolist())
+                    sent = frames_sent(read(raw, (Batch,), ctx), mine, ctx, log, "radio/tx")
+                    for (t, r), taken in sent.items():
+                        for sender, frame in taken:
+                            radio.on_frame(sender, t, r, frame)
             assert radio.complete(tick, round_)
             to = radio.deliver(tick, round_).to
-            outbox = []
+            said = []
             for ids, nodes in zip(groups, swarm, strict=True):
+                host_said = Said()
                 for raw in deliveries(tick, round_, {r: to[r] for r in ids if r in to}):
                     tally("radio/rx", raw)
-                    bundles = [
-                        (receiver, tick, round_, [read_frame(f, ctx) for _, f in got])
-                        for receiver, got in read(raw, (Delivery,), ctx).bundles()
-                    ]
-                    taken: list[tuple[int, list[Frame]]] = [(r, fs) for r, _, _, fs in bundles]
-                    said = nodes.on_bundles((r, tick, round_, fs) for r, fs in taken)
-                    outbox += [(i, m) for i, s in said for m in s]
-        assert not outbox
+                    got = read(raw, (Delivery,), ctx)
+                    heard = frames_heard(got, ctx, lambda _: log, "radio/rx")
+                    host_said += nodes.on_bundles((r, tick, round_, fs) for r, fs in heard)
+                said.append(host_said)
+        assert not any(out.tables for out in said)
         assert world.ready()
         world.end_tick()
     return swarm, world, radio
+
+
+def written(said: Said) -> tuple[list[Part], list[Part]]:
+    """What sensors said, in the wire format: (frames, controls), as `batch_bytes` parts."""
+    frames: list[Part] = []
+    controls: list[Part] = []
+    for table in said.tables:
+        if len(table):
+            data, sizes = write_frames(table)
+            part = (table.sender, data, sizes)
+            (controls if table.layout.kind == ControlMsg.LAYOUT.kind else frames).append(part)
+    return frames, controls
 
 
 def swarm_maps(
@@ -109,28 +130,3 @@ def swarm_maps(
         )
         for v in names
     }
-
-
-def _send(
-    out: list[WireMessage],
-    kinds: type[WireMessage] | tuple[type[WireMessage], ...],
-    key: str,
-    tally: Tally,
-    ctx: Context,
-    *,
-    world: WorldModel | None = None,
-    radio: RadioModel | None = None,
-) -> None:
-    """One host's messages of these kinds, in one Batch, taken by the world or the radio as
-    their shells take them."""
-    mine = [m for m in out if isinstance(m, kinds)]
-    if not mine:
-        return
-    raw = batch([(m.ident, m.encode()) for m in mine])
-    tally(key, raw)
-    for sender, data in read(raw, (Batch,), ctx).messages():
-        if world is not None:
-            world.on_control(read(data, (ControlMsg,), ctx))
-        elif radio is not None:
-            frame = read_frame(data, ctx)
-            radio.on_frame(sender, frame.tick, frame.round, bytes(data))

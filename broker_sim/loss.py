@@ -27,7 +27,8 @@ class LossModel:
         self.spec = spec
         self.seed = seed
         self.comm_range = comm_range
-        self.bad: dict[tuple[int, int], bool] = {}
+        # Gilbert-Elliott: each directed link's state (src, dst), grown to the ids seen
+        self.bad = np.zeros((0, 0), dtype=bool)
 
     def loss_probability(self, src: IntArray, dst: IntArray, dist: FloatArray) -> FloatArray:
         """Probability that each delivery is lost, before the draw (GE: by link state)."""
@@ -37,12 +38,8 @@ class LossModel:
         if s.model == "distance":
             return np.clip(s.p * (dist / self.comm_range) ** s.exponent, 0.0, 1.0)
         if s.model == "gilbert_elliott":
-            bad = np.fromiter(
-                (self.bad.get((int(a), int(b)), False) for a, b in zip(src, dst, strict=True)),
-                dtype=bool,
-                count=len(src),
-            )
-            return np.where(bad, s.loss_bad, s.loss_good)
+            self._grow(src, dst)
+            return np.where(self.bad[src, dst], s.loss_bad, s.loss_good)
         return np.zeros(len(src))
 
     def delivered(
@@ -58,11 +55,20 @@ class LossModel:
         return np.asarray(u >= lost_p, dtype=bool)
 
     def _step_chains(self, tick: int, round_: int, src: IntArray, dst: IntArray) -> None:
+        """Each link's chain steps once (a link is attempted once a round): bad stays bad
+        unless the draw says it recovers, good turns bad if the draw says so."""
         s = self.spec
         u = uniform(self.seed, Stream.GILBERT_ELLIOTT, tick, round_, src, dst)
-        for a, b, draw in zip(src.tolist(), dst.tolist(), u.tolist(), strict=True):
-            was_bad = self.bad.get((a, b), False)
-            self.bad[(a, b)] = (draw >= s.p_bad_to_good) if was_bad else (draw < s.p_good_to_bad)
+        was_bad = self.bad[src, dst]
+        self.bad[src, dst] = np.where(was_bad, u >= s.p_bad_to_good, u < s.p_good_to_bad)
+
+    def _grow(self, src: IntArray, dst: IntArray) -> None:
+        """Room for the links of every id seen (a new link starts good)."""
+        top = int(max(src.max(initial=-1), dst.max(initial=-1))) + 1
+        if top > len(self.bad):
+            grown = np.zeros((top, top), dtype=bool)
+            grown[: len(self.bad), : len(self.bad)] = self.bad
+            self.bad = grown
 
     @property
     def mean_loss(self) -> float:

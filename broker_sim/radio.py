@@ -29,8 +29,10 @@ from collections import defaultdict
 from collections.abc import Callable, Mapping, Sequence
 
 import numpy as np
+from numpy.typing import NDArray
 
-from coopsense.broker_sim.radio_model import RadioModel
+from coopsense.broker_sim.radio_model import Delivery as Decided
+from coopsense.broker_sim.radio_model import RadioModel, Routed
 from coopsense.protocol.bus import (
     Bus,
     InboxClosed,
@@ -42,8 +44,9 @@ from coopsense.protocol.bus import (
 from coopsense.protocol.checks import Context
 from coopsense.protocol.codec import encode
 from coopsense.protocol.fault_schedule import FaultSchedule, when
-from coopsense.protocol.frames import Batch, Beacon, RoundFrame, deliveries
-from coopsense.protocol.inbound import RejectLog, accept
+from coopsense.protocol.frame_batch import delivery_bytes
+from coopsense.protocol.frames import DELIVERY_BUDGET, Batch, deliveries
+from coopsense.protocol.inbound import RejectLog, accept, frames_sent
 from coopsense.protocol.keys import KeyError_, Keys, ids_of
 from coopsense.protocol.lifecycle import Departures, Link, acknowledge, presence
 from coopsense.protocol.messages import Fault, FaultAck, RadioStats, WorldState
@@ -51,9 +54,9 @@ from coopsense.protocol.scenario import Scenario
 
 _POLL = 0.05
 _NETWORK_FAULTS = ("loss", "latency", "partition", "heal")  # the radio's to apply
-Due = tuple[
-    float, int, int, int, int, int, bytes
-]  # (at, order, receiver, tick, round, sender, frame)
+# (at, order, tick, round, what goes out then, the frames by sender)
+Due = tuple[float, int, int, int, "Routed", dict[int, bytes]]
+IntArray = NDArray[np.int64]
 
 
 class RadioActor:
@@ -72,6 +75,7 @@ class RadioActor:
         self.alive = bus.watch_liveliness(self.keys.alive("*", "*"))
         self.hosts: dict[str, list[int]] = {}  # live hosts, by name
         self.rx_pubs: dict[str, Publisher] = {}
+        self._host_arrays: dict[str, IntArray] = {}
         self.first_seen: dict[tuple[int, int], float] = {}
         self.round_timeout = scenario.emulator.round_timeout
         self.realtime = scenario.emulator.timing == "realtime"
@@ -79,7 +83,7 @@ class RadioActor:
         # come yet (sender, tick, round, frame)
         self.due: list[Due] = []
         self.order = itertools.count()
-        self.held: list[tuple[int, int, int, bytes]] = []
+        self.held: list[tuple[int, int, dict[int, bytes]]] = []
         self.faults = FaultSchedule()  # network faults heard, not due yet
         self.ended_at: int | None = None  # the tick of the world's final state, once it came
         self.link = Link()  # this session's link to the router
@@ -161,8 +165,8 @@ class RadioActor:
                 self._apply_due()
                 if self.realtime:
                     held, self.held = self.held, []
-                    for waiting in held:
-                        self._route(*waiting)
+                    for tick, round_, sent in held:
+                        self._route(tick, round_, sent)
             return
         try:
             _, _, ids = self.keys.host_of(item.key)  # radio/tx/* only: kind is tx
@@ -174,26 +178,21 @@ class RadioActor:
             self._on_frames(frames, set(ids), item.key)
 
     def _on_frames(self, frames: Batch, mine: set[int], key: str) -> None:
-        for sender, raw in frames.messages():
-            if sender not in mine:
-                self.rejects.reject("impersonation", f"a frame of {sender}", key)
-                continue
-            frame = accept(
-                raw, (Beacon, RoundFrame), self.ctx, self.rejects, key=key, sender=sender
-            )
-            if frame is None:
-                continue
-            data = bytes(raw)
+        """A host's frames, read and checked at once (`inbound.frames_sent`): each takes its
+        slot (lockstep) or is routed with the others of its (tick, round) (real time)."""
+        taken = frames_sent(frames, mine, self.ctx, self.rejects, key)
+        for (tick, round_), sent in taken.items():
             if self.realtime:
-                self._route(sender, frame.tick, frame.round, data)
+                self._route(tick, round_, dict(sent))
                 continue
-            again = self.model.on_frame(sender, frame.tick, frame.round, data)
-            if again is not None:
-                # its sender sent it again: it never heard the round, which went nowhere (a
-                # router away): it gets its share again
-                self._publish(again.tick, again.round, {sender: again.to.get(sender, [])})
-            else:
-                self.first_seen.setdefault((frame.tick, frame.round), time.monotonic())
+            for sender, raw in sent:
+                again = self.model.on_frame(sender, tick, round_, raw)
+                if again is not None:
+                    # its sender sent it again: it never heard the round, which went nowhere
+                    # (a router away): it gets its share again
+                    self._publish(again.tick, again.round, again.only(sender))
+                else:
+                    self.first_seen.setdefault((tick, round_), time.monotonic())
 
     def _take(self, fault: Fault) -> FaultAck:
         """A network fault heard: pending until its tick, or refused after the mission."""
@@ -211,24 +210,45 @@ class RadioActor:
         for fault in self.faults.due(max(self.model.positions, default=-1)):
             self.model.apply(fault)
 
-    def _route(self, sender: int, tick: int, round_: int, raw: bytes) -> None:
-        routes = self.model.route(sender, tick, round_)
-        if routes is None:
-            self.held.append((sender, tick, round_, raw))
+    def _route(self, tick: int, round_: int, sent: dict[int, bytes]) -> None:
+        """Real time: these senders' frames of (tick, round) go out after their delays (held
+        until the world's state of their tick has come)."""
+        routed = self.model.route(tick, round_, np.array(sorted(sent), dtype=np.int64))
+        if routed is None:
+            self.held.append((tick, round_, sent))
+            return
+        if not len(routed.dst):
             return
         now = time.monotonic()
-        for receiver, delay in routes:
-            entry = (now + delay, next(self.order), receiver, tick, round_, sender, raw)
+        if not routed.delay.any() or (routed.delay == routed.delay[0]).all():
+            entry = (now + float(routed.delay[0]), next(self.order), tick, round_, routed, sent)
             heapq.heappush(self.due, entry)
+            return
+        for k in range(len(routed.dst)):
+            one = Routed(routed.src[k : k + 1], routed.dst[k : k + 1], routed.delay[k : k + 1])
+            heapq.heappush(
+                self.due, (now + float(one.delay[0]), next(self.order), tick, round_, one, sent)
+            )
 
     def _send_due(self) -> None:
+        """Real time: what is due goes out, one Delivery per host and (tick, round)."""
         now = time.monotonic()
-        ready: defaultdict[tuple[int, int], dict[int, list[tuple[int, bytes]]]] = defaultdict(dict)
+        ready: defaultdict[tuple[int, int], list[tuple[Routed, dict[int, bytes]]]] = defaultdict(
+            list
+        )
         while self.due and self.due[0][0] <= now:
-            _, _, receiver, tick, round_, sender, raw = heapq.heappop(self.due)
-            ready[(tick, round_)].setdefault(receiver, []).append((sender, raw))
-        for (tick, round_), to in ready.items():
-            self._publish(tick, round_, to)
+            _, _, tick, round_, routed, sent = heapq.heappop(self.due)
+            ready[(tick, round_)].append((routed, sent))
+        for (tick, round_), parts in ready.items():
+            src = np.concatenate([r.src for r, _ in parts])
+            dst = np.concatenate([r.dst for r, _ in parts])
+            order = np.lexsort((src, dst))
+            frames: dict[int, bytes] = {}
+            for _, sent in parts:
+                frames |= sent
+            dst, src = dst[order], src[order]
+            decided = Decided(tick, round_, np.unique(dst), frames, dst, src)
+            self._publish(tick, round_, decided)
 
     def _deliver_ready(self) -> None:
         now = time.monotonic()
@@ -246,30 +266,45 @@ class RadioActor:
             if late and not self.model.complete(tick, round_):
                 self.model.counts["late-round"] += 1
             self.first_seen.pop(slot, None)
-            self._publish(tick, round_, self.model.deliver(tick, round_).to)
+            self._publish(tick, round_, self.model.deliver(tick, round_))
 
-    def _publish(self, tick: int, round_: int, to: dict[int, list[tuple[int, bytes]]]) -> None:
-        """One Delivery per live host with a receiver in `to` (receiver -> its frames)."""
+    def _publish(self, tick: int, round_: int, decided: Decided) -> None:
+        """One Delivery per live host with a receiver in `decided`: its receivers, and the
+        frames they heard, each once."""
         if self.decided is not None:
-            self.decided(tick, round_, to)
+            self.decided(tick, round_, decided.to)
         for name, ids in self.hosts.items():
-            mine = {r: to[r] for r in ids if r in to}
-            if not mine:
+            host = self._host_ids(name, ids)
+            receivers = decided.receivers[np.isin(decided.receivers, host)]
+            if not len(receivers):
                 continue
+            mine = np.isin(decided.dst, host)
+            dst, src = decided.dst[mine], decided.src[mine]
             pub = self.rx_pubs.get(name)
             if pub is None:
                 pub = self.rx_pubs[name] = self.bus.publisher(self.keys.rx(name), block=True)
-            for raw in deliveries(tick, round_, mine):
+            heard = np.unique(src)
+            if sum(len(decided.frames[s]) for s in heard.tolist()) <= DELIVERY_BUDGET:
+                pub.put(delivery_bytes(tick, round_, receivers, dst, src, decided.frames))
+                continue
+            to: dict[int, list[tuple[int, bytes]]] = {int(r): [] for r in receivers.tolist()}
+            for d, s_ in zip(dst.tolist(), src.tolist(), strict=True):
+                to[d].append((s_, decided.frames[s_]))
+            for raw in deliveries(tick, round_, to):  # too big for one: several
                 pub.put(raw)
 
-    def stats(self) -> RadioStats:
-        def per_sensor(counter: dict[int, int]) -> np.ndarray:
-            return np.array([counter.get(i, 0) for i in range(self.n)], dtype="<i8")
+    def _host_ids(self, name: str, ids: list[int]) -> IntArray:
+        got = self._host_arrays.get(name)
+        if got is None or len(got) != len(ids):
+            got = self._host_arrays[name] = np.array(ids, dtype=np.int64)
+        return got
 
+    def stats(self) -> RadioStats:
+        model = self.model
         return RadioStats(
-            sent=per_sensor(self.model.sent),
-            delivered=per_sensor(self.model.delivered),
-            dropped=per_sensor(self.model.dropped),
+            sent=model.sent.astype("<i8"),
+            delivered=model.delivered.astype("<i8"),
+            dropped=model.dropped.astype("<i8"),
             rejected=dict(self.rejects.counts + self.model.counts),
             published_bytes=sum(pub.bytes for pub in self.rx_pubs.values()),
         )

@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 from coopsense.broker_sim.geometry import directed_edges
 from coopsense.broker_sim.loss import LossModel
 from coopsense.broker_sim.streams import Stream, uniform
+from coopsense.protocol.frame_table import expand
 from coopsense.protocol.messages import Fault, WorldState
 from coopsense.protocol.scenario import LossSpec, Scenario
 
@@ -28,13 +29,36 @@ IntArray = NDArray[np.int64]
 FloatArray = NDArray[np.float64]
 
 
+_NONE: IntArray = np.zeros(0, dtype=np.int64)
+
+
 @dataclass
 class Delivery:
-    """One (tick, round)'s deliveries: receiver -> [(sender, frame bytes)], sorted by sender."""
+    """One (tick, round)'s deliveries: every live receiver (ascending), the frames sent, and
+    who heard whom, as (receiver, sender) pairs sorted by receiver, then sender."""
 
     tick: int
     round: int
-    to: dict[int, list[tuple[int, bytes]]] = field(default_factory=dict)
+    receivers: IntArray = field(default_factory=lambda: _NONE)
+    frames: dict[int, bytes] = field(default_factory=dict)  # by sender
+    dst: IntArray = field(default_factory=lambda: _NONE)
+    src: IntArray = field(default_factory=lambda: _NONE)
+
+    def only(self, receiver: int) -> Delivery:
+        """What this delivery gave one receiver (it is given again to one that missed it)."""
+        mine = self.dst == receiver
+        return Delivery(
+            self.tick, self.round, np.array([receiver], dtype=np.int64), self.frames,
+            self.dst[mine], self.src[mine],
+        )  # fmt: skip
+
+    @property
+    def to(self) -> dict[int, list[tuple[int, bytes]]]:
+        """receiver -> [(sender, frame bytes)], by sender: every live receiver, heard or not."""
+        out: dict[int, list[tuple[int, bytes]]] = {int(i): [] for i in self.receivers.tolist()}
+        for d, s in zip(self.dst.tolist(), self.src.tolist(), strict=True):
+            out[d].append((s, self.frames[s]))
+        return out
 
 
 @dataclass
@@ -47,6 +71,8 @@ class _TickView:
     ids: set[int]
     _links: tuple[IntArray, IntArray, FloatArray] | None = None
 
+    _by_sender: tuple[IntArray, IntArray] | None = None  # link order by sender; its runs
+
     def links(self, r: float) -> tuple[IntArray, IntArray, FloatArray]:
         if self._links is None:
             q = self.state.q
@@ -54,6 +80,33 @@ class _TickView:
             src, dst = directed_edges(q, r)
             self._links = (ids[src], ids[dst], np.linalg.norm(q[src] - q[dst], axis=1))
         return self._links
+
+    def by_sender(self, r: float, senders: IntArray) -> tuple[IntArray, IntArray, FloatArray]:
+        """The links from these senders (each once, ascending), each sender's by receiver."""
+        src, dst, dist = self.links(r)
+        if self._by_sender is None:
+            order = np.argsort(src, kind="stable")  # by sender, each's by receiver
+            self._by_sender = (order, src[order])
+        order, sorted_src = self._by_sender
+        lo = np.searchsorted(sorted_src, senders, side="left")
+        hi = np.searchsorted(sorted_src, senders, side="right")
+        _, at = expand(lo, hi - lo)
+        pick = order[at]
+        return src[pick], dst[pick], dist[pick]
+
+
+@dataclass
+class Routed:
+    """Real time: deliveries of frames routed together: receiver dst[k] gets sender src[k]'s
+    frame after delay[k] seconds."""
+
+    src: IntArray
+    dst: IntArray
+    delay: FloatArray
+
+    @classmethod
+    def none(cls) -> Routed:
+        return cls(_NONE, _NONE, np.zeros(0))
 
 
 class RadioModel:
@@ -66,11 +119,13 @@ class RadioModel:
         self.positions: dict[int, WorldState] = {}
         self.frames: dict[tuple[int, int], dict[int, bytes]] = {}
         self.keep_ticks = keep_ticks
-        self.delivered: Counter[int] = Counter()  # per receiver
-        self.dropped: Counter[int] = Counter()  # per receiver
-        self.sent: Counter[int] = Counter()  # per sender
+        n = scenario.sensors.count
+        self.delivered = np.zeros(n, dtype=np.int64)  # per receiver
+        self.dropped = np.zeros(n, dtype=np.int64)  # per receiver
+        self.sent = np.zeros(n, dtype=np.int64)  # per sender
         self.counts: Counter[str] = Counter()
-        self.partition: dict[int, int] | None = None
+        self._partition: dict[int, int] | None = None
+        self._group = np.zeros(0, dtype=np.int64)  # per sensor, its partition's group
         self.gone: set[int] = set()  # sensors whose token went: not waited for
         # the latest tick open when a sensor's token last went: it is not waited for at that
         # tick or before, even once back (a pause drops the tick in hand)
@@ -83,6 +138,20 @@ class RadioModel:
         self._views: dict[int, _TickView] = {}
         # the (tick, round)s delivered lately: a sender that sends one again did not hear it
         self.done: dict[tuple[int, int], Delivery] = {}
+
+    @property
+    def partition(self) -> dict[int, int] | None:
+        """Sensor -> its group while the swarm is partitioned (None: it is not)."""
+        return self._partition
+
+    @partition.setter
+    def partition(self, groups: dict[int, int] | None) -> None:
+        self._partition = groups
+        n = self.scenario.sensors.count
+        self._group = -1 - np.arange(n, dtype=np.int64)  # a sensor in no group: one of its own
+        for i, g in (groups or {}).items():
+            if 0 <= i < n:
+                self._group[i] = g
 
     def on_state(self, state: WorldState) -> None:
         self.positions[state.tick] = state
@@ -169,28 +238,26 @@ class RadioModel:
         """Decide and forget (tick, round): the frames each live receiver gets."""
         slot = self.frames.pop((tick, round_), {})
         view = self._view(tick)
-        out = Delivery(tick, round_, {int(i): [] for i in self.expected(tick)})
+        receivers = np.array(sorted(self.expected(tick)), dtype=np.int64)
+        out = Delivery(tick, round_, receivers, slot)
         self.done[(tick, round_)] = out
         for old in [k for k in self.done if k[0] < tick - self.keep_ticks]:
             del self.done[old]
+        for old in [k for k in self.frames if k[0] < tick - self.keep_ticks]:
+            del self.frames[old]
         if view is None or not slot:
             return out
         # the tick's links in range are found once for all its rounds
         src_id, dst_id, dist = view.links(self.r)
         if not view.ids <= slot.keys():  # someone alive did not send
-            sending = np.isin(src_id, np.fromiter(slot, dtype=np.int64, count=len(slot)))
-            src_id, dst_id, dist = src_id[sending], dst_id[sending], dist[sending]
+            sending = np.zeros(self.scenario.sensors.count, dtype=bool)
+            sending[np.fromiter(slot, dtype=np.int64, count=len(slot))] = True
+            keep = sending[src_id]
+            src_id, dst_id, dist = src_id[keep], dst_id[keep], dist[keep]
         ok = self._allowed(tick, round_, src_id, dst_id, dist)
-        for s, d, good in zip(src_id.tolist(), dst_id.tolist(), ok.tolist(), strict=True):
-            if good:
-                out.to[d].append((s, slot[s]))
-                self.delivered[d] += 1
-            else:
-                self.dropped[d] += 1
-        for frames in out.to.values():
-            frames.sort(key=lambda sf: sf[0])
-        for old in [k for k in self.frames if k[0] < tick - self.keep_ticks]:
-            del self.frames[old]
+        np.add.at(self.delivered, dst_id[ok], 1)
+        np.add.at(self.dropped, dst_id[~ok], 1)
+        out.dst, out.src = dst_id[ok], src_id[ok]  # sorted by (receiver, sender) as found
         return out
 
     def _allowed(
@@ -199,46 +266,46 @@ class RadioModel:
         """Which deliveries the loss model and the partition let through."""
         ok = self.loss.delivered(tick, round_, src, dst, dist)
         if self.partition is not None:
-            part = self.partition
-            # a sensor in no group is a group of its own
-            ok &= np.array(
-                [
-                    part.get(a, -1 - a) == part.get(b, -1 - b)
-                    for a, b in zip(src.tolist(), dst.tolist(), strict=True)
-                ],
-                dtype=bool,
-            )
+            ok &= self._group[src] == self._group[dst]
         return ok
 
-    def route(self, sender: int, tick: int, round_: int) -> list[tuple[int, float]] | None:
-        """Real time: who gets this frame, each after how many seconds; None while the world's
-        state of `tick` has not come (the caller holds the frame and asks again)."""
+    def route(self, tick: int, round_: int, senders: IntArray) -> Routed | None:
+        """Real time: who gets each of these senders' frames of (tick, round), each after how
+        many seconds; None while the world's state of `tick` has not come (the caller holds
+        the frames and asks again). A frame of a sensor not alive at its tick, or one it sent
+        already, goes to no one (counted)."""
         if not self._in_window(tick):
-            return []
+            return Routed.none()
         view = self._view(tick)
         if view is None:
             return None
-        if sender not in view.ids:
-            self.counts["frame-of-no-live-sensor"] += 1
-            return []
         seen = self.frames.setdefault((tick, round_), {})
-        if sender in seen:
-            self.counts["duplicate-frame"] += 1
-            return []
-        seen[sender] = b""  # remembered, not kept: a routed frame is not delivered again
+        fresh = []
+        for s in senders.tolist():
+            if s not in view.ids:
+                self.counts["frame-of-no-live-sensor"] += 1
+            elif s in seen:
+                self.counts["duplicate-frame"] += 1
+            else:
+                seen[s] = b""  # remembered, not kept: a routed frame is not delivered again
+                fresh.append(s)
         for old in [k for k in self.frames if k[0] < tick - self.keep_ticks]:
             del self.frames[old]
-        self.sent[sender] += 1
-        src_id, dst_id, dist = view.links(self.r)
-        mine = src_id == sender
-        src_id, dst_id, dist = src_id[mine], dst_id[mine], dist[mine]
+        if not fresh:
+            return Routed.none()
+        mine = np.array(fresh, dtype=np.int64)
+        np.add.at(self.sent, mine, 1)
+        src_id, dst_id, dist = view.by_sender(self.r, mine)
         ok = self._allowed(tick, round_, src_id, dst_id, dist)
-        for d, good in zip(dst_id.tolist(), ok.tolist(), strict=True):
-            (self.delivered if good else self.dropped)[d] += 1
+        np.add.at(self.delivered, dst_id[ok], 1)
+        np.add.at(self.dropped, dst_id[~ok], 1)
         src_ok, dst_ok = src_id[ok], dst_id[ok]
-        u = uniform(self.scenario.seed, Stream.JITTER, tick, round_, src_ok, dst_ok)
-        delay = np.maximum(self.latency_ms + self.jitter_ms * (2.0 * u - 1.0), 0.0) / 1000.0
-        return list(zip(dst_ok.tolist(), delay.tolist(), strict=True))
+        if self.jitter_ms == 0.0:  # nothing to draw: every delivery waits the same
+            delay = np.full(len(src_ok), max(self.latency_ms, 0.0) / 1000.0)
+        else:
+            u = uniform(self.scenario.seed, Stream.JITTER, tick, round_, src_ok, dst_ok)
+            delay = np.maximum(self.latency_ms + self.jitter_ms * (2.0 * u - 1.0), 0.0) / 1000.0
+        return Routed(src_ok, dst_ok, delay)
 
     def apply(self, fault: Fault) -> None:
         """A radio fault: a new loss model, latency, a partition or its end."""

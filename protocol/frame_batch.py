@@ -17,6 +17,7 @@ one-frame check, for its reason.
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from itertools import pairwise
 from typing import Any
@@ -27,8 +28,8 @@ from numpy.typing import NDArray
 from coopsense.protocol import user_arrays
 from coopsense.protocol.checks import Context, Rejected
 from coopsense.protocol.frame_table import Column, FrameTable, expand
-from coopsense.protocol.frames import Beacon, RoundFrame
-from coopsense.protocol.wire import DEFAULT_LIMITS, FORMAT, MAGIC, Layout, Limits
+from coopsense.protocol.frames import Batch, Beacon, Delivery, RoundFrame
+from coopsense.protocol.wire import DEFAULT_LIMITS, FORMAT, MAGIC, Layout, Limits, encode
 
 AnyArray = NDArray[Any]
 IntArray = NDArray[np.int64]
@@ -483,3 +484,57 @@ def cut(data: bytes, sizes: IntArray) -> list[memoryview]:
     view = memoryview(data)
     at = np.concatenate([[0], np.cumsum(sizes)]).tolist()
     return [view[a:b] for a, b in pairwise(at)]
+
+
+def batch_bytes(parts: Sequence[tuple[IntArray, bytes, IntArray]]) -> bytes:
+    """The bytes of a `Batch` of messages given as (senders, their bytes end to end, their
+    sizes) parts, sorted by sender (stable: a sender's messages keep their order)."""
+    ids = np.concatenate([p[0] for p in parts]).astype(np.int64)
+    sizes = np.concatenate([p[2] for p in parts]).astype(np.int64)
+    data = b"".join(p[1] for p in parts)
+    if len(ids) > 1 and bool((ids[1:] < ids[:-1]).any()):
+        order = np.argsort(ids, kind="stable")
+        at = np.concatenate([[0], np.cumsum(sizes)])
+        view = memoryview(data)
+        data = b"".join(view[at[k] : at[k + 1]] for k in order.tolist())
+        ids, sizes = ids[order], sizes[order]
+    blocks = {
+        "ids": ids.astype("<i4"),
+        "sizes": sizes.astype("<i4"),
+        "data": np.frombuffer(data, dtype=np.uint8),
+    }
+    return encode(Batch.LAYOUT, 0, 0, 0, 0, 0, blocks)
+
+
+def starts_of(sizes: IntArray) -> IntArray:
+    """Where each of messages of `sizes`, end to end, starts."""
+    out = np.zeros(len(sizes), dtype=np.int64)
+    if len(sizes) > 1:
+        np.cumsum(sizes[:-1], out=out[1:])
+    return out
+
+
+def delivery_bytes(
+    tick: int,
+    round_: int,
+    receivers: IntArray,
+    dst: IntArray,
+    src: IntArray,
+    frames: Mapping[int, bytes],
+) -> bytes:
+    """The bytes of a `Delivery` to one host: `receivers` (its live ones, ascending, each
+    with or without frames) and who heard whom (dst[k] heard src[k], sorted by receiver, then
+    sender), every frame heard once; `protocol.frames.delivery`, from arrays."""
+    senders = np.unique(src)
+    data = [frames[s] for s in senders.tolist()]
+    blocks = {
+        "senders": senders.astype("<i4"),
+        "sizes": np.array([len(d) for d in data], dtype="<i4"),
+        "frames": np.frombuffer(b"".join(data), dtype=np.uint8),
+        "receivers": receivers.astype("<i4"),
+        "counts": (
+            np.searchsorted(dst, receivers, side="right") - np.searchsorted(dst, receivers)
+        ).astype("<i4"),
+        "picks": np.searchsorted(senders, src).astype("<i4"),
+    }
+    return encode(Delivery.LAYOUT, 0, 0, tick, round_, 0, blocks)

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -201,6 +201,67 @@ def concat(tables: Sequence[FrameTable]) -> FrameTable:
         header("round"),
         header("degree"),
         columns,
+    )
+
+
+class FrameRef(NamedTuple):
+    """Frame k of a table: how a receiver holds a frame it heard without copying it out."""
+
+    table: FrameTable
+    k: int
+
+    @property
+    def kind(self) -> int:
+        return self.table.layout.kind
+
+    @property
+    def sender(self) -> int:
+        return int(self.table.sender[self.k])
+
+    @property
+    def incarnation(self) -> int:
+        return int(self.table.incarnation[self.k])
+
+    @property
+    def tick(self) -> int:
+        return int(self.table.tick[self.k])
+
+    @property
+    def round(self) -> int:
+        return int(self.table.round[self.k])
+
+
+def refs_of(table: FrameTable) -> list[FrameRef]:
+    """Every frame of a table, as a reference."""
+    return [FrameRef(table, k) for k in range(len(table))]
+
+
+def refs_to(frames: Sequence[WireMessage]) -> list[FrameRef]:
+    """Frames given as messages (of any kinds), each as a reference into a table of its kind."""
+    by_kind: dict[int, list[int]] = {}
+    for k, f in enumerate(frames):
+        by_kind.setdefault(f.LAYOUT.kind, []).append(k)
+    out: list[FrameRef | None] = [None] * len(frames)
+    for ks in by_kind.values():
+        table = FrameTable.of_frames([frames[k] for k in ks], frames[ks[0]].LAYOUT)
+        for row, k in enumerate(ks):
+            out[k] = FrameRef(table, row)
+    return [r for r in out if r is not None]
+
+
+def gathered(refs: Sequence[FrameRef]) -> tuple[FrameTable, IntArray]:
+    """One table holding every referenced frame (of one kind), and each reference's row in it:
+    the referenced table itself when they all point into one, else their frames end to end."""
+    tables: dict[int, FrameTable] = {}
+    for r in refs:
+        tables.setdefault(id(r.table), r.table)
+    if len(tables) == 1:
+        return refs[0].table, np.array([r.k for r in refs], dtype=np.int64)
+    order = list(tables)
+    base = np.cumsum([0] + [len(tables[t]) for t in order])
+    where = {t: int(b) for t, b in zip(order, base[:-1].tolist(), strict=True)}
+    return concat([tables[t] for t in order]), np.array(
+        [where[id(r.table)] + r.k for r in refs], dtype=np.int64
     )
 
 

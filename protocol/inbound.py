@@ -15,9 +15,14 @@ from collections import Counter
 from collections.abc import Callable
 from typing import TypeVar, cast
 
+import numpy as np
+from numpy.typing import NDArray
+
 from coopsense.protocol.checks import Context, Rejected
 from coopsense.protocol.codec import decode
-from coopsense.protocol.frames import Beacon, RoundFrame, WireMessage, read
+from coopsense.protocol.frame_batch import read_frames, starts_of
+from coopsense.protocol.frame_table import FrameRef
+from coopsense.protocol.frames import Batch, Beacon, Delivery, RoundFrame, WireMessage, read
 from coopsense.protocol.messages import Message
 from coopsense.protocol.wire import DEFAULT_LIMITS, Limits, peek
 
@@ -134,3 +139,89 @@ class SharedFrames:
                 del self._taken[next(iter(self._taken))]
             self._taken[memo] = (data, frame)
         return frame
+
+
+def frames_heard(
+    got: Delivery, ctx: Context, rejects_of: Callable[[int], RejectLog | None], key: str
+) -> list[tuple[int, list[FrameRef]]]:
+    """Each receiver of a checked Delivery, and the frames it hears: every frame read and
+    checked once, with the others (`protocol.frame_batch`). A frame that is refused, or that is
+    not of the sender the delivery names, is counted under its reason at every receiver here
+    that would have heard it (`rejects_of(receiver)`; None: a receiver not here, left out)."""
+    senders = got.get("senders").astype(np.int64)
+    sizes = got.get("sizes").astype(np.int64)
+    data = got.get("frames")
+    read = read_frames(data, starts_of(sizes), sizes, ctx)
+    refs: list[FrameRef | None] = [None] * len(senders)
+    for where, table in read.tables.values():
+        for row, k in enumerate(where.tolist()):
+            if int(table.sender[row]) == senders[k]:
+                refs[k] = FrameRef(table, row)
+    verdicts: dict[int, tuple[str, str]] = {}
+    out = []
+    picks, at = got.get("picks").tolist(), 0
+    for receiver, count in zip(got.get("receivers").tolist(), got.get("counts").tolist(),
+                               strict=True):  # fmt: skip
+        mine = picks[at : at + count]
+        at += count
+        rejects = rejects_of(receiver)
+        if rejects is None:
+            continue
+        heard = []
+        for k in mine:
+            ref = refs[k]
+            if ref is not None:
+                heard.append(ref)
+                continue
+            if k not in verdicts:
+                verdicts[k] = _why(data, sizes, k, int(senders[k]), ctx)
+            rejects.reject(*verdicts[k], key)
+        out.append((receiver, heard))
+    return out
+
+
+def _why(
+    data: NDArray[np.uint8], sizes: NDArray[np.int64], k: int, sender: int, ctx: Context
+) -> tuple[str, str]:
+    """Why frame k of a delivery was refused: the one-frame reader's reason and detail."""
+    start = int(sizes[:k].sum())
+    raw = data[start : start + int(sizes[k])].tobytes()
+    log = RejectLog("why")
+    if accept(raw, (Beacon, RoundFrame), ctx, log, sender=sender) is not None:
+        return "invalid", "refused by the batch check, accepted alone"  # pragma: no cover
+    reason = next(iter(log.counts))
+    return reason, f"a frame of {sender}"
+
+
+def frames_sent(
+    batch: Batch, mine: set[int], ctx: Context, rejects: RejectLog, key: str
+) -> dict[tuple[int, int], list[tuple[int, bytes]]]:
+    """The frames of a checked Batch of one host's sensors (`mine`), by (tick, round): each
+    (sender, bytes) read and checked at once with the others (`protocol.frame_batch`); one
+    that is refused, not of a sensor of the host, or not of the sender the batch names, is
+    counted under its reason."""
+    ids = batch.get("ids").astype(np.int64)
+    sizes = batch.get("sizes").astype(np.int64)
+    data = batch.get("data")
+    starts = starts_of(sizes)
+    read = read_frames(data, starts, sizes, ctx)
+    ours = np.isin(ids, np.fromiter(mine, dtype=np.int64, count=len(mine)))
+    taken: dict[tuple[int, int], list[tuple[int, bytes]]] = {}
+    refused = np.ones(len(ids), dtype=bool)
+    for where, table in read.tables.values():
+        good = ours[where] & (table.sender == ids[where])
+        refused[where[good]] = False
+        for row in np.flatnonzero(good).tolist():
+            k = int(where[row])
+            slot = (int(table.tick[row]), int(table.round[row]))
+            taken.setdefault(slot, []).append(
+                (int(ids[k]), data[starts[k] : starts[k] + sizes[k]].tobytes())
+            )
+    for k in np.flatnonzero(refused).tolist():
+        sender = int(ids[k])
+        if not ours[k]:
+            rejects.reject("impersonation", f"a frame of {sender}", key)
+            continue
+        raw = data[starts[k] : starts[k] + sizes[k]].tobytes()  # for its reason
+        accept(raw, (Beacon, RoundFrame), ctx, rejects, key=key, sender=sender)
+    return taken

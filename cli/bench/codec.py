@@ -8,7 +8,8 @@ this machine, the work of our own Python (Zenoh's put and delivery aside):
 - encode: the sender's `RoundFrame.encode`;
 - parse and check: a receiver's `read` (the structure, then every value against the swarm);
 - radio: the radio's own work for one frame, as its shell does it: take it out of its host's
-  batch, check it, give it its slot, and its share of building the deliveries it goes out in.
+  batch with the others and check them all (`inbound.frames_sent`), give it its slot, and its
+  share of deciding the round and building the deliveries it goes out in.
 
 Each figure is the best of `repeats` passes over all the frames, which filters out other
 processes' interference on a busy machine more than it flatters.
@@ -27,7 +28,9 @@ from coopsense.broker_sim.lockstep import run_lockstep_inprocess
 from coopsense.broker_sim.radio_model import RadioModel
 from coopsense.protocol.checks import Context
 from coopsense.protocol.codec import decode
-from coopsense.protocol.frames import Batch, RoundFrame, batch, deliveries, read, read_frame
+from coopsense.protocol.frame_batch import delivery_bytes
+from coopsense.protocol.frames import Batch, RoundFrame, batch, read
+from coopsense.protocol.inbound import RejectLog, frames_sent
 from coopsense.protocol.messages import WorldState
 from coopsense.protocol.scenario import Scenario
 from coopsense.protocol.wire import peek
@@ -77,18 +80,25 @@ def _radio_work(
         for slot, frames in slots.items()
     }
 
+    rejects = RejectLog("bench")
+    host_ids = [np.array(h, dtype=np.int64) for h in hosts]
+
     def work() -> None:
         radio = RadioModel(scenario)
         for (tick, round_), sent in batches.items():
             if tick not in radio.positions:
                 radio.on_state(decode(states[tick], WorldState))
-            for data in sent:
-                for sender, raw in read(data, (Batch,), ctx).messages():
-                    frame = read_frame(raw, ctx)
-                    radio.on_frame(sender, frame.tick, frame.round, bytes(raw))
-            to = radio.deliver(tick, round_).to
-            for ids in hosts:
-                deliveries(tick, round_, {r: to[r] for r in ids if r in to})
+            for data, host in zip(sent, hosts, strict=True):
+                got = read(data, (Batch,), ctx)
+                for (t, r), frames in frames_sent(got, set(host), ctx, rejects, "tx").items():
+                    for sender, raw in frames:
+                        radio.on_frame(sender, t, r, raw)
+            decided = radio.deliver(tick, round_)
+            for ids in host_ids:
+                heard = np.isin(decided.dst, ids)
+                receivers = decided.receivers[np.isin(decided.receivers, ids)]
+                dst, src = decided.dst[heard], decided.src[heard]
+                delivery_bytes(tick, round_, receivers, dst, src, decided.frames)
 
     return work
 

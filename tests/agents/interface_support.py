@@ -42,7 +42,7 @@ def equal_in_the_reference(sc: coopsense.Scenario, as_user: Mapping[str, str]) -
 def equal_in_the_nodes(sc: coopsense.Scenario, as_user: Mapping[str, str]) -> None:
     """The same in every node of an in-process lockstep mission; its loss dropped frames."""
     swarm, _, radio = run_lockstep_inprocess(sc, sc.ticks or 0, hosts=2)
-    assert sum(radio.dropped.values()) > 0  # the loss decided something
+    assert int(radio.dropped.sum()) > 0  # the loss decided something
     for nodes in swarm:
         for i in nodes.ids:
             check_sensor(nodes, i, as_user)

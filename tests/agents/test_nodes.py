@@ -11,11 +11,12 @@ import pytest
 
 from coopsense.agents import interface_stream
 from coopsense.agents.fusion import STREAM, VARIANTS
-from coopsense.agents.nodes import Frame, Phase, SensorNodes, SensorState
+from coopsense.agents.nodes import Phase, Said, SensorNodes, SensorState
 from coopsense.agents.stream_books import swarm_mass_error
 from coopsense.agents.stream_rows import StreamRows
 from coopsense.broker_sim.lockstep import run_lockstep_inprocess, swarm_maps
 from coopsense.broker_sim.reference import run_reference
+from coopsense.protocol.frame_table import refs_to
 from coopsense.protocol.frames import Beacon, ControlMsg, RoundFrame, TickMsg, WireMessage
 from coopsense.protocol.scenario import Scenario
 
@@ -58,8 +59,8 @@ class Node:
     def stream(self) -> StreamRows | None:
         return self.nodes.rows.stream
 
-    def _said(self, said: list[tuple[int, list[WireMessage]]]) -> list[WireMessage]:
-        return [m for i, ms in said if i == self.id for m in ms]
+    def _said(self, said: Said) -> list[WireMessage]:
+        return [m for i, m in said.messages() if i == self.id]
 
     def on_tick(self, msg: TickMsg) -> list[WireMessage]:
         return self._said(self.nodes.on_ticks([msg]))
@@ -67,8 +68,11 @@ class Node:
     def skip_tick(self, msg: TickMsg) -> None:
         self.nodes.skip_ticks([msg])
 
-    def on_bundle(self, tick: int, round_: int, frames: list[Frame]) -> list[WireMessage]:
-        return self._said(self.nodes.on_bundles([(self.id, tick, round_, frames)]))
+    def on_bundle(
+        self, tick: int, round_: int, frames: list[Beacon | RoundFrame]
+    ) -> list[WireMessage]:
+        bundle = (self.id, tick, round_, refs_to(frames))
+        return self._said(self.nodes.on_bundles([bundle]))
 
     def on_timeout(self) -> list[WireMessage]:
         return self._said(self.nodes.on_timeouts([self.id]))
@@ -108,9 +112,9 @@ def test_nodes_in_lockstep_equal_the_reference_bit_for_bit(
     swarm, world, radio = run_lockstep_inprocess(sc, sc.ticks or 0, hosts=hosts)
     ref = run_reference(sc, with_loss=True, metrics_every=0)
     assert len(swarm) == hosts
-    assert sum(radio.delivered.values()) > 0
+    assert int(radio.delivered.sum()) > 0
     if loss["model"] != "none":
-        assert sum(radio.dropped.values()) == ref.frames_lost > 0
+        assert int(radio.dropped.sum()) == ref.frames_lost > 0
     assert np.array_equal(np.array(world.trajectory), ref.trajectory)
     assert sum(nodes[i].counts["receivers"] for nodes, i in sensors_of(swarm)) > 0  # links
     emulated = swarm_maps(swarm, sc.sensors.count)
@@ -146,7 +150,7 @@ def test_mass_held_plus_in_flight_equals_mass_injected_across_the_swarm(
 ) -> None:
     sc = small(radio={"loss": loss})
     swarm, _, radio = run_lockstep_inprocess(sc, sc.ticks or 0, hosts=2)
-    assert sum(radio.dropped.values()) > 0
+    assert int(radio.dropped.sum()) > 0
     books, links = swarm_books(swarm)
     assert sum(b["links_died"] for b in books.values()) > 0  # links came and went
     assert sum(b["reclaimed_z"] for b in books.values()) > 0  # and their rest came back

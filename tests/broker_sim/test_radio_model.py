@@ -46,14 +46,14 @@ def test_the_radio_never_delivers_beyond_range_and_misses_no_one_within() -> Non
             assert set(senders) == within
             delivered += len(senders)
     assert delivered > 1000
-    assert sum(radio.dropped.values()) == 0
+    assert int(radio.dropped.sum()) == 0
 
 
 def test_bernoulli_drop_rate_is_as_configured() -> None:
     radio = RadioModel(scenario({"model": "bernoulli", "p": 0.3}))
     for tick in range(40):
         run_round(radio, positions(tick), tick)
-    dropped, delivered = sum(radio.dropped.values()), sum(radio.delivered.values())
+    dropped, delivered = int(radio.dropped.sum()), int(radio.delivered.sum())
     attempts = dropped + delivered
     # binomial sd sqrt(p(1-p)/N) with N ~ 10^4: 5 sd is the tolerance
     assert attempts > 5000
@@ -65,7 +65,7 @@ def test_the_radio_is_reproducible() -> None:
     a, b = RadioModel(sc), RadioModel(sc)
     for tick in range(10):
         assert run_round(a, positions(tick), tick, 1) == run_round(b, positions(tick), tick, 1)
-    assert sum(a.dropped.values()) > 0
+    assert int(a.dropped.sum()) > 0
 
 
 def test_a_frame_before_its_state_is_held_and_a_stale_one_refused() -> None:
@@ -117,7 +117,7 @@ def test_partitions_cut_links_between_groups() -> None:
     radio.partition = {i: i % 2 for i in range(60)}
     for receiver, frames in run_round(radio, positions(1), 0).items():
         assert all(s % 2 == receiver % 2 for s, _ in frames)
-    assert sum(radio.dropped.values()) > 0
+    assert int(radio.dropped.sum()) > 0
 
 
 def test_a_frame_of_a_round_delivered_already_gets_its_sender_the_delivery_again() -> None:

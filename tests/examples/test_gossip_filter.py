@@ -47,7 +47,7 @@ def test_the_in_process_emulator_equals_the_reference_bit_for_bit_under_loss() -
     sc = scenario(ticks=12)
     ref = coopsense.simulate(sc)
     swarm, _, radio = run_lockstep_inprocess(sc, sc.ticks or 0, hosts=2)
-    assert sum(radio.dropped.values()) > 0  # the loss decided something
+    assert int(radio.dropped.sum()) > 0  # the loss decided something
     emulated = swarm_maps(swarm, sc.sensors.count)["Gossip"][0]
     assert np.array_equal(emulated, ref.maps["Gossip"], equal_nan=True)
     assert sum(h[i].counts["frames-in"] for h in swarm for i in h.ids) > 0
