@@ -27,9 +27,22 @@ from numpy.typing import NDArray
 
 from coopsense.protocol import user_arrays
 from coopsense.protocol.checks import Context, Rejected
-from coopsense.protocol.frame_table import Column, FrameTable, expand
+from coopsense.protocol.frame_table import Column, FrameTable
 from coopsense.protocol.frames import Batch, Beacon, Delivery, RoundFrame
-from coopsense.protocol.wire import DEFAULT_LIMITS, FORMAT, MAGIC, Layout, Limits, encode
+from coopsense.protocol.wire import DEFAULT_LIMITS, Layout, Limits, encode
+from coopsense.protocol.wire_kernels import (
+    bad_blocks,
+    bad_floats,
+    bad_floor,
+    bad_ids,
+    bad_subset,
+    gather,
+    parse_directories,
+    parse_headers,
+    scatter,
+    write_entries,
+    write_headers,
+)
 
 AnyArray = NDArray[Any]
 IntArray = NDArray[np.int64]
@@ -82,24 +95,17 @@ def read_frames(
     (the frame kind's check)."""
     m = len(starts)
     kind = np.zeros(m, dtype=np.int64)
-    ok = (sizes >= HEADER.itemsize) & (sizes <= limits.max_bytes)
-    head = np.zeros(m, dtype=HEADER)
-    if ok.any():
-        at = np.flatnonzero(ok)
-        head[at] = data[(starts[at, None] + _AT).reshape(-1)].view(HEADER)
-    kind = head["kind"].astype(np.int64)
-    ok &= (head["magic"] == MAGIC) & (head["format"] == FORMAT) & (head["flags"] == 0)
-    versions = {cls.LAYOUT.kind: cls.LAYOUT.version for cls in KINDS}
-    ok &= np.isin(kind, list(versions))
-    for k, version in versions.items():
-        ok &= (kind != k) | (head["version"] == version)
+    if m:
+        has = np.flatnonzero(sizes >= 4)
+        kind[has] = data[starts[has] + 3]
+    ok = np.zeros(m, dtype=bool)
     tables: dict[int, tuple[IntArray, FrameTable]] = {}
     for cls in KINDS:
-        mine = np.flatnonzero(ok & (kind == cls.LAYOUT.kind))
+        mine = np.flatnonzero(kind == cls.LAYOUT.kind)
         if not len(mine):
             continue
-        passed, table = _read_kind(cls, data, starts[mine], sizes[mine], head[mine], ctx, limits)
-        ok[mine[~passed]] = False
+        passed, table = _read_kind(cls, data, starts[mine], sizes[mine], ctx, limits)
+        ok[mine[passed]] = True
         tables[cls.LAYOUT.kind] = (mine[passed], table)
     return FramesRead(kind, ok, tables)
 
@@ -109,133 +115,52 @@ def _read_kind(
     data: Bytes,
     starts: IntArray,
     sizes: IntArray,
-    head: NDArray[Any],
     ctx: Context,
     limits: Limits,
-) -> tuple[BoolArray, FrameTable]:
-    """Messages of one kind: which pass, and the table of those that do."""
+) -> tuple[IntArray, FrameTable]:
+    """Messages of one kind: which pass (their indices), and the table of those that do."""
     layout = cls.LAYOUT
-    f = len(starts)
-    k = head["k"].astype(np.int64)
-    end = HEADER.itemsize + 8 * k  # where the directory ends, within each message
-    ok = end <= sizes
-    entries, owner = _directory(data, starts, k, ok)
-    row_bytes = _ROW_BYTES[layout.kind][entries["id"]]
-    rows = entries["rows"].astype(np.int64)
-    bad = (row_bytes < 0) | (entries["zero"] != 0) | (rows > limits.max_rows)
-    up = np.ones(len(owner), dtype=bool)
-    up[1:] = (owner[1:] != owner[:-1]) | (entries["id"][1:] > entries["id"][:-1])
-    nbytes = rows * np.maximum(row_bytes, 0)
-    padded = (nbytes + 7) & ~np.int64(7)
-    first = _run_starts(owner)
-    before = np.cumsum(padded) - padded
-    within = before - np.repeat(before[first], np.diff(np.append(first, len(owner))))
-    offset = starts[owner] + end[owner] + within
-    total = end + np.bincount(owner, weights=padded, minlength=f).astype(np.int64)
-    ok &= total == sizes
-    bad |= ~up
-    _mark(ok, owner, bad)
-    _mark(ok, owner, ~_zero_padding(data, offset + nbytes, padded - nbytes))
-    keep = ok[owner]
-    columns = _columns(layout, data, entries["id"][keep], owner[keep], offset[keep], rows[keep],
-                       ok)  # fmt: skip
-    passed = np.flatnonzero(ok)
-    local = np.full(f, -1, dtype=np.int64)
-    local[passed] = np.arange(len(passed))
-    h = head[passed]
-    table = FrameTable(
-        layout,
-        h["ident"].astype(np.int64),
-        h["incarnation"].astype(np.int64),
-        h["tick"].astype(np.int64),
-        h["round"].astype(np.int64),
-        h["degree"].astype(np.int64),
-        columns,
+    head = np.zeros((len(starts), 6), dtype=np.int64)
+    ok = parse_headers(data, starts, sizes, layout.kind, layout.version, limits.max_bytes, head)
+    owner, block, offset, rows = parse_directories(
+        data, starts, sizes, head, ok, _ROW_BYTES[layout.kind], limits.max_rows
     )
+    passed = np.flatnonzero(ok)
+    local = np.cumsum(ok) - 1  # message -> its row in the table
+    columns = _columns(layout, data, block, local[owner], offset, rows, len(passed))
+    h = head[passed]
+    table = FrameTable(layout, h[:, 1], h[:, 2], h[:, 3], h[:, 4], h[:, 5], columns)
     fail = _check(cls, table, ctx)
     if fail.any():
-        ok[passed[fail]] = False
-        table = table.take(np.flatnonzero(~fail))
-    return ok, table
-
-
-def _directory(
-    data: Bytes, starts: IntArray, k: IntArray, ok: BoolArray
-) -> tuple[NDArray[Any], IntArray]:
-    """Every directory entry of the messages that may hold one, and the message of each."""
-    counts = np.where(ok, k, 0)
-    owner = np.repeat(np.arange(len(starts), dtype=np.int64), counts)
-    first = np.cumsum(counts) - counts
-    index = np.arange(len(owner), dtype=np.int64) - np.repeat(first, counts)
-    at = starts[owner] + HEADER.itemsize + 8 * index
-    raw = data[(at[:, None] + _ENTRY_AT).reshape(-1)]
-    return raw.view(ENTRY), owner
-
-
-def _run_starts(owner: IntArray) -> IntArray:
-    if not len(owner):
-        return owner
-    change = np.ones(len(owner), dtype=bool)
-    change[1:] = owner[1:] != owner[:-1]
-    return np.flatnonzero(change)
-
-
-def _mark(ok: BoolArray, owner: IntArray, bad: BoolArray) -> None:
-    """The messages owning a bad entry fail."""
-    if bad.any():
-        ok[owner[bad]] = False
-
-
-def _zero_padding(data: Bytes, at: IntArray, count: IntArray) -> BoolArray:
-    """Whether each run of `count[k]` bytes from at[k] is all zero (a run past the data: no)."""
-    good = np.ones(len(at), dtype=bool)
-    some = np.flatnonzero(count > 0)
-    if not len(some):
-        return good
-    inside = at[some] + count[some] <= len(data)
-    good[some[~inside]] = False
-    some = some[inside]
-    idx = np.repeat(at[some], count[some]) + _ranks(count[some])
-    nonzero = data[idx] != 0
-    good[some[np.repeat(np.arange(len(some)), count[some])[nonzero]]] = False
-    return good
-
-
-def _ranks(counts: IntArray) -> IntArray:
-    """0..c-1 for each count c, end to end."""
-    first = np.cumsum(counts) - counts
-    return np.arange(int(counts.sum()), dtype=np.int64) - np.repeat(first, counts)
+        keep = np.flatnonzero(~fail)
+        return passed[keep], table.take(keep)
+    return passed, table
 
 
 def _columns(
     layout: Layout,
     data: Bytes,
-    block: NDArray[Any],
-    owner: IntArray,
+    block: IntArray,
+    frame: IntArray,
     offset: IntArray,
     rows: IntArray,
-    ok: BoolArray,
+    f: int,
 ) -> dict[str, Column]:
-    """Each block's rows of the accepted messages, end to end, as views where one frame holds
-    them all and copies where several do."""
-    local = np.cumsum(ok) - 1  # message -> its row in the table
-    f = int(ok.sum())
+    """Each block's rows of the accepted frames (`frame[k]`: entry k's row in the table), end
+    to end."""
     out = {}
-    for b in layout.order:
-        mine = np.flatnonzero(block == b.id)
-        if not len(mine):
-            continue
-        counts = np.zeros(f, dtype=np.int64)
-        counts[local[owner[mine]]] = rows[mine]
+    if not len(block):
+        return out
+    order = np.argsort(block, kind="stable")  # by block, each block's frame by frame
+    ids, first = np.unique(block[order], return_index=True)
+    bounds = np.append(first, len(order)).tolist()
+    for j, bid in enumerate(ids.tolist()):
+        b = layout.by_id[bid]
+        mine = order[bounds[j] : bounds[j + 1]]
         starts = np.zeros(f + 1, dtype=np.int64)
-        np.cumsum(counts, out=starts[1:])
-        size = b.row_bytes
-        parts = [
-            data[o : o + r * size] for o, r in zip(offset[mine].tolist(), rows[mine].tolist(),
-                                                   strict=True)
-        ]  # fmt: skip
-        raw = parts[0] if len(parts) == 1 else np.concatenate(parts)
-        values = raw.view(b.np_dtype)
+        starts[frame[mine] + 1] = rows[mine]
+        np.cumsum(starts, out=starts)
+        values = gather(data, offset[mine], rows[mine] * b.row_bytes).view(b.np_dtype)
         out[b.name] = Column(values.reshape(-1, b.width) if b.width > 1 else values, starts)
     return out
 
@@ -244,82 +169,57 @@ def _columns(
 
 
 class _Verdict:
-    """The frames of a table that failed a rule so far."""
+    """The frames of a table that failed a rule so far. A rule on a block no frame carries is
+    one that every frame keeps (its rows are none)."""
 
     def __init__(self, table: FrameTable, ctx: Context) -> None:
         self.table, self.ctx = table, ctx
         self.fail = np.zeros(len(table), dtype=bool)
+        self.present = {n for n, c in table.columns.items() if c.starts[-1]}
 
     def frames(self, bad: BoolArray) -> None:
         self.fail |= bad
 
-    def rows(self, name: str, bad: BoolArray) -> None:
-        """Rows of column `name` that break a rule: their frames fail."""
-        if bad.any():
-            col = self.table.column(name)
-            self.fail[np.searchsorted(col.starts, np.flatnonzero(bad), side="right") - 1] = True
-
-    def counts(self, *names: str) -> IntArray:
-        c = self.table.column(names[0]).counts
-        for name in names[1:]:
-            self.fail |= self.table.column(name).counts != c
-        return c
+    def counts(self, *names: str) -> None:
+        """These blocks have equal rows in every frame."""
+        have = [n for n in names if n in self.present]
+        if not have:
+            return
+        c = self.table.columns[have[0]].counts
+        for name in names:
+            if name != have[0]:
+                self.fail |= self.table.column(name).counts != c
 
     def ids(self, name: str, bound: int, *, strict: bool = True) -> None:
         """In [0, bound), and (`strict`) strictly increasing within each frame."""
-        col = self.table.column(name)
-        v = col.values.astype(np.int64)
-        self.rows(name, (v < 0) | (v >= bound))
-        if strict and len(v) > 1:
-            self.rows(name, _not_up(v, col.starts))
+        if name in self.present:
+            col = self.table.columns[name]
+            self.fail |= bad_ids(col.values.astype(np.int64), col.starts, bound, strict)
 
     def least(self, name: str, low: int) -> None:
-        self.rows(name, _any_in_row(np.asarray(self.table.column(name).values < low)))
+        if name in self.present:
+            col = self.table.columns[name]
+            values = col.values.astype(np.int64).reshape(-1)
+            width = values.size // max(len(col.values), 1)
+            self.fail |= bad_floor(values, col.starts * width, low)
 
-    def finite(self, name: str) -> None:
-        self.rows(name, _any_in_row(~np.isfinite(self.table.column(name).values)))
+    def floats(self, name: str, *, positive: bool = False) -> None:
+        if name in self.present:
+            col = self.table.columns[name]
+            values = np.ascontiguousarray(col.values).reshape(-1)
+            width = values.size // max(len(col.values), 1)
+            self.fail |= bad_floats(values, col.starts * width, positive)
 
-    def in_blocks(self, name: str, sizes: IntArray, sizes_at: IntArray, bound: int) -> None:
-        """Column `name` split, frame by frame, into blocks of `sizes` (the frame's blocks at
-        sizes_at[f]:sizes_at[f + 1]): each size at least 0 and at most the frame's rows, the
-        sizes adding up to them (so no int64 sum can wrap around to them), and the values in
-        [0, bound) and strictly increasing within each block."""
+    def in_blocks(self, name: str, sizes: Column, bound: int, column: int = -1) -> None:
+        """Column `name` split, frame by frame, into blocks of `sizes` (of column `column` of
+        its rows, or its values if -1): each size at least 0 and at most the frame's rows, the
+        sizes adding up to them, the values in [0, bound) and strictly increasing within each
+        block."""
         col = self.table.column(name)
-        rows = col.counts
-        owner = np.repeat(np.arange(len(rows), dtype=np.int64), np.diff(sizes_at))
-        wrong = np.zeros(len(rows), dtype=bool)
-        wrong[owner[(sizes < 0) | (sizes > rows[owner])]] = True
-        total = np.bincount(owner, weights=np.where(wrong[owner], 0, sizes), minlength=len(rows))
-        wrong |= total.astype(np.int64) != rows
-        self.fail |= wrong
-        v = col.values.astype(np.int64)
-        self.rows(name, (v < 0) | (v >= bound))
-        fine = np.flatnonzero(~wrong & (rows > 1))
-        if not len(fine):
-            return
-        _, blocks = expand(sizes_at[fine], np.diff(sizes_at)[fine])
-        _, at = expand(col.starts[fine], rows[fine])
-        starts = np.zeros(len(blocks) + 1, dtype=np.int64)
-        np.cumsum(sizes[blocks], out=starts[1:])
-        bad = _not_up(v[at], starts)
-        if bad.any():
-            marked = np.zeros(len(v), dtype=bool)
-            marked[at[bad]] = True
-            self.rows(name, marked)
-
-
-def _any_in_row(bad: AnyArray) -> BoolArray:
-    """Per row of a 1-D or 2-D verdict: whether any of it is set."""
-    return np.asarray(bad.any(axis=1) if bad.ndim > 1 else bad, dtype=bool)
-
-
-def _not_up(v: IntArray, starts: IntArray) -> BoolArray:
-    """Rows not above the one before them within their run (`starts`: where runs begin)."""
-    bad = np.zeros(len(v), dtype=bool)
-    bad[1:] = v[1:] <= v[:-1]
-    firsts = starts[:-1][starts[:-1] < len(v)]
-    bad[firsts] = False
-    return bad
+        values = sizes.values if column < 0 else sizes.values[:, column]
+        self.fail |= bad_blocks(
+            col.values.astype(np.int64), col.starts, values.astype(np.int64), sizes.starts, bound
+        )
 
 
 def _check(cls: type[Beacon] | type[RoundFrame], table: FrameTable, ctx: Context) -> BoolArray:
@@ -328,13 +228,13 @@ def _check(cls: type[Beacon] | type[RoundFrame], table: FrameTable, ctx: Context
     v = _Verdict(table, ctx)
     v.frames((table.sender < 0) | (table.sender >= ctx.n_sensors))
     for b in cls.LAYOUT.order:
-        if b.np_dtype == np.float64 and b.name in table.columns:
-            v.finite(b.name)
+        if b.np_dtype == np.float64:
+            v.floats(b.name)
     if cls is Beacon:
         _check_beacon(v)
     else:
         _check_round(v)
-    if not table.columns.keys().isdisjoint(user_arrays.BLOCKS):
+    if not v.present.isdisjoint(user_arrays.BLOCKS):
         _check_users(cls, v)
     return v.fail
 
@@ -345,8 +245,7 @@ def _check_beacon(v: _Verdict) -> None:
     v.frames((t.column("q").counts != ctx.dims) | (t.column("p").counts != ctx.dims))
     v.counts("paper.cells", "paper.variances")
     v.ids("paper.cells", ctx.n_cells)
-    var = t.column("paper.variances").values
-    v.rows("paper.variances", ~(var > 0))
+    v.floats("paper.variances", positive=True)
 
 
 def _check_round(v: _Verdict) -> None:
@@ -357,30 +256,33 @@ def _check_round(v: _Verdict) -> None:
     v.ids("stream.cells", c)
     v.counts("stream.to", "stream.to_link")
     v.ids("stream.to", n)
-    link = t.column("stream.to_link").values
-    if len(link):
-        v.rows("stream.to_link", (link[:, 0] < 0) | (link[:, 1] < -1))
+    if "stream.to_link" in v.present:
+        link = t.columns["stream.to_link"]
+        starts = link.starts
+        v.fail |= bad_floor(np.ascontiguousarray(link.values[:, 0]), starts, 0)
+        v.fail |= bad_floor(np.ascontiguousarray(link.values[:, 1]), starts, -1)
     v.counts("stream.from", "stream.from_link")
     v.ids("stream.from", n)
     v.least("stream.from_link", -1)
-    if (
-        t.has("stream.base_to")
-        or t.has("stream.base_sizes")
-        or t.has("stream.base_cells")
-        or t.has("stream.base")
-    ):
-        _check_baselines(v)
-    if any(
-        t.has(f"stream.{k}") for k in ("closed_to", "closed_link", "closed_cells", "closed_rho")
-    ):
+    if not v.present.isdisjoint(_BASE_BLOCKS):
+        v.counts("stream.base_to", "stream.base_sizes")
+        v.ids("stream.base_to", n)
+        v.least("stream.base_sizes", 0)
+        v.in_blocks("stream.base_cells", t.column("stream.base_sizes"), c)
+        v.counts("stream.base_cells", "stream.base")
+        base_to, to = t.column("stream.base_to"), t.column("stream.to")
+        v.fail |= bad_subset(
+            base_to.values.astype(np.int64), base_to.starts, to.values.astype(np.int64), to.starts
+        )
+    if not v.present.isdisjoint(_CLOSED_BLOCKS):
         v.counts("stream.closed_to", "stream.closed_link")
         v.ids("stream.closed_to", n, strict=False)
         v.least("stream.closed_link", 0)
         closed = t.column("stream.closed_link")
-        sizes = (
-            closed.values[:, 1].astype(np.int64) if len(closed.values) else np.zeros(0, np.int64)
-        )
-        v.in_blocks("stream.closed_cells", sizes, closed.starts, c)
+        if len(closed.values):
+            v.in_blocks("stream.closed_cells", closed, c, column=1)
+        else:
+            v.counts("stream.closed_cells", "stream.closed_link")
         v.counts("stream.closed_cells", "stream.closed_rho")
     v.counts("stream.reclaimed_to", "stream.reclaimed_epoch")
     v.ids("stream.reclaimed_to", n, strict=False)
@@ -391,22 +293,12 @@ def _check_round(v: _Verdict) -> None:
     v.counts("ratio.cells", "ratio.state")
 
 
-def _check_baselines(v: _Verdict) -> None:
-    """`RoundFrame._blocks_of` for the baselines, and each one for a receiver of the frame."""
-    t, ctx = v.table, v.ctx
-    v.counts("stream.base_to", "stream.base_sizes")
-    v.ids("stream.base_to", ctx.n_sensors)
-    v.least("stream.base_sizes", 0)
-    sizes = t.column("stream.base_sizes")
-    v.in_blocks("stream.base_cells", sizes.values.astype(np.int64), sizes.starts, ctx.n_cells)
-    v.counts("stream.base_cells", "stream.base")
-    base_to, to = t.column("stream.base_to"), t.column("stream.to")
-    if len(base_to.values):
-        owner = np.repeat(np.arange(len(t), dtype=np.int64), base_to.counts)
-        keys = np.repeat(np.arange(len(t), dtype=np.int64), to.counts) * ctx.n_sensors + to.values
-        want = owner * ctx.n_sensors + base_to.values.astype(np.int64)
-        found = np.isin(want, keys)
-        v.rows("stream.base_to", ~found)
+_BASE_BLOCKS = frozenset(
+    ("stream.base_to", "stream.base_sizes", "stream.base_cells", "stream.base")
+)
+_CLOSED_BLOCKS = frozenset(
+    ("stream.closed_to", "stream.closed_link", "stream.closed_cells", "stream.closed_rho")
+)
 
 
 def _check_users(cls: type[Beacon] | type[RoundFrame], v: _Verdict) -> None:
@@ -428,55 +320,42 @@ def _check_users(cls: type[Beacon] | type[RoundFrame], v: _Verdict) -> None:
 
 def write_frames(table: FrameTable) -> tuple[bytes, IntArray]:
     """The table's frames in the wire format, end to end, and each one's size: the bytes
-    `WireMessage.encode` makes of each (empty blocks left out)."""
+    `WireMessage.encode` makes of each (empty blocks left out); raises ValueError if a header
+    field does not fit its width, as `encode` does."""
     layout = table.layout
     f = len(table)
     blocks = [b for b in layout.order if b.name in table.columns]
-    counts = np.array([table.column(b.name).counts for b in blocks], dtype=np.int64).reshape(
-        len(blocks), f
-    ).T  # fmt: skip
-    present = counts > 0
+    cols = [table.columns[b.name] for b in blocks]
+    counts = np.zeros((f, len(blocks)), dtype=np.int64)
+    for j, c in enumerate(cols):
+        counts[:, j] = c.counts
     row_bytes = np.array([b.row_bytes for b in blocks], dtype=np.int64)
     nbytes = counts * row_bytes
     padded = (nbytes + 7) & ~np.int64(7)
+    present = counts > 0
     k = present.sum(axis=1)
     sizes = HEADER.itemsize + 8 * k + padded.sum(axis=1)
     offsets = np.zeros(f + 1, dtype=np.int64)
     np.cumsum(sizes, out=offsets[1:])
     buf = np.zeros(int(offsets[-1]), dtype=np.uint8)
-    head = np.zeros(f, dtype=HEADER)
-    head["magic"], head["format"], head["kind"] = MAGIC, FORMAT, layout.kind
-    head["version"], head["k"] = layout.version, k
-    for field, values in (
-        ("ident", table.sender), ("incarnation", table.incarnation), ("tick", table.tick),
-        ("round", table.round), ("degree", table.degree),
-    ):  # fmt: skip
-        _fits(field, values)
-        head[field] = values
-    buf[(offsets[:-1, None] + _AT).reshape(-1)] = head.view(np.uint8)
-    frame, which = np.nonzero(present)
-    rank = _ranks(k)
-    entry = np.zeros(len(frame), dtype=ENTRY)
-    entry["id"] = np.array([b.id for b in blocks], dtype=np.int64)[which] if blocks else 0
-    entry["rows"] = counts[frame, which]
-    at = offsets[frame] + HEADER.itemsize + 8 * rank
-    buf[(at[:, None] + _ENTRY_AT).reshape(-1)] = entry.view(np.uint8)
-    data_at = offsets[:-1] + HEADER.itemsize + 8 * k
-    before = np.cumsum(padded, axis=1) - padded
-    for j, b in enumerate(blocks):
-        col = table.column(b.name)
-        raw = np.ascontiguousarray(col.values, dtype=b.np_dtype).view(np.uint8).reshape(-1)
-        src = col.starts * b.row_bytes
-        for g in np.flatnonzero(present[:, j]).tolist():
-            d = int(data_at[g] + before[g, j])
-            buf[d : d + int(nbytes[g, j])] = raw[src[g] : src[g + 1]]
+    fields = np.array([table.sender, table.incarnation, table.tick, table.round, table.degree],
+                      dtype=np.int64).reshape(5, f)  # fmt: skip
+    if not write_headers(buf, offsets, layout.kind, layout.version, k, fields):
+        raise ValueError("id, incarnation and tick must fit in 32 bits, round and degree in 16")
+    frame, which = np.nonzero(present)  # the entries, frame by frame, each's blocks by id
+    rank = np.cumsum(present, axis=1)[frame, which] - 1
+    ids = np.array([b.id for b in blocks], dtype=np.int64)
+    write_entries(
+        buf, offsets[frame] + HEADER.itemsize + 8 * rank, ids[which], counts[frame, which]
+    )
+    block_at = (
+        offsets[:-1, None] + HEADER.itemsize + 8 * k[:, None] + np.cumsum(padded, axis=1) - padded
+    )
+    for j, (b, c) in enumerate(zip(blocks, cols, strict=True)):
+        raw = np.ascontiguousarray(c.values, dtype=b.np_dtype).view(np.uint8).reshape(-1)
+        mine = np.flatnonzero(present[:, j])
+        scatter(buf, block_at[mine, j], raw, c.starts[mine] * b.row_bytes, nbytes[mine, j])
     return buf.tobytes(), sizes
-
-
-def _fits(field: str, values: IntArray) -> None:
-    bits = 16 if field in ("round", "degree") else 32
-    if len(values) and (int(values.min()) < 0 or int(values.max()) >= 1 << bits):
-        raise ValueError(f"{field} must fit in {bits} bits")
 
 
 def cut(data: bytes, sizes: IntArray) -> list[memoryview]:

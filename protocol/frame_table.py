@@ -26,18 +26,22 @@ AnyArray = NDArray[Any]
 IntArray = NDArray[np.int64]
 
 
-@dataclass(frozen=True)
 class Column:
     """One block of every frame of a table: `values` (all frames' rows end to end) and
     `starts` (F + 1 of them: frame k's rows are values[starts[k]:starts[k + 1]])."""
 
-    values: AnyArray
-    starts: IntArray
+    __slots__ = ("_counts", "starts", "values")
+
+    def __init__(self, values: AnyArray, starts: IntArray) -> None:
+        self.values, self.starts = values, starts
+        self._counts: IntArray | None = None
 
     @property
     def counts(self) -> IntArray:
-        """Rows per frame."""
-        return np.diff(self.starts)
+        """Rows per frame (worked out once)."""
+        if self._counts is None:
+            self._counts = np.diff(self.starts)
+        return self._counts
 
     def of(self, k: int) -> AnyArray:
         """Frame k's rows (a view)."""
