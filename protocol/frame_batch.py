@@ -148,7 +148,7 @@ def _columns(
 ) -> dict[str, Column]:
     """Each block's rows of the accepted frames (`frame[k]`: entry k's row in the table), end
     to end."""
-    out = {}
+    out: dict[str, Column] = {}
     if not len(block):
         return out
     order = np.argsort(block, kind="stable")  # by block, each block's frame by frame
