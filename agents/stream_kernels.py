@@ -34,7 +34,9 @@ def _credit(
     rho: FloatArray,
     total: FloatArray,
     credited: FloatArray,
-) -> None:  # pragma: no cover - compiled; its twin in numpy is the oracle's arithmetic
+    mass: FloatArray,
+) -> None:  # pragma: no cover - compiled; the oracle holds it to DESIGN.md §3.4
+    c = mass.shape[1]
     for p in range(len(pair_row)):
         row, slot = pair_row[p], pair_slot[p]
         for q in range(first[p], first[p] + count[p]):
@@ -49,6 +51,12 @@ def _credit(
             total[row, cell, 1] += dz
             credited[row, 0] += dy
             credited[row, 1] += dz
+        if p + 1 == len(pair_row) or pair_row[p + 1] != row:  # the row's last sender: mass +
+            for k in range(c):
+                mass[row, k, 0] = mass[row, k, 0] + total[row, k, 0]
+                mass[row, k, 1] = mass[row, k, 1] + total[row, k, 1]
+                total[row, k, 0] = 0.0
+                total[row, k, 1] = 0.0
 
 
 def credit(
@@ -58,19 +66,177 @@ def credit(
     count: IntArray,
     cells: NDArray[Any],
     sigma: FloatArray,
-    known: BoolArray,
-    rho: FloatArray,
-    total: FloatArray,
-    credited: FloatArray,
+    links: tuple[BoolArray, FloatArray],
+    rows: tuple[FloatArray, FloatArray, FloatArray],
 ) -> None:
-    """For each pair p (rows sorted, each row's senders in id order): credit row pair_row[p]
-    with sigma - rho on the cells[q] its frame carries, q in first[p]..first[p]+count[p]-1, on
-    its link `pair_slot[p]` where the link knows the cell, and set rho to sigma there.
+    """For each pair p (rows ascending, each row's senders in id order): credit row
+    pair_row[p] with sigma - rho on the cells[q] its frame carries, q in
+    first[p]..first[p]+count[p]-1, on its link `pair_slot[p]` where the link knows the cell,
+    and set rho to sigma there; each row's credits are summed per cell from 0 in sender order,
+    then added to its mass (DESIGN.md §3.4).
 
-    `total` (rows, C, 2), zero where not yet credited, gains each (row, cell)'s credits summed
-    from 0 in pair order; `credited` (rows, 2) each row's. `known` and `rho` are the in-links'
-    (slots, C) and (slots, C, 2)."""
+    `links`: the in-links' (known (slots, C), rho (slots, C, 2)); `rows`: (mass (rows, C, 2),
+    a scratch of its shape, zero, and each row's credited (y, z) books)."""
+    known, rho = links
+    mass, total, credited = rows
     _credit(
         pair_row, pair_slot, first, count, np.asarray(cells, dtype=np.int64),
-        np.ascontiguousarray(sigma), known, rho, total, credited,
+        np.ascontiguousarray(sigma), known, rho, total, credited, mass,
+    )  # fmt: skip
+
+
+@njit(cache=True, nogil=True)
+def find_in(
+    values: IntArray, starts: IntArray, frame: IntArray, ident: IntArray
+) -> tuple[IntArray, BoolArray]:  # pragma: no cover - compiled
+    """Where id `ident[k]` is among frame `frame[k]`'s rows of a column of sorted ids
+    (`values`, frame f's at starts[f]:starts[f + 1]), and whether it is there at all."""
+    at = np.zeros(len(frame), dtype=np.int64)
+    found = np.zeros(len(frame), dtype=np.bool_)
+    for k in range(len(frame)):
+        lo, hi = starts[frame[k]], starts[frame[k] + 1]
+        want = ident[k]
+        a, b = lo, hi
+        while a < b:
+            mid = (a + b) // 2
+            if values[mid] < want:
+                a = mid + 1
+            else:
+                b = mid
+        if a < hi and values[a] == want:
+            at[k], found[k] = a, True
+    return at, found
+
+
+@njit(cache=True, nogil=True)
+def take_baselines(
+    row_ids: IntArray,
+    frame: IntArray,
+    slot: IntArray,
+    base_to: IntArray,
+    base_to_starts: IntArray,
+    base_sizes: IntArray,
+    base_cells: IntArray,
+    base_cells_starts: IntArray,
+    base: FloatArray,
+    rho: FloatArray,
+    start: FloatArray,
+    known: BoolArray,
+) -> None:  # pragma: no cover - compiled; the oracle holds it to DESIGN.md §3.5
+    """For each pair k (sensor row_ids[k] heard frame frame[k] on in-link slot[k]): the
+    baselines the frame brings for it start rho on the cells its link did not know."""
+    for k in range(len(frame)):
+        f = frame[k]
+        lo, hi = base_to_starts[f], base_to_starts[f + 1]
+        at = base_cells_starts[f]
+        for r in range(lo, hi):
+            if base_to[r] == row_ids[k]:
+                s = slot[k]
+                for q in range(at, at + base_sizes[r]):
+                    cell = base_cells[q]
+                    if not known[s, cell]:
+                        rho[s, cell, 0], rho[s, cell, 1] = base[q, 0], base[q, 1]
+                        start[s, cell, 0], start[s, cell, 1] = base[q, 0], base[q, 1]
+                        known[s, cell] = True
+                break
+            at += base_sizes[r]
+
+
+@njit(cache=True, nogil=True)
+def _push(
+    rows: IntArray,
+    degree: IntArray,
+    due: int,
+    tolerance: float,
+    seq: int,
+    mass: FloatArray,
+    sigma: FloatArray,
+    last_pushed: FloatArray,
+    changed: IntArray,
+    phase: NDArray[np.int32],
+    newest: IntArray,
+    slots: IntArray,
+    by_row: IntArray,
+    slot_epoch: IntArray,
+    fresh: IntArray,
+    fresh_any: BoolArray,
+    pushed: IntArray,
+    sent: FloatArray,
+) -> None:  # pragma: no cover - compiled; the oracle holds it to DESIGN.md §3.7
+    c = mass.shape[1]
+    for g in range(len(rows)):
+        d = degree[g]
+        if d == 0:
+            continue  # no receivers: it keeps everything
+        row = rows[g]
+        threshold = 0.0
+        if tolerance != 0.0:
+            lo, hi = np.inf, -np.inf
+            for k in range(c):
+                z = mass[row, k, 1]
+                if z > 0:
+                    e = mass[row, k, 0] / z
+                    lo, hi = min(lo, e), max(hi, e)
+            spread = hi - lo
+            threshold = tolerance * (spread if np.isfinite(spread) else 0.0)
+        divisor = 1.0 + d
+        count, sy, sz = 0, 0.0, 0.0
+        for k in range(c):
+            z = mass[row, k, 1]
+            if not z > 0:
+                continue
+            y = mass[row, k, 0]
+            est = y / z
+            if tolerance != 0.0:
+                still = abs(est - last_pushed[row, k]) <= threshold  # never pushed: NaN, moved
+                if still and phase[row, k] != due:
+                    continue
+            share_y, share_z = y / divisor, z / divisor
+            mass[row, k, 0], mass[row, k, 1] = share_y, share_z
+            sigma[row, k, 0] = sigma[row, k, 0] + share_y
+            sigma[row, k, 1] = sigma[row, k, 1] + share_z
+            last_pushed[row, k] = est
+            before = changed[row, k]
+            changed[row, k] = seq
+            count += 1
+            sy += share_y
+            sz += share_z
+            if before < newest[row]:  # first changed since some link's birth: its baseline
+                for s in slots[by_row[g] : by_row[g + 1]]:
+                    if before < slot_epoch[s]:
+                        fresh[s, k] = seq
+                        fresh_any[s] = True
+        pushed[row] += count
+        sent[row, 0] += d * sy
+        sent[row, 1] += d * sz
+
+
+def push(
+    rows: IntArray,
+    degree: IntArray,
+    counter: int,
+    refresh: int,
+    tolerance: float,
+    seq: int,
+    state: tuple[FloatArray, FloatArray, FloatArray, IntArray, NDArray[np.int32], IntArray],
+    links: tuple[IntArray, IntArray, IntArray, IntArray, BoolArray],
+    books: tuple[IntArray, FloatArray],
+) -> None:
+    """The push rule (DESIGN.md §3.7) and the split, for every row of `rows` with receivers
+    (`degree[k]` of them): where it holds mass (z > 0), a cell whose estimate y/z moved by
+    more than `tolerance` times the spread of the row's estimates since its last push (or
+    never pushed), or whose refresh is due (every `refresh` rounds, phase (cell + sensor) mod
+    refresh; the round's `counter`), splits its mass into 1 + |D| shares: one kept, one added
+    to sigma. With tolerance 0 every cell with mass is pushed. A cell first changed since a
+    link's birth is marked fresh on that link (its receiver will need the baseline).
+
+    `state`: (mass, sigma, last_pushed, changed, phase, newest out-link epoch), per row;
+    `links`: (slots of the rows' links, row k's at by_row[k]:by_row[k + 1], their epochs,
+    fresh, fresh_any); `books`: (pushed, sent), per row."""
+    mass, sigma, last_pushed, changed, phase, newest = state
+    slots, by_row, slot_epoch, fresh, fresh_any = links
+    pushed, sent = books
+    _push(
+        rows, degree, (-counter) % refresh, tolerance, seq, mass, sigma, last_pushed, changed,
+        phase, newest, slots, by_row, slot_epoch, fresh, fresh_any, pushed, sent,
     )  # fmt: skip

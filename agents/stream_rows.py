@@ -53,9 +53,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from coopsense.agents.push import push_cells, refresh_phase, round_counter
-from coopsense.agents.stream_kernels import credit
-from coopsense.protocol.frame_table import Column, FrameTable, expand
+from coopsense.agents.push import refresh_phase, round_counter
+from coopsense.agents.stream_kernels import credit, find_in, push, take_baselines
+from coopsense.protocol.frame_table import Column, FrameTable
 from coopsense.protocol.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
@@ -169,17 +169,12 @@ class _Pool:
         self.free += list(range(old, new))
 
 
-def find_in(col: Column, n: int, frame: IntArray, ident: IntArray) -> tuple[IntArray, BoolArray]:
-    """Where id `ident[k]` is in frame `frame[k]`'s rows of the sorted-id column `col` (ids
-    below n), and whether it is there at all."""
-    values = col.values
-    if not len(values) or not len(frame):
+def find_id(col: Column, frame: IntArray, ident: IntArray) -> tuple[IntArray, BoolArray]:
+    """Where id `ident[k]` is in frame `frame[k]`'s rows of the sorted-id column `col`, and
+    whether it is there at all."""
+    if not len(col.values) or not len(frame):
         return np.zeros(len(frame), dtype=np.int64), np.zeros(len(frame), dtype=bool)
-    owner = np.repeat(np.arange(len(col.starts) - 1, dtype=np.int64), col.counts)
-    keys = owner * n + values.astype(np.int64)
-    want = frame * n + ident
-    at = np.minimum(np.searchsorted(keys, want), len(keys) - 1)
-    return at, np.asarray(keys[at] == want, dtype=bool)
+    return find_in(np.asarray(col.values, dtype=np.int64), col.starts, frame, ident)
 
 
 class StreamRows:
@@ -393,54 +388,13 @@ class StreamRows:
         """Split the mass of the cells the push rule picks over each row's receivers (their
         links' `slots`, row k's at by_row[k]:by_row[k + 1]): one share of mass / (1 + |D|)
         kept, one added to sigma."""
-        counter, sel = round_counter(tick, round_, self.rounds), self._sel(rows)
-        push, est = push_cells(
-            self.mass[sel], self.last_pushed[sel], degree > 0, counter, self.phase[sel],
-            self.tolerance, self.refresh,
+        push(
+            rows, degree, round_counter(tick, round_, self.rounds), self.refresh,
+            self.tolerance, seq,
+            (self.mass, self.sigma, self.last_pushed, self.changed, self.phase, self.newest_out),
+            (slots, by_row, self.outs.epoch, self.outs.cells["fresh"], self.outs_fresh_any),
+            (self.counts["pushed"], self.sent),
         )  # fmt: skip
-        who, cells = np.nonzero(push)
-        if not len(who):
-            return
-        flat = rows[who] * self.c + cells
-        mass, sigma = items(self.mass), items(self.sigma)
-        divisor = (1.0 + degree.astype(np.float64))[who]
-        share = pairs(mass.take(flat)) / divisor[:, None]
-        mass[flat] = items(share)
-        sigma[flat] = items(pairs(sigma.take(flat)) + share)
-        self.last_pushed.reshape(-1)[flat] = est[who, cells]
-        changed = self.changed.reshape(-1)
-        before = changed.take(flat)
-        changed[flat] = seq
-        at = starts_of(who, len(rows))
-        has = np.flatnonzero(np.diff(at))
-        self.counts["pushed"][rows[has]] += np.diff(at)[has]
-        sums = np.add.reduceat(share, at[has], axis=0)
-        self.sent[rows[has]] += degree[has, None] * sums
-        self._note_fresh(who, cells, before, seq, self.newest_out[sel], slots, by_row)
-
-    def _note_fresh(
-        self,
-        who: IntArray,
-        cells: IntArray,
-        before: IntArray,
-        seq: int,
-        newest: IntArray,
-        slots: IntArray,
-        by_row: IntArray,
-    ) -> None:
-        """A cell whose last change came before a link's birth changes now for the first time
-        on that link: its receiver will need the baseline there (`fresh`). `newest[k]`: the
-        epoch of group row k's newest link."""
-        maybe = np.flatnonzero(before < newest[who])
-        if not len(maybe):
-            return
-        w = who[maybe]
-        entry, pos = expand(by_row[w], by_row[w + 1] - by_row[w])
-        slot = slots[pos]
-        first = before[maybe][entry] < self.outs.epoch[slot]
-        slot, cell = slot[first], cells[maybe][entry][first]
-        self.outs.cells["fresh"][slot, cell] = seq
-        self.outs_fresh_any[slot] = True
 
     def _heard_columns(self, rows: IntArray, tick: int) -> dict[str, Column]:
         """Per sender heard in the last ACK_TICKS ticks (or that a row holds a link from): the
@@ -579,7 +533,7 @@ class StreamRows:
     ) -> IntArray:
         """What each frame's sender says of the row: the newest frame of the row's it took
         (returned; -1 for none), and how far it is synced on its link from the row."""
-        at, found = find_in(table.column("stream.from"), self.n, pair_frame, me)
+        at, found = find_id(table.column("stream.from"), pair_frame, me)
         link = table.column("stream.from_link").values
         said = link[at] if len(link) else np.full((len(at), 3), -1, dtype=np.int64)
         said = np.where(found[:, None], said, -1)
@@ -617,7 +571,7 @@ class StreamRows:
         me: IntArray,
     ) -> None:
         """Credit sigma - rho on the cells each frame that names its row carries."""
-        at, named = find_in(table.column("stream.to"), self.n, pair_frame, me)
+        at, named = find_id(table.column("stream.to"), pair_frame, me)
         to_link = table.column("stream.to_link").values
         epoch = np.where(named, to_link[at, 0], -1) if len(to_link) else np.full(len(at), -1)
         base = np.where(named, to_link[at, 1], -1) if len(to_link) else np.full(len(at), -1)
@@ -638,17 +592,12 @@ class StreamRows:
         cells = table.column("stream.cells")
         credit(
             row, slot, cells.starts[f], cells.counts[f], cells.values,
-            table.column("stream.sigma").values, self.ins.cells["known"],
-            self.ins.cells["rho"], self._total, self.credited,
+            table.column("stream.sigma").values,
+            links=(self.ins.cells["known"], self.ins.cells["rho"]),
+            rows=(self.mass, self._total, self.credited),
         )  # fmt: skip
         in_sync = self.ins.synced[slot] >= base[ok]
         self.ins.synced[slot[in_sync]] = seq[ok][in_sync]
-        # mass + each row's credits (0.0 where none): the rows credited, in one go
-        runs = np.ones(len(row), dtype=bool)
-        np.not_equal(row[1:], row[:-1], out=runs[1:])
-        touched = row[runs]
-        self.mass[touched] += self._total[touched]
-        self._total[touched] = 0.0
 
     def _open_in(self, row: IntArray, j: IntArray, epoch: IntArray) -> IntArray:
         """New links j -> row of these epochs: rho unknown everywhere, synced just before."""
@@ -693,26 +642,14 @@ class StreamRows:
     ) -> None:
         """Start rho from the baseline on the cells a frame brings one for and the row did not
         know."""
-        at, found = find_in(table.column("stream.base_to"), self.n, f, self.ids[row])
-        if not found.any():
-            return
-        k = np.flatnonzero(found)
-        sizes = table.column("stream.base_sizes")
-        # where each frame's baseline cells start, and each receiver's block within them
-        size = sizes.values.astype(np.int64)
-        block_start = np.zeros(len(size) + 1, dtype=np.int64)
-        np.cumsum(size, out=block_start[1:])
-        base_cells = table.column("stream.base_cells")
-        first = base_cells.starts[f[k]] + block_start[at[k]] - block_start[sizes.starts[f[k]]]
-        entry, pos = expand(first, size[at[k]])
-        link = slot[k][entry]
-        cell = base_cells.values[pos].astype(np.int64)
-        new = ~self.ins.cells["known"][link, cell]
-        link, cell, pos = link[new], cell[new], pos[new]
-        values = table.column("stream.base").values[pos]
-        self.ins.cells["rho"][link, cell] = values
-        self.ins.cells["start"][link, cell] = values
-        self.ins.cells["known"][link, cell] = True
+        to, sizes = table.column("stream.base_to"), table.column("stream.base_sizes")
+        cells = table.column("stream.base_cells")
+        take_baselines(
+            self.ids[row], f, slot, np.asarray(to.values, dtype=np.int64), to.starts,
+            np.asarray(sizes.values, dtype=np.int64), np.asarray(cells.values, dtype=np.int64),
+            cells.starts, np.ascontiguousarray(table.column("stream.base").values),
+            self.ins.cells["rho"], self.ins.cells["start"], self.ins.cells["known"],
+        )  # fmt: skip
 
     def _reclaim(
         self,
