@@ -48,7 +48,8 @@ Procs = Annotated[
     typer.Option(
         "--procs",
         min=1,
-        help="Sensor processes [default: the cores left after the world and the radio].",
+        help="Sensor processes (when not given: the cores left after the world and the radio, "
+        "at least one).",
         show_default=False,
     ),
 ]

@@ -82,8 +82,8 @@ Procs = Annotated[
     typer.Option(
         "--procs",
         min=1,
-        help="Sensor worker processes [default: the cores left after the world and the radio, "
-        "at least 1].",
+        help="Sensor worker processes (when not given: the cores left after the world and the "
+        "radio, at least one).",
         show_default=False,
     ),
 ]
