@@ -14,6 +14,8 @@ value (counted in `model.late`). A world that falls behind starts the next tick 
 counts the overrun; the achieved rate is in the history's `wall_seconds`.
 
 When the mission ends it publishes a final state and answers history queries until stopped.
+From its start to its stop it answers the scenario it runs on world/scenario (`ScenarioReply`),
+so that whoever attaches to the swarm learns it from the swarm.
 """
 
 from __future__ import annotations
@@ -47,7 +49,15 @@ from coopsense.protocol.lifecycle import (
     acknowledge,
     presence,
 )
-from coopsense.protocol.messages import Fault, FaultAck, HistoryReply, WorldState, f64, i32
+from coopsense.protocol.messages import (
+    Fault,
+    FaultAck,
+    HistoryReply,
+    ScenarioReply,
+    WorldState,
+    f64,
+    i32,
+)
 from coopsense.protocol.scenario import Scenario
 
 log = logging.getLogger("coopsense.world")
@@ -69,6 +79,7 @@ class WorldActor:
         self.controls = bus.subscribe(self.keys.control("*"))
         self.alive = bus.watch_liveliness(self.keys.alive("*", "*"))
         self.history_queries = bus.queryable(self.keys.world_history)
+        self.scenario_queries = bus.queryable(self.keys.world_scenario)
         self.faults_in = bus.subscribe(self.keys.fault)
         self.started = time.monotonic()
         self.hosts: dict[str, list[int]] = {}  # live hosts, by name
@@ -85,7 +96,8 @@ class WorldActor:
         self.departures = Departures()  # tokens gone, not yet taken for their parts' going
 
     async def run(self) -> None:
-        async with presence(self.bus, self.keys.alive("world", 0), self._serve_history()):
+        served = (self._serve_history(), self._serve_scenario())
+        async with presence(self.bus, self.keys.alive("world", 0), *served):
             await self._wait_for_swarm()
             started = self.started = time.monotonic()
             realtime = self.scenario.emulator.timing == "realtime"
@@ -120,7 +132,8 @@ class WorldActor:
 
     def stop(self) -> None:
         self.stopped.set()
-        for inbox in (self.controls, self.alive, self.history_queries, self.faults_in):
+        queries = (self.history_queries, self.scenario_queries)
+        for inbox in (self.controls, self.alive, *queries, self.faults_in):
             inbox.close()
 
     def _hosted(self) -> set[int]:
@@ -330,3 +343,11 @@ class WorldActor:
         query: IncomingQuery
         async for query in self.history_queries:
             query.reply(encode(self.history()))
+
+    async def _serve_scenario(self) -> None:
+        said = encode(
+            ScenarioReply(swarm=self.keys.swarm, scenario=self.scenario.model_dump(mode="json"))
+        )
+        query: IncomingQuery
+        async for query in self.scenario_queries:
+            query.reply(said)

@@ -4,6 +4,7 @@
     coopsense/<swarm>/world/control/<host>  a host -> world: its sensors' controls u_i
     coopsense/<swarm>/world/state           world -> radio, watchers: every position (WorldState)
     coopsense/<swarm>/world/history         queryable: the world's record of the mission
+    coopsense/<swarm>/world/scenario        queryable: the scenario the swarm runs
     coopsense/<swarm>/radio/tx/<host>       a host -> radio: its sensors' frames (beacons, rounds)
     coopsense/<swarm>/radio/rx/<host>       radio -> a host: the frames its sensors hear (Delivery)
     coopsense/<swarm>/radio/stats           queryable: the radio's counts
@@ -133,6 +134,11 @@ class Keys:
     @property
     def world_history(self) -> str:
         return f"{self.prefix}/world/history"
+
+    @property
+    def world_scenario(self) -> str:
+        """Where the world answers the scenario it runs (`messages.ScenarioReply`)."""
+        return f"{self.prefix}/world/scenario"
 
     @property
     def radio_stats(self) -> str:

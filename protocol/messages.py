@@ -308,6 +308,17 @@ class Recorded(Message):
     size: NonNegInt
 
 
+class ScenarioReply(Message):
+    """The world -> whoever asks, on world/scenario: the scenario the swarm runs, as its
+    fields (`Scenario.model_dump(mode="json")`: every field, defaults filled in), so that a
+    command attaching to a running swarm (`watch`, `map`, `view`, `fault`) needs no
+    `--scenario` of its own."""
+
+    KIND = 16
+    swarm: Annotated[str, Field(max_length=64)]
+    scenario: dict[str, Any]
+
+
 ALL_MESSAGES: tuple[type[Message], ...] = (
     WorldState,
     ReadingsMsg,
@@ -319,4 +330,5 @@ ALL_MESSAGES: tuple[type[Message], ...] = (
     FaultAck,
     HostStats,
     Recorded,
+    ScenarioReply,
 )

@@ -17,6 +17,7 @@ import typer
 from coopsense.agents.filter_loader import FilterSpecError, check_filters
 from coopsense.cli.commands.gathered import Command, gathered, option
 from coopsense.cli.exits import EXIT_INTERRUPTED, EXIT_USAGE
+from coopsense.cli.mission.attach import Given
 from coopsense.protocol.scenario import Scenario, ScenarioError, load_scenario, parse_scenario
 
 ScenarioFile = Annotated[
@@ -114,6 +115,23 @@ def scenario_options(command: Command) -> Command:
 
     options = [option("scenario", ScenarioFile, None), option("seed", Seed, None)]
     return gathered("sc", options, read)(command)
+
+
+def attach_scenario_options(command: Command) -> Command:
+    """--scenario/-s and --seed for a command that attaches to a running swarm, read into its
+    `given: Given` parameter (`cli.mission.attach`): the swarm says its scenario, and what is
+    given here is only checked against it (a bad file or seed exits 2 naming it, before the
+    command runs)."""
+
+    def read(scenario: Path | None, seed: int | None) -> Given:
+        sc = scenario_from(scenario, seed)
+        said = [f"--scenario {scenario}"] if scenario is not None else []
+        said += [f"--seed {seed}"] if seed is not None else []
+        fields = None if scenario is not None else ("seed",) if seed is not None else ()
+        return Given(sc, " ".join(said), fields)
+
+    options = [option("scenario", ScenarioFile, None), option("seed", Seed, None)]
+    return gathered("given", options, read)(command)
 
 
 def mission_scenario_options(command: Command) -> Command:

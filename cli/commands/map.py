@@ -4,7 +4,8 @@ The file's suffix picks the format. The JSON holds the tick, the variant, the gr
 shape, and the estimate and confidence as rows of the grid (row iy, column ix: the cell at
 x = x_min + ix * hx, y = y_min + iy * hy), with null where the sensor knows nothing. The PNG
 shows the estimate and the confidence over the area, unknown cells grey. The file appears
-whole or not at all: it is written to a temporary file beside it, then renamed.
+whole or not at all: it is written to a temporary file beside it, then renamed. The swarm says
+its scenario (`cli.mission.attach`): no `--scenario` is needed.
 """
 
 from __future__ import annotations
@@ -17,12 +18,13 @@ import typer
 
 from coopsense.agents.fusion import answer_map
 from coopsense.cli.commands.common import (
+    attach_scenario_options,
     fail,
     run_until_signal,
-    scenario_options,
 )
 from coopsense.cli.commands.connection import Connection, connection_options
 from coopsense.cli.exits import EXIT_FAILED, EXIT_INTERRUPTED
+from coopsense.cli.mission.attach import Given
 from coopsense.cli.mission.fetch import FetchError, fetch_map
 from coopsense.cli.mission.snapshot import pick_variant
 from coopsense.cli.reports.map_file import write_map
@@ -33,21 +35,14 @@ from coopsense.protocol.scenario import FILTERS, Scenario
 FORMATS = (".png", ".json")
 
 
-# -- writing ------------------------------------------------------------------------------
-
-
-# -- the command --------------------------------------------------------------------------
-
-
-def _check_request(out: Path, agent: int, timeout: float, scenario: Scenario) -> None:
+def _check_request(out: Path, agent: int, timeout: float) -> None:
     """Refuse, before connecting, what cannot work whatever the swarm says."""
     if out.suffix.lower() not in FORMATS:
         raise fail(f"--out {out}: the file must end in .png or .json")
     if out.is_dir():
         raise fail(f"--out {out} is a folder; name a .png or .json file")
-    n = scenario.sensors.count
-    if not 0 <= agent < n:
-        raise fail(f"--agent {agent}: the swarm has sensors 0 to {n - 1}")
+    if agent < 0:
+        raise fail(f"--agent {agent}: a sensor's id is 0 or more")
     if not timeout > 0:
         raise fail(f"--timeout {timeout:g}: must be a positive number of seconds")
 
@@ -69,23 +64,23 @@ Timeout = Annotated[
 
 
 @connection_options()
-@scenario_options
+@attach_scenario_options
 def map_(
     conn: Connection,
-    sc: Scenario,
+    given: Given,
     agent: Agent,
     out: Out,
     variant: Variant = None,
     timeout: Timeout = 10.0,
 ) -> None:
     """Fetch one sensor's map from a running swarm and write it as PNG or JSON."""
-    _check_request(out, agent, timeout, sc)
+    _check_request(out, agent, timeout)
     name = conn.swarm_name
     conf = conn.bus()
-    got: list[MapReply] = []
+    got: list[tuple[Scenario, MapReply]] = []
 
     async def main(stop: asyncio.Event) -> int:
-        got.append(await fetch_map(conf, name, agent, sc.grid.n_cells, timeout, stop))
+        got.append(await fetch_map(conf, name, agent, given, timeout, stop))
         return 0
 
     try:
@@ -96,7 +91,7 @@ def map_(
         raise fail(str(err), err.code) from None
     if code == EXIT_INTERRUPTED or not got:
         raise fail("interrupted; nothing written", EXIT_INTERRUPTED)
-    reply = got[0]
+    sc, reply = got[0]
     if variant in FILTERS:
         variant = answer_map(variant)
     chosen = variant if variant is not None else pick_variant(sc, reply.variants)

@@ -14,6 +14,9 @@ centre knows, an unknown cell counting as 0, as in `coopsense run`), its disagre
 its map against the mean of all sensors' maps, over the cells it knows), the frames it took in
 and sent, the deliveries to it that the radio dropped, the messages it refused (its stale-*
 and rejected-* counts), and whether its liveliness token is present.
+
+The swarm's world says the scenario it runs (`cli.mission.attach`): no `--scenario` is needed,
+and one given that disagrees with the swarm's is refused naming the field.
 """
 
 from __future__ import annotations
@@ -30,12 +33,13 @@ from rich.live import Live
 from rich.text import Text
 
 from coopsense.cli.commands.common import (
+    attach_scenario_options,
     fail,
     run_until_signal,
-    scenario_options,
 )
 from coopsense.cli.commands.connection import Connection, connection_options
-from coopsense.cli.exits import EXIT_FAILED, EXIT_OK
+from coopsense.cli.exits import EXIT_FAILED, EXIT_OK, EXIT_USAGE
+from coopsense.cli.mission.attach import Given, ScenarioMismatchError, settle, swarm_scenario
 from coopsense.cli.mission.snapshot import Presence, Snapshot, take_snapshot
 from coopsense.cli.reports.tables import fitted
 from coopsense.cli.reports.watch_table import render
@@ -85,7 +89,7 @@ async def _next(
 
 async def watch_swarm(
     config: BusConfig,
-    scenario: Scenario,
+    given: Given,
     swarm: str,
     *,
     interval: float,
@@ -95,10 +99,12 @@ async def watch_swarm(
     stop: asyncio.Event,
     console: Console | None = None,
 ) -> int:
-    """Show the swarm until `stop` (or once); raises SwarmUnreachableError if nothing answers."""
+    """Show the swarm until `stop` (or once); raises SwarmUnreachableError if nothing answers,
+    ScenarioMismatchError if the scenario `given` is not the swarm's."""
     keys = Keys(swarm)
     out = console or Console()
     async with await Bus.open(config) as bus:
+        scenario = settle(given, await swarm_scenario(bus, keys, timeout), swarm)
         presence = Presence(bus, keys)
         snap = await take_snapshot(
             bus, keys, scenario, presence, timeout, settle=min(timeout, SETTLE)
@@ -145,10 +151,10 @@ AsJson = Annotated[
 
 
 @connection_options()
-@scenario_options
+@attach_scenario_options
 def watch(
     conn: Connection,
-    sc: Scenario,
+    given: Given,
     interval: Interval = 1.0,
     timeout: Timeout = 2.0,
     once: Once = False,
@@ -165,7 +171,7 @@ def watch(
     async def main(stop: asyncio.Event) -> int:
         return await watch_swarm(
             conf,
-            sc,
+            given,
             name,
             interval=interval,
             timeout=timeout,
@@ -180,6 +186,8 @@ def watch(
         raise fail(f"cannot reach the swarm: {err}", EXIT_FAILED) from None
     except SwarmUnreachableError as err:
         raise fail(str(err), EXIT_FAILED) from None
+    except ScenarioMismatchError as err:
+        raise fail(str(err), EXIT_USAGE) from None
     raise typer.Exit(code)
 
 

@@ -35,6 +35,7 @@ from coopsense.protocol.messages import (
     RadioStats,
     ReadingsMsg,
     Recorded,
+    ScenarioReply,
     Stop,
     WorldState,
     f64,
@@ -178,6 +179,13 @@ def recorded(d: Draw) -> Recorded:
     return Recorded(path=d.text(), messages=d.integer(0, 2**40), size=d.integer(0, 2**62 - 1))
 
 
+def scenario_reply(d: Draw) -> ScenarioReply:
+    from coopsense.protocol.scenario import Scenario
+
+    sc = Scenario.model_validate({"seed": d.integer(0, 2**40), "sensors": {"count": 7}})
+    return ScenarioReply(swarm=d.text()[:64], scenario=sc.model_dump(mode="json"))
+
+
 MAKERS: dict[type[Message], Callable[[Draw], Message]] = {
     WorldState: world_state,
     ReadingsMsg: readings,
@@ -189,6 +197,7 @@ MAKERS: dict[type[Message], Callable[[Draw], Message]] = {
     FaultAck: fault_ack,
     HostStats: host_stats,
     Recorded: recorded,
+    ScenarioReply: scenario_reply,
 }
 
 

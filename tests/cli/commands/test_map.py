@@ -114,7 +114,7 @@ def test_png_is_a_png(live: LiveSwarm, tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (["--agent", "4", "--out", "x.json"], "--agent 4: the swarm has sensors 0 to 3"),
+        (["--agent", "4", "--out", "x.json"], "--agent 4: swarm mapped has sensors 0-3"),
         (["--agent", "-1", "--out", "x.png"], "--agent -1"),
         (["--agent", "0", "--out", "x.txt"], "must end in .png or .json"),
         (["--agent", "0", "--out", "x"], "must end in .png or .json"),
