@@ -67,9 +67,13 @@ class CoveragePath:
         """The whole path plus the settle ticks."""
         return self.travel_ticks + self.settle_ticks
 
+    def _travelled(self, tick: int) -> float:
+        """The arc length the leader has covered by the start of `tick`."""
+        return min(tick * self.dt * self.speed, self.length)
+
     def leader(self, tick: int) -> tuple[FloatArray, FloatArray]:
         """(q_t, p_t) at the start of a tick, in the scenario's dimension (height 0 in 3-D)."""
-        s = min(tick * self.dt * self.speed, self.length)
+        s = self._travelled(tick)
         # np.searchsorted(arc, s, side="right") - 1, clipped to a segment: bisect on a list
         k = min(max(bisect.bisect_right(self._arc, s) - 1, 0), len(self.seg_len) - 1)
         q2 = self.waypoints[k] + (s - self.arc[k]) * self.seg_dir[k]
@@ -77,6 +81,13 @@ class CoveragePath:
         q, p = np.zeros(self.dims), np.zeros(self.dims)
         q[:2], p[:2] = q2, p2
         return q, p
+
+    def trail(self, tick: int) -> FloatArray:
+        """The path the leader has travelled by the start of `tick`: the waypoints it has
+        passed, then q_t, one row each (2-D; the leader moves straight between waypoints)."""
+        passed = bisect.bisect_right(self._arc, self._travelled(tick))
+        here = self.leader(tick)[0][:2]
+        return np.vstack([self.waypoints[:passed], here[None, :]])
 
 
 def mission_ticks(scenario: Scenario) -> int:

@@ -6,7 +6,7 @@ swarm, and both update them through the same methods, indexed by cell (or sensor
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from typing import Any
 
 import numpy as np
@@ -47,6 +47,15 @@ def scenario_maps(
 def answer_map(filter_name: str) -> str:
     """The map of filter `filter_name` that is the answer: its weighted update, or stream."""
     return STREAM if filter_name == STREAM else f"{filter_name}-weighted"
+
+
+def pick_answer(consensus: ConsensusSpec, available: Sequence[str]) -> str | None:
+    """The answer map of `consensus` if it is among the maps `available`, else the first one
+    (None if there are none)."""
+    default = answer_map(consensus.answer)
+    if default in available:
+        return default
+    return available[0] if available else None
 
 
 def _ratio(num: FloatArray, den: FloatArray) -> FloatArray:

@@ -19,9 +19,12 @@ the key with its host or sensor replaced by `*`):
 - `scenario`: the mission's scenario, once, first;
 - `snapshot/agent/*/map` (not a Zenoh key): the shown sensor's map as it answered at the
   animation's ticks (`cli.mission.animated`), for a replay's animation;
-- `foxglove/sensors`, `foxglove/leader` (foxglove.SceneUpdate, a tick each) and
-  `foxglove/maps/...` (foxglove.Grid, at the end: the truth, the centralized map and every
-  sensor's maps), for Foxglove's 3D panel (`broker_sim.foxglove_view`).
+- `foxglove/sensors`, `foxglove/links`, `foxglove/leader` (foxglove.SceneUpdate, at each world
+  state), `foxglove/maps/shown` (foxglove.Grid: the shown sensor's answer map at each
+  snapshot) and, at the end, the truth, the centralized map and every sensor's maps
+  (`foxglove/maps/...`) and the counters `coopsense watch` shows (`foxglove/counters`, JSON):
+  the channels of the live view (`coopsense view`), made by the same code
+  (`broker_sim.foxglove_view.SwarmScene`).
 
 Nothing said is trusted: a control message that does not decode is counted in `skipped` and
 left out, never raised.
@@ -33,16 +36,16 @@ import json
 from collections.abc import Mapping, Sequence
 from typing import IO, Any
 
-import numpy as np
 from mcap.writer import CompressionType, Writer
 
+from coopsense.agents.fusion import pick_answer
 from coopsense.broker_sim import foxglove_view
-from coopsense.broker_sim.field import cell_centres, field_values
+from coopsense.broker_sim.foxglove_view import Shown, SwarmScene
 from coopsense.protocol.checks import Rejected
 from coopsense.protocol.codec import decode
 from coopsense.protocol.jsonform import schema_of, to_doc
 from coopsense.protocol.keys import KeyError_, Keys
-from coopsense.protocol.messages import ALL_MESSAGES, HistoryReply, MapReply, Message, WorldState
+from coopsense.protocol.messages import ALL_MESSAGES, MapReply, Message, WorldState
 from coopsense.protocol.scenario import Scenario
 
 WIRE_ENCODING = "coopsense-wire"
@@ -102,7 +105,7 @@ class Recorder:
         self.skipped = 0  # control messages that did not decode, left out
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
-        self._tick_times: dict[int, int] = {}  # each tick's world state's time, for the leader
+        self.scene = SwarmScene(scenario)
         schema = json.dumps(Scenario.model_json_schema()).encode()
         sid = self._schema("coopsense.Scenario", "jsonschema", schema)
         topic = self._topic("scenario")
@@ -178,24 +181,20 @@ class Recorder:
 
     def message(self, key: str, msg: Message, time_ns: int) -> None:
         """Record a control-plane message said (or answered) on `key` at `time_ns`, and what
-        Foxglove draws of it: a world state's sensors, a map's grids, a history's leader."""
+        Foxglove draws of it: a world state's sensors, links and leader, a map's grids."""
         family = self.family(key) or key
         cls = type(msg)
         if key not in self._channels:
             sid = self._schema(f"coopsense.{cls.__name__}", "jsonschema", _schema_bytes(cls))
             self._channel(key, "json", sid, family)
         self._write_json(key, to_doc(msg), time_ns)
+        shown: list[Shown] = []
         if isinstance(msg, WorldState):
-            self._tick_times.setdefault(msg.tick, time_ns)
-            scene = foxglove_view.sensors_scene(msg.ids, msg.q, msg.tick, time_ns)
-            self._foxglove("foxglove/sensors", "SceneUpdate", scene, time_ns)
+            shown = self.scene.world(msg, time_ns)
         elif isinstance(msg, MapReply):
-            self._grids(key, msg, time_ns)
-        elif isinstance(msg, HistoryReply):
-            for tick, at in enumerate(msg.leader):
-                when = self._tick_times.get(tick, time_ns)
-                scene = foxglove_view.leader_scene(at, when)
-                self._foxglove("foxglove/leader", "SceneUpdate", scene, when)
+            shown = self._grids(key, family, msg, time_ns)
+        for one in shown:
+            self.foxglove(one, time_ns)
 
     def decision(
         self, tick: int, round_: int, to: Mapping[int, Sequence[int]], time_ns: int
@@ -215,37 +214,40 @@ class Recorder:
         }
         self._write_json(topic, doc, time_ns)
 
-    def _foxglove(
-        self, rest: str, name: str, data: bytes, time_ns: int, family: str | None = None
-    ) -> None:
-        """Write a Foxglove message of schema `foxglove.<name>` on `rest` (its family: `rest`
-        unless said)."""
-        topic = self._topic(rest)
+    def foxglove(self, shown: Shown, time_ns: int) -> None:
+        """Write a Foxglove message (`broker_sim.foxglove_view`) on its topic."""
+        topic = self._topic(shown.topic)
         cid = self._channels.get(topic)
         if cid is None:
-            fs = foxglove_view.schema(name)
+            fs = foxglove_view.schema(shown.schema)
             sid = self._schema(fs.name, fs.encoding, fs.data)
-            cid = self._channel(topic, fs.encoding, sid, family or rest)
-        self._add(cid, data, time_ns)
+            cid = self._channel(topic, fs.encoding, sid, shown.family)
+        self._add(cid, shown.data, time_ns)
 
-    def _grids(self, key: str, msg: MapReply, time_ns: int) -> None:
-        """A map reply's grids: the centre's map (and the truth beside it) at
-        foxglove/maps/centralized, a sensor's at foxglove/maps/<map>/sensor/<i>."""
-        grid = self.scenario.grid
-        centre = key == self.keys.fusion_map
-        if centre:
-            truth = field_values(self.scenario.field, cell_centres(grid))
-            grid_bytes = foxglove_view.map_grid(grid, truth, time_ns)
-            self._foxglove("foxglove/maps/truth", "Grid", grid_bytes, time_ns)
-        for k, variant in enumerate(msg.variants):
-            values = np.where(msg.known[k] > 0, msg.estimate[k], np.nan)
-            if centre:
-                rest = family = "foxglove/maps/centralized"
-            else:  # source: sensor/<i>
-                rest = f"foxglove/maps/{variant}/{msg.source}"
-                family = f"foxglove/maps/{variant}/sensor/*"
-            grid_bytes = foxglove_view.map_grid(grid, values, time_ns)
-            self._foxglove(rest, "Grid", grid_bytes, time_ns, family)
+    def foxglove_json(
+        self, rest: str, json_schema: Mapping[str, Any], doc: Mapping[str, Any], time_ns: int
+    ) -> None:
+        """Write a JSON document of `json_schema` (its title names it) on `rest`."""
+        topic = self._topic(rest)
+        if topic not in self._channels:
+            data = json.dumps(json_schema).encode()
+            sid = self._schema(str(json_schema["title"]), "jsonschema", data)
+            self._channel(topic, "json", sid, rest)
+        self._write_json(topic, doc, time_ns)
+
+    def _grids(self, key: str, family: str, msg: MapReply, time_ns: int) -> list[Shown]:
+        """What a map reply shows: the centre's map (and the truth beside it); a sensor's
+        maps, each on its topic; a snapshot's answer map on foxglove/maps/shown."""
+        if key == self.keys.fusion_map:
+            return [self.scene.truth(time_ns), self.scene.centralized(msg, time_ns)]
+        if family.startswith(SNAPSHOT + "/"):
+            return self.shown(msg, time_ns)
+        return self.scene.sensor_maps(msg, time_ns)
+
+    def shown(self, msg: MapReply, time_ns: int) -> list[Shown]:
+        """What foxglove/maps/shown shows of a sensor's reply: its answer map."""
+        answer = pick_answer(self.scenario.consensus, msg.variants)
+        return [] if answer is None else [self.scene.shown(msg, answer, time_ns)]
 
     def finish(self) -> None:
         """Write the summary and the footer: the recording is whole."""

@@ -56,6 +56,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "coopsense.cli.commands.map",
         "Fetch one sensor's map from a running swarm and write it as PNG or JSON.",
     ),
+    "view": (
+        "coopsense.cli.commands.view",
+        "Serve a running swarm to Foxglove, live: sensors, links, leader, maps, counters.",
+    ),
     "fault": ("coopsense.cli.commands.fault", "Inject a fault into a running swarm."),
     "replay": (
         "coopsense.cli.commands.recordings",

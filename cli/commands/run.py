@@ -8,10 +8,12 @@ worker processes. Exit codes: 0 done, 1 a part failed, 2 bad input, 130 interrup
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import time
+from collections.abc import Callable, Coroutine, Iterator
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 import typer
 from rich.console import Console
@@ -86,6 +88,14 @@ Record = Annotated[
     ),
 ]
 Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar or table.")]
+View = Annotated[
+    bool,
+    typer.Option(
+        "--view", help="Serve the mission to Foxglove as it runs (as `coopsense view` does)."
+    ),
+]
+ViewHost = Annotated[str, typer.Option("--view-host", help="--view: the address to listen on.")]
+ViewPort = Annotated[int, typer.Option("--view-port", help="--view: its port (0: a free one).")]
 
 
 @connection_options(only=("listen", "swarm"))
@@ -110,6 +120,9 @@ def run(
     quiet: Quiet = False,
     animation: Animation = True,
     record: Record = None,
+    view: View = False,
+    view_host: ViewHost = "127.0.0.1",
+    view_port: ViewPort = 8765,
 ) -> None:
     """Run the mission over Zenoh: router, world, radio, fusion centre and sensors."""
     model = loss_model or ("bernoulli" if loss is not None else None)
@@ -141,9 +154,19 @@ def run(
     endpoints = conn.bus(mode="router").listen
     started = time.monotonic()
     snapshots = animation_ticks(sc) if animation else []
-    result = _run_with_progress(
-        sc, name, endpoints, procs, snapshots, quiet=quiet, as_json=as_json, record=record
-    )
+    viewer = _viewer(sc, name, view_host, view_port, quiet=quiet or as_json) if view else _none()
+    with viewer as beside:
+        result = _run_with_progress(
+            sc,
+            name,
+            endpoints,
+            procs,
+            snapshots,
+            quiet=quiet,
+            as_json=as_json,
+            record=record,
+            beside=beside,
+        )
     report = write_outputs(result, out, started, animation=animation)
     if as_json:
         typer.echo(json.dumps(report, indent=2, allow_nan=False))
@@ -161,11 +184,12 @@ def _run_with_progress(
     quiet: bool,
     as_json: bool,
     record: Path | None = None,
+    beside: Beside | None = None,
 ) -> EmulatorResult:
     """Run the mission of `run` under a progress bar (none when `quiet` or `as_json`), taking
     every sensor's maps at `snapshot_ticks`, saying on stderr where the router listens (unless
-    `quiet`), recording it into `record` (None: not recorded); exits 1 when it fails, 130 when
-    it is interrupted."""
+    `quiet`), recording it into `record` (None: not recorded), running `beside` (a viewer)
+    beside it; exits 1 when it fails, 130 when it is interrupted."""
     with ProgressBar("mission", quiet=quiet or as_json) as bar:
 
         def announce(endpoint: str) -> None:
@@ -187,6 +211,7 @@ def _run_with_progress(
                 stop=stop,
                 snapshot_ticks=snapshot_ticks,
                 record=record,
+                during=beside,
             )
             holder.append(await run)
             return 0
@@ -201,6 +226,46 @@ def _run_with_progress(
     if code == EXIT_INTERRUPTED or not holder:
         raise fail("interrupted; every worker was stopped", EXIT_INTERRUPTED)
     return holder[0]
+
+
+Beside = Callable[[str, Any], Coroutine[Any, Any, None]]
+
+
+@contextlib.contextmanager
+def _none() -> Iterator[None]:
+    yield None
+
+
+@contextlib.contextmanager
+def _viewer(sc: Scenario, swarm: str, host: str, port: int, *, quiet: bool) -> Iterator[Beside]:
+    """`--view`: the Foxglove server, listening before the mission starts (a port in use exits
+    1 naming it, and nothing runs), and what serves the swarm beside the mission."""
+    from coopsense.cli.commands.view import check_listen  # noqa: PLC0415 - foxglove, lazily
+    from coopsense.cli.mission.view import (  # noqa: PLC0415
+        ViewError,
+        ViewOptions,
+        open_view,
+        serve_beside,
+    )
+    from coopsense.protocol.keys import Keys  # noqa: PLC0415
+
+    flags = ("--view-host", "--view-port")
+    check_listen(host, port, flags)
+    keys, options = Keys(swarm), ViewOptions()
+    try:
+        served = open_view(host, port, keys, sc, options, flags)
+    except ViewError as err:
+        raise fail(str(err), err.code) from None
+    if not quiet:
+        typer.echo(f"coopsense: serving the mission to Foxglove at {served.url}", err=True)
+
+    async def beside(reach: str, _plan: Any) -> None:
+        await serve_beside(reach, keys, sc, served, options)
+
+    try:
+        yield beside
+    finally:
+        served.close()
 
 
 def register(app: typer.Typer) -> None:

@@ -460,18 +460,18 @@ async def run_emulated(
 ) -> EmulatorResult:
     """Run the mission over Zenoh in worker processes; raises MissionFailedError on failure.
 
-    `faults` are injected as the mission runs, each shortly before its `at_tick` (None: at
-    the start); `snapshot_ticks` are the ticks at which every sensor's maps are taken;
-    `during(endpoint, plan)` runs beside the mission (a test's traffic, say) and is cancelled
-    at its end. With `secure` the router listens on TLS only (a certificate authority made for
-    the run), requires a user and password of every session and enforces `protocol.access`'s
-    rules (the plan, with the settings a client needs, is handed to `during`). The router
-    listens on `listen` (a free loopback port if empty; the workers connect to the first) and
-    `on_router(endpoint)` is told where, before the mission starts. A sensor batch that dies
-    is started again within the restart `intensity` (`cli.mission.supervisor`); any other worker
-    that dies fails the mission. With `record` (an absolute .mcap path) the world worker records
-    the mission there (`cli.mission.recording`), and the parts are stopped only once the
-    recording is whole.
+    `faults` are injected as the mission runs, each shortly before its `at_tick` (None: at the
+    start); `snapshot_ticks` are the ticks at which every sensor's maps are taken;
+    `during(endpoint, plan)` runs beside the mission (a test's traffic, `run --view`'s viewer)
+    and is cancelled at its end. With `secure` the router listens on TLS only (a certificate
+    authority made for the run), requires a user and password of every session and enforces
+    `protocol.access`'s rules (the plan, with the settings a client needs, is handed to
+    `during`). The router listens on `listen` (a free loopback port if empty; the workers
+    connect to the first) and `on_router(endpoint)` is told where, before the mission starts. A
+    sensor batch that dies is started again within the restart `intensity`
+    (`cli.mission.supervisor`); any other worker that dies fails the mission. With `record` (an
+    absolute .mcap path) the world worker records the mission there (`cli.mission.recording`),
+    and the parts are stopped only once the recording is whole.
     """
     stop = stop or asyncio.Event()
     keys = Keys(swarm)

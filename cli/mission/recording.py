@@ -5,7 +5,8 @@ sends (the hosts' ticks, controls and frames, the world's states and readings, f
 acknowledgements, stop), hears the radio's delivery decisions from the radio actor of its
 own process, asks the shown sensor for its map at the animation's ticks
 (`cli.mission.animated`) as `coopsense run` does, and at the mission's end asks the parts what a
-replay needs (`orchestrate.gather`) and records their replies too; then it closes the file and
+replay needs (`orchestrate.gather`) and records their replies too, with the counters `watch`
+would show of them; then it closes the file and
 says so on `record/done` (`messages.Recorded`), so that whoever stops the swarm can wait for a
 whole recording. What it writes, and how, is `broker_sim.recorder` (sans-IO).
 """
@@ -19,11 +20,20 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
+from coopsense.broker_sim.foxglove_view import COUNTERS
 from coopsense.broker_sim.radio import RadioActor
 from coopsense.broker_sim.recorder import Recorder, snapshot_topic
 from coopsense.cli.mission.animated import SHOWN_SENSOR, animation_ticks
-from coopsense.cli.mission.orchestrate import final_state, gather
+from coopsense.cli.mission.orchestrate import Ending, final_state, gather
 from coopsense.cli.mission.processes import world_at
+from coopsense.cli.mission.snapshot import (
+    Replies,
+    ShownMap,
+    build_snapshot,
+    expected_tokens,
+    pick_variant,
+    snapshot_schema,
+)
 from coopsense.cli.mission.supervisor import MissionFailedError
 from coopsense.protocol.bus import Bus, BusError, InboxClosed
 from coopsense.protocol.checks import Rejected
@@ -146,6 +156,7 @@ class RecordingPart:
         now = time.time_ns()
         for key, msg in ending.messages(self.keys):
             self.recorder.message(key, msg, now)
+        self._record_counters(ending, now)
         messages = self.recorder.messages
         self._close()
         size = self.path.stat().st_size
@@ -153,6 +164,24 @@ class RecordingPart:
             self.keys.recorded, encode(Recorded(path=str(self.path), messages=messages, size=size))
         )
         log.info("recorded %d messages, %d bytes, in %s", messages, size, self.path)
+
+    def _record_counters(self, ending: Ending, time_ns: int) -> None:
+        """The end as the live view shows it: the shown sensor's final map, and what `watch`
+        would show (foxglove/counters)."""
+        if self.recorder is None:
+            return
+        replies = Replies(maps=dict(ending.maps), fusion=ending.fusion, radio=ending.radio)
+        present = expected_tokens(0) | {f"sensor/{i}" for i in ending.maps}
+        snap = build_snapshot(self.scenario, self.keys.swarm, replies, present)
+        shown = None
+        reply = ending.maps.get(SHOWN_SENSOR)
+        if reply is not None:
+            for one in self.recorder.shown(reply, time_ns):
+                self.recorder.foxglove(one, time_ns)
+            answer = pick_variant(self.scenario, reply.variants)
+            shown = ShownMap(SHOWN_SENSOR, answer, reply.tick) if answer is not None else None
+        doc = snap.to_json(shown)
+        self.recorder.foxglove_json(COUNTERS, snapshot_schema(), doc, time_ns)
 
     def _close(self) -> None:
         recorder, self.recorder = self.recorder, None

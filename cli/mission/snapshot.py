@@ -14,12 +14,14 @@ import asyncio
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
+from functools import cache
 from typing import Any, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
+from pydantic import TypeAdapter
 
-from coopsense.agents.fusion import answer_map
+from coopsense.agents.fusion import pick_answer
 from coopsense.broker_sim import metrics
 from coopsense.protocol.bus import Bus, InboxClosed, LivelinessEvent, QueryError, Received
 from coopsense.protocol.checks import Rejected
@@ -60,10 +62,7 @@ def check_map(reply: MapReply, n_cells: int) -> str | None:
 def pick_variant(scenario: Scenario, available: Sequence[str]) -> str | None:
     """The scenario's answer map (`agents.fusion.answer_map`), else the first one a sensor
     has."""
-    default = answer_map(scenario.consensus.answer)
-    if default in available:
-        return default
-    return available[0] if available else None
+    return pick_answer(scenario.consensus, available)
 
 
 def map_of(reply: MapReply, variant: str) -> tuple[FloatArray, FloatArray]:
@@ -238,8 +237,10 @@ class Snapshot:
             or any(r.alive or r.tick is not None for r in self.rows)
         )
 
-    def to_json(self) -> dict[str, Any]:
-        return {
+    def to_json(self, shown: ShownMap | None = None) -> dict[str, Any]:
+        """The snapshot as a JSON document (`snapshot_schema`), with which sensor's map is
+        shown beside it if one is."""
+        doc = {
             "swarm": self.swarm,
             "n": self.n,
             "variant": self.variant,
@@ -248,6 +249,69 @@ class Snapshot:
             "malformed": dict(self.malformed),
             "sensors": [asdict(r) for r in self.rows],
         }
+        if shown is not None:
+            doc["shown"] = asdict(shown)
+        return doc
+
+
+@dataclass(frozen=True)
+class ShownMap:
+    """Which map a view shows of one sensor (`foxglove/maps/shown`): the sensor, the map, and
+    the tick its reply was of (None: no reply yet)."""
+
+    sensor: int
+    variant: str
+    tick: int | None
+
+
+def _counts() -> dict[str, Any]:
+    return {"type": "object", "additionalProperties": {"type": "integer"}}
+
+
+def _maybe(kind: str) -> dict[str, Any]:
+    return {"type": [kind, "null"]}
+
+
+@cache
+def snapshot_schema() -> dict[str, Any]:
+    """The JSON Schema of `Snapshot.to_json`'s document (what `watch --json` prints a line of,
+    and the live view's and a recording's `foxglove/counters` carry, with `shown` beside it:
+    which sensor's map `foxglove/maps/shown` holds, and of which tick)."""
+    row = TypeAdapter(SensorRow).json_schema()
+    row.pop("title", None)
+    shown = {
+        "type": "object",
+        "properties": {
+            "sensor": {"type": "integer"},
+            "variant": {"type": "string"},
+            "tick": _maybe("integer"),
+        },
+        "required": ["sensor", "variant", "tick"],
+    }
+    properties: dict[str, Any] = {
+        "swarm": {"type": "string"},
+        "n": {"type": "integer", "minimum": 0},
+        "variant": _maybe("string"),
+        "parts": {"type": "object", "additionalProperties": {"type": "boolean"}},
+        "fusion": {
+            "type": "object",
+            "properties": {"tick": _maybe("integer"), "known_cells": _maybe("integer")},
+            "required": ["tick", "known_cells"],
+        },
+        "malformed": _counts(),
+        "sensors": {"type": "array", "items": row},
+        "shown": shown,
+    }
+    return {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": "coopsense.WatchSnapshot",
+        "description": "what coopsense watch shows of a swarm: per sensor its tick, neighbours, "
+        "map error, frames, drops, alive or gone",
+        "type": "object",
+        "properties": properties,
+        "required": [p for p in properties if p != "shown"],
+        "additionalProperties": False,
+    }
 
 
 def _rmse(a: FloatArray, b: FloatArray, mask: NDArray[np.bool_]) -> float | None:

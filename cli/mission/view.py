@@ -1,0 +1,395 @@
+"""`coopsense view` (and `coopsense run --view`): a running swarm served live to Foxglove, over
+the Foxglove SDK's WebSocket server.
+
+It reads what `coopsense watch` reads and nothing else: the world's states as they are
+published (world/state, which the world sends every tick whoever listens), and, every
+`interval` seconds, the maps and counts that `watch` queries. Each Foxglove channel is fed only
+while a client is subscribed to it (`Channel.has_sinks`), and a query is made only for the
+channels that need it: a viewer with no client, or whose client subscribes to nothing, asks the
+swarm nothing at all, and one that shows only the centralized map asks only the fusion centre.
+
+The channels are a recording's (`broker_sim.foxglove_view`, whose `SwarmScene` makes the
+messages for both): `foxglove/sensors`, `foxglove/links`, `foxglove/leader` at every world
+state; `foxglove/maps/truth`, `foxglove/maps/centralized`, `foxglove/maps/shown` (the chosen
+sensor's map) and `foxglove/counters` (watch's snapshot, `cli.mission.snapshot`) every
+interval; with `every_sensor`, each sensor's maps on `foxglove/maps/<map>/sensor/<i>` too. The
+shown sensor and map are chosen by `ViewOptions` and can be changed from Foxglove's Parameters
+panel (parameters `agent` and `variant`).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import foxglove
+from foxglove import Channel, Context, Parameter, Schema
+from foxglove.websocket import Capability, Client, ServerListener, WebSocketServer
+
+from coopsense.agents.fusion import scenario_maps
+from coopsense.broker_sim import foxglove_view as fv
+from coopsense.broker_sim.foxglove_view import Shown, SwarmScene
+from coopsense.cli.mission.snapshot import (
+    Presence,
+    Replies,
+    ShownMap,
+    build_snapshot,
+    parse_map,
+    pick_variant,
+    query_swarm,
+    snapshot_schema,
+)
+from coopsense.protocol.bus import Bus, BusConfig, InboxClosed, QueryError
+from coopsense.protocol.checks import Context as SwarmContext
+from coopsense.protocol.inbound import RejectLog, accept
+from coopsense.protocol.keys import Keys
+from coopsense.protocol.messages import MapReply, WorldState
+from coopsense.protocol.scenario import Scenario
+
+DEFAULT_HOST, DEFAULT_PORT = "127.0.0.1", 8765  # Foxglove's own default connection
+_FIXED = (
+    (fv.SENSORS, fv.SCENE),
+    (fv.LINKS, fv.SCENE),
+    (fv.LEADER, fv.SCENE),
+    (fv.TRUTH, fv.GRID),
+    (fv.CENTRALIZED, fv.GRID),
+    (fv.SHOWN, fv.GRID),
+)
+
+
+class ViewError(RuntimeError):
+    """The viewer cannot serve: the message names the option to change; `code` is the exit
+    code (1: it cannot listen; 2: a choice the swarm cannot meet)."""
+
+    def __init__(self, message: str, code: int = 1) -> None:
+        super().__init__(message)
+        self.code = code
+
+
+@dataclass(frozen=True)
+class ViewOptions:
+    """How a viewer serves: `interval` s between map fetches, each query bounded by `timeout`
+    s; `agent`'s map `variant` (None: the scenario's answer) on foxglove/maps/shown; with
+    `every_sensor`, every sensor's maps on channels of their own."""
+
+    interval: float = 1.0
+    timeout: float = 2.0
+    agent: int = 0
+    variant: str | None = None
+    every_sensor: bool = False
+
+
+class Choice(ServerListener):
+    """The shown sensor and map, as Foxglove's Parameters panel sees and sets them (its calls
+    come from the server's own threads: each is one attribute read or write). The
+    parameters the SDK's listener protocol passes that are not used here are `client` and
+    `request_id`."""
+
+    def __init__(self, scenario: Scenario, agent: int, variant: str | None) -> None:
+        self.n = scenario.sensors.count
+        self.maps = scenario_maps(scenario.consensus)
+        self.agent, self.variant = agent, variant
+
+    def parameters(self) -> list[Parameter]:
+        return [
+            Parameter("agent", value=self.agent),
+            Parameter("variant", value=self.variant or ""),
+        ]
+
+    def on_get_parameters(
+        self,
+        client: Client,  # noqa: ARG002
+        param_names: list[str],
+        request_id: str | None = None,  # noqa: ARG002
+    ) -> list[Parameter]:
+        return [p for p in self.parameters() if not param_names or p.name in param_names]
+
+    def on_set_parameters(
+        self,
+        client: Client,  # noqa: ARG002
+        parameters: list[Parameter],
+        request_id: str | None = None,  # noqa: ARG002
+    ) -> list[Parameter]:
+        """A sensor the swarm has and a map its sensors hold are taken; anything else is
+        left as it was (the answer says what holds)."""
+        for p in parameters:
+            value = p.get_value()
+            if p.name == "agent" and isinstance(value, int | float) and value in range(self.n):
+                self.agent = int(value)
+            elif p.name == "variant" and isinstance(value, str) and value in ("", *self.maps):
+                self.variant = value or None
+        return self.parameters()
+
+
+class Channels:
+    """The Foxglove channels of one swarm on `context`, and what is subscribed to them."""
+
+    def __init__(self, context: Context, keys: Keys, scenario: Scenario, *, every: bool) -> None:
+        def channel(rest: str, schema_name: str) -> Channel:
+            fs = fv.schema(schema_name)
+            made = Schema(name=fs.name, encoding=fs.encoding, data=fs.data)
+            topic = f"{keys.prefix}/{rest}"
+            return Channel(topic, schema=made, message_encoding=fs.encoding, context=context)
+
+        self.by_topic = {rest: channel(rest, kind) for rest, kind in _FIXED}
+        self.counters = Channel(
+            f"{keys.prefix}/{fv.COUNTERS}", schema=snapshot_schema(), context=context
+        )
+        self.sensors: list[str] = []
+        if every:
+            for variant in scenario_maps(scenario.consensus):
+                for i in range(scenario.sensors.count):
+                    rest = fv.sensor_map(variant, i)
+                    self.by_topic[rest] = channel(rest, fv.GRID)
+                    self.sensors.append(rest)
+
+    def wanted(self, rest: str) -> bool:
+        return self.by_topic[rest].has_sinks()
+
+    def any_sensor_wanted(self) -> bool:
+        return any(self.wanted(rest) for rest in self.sensors)
+
+    def log(self, shown: Shown, time_ns: int) -> None:
+        chan = self.by_topic.get(shown.topic)
+        if chan is not None and chan.has_sinks():
+            chan.log(shown.data, log_time=time_ns)
+
+    def close(self) -> None:
+        for chan in (*self.by_topic.values(), self.counters):
+            chan.close()
+
+
+Flags = tuple[str, str]  # the options a host and a port were given with, for errors
+FLAGS: Flags = ("--host", "--port")
+
+
+def start_server(
+    host: str, port: int, swarm: str, choice: Choice, context: Context, flags: Flags = FLAGS
+) -> WebSocketServer:
+    """The SDK's WebSocket server on `host`:`port` (0: a free port), offering the Parameters
+    capability; raises ViewError naming the port (as its option `flags` say) when it cannot
+    listen."""
+    try:
+        return foxglove.start_server(
+            name=f"coopsense swarm {swarm}",
+            host=host,
+            port=port,
+            capabilities=[Capability.Parameters],
+            server_listener=choice,
+            context=context,
+        )
+    except RuntimeError as err:
+        why = str(err).removeprefix("FoxgloveError: ")
+        if "in use" in why:
+            raise ViewError(
+                f"{flags[1]} {port}: {host}:{port} is in use (another viewer, or a Foxglove "
+                "bridge?); choose another port"
+            ) from None
+        said = f"{flags[0]} {host} {flags[1]} {port}"
+        raise ViewError(f"{said}: cannot listen there ({why})") from None
+
+
+@dataclass
+class Served:
+    """A viewer's server, its channels and the shown map's choice (`open_view`); the SDK's
+    context that binds them is held here, for the server keeps no reference of its own (a
+    context dropped leaves a server that advertises nothing)."""
+
+    server: WebSocketServer
+    channels: Channels
+    choice: Choice
+    context: Context
+    host: str = DEFAULT_HOST
+
+    @property
+    def url(self) -> str:
+        return f"ws://{self.host}:{self.server.port}"
+
+    def close(self) -> None:
+        self.channels.close()
+        self.server.stop()
+
+
+def open_view(
+    host: str,
+    port: int,
+    keys: Keys,
+    scenario: Scenario,
+    options: ViewOptions,
+    flags: Flags = FLAGS,
+) -> Served:
+    """The server listening on `host`:`port` with the swarm's channels on a context of their
+    own (ViewError, naming the options `flags`, when it cannot listen)."""
+    context = Context()
+    choice = Choice(scenario, options.agent, options.variant)
+    server = start_server(host, port, keys.swarm, choice, context, flags)
+    channels = Channels(context, keys, scenario, every=options.every_sensor)
+    return Served(server, channels, choice, context, host)
+
+
+async def serve(
+    bus: Bus,
+    keys: Keys,
+    scenario: Scenario,
+    served: Served,
+    options: ViewOptions,
+    stop: asyncio.Event,
+) -> None:
+    """Serve the swarm on `served` until `stop` is set (or the task is cancelled)."""
+    await LiveView(bus, keys, scenario, served.channels, served.choice, options).run(stop)
+
+
+async def serve_beside(
+    reach: str, keys: Keys, scenario: Scenario, served: Served, options: ViewOptions
+) -> None:
+    """Serve the swarm reached at the endpoint `reach` until cancelled (`coopsense run
+    --view`, beside its mission)."""
+    async with await Bus.open(BusConfig(mode="client", connect=[reach])) as bus:
+        await serve(bus, keys, scenario, served, options, asyncio.Event())
+
+
+async def _one_map(bus: Bus, selector: str, n_cells: int, timeout: float) -> MapReply | None:  # noqa: ASYNC109
+    """The first reply on `selector` that is a map of `n_cells` cells (None: none in time)."""
+    try:
+        items = await bus.get(selector, timeout=timeout)
+    except QueryError as err:
+        items = err.replies
+    for item in items:
+        reply = parse_map(item.payload, n_cells)
+        if not isinstance(reply, str):
+            return reply
+    return None
+
+
+class LiveView:
+    """Serves the swarm `keys` names, of `scenario`, read through `bus`, on `channels`."""
+
+    def __init__(
+        self,
+        bus: Bus,
+        keys: Keys,
+        scenario: Scenario,
+        channels: Channels,
+        choice: Choice,
+        options: ViewOptions,
+    ) -> None:
+        self.bus, self.keys, self.scenario = bus, keys, scenario
+        self.channels, self.choice, self.options = channels, choice, options
+        self.scene = SwarmScene(scenario)
+        self.swarm_ctx = SwarmContext(
+            scenario.sensors.count, scenario.grid.n_cells, scenario.sensors.dims
+        )
+        self.rejects = RejectLog("view")
+        self.states = bus.subscribe(keys.world_state, maxlen=64)
+        self.presence = Presence(bus, keys)
+        self.queries = 0  # rounds of queries made
+
+    async def run(self, stop: asyncio.Event) -> None:
+        """Serve until `stop` is set."""
+        tasks = [asyncio.create_task(self._follow()), asyncio.create_task(self._fetch(stop))]
+        try:
+            await stop.wait()
+        finally:
+            self.states.close()
+            self.presence.close()
+            for task in tasks:
+                task.cancel()
+            for task in tasks:
+                with contextlib.suppress(asyncio.CancelledError):
+                    await task
+
+    async def _follow(self) -> None:
+        """Each batch of world states: the newest one drawn (a viewer behind skips ahead)."""
+        with contextlib.suppress(InboxClosed):
+            while True:
+                items = await self.states.get_batch()
+                now = time.time_ns()
+                got = [
+                    accept(i.payload, WorldState, self.swarm_ctx, self.rejects, key=i.key)
+                    for i in items
+                ]
+                state = next((s for s in reversed(got) if s is not None), None)
+                if state is None:
+                    continue
+                if self.channels.wanted(fv.SENSORS):
+                    self.channels.log(self.scene.sensors(state, now), now)
+                if self.channels.wanted(fv.LINKS):
+                    self.channels.log(self.scene.links(state, now), now)
+                if self.channels.wanted(fv.LEADER):
+                    self.channels.log(self.scene.leader(state.tick, now), now)
+
+    async def _fetch(self, stop: asyncio.Event) -> None:
+        """Every `interval` seconds, the maps and counts the subscribed channels need."""
+        while not stop.is_set():
+            await self.refresh()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(stop.wait(), self.options.interval)
+
+    async def refresh(self) -> None:
+        """One round: query what the subscribed channels need (nothing if none is), and
+        publish it."""
+        ch, now = self.channels, time.time_ns()
+        if ch.wanted(fv.TRUTH):
+            ch.log(self.scene.truth(now), now)
+        counters, sensors = ch.counters.has_sinks(), ch.any_sensor_wanted()
+        shown, centre = ch.wanted(fv.SHOWN), ch.wanted(fv.CENTRALIZED)
+        if not (counters or sensors or shown or centre):
+            return
+        self.queries += 1
+        agent, timeout = self.choice.agent, self.options.timeout
+        if counters or sensors:  # every sensor's maps: what `watch` asks, all at once
+            replies = await query_swarm(self.bus, self.keys, self.scenario, timeout)
+        else:
+            n_cells = self.scenario.grid.n_cells
+            selectors = [self.keys.agent_map(agent) if shown else None]
+            selectors.append(self.keys.fusion_map if centre else None)
+            mine, fusion = await asyncio.gather(
+                *(_maybe_map(self.bus, s, n_cells, timeout) for s in selectors)
+            )
+            replies = Replies(maps={} if mine is None else {agent: mine}, fusion=fusion)
+        now = time.time_ns()
+        chosen = self._publish_maps(replies, agent, now)
+        if counters:
+            snap = build_snapshot(self.scenario, self.keys.swarm, replies, self.presence.update())
+            ch.counters.log(_json(snap.to_json(chosen)), log_time=now)
+
+    def _publish_maps(self, replies: Replies, agent: int, now: int) -> ShownMap | None:
+        """The grids of what came back; which map of which sensor is shown."""
+        ch = self.channels
+        if replies.fusion is not None and ch.wanted(fv.CENTRALIZED):
+            ch.log(self.scene.centralized(replies.fusion, now), now)
+        if ch.any_sensor_wanted():
+            for one in replies.maps.values():
+                for shown in self.scene.sensor_maps(one, now):
+                    ch.log(shown, now)
+        reply = replies.maps.get(agent)
+        variant = self._variant(reply.variants if reply is not None else ())
+        if reply is None or variant is None:
+            return ShownMap(agent, variant or "", None)
+        if ch.wanted(fv.SHOWN):
+            ch.log(self.scene.shown(reply, variant, now), now)
+        return ShownMap(agent, variant, reply.tick)
+
+    def _variant(self, available: Sequence[str]) -> str | None:
+        asked = self.choice.variant
+        if asked is not None and asked in available:
+            return asked
+        return pick_variant(self.scenario, available)
+
+
+async def _maybe_map(
+    bus: Bus,
+    selector: str | None,
+    n_cells: int,
+    timeout: float,  # noqa: ASYNC109
+) -> MapReply | None:
+    return None if selector is None else await _one_map(bus, selector, n_cells, timeout)
+
+
+def _json(doc: dict[str, Any]) -> bytes:
+    return json.dumps(doc, allow_nan=False, separators=(",", ":")).encode()
