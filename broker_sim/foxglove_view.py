@@ -178,10 +178,11 @@ def links_scene(q: NDArray[np.float64], r: float, tick: int, time_ns: int) -> by
 
 
 def leader_scene(
-    at: NDArray[np.float64], time_ns: int, trail: NDArray[np.float64] | None = None
+    at: NDArray[np.float64], time_ns: int, trail: NDArray[np.float64] | None = None, tick: int = 0
 ) -> bytes:
-    """A SceneUpdate (protobuf) of the virtual leader at `at`, entity `leader`, with the path
-    it has travelled (`trail`, one point a row) as a line strip."""
+    """A SceneUpdate (protobuf) of the virtual leader at `at` at the start of `tick`, entity
+    `leader` (the tick in its metadata), with the path it has travelled (`trail`, one point a
+    row) as a line strip."""
     lines = []
     if trail is not None and len(trail) > 1:
         lines = [_lines(trail, fm.LinePrimitiveLineType.LineStrip, PATH_PIXELS, _LEADER_RGBA)]
@@ -189,6 +190,7 @@ def leader_scene(
         timestamp=_stamp(time_ns),
         frame_id=FRAME,
         id="leader",
+        metadata=[fm.KeyValuePair(key="tick", value=str(tick))],
         spheres=[_sphere(at, _LEADER_RGBA)],
         lines=lines,
     )
@@ -247,7 +249,8 @@ class SwarmScene:
 
     def leader(self, tick: int, time_ns: int) -> Shown:
         at, _ = self.path.leader(tick)
-        return Shown(LEADER, LEADER, SCENE, leader_scene(at, time_ns, self.path.trail(tick)))
+        data = leader_scene(at, time_ns, self.path.trail(tick), tick)
+        return Shown(LEADER, LEADER, SCENE, data)
 
     def world(self, state: WorldState, time_ns: int) -> list[Shown]:
         """Everything a world state shows: the sensors, their links, the leader."""

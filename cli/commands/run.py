@@ -253,9 +253,10 @@ def _viewer(sc: Scenario, swarm: str, host: str, port: int, *, quiet: bool) -> I
     check_listen(host, port, flags)
     keys, options = Keys(swarm), ViewOptions()
     try:
-        served = open_view(host, port, keys, sc, options, flags)
+        served = open_view(host, port, swarm, options, flags)
     except ViewError as err:
         raise fail(str(err), err.code) from None
+    served.show(keys, sc, every=options.every_sensor)  # advertised before the mission starts
     if not quiet:
         typer.echo(f"coopsense: serving the mission to Foxglove at {served.url}", err=True)
 

@@ -107,25 +107,29 @@ async def serve_swarm(
     """Learn the scenario, start the server and serve until `stop` (ViewError when the
     server cannot listen, ScenarioMismatchError when `given` is not the swarm's)."""
     keys = Keys(swarm)
-    async with await Bus.open(config) as bus:
-        typer.echo(f"coopsense: waiting for swarm {swarm}'s world on {config.where}", err=True)
-        theirs = await wait_for_scenario(bus, keys, stop)
-        if theirs is None:
-            return EXIT_OK
-        scenario = settle(given, theirs, swarm)
-        variant = check_choice(scenario, swarm, options.agent, options.variant)
-        chosen = dataclasses.replace(options, variant=variant)
-        served = open_view(host, port, keys, scenario, chosen)
-        try:
+    served = open_view(host, port, swarm, options)  # first: a port in use loses no time
+    try:
+        typer.echo(
+            f"coopsense: listening on {served.url} for Foxglove (Open connection > Foxglove "
+            f"WebSocket); waiting for swarm {swarm}'s world on {config.where}",
+            err=True,
+        )
+        async with await Bus.open(config) as bus:
+            theirs = await wait_for_scenario(bus, keys, stop)
+            if theirs is None:
+                return EXIT_OK
+            scenario = settle(given, theirs, swarm)
+            variant = check_choice(scenario, swarm, options.agent, options.variant)
+            chosen = dataclasses.replace(options, variant=variant)
+            served.choice.variant = variant
             typer.echo(
-                f"coopsense: serving swarm {swarm} ({scenario.sensors.count} sensors) to "
-                f"Foxglove at {served.url}: in Foxglove, Open connection > Foxglove WebSocket; "
-                "Ctrl-C to stop",
+                f"coopsense: serving swarm {swarm} ({scenario.sensors.count} sensors) at "
+                f"{served.url}; Ctrl-C to stop",
                 err=True,
             )
             await serve(bus, keys, scenario, served, chosen, stop)
-        finally:
-            served.close()
+    finally:
+        served.close()
     return EXIT_OK
 
 

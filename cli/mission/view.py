@@ -90,10 +90,15 @@ class Choice(ServerListener):
     parameters the SDK's listener protocol passes that are not used here are `client` and
     `request_id`."""
 
-    def __init__(self, scenario: Scenario, agent: int, variant: str | None) -> None:
-        self.n = scenario.sensors.count
-        self.maps = scenario_maps(scenario.consensus)
+    def __init__(self, agent: int, variant: str | None) -> None:
         self.agent, self.variant = agent, variant
+        # until the swarm's scenario is known, nothing can be set
+        self.n = 0
+        self.maps: tuple[str, ...] = ()
+
+    def know(self, scenario: Scenario) -> None:
+        """The swarm's scenario: which sensors and maps can be chosen."""
+        self.n, self.maps = scenario.sensors.count, scenario_maps(scenario.consensus)
 
     def parameters(self) -> list[Parameter]:
         return [
@@ -196,40 +201,43 @@ def start_server(
 
 @dataclass
 class Served:
-    """A viewer's server, its channels and the shown map's choice (`open_view`); the SDK's
-    context that binds them is held here, for the server keeps no reference of its own (a
-    context dropped leaves a server that advertises nothing)."""
+    """A viewer's server and the shown map's choice (`open_view`), and once the swarm is known
+    its channels (`show`). The SDK's context that binds them is held here, for the server
+    keeps no reference of its own (a context dropped leaves a server that advertises
+    nothing)."""
 
     server: WebSocketServer
-    channels: Channels
     choice: Choice
     context: Context
     host: str = DEFAULT_HOST
+    channels: Channels | None = None
 
     @property
     def url(self) -> str:
         return f"ws://{self.host}:{self.server.port}"
 
+    def show(self, keys: Keys, scenario: Scenario, *, every: bool) -> Channels:
+        """Advertise the swarm's channels."""
+        self.choice.know(scenario)
+        if self.channels is None:
+            self.channels = Channels(self.context, keys, scenario, every=every)
+        return self.channels
+
     def close(self) -> None:
-        self.channels.close()
+        if self.channels is not None:
+            self.channels.close()
         self.server.stop()
 
 
 def open_view(
-    host: str,
-    port: int,
-    keys: Keys,
-    scenario: Scenario,
-    options: ViewOptions,
-    flags: Flags = FLAGS,
+    host: str, port: int, swarm: str, options: ViewOptions, flags: Flags = FLAGS
 ) -> Served:
-    """The server listening on `host`:`port` with the swarm's channels on a context of their
-    own (ViewError, naming the options `flags`, when it cannot listen)."""
+    """The server listening on `host`:`port`, with a context of its own (ViewError, naming
+    the options `flags`, when it cannot listen); it advertises nothing until `Served.show`."""
     context = Context()
-    choice = Choice(scenario, options.agent, options.variant)
-    server = start_server(host, port, keys.swarm, choice, context, flags)
-    channels = Channels(context, keys, scenario, every=options.every_sensor)
-    return Served(server, channels, choice, context, host)
+    choice = Choice(options.agent, options.variant)
+    server = start_server(host, port, swarm, choice, context, flags)
+    return Served(server, choice, context, host)
 
 
 async def serve(
@@ -241,7 +249,8 @@ async def serve(
     stop: asyncio.Event,
 ) -> None:
     """Serve the swarm on `served` until `stop` is set (or the task is cancelled)."""
-    await LiveView(bus, keys, scenario, served.channels, served.choice, options).run(stop)
+    channels = served.show(keys, scenario, every=options.every_sensor)
+    await LiveView(bus, keys, scenario, channels, served.choice, options).run(stop)
 
 
 async def serve_beside(
