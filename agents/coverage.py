@@ -84,8 +84,9 @@ class CoveragePath:
 
     def trail(self, tick: int) -> FloatArray:
         """The path the leader has travelled by the start of `tick`: the waypoints it has
-        passed, then q_t, one row each (2-D; the leader moves straight between waypoints)."""
-        passed = bisect.bisect_right(self._arc, self._travelled(tick))
+        passed (not the one it is at), then q_t, one row each (2-D; the leader moves straight
+        between waypoints)."""
+        passed = bisect.bisect_left(self._arc, self._travelled(tick))
         here = self.leader(tick)[0][:2]
         return np.vstack([self.waypoints[:passed], here[None, :]])
 

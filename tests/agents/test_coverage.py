@@ -38,3 +38,14 @@ def test_leader_is_3d_when_the_flock_is() -> None:
     assert q.shape == (3,)
     assert q[2] == 0.0
     assert p[2] == 0.0
+
+
+def test_the_trail_is_the_waypoints_passed_then_the_leader() -> None:
+    path = CoveragePath(Scenario())
+    assert np.array_equal(path.trail(0), path.waypoints[:1])  # at the first waypoint
+    tick = path.travel_ticks // 2
+    trail = path.trail(tick)
+    assert np.array_equal(trail[-1], path.leader(tick)[0][:2])
+    assert np.array_equal(trail[:-1], path.waypoints[: len(trail) - 1])
+    walked = np.hypot(*np.diff(trail, axis=0).T).sum()
+    assert np.isclose(walked, tick * Scenario().dt * path.speed)

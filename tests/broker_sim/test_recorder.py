@@ -6,7 +6,8 @@ import json
 import numpy as np
 from mcap.reader import make_reader
 
-from coopsense.broker_sim.recorder import METADATA, WIRE_ENCODING, Recorder
+from coopsense.broker_sim.foxglove_view import SwarmScene
+from coopsense.broker_sim.recorder import METADATA, WIRE_ENCODING, Recorder, snapshot_topic
 from coopsense.protocol.codec import encode
 from coopsense.protocol.jsonform import from_doc
 from coopsense.protocol.keys import Keys
@@ -17,6 +18,7 @@ SC = Scenario.model_validate(
     {"sensors": {"count": 3}, "grid": {"cells_x": 4, "cells_y": 3}, "ticks": 2}
 )
 KEYS = Keys("rec")
+COUNTER_SCHEMA = {"title": "coopsense.WatchSnapshot", "type": "object"}
 T0 = 1_700_000_000_000_000_000
 
 
@@ -59,6 +61,8 @@ def recorded() -> tuple[bytes, Recorder]:
     rec.message(KEYS.agent_map(1), map_reply("sensor/1"), T0 + 8)
     rec.message(KEYS.fusion_map, map_reply("fusion"), T0 + 8)
     rec.message(KEYS.world_history, history(), T0 + 9)
+    rec.message(snapshot_topic(KEYS, 0), map_reply("sensor/0"), T0 + 10)
+    rec.foxglove_json("foxglove/counters", COUNTER_SCHEMA, {"n": 3}, T0 + 11)
     rec.finish()
     return out.getvalue(), rec
 
@@ -121,14 +125,15 @@ def test_a_decision_lists_each_receiver_with_the_senders_it_heard() -> None:
 def test_foxglove_gets_scenes_and_grids_with_its_own_schemas() -> None:
     data, _ = recorded()
     got = messages(data)
-    scenes = got[f"{KEYS.prefix}/foxglove/sensors"]
-    assert [(r[1], r[2]) for r in scenes] == [("protobuf", "foxglove.SceneUpdate")] * 2
-    leader = got[f"{KEYS.prefix}/foxglove/leader"]
-    assert [r[3] for r in leader] == [T0 + 3, T0 + 4]  # at each tick's world state
+    for topic in ("foxglove/sensors", "foxglove/links", "foxglove/leader"):
+        scenes = got[f"{KEYS.prefix}/{topic}"]
+        assert [(r[1], r[2]) for r in scenes] == [("protobuf", "foxglove.SceneUpdate")] * 2
+        assert [r[3] for r in scenes] == [T0 + 3, T0 + 4]  # at each tick's world state
     for topic in (
         "foxglove/maps/stream/sensor/1",
         "foxglove/maps/centralized",
         "foxglove/maps/truth",
+        "foxglove/maps/shown",  # the snapshot's answer map
     ):
         (row,) = got[f"{KEYS.prefix}/{topic}"]
         assert (row[1], row[2]) == ("protobuf", "foxglove.Grid")
@@ -137,6 +142,26 @@ def test_foxglove_gets_scenes_and_grids_with_its_own_schemas() -> None:
     assert grid[0] == "foxglove/maps/stream/sensor/*"
     expected = np.where(np.arange(12) % 2 > 0, np.arange(12.0), np.nan).tobytes()
     assert expected in grid[4]
+
+
+def test_the_scenes_are_the_live_views_own() -> None:
+    """What a recording shows of a world state is what the live view serves of it: the same
+    bytes, made by the same SwarmScene."""
+    got = messages(recorded()[0])
+    scene = SwarmScene(SC)
+    for k, (topic, build) in enumerate(
+        [
+            ("foxglove/sensors", scene.sensors),
+            ("foxglove/links", scene.links),
+        ]
+    ):
+        rows = got[f"{KEYS.prefix}/{topic}"]
+        assert rows[0][4] == build(state(0), T0 + 3).data, k
+    (shown,) = got[f"{KEYS.prefix}/foxglove/maps/shown"]
+    assert shown[4] == scene.shown(map_reply("sensor/0"), "stream", T0 + 10).data
+    (counters,) = got[f"{KEYS.prefix}/foxglove/counters"]
+    assert counters[1:4] == ("json", "coopsense.WatchSnapshot", T0 + 11)
+    assert json.loads(counters[4]) == {"n": 3}
 
 
 def test_the_count_is_of_every_message_written() -> None:

@@ -144,6 +144,12 @@ async def test_the_parts_that_apply_a_fault_say_so_or_why_they_refuse(
             code, said, _ = await asyncio.to_thread(fault, args, router_endpoint, "acks")
             assert [line.split(" from tick")[0] for line in said] == answers, args
         assert all(proc.poll() is None for proc in procs)
+        # the swarm said its scenario (no --scenario was given): it has no sensor 12
+        code, said, err = await asyncio.to_thread(
+            fault, ["kill", "--sensors", "12"], router_endpoint, "acks"
+        )
+        assert (code, said) == (2, [])
+        assert err == "coopsense: --sensors 12: swarm acks has no sensor 12; it has sensors 0-3\n"
         async with asyncio.timeout(120):  # the mission's end
             await world_final(states)
         code, said, _ = await asyncio.to_thread(fault, ["heal"], router_endpoint, "acks")

@@ -135,13 +135,27 @@ def test_bad_requests_exit_2_and_write_nothing(
 
 
 @pytest.mark.slow
-def test_the_wrong_scenario_is_named_and_exits_2(live: LiveSwarm, tmp_path: Path) -> None:
-    """The paper scenario's grid is not the swarm's: refused at once, not after --timeout."""
+def test_without_a_scenario_it_learns_the_swarms(live: LiveSwarm, tmp_path: Path) -> None:
+    """The paper scenario's grid is not the swarm's: the swarm says its own."""
     out = tmp_path / "m.json"
     args = ["-e", live.endpoint, "--swarm", live.swarm, "--agent", "0", "--out", str(out)]
-    result = invoke(["map", *args, "--timeout", "60"])
+    result = invoke(["map", *args])
+    assert result.exit_code == 0, result.output
+    doc = json.loads(out.read_text())
+    assert len(doc["estimate"]) == live.scenario.grid.cells_y
+
+
+@pytest.mark.slow
+def test_the_wrong_scenario_is_named_and_exits_2(live: LiveSwarm, tmp_path: Path) -> None:
+    """A scenario given that is not the swarm's: refused at once, naming the field."""
+    out = tmp_path / "m.json"
+    paper = tmp_path / "paper.json"
+    paper.write_text("{}")
+    args = ["-e", live.endpoint, "--swarm", live.swarm, "--agent", "0", "--out", str(out)]
+    result = invoke(["map", *args, "--scenario", str(paper), "--timeout", "60"])
     assert result.exit_code == 2
-    assert "does not fit the scenario's grid" in result.stderr
+    assert f"coopsense: --scenario {paper}: " in result.stderr
+    assert "but swarm mapped runs" in result.stderr
     assert not out.exists()
 
 

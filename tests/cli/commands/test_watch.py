@@ -75,6 +75,31 @@ def test_once_json_lists_every_sensor_alive_with_its_counts(live: LiveSwarm) -> 
 
 
 @pytest.mark.slow
+def test_without_a_scenario_it_learns_the_swarms_and_lists_its_sensors(live: LiveSwarm) -> None:
+    result = invoke(["watch", "-e", live.endpoint, "--swarm", live.swarm, "--once", "--json"])
+    assert result.exit_code == 0, result.output
+    snap = json.loads(result.stdout)
+    assert snap["n"] == live.scenario.sensors.count  # not the paper's 20
+    assert [r["id"] for r in snap["sensors"]] == list(range(live.scenario.sensors.count))
+    assert snap["malformed"] == {}
+
+
+@pytest.mark.slow
+def test_a_scenario_that_disagrees_with_the_swarms_is_named(
+    live: LiveSwarm, tmp_path: Path
+) -> None:
+    other = tmp_path / "other.json"
+    other.write_text(json.dumps({**SMALL, "sensors": {**SMALL["sensors"], "count": 8}}))
+    args = ["-e", live.endpoint, "--swarm", live.swarm, "--scenario", str(other), "--once"]
+    result = invoke(["watch", *args])
+    assert result.exit_code == 2
+    assert result.stderr == (
+        f"coopsense: --scenario {other}: sensors.count is 8 there, but swarm watched runs "
+        "sensors.count = 4 (leave it out: the swarm says its scenario)\n"
+    )
+
+
+@pytest.mark.slow
 def test_once_prints_a_table_with_a_row_per_sensor(live: LiveSwarm) -> None:
     result = invoke(["watch", *live.args, "--once"])
     assert result.exit_code == 0, result.output

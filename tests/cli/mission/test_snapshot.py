@@ -7,9 +7,17 @@ from collections import Counter
 
 import numpy as np
 import pytest
+from jsonschema import Draft202012Validator
 from rich.console import Console
 
-from coopsense.cli.mission.snapshot import Replies, Snapshot, build_snapshot, pick_variant
+from coopsense.cli.mission.snapshot import (
+    Replies,
+    ShownMap,
+    Snapshot,
+    build_snapshot,
+    pick_variant,
+    snapshot_schema,
+)
 from coopsense.cli.reports.watch_table import render
 from coopsense.protocol.messages import RadioStats
 from coopsense.protocol.scenario import Scenario
@@ -81,3 +89,24 @@ def test_the_table_shows_dashes_for_a_sensor_that_did_not_answer() -> None:
     caption = " ".join(text.split())
     assert "2 malformed replies skipped (wrong-grid 2)" in caption
     assert "is --scenario the one the swarm runs?" in caption
+
+
+def test_the_json_document_is_valid_under_its_schema_and_names_the_shown_map() -> None:
+    sc = Scenario.model_validate({**SMALL, "sensors": {"count": 2}})
+    c = sc.grid.n_cells
+    replies = Replies(
+        maps={0: reply_of("sensor/0", {"stream": np.arange(c, dtype=float)}, tick=5)},
+        fusion=reply_of("fusion", {"centralized": np.arange(c, dtype=float)}, tick=5),
+    )
+    snap = build_snapshot(sc, "s", replies, {"sensor/0", "world/0"})
+    schema = snapshot_schema()
+    Draft202012Validator.check_schema(schema)
+    plain = snap.to_json()
+    Draft202012Validator(schema).validate(plain)  # what `watch --json` prints
+    shown = snap.to_json(ShownMap(0, "stream", 5))
+    Draft202012Validator(schema).validate(shown)
+    assert shown["shown"] == {"sensor": 0, "variant": "stream", "tick": 5}
+    assert shown["sensors"][1] == {**shown["sensors"][1], "id": 1, "alive": False, "tick": None}
+    bad = {k: v for k, v in plain.items() if k != "sensors"}
+    assert not Draft202012Validator(schema).is_valid(bad)
+    assert not Draft202012Validator(schema).is_valid({**plain, "n": "two"})
