@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 from collections.abc import Callable
 from typing import Annotated, Any, Literal
@@ -19,6 +20,8 @@ from coopsense.cli.bench.realtime import bench_realtime
 from coopsense.cli.bench.record import bench_record
 from coopsense.cli.bench.reference import bench_reference
 from coopsense.cli.bench.traffic import bench_traffic
+from coopsense.cli.bench.view import bench_view
+from coopsense.cli.commands.common import fail
 from coopsense.cli.reports.summary import json_safe
 from coopsense.cli.reports.tables import fitted, rows_table
 
@@ -33,6 +36,7 @@ Which = Literal[
     "traffic",
     "bus",
     "realtime",
+    "view",
     "help",
 ]
 # draws a table: its title, its rows
@@ -44,14 +48,18 @@ Ticks = Annotated[
     int, typer.Option("--ticks", min=1, help="Lockstep, record and filters (at most 60): ticks.")
 ]
 Procs = Annotated[int, typer.Option("--procs", min=1, help="Sensor processes.")]
-Sizes = Annotated[str, typer.Option("--sizes", help="Real time: swarm sizes, e.g. 10,20,40.")]
+Sizes = Annotated[
+    str, typer.Option("--sizes", help="Real time and view: swarm sizes, e.g. 10,20,40.")
+]
+_ALL_SIZES = "10,20,40,80,120,160,200"
 Hog = Annotated[
     bool,
     typer.Option("--hog", help="Real time: keep one core busy all along (overload)."),
 ]
 AsJson = Annotated[bool, typer.Option("--json", help="Print JSON only.")]
 Rounds = Annotated[
-    int, typer.Option("--rounds", min=1, help="Record and filters: runs each way (alternated).")
+    int,
+    typer.Option("--rounds", min=1, help="Record, filters and view: runs each way (alternated)."),
 ]
 Short = Annotated[
     bool, typer.Option("--short", help="Flock: the missions' first passes only, not whole.")
@@ -62,7 +70,7 @@ def bench(
     which: WhichArg = "all",
     ticks: Ticks = 200,
     procs: Procs = 2,
-    sizes: Sizes = "10,20,40,80,120,160,200",
+    sizes: Sizes = _ALL_SIZES,
     hog: Hog = False,
     short: Short = False,
     as_json: AsJson = False,
@@ -70,6 +78,10 @@ def bench(
 ) -> None:
     """Measure the reference simulation, the emulators, the per-frame codec, the bus."""
     chosen = _parse_sizes(sizes)
+    if which in ("all", "view") and importlib.util.find_spec("websockets") is None:
+        raise fail("bench view: its client needs the websockets package (pip install '.[test]')")
+    # the live view's cost: at 10 sensors (which holds real time here) and 20 unless told
+    view_sizes = chosen if sizes != _ALL_SIZES else (10, 20)
     console = Console()
 
     def show(title: str, rows: list[dict[str, Any]]) -> None:
@@ -86,6 +98,7 @@ def bench(
         "traffic": bench_traffic,
         "bus": bench_bus,
         "realtime": lambda: bench_realtime(chosen, min(ticks, 60), procs, hog=hog),
+        "view": lambda: bench_view(view_sizes, min(ticks, 60), procs, rounds),
         "help": bench_help,
     }
     report: dict[str, Any] = {}
@@ -165,6 +178,11 @@ def _show_realtime(rt: dict[str, Any], show: Show) -> None:
     show("Real time: summary", [summary])
 
 
+def _show_view(view: dict[str, Any], show: Show) -> None:
+    show("Live view: real-time runs without and with a subscribed viewer, alternated", view["runs"])
+    show("Live view: medians", view["summary"])
+
+
 def _show_help(cli_help: dict[str, Any], show: Show) -> None:
     show("`coopsense --help`, fresh processes", [cli_help])
 
@@ -179,6 +197,7 @@ _SHOWN: dict[str, Callable[[Any, Show], None]] = {
     "traffic": _show_traffic,
     "bus": _show_bus,
     "realtime": _show_realtime,
+    "view": _show_view,
     "help": _show_help,
 }
 

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import json
+from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -36,6 +38,7 @@ from coopsense.cli.mission.view import (
     open_view,
     serve,
 )
+from coopsense.cli.mission.view_layout import layout
 from coopsense.protocol.bus import Bus, BusConfig, BusError
 from coopsense.protocol.keys import Keys
 from coopsense.protocol.scenario import FILTERS, Scenario
@@ -56,6 +59,14 @@ Variant = Annotated[
     str | None,
     typer.Option(
         "--variant", help="Which of its maps (default: the scenario's answer, as in `map`)."
+    ),
+]
+WriteLayout = Annotated[
+    Path | None,
+    typer.Option(
+        "--write-layout",
+        help="Write a Foxglove layout for this swarm's channels (live or recorded) to this "
+        ".json file, its maps coloured on --scenario's field range, and exit.",
     ),
 ]
 EverySensor = Annotated[
@@ -145,8 +156,12 @@ def view(
     agent: Agent = 0,
     variant: Variant = None,
     every_sensor: EverySensor = False,
+    write_layout: WriteLayout = None,
 ) -> None:
     """Serve a running swarm to Foxglove, live: sensors, links, leader, maps, counters."""
+    if write_layout is not None:
+        _write_layout(write_layout, conn.swarm_name, given.scenario)
+        return
     check_view_options(host, port, interval, timeout)
     if agent < 0:
         raise fail(f"--agent {agent}: a sensor's id is 0 or more")
@@ -166,6 +181,17 @@ def view(
     except ViewError as err:
         raise fail(str(err), err.code) from None
     raise typer.Exit(code)
+
+
+def _write_layout(path: Path, swarm: str, scenario: Scenario) -> None:
+    if path.suffix != ".json" or path.is_dir():
+        raise fail(f"--write-layout {path}: name a .json file")
+    text = json.dumps(layout(swarm, scenario), indent=2) + "\n"
+    try:
+        path.write_text(text)
+    except OSError as err:
+        raise fail(f"--write-layout {path}: {err.strerror or err}", EXIT_FAILED) from None
+    typer.echo(f"wrote {path}: a Foxglove layout for swarm {swarm} (Layouts > Import from file)")
 
 
 def register(app: typer.Typer) -> None:
