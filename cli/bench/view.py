@@ -3,32 +3,48 @@ real-time swarm.
 
 For each swarm size n it runs the same real-time mission (`scaled_scenario` grown to n sensors,
 10 ticks/s, as `coopsense bench realtime` does) `rounds` times each way, alternated (without,
-with, without, with, ...) so that both see the same load: without a viewer, and with one served
-beside the mission as `coopsense run --view` serves it, a WebSocket client of Foxglove's
-protocol (in a thread of this process, as a Foxglove app on the same machine would be)
-subscribed to every channel, reading every message. Each run reports the swarm's share of
-frames late for their round, of phases that overran and of ticks skipped (`realtime` of `run
---json`), the world's achieved rate, the messages the client got, and the machine's load
-average as the run started (`os.getloadavg`, 1 minute), so that a difference can be told from
-the load.
+with, without, with, ...) so that both see the same load: without a viewer, and with one beside
+the mission as `coopsense run --view` runs it (`coopsense view` in a process of its own) and a
+WebSocket client of Foxglove's protocol (in a thread of this process, as a Foxglove app on the
+same machine would be) subscribed to every channel, reading every message. Each run reports
+the swarm's share of frames late for their round, of phases that overran and of ticks skipped
+(`realtime` of `run --json`), the world's achieved rate, the messages the client got, the CPU
+all the run's processes used per tick (this one's, with the router and the client, and its
+children's: world, radio, sensors and the viewer; `resource.getrusage`), and the machine's load
+average as the run started (`os.getloadavg`, 1 minute): the CPU per tick tells what viewing
+costs apart from the load, which moves the late-frame fractions far more on a shared machine.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import os
+import resource
+import socket
 import statistics
+import sys
+import tempfile
 import threading
+from pathlib import Path
 from typing import Any
 
 from coopsense.cli.bench.reference import scaled_scenario
 from coopsense.cli.mission.orchestrate import run_emulated
-from coopsense.cli.mission.view import ViewOptions, open_view, serve_beside
-from coopsense.protocol.keys import Keys
+from coopsense.cli.mission.view import probe_port, viewer_beside
 from coopsense.protocol.scenario import Scenario
 
-_FIGURES = ("frames_late", "phases_overrun", "ticks_skipped", "ticks_per_s")
+_FIGURES = ("frames_late", "phases_overrun", "ticks_skipped", "ticks_per_s", "cpu_ms_per_tick")
+
+
+def _free_port() -> int:
+    """A port a viewer can listen on now (the viewer's own start checks it again)."""
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port: int = sock.getsockname()[1]
+    probe_port("127.0.0.1", port, "bench")
+    return port
 
 
 def _scenario(n: int, ticks: int, cells_per_axis: int) -> Scenario:
@@ -38,20 +54,24 @@ def _scenario(n: int, ticks: int, cells_per_axis: int) -> Scenario:
 
 
 class _Client(threading.Thread):
-    """A Foxglove WebSocket client that subscribes to every channel advertised and reads every
-    message until the server goes."""
+    """A Foxglove WebSocket client that connects once the viewer listens, subscribes to every
+    channel advertised and reads every message until the server goes (or `done` is set)."""
 
     def __init__(self, url: str) -> None:
         super().__init__(daemon=True)
-        self.url, self.messages = url, 0
+        self.url, self.messages, self.done = url, 0, threading.Event()
 
     def run(self) -> None:
         from websockets.exceptions import ConnectionClosed  # noqa: PLC0415 - the test extra's
         from websockets.sync.client import connect  # noqa: PLC0415
         from websockets.typing import Subprotocol  # noqa: PLC0415
 
-        try:
-            with connect(self.url, subprotocols=[Subprotocol("foxglove.sdk.v1")]) as ws:
+        while not self.done.wait(0.2):  # until the viewer's process listens
+            try:
+                ws = connect(self.url, subprotocols=[Subprotocol("foxglove.sdk.v1")])
+            except OSError:
+                continue
+            with contextlib.suppress(ConnectionClosed, OSError), ws:
                 for frame in ws:
                     if isinstance(frame, bytes):
                         self.messages += 1
@@ -60,34 +80,40 @@ class _Client(threading.Thread):
                     if doc.get("op") == "advertise":
                         subs = [{"id": c["id"], "channelId": c["id"]} for c in doc["channels"]]
                         ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
-        except (ConnectionClosed, OSError):
             return
 
 
-def _run(sc: Scenario, procs: int, swarm: str, *, viewed: bool) -> dict[str, Any]:
+def _cpu() -> tuple[float, float]:
+    """CPU seconds used so far by this process and by its reaped children."""
+    me, kids = (
+        resource.getrusage(resource.RUSAGE_SELF),
+        resource.getrusage(resource.RUSAGE_CHILDREN),
+    )
+    return me.ru_utime + me.ru_stime, kids.ru_utime + kids.ru_stime
+
+
+def _run(sc: Scenario, procs: int, swarm: str, port: int, *, viewed: bool) -> dict[str, Any]:
     load = os.getloadavg()[0]
-    client: _Client | None = None
-    during = None
-    served = None
-    if viewed:
-        keys, options = Keys(swarm), ViewOptions()
-        served = open_view("127.0.0.1", 0, swarm, options)
-        served.show(keys, sc, every=False)
-        client = _Client(served.url)
-        client.start()
+    client = _Client(f"ws://127.0.0.1:{port}") if viewed else None
+    before = _cpu()
+    with tempfile.TemporaryDirectory(prefix="coopsense-bench-view-") as tmp:
+        log = Path(tmp) / "view.log"
 
         async def during(reach: str, _plan: Any) -> None:
-            assert served is not None
-            await serve_beside(reach, keys, sc, served, options)
+            await viewer_beside(reach, swarm, "127.0.0.1", port, log)
 
-    try:
-        result = asyncio.run(run_emulated(sc, procs=procs, swarm=swarm, during=during))
-    finally:
-        if served is not None:
-            served.close()
-    if client is not None:
-        client.join(timeout=5.0)
+        if client is not None:
+            client.start()
+        try:
+            mission = run_emulated(sc, procs=procs, swarm=swarm, during=during if viewed else None)
+            result = asyncio.run(mission)
+        finally:
+            if client is not None:
+                client.done.set()
+                client.join(timeout=5.0)
+    after = _cpu()
     held = result.realtime()
+    ticks = sc.ticks or 1
     return {
         "sensors": sc.sensors.count,
         "viewer": viewed,
@@ -96,6 +122,7 @@ def _run(sc: Scenario, procs: int, swarm: str, *, viewed: bool) -> dict[str, Any
         "phases_overrun": held["phase_overrun_fraction"],
         "ticks_skipped": held["skipped_tick_fraction"],
         "ticks_per_s": result.ticks_per_second,
+        "cpu_ms_per_tick": 1000 * (sum(after) - sum(before)) / ticks,
         "messages_to_client": client.messages if client is not None else 0,
     }
 
@@ -112,11 +139,12 @@ def bench_view(
     summary: list[dict[str, Any]] = []
     for n in sizes:
         sc = _scenario(n, ticks, cells_per_axis)
+        port = _free_port()
         mine = []
         for _ in range(rounds):
             for viewed in (False, True):
-                mine.append(_run(sc, procs, f"bench-view-{n}", viewed=viewed))
-                print(f"bench view: {mine[-1]}", flush=True)
+                mine.append(_run(sc, procs, f"bench-view-{n}", port, viewed=viewed))
+                print(f"bench view: {mine[-1]}", file=sys.stderr, flush=True)
         runs += mine
         for viewed in (False, True):
             these = [r for r in mine if r["viewer"] == viewed]

@@ -10,6 +10,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import tempfile
 import time
 from collections.abc import Callable, Coroutine, Iterator
 from pathlib import Path
@@ -154,7 +155,7 @@ def run(
     endpoints = conn.bus(mode="router").listen
     started = time.monotonic()
     snapshots = animation_ticks(sc) if animation else []
-    viewer = _viewer(sc, name, view_host, view_port, quiet=quiet or as_json) if view else _none()
+    viewer = _viewer(name, view_host, view_port, quiet=quiet or as_json) if view else _none()
     with viewer as beside:
         result = _run_with_progress(
             sc,
@@ -237,36 +238,32 @@ def _none() -> Iterator[None]:
 
 
 @contextlib.contextmanager
-def _viewer(sc: Scenario, swarm: str, host: str, port: int, *, quiet: bool) -> Iterator[Beside]:
-    """`--view`: the Foxglove server, listening before the mission starts (a port in use exits
-    1 naming it, and nothing runs), and what serves the swarm beside the mission."""
+def _viewer(swarm: str, host: str, port: int, *, quiet: bool) -> Iterator[Beside]:
+    """`--view`: the port checked before the mission starts (a port in use exits 1 naming it,
+    and nothing runs), and a viewer (`coopsense view`, in a process of its own) beside the
+    mission, its output in a temporary log (a viewer that stops by itself says why)."""
     from coopsense.cli.commands.view import check_listen  # noqa: PLC0415 - foxglove, lazily
     from coopsense.cli.mission.view import (  # noqa: PLC0415
         ViewError,
-        ViewOptions,
-        open_view,
-        serve_beside,
+        probe_port,
+        viewer_beside,
     )
-    from coopsense.protocol.keys import Keys  # noqa: PLC0415
 
     flags = ("--view-host", "--view-port")
     check_listen(host, port, flags)
-    keys, options = Keys(swarm), ViewOptions()
     try:
-        served = open_view(host, port, swarm, options, flags)
+        probe_port(host, port, swarm, flags)
     except ViewError as err:
         raise fail(str(err), err.code) from None
-    served.show(keys, sc, every=options.every_sensor)  # advertised before the mission starts
     if not quiet:
-        typer.echo(f"coopsense: serving the mission to Foxglove at {served.url}", err=True)
+        typer.echo(f"coopsense: serving the mission to Foxglove at ws://{host}:{port}", err=True)
+    with tempfile.TemporaryDirectory(prefix="coopsense-view-") as tmp:
+        log = Path(tmp) / "view.log"
 
-    async def beside(reach: str, _plan: Any) -> None:
-        await serve_beside(reach, keys, sc, served, options)
+        async def beside(reach: str, _plan: Any) -> None:
+            await viewer_beside(reach, swarm, host, port, log)
 
-    try:
         yield beside
-    finally:
-        served.close()
 
 
 def register(app: typer.Typer) -> None:

@@ -4,7 +4,9 @@ server (`cli.mission.view`).
 It attaches with the usual connection options, learns the swarm's scenario from its world
 (waiting for the world if it is not up yet; a `--scenario` given that disagrees is refused
 naming the field), listens on `--host`:`--port` (127.0.0.1:8765, Foxglove's default) and serves
-until Ctrl-C: in Foxglove, "Open connection", then "Foxglove WebSocket" at ws://HOST:PORT.
+until Ctrl-C: in Foxglove, "Open connection", then "Foxglove WebSocket" at ws://HOST:PORT. It
+runs niced (`VIEW_NICE`), below the swarm: on a machine the swarm shares, a busy moment delays
+what Foxglove sees, never the swarm.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ from __future__ import annotations
 import asyncio
 import dataclasses
 import json
+import os
 from pathlib import Path
 from typing import Annotated
 
@@ -32,6 +35,7 @@ from coopsense.cli.mission.view import (
     DEFAULT_HOST,
     DEFAULT_PORT,
     FLAGS,
+    VIEW_NICE,
     Flags,
     ViewError,
     ViewOptions,
@@ -168,6 +172,7 @@ def view(
     name = conn.swarm_name
     conf = conn.bus()
     options = ViewOptions(interval, timeout, agent, variant, every_sensor)
+    os.nice(VIEW_NICE)  # below the swarm's processes: on a busy machine they go first
 
     async def main(stop: asyncio.Event) -> int:
         return await serve_swarm(conf, name, given, host, port, options, stop)

@@ -22,9 +22,12 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import signal
+import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import foxglove
@@ -44,7 +47,7 @@ from coopsense.cli.mission.snapshot import (
     query_swarm,
     snapshot_schema,
 )
-from coopsense.protocol.bus import Bus, BusConfig, InboxClosed, QueryError
+from coopsense.protocol.bus import Bus, InboxClosed, QueryError
 from coopsense.protocol.checks import Context as SwarmContext
 from coopsense.protocol.inbound import RejectLog, accept
 from coopsense.protocol.keys import Keys
@@ -253,13 +256,43 @@ async def serve(
     await LiveView(bus, keys, scenario, channels, served.choice, options).run(stop)
 
 
-async def serve_beside(
-    reach: str, keys: Keys, scenario: Scenario, served: Served, options: ViewOptions
-) -> None:
-    """Serve the swarm reached at the endpoint `reach` until cancelled (`coopsense run
-    --view`, beside its mission)."""
-    async with await Bus.open(BusConfig(mode="client", connect=[reach])) as bus:
-        await serve(bus, keys, scenario, served, options, asyncio.Event())
+def _last_line(log: Path) -> str:
+    lines = log.read_text(errors="replace").strip().splitlines()
+    return lines[-1] if lines else ""
+
+
+VIEW_NICE = 10  # a viewer's priority below the swarm's: on a busy machine the swarm goes first
+
+
+def probe_port(host: str, port: int, swarm: str, flags: Flags = FLAGS) -> None:
+    """Raise ViewError (naming the options `flags`) if a viewer cannot listen on
+    `host`:`port`: the server is started there and stopped again."""
+    open_view(host, port, swarm, ViewOptions(), flags).close()
+
+
+async def viewer_beside(reach: str, swarm: str, host: str, port: int, log: Path) -> None:
+    """`coopsense view` in a process of its own, attached to the router at `reach`, until
+    cancelled (then stopped as Ctrl-C stops it), its output in `log` (`coopsense run --view`
+    and `coopsense bench view`: the viewer runs as a user would run it from a second terminal,
+    niced below the swarm, and nothing of it shares the mission's processes)."""
+    args = ["view", "-e", reach, "--swarm", swarm, "--host", host, "--port", str(port)]
+    with log.open("ab") as out:
+        proc = await asyncio.create_subprocess_exec(
+            sys.executable, "-m", "coopsense", *args,
+            stdin=asyncio.subprocess.DEVNULL, stdout=out, stderr=out, start_new_session=True,
+        )  # fmt: skip
+    try:
+        code = await proc.wait()  # it stopped by itself: say why, as it said
+        said = _last_line(log)
+        print(f"coopsense: the viewer stopped (exit {code}): {said}", file=sys.stderr)
+    finally:
+        if proc.returncode is None:
+            proc.send_signal(signal.SIGINT)
+            try:
+                await asyncio.wait_for(proc.wait(), 10.0)
+            except TimeoutError:
+                proc.kill()
+                await proc.wait()
 
 
 async def _one_map(bus: Bus, selector: str, n_cells: int, timeout: float) -> MapReply | None:  # noqa: ASYNC109
