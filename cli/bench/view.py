@@ -9,10 +9,11 @@ WebSocket client of Foxglove's protocol (in a thread of this process, as a Foxgl
 same machine would be) subscribed to every channel, reading every message. Each run reports
 the swarm's share of frames late for their round, of phases that overran and of ticks skipped
 (`realtime` of `run --json`), the world's achieved rate, the messages the client got, the CPU
-all the run's processes used per tick (this one's, with the router and the client, and its
-children's: world, radio, sensors and the viewer; `resource.getrusage`), and the machine's load
-average as the run started (`os.getloadavg`, 1 minute): the CPU per tick tells what viewing
-costs apart from the load, which moves the late-frame fractions far more on a shared machine.
+per tick between the mission's first and last tick of the swarm's processes (world, radio,
+fusion centre, sensors) and of the viewer's (sampled from /proc as `bench realtime` samples
+it, start-up left out), and the machine's load average as the run started (`os.getloadavg`,
+1 minute). The CPU per tick tells what viewing costs apart from the load, which moves the
+late-frame fractions far more on a shared machine.
 """
 
 from __future__ import annotations
@@ -21,21 +22,30 @@ import asyncio
 import contextlib
 import json
 import os
-import resource
 import socket
 import statistics
 import sys
 import tempfile
 import threading
+import time
 from pathlib import Path
 from typing import Any
 
+from coopsense.cli.bench.realtime import _ProcSampler
 from coopsense.cli.bench.reference import scaled_scenario
 from coopsense.cli.mission.orchestrate import run_emulated
-from coopsense.cli.mission.view import probe_port, viewer_beside
+from coopsense.cli.mission.view import viewer_beside
+from coopsense.cli.mission.view_server import probe_port
 from coopsense.protocol.scenario import Scenario
 
-_FIGURES = ("frames_late", "phases_overrun", "ticks_skipped", "ticks_per_s", "cpu_ms_per_tick")
+_FIGURES = (
+    "frames_late",
+    "phases_overrun",
+    "ticks_skipped",
+    "ticks_per_s",
+    "swarm_cpu_ms_per_tick",
+    "viewer_cpu_ms_per_tick",
+)
 
 
 def _free_port() -> int:
@@ -83,19 +93,15 @@ class _Client(threading.Thread):
             return
 
 
-def _cpu() -> tuple[float, float]:
-    """CPU seconds used so far by this process and by its reaped children."""
-    me, kids = (
-        resource.getrusage(resource.RUSAGE_SELF),
-        resource.getrusage(resource.RUSAGE_CHILDREN),
-    )
-    return me.ru_utime + me.ru_stime, kids.ru_utime + kids.ru_stime
-
-
 def _run(sc: Scenario, procs: int, swarm: str, port: int, *, viewed: bool) -> dict[str, Any]:
     load = os.getloadavg()[0]
     client = _Client(f"ws://127.0.0.1:{port}") if viewed else None
-    before = _cpu()
+    window: list[float] = []  # wall time of the first tick, then of the last
+
+    def on_tick(tick: int, total: int) -> None:
+        if (tick >= 1 and not window) or tick >= total:
+            window.append(time.monotonic())
+
     with tempfile.TemporaryDirectory(prefix="coopsense-bench-view-") as tmp:
         log = Path(tmp) / "view.log"
 
@@ -104,16 +110,26 @@ def _run(sc: Scenario, procs: int, swarm: str, port: int, *, viewed: bool) -> di
 
         if client is not None:
             client.start()
+        # every process of the swarm names it; the viewer's alone runs `view`
+        everyone, viewer = _ProcSampler(f"--swarm\0{swarm}\0"), _ProcSampler("\0view\0-e\0")
         try:
-            mission = run_emulated(sc, procs=procs, swarm=swarm, during=during if viewed else None)
-            result = asyncio.run(mission)
+            with everyone, viewer:
+                mission = run_emulated(
+                    sc,
+                    procs=procs,
+                    swarm=swarm,
+                    progress=on_tick,
+                    during=during if viewed else None,
+                )
+                result = asyncio.run(mission)
         finally:
             if client is not None:
                 client.done.set()
                 client.join(timeout=5.0)
-    after = _cpu()
+    ticks = (window[-1] - window[0]) / sc.emulator.tick_seconds if len(window) > 1 else 0.0
+    viewing = viewer.cpu_between(window[0], window[-1]) if ticks else 0.0
+    swarm_cpu = everyone.cpu_between(window[0], window[-1]) - viewing if ticks else 0.0
     held = result.realtime()
-    ticks = sc.ticks or 1
     return {
         "sensors": sc.sensors.count,
         "viewer": viewed,
@@ -122,7 +138,8 @@ def _run(sc: Scenario, procs: int, swarm: str, port: int, *, viewed: bool) -> di
         "phases_overrun": held["phase_overrun_fraction"],
         "ticks_skipped": held["skipped_tick_fraction"],
         "ticks_per_s": result.ticks_per_second,
-        "cpu_ms_per_tick": 1000 * (sum(after) - sum(before)) / ticks,
+        "swarm_cpu_ms_per_tick": 1000 * swarm_cpu / ticks if ticks else 0.0,
+        "viewer_cpu_ms_per_tick": 1000 * viewing / ticks if ticks else 0.0,
         "messages_to_client": client.messages if client is not None else 0,
     }
 

@@ -243,11 +243,8 @@ def _viewer(swarm: str, host: str, port: int, *, quiet: bool) -> Iterator[Beside
     and nothing runs), and a viewer (`coopsense view`, in a process of its own) beside the
     mission, its output in a temporary log (a viewer that stops by itself says why)."""
     from coopsense.cli.commands.view import check_listen  # noqa: PLC0415 - foxglove, lazily
-    from coopsense.cli.mission.view import (  # noqa: PLC0415
-        ViewError,
-        probe_port,
-        viewer_beside,
-    )
+    from coopsense.cli.mission.view import viewer_beside  # noqa: PLC0415
+    from coopsense.cli.mission.view_server import ViewError, probe_port  # noqa: PLC0415
 
     flags = ("--view-host", "--view-port")
     check_listen(host, port, flags)

@@ -31,18 +31,17 @@ from coopsense.cli.mission.attach import (
     settle,
     wait_for_scenario,
 )
-from coopsense.cli.mission.view import (
+from coopsense.cli.mission.view import VIEW_NICE, serve
+from coopsense.cli.mission.view_layout import layout
+from coopsense.cli.mission.view_server import (
     DEFAULT_HOST,
     DEFAULT_PORT,
     FLAGS,
-    VIEW_NICE,
     Flags,
     ViewError,
     ViewOptions,
     open_view,
-    serve,
 )
-from coopsense.cli.mission.view_layout import layout
 from coopsense.protocol.bus import Bus, BusConfig, BusError
 from coopsense.protocol.keys import Keys
 from coopsense.protocol.scenario import FILTERS, Scenario

@@ -36,7 +36,7 @@ from websockets.typing import Subprotocol
 
 import coopsense
 from coopsense.cli.app import app
-from coopsense.cli.mission.view import Choice
+from coopsense.cli.mission.view_server import Choice
 from coopsense.protocol.bus import Bus, BusConfig, IncomingQuery, Router, free_tcp_endpoint
 from coopsense.protocol.codec import decode, encode
 from coopsense.protocol.keys import Keys
