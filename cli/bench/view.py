@@ -22,7 +22,6 @@ import asyncio
 import contextlib
 import json
 import os
-import socket
 import statistics
 import sys
 import tempfile
@@ -35,7 +34,7 @@ from coopsense.cli.bench.realtime import _ProcSampler
 from coopsense.cli.bench.reference import scaled_scenario
 from coopsense.cli.mission.orchestrate import run_emulated
 from coopsense.cli.mission.view import viewer_beside
-from coopsense.cli.mission.view_server import probe_port
+from coopsense.cli.mission.view_server import free_port, probe_port
 from coopsense.protocol.scenario import Scenario
 
 _FIGURES = (
@@ -50,9 +49,7 @@ _FIGURES = (
 
 def _free_port() -> int:
     """A port a viewer can listen on now (the viewer's own start checks it again)."""
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        port: int = sock.getsockname()[1]
+    port = free_port("127.0.0.1")
     probe_port("127.0.0.1", port, "bench")
     return port
 

@@ -96,7 +96,9 @@ View = Annotated[
     ),
 ]
 ViewHost = Annotated[str, typer.Option("--view-host", help="--view: the address to listen on.")]
-ViewPort = Annotated[int, typer.Option("--view-port", help="--view: its port (0: a free one).")]
+ViewPort = Annotated[
+    int, typer.Option("--view-port", help="--view: its port (0: a free one, said on stderr).")
+]
 
 
 @connection_options(only=("listen", "swarm"))
@@ -244,11 +246,12 @@ def _viewer(swarm: str, host: str, port: int, *, quiet: bool) -> Iterator[Beside
     mission, its output in a temporary log (a viewer that stops by itself says why)."""
     from coopsense.cli.commands.view import check_listen  # noqa: PLC0415 - foxglove, lazily
     from coopsense.cli.mission.view import viewer_beside  # noqa: PLC0415
-    from coopsense.cli.mission.view_server import ViewError, probe_port  # noqa: PLC0415
+    from coopsense.cli.mission.view_server import ViewError, free_port, probe_port  # noqa: PLC0415
 
     flags = ("--view-host", "--view-port")
     check_listen(host, port, flags)
     try:
+        port = port or free_port(host, flags)  # 0: one chosen here, said, and given to the viewer
         probe_port(host, port, swarm, flags)
     except ViewError as err:
         raise fail(str(err), err.code) from None

@@ -10,6 +10,7 @@ is (`Served.show`).
 
 from __future__ import annotations
 
+import socket
 from dataclasses import dataclass
 
 import foxglove
@@ -210,6 +211,18 @@ def open_view(
     choice = Choice(options.agent, options.variant)
     server = start_server(host, port, swarm, choice, context, flags)
     return Served(server, choice, context, host)
+
+
+def free_port(host: str, flags: Flags = FLAGS) -> int:
+    """A port free on `host` now (for a viewer in another process, which checks it again);
+    ViewError naming the host's option if nothing can listen there."""
+    try:
+        with socket.socket() as sock:
+            sock.bind((host, 0))
+            port: int = sock.getsockname()[1]
+    except OSError as err:
+        raise ViewError(f"{flags[0]} {host}: cannot listen there ({err.strerror or err})") from None
+    return port
 
 
 def probe_port(host: str, port: int, swarm: str, flags: Flags = FLAGS) -> None:

@@ -22,7 +22,7 @@ EXPECTED = {
     "password": ("--password",),
     "swarm": ("--swarm",),
 }
-JOINS_A_SWARM = ("world", "agents", "watch", "map", "fault")
+JOINS_A_SWARM = ("world", "agents", "watch", "map", "fault", "view")
 
 
 def _options(name: str) -> dict[str, tuple[str, ...]]:
