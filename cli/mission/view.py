@@ -71,12 +71,15 @@ def _last_line(log: Path) -> str:
 VIEW_NICE = 10  # a viewer's priority below the swarm's: on a busy machine the swarm goes first
 
 
-async def viewer_beside(reach: str, swarm: str, host: str, port: int, log: Path) -> None:
+async def viewer_beside(
+    reach: str, swarm: str, host: str, port: int, log: Path, more: Sequence[str] = ()
+) -> None:
     """`coopsense view` in a process of its own, attached to the router at `reach`, until
     cancelled (then stopped as Ctrl-C stops it), its output in `log` (`coopsense run --view`
     and `coopsense bench view`: the viewer runs as a user would run it from a second terminal,
-    niced below the swarm, and nothing of it shares the mission's processes)."""
-    args = ["view", "-e", reach, "--swarm", swarm, "--host", host, "--port", str(port)]
+    niced below the swarm, and nothing of it shares the mission's processes); `more` are more
+    of its options."""
+    args = ["view", "-e", reach, "--swarm", swarm, "--host", host, "--port", str(port), *more]
     with log.open("ab") as out:
         proc = await asyncio.create_subprocess_exec(
             sys.executable, "-m", "coopsense", *args,

@@ -36,7 +36,8 @@ from websockets.typing import Subprotocol
 
 import coopsense
 from coopsense.cli.app import app
-from coopsense.cli.mission.view_server import Choice
+from coopsense.cli.mission.view import viewer_beside
+from coopsense.cli.mission.view_server import Channels, Choice
 from coopsense.protocol.bus import Bus, BusConfig, IncomingQuery, Router, free_tcp_endpoint
 from coopsense.protocol.codec import decode, encode
 from coopsense.protocol.keys import Keys
@@ -180,7 +181,9 @@ async def _record(folder: Path) -> Session:
         ep = router.endpoint
         common = ["-e", ep, "--swarm", SWARM]
         view_log = folder / "view.log"
-        procs.append(spawn(["view", *common, "--port", "0", "--interval", "0.1"], view_log))
+        # as `run --view` runs it: `coopsense view` in a process of its own, stopped by Ctrl-C
+        beside = viewer_beside(ep, SWARM, "127.0.0.1", 0, view_log, ["--interval", "0.1"])
+        viewer = asyncio.create_task(beside)
         try:
             async with (
                 asyncio.timeout(4 * WAIT),
@@ -250,6 +253,9 @@ async def _record(folder: Path) -> Session:
                 await late.ws.close()
                 bus.put(keys.stop, encode(Stop(reason="test over")))
         finally:
+            viewer.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await viewer  # the viewer stopped and reaped
             for proc in procs:  # every part stops on Ctrl-C (the swarm's, after a Stop, anyway)
                 if proc.poll() is None:
                     proc.send_signal(signal.SIGINT)
@@ -404,6 +410,19 @@ def test_the_mission_with_a_viewer_equals_the_reference(session: Session) -> Non
 
 
 # -- without a swarm ----------------------------------------------------------------------
+
+
+def test_every_sensor_gets_a_channel_per_map_on_request() -> None:
+    sc = Scenario.model_validate({**VIEWED, "consensus": {"maps": "stream,ratio"}})
+    context = foxglove.Context()
+    few = Channels(context, Keys("c"), sc, every=False)
+    many = Channels(foxglove.Context(), Keys("c"), sc, every=True)
+    maps = ("stream", "ratio-weighted", "ratio-normal")
+    per_sensor = {f"foxglove/maps/{m}/sensor/{i}" for m in maps for i in range(4)}
+    assert set(many.by_topic) - set(few.by_topic) == per_sensor
+    assert not many.any_sensor_wanted()  # nobody subscribed
+    few.close()
+    many.close()
 
 
 def test_the_choice_takes_only_what_the_swarm_has() -> None:
