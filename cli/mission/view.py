@@ -87,7 +87,7 @@ async def viewer_beside(
         )  # fmt: skip
     try:
         code = await proc.wait()  # it stopped by itself: say why, as it said
-        said = _last_line(log)
+        said = await asyncio.to_thread(_last_line, log)
         print(f"coopsense: the viewer stopped (exit {code}): {said}", file=sys.stderr)
     finally:
         if proc.returncode is None:
