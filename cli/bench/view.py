@@ -2,18 +2,19 @@
 real-time swarm.
 
 For each swarm size n it runs the same real-time mission (`scaled_scenario` grown to n sensors,
-10 ticks/s, as `coopsense bench realtime` does) `rounds` times each way, alternated (without,
-with, without, with, ...) so that both see the same load: without a viewer, and with one beside
-the mission as `coopsense run --view` runs it (`coopsense view` in a process of its own) and a
-WebSocket client of Foxglove's protocol (in a thread of this process, as a Foxglove app on the
-same machine would be) subscribed to every channel, reading every message. Each run reports
-the swarm's share of frames late for their round, of phases that overran and of ticks skipped
-(`realtime` of `run --json`), the world's achieved rate, the messages the client got, the CPU
-per tick between the mission's first and last tick of the swarm's processes (world, radio,
-fusion centre, sensors) and of the viewer's (sampled from /proc as `bench realtime` samples
-it, start-up left out), and the machine's load average as the run started (`os.getloadavg`,
-1 minute). The CPU per tick tells what viewing costs apart from the load, which moves the
-late-frame fractions far more on a shared machine.
+10 ticks/s, as `coopsense bench realtime` does) once to warm up (not counted: the first run
+after others loads what they left cold), then `rounds` times each way, alternated in ABBA order
+(without, with, with, without, ...) so that both see the same load and neither always goes
+first: without a viewer, and with one beside the mission as `coopsense run --view` runs it
+(`coopsense view` in a process of its own) and a WebSocket client of Foxglove's protocol (in a
+thread of this process, as a Foxglove app on the same machine would be) subscribed to every
+channel, reading every message. Each run reports the swarm's share of frames late for their
+round, of phases that overran and of ticks skipped (`realtime` of `run --json`), the world's
+achieved rate, the messages the client got, the CPU per tick between the mission's first and
+last tick of the swarm's processes (world, radio, fusion centre, sensors) and of the viewer's
+(sampled from /proc as `bench realtime` samples it, start-up left out), and the machine's load
+average as the run started (`os.getloadavg`, 1 minute). The CPU per tick tells what viewing
+costs apart from the load, which moves the late-frame fractions far more on a shared machine.
 """
 
 from __future__ import annotations
@@ -154,9 +155,11 @@ def bench_view(
     for n in sizes:
         sc = _scenario(n, ticks, cells_per_axis)
         port = _free_port()
+        # a first run, not counted, warms what every run loads (imports, compiled kernels)
+        _run(sc, procs, f"bench-view-{n}", port, viewed=False)
         mine = []
-        for _ in range(rounds):
-            for viewed in (False, True):
+        for k in range(rounds):  # ABBA: neither way always runs first
+            for viewed in (False, True) if k % 2 == 0 else (True, False):
                 mine.append(_run(sc, procs, f"bench-view-{n}", port, viewed=viewed))
                 print(f"bench view: {mine[-1]}", file=sys.stderr, flush=True)
         runs += mine
