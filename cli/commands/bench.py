@@ -179,7 +179,7 @@ def _show_realtime(rt: dict[str, Any], show: Show) -> None:
 
 
 def _show_view(view: dict[str, Any], show: Show) -> None:
-    show("Live view: real-time runs without and with a subscribed viewer, alternated", view["runs"])
+    show("Live view: real-time runs with nothing, watch, a subscribed viewer beside", view["runs"])
     show("Live view: medians", view["summary"])
 
 

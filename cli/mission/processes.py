@@ -4,15 +4,46 @@ its own timeout."""
 
 from __future__ import annotations
 
+import asyncio
 import os
+import signal
 import subprocess
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 from coopsense.protocol.bus import Inbox, Received
 from coopsense.protocol.codec import decode
 from coopsense.protocol.messages import WorldState
+
+
+async def command_beside(args: Sequence[str], log: Path, what: str) -> None:
+    """`python -m coopsense ARGS` in a process of its own until cancelled (then stopped as
+    Ctrl-C stops it, killed after 10 s), its output in `log`; one that stops by itself says so
+    on stderr, naming `what` it is, with the last line it wrote."""
+    with log.open("ab") as out:
+        proc = await asyncio.create_subprocess_exec(
+            sys.executable, "-m", "coopsense", *args,
+            stdin=asyncio.subprocess.DEVNULL, stdout=out, stderr=out, start_new_session=True,
+        )  # fmt: skip
+    try:
+        code = await proc.wait()
+        said = await asyncio.to_thread(_last_line, log)
+        print(f"coopsense: the {what} stopped (exit {code}): {said}", file=sys.stderr)
+    finally:
+        if proc.returncode is None:
+            proc.send_signal(signal.SIGINT)
+            try:
+                await asyncio.wait_for(proc.wait(), 10.0)
+            except TimeoutError:
+                proc.kill()
+                await proc.wait()
+
+
+def _last_line(log: Path) -> str:
+    lines = log.read_text(errors="replace").strip().splitlines()
+    return lines[-1] if lines else ""
 
 
 def spawn_part(args: list[str], log: Path) -> subprocess.Popen[bytes]:

@@ -23,8 +23,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
-import signal
-import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -32,6 +30,7 @@ from typing import Any
 
 from coopsense.broker_sim import foxglove_view as fv
 from coopsense.broker_sim.foxglove_view import SwarmScene
+from coopsense.cli.mission.processes import command_beside
 from coopsense.cli.mission.snapshot import (
     Presence,
     Replies,
@@ -63,11 +62,6 @@ async def serve(
     await LiveView(bus, keys, scenario, channels, served.choice, options).run(stop)
 
 
-def _last_line(log: Path) -> str:
-    lines = log.read_text(errors="replace").strip().splitlines()
-    return lines[-1] if lines else ""
-
-
 VIEW_NICE = 10  # a viewer's priority below the swarm's: on a busy machine the swarm goes first
 
 
@@ -80,23 +74,7 @@ async def viewer_beside(
     niced below the swarm, and nothing of it shares the mission's processes); `more` are more
     of its options."""
     args = ["view", "-e", reach, "--swarm", swarm, "--host", host, "--port", str(port), *more]
-    with log.open("ab") as out:
-        proc = await asyncio.create_subprocess_exec(
-            sys.executable, "-m", "coopsense", *args,
-            stdin=asyncio.subprocess.DEVNULL, stdout=out, stderr=out, start_new_session=True,
-        )  # fmt: skip
-    try:
-        code = await proc.wait()  # it stopped by itself: say why, as it said
-        said = await asyncio.to_thread(_last_line, log)
-        print(f"coopsense: the viewer stopped (exit {code}): {said}", file=sys.stderr)
-    finally:
-        if proc.returncode is None:
-            proc.send_signal(signal.SIGINT)
-            try:
-                await asyncio.wait_for(proc.wait(), 10.0)
-            except TimeoutError:
-                proc.kill()
-                await proc.wait()
+    await command_beside(args, log, "viewer")
 
 
 async def _one_map(bus: Bus, selector: str, n_cells: int, timeout: float) -> MapReply | None:  # noqa: ASYNC109
