@@ -34,10 +34,13 @@ from typing import Any, Literal
 
 from coopsense.cli.bench.realtime import _ProcSampler
 from coopsense.cli.bench.reference import scaled_scenario
+from coopsense.cli.mission.attach import wait_for_scenario
 from coopsense.cli.mission.orchestrate import run_emulated
 from coopsense.cli.mission.processes import command_beside
 from coopsense.cli.mission.view import viewer_beside
 from coopsense.cli.mission.view_server import free_port, probe_port
+from coopsense.protocol.bus import Bus, BusConfig
+from coopsense.protocol.keys import Keys
 from coopsense.protocol.scenario import Scenario
 
 _FIGURES = (
@@ -114,10 +117,12 @@ def _run(sc: Scenario, procs: int, swarm: str, port: int, beside: Beside) -> dic
         async def during(reach: str, _plan: Any) -> None:
             if beside == "view":
                 await viewer_beside(reach, swarm, "127.0.0.1", port, log)
-            else:
-                await command_beside(
-                    ["watch", "-e", reach, "--swarm", swarm, "--json"], log, "watch"
-                )
+                return
+            # watch's first look needs the swarm up: it starts once the world answers
+            async with await Bus.open(BusConfig(mode="client", connect=[reach])) as bus:
+                await wait_for_scenario(bus, Keys(swarm), asyncio.Event())
+            watch = ["watch", "-e", reach, "--swarm", swarm, "--json"]
+            await command_beside(watch, log, "watch")
 
         if client is not None:
             client.start()
