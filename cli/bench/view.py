@@ -2,20 +2,20 @@
 real-time swarm, beside what `coopsense watch` costs it.
 
 For each swarm size n it runs the same real-time mission (`scaled_scenario` grown to n sensors,
-10 ticks/s, as `coopsense bench realtime` does) once to warm up (not counted: the first run
-after others loads what they left cold), then `rounds` times each of three ways, the order
-turned round by one each round so that no way always runs first: with nothing beside it; with
-`coopsense watch --json` (a refresh a second, as by default); and with a viewer beside the
-mission as `coopsense run --view` runs it (`coopsense view` in a process of its own) and a
-WebSocket client of Foxglove's protocol (in a thread of this process, as a Foxglove app on the
-same machine would be) subscribed to every channel, reading every message. Each run reports the
-swarm's share of frames late for their round, of phases that overran and of ticks skipped
-(`realtime` of `run --json`), the world's achieved rate, the messages the client got, the CPU
-per tick between the mission's first and last tick of the swarm's processes (world, radio,
-fusion centre, sensors) and of the watcher's or viewer's (sampled from /proc as `bench
-realtime` samples it, start-up left out), and the machine's load average as the run started
-(`os.getloadavg`, 1 minute). The CPU per tick tells what watching costs apart from the load,
-which moves the late-frame fractions far more on a shared machine.
+10 ticks/s, its sensors in `procs` processes as `coopsense bench realtime` runs them) once to
+warm up (not counted: the first run after others loads what they left cold), then `rounds` times
+each of three ways, the order turned round by one each round so that no way always runs first:
+with nothing beside it; with `coopsense watch --json` (a refresh a second, as by default); and
+with a viewer beside the mission as `coopsense run --view` runs it (`coopsense view` in a
+process of its own) and a WebSocket client of Foxglove's protocol (in a thread of this process,
+as a Foxglove app on the same machine would be) subscribed to every channel, reading every
+message. Each run reports the swarm's share of frames late for their round, of phases that
+overran and of ticks skipped (`realtime` of `run --json`), the world's achieved rate, the
+messages the client got, the CPU per tick between the mission's first and last tick of the
+swarm's processes (world, radio, fusion centre, sensors) and of the watcher's or viewer's
+(sampled from /proc as `bench realtime` samples it, start-up left out), and the machine's load
+average as the run started (`os.getloadavg`, 1 minute). The CPU per tick tells what watching
+costs apart from the load, which moves the late-frame fractions far more on a shared machine.
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ import time
 from pathlib import Path
 from typing import Any, Literal
 
-from coopsense.cli.bench.realtime import _ProcSampler
+from coopsense.cli.bench.procs import ProcSampler, swarm_marker
 from coopsense.cli.bench.reference import scaled_scenario
 from coopsense.cli.mission.attach import wait_for_scenario
 from coopsense.cli.mission.orchestrate import run_emulated
@@ -100,7 +100,7 @@ Beside = Literal["none", "watch", "view"]
 BESIDE: tuple[Beside, ...] = ("none", "watch", "view")
 
 
-def _run(sc: Scenario, procs: int, swarm: str, port: int, beside: Beside) -> dict[str, Any]:
+def _run(sc: Scenario, procs: int | None, swarm: str, port: int, beside: Beside) -> dict[str, Any]:
     """One real-time mission with nothing beside it, `coopsense watch` (refreshing every
     second, as by default) or a viewer with a client subscribed to everything."""
     load = os.getloadavg()[0]
@@ -127,8 +127,8 @@ def _run(sc: Scenario, procs: int, swarm: str, port: int, beside: Beside) -> dic
         if client is not None:
             client.start()
         # every process of the swarm names it; the watcher's alone runs `watch`, the viewer's `view`
-        everyone = _ProcSampler(f"--swarm\0{swarm}\0")
-        watcher = _ProcSampler(f"\0{beside}\0-e\0")
+        everyone = ProcSampler(swarm_marker(swarm))
+        watcher = ProcSampler(f"\0{beside}\0-e\0")
         try:
             with everyone, watcher:
                 mission = run_emulated(
@@ -155,6 +155,7 @@ def _run(sc: Scenario, procs: int, swarm: str, port: int, beside: Beside) -> dic
         "phases_overrun": held["phase_overrun_fraction"],
         "ticks_skipped": held["skipped_tick_fraction"],
         "ticks_per_s": result.ticks_per_second,
+        "sensor_processes": result.procs,
         "swarm_cpu_ms_per_tick": 1000 * swarm_cpu / ticks if ticks else 0.0,
         "beside_cpu_ms_per_tick": 1000 * watching / ticks if ticks else 0.0,
         "messages_to_client": client.messages if client is not None else 0,
@@ -164,7 +165,7 @@ def _run(sc: Scenario, procs: int, swarm: str, port: int, beside: Beside) -> dic
 def bench_view(
     sizes: tuple[int, ...] = (10, 20),
     ticks: int = 60,
-    procs: int = 2,
+    procs: int | None = None,
     rounds: int = 2,
     cells_per_axis: int = 25,
 ) -> dict[str, Any]:
@@ -189,4 +190,4 @@ def bench_view(
             row |= {f"median_{k}": statistics.median(r[k] for r in these) for k in _FIGURES}
             row["load_1min"] = statistics.median(r["load_1min"] for r in these)
             summary.append(row)
-    return {"runs": runs, "summary": summary, "ticks": ticks, "sensor_processes": procs}
+    return {"runs": runs, "summary": summary, "ticks": ticks}

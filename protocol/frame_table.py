@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -26,18 +26,22 @@ AnyArray = NDArray[Any]
 IntArray = NDArray[np.int64]
 
 
-@dataclass(frozen=True)
 class Column:
     """One block of every frame of a table: `values` (all frames' rows end to end) and
     `starts` (F + 1 of them: frame k's rows are values[starts[k]:starts[k + 1]])."""
 
-    values: AnyArray
-    starts: IntArray
+    __slots__ = ("_counts", "starts", "values")
+
+    def __init__(self, values: AnyArray, starts: IntArray) -> None:
+        self.values, self.starts = values, starts
+        self._counts: IntArray | None = None
 
     @property
     def counts(self) -> IntArray:
-        """Rows per frame."""
-        return np.diff(self.starts)
+        """Rows per frame (worked out once)."""
+        if self._counts is None:
+            self._counts = np.diff(self.starts)
+        return self._counts
 
     def of(self, k: int) -> AnyArray:
         """Frame k's rows (a view)."""
@@ -89,6 +93,20 @@ class FrameTable:
         """Whether some frame carries rows of block `name`."""
         found = self.columns.get(name)
         return found is not None and bool(found.starts[-1])
+
+    def take(self, frames: IntArray) -> FrameTable:
+        """The table of these frames only (ascending), in that order."""
+        columns = {}
+        for name, col in self.columns.items():
+            counts = col.counts[frames]
+            starts = np.zeros(len(frames) + 1, dtype=np.int64)
+            np.cumsum(counts, out=starts[1:])
+            first = np.repeat(col.starts[frames] - starts[:-1], counts)
+            columns[name] = Column(col.values[first + np.arange(int(starts[-1]))], starts)
+        return FrameTable(
+            self.layout, self.sender[frames], self.incarnation[frames], self.tick[frames],
+            self.round[frames], self.degree[frames], columns,
+        )  # fmt: skip
 
     def seq(self) -> IntArray:
         """Each frame's sequence number, tick * 1024 + round (`agents.stream_rows.epoch_of`)."""
@@ -147,6 +165,19 @@ class FrameTable:
         )
 
 
+def expand(starts: IntArray, counts: IntArray) -> tuple[IntArray, IntArray]:
+    """For blocks (start, count): (block index, position) of every element, block by block.
+
+    Positions are start[k], start[k] + 1, ..., start[k] + count[k] - 1 for every k in turn,
+    as one repeat of each block's shift plus a count (how the batch kernels index a column's
+    rows)."""
+    block = np.repeat(np.arange(len(counts)), counts)
+    offsets = np.cumsum(counts) - counts
+    pos = np.repeat(starts - offsets, counts)
+    pos += np.arange(len(pos))
+    return block, pos
+
+
 def concat(tables: Sequence[FrameTable]) -> FrameTable:
     """The frames of `tables` (of one layout) end to end, in order: one table."""
     layout = tables[0].layout
@@ -174,6 +205,67 @@ def concat(tables: Sequence[FrameTable]) -> FrameTable:
         header("round"),
         header("degree"),
         columns,
+    )
+
+
+class FrameRef(NamedTuple):
+    """Frame k of a table: how a receiver holds a frame it heard without copying it out."""
+
+    table: FrameTable
+    k: int
+
+    @property
+    def kind(self) -> int:
+        return self.table.layout.kind
+
+    @property
+    def sender(self) -> int:
+        return int(self.table.sender[self.k])
+
+    @property
+    def incarnation(self) -> int:
+        return int(self.table.incarnation[self.k])
+
+    @property
+    def tick(self) -> int:
+        return int(self.table.tick[self.k])
+
+    @property
+    def round(self) -> int:
+        return int(self.table.round[self.k])
+
+
+def refs_of(table: FrameTable) -> list[FrameRef]:
+    """Every frame of a table, as a reference."""
+    return [FrameRef(table, k) for k in range(len(table))]
+
+
+def refs_to(frames: Sequence[WireMessage]) -> list[FrameRef]:
+    """Frames given as messages (of any kinds), each as a reference into a table of its kind."""
+    by_kind: dict[int, list[int]] = {}
+    for k, f in enumerate(frames):
+        by_kind.setdefault(f.LAYOUT.kind, []).append(k)
+    out: list[FrameRef | None] = [None] * len(frames)
+    for ks in by_kind.values():
+        table = FrameTable.of_frames([frames[k] for k in ks], frames[ks[0]].LAYOUT)
+        for row, k in enumerate(ks):
+            out[k] = FrameRef(table, row)
+    return [r for r in out if r is not None]
+
+
+def gathered(refs: Sequence[FrameRef]) -> tuple[FrameTable, IntArray]:
+    """One table holding every referenced frame (of one kind), and each reference's row in it:
+    the referenced table itself when they all point into one, else their frames end to end."""
+    tables: dict[int, FrameTable] = {}
+    for r in refs:
+        tables.setdefault(id(r.table), r.table)
+    if len(tables) == 1:
+        return refs[0].table, np.array([r.k for r in refs], dtype=np.int64)
+    order = list(tables)
+    base = np.cumsum([0] + [len(tables[t]) for t in order])
+    where = {t: int(b) for t, b in zip(order, base[:-1].tolist(), strict=True)}
+    return concat([tables[t] for t in order]), np.array(
+        [where[id(r.table)] + r.k for r in refs], dtype=np.int64
     )
 
 
