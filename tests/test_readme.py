@@ -37,7 +37,7 @@ from typer.testing import CliRunner
 from coopsense.cli.app import app
 from coopsense.cli.mission.processes import logged
 from coopsense.protocol.codec import decode
-from coopsense.protocol.messages import FaultAck, MapReply
+from coopsense.protocol.messages import FaultAck, MapReply, ScenarioReply
 from coopsense.protocol.scenario import Scenario, load_scenario
 from tests.processes import wait_for_json
 from tests.readme import Localized, Snippet, snippets
@@ -73,6 +73,12 @@ NOT_WALKED = {
         "tests/examples/test_gossip_filter.py simulates the example's filter, as here",
     ),
     ("Layout", 0): ("protocol/", "the folders of the repository, not a command"),
+    ("Watching live in Foxglove", 0): (
+        "coopsense view -e tcp/127.0.0.1:7447",
+        "tests/cli/commands/test_view.py runs view against a live swarm through a Foxglove "
+        "WebSocket client, started as run --view starts it; run --view is a whole real-time "
+        "paper mission",
+    ),
 }
 # lines of walked blocks that are not run, and why
 NOT_RUN = {
@@ -302,7 +308,9 @@ def walk_faults_and_tools(walk: Walk, setup: Snippet, faults: Snippet, tools: Sn
             if words[1] in ("z_get_liveliness.py", "z_get.py"):
                 printed = plain([*words, *client])
                 assert printed, words
-                if words[1] == "z_get.py":
+                if words[1] == "z_get.py" and words[3].endswith("world/scenario"):
+                    assert decode(printed[0], ScenarioReply).swarm == "default"
+                elif words[1] == "z_get.py":
                     assert decode(printed[0], MapReply).source == "sensor/3"
                 else:
                     assert b"coopsense/default/alive/world/0" in printed

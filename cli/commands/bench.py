@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 from collections.abc import Callable
 from typing import Annotated, Any, Literal
@@ -19,6 +20,8 @@ from coopsense.cli.bench.record import bench_record
 from coopsense.cli.bench.reference import bench_reference
 from coopsense.cli.bench.startup import bench_startup
 from coopsense.cli.bench.traffic import bench_traffic
+from coopsense.cli.bench.view import bench_view
+from coopsense.cli.commands.common import fail
 from coopsense.cli.reports.summary import json_safe
 from coopsense.cli.reports.tables import fitted, rows_table
 
@@ -33,6 +36,7 @@ Which = Literal[
     "traffic",
     "bus",
     "realtime",
+    "view",
     "startup",
 ]
 # draws a table: its title, its rows
@@ -53,14 +57,18 @@ Procs = Annotated[
         show_default=False,
     ),
 ]
-Sizes = Annotated[str, typer.Option("--sizes", help="Real time: swarm sizes, e.g. 10,20,40.")]
+Sizes = Annotated[
+    str, typer.Option("--sizes", help="Real time and view: swarm sizes, e.g. 10,20,40.")
+]
+_ALL_SIZES = "10,20,40,80,120,160,200"
 Hog = Annotated[
     bool,
     typer.Option("--hog", help="Real time: keep one core busy all along (overload)."),
 ]
 AsJson = Annotated[bool, typer.Option("--json", help="Print JSON only.")]
 Rounds = Annotated[
-    int, typer.Option("--rounds", min=1, help="Record and filters: runs each way (alternated).")
+    int,
+    typer.Option("--rounds", min=1, help="Record, filters and view: runs each way (alternated)."),
 ]
 Short = Annotated[
     bool, typer.Option("--short", help="Flock: the missions' first passes only, not whole.")
@@ -71,7 +79,7 @@ def bench(
     which: WhichArg = "all",
     ticks: Ticks = 200,
     procs: Procs = None,
-    sizes: Sizes = "10,20,40,80,120,160,200",
+    sizes: Sizes = _ALL_SIZES,
     hog: Hog = False,
     short: Short = False,
     as_json: AsJson = False,
@@ -79,6 +87,10 @@ def bench(
 ) -> None:
     """Measure the reference simulation, the emulators, the per-frame codec, the bus."""
     chosen = _parse_sizes(sizes)
+    if which in ("all", "view") and importlib.util.find_spec("websockets") is None:
+        raise fail("bench view: its client needs the websockets package (pip install '.[test]')")
+    # the live view's cost: at 10 sensors (which holds real time here) and 20 unless told
+    view_sizes = chosen if sizes != _ALL_SIZES else (10, 20)
     console = Console()
 
     def show(title: str, rows: list[dict[str, Any]]) -> None:
@@ -95,6 +107,7 @@ def bench(
         "traffic": bench_traffic,
         "bus": bench_bus,
         "realtime": lambda: bench_realtime(chosen, min(ticks, 60), procs, hog=hog),
+        "view": lambda: bench_view(view_sizes, min(ticks, 60), procs, rounds),
         "startup": bench_startup,
     }
     report: dict[str, Any] = {}
@@ -174,6 +187,11 @@ def _show_realtime(rt: dict[str, Any], show: Show) -> None:
     show("Real time: summary", [summary])
 
 
+def _show_view(view: dict[str, Any], show: Show) -> None:
+    show("Live view: real-time runs with nothing, watch, a subscribed viewer beside", view["runs"])
+    show("Live view: medians", view["summary"])
+
+
 def _show_startup(startup: dict[str, Any], show: Show) -> None:
     show("Start-up: `coopsense --help`, fresh processes", [startup])
 
@@ -188,6 +206,7 @@ _SHOWN: dict[str, Callable[[Any, Show], None]] = {
     "traffic": _show_traffic,
     "bus": _show_bus,
     "realtime": _show_realtime,
+    "view": _show_view,
     "startup": _show_startup,
 }
 

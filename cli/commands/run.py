@@ -9,10 +9,13 @@ or a Stop that another tool sent on admin/stop, which ends every part).
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
+import tempfile
 import time
+from collections.abc import Callable, Coroutine, Iterator
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 import typer
 from rich.console import Console
@@ -97,6 +100,16 @@ Record = Annotated[
     ),
 ]
 Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar or table.")]
+View = Annotated[
+    bool,
+    typer.Option(
+        "--view", help="Serve the mission to Foxglove as it runs (as `coopsense view` does)."
+    ),
+]
+ViewHost = Annotated[str, typer.Option("--view-host", help="--view: the address to listen on.")]
+ViewPort = Annotated[
+    int, typer.Option("--view-port", help="--view: its port (0: a free one, said on stderr).")
+]
 
 
 @connection_options(only=("listen", "swarm"))
@@ -121,6 +134,9 @@ def run(
     quiet: Quiet = False,
     animation: Animation = True,
     record: Record = None,
+    view: View = False,
+    view_host: ViewHost = "127.0.0.1",
+    view_port: ViewPort = 8765,
 ) -> None:
     """Run the mission over Zenoh: router, world, radio, fusion centre and sensors."""
     model = loss_model or ("bernoulli" if loss is not None else None)
@@ -152,9 +168,19 @@ def run(
     endpoints = conn.bus(mode="router").listen
     started = time.monotonic()
     snapshots = animation_ticks(sc) if animation else []
-    result = _run_with_progress(
-        sc, name, endpoints, procs, snapshots, quiet=quiet, as_json=as_json, record=record
-    )
+    viewer = _viewer(name, view_host, view_port, quiet=quiet or as_json) if view else _none()
+    with viewer as beside:
+        result = _run_with_progress(
+            sc,
+            name,
+            endpoints,
+            procs,
+            snapshots,
+            quiet=quiet,
+            as_json=as_json,
+            record=record,
+            beside=beside,
+        )
     report = write_outputs(result, out, started, animation=animation)
     if not quiet:  # stderr too: a --json summary's reader sees it, and so does a log
         for warning in report["warnings"]:
@@ -175,11 +201,13 @@ def _run_with_progress(
     quiet: bool,
     as_json: bool,
     record: Path | None = None,
+    beside: Beside | None = None,
 ) -> EmulatorResult:
     """Run the mission of `run` under a progress bar (none when `quiet` or `as_json`), taking
     every sensor's maps at `snapshot_ticks`, saying on stderr where the router listens (unless
-    `quiet`), recording it into `record` (None: not recorded); exits 1 when it fails, 130 when
-    it is interrupted (Ctrl-C, or a Stop someone else sent on admin/stop)."""
+    `quiet`), recording it into `record` (None: not recorded), running `beside` (a viewer)
+    beside it; exits 1 when it fails, 130 when it is interrupted (Ctrl-C, or a Stop someone
+    else sent on admin/stop)."""
     with ProgressBar("mission", quiet=quiet or as_json) as bar:
 
         def announce(endpoint: str) -> None:
@@ -201,6 +229,7 @@ def _run_with_progress(
                 stop=stop,
                 snapshot_ticks=snapshot_ticks,
                 record=record,
+                during=beside,
             )
             holder.append(await run)
             return 0
@@ -218,6 +247,41 @@ def _run_with_progress(
     if code == EXIT_INTERRUPTED or not holder:
         raise fail("interrupted; every worker was stopped", EXIT_INTERRUPTED)
     return holder[0]
+
+
+Beside = Callable[[str, Any], Coroutine[Any, Any, None]]
+
+
+@contextlib.contextmanager
+def _none() -> Iterator[None]:
+    yield None
+
+
+@contextlib.contextmanager
+def _viewer(swarm: str, host: str, port: int, *, quiet: bool) -> Iterator[Beside]:
+    """`--view`: the port checked before the mission starts (a port in use exits 1 naming it,
+    and nothing runs), and a viewer (`coopsense view`, in a process of its own) beside the
+    mission, its output in a temporary log (a viewer that stops by itself says why)."""
+    from coopsense.cli.commands.view import check_listen  # noqa: PLC0415 - foxglove, lazily
+    from coopsense.cli.mission.view import viewer_beside  # noqa: PLC0415
+    from coopsense.cli.mission.view_server import ViewError, free_port, probe_port  # noqa: PLC0415
+
+    flags = ("--view-host", "--view-port")
+    check_listen(host, port, flags)
+    try:
+        port = port or free_port(host, flags)  # 0: one chosen here, said, and given to the viewer
+        probe_port(host, port, swarm, flags)
+    except ViewError as err:
+        raise fail(str(err), err.code) from None
+    if not quiet:
+        typer.echo(f"coopsense: serving the mission to Foxglove at ws://{host}:{port}", err=True)
+    with tempfile.TemporaryDirectory(prefix="coopsense-view-") as tmp:
+        log = Path(tmp) / "view.log"
+
+        async def beside(reach: str, _plan: Any) -> None:
+            await viewer_beside(reach, swarm, host, port, log)
+
+        yield beside
 
 
 def register(app: typer.Typer) -> None:
