@@ -2,11 +2,12 @@
 
 A host's `Batch` (at the radio) and a `Delivery` (at a host) carry frames end to end. Parsed
 and checked one at a time (`protocol.frames.read`), a frame costs a few dozen Python calls: its
-header, each block of its directory, each rule of its check. Here the headers and directories
-of all the frames are read with a few numpy calls, each rule is checked column by column for
-all of them, and the frames that pass come out as tables (`protocol.frame_table`), one per
-kind. `write_frames` goes the other way: a table's frames laid out in the wire format
-(`protocol.wire`) in one buffer.
+header, each block of its directory, each rule of its check. Here the messages of one kind are
+read in one compiled pass (`wire_kernels.read_blocks`: headers, directories, and each block's
+rows laid out end to end), every rule is checked for all of them in another
+(`protocol.frame_rules`), and the frames that pass come out as tables
+(`protocol.frame_table`), one per kind. `write_frames` goes the other way: a table's frames
+laid out in the wire format (`protocol.wire`) in one buffer.
 
 The rules are `protocol.frames`' and `protocol.wire`'s (the one-frame check is their statement,
 and what names a rejected frame's reason): a frame this batch accepts, the one-frame check
@@ -27,50 +28,53 @@ from numpy.typing import NDArray
 
 from coopsense.protocol import user_arrays
 from coopsense.protocol.checks import Context, Rejected
+from coopsense.protocol.frame_rules import (
+    BEACON_BLOCKS,
+    ROUND_BLOCKS,
+    beacon_failures,
+    round_failures,
+)
 from coopsense.protocol.frame_table import Column, FrameTable
 from coopsense.protocol.frames import Batch, Beacon, Delivery, RoundFrame
-from coopsense.protocol.wire import DEFAULT_LIMITS, Layout, Limits, encode
-from coopsense.protocol.wire_kernels import (
-    bad_blocks,
-    bad_floats,
-    bad_floor,
-    bad_ids,
-    bad_subset,
-    gather,
-    parse_directories,
-    parse_headers,
-    scatter,
-    write_entries,
-    write_headers,
-)
+from coopsense.protocol.wire import DEFAULT_LIMITS, Limits, encode
+from coopsense.protocol.wire_kernels import read_blocks, write_blocks
 
 AnyArray = NDArray[Any]
 IntArray = NDArray[np.int64]
 BoolArray = NDArray[np.bool_]
 Bytes = NDArray[np.uint8]
 
-HEADER = np.dtype(
-    [
-        ("magic", "S2"), ("format", "u1"), ("kind", "u1"), ("version", "u1"), ("flags", "u1"),
-        ("k", "<u2"), ("ident", "<u4"), ("incarnation", "<u4"), ("tick", "<u4"),
-        ("round", "<u2"), ("degree", "<u2"),
-    ]
-)  # fmt: skip
-ENTRY = np.dtype([("id", "<u2"), ("zero", "<u2"), ("rows", "<u4")])
 KINDS: tuple[type[Beacon] | type[RoundFrame], ...] = (Beacon, RoundFrame)
-_AT = np.arange(HEADER.itemsize, dtype=np.int64)
-_ENTRY_AT = np.arange(ENTRY.itemsize, dtype=np.int64)
 
 
-def _row_bytes(layout: Layout) -> IntArray:
-    """Bytes per row of each block id of a layout (-1: no such block)."""
-    table = np.full(1 << 16, -1, dtype=np.int64)
-    for b in layout.order:
-        table[b.id] = b.row_bytes
-    return table
+@dataclass(frozen=True)
+class _Spec:
+    """How a kind's blocks are laid out when read (`wire_kernels.read_blocks`): slot j is
+    block layout.order[j]."""
+
+    row_bytes: IntArray  # by block id: bytes a row (-1: no such block)
+    slot_of: IntArray  # by block id: its slot
+    slot_bytes: IntArray  # by slot: bytes a row
+    rules_at: IntArray  # the slots of the blocks its rules read (`protocol.frame_rules`)
 
 
-_ROW_BYTES = {cls.LAYOUT.kind: _row_bytes(cls.LAYOUT) for cls in KINDS}
+def _spec(cls: type[Beacon] | type[RoundFrame]) -> _Spec:
+    layout = cls.LAYOUT
+    row_bytes = np.full(1 << 16, -1, dtype=np.int64)
+    slot_of = np.full(1 << 16, -1, dtype=np.int64)
+    for j, b in enumerate(layout.order):
+        row_bytes[b.id], slot_of[b.id] = b.row_bytes, j
+    names = ROUND_BLOCKS if cls is RoundFrame else BEACON_BLOCKS
+    slot = {b.name: j for j, b in enumerate(layout.order)}
+    return _Spec(
+        row_bytes,
+        slot_of,
+        np.array([b.row_bytes for b in layout.order], dtype=np.int64),
+        np.array([slot[name] for name in names], dtype=np.int64),
+    )
+
+
+_SPECS = {cls.LAYOUT.kind: _spec(cls) for cls in KINDS}
 
 
 @dataclass
@@ -119,200 +123,52 @@ def _read_kind(
     limits: Limits,
 ) -> tuple[IntArray, FrameTable]:
     """Messages of one kind: which pass (their indices), and the table of those that do."""
-    layout = cls.LAYOUT
-    head = np.zeros((len(starts), 6), dtype=np.int64)
-    ok = parse_headers(data, starts, sizes, layout.kind, layout.version, limits.max_bytes, head)
-    owner, block, offset, rows = parse_directories(
-        data, starts, sizes, head, ok, _ROW_BYTES[layout.kind], limits.max_rows
-    )
+    layout, spec = cls.LAYOUT, _SPECS[cls.LAYOUT.kind]
+    head, ok, rows_at, has, byte_at, buf = read_blocks(
+        data, starts, sizes, layout.kind, layout.version, limits.max_bytes, spec.row_bytes,
+        spec.slot_of, spec.slot_bytes, limits.max_rows,
+    )  # fmt: skip
     passed = np.flatnonzero(ok)
-    local = np.cumsum(ok) - 1  # message -> its row in the table
-    columns = _columns(layout, data, block, local[owner], offset, rows, len(passed))
+    columns: dict[str, Column] = {}
+    for j in np.flatnonzero(has).tolist():
+        b = layout.order[j]
+        a = int(byte_at[j])
+        values = buf[a : a + int(rows_at[j, -1]) * b.row_bytes].view(b.np_dtype)
+        columns[b.name] = Column(values.reshape(-1, b.width) if b.width > 1 else values, rows_at[j])
     h = head[passed]
     table = FrameTable(layout, h[:, 1], h[:, 2], h[:, 3], h[:, 4], h[:, 5], columns)
-    fail = _check(cls, table, ctx)
+    if cls is RoundFrame:
+        fail = round_failures(
+            buf, byte_at, rows_at, spec.rules_at, table.sender, table.round,
+            ctx.n_sensors, ctx.n_cells,
+        )  # fmt: skip
+    else:
+        fail = beacon_failures(
+            buf, byte_at, rows_at, spec.rules_at, (table.sender, table.round, table.degree),
+            ctx.n_sensors, ctx.n_cells, ctx.dims,
+        )  # fmt: skip
+    if any(name in columns for name in user_arrays.BLOCKS):
+        _check_users(cls, table, ctx, fail)
     if fail.any():
         keep = np.flatnonzero(~fail)
         return passed[keep], table.take(keep)
     return passed, table
 
 
-def _columns(
-    layout: Layout,
-    data: Bytes,
-    block: IntArray,
-    frame: IntArray,
-    offset: IntArray,
-    rows: IntArray,
-    f: int,
-) -> dict[str, Column]:
-    """Each block's rows of the accepted frames (`frame[k]`: entry k's row in the table), end
-    to end."""
-    out: dict[str, Column] = {}
-    if not len(block):
-        return out
-    order = np.argsort(block, kind="stable")  # by block, each block's frame by frame
-    ids, first = np.unique(block[order], return_index=True)
-    bounds = np.append(first, len(order)).tolist()
-    for j, bid in enumerate(ids.tolist()):
-        b = layout.by_id[bid]
-        mine = order[bounds[j] : bounds[j + 1]]
-        starts = np.zeros(f + 1, dtype=np.int64)
-        starts[frame[mine] + 1] = rows[mine]
-        np.cumsum(starts, out=starts)
-        values = gather(data, offset[mine], rows[mine] * b.row_bytes).view(b.np_dtype)
-        out[b.name] = Column(values.reshape(-1, b.width) if b.width > 1 else values, starts)
-    return out
-
-
-# -- the checks, column by column ---------------------------------------------------------------
-
-
-class _Verdict:
-    """The frames of a table that failed a rule so far. A rule on a block no frame carries is
-    one that every frame keeps (its rows are none)."""
-
-    def __init__(self, table: FrameTable, ctx: Context) -> None:
-        self.table, self.ctx = table, ctx
-        self.fail = np.zeros(len(table), dtype=bool)
-        self.present = {n for n, c in table.columns.items() if c.starts[-1]}
-
-    def frames(self, bad: BoolArray) -> None:
-        self.fail |= bad
-
-    def counts(self, *names: str) -> None:
-        """These blocks have equal rows in every frame."""
-        have = [n for n in names if n in self.present]
-        if not have:
-            return
-        c = self.table.columns[have[0]].counts
-        for name in names:
-            if name != have[0]:
-                self.fail |= self.table.column(name).counts != c
-
-    def ids(self, name: str, bound: int, *, strict: bool = True) -> None:
-        """In [0, bound), and (`strict`) strictly increasing within each frame."""
-        if name in self.present:
-            col = self.table.columns[name]
-            self.fail |= bad_ids(col.values.astype(np.int64), col.starts, bound, strict)
-
-    def least(self, name: str, low: int) -> None:
-        if name in self.present:
-            col = self.table.columns[name]
-            values = col.values.astype(np.int64).reshape(-1)
-            width = values.size // max(len(col.values), 1)
-            self.fail |= bad_floor(values, col.starts * width, low)
-
-    def floats(self, name: str, *, positive: bool = False) -> None:
-        if name in self.present:
-            col = self.table.columns[name]
-            values = np.ascontiguousarray(col.values).reshape(-1)
-            width = values.size // max(len(col.values), 1)
-            self.fail |= bad_floats(values, col.starts * width, positive)
-
-    def in_blocks(self, name: str, sizes: Column, bound: int, column: int = -1) -> None:
-        """Column `name` split, frame by frame, into blocks of `sizes` (of column `column` of
-        its rows, or its values if -1): each size at least 0 and at most the frame's rows, the
-        sizes adding up to them, the values in [0, bound) and strictly increasing within each
-        block."""
-        col = self.table.column(name)
-        values = sizes.values if column < 0 else sizes.values[:, column]
-        self.fail |= bad_blocks(
-            col.values.astype(np.int64), col.starts, values.astype(np.int64), sizes.starts, bound
-        )
-
-
-def _check(cls: type[Beacon] | type[RoundFrame], table: FrameTable, ctx: Context) -> BoolArray:
-    """Which frames of a parsed table break their kind's rules (`RoundFrame._check`,
-    `Beacon._check`, and no NaN or infinity in a float block)."""
-    v = _Verdict(table, ctx)
-    v.frames((table.sender < 0) | (table.sender >= ctx.n_sensors))
-    for b in cls.LAYOUT.order:
-        if b.np_dtype == np.float64:
-            v.floats(b.name)
-    if cls is Beacon:
-        _check_beacon(v)
-    else:
-        _check_round(v)
-    if not v.present.isdisjoint(user_arrays.BLOCKS):
-        _check_users(cls, v)
-    return v.fail
-
-
-def _check_beacon(v: _Verdict) -> None:
-    t, ctx = v.table, v.ctx
-    v.frames((t.round != 0) | (t.degree != 0))
-    v.frames((t.column("q").counts != ctx.dims) | (t.column("p").counts != ctx.dims))
-    v.counts("paper.cells", "paper.variances")
-    v.ids("paper.cells", ctx.n_cells)
-    v.floats("paper.variances", positive=True)
-
-
-def _check_round(v: _Verdict) -> None:
-    t, ctx = v.table, v.ctx
-    n, c = ctx.n_sensors, ctx.n_cells
-    v.frames((t.round < 1) | (t.round > 1000))
-    v.counts("stream.cells", "stream.sigma")
-    v.ids("stream.cells", c)
-    v.counts("stream.to", "stream.to_link")
-    v.ids("stream.to", n)
-    if "stream.to_link" in v.present:
-        link = t.columns["stream.to_link"]
-        starts = link.starts
-        v.fail |= bad_floor(np.ascontiguousarray(link.values[:, 0]), starts, 0)
-        v.fail |= bad_floor(np.ascontiguousarray(link.values[:, 1]), starts, -1)
-    v.counts("stream.from", "stream.from_link")
-    v.ids("stream.from", n)
-    v.least("stream.from_link", -1)
-    if not v.present.isdisjoint(_BASE_BLOCKS):
-        v.counts("stream.base_to", "stream.base_sizes")
-        v.ids("stream.base_to", n)
-        v.least("stream.base_sizes", 0)
-        v.in_blocks("stream.base_cells", t.column("stream.base_sizes"), c)
-        v.counts("stream.base_cells", "stream.base")
-        base_to, to = t.column("stream.base_to"), t.column("stream.to")
-        v.fail |= bad_subset(
-            base_to.values.astype(np.int64), base_to.starts, to.values.astype(np.int64), to.starts
-        )
-    if not v.present.isdisjoint(_CLOSED_BLOCKS):
-        v.counts("stream.closed_to", "stream.closed_link")
-        v.ids("stream.closed_to", n, strict=False)
-        v.least("stream.closed_link", 0)
-        closed = t.column("stream.closed_link")
-        if len(closed.values):
-            v.in_blocks("stream.closed_cells", closed, c, column=1)
-        else:
-            v.counts("stream.closed_cells", "stream.closed_link")
-        v.counts("stream.closed_cells", "stream.closed_rho")
-    v.counts("stream.reclaimed_to", "stream.reclaimed_epoch")
-    v.ids("stream.reclaimed_to", n, strict=False)
-    v.least("stream.reclaimed_epoch", 0)
-    v.ids("paper.cells", c)
-    v.counts("paper.cells", "paper.degree", "paper.state")
-    v.ids("ratio.cells", c)
-    v.counts("ratio.cells", "ratio.state")
-
-
-_BASE_BLOCKS = frozenset(
-    ("stream.base_to", "stream.base_sizes", "stream.base_cells", "stream.base")
-)
-_CLOSED_BLOCKS = frozenset(
-    ("stream.closed_to", "stream.closed_link", "stream.closed_cells", "stream.closed_rho")
-)
-
-
-def _check_users(cls: type[Beacon] | type[RoundFrame], v: _Verdict) -> None:
-    """The user filters' sections, frame by frame (`user_arrays.check`): few frames carry one."""
-    t = v.table
+def _check_users(
+    cls: type[Beacon] | type[RoundFrame], t: FrameTable, ctx: Context, fail: BoolArray
+) -> None:
+    """The user filters' sections, frame by frame (`user_arrays.check`): few frames carry one.
+    Marks the frames that break them in `fail`."""
     empty = {b: cls.LAYOUT.by_name[b].empty for b in user_arrays.BLOCKS}
-    for k in np.flatnonzero(~v.fail).tolist():
+    for k in np.flatnonzero(~fail).tolist():
         blocks = {b: t.column(b).of(k) for b in user_arrays.BLOCKS if b in t.columns}
         if not any(len(a) for a in blocks.values()):
             continue
         try:
-            user_arrays.check({b: a for b, a in blocks.items() if len(a)}, empty, v.ctx)
+            user_arrays.check({b: a for b, a in blocks.items() if len(a)}, empty, ctx)
         except Rejected:
-            v.fail[k] = True
+            fail[k] = True
 
 
 # -- writing ------------------------------------------------------------------------------------
@@ -323,38 +179,23 @@ def write_frames(table: FrameTable) -> tuple[bytes, IntArray]:
     `WireMessage.encode` makes of each (empty blocks left out); raises ValueError if a header
     field does not fit its width, as `encode` does."""
     layout = table.layout
-    f = len(table)
-    blocks = [b for b in layout.order if b.name in table.columns]
+    blocks = [b for b in layout.order if b.name in table.columns]  # ids ascending
     cols = [table.columns[b.name] for b in blocks]
-    counts = np.zeros((f, len(blocks)), dtype=np.int64)
-    for j, c in enumerate(cols):
-        counts[:, j] = c.counts
-    row_bytes = np.array([b.row_bytes for b in blocks], dtype=np.int64)
-    nbytes = counts * row_bytes
-    padded = (nbytes + 7) & ~np.int64(7)
-    present = counts > 0
-    k = present.sum(axis=1)
-    sizes = HEADER.itemsize + 8 * k + padded.sum(axis=1)
-    offsets = np.zeros(f + 1, dtype=np.int64)
-    np.cumsum(sizes, out=offsets[1:])
-    buf = np.zeros(int(offsets[-1]), dtype=np.uint8)
+    raws = [np.ascontiguousarray(c.values, dtype=b.np_dtype).reshape(-1).view(np.uint8)
+            for b, c in zip(blocks, cols, strict=True)]  # fmt: skip
+    src_at = np.zeros(len(raws) + 1, dtype=np.int64)
+    np.cumsum([len(r) for r in raws], out=src_at[1:])
     fields = np.array([table.sender, table.incarnation, table.tick, table.round, table.degree],
-                      dtype=np.int64).reshape(5, f)  # fmt: skip
-    if not write_headers(buf, offsets, layout.kind, layout.version, k, fields):
+                      dtype=np.int64).reshape(5, len(table))  # fmt: skip
+    buf, sizes, fits = write_blocks(
+        layout.kind, layout.version, fields,
+        np.array([b.id for b in blocks], dtype=np.int64),
+        np.array([b.row_bytes for b in blocks], dtype=np.int64),
+        np.array([c.starts for c in cols], dtype=np.int64).reshape(len(cols), len(table) + 1),
+        np.concatenate(raws) if raws else np.zeros(0, dtype=np.uint8), src_at,
+    )  # fmt: skip
+    if not fits:
         raise ValueError("id, incarnation and tick must fit in 32 bits, round and degree in 16")
-    frame, which = np.nonzero(present)  # the entries, frame by frame, each's blocks by id
-    rank = np.cumsum(present, axis=1)[frame, which] - 1
-    ids = np.array([b.id for b in blocks], dtype=np.int64)
-    write_entries(
-        buf, offsets[frame] + HEADER.itemsize + 8 * rank, ids[which], counts[frame, which]
-    )
-    block_at = (
-        offsets[:-1, None] + HEADER.itemsize + 8 * k[:, None] + np.cumsum(padded, axis=1) - padded
-    )
-    for j, (b, c) in enumerate(zip(blocks, cols, strict=True)):
-        raw = np.ascontiguousarray(c.values, dtype=b.np_dtype).view(np.uint8).reshape(-1)
-        mine = np.flatnonzero(present[:, j])
-        scatter(buf, block_at[mine, j], raw, c.starts[mine] * b.row_bytes, nbytes[mine, j])
     return buf.tobytes(), sizes
 
 

@@ -9,11 +9,14 @@ nothing of the rules' meaning: `protocol.frame_batch` says which column is check
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
 IntArray = NDArray[np.int64]
+Ints = NDArray[np.integer[Any]]  # ids and sizes as they come: int32 or int64
 BoolArray = NDArray[np.bool_]
 Bytes = NDArray[np.uint8]
 
@@ -135,33 +138,8 @@ def parse_directories(
 
 
 @njit(cache=True, nogil=True)
-def gather(data: Bytes, offset: IntArray, nbytes: IntArray) -> Bytes:  # pragma: no cover - compiled
-    """The byte runs data[offset[k] : offset[k] + nbytes[k]], end to end."""
-    total = 0
-    for k in range(len(offset)):
-        total += nbytes[k]
-    out = np.empty(total, dtype=np.uint8)
-    at = 0
-    for k in range(len(offset)):
-        n = nbytes[k]
-        out[at : at + n] = data[offset[k] : offset[k] + n]
-        at += n
-    return out
-
-
-@njit(cache=True, nogil=True)
-def scatter(
-    buf: Bytes, dest: IntArray, src: Bytes, src_at: IntArray, nbytes: IntArray
-) -> None:  # pragma: no cover - compiled
-    """buf[dest[k] : dest[k] + nbytes[k]] = src[src_at[k] : ...], for every k."""
-    for k in range(len(dest)):
-        n = nbytes[k]
-        buf[dest[k] : dest[k] + n] = src[src_at[k] : src_at[k] + n]
-
-
-@njit(cache=True, nogil=True)
 def bad_ids(
-    values: IntArray, starts: IntArray, bound: int, strict: bool
+    values: Ints, starts: IntArray, bound: int, strict: bool
 ) -> BoolArray:  # pragma: no cover - compiled
     """Per frame: a value outside [0, bound), or (`strict`) one not above the one before."""
     f = len(starts) - 1
@@ -179,7 +157,7 @@ def bad_ids(
 
 @njit(cache=True, nogil=True)
 def bad_blocks(
-    values: IntArray, starts: IntArray, sizes: IntArray, sizes_at: IntArray, bound: int
+    values: Ints, starts: IntArray, sizes: Ints, sizes_at: IntArray, bound: int
 ) -> BoolArray:  # pragma: no cover - compiled
     """Per frame: its values split into blocks of its `sizes` (sizes_at[g]:sizes_at[g + 1]) do
     not cover its rows exactly (a size below 0 or above its rows, or a sum that misses them:
@@ -215,9 +193,7 @@ def bad_blocks(
 
 
 @njit(cache=True, nogil=True)
-def bad_floor(
-    values: IntArray, starts: IntArray, low: int
-) -> BoolArray:  # pragma: no cover - compiled
+def bad_floor(values: Ints, starts: IntArray, low: int) -> BoolArray:  # pragma: no cover - compiled
     """Per frame: a value (of any column of a row) below `low`; rows of `values` are flat
     runs of equal width between `starts` (in values)."""
     f = len(starts) - 1
@@ -248,7 +224,7 @@ def bad_floats(
 
 @njit(cache=True, nogil=True)
 def bad_subset(
-    sub: IntArray, sub_starts: IntArray, of: IntArray, of_starts: IntArray
+    sub: Ints, sub_starts: IntArray, of: Ints, of_starts: IntArray
 ) -> BoolArray:  # pragma: no cover - compiled
     """Per frame: a value of `sub` not among the frame's values of `of` (sorted ascending)."""
     f = len(sub_starts) - 1
@@ -307,11 +283,107 @@ def write_headers(
 
 
 @njit(cache=True, nogil=True)
-def write_entries(
-    buf: Bytes, at: IntArray, ids: IntArray, rows: IntArray
-) -> None:  # pragma: no cover
-    """Directory entries (block id, 0, rows) at at[e]."""
-    for e in range(len(at)):
-        _put(buf, at[e], ids[e], 2)
-        _put(buf, at[e] + 2, 0, 2)
-        _put(buf, at[e] + 4, rows[e], 4)
+def read_blocks(
+    data: Bytes,
+    starts: IntArray,
+    sizes: IntArray,
+    kind: int,
+    version: int,
+    max_bytes: int,
+    row_bytes: IntArray,
+    slot_of: IntArray,
+    slot_bytes: IntArray,
+    max_rows: int,
+) -> tuple[IntArray, BoolArray, IntArray, BoolArray, IntArray, Bytes]:  # pragma: no cover
+    """Messages of one kind, read at once: each header (`parse_headers`) and directory
+    (`parse_directories`), then the blocks of the messages still ok, block by block.
+
+    Returns (head, ok, rows_at, has, byte_at, buf): block `slot_of[id]` of the F messages
+    still ok holds rows rows_at[j, g]:rows_at[j, g + 1] of message g (the g-th ok one) at
+    buf[byte_at[j]:], `slot_bytes[j]` bytes a row; has[j]: some message lists the block. Each
+    block starts 8-aligned in buf, so a view of it as its dtype is aligned."""
+    m = len(starts)
+    head = np.zeros((m, 6), dtype=np.int64)
+    ok = parse_headers(data, starts, sizes, kind, version, max_bytes, head)
+    owner, block, offset, rows = parse_directories(
+        data, starts, sizes, head, ok, row_bytes, max_rows
+    )
+    local = np.empty(m, dtype=np.int64)
+    f = 0
+    for i in range(m):
+        local[i] = f
+        if ok[i]:
+            f += 1
+    n_slots = len(slot_bytes)
+    rows_at = np.zeros((n_slots, f + 1), dtype=np.int64)
+    has = np.zeros(n_slots, dtype=np.bool_)
+    for e in range(len(block)):
+        j = slot_of[block[e]]
+        rows_at[j, local[owner[e]] + 1] = rows[e]
+        has[j] = True
+    byte_at = np.zeros(n_slots + 1, dtype=np.int64)
+    for j in range(n_slots):
+        total = 0
+        for g in range(f):
+            total += rows_at[j, g + 1]
+            rows_at[j, g + 1] = total
+        nbytes = total * slot_bytes[j]
+        byte_at[j + 1] = byte_at[j] + ((nbytes + 7) & ~7)
+    buf = np.zeros(byte_at[n_slots] // 8, dtype=np.int64).view(np.uint8)
+    for e in range(len(block)):
+        j = slot_of[block[e]]
+        at = byte_at[j] + rows_at[j, local[owner[e]]] * slot_bytes[j]
+        n = rows[e] * slot_bytes[j]
+        buf[at : at + n] = data[offset[e] : offset[e] + n]
+    return head, ok, rows_at, has, byte_at, buf
+
+
+@njit(cache=True, nogil=True)
+def write_blocks(
+    kind: int,
+    version: int,
+    fields: IntArray,
+    ids: IntArray,
+    row_bytes: IntArray,
+    rows_at: IntArray,
+    src: Bytes,
+    src_at: IntArray,
+) -> tuple[Bytes, IntArray, bool]:  # pragma: no cover - compiled
+    """F messages of one kind in the wire format, end to end: message g's header from
+    fields[:, g] (ident, incarnation, tick, round, degree), then for each block b (ids
+    ascending) it has rows of, rows rows_at[b, g]:rows_at[b, g + 1] (`row_bytes[b]` bytes
+    each, at src[src_at[b]:] row 0), each padded to 8 bytes with zeros.
+
+    Returns (bytes, each message's size, whether every header field fit its width)."""
+    nb, f = len(ids), fields.shape[1]
+    sizes = np.zeros(f, dtype=np.int64)
+    k = np.zeros(f, dtype=np.int64)
+    for g in range(f):
+        size = HEADER_BYTES
+        for b in range(nb):
+            n = (rows_at[b, g + 1] - rows_at[b, g]) * row_bytes[b]
+            if rows_at[b, g + 1] > rows_at[b, g]:
+                k[g] += 1
+                size += ENTRY_BYTES + ((n + 7) & ~7)
+        sizes[g] = size
+    offsets = np.zeros(f + 1, dtype=np.int64)
+    for g in range(f):
+        offsets[g + 1] = offsets[g] + sizes[g]
+    buf = np.zeros(offsets[f], dtype=np.uint8)
+    if not write_headers(buf, offsets, kind, version, k, fields):
+        return buf, sizes, False
+    for g in range(f):
+        entry = offsets[g] + HEADER_BYTES
+        at = entry + ENTRY_BYTES * k[g]
+        for b in range(nb):
+            rows = rows_at[b, g + 1] - rows_at[b, g]
+            if rows <= 0:
+                continue
+            _put(buf, entry, ids[b], 2)
+            _put(buf, entry + 4, rows, 4)
+            entry += ENTRY_BYTES
+            n = rows * row_bytes[b]
+            first = src_at[b] + rows_at[b, g] * row_bytes[b]
+            buf[at : at + n] = src[first : first + n]
+            at += (n + 7) & ~7
+    return buf, sizes, True
