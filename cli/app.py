@@ -35,6 +35,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "coopsense.cli.commands.reproduce",
         "Regenerate the paper's figures 4-9 from the reference simulation.",
     ),
+    "sweep": (
+        "coopsense.cli.commands.sweep",
+        "Run the reference over a grid of scenario values and seeds, in parallel.",
+    ),
     "router": (
         "coopsense.cli.commands.parts",
         "Run a Zenoh router (multicast scouting off) until interrupted.",

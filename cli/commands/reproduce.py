@@ -6,12 +6,16 @@ What is drawn, and from which filter:
   (`broker_sim.consensus_demo`)
 - figs 5-9: one reference mission with every filter (`cli.mission.paper`), drawn by
   `cli.reports.paper`.
+With `--seeds N` the mission (and fig 4) also runs on the next N - 1 seeds, in worker
+processes (`cli.sweep.paper_seeds`), and every claim of `summary.md` gets its 95% interval over
+the N seeds and says whether they settle it.
 Everything lands in one folder: the PNGs, `metrics.json` and `summary.md`.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import time
 from pathlib import Path
 from typing import Annotated, Any
@@ -20,7 +24,7 @@ import typer
 from rich.console import Console
 
 from coopsense.broker_sim.consensus_demo import consensus_demo, demo_metrics
-from coopsense.cli.commands.common import Filters, output_folder, scenario_from
+from coopsense.cli.commands.common import Filters, fail, output_folder, scenario_from
 from coopsense.cli.mission.paper import (
     NORMAL_VARIANT,
     PAPER_VARIANT,
@@ -33,6 +37,8 @@ from coopsense.cli.reports.progress import ProgressBar
 from coopsense.cli.reports.summary import (
     json_safe,
 )
+from coopsense.cli.sweep.grid import Plan, SweepError
+from coopsense.cli.sweep.paper_seeds import seeded_claims, seeds_plan
 from coopsense.protocol.scenario import Scenario
 
 DEFAULT_OUT = Path("out/reproduce")
@@ -41,13 +47,27 @@ DEFAULT_OUT = Path("out/reproduce")
 # --------------------------------------------------------------------------- the mission
 
 
-def reproduce_paper(scenario: Scenario, out: Path, *, quiet: bool = False) -> dict[str, Any]:
-    """Run everything, write the figures, metrics.json and summary.md; return the metrics."""
+def reproduce_paper(
+    scenario: Scenario,
+    out: Path,
+    *,
+    quiet: bool = False,
+    seeds: Plan | None = None,
+    workers: int = 1,
+) -> dict[str, Any]:
+    """Run everything, write the figures, metrics.json and summary.md; return the metrics.
+    With `seeds` (`seeds_plan`), the claims over its seeds too, on `workers` processes."""
     start = time.perf_counter()
     demo = consensus_demo(scenario)
     demo_seconds = time.perf_counter() - start
     with ProgressBar("reference run", quiet=quiet) as bar:
         result, snapshots, mission_seconds = run_mission(scenario, bar)
+    claims = None
+    if seeds is not None:
+        seeds_start = time.perf_counter()
+        with ProgressBar("seeds", quiet=quiet) as bar:
+            claims = seeded_claims(seeds, (result, mission_seconds, demo), workers, bar)
+        claims["wall_time_s"] = time.perf_counter() - seeds_start
     out.mkdir(parents=True, exist_ok=True)
     fig_start = time.perf_counter()
     written = write_figures(out, result, snapshots, demo)
@@ -76,6 +96,8 @@ def reproduce_paper(scenario: Scenario, out: Path, *, quiet: bool = False) -> di
         "figures": [p.name for p in written],
         "out": str(out),
     }
+    if claims is not None:
+        report["claims"] = claims
     report = dict(json_safe(report))
     # allow_nan=False: a NaN that slipped past _json_safe fails here rather than in a reader.
     (out / "metrics.json").write_text(
@@ -99,6 +121,21 @@ Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="no progress bar and 
 AsJson = Annotated[
     bool, typer.Option("--json", help="print the metrics as JSON instead of the table")
 ]
+Seeds = Annotated[
+    int | None,
+    typer.Option(
+        "--seeds",
+        min=1,
+        help="run the mission on N seeds (from --seed) and give each claim of summary.md its "
+        "95% interval over them, and whether they settle it",
+    ),
+]
+Workers = Annotated[
+    int | None,
+    typer.Option(
+        "--workers", min=1, help="--seeds: worker processes [default: the machine's cores]"
+    ),
+]
 
 
 def reproduce(
@@ -108,10 +145,22 @@ def reproduce(
     user_filter: Filters = None,
     quiet: Quiet = False,
     as_json: AsJson = False,
+    seeds: Seeds = None,
+    workers: Workers = None,
 ) -> None:
     """Regenerate the paper's figures 4-9 from the reference simulation."""
     scenario = scenario_from(scenario_file, seed, filters=user_filter)
-    report = reproduce_paper(scenario, output_folder(out), quiet=quiet)
+    try:
+        plan = seeds_plan(scenario, seeds) if seeds is not None else None
+    except SweepError as err:
+        raise fail(str(err)) from None
+    report = reproduce_paper(
+        scenario,
+        output_folder(out),
+        quiet=quiet,
+        seeds=plan,
+        workers=workers or os.cpu_count() or 1,
+    )
     if as_json:
         typer.echo(json.dumps(report, indent=2, allow_nan=False))
     elif not quiet:

@@ -20,6 +20,7 @@ from coopsense.cli.mission.paper import (
     SHOWN_SENSOR,
 )
 from coopsense.cli.reports import figures
+from coopsense.cli.reports.claims import claims_markdown, claims_table
 from coopsense.cli.reports.summary import (
     VARIANT_COLUMNS,
     fmt,
@@ -185,6 +186,7 @@ def summary_markdown(report: Mapping[str, Any]) -> str:
         "",
         md_table(["filter", "iterations", "limit"], rows["fig4"]),
         "",
+        *([claims_markdown(report["claims"])] if "claims" in report else []),
         "## Wall time (s)",
         "",
         md_table(["part", "seconds"], [[k, fmt(v)] for k, v in wall.items()]),
@@ -208,6 +210,8 @@ def print_summary(report: Mapping[str, Any], console: Console) -> None:
     for row in rows["fig4"]:
         conv.add_row(*row)
     console.print(fitted(conv, console))
+    if "claims" in report:
+        console.print(fitted(claims_table(report["claims"]), console))
     wall = report["wall_time_s"]
     console.print(
         f"reference run {wall['reference_run']:.2f} s, whole command {wall['total']:.2f} s; "

@@ -1,0 +1,1 @@
+"""coopsense.cli.sweep: many missions at once (`coopsense sweep`, `reproduce --seeds`)."""
