@@ -18,6 +18,7 @@ from coopsense.cli.bench.lockstep import bench_lockstep
 from coopsense.cli.bench.realtime import bench_realtime
 from coopsense.cli.bench.record import bench_record
 from coopsense.cli.bench.reference import bench_reference
+from coopsense.cli.bench.sweep import bench_sweep
 from coopsense.cli.bench.traffic import bench_traffic
 from coopsense.cli.reports.summary import json_safe
 from coopsense.cli.reports.tables import fitted, rows_table
@@ -33,6 +34,7 @@ Which = Literal[
     "traffic",
     "bus",
     "realtime",
+    "sweep",
     "help",
 ]
 # draws a table: its title, its rows
@@ -43,7 +45,9 @@ WhichArg = Annotated[Which, typer.Argument(help="Which benchmark to run.")]
 Ticks = Annotated[
     int, typer.Option("--ticks", min=1, help="Lockstep, record and filters (at most 60): ticks.")
 ]
-Procs = Annotated[int, typer.Option("--procs", min=1, help="Sensor processes.")]
+Procs = Annotated[
+    int, typer.Option("--procs", min=1, help="Sensor processes; sweep: worker processes.")
+]
 Sizes = Annotated[str, typer.Option("--sizes", help="Real time: swarm sizes, e.g. 10,20,40.")]
 Hog = Annotated[
     bool,
@@ -53,6 +57,7 @@ AsJson = Annotated[bool, typer.Option("--json", help="Print JSON only.")]
 Rounds = Annotated[
     int, typer.Option("--rounds", min=1, help="Record and filters: runs each way (alternated).")
 ]
+Seeds = Annotated[int, typer.Option("--seeds", min=1, help="Sweep: paper missions, one a seed.")]
 Short = Annotated[
     bool, typer.Option("--short", help="Flock: the missions' first passes only, not whole.")
 ]
@@ -65,6 +70,7 @@ def bench(
     sizes: Sizes = "10,20,40,80,120,160,200",
     hog: Hog = False,
     short: Short = False,
+    seeds: Seeds = 20,
     as_json: AsJson = False,
     rounds: Rounds = 2,
 ) -> None:
@@ -86,6 +92,7 @@ def bench(
         "traffic": bench_traffic,
         "bus": bench_bus,
         "realtime": lambda: bench_realtime(chosen, min(ticks, 60), procs, hog=hog),
+        "sweep": lambda: bench_sweep(seeds, procs),
         "help": bench_help,
     }
     report: dict[str, Any] = {}
@@ -165,6 +172,12 @@ def _show_realtime(rt: dict[str, Any], show: Show) -> None:
     show("Real time: summary", [summary])
 
 
+def _show_sweep(sweep: dict[str, Any], show: Show) -> None:
+    show("Sweep: the paper mission, every filter, a seed per mission", sweep["runs"])
+    summary = {k: v for k, v in sweep.items() if k != "runs"}
+    show("Sweep: speed-up over one worker process", [summary])
+
+
 def _show_help(cli_help: dict[str, Any], show: Show) -> None:
     show("`coopsense --help`, fresh processes", [cli_help])
 
@@ -179,6 +192,7 @@ _SHOWN: dict[str, Callable[[Any, Show], None]] = {
     "traffic": _show_traffic,
     "bus": _show_bus,
     "realtime": _show_realtime,
+    "sweep": _show_sweep,
     "help": _show_help,
 }
 

@@ -14,12 +14,12 @@ HEADER = ["claim", "measured per seed", "first seed", "mean", "95% interval", "v
 
 
 def _digits(claim: Mapping[str, Any]) -> int:
-    """Significant digits enough to tell the interval's ends apart (a filter within 1e-6 of
-    the centre's has an interval of [1, 1] at four)."""
-    low, high = claim["ci95_low"], claim["ci95_high"]
-    if low is None or high is None:
+    """Significant digits enough to tell the interval's ends and its mean apart (a filter
+    within 1e-6 of the centre's has 1 [1, 1] at four)."""
+    values = [claim[k] for k in ("ci95_low", "mean", "ci95_high")]
+    if any(v is None for v in values):
         return 4
-    return next((p for p in range(4, 13) if f"{low:.{p}g}" != f"{high:.{p}g}"), 12)
+    return next((p for p in range(4, 13) if len({f"{v:.{p}g}" for v in values}) == 3), 12)
 
 
 def _rows(claims: Mapping[str, Any]) -> list[list[str]]:

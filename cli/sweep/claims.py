@@ -24,14 +24,18 @@ RATIO = "rmse_ratio"  # a map's per-sensor mean RMSE over the centre's, on the s
 
 @dataclass(frozen=True)
 class Claim:
-    """One claim: what it says, what is measured on each seed, the value at the first seed
-    (the figures'), the interval over the seeds and the verdict."""
+    """One claim: what it says, what is measured on each seed and its values (the first the
+    figures' seed's), the interval over the seeds and the verdict."""
 
     claim: str
     measure: str
-    first: float | None
+    values: tuple[float | None, ...]  # per seed whose mission finished, the first first
     interval: Interval
     verdict: str
+
+    @property
+    def first(self) -> float | None:
+        return self.values[0] if self.values else None
 
     def as_json(self) -> dict[str, Any]:
         i = self.interval
@@ -39,6 +43,7 @@ class Claim:
             "claim": self.claim,
             "measure": self.measure,
             "first_seed": self.first,
+            "values": list(self.values),
             "seeds": i.n,
             "mean": i.mean,
             "ci95_low": i.low,
@@ -59,7 +64,7 @@ def _claim(
         verdict = f"not settled by {interval.n} seeds"
     else:
         verdict = f"settled: {sides[0] if side > 0 else sides[1]}"
-    return Claim(claim, measure, values[0] if values else None, interval, verdict)
+    return Claim(claim, measure, tuple(values), interval, verdict)
 
 
 def paper_claims(

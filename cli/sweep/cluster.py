@@ -91,7 +91,7 @@ class DaskCluster:
             for m in missions
         }
         try:
-            for future in self._distributed.as_completed(futures):
+            for future in self._distributed.as_completed(futures, loop=self.client.loop):
                 mission = futures[future]
                 if future.status == "finished":
                     yield future.result()

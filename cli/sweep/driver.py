@@ -51,6 +51,7 @@ def run_sweep(
 ) -> SweepRun:
     """Run `plan` into `folder` (which must hold no other sweep; with `resume`, this one)."""
     missions = plan_missions(plan)
+    folder.mkdir(parents=True, exist_ok=True)
     store = SweepFolder(folder)
     check_folder(store, plan, resume=resume)
     store.write_plan(plan.as_json())
@@ -70,6 +71,8 @@ def run_sweep(
         run.interrupted = True
     finally:
         outcomes.close()
+    if run.interrupted:  # what is on disk, if Ctrl-C came as a line was being written
+        run.outcomes = store.outcomes()
     return run
 
 

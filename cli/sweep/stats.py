@@ -9,6 +9,7 @@ to the double, and no dependency for one function.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -35,6 +36,7 @@ def t_within(t: float, dof: int) -> float:
     return math.sin(theta) * total
 
 
+@functools.cache  # a summary asks for the same few, once per row
 def t_quantile(dof: int, level: float = LEVEL) -> float:
     """t such that P(|T| <= t) = level: the half-width of a `level` interval, in standard
     errors, for `dof` degrees of freedom."""
@@ -70,11 +72,18 @@ def mean_interval(values: Iterable[float | None]) -> Interval:
     n = len(xs)
     if n == 0:
         return Interval(0, None, None, None)
-    mean = math.fsum(xs) / n
+    try:
+        mean = math.fsum(xs) / n
+    except OverflowError:  # a sum of huge ones: each divided first
+        mean = math.fsum(x / n for x in xs)
     if n == 1:
         return Interval(1, mean, None, None)
-    s = math.sqrt(math.fsum((x - mean) ** 2 for x in xs) / (n - 1))
+    # deviations scaled by the largest, so that their squares neither overflow nor vanish
+    scale = max(abs(x - mean) for x in xs) or 1.0
+    s = scale * math.sqrt(math.fsum(((x - mean) / scale) ** 2 for x in xs) / (n - 1))
     half = t_quantile(n - 1) * s / math.sqrt(n)
+    if not math.isfinite(half):
+        return Interval(n, mean, None, None)
     return Interval(n, mean, mean - half, mean + half)
 
 

@@ -54,7 +54,9 @@ def small_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Result, Path]:
     scenario_file = root / "small.json"
     scenario_file.write_text(json.dumps(SMALL), encoding="utf-8")
     out = root / "out"
-    result = invoke("--out", str(out), "--scenario", str(scenario_file), "--json", "--quiet")
+    # --seeds 2: the claims over the scenario's seed and the next (run in a worker process)
+    args = ("--scenario", str(scenario_file), "--seeds", "2", "--workers", "1")
+    result = invoke("--out", str(out), *args, "--json", "--quiet")
     return result, out
 
 
@@ -142,6 +144,42 @@ def test_summary_table_names_every_variant(small_run: tuple[Result, Path]) -> No
         assert name in text
 
 
+@pytest.mark.slow
+def test_seeds_put_an_interval_and_a_verdict_on_every_claim(
+    small_run: tuple[Result, Path],
+) -> None:
+    """--seeds 2 costs the fixture one more small mission, in a worker (about 2 s)."""
+    _, out = small_run
+    report = json.loads((out / "metrics.json").read_text(encoding="utf-8"))
+    claims = report["claims"]
+    assert claims["seeds"] == [0, 1]
+    assert claims["failed"] == []
+    by_claim = {c["claim"]: c for c in claims["claims"]}
+    variants, fig4 = report["variants"], report["fig4"]["iterations_to_converge"]
+    # the first seed's values are the figures' mission's, measured as the tables measure them
+    faster = by_claim["design 2 converges faster than design 1 (fig 4)"]
+    assert faster["values"][0] == fig4["design1"] - fig4["design2"]
+    for f in ("design1", "design2", "ratio"):
+        paired = by_claim[f"{f}: the weighted update (eqs 28-30) against the normal average"]
+        weighted, normal = variants[f"{f}-weighted"], variants[f"{f}-normal"]
+        assert paired["values"][0] == weighted["rmse_ratio_mean"] - normal["rmse_ratio_mean"]
+    for name in (*VARIANTS, STREAM):
+        against = by_claim[f"{name}: its RMSE against the centre's"]
+        assert against["values"][0] == variants[name]["rmse_ratio_mean"]
+        assert against["values"][1] != against["values"][0]  # the second seed is its own
+    for claim in claims["claims"]:
+        a, b = claim["values"]
+        assert claim["mean"] == pytest.approx((a + b) / 2)
+        # two seeds: mean +- t(1) |a - b| / 2, t(1) = 12.706 (the published value)
+        assert claim["ci95_high"] - claim["mean"] == pytest.approx(12.706 * abs(a - b) / 2, 1e-4)
+        side = claim["ci95_low"] > (1 if "centre" in claim["claim"] else 0)
+        settled = claim["verdict"].startswith("settled")
+        assert settled == (side or claim["ci95_high"] < (1 if "centre" in claim["claim"] else 0))
+    md = (out / "summary.md").read_text(encoding="utf-8")
+    assert "## The claims over 2 seeds (0-1)" in md
+    assert md.count("| design2: the weighted update") == 1
+
+
 def test_bad_scenario_exits_2_naming_the_field(tmp_path: Path) -> None:
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({**SMALL, "consensus": {"c2w": 0.01}}), encoding="utf-8")
@@ -150,6 +188,14 @@ def test_bad_scenario_exits_2_naming_the_field(tmp_path: Path) -> None:
     assert result.exit_code == 2
     assert "consensus.c2w" in result.stderr
     assert "bound (24)" in result.stderr
+    assert not out.exists()
+
+
+def test_seeds_past_the_largest_seed_exit_2_before_anything_runs(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    result = invoke("--out", str(out), "--seed", str(2**63 - 2), "--seeds", "3")
+    assert result.exit_code == 2
+    assert result.stderr.startswith("coopsense: --seeds 3: from seed 9223372036854775806")
     assert not out.exists()
 
 
