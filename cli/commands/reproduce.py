@@ -15,7 +15,6 @@ Everything lands in one folder: the PNGs, `metrics.json` and `summary.md`.
 from __future__ import annotations
 
 import json
-import os
 import time
 from pathlib import Path
 from typing import Annotated, Any
@@ -38,6 +37,7 @@ from coopsense.cli.reports.summary import (
     json_safe,
 )
 from coopsense.cli.sweep.grid import Plan, SweepError
+from coopsense.cli.sweep.local import cores
 from coopsense.cli.sweep.paper_seeds import seeded_claims, seeds_plan
 from coopsense.protocol.scenario import Scenario
 
@@ -132,9 +132,7 @@ Seeds = Annotated[
 ]
 Workers = Annotated[
     int | None,
-    typer.Option(
-        "--workers", min=1, help="--seeds: worker processes [default: the machine's cores]"
-    ),
+    typer.Option("--workers", min=1, help="--seeds: worker processes (default: one per core)"),
 ]
 
 
@@ -159,7 +157,7 @@ def reproduce(
         output_folder(out),
         quiet=quiet,
         seeds=plan,
-        workers=workers or os.cpu_count() or 1,
+        workers=workers or cores(),
     )
     if as_json:
         typer.echo(json.dumps(report, indent=2, allow_nan=False))

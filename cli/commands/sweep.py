@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import os
 import signal
 from collections.abc import Iterator
 from pathlib import Path
@@ -29,13 +28,14 @@ from coopsense.cli.sweep.driver import Executor, SweepRun, run_sweep
 from coopsense.cli.sweep.grid import (
     Plan,
     SweepError,
+    distinct_axes,
     label,
     parse_filters,
     parse_set,
     plan_missions,
     seed_range,
 )
-from coopsense.cli.sweep.local import LocalPool
+from coopsense.cli.sweep.local import LocalPool, cores
 from coopsense.cli.sweep.store import SweepFolder
 from coopsense.cli.sweep.sweep_file import read_sweep_file
 from coopsense.protocol.scenario import FILTERS, ScenarioError
@@ -65,8 +65,7 @@ Seeds = Annotated[
     typer.Option(
         "--seeds",
         min=1,
-        help="Seeds per point, from the scenario's seed (or --seed) on "
-        f"[default: {DEFAULT_SEEDS}].",
+        help=f"Seeds per point, from the scenario's seed (or --seed) on (default {DEFAULT_SEEDS}).",
         show_default=False,
     ),
 ]
@@ -81,7 +80,7 @@ Maps = Annotated[
     typer.Option(
         "--maps",
         help="The built-in filters that run: stream, ratio, design1, design2, a "
-        "comma-separated list, or all [default: all]; --filter's run too.",
+        "comma-separated list, or all (the default); --filter's run too.",
         show_default=False,
     ),
 ]
@@ -90,7 +89,7 @@ Workers = Annotated[
     typer.Option(
         "--workers",
         min=1,
-        help="Worker processes on this machine [default: its cores].",
+        help="Worker processes on this machine (default: one per core).",
         show_default=False,
     ),
 ]
@@ -99,7 +98,7 @@ Scheduler = Annotated[
     typer.Option(
         "--scheduler",
         help="Run on the Dask scheduler at this address (tcp://host:8786) instead of this "
-        "machine's cores (pip install 'coopsense[cluster]').",
+        "machine's cores (pip install 'coopsense\\[cluster]').",
     ),
 ]
 Out = Annotated[
@@ -141,6 +140,8 @@ def sweep(
                 run = run_sweep(plan, folder, run_missions, resume=resume, progress=bar)
     except SweepError as err:
         raise fail(str(err)) from None
+    except KeyboardInterrupt:  # before a mission ran (run_sweep keeps what finished)
+        raise fail("interrupted before any mission ran", EXIT_INTERRUPTED) from None
     write_outputs(folder, run, figures=not run.interrupted)
     if as_json:
         typer.echo(json.dumps(summary_json(run, folder), indent=2, allow_nan=False))
@@ -162,19 +163,15 @@ def read_plan(
     spec = read_sweep_file(sweep_file) if sweep_file is not None else None
     path = scenario_file or (spec.scenario if spec is not None else None)
     scenario = scenario_from(path, seed, filters=user_filter)
-    axes = [*(spec.axes if spec is not None else ()), *(parse_set(text) for text in sets)]
-    fields: dict[str, str] = {}
-    for axis in axes:
-        if axis.field in fields:
-            raise SweepError(f"{axis.origin}: {axis.field} is swept already ({fields[axis.field]})")
-        fields[axis.field] = axis.origin
-    count = seeds or (spec.seeds if spec is not None and spec.seeds else DEFAULT_SEEDS)
-    chosen = maps or (spec.maps if spec is not None else None)
+    axes = distinct_axes([*(spec.axes if spec else ()), *(parse_set(text) for text in sets)])
+    in_file = f"sweep file {sweep_file}: "
+    count, seeds_said = (seeds, "--seeds") if seeds else (spec and spec.seeds, in_file + "seeds")
+    chosen, maps_said = (maps, "--maps") if maps else (spec and spec.maps, in_file + "maps")
     return Plan(
         scenario=scenario,
-        axes=tuple(axes),
-        seeds=seed_range(scenario.seed, count, "--seeds" if seeds else "the seeds"),
-        filters=parse_filters(chosen, "--maps" if maps else "maps") if chosen else FILTERS,
+        axes=axes,
+        seeds=seed_range(scenario.seed, count or DEFAULT_SEEDS, seeds_said),
+        filters=parse_filters(chosen, maps_said) if chosen else FILTERS,
     )
 
 
@@ -202,7 +199,7 @@ def executor(workers: int | None, scheduler: str | None) -> Iterator[Executor]:
         with DaskCluster(scheduler) as cluster:
             yield cluster
     else:
-        yield LocalPool(workers or os.cpu_count() or 1)
+        yield LocalPool(workers or cores())
 
 
 @contextlib.contextmanager

@@ -178,6 +178,16 @@ def checked_axis(axis: Axis) -> Axis:
     return axis
 
 
+def distinct_axes(axes: list[Axis]) -> tuple[Axis, ...]:
+    """`axes`, if no field is swept twice (by a sweep file and a --set, say)."""
+    fields: dict[str, str] = {}
+    for axis in axes:
+        if axis.field in fields:
+            raise SweepError(f"{axis.origin}: {axis.field} is swept already ({fields[axis.field]})")
+        fields[axis.field] = axis.origin
+    return tuple(axes)
+
+
 def field_problem(dotted: str) -> str | None:
     """None if `dotted` names a field of the Scenario model, else what is wrong (with the
     nearest name, for a typo)."""

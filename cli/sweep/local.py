@@ -1,16 +1,19 @@
 """Missions on this machine's cores: worker processes that each run one mission at a time.
 
-Each worker is a spawned process (`cli.sweep.worker`) with a pipe of its own, and the parent
-hands it the next mission when it answers, so the parent always knows which mission each
-worker runs. A worker that dies (killed, out of memory, a user filter that ends the process)
-is that mission's failure, an Outcome with its error, and a fresh worker takes its place: the
-sweep goes on. Closing the generator (done, or interrupted) ends every worker.
+Each worker is a spawned process (`cli.sweep.worker`) with a pipe of its own; the parent
+hands it a mission, the worker says it has started it, then sends its outcome and gets the
+next. So the parent always knows which mission each worker runs: a worker that dies (killed,
+out of memory, a user filter that ends the process) while it runs a mission is that mission's
+failure, an Outcome with its error, and one that dies before it started its mission gives the
+mission back to be run by another. A fresh worker takes the dead one's place: the sweep goes
+on. Closing the generator (done, or interrupted) ends every worker.
 """
 
 from __future__ import annotations
 
 import contextlib
 import multiprocessing
+import os
 from collections import deque
 from collections.abc import Generator, Sequence
 from dataclasses import dataclass
@@ -29,6 +32,8 @@ class _Worker:
     process: BaseProcess
     conn: Connection
     mission: Mission | None = None
+    started: bool = False  # the worker said it started `mission`
+    gone: bool = False  # its pipe closed: it died
 
 
 class LocalPool:
@@ -43,6 +48,7 @@ class LocalPool:
 
     def __call__(self, missions: Sequence[Mission]) -> Generator[Outcome, None, None]:
         todo = deque(missions)
+        given_back: set[int] = set()  # missions a worker died before starting, once each
         pool = [self._start() for _ in range(min(self.workers, len(todo)))]
         try:
             for worker in pool:
@@ -52,12 +58,12 @@ class LocalPool:
                     wait([o for w in busy for o in (w.conn, w.process.sentinel)])
                 )
                 for worker in busy:
-                    outcome = self._answer(worker, ready)
+                    outcome = self._read(worker) if worker.conn in ready else None
                     if outcome is not None:
                         yield outcome
                         self._hand(worker, todo)
-                    elif worker.process.sentinel in ready or worker.conn in ready:
-                        died = self._died(worker)
+                    elif worker.gone or worker.process.sentinel in ready:
+                        died = self._died(worker, todo, given_back)
                         if died is not None:
                             yield died
                         _end(worker)
@@ -79,31 +85,39 @@ class LocalPool:
     @staticmethod
     def _hand(worker: _Worker, todo: deque[Mission]) -> None:
         """Give `worker` the next mission, or tell it to end."""
-        worker.mission = todo.popleft() if todo else None
+        worker.mission, worker.started = (todo.popleft() if todo else None), False
         with contextlib.suppress(OSError):  # it died meanwhile: its sentinel says so next
             worker.conn.send(worker.mission)
 
     @staticmethod
-    def _answer(worker: _Worker, ready: set[object]) -> Outcome | None:
-        """The outcome `worker` sent, if it sent one."""
-        if worker.mission is None or worker.conn not in ready:
-            return None
+    def _read(worker: _Worker) -> Outcome | None:
+        """What `worker` sent: that it started its mission, and its outcome if it sent one."""
         try:
-            outcome: Outcome = worker.conn.recv()
-        except (EOFError, OSError):  # it died before it answered
-            return None
-        worker.mission = None
-        return outcome
+            while worker.conn.poll():
+                message = worker.conn.recv()
+                if isinstance(message, Outcome):
+                    worker.mission = None
+                    return message
+                worker.started = True
+        except (EOFError, OSError):  # it died: its pipe closed
+            worker.gone = True
+        return None
 
     @staticmethod
-    def _died(worker: _Worker) -> Outcome | None:
-        """The failure of the mission a dead `worker` was running (None if it ran none)."""
+    def _died(worker: _Worker, todo: deque[Mission], given_back: set[int]) -> Outcome | None:
+        """The failure of the mission a dead `worker` was running; None if it ran none, or had
+        not started it (then the mission goes back to be run first, once)."""
         worker.process.join(END_GRACE_S)
         mission, worker.mission = worker.mission, None
         if mission is None:
             return None
         code = worker.process.exitcode
-        return failed(mission, 0.0, f"its worker process died (exit code {code})")
+        if not worker.started and mission.index not in given_back:
+            given_back.add(mission.index)
+            todo.appendleft(mission)
+            return None
+        when = "" if worker.started else " before it started"
+        return failed(mission, 0.0, f"its worker process died{when} (exit code {code})")
 
 
 def _end(worker: _Worker) -> None:
@@ -118,6 +132,15 @@ def _end(worker: _Worker) -> None:
         worker.process.kill()
         worker.process.join()
     worker.conn.close()
+
+
+def cores() -> int:
+    """The cores this process may run on (fewer than the machine's in a container): the
+    default number of workers."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
 
 
 def in_process(missions: Sequence[Mission]) -> Generator[Outcome, None, None]:

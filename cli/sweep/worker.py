@@ -1,4 +1,5 @@
-"""A local worker process of a sweep: missions in over a pipe, outcomes out, one at a time.
+"""A local worker process of a sweep: missions in over a pipe, outcomes out, one at a time
+(each mission's index first, as it starts it).
 
 This module imports nothing heavy at its top, so that the worker can pin the numeric
 libraries to one thread before numpy loads: one mission per core, as Dask's nanny pins its
@@ -29,4 +30,5 @@ def worker_main(conn: Connection) -> None:
             return
         if mission is None:
             return
+        conn.send(mission.index)  # started: from now on, dying is this mission's failure
         conn.send(run_mission(mission))
