@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import json
 import signal
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Annotated, Any, NoReturn
@@ -136,6 +137,7 @@ def sweep(
         plan_missions(plan)  # every point through the Scenario model, before anything runs
         with executor(workers, scheduler) as run_missions:
             folder = output_folder(out)
+            start = time.perf_counter()
             with ProgressBar("sweep", quiet=quiet or as_json) as bar, interrupt_on_sigterm():
                 run = run_sweep(plan, folder, run_missions, resume=resume, progress=bar)
     except SweepError as err:
@@ -146,7 +148,7 @@ def sweep(
     if as_json:
         typer.echo(json.dumps(summary_json(run, folder), indent=2, allow_nan=False))
     elif not quiet:
-        print_summary(run, Console())
+        print_summary(run, Console(), folder, time.perf_counter() - start)
     finish(run, folder)
 
 

@@ -102,7 +102,8 @@ def summary_markdown(run: SweepRun, rows: list[Summary]) -> str:
     return "\n".join(parts)
 
 
-def print_summary(run: SweepRun, console: Console) -> None:
+def print_summary(run: SweepRun, console: Console, out: Path, seconds: float) -> None:
+    """The terminal's table, then what ran and where the outputs are."""
     rows = summaries(run.missions, run.outcomes)
     table = Table(
         title="RMSE / the centre's: mean and 95% interval over the seeds",
@@ -117,6 +118,13 @@ def print_summary(run: SweepRun, console: Console) -> None:
     for row in _shown_rows(rows):
         table.add_row(*row)
     console.print(fitted(table, console))
+    figures = len(list(out.glob("sweep_*.png")))
+    console.print(
+        f"{len(run.outcomes)} of {len(run.missions)} missions finished ({run.ran} run now in "
+        f"{seconds:.1f} s, {len(run.failed)} failed); {TABLE}, {SUMMARY}, {SUMMARY_MD} and "
+        f"{figures} figures in {out}",
+        highlight=False,
+    )
 
 
 def summary_json(run: SweepRun, out: Path) -> dict[str, Any]:

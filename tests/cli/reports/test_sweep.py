@@ -83,12 +83,14 @@ def test_failed_missions_are_named_and_left_out_of_the_means(tmp_path: Path) -> 
     assert report["finished"] == 6
 
 
-def test_the_terminal_table_fits_80_columns() -> None:
+def test_the_terminal_table_fits_80_columns(tmp_path: Path) -> None:
     run = made_up_run("radio.loss=0,0.3", "sensors.count=3,4")
     buffer = io.StringIO()
-    print_summary(run, Console(file=buffer, width=80))
+    print_summary(run, Console(file=buffer, width=80), tmp_path, 1.25)
     lines = buffer.getvalue().splitlines()
     assert max(len(line) for line in lines) <= 80
     header = next(k for k, line in enumerate(lines) if "radio.loss" in line)
     assert "sensors.count" in lines[header]  # one table, not a table per row
     assert sum("design2-weighted" in line for line in lines) == 4
+    said = " ".join(buffer.getvalue().split())
+    assert "12 of 12 missions finished (12 run now in 1.2 s, 0 failed);" in said

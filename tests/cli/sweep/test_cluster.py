@@ -8,7 +8,6 @@ import io
 from pathlib import Path
 
 import pytest
-from distributed import LocalCluster
 
 from coopsense.cli.reports.sweep import write_outputs
 from coopsense.cli.sweep.cluster import DaskCluster
@@ -30,6 +29,8 @@ def rows(path: Path, *, but: str | None = None) -> list[dict[str, str]]:
 def test_a_cluster_sweep_gives_the_local_tables_to_the_bit(tmp_path: Path) -> None:
     """Costs about 6 s on an idle machine, 12 s at load 8: a LocalCluster of two workers and
     two local workers started, 4 tiny missions with every filter each way."""
+    from distributed import LocalCluster  # here: the fast tests need not import it
+
     plan = tiny_plan("radio.loss=0,0.3", seeds=2, filters=FILTERS)
     local = run_sweep(plan, tmp_path / "local", LocalPool(2))
     with (
