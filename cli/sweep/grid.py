@@ -14,6 +14,7 @@ from __future__ import annotations
 import difflib
 import itertools
 import json
+import re
 from dataclasses import dataclass
 from typing import Any
 
@@ -287,7 +288,7 @@ def _point_scenario(
     try:
         return parse_scenario(data, source="the sweep's point")
     except ValueError as err:
-        problems = getattr(err, "problems", [])
+        problems: list[tuple[str, str]] = getattr(err, "problems", [])
         for where, why in problems:
             for axis, value in zip(axes, values, strict=True):
                 target = "radio.loss" if axis.field == LOSS_ALIAS else axis.field
@@ -297,8 +298,10 @@ def _point_scenario(
                     or target.startswith(where + ".")
                 ):
                     raise SweepError(f"{axis.origin}: {shown(value)}: {why}") from None
-        why = "; ".join(f"{w}: {m}" for w, m in problems) or str(err)
-        together = " with ".join(_one(a, v) for a, v in zip(axes, values, strict=True))
+        # a rule of the whole scenario (bound 24, say): the --sets its message names, else all
+        why = "; ".join(m if w == "(scenario)" else f"{w}: {m}" for w, m in problems) or str(err)
+        named = [(a, v) for a, v in zip(axes, values, strict=True) if _names(why, a.field)]
+        together = " with ".join(_one(a, v) for a, v in named or zip(axes, values, strict=True))
         raise SweepError(f"{together}: {why}") from None
 
 
@@ -325,6 +328,12 @@ def _read_back(scenario: Scenario, dotted: str, given: JsonValue) -> JsonValue:
     for part in ("radio.loss.p" if alias else dotted).split("."):
         node = node[part]
     return node
+
+
+def _names(message: str, dotted: str) -> bool:
+    """Whether `message` names the field `dotted` (in full, or by its last part)."""
+    leaf = dotted.rpartition(".")[2]
+    return dotted in message or re.search(rf"\b{re.escape(leaf)}\b", message) is not None
 
 
 def _one(axis: Axis, value: JsonValue) -> str:

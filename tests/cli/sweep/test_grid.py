@@ -75,6 +75,16 @@ def test_a_combination_the_model_refuses_names_every_set_of_the_point() -> None:
     assert "collision_distance" in message
 
 
+def test_a_rule_of_the_whole_scenario_names_the_set_it_is_about() -> None:
+    plan = tiny_plan("sensors.count=3,4", "consensus.c2w=0.001,0.003")
+    with pytest.raises(SweepError) as caught:
+        plan_missions(plan)
+    assert str(caught.value) == (
+        "--set consensus.c2w=0.003: consensus.c2w = 0.003 is outside bound (24): "
+        "0 < c_2^w < c_v / r_s^2 = 0.0025"
+    )
+
+
 def test_a_value_given_twice_is_refused() -> None:
     assert refused("sensors.count=3,3") == "--set sensors.count=3,3: 3 is given twice"
 
