@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 from collections.abc import Callable
 from typing import Annotated, Any, Literal
@@ -13,15 +14,18 @@ from coopsense.cli.bench.bus import bench_bus
 from coopsense.cli.bench.codec import bench_codec
 from coopsense.cli.bench.filters import bench_filters
 from coopsense.cli.bench.flock import bench_flock
-from coopsense.cli.bench.help import bench_help
 from coopsense.cli.bench.lockstep import bench_lockstep
 from coopsense.cli.bench.realtime import bench_realtime
 from coopsense.cli.bench.record import bench_record
 from coopsense.cli.bench.reference import bench_reference
+from coopsense.cli.bench.startup import bench_startup
 from coopsense.cli.bench.sweep import bench_sweep
 from coopsense.cli.bench.traffic import bench_traffic
+from coopsense.cli.bench.view import bench_view
+from coopsense.cli.commands.common import fail
 from coopsense.cli.reports.summary import json_safe
 from coopsense.cli.reports.tables import fitted, rows_table
+from coopsense.cli.sweep.local import cores
 
 Which = Literal[
     "all",
@@ -34,8 +38,9 @@ Which = Literal[
     "traffic",
     "bus",
     "realtime",
+    "view",
+    "startup",
     "sweep",
-    "help",
 ]
 # draws a table: its title, its rows
 Show = Callable[[str, list[dict[str, Any]]], None]
@@ -46,16 +51,27 @@ Ticks = Annotated[
     int, typer.Option("--ticks", min=1, help="Lockstep, record and filters (at most 60): ticks.")
 ]
 Procs = Annotated[
-    int, typer.Option("--procs", min=1, help="Sensor processes; sweep: worker processes.")
+    int | None,
+    typer.Option(
+        "--procs",
+        min=1,
+        help="Sensor processes (when not given: the cores left after the world and the radio, "
+        "at least one); sweep: worker processes (when not given: the cores).",
+        show_default=False,
+    ),
 ]
-Sizes = Annotated[str, typer.Option("--sizes", help="Real time: swarm sizes, e.g. 10,20,40.")]
+Sizes = Annotated[
+    str, typer.Option("--sizes", help="Real time and view: swarm sizes, e.g. 10,20,40.")
+]
+_ALL_SIZES = "10,20,40,80,120,160,200"
 Hog = Annotated[
     bool,
     typer.Option("--hog", help="Real time: keep one core busy all along (overload)."),
 ]
 AsJson = Annotated[bool, typer.Option("--json", help="Print JSON only.")]
 Rounds = Annotated[
-    int, typer.Option("--rounds", min=1, help="Record and filters: runs each way (alternated).")
+    int,
+    typer.Option("--rounds", min=1, help="Record, filters and view: runs each way (alternated)."),
 ]
 Seeds = Annotated[int, typer.Option("--seeds", min=1, help="Sweep: paper missions, one a seed.")]
 Short = Annotated[
@@ -66,8 +82,8 @@ Short = Annotated[
 def bench(
     which: WhichArg = "all",
     ticks: Ticks = 200,
-    procs: Procs = 2,
-    sizes: Sizes = "10,20,40,80,120,160,200",
+    procs: Procs = None,
+    sizes: Sizes = _ALL_SIZES,
     hog: Hog = False,
     short: Short = False,
     seeds: Seeds = 20,
@@ -76,6 +92,10 @@ def bench(
 ) -> None:
     """Measure the reference simulation, the emulators, the per-frame codec, the bus."""
     chosen = _parse_sizes(sizes)
+    if which in ("all", "view") and importlib.util.find_spec("websockets") is None:
+        raise fail("bench view: its client needs the websockets package (pip install '.[test]')")
+    # the live view's cost: at 10 sensors (which holds real time here) and 20 unless told
+    view_sizes = chosen if sizes != _ALL_SIZES else (10, 20)
     console = Console()
 
     def show(title: str, rows: list[dict[str, Any]]) -> None:
@@ -92,8 +112,9 @@ def bench(
         "traffic": bench_traffic,
         "bus": bench_bus,
         "realtime": lambda: bench_realtime(chosen, min(ticks, 60), procs, hog=hog),
-        "sweep": lambda: bench_sweep(seeds, procs),
-        "help": bench_help,
+        "view": lambda: bench_view(view_sizes, min(ticks, 60), procs, rounds),
+        "startup": bench_startup,
+        "sweep": lambda: bench_sweep(seeds, procs or cores()),
     }
     report: dict[str, Any] = {}
     for name, measure in measures.items():
@@ -172,14 +193,19 @@ def _show_realtime(rt: dict[str, Any], show: Show) -> None:
     show("Real time: summary", [summary])
 
 
+def _show_view(view: dict[str, Any], show: Show) -> None:
+    show("Live view: real-time runs with nothing, watch, a subscribed viewer beside", view["runs"])
+    show("Live view: medians", view["summary"])
+
+
 def _show_sweep(sweep: dict[str, Any], show: Show) -> None:
     show("Sweep: the paper mission, every filter, a seed per mission", sweep["runs"])
     summary = {k: v for k, v in sweep.items() if k != "runs"}
     show("Sweep: speed-up over one worker process", [summary])
 
 
-def _show_help(cli_help: dict[str, Any], show: Show) -> None:
-    show("`coopsense --help`, fresh processes", [cli_help])
+def _show_startup(startup: dict[str, Any], show: Show) -> None:
+    show("Start-up: `coopsense --help`, fresh processes", [startup])
 
 
 _SHOWN: dict[str, Callable[[Any, Show], None]] = {
@@ -192,8 +218,9 @@ _SHOWN: dict[str, Callable[[Any, Show], None]] = {
     "traffic": _show_traffic,
     "bus": _show_bus,
     "realtime": _show_realtime,
+    "view": _show_view,
+    "startup": _show_startup,
     "sweep": _show_sweep,
-    "help": _show_help,
 }
 
 

@@ -2,16 +2,20 @@
 
 With no arguments it runs the paper scenario in lockstep: an embedded router on a free loopback
 port, the world, radio and fusion centre in one worker process, the sensors over `--procs`
-worker processes. Exit codes: 0 done, 1 a part failed, 2 bad input, 130 interrupted.
+worker processes. Exit codes: 0 done, 1 a part failed, 2 bad input, 130 interrupted (Ctrl-C,
+or a Stop that another tool sent on admin/stop, which ends every part).
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
+import tempfile
 import time
+from collections.abc import Callable, Coroutine, Iterator
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 import typer
 from rich.console import Console
@@ -31,6 +35,7 @@ from coopsense.cli.commands.connection import Connection, connection_options
 from coopsense.cli.exits import EXIT_FAILED, EXIT_INTERRUPTED
 from coopsense.cli.mission.animated import animation_ticks
 from coopsense.cli.mission.orchestrate import EmulatorResult, run_emulated
+from coopsense.cli.mission.stops import MissionStoppedError
 from coopsense.cli.mission.supervisor import MissionFailedError
 from coopsense.cli.reports.progress import ProgressBar
 from coopsense.cli.reports.run_report import print_report, write_outputs
@@ -75,7 +80,16 @@ LatencyMs = Annotated[
 JitterMs = Annotated[
     float | None, typer.Option("--jitter-ms", help="Real time: +- on the delay (ms).")
 ]
-Procs = Annotated[int, typer.Option("--procs", min=1, help="Sensor worker processes.")]
+Procs = Annotated[
+    int | None,
+    typer.Option(
+        "--procs",
+        min=1,
+        help="Sensor worker processes (when not given: the cores left after the world and the "
+        "radio, at least one).",
+        show_default=False,
+    ),
+]
 AsJson = Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")]
 Record = Annotated[
     Path | None,
@@ -86,6 +100,16 @@ Record = Annotated[
     ),
 ]
 Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar or table.")]
+View = Annotated[
+    bool,
+    typer.Option(
+        "--view", help="Serve the mission to Foxglove as it runs (as `coopsense view` does)."
+    ),
+]
+ViewHost = Annotated[str, typer.Option("--view-host", help="--view: the address to listen on.")]
+ViewPort = Annotated[
+    int, typer.Option("--view-port", help="--view: its port (0: a free one, said on stderr).")
+]
 
 
 @connection_options(only=("listen", "swarm"))
@@ -104,12 +128,15 @@ def run(
     tick_rate: TickRate = None,
     latency_ms: LatencyMs = None,
     jitter_ms: JitterMs = None,
-    procs: Procs = 2,
+    procs: Procs = None,
     out: Out = DEFAULT_OUT,
     as_json: AsJson = False,
     quiet: Quiet = False,
     animation: Animation = True,
     record: Record = None,
+    view: View = False,
+    view_host: ViewHost = "127.0.0.1",
+    view_port: ViewPort = 8765,
 ) -> None:
     """Run the mission over Zenoh: router, world, radio, fusion centre and sensors."""
     model = loss_model or ("bernoulli" if loss is not None else None)
@@ -141,10 +168,23 @@ def run(
     endpoints = conn.bus(mode="router").listen
     started = time.monotonic()
     snapshots = animation_ticks(sc) if animation else []
-    result = _run_with_progress(
-        sc, name, endpoints, procs, snapshots, quiet=quiet, as_json=as_json, record=record
-    )
+    viewer = _viewer(name, view_host, view_port, quiet=quiet or as_json) if view else _none()
+    with viewer as beside:
+        result = _run_with_progress(
+            sc,
+            name,
+            endpoints,
+            procs,
+            snapshots,
+            quiet=quiet,
+            as_json=as_json,
+            record=record,
+            beside=beside,
+        )
     report = write_outputs(result, out, started, animation=animation)
+    if not quiet:  # stderr too: a --json summary's reader sees it, and so does a log
+        for warning in report["warnings"]:
+            typer.echo(f"coopsense: warning: {warning}", err=True)
     if as_json:
         typer.echo(json.dumps(report, indent=2, allow_nan=False))
     elif not quiet:
@@ -155,17 +195,19 @@ def _run_with_progress(
     sc: Scenario,
     name: str,
     endpoints: list[str],
-    procs: int,
+    procs: int | None,
     snapshot_ticks: list[int],
     *,
     quiet: bool,
     as_json: bool,
     record: Path | None = None,
+    beside: Beside | None = None,
 ) -> EmulatorResult:
     """Run the mission of `run` under a progress bar (none when `quiet` or `as_json`), taking
     every sensor's maps at `snapshot_ticks`, saying on stderr where the router listens (unless
-    `quiet`), recording it into `record` (None: not recorded); exits 1 when it fails, 130 when
-    it is interrupted."""
+    `quiet`), recording it into `record` (None: not recorded), running `beside` (a viewer)
+    beside it; exits 1 when it fails, 130 when it is interrupted (Ctrl-C, or a Stop someone
+    else sent on admin/stop)."""
     with ProgressBar("mission", quiet=quiet or as_json) as bar:
 
         def announce(endpoint: str) -> None:
@@ -187,6 +229,7 @@ def _run_with_progress(
                 stop=stop,
                 snapshot_ticks=snapshot_ticks,
                 record=record,
+                during=beside,
             )
             holder.append(await run)
             return 0
@@ -196,11 +239,49 @@ def _run_with_progress(
             code = run_until_signal(mission)
         except MissionFailedError as err:
             raise fail(f"the mission failed: {err}", EXIT_FAILED) from None
+        except MissionStoppedError as err:
+            said = f"the mission was {err}: every part ends at a Stop, so it has no outputs"
+            raise fail(said, EXIT_INTERRUPTED) from None
         except BusError as err:
             raise fail(f"-l/--listen: {err}", EXIT_FAILED) from None
     if code == EXIT_INTERRUPTED or not holder:
         raise fail("interrupted; every worker was stopped", EXIT_INTERRUPTED)
     return holder[0]
+
+
+Beside = Callable[[str, Any], Coroutine[Any, Any, None]]
+
+
+@contextlib.contextmanager
+def _none() -> Iterator[None]:
+    yield None
+
+
+@contextlib.contextmanager
+def _viewer(swarm: str, host: str, port: int, *, quiet: bool) -> Iterator[Beside]:
+    """`--view`: the port checked before the mission starts (a port in use exits 1 naming it,
+    and nothing runs), and a viewer (`coopsense view`, in a process of its own) beside the
+    mission, its output in a temporary log (a viewer that stops by itself says why)."""
+    from coopsense.cli.commands.view import check_listen  # noqa: PLC0415 - foxglove, lazily
+    from coopsense.cli.mission.view import viewer_beside  # noqa: PLC0415
+    from coopsense.cli.mission.view_server import ViewError, free_port, probe_port  # noqa: PLC0415
+
+    flags = ("--view-host", "--view-port")
+    check_listen(host, port, flags)
+    try:
+        port = port or free_port(host, flags)  # 0: one chosen here, said, and given to the viewer
+        probe_port(host, port, swarm, flags)
+    except ViewError as err:
+        raise fail(str(err), err.code) from None
+    if not quiet:
+        typer.echo(f"coopsense: serving the mission to Foxglove at ws://{host}:{port}", err=True)
+    with tempfile.TemporaryDirectory(prefix="coopsense-view-") as tmp:
+        log = Path(tmp) / "view.log"
+
+        async def beside(reach: str, _plan: Any) -> None:
+            await viewer_beside(reach, swarm, host, port, log)
+
+        yield beside
 
 
 def register(app: typer.Typer) -> None:

@@ -29,13 +29,14 @@ from numpy.typing import NDArray
 
 from coopsense.agents.coverage import mission_ticks
 from coopsense.agents.fusion import scenario_maps
-from coopsense.agents.streaming import (
+from coopsense.agents.stream_books import (
     lost_mass,
     restored_mass,
     stranded_mass,
     swarm_mass_error,
 )
 from coopsense.cli.mission.secrets import make_tls, write_users
+from coopsense.cli.mission.stops import MissionStoppedError, stop_in, stop_within
 from coopsense.cli.mission.supervisor import MissionFailedError, RestartIntensity, Supervisor
 from coopsense.protocol.access import ADMIN, BROKER, AccessPlan, router_settings
 from coopsense.protocol.bus import (
@@ -66,6 +67,7 @@ from coopsense.protocol.scenario import Scenario
 FloatArray = NDArray[np.float64]
 _QUERY_TIMEOUT = 10.0
 _RECORD_TIMEOUT = 3 * _QUERY_TIMEOUT  # the recorder asks what `collect` asks, then writes
+_STOP_HEARD_WITHIN = 1.0  # s: a worker that ended at a Stop may be seen before its Stop is
 
 
 @dataclass
@@ -81,6 +83,7 @@ class EmulatorResult:
     trajectory: FloatArray
     leader: FloatArray
     late: NDArray[np.int64]
+    alive: NDArray[np.bool_]  # (ticks, n): in the mission during each tick (HistoryReply)
     radio: RadioStats
     wall_seconds: float
     procs: int
@@ -159,6 +162,12 @@ class EmulatorResult:
             "bytes_per_tick": total / ticks,
             "frames_per_tick": self.counted("frames-out") / ticks,
         }
+
+
+def default_procs() -> int:
+    """Sensor processes when not told: the cores this process may run on that the world and
+    the radio leave (one each), at least one."""
+    return max(1, len(os.sched_getaffinity(0)) - 2)
 
 
 def split_ids(n: int, procs: int) -> list[list[int]]:
@@ -272,11 +281,21 @@ async def _follow(
 ) -> list[int]:
     """Follow the world's ticks to the end and return the ids alive then; send each fault a
     little before its tick (each part applies it at that tick) and take every sensor's maps as
-    soon as the world reaches each snapshot tick."""
+    soon as the world reaches each snapshot tick. A Stop that someone sends meanwhile ends it
+    with MissionStoppedError (the world's exit after it is not a failure)."""
     states = bus.subscribe(keys.world_state, maxlen=1024)
+    stops = bus.subscribe(keys.stop, maxlen=16)
     schedule, to_take = FaultSchedule(faults), sorted(snapshot_ticks)
+    tick = 0
     while True:
-        supervisor.check()
+        if (heard := stop_in(stops)) is not None:
+            raise MissionStoppedError(heard[0], tick, heard[1].reason)
+        try:
+            supervisor.check()
+        except MissionFailedError:
+            if (heard := await stop_within(stops, _STOP_HEARD_WITHIN)) is not None:
+                raise MissionStoppedError(heard[0], tick, heard[1].reason) from None
+            raise
         if stop.is_set():
             raise KeyboardInterrupt
         try:
@@ -285,6 +304,7 @@ async def _follow(
             continue
         for item in items:
             state = decode(item.payload, WorldState)
+            tick = state.tick
             if progress is not None:
                 progress(min(state.tick, total), total)
             # each fault goes out SEND_LEAD ticks before it is due (or at once): there in time
@@ -444,7 +464,7 @@ async def _shut_down(
 async def run_emulated(
     scenario: Scenario,
     *,
-    procs: int = 2,
+    procs: int | None = None,
     swarm: str = DEFAULT_SWARM,
     listen: Sequence[str] = (),
     on_router: Callable[[str], None] | None = None,
@@ -458,25 +478,26 @@ async def run_emulated(
     intensity: RestartIntensity | None = None,
     record: Path | None = None,
 ) -> EmulatorResult:
-    """Run the mission over Zenoh in worker processes; raises MissionFailedError on failure.
+    """Run the mission over Zenoh in worker processes; raises MissionFailedError on failure,
+    MissionStoppedError when a Stop that someone else sent ends it first.
 
-    `faults` are injected as the mission runs, each shortly before its `at_tick` (None: at
-    the start); `snapshot_ticks` are the ticks at which every sensor's maps are taken;
-    `during(endpoint, plan)` runs beside the mission (a test's traffic, say) and is cancelled
-    at its end. With `secure` the router listens on TLS only (a certificate authority made for
-    the run), requires a user and password of every session and enforces `protocol.access`'s
-    rules (the plan, with the settings a client needs, is handed to `during`). The router
-    listens on `listen` (a free loopback port if empty; the workers connect to the first) and
-    `on_router(endpoint)` is told where, before the mission starts. A sensor batch that dies
-    is started again within the restart `intensity` (`cli.mission.supervisor`); any other worker
-    that dies fails the mission. With `record` (an absolute .mcap path) the world worker records
-    the mission there (`cli.mission.recording`), and the parts are stopped only once the
-    recording is whole.
+    Its sensors run in `procs` processes (None: `default_procs`). `faults` are injected as the
+    mission runs, each shortly before its `at_tick` (None: at the start); `snapshot_ticks` are
+    the ticks at which every sensor's maps are taken; `during(endpoint, plan)` runs beside the
+    mission (a test's traffic, `run --view`'s viewer) and is cancelled at its end. With `secure`
+    the router listens on TLS only (a certificate authority made for the run), requires a user
+    and password of every session and enforces `protocol.access`'s rules (the plan, with the
+    settings a client needs, is handed to `during`). The router listens on `listen` (a free
+    loopback port if empty; the workers connect to the first) and `on_router(endpoint)` is told
+    where, before the mission starts. A sensor batch that dies is started again within the
+    restart `intensity` (`cli.mission.supervisor`); any other worker that dies fails the
+    mission. With `record` (an absolute .mcap path) the world worker records the mission there
+    (`cli.mission.recording`), and the parts are stopped only once the recording is whole.
     """
     stop = stop or asyncio.Event()
     keys = Keys(swarm)
     total = mission_ticks(scenario)
-    groups = split_ids(scenario.sensors.count, procs)
+    groups = split_ids(scenario.sensors.count, default_procs() if procs is None else procs)
     plan = AccessPlan.create(swarm, groups) if secure else None
     with tempfile.TemporaryDirectory(prefix="coopsense-") as tmp:
         tmp_dir = Path(tmp)
@@ -618,6 +639,7 @@ def _assemble(
         trajectory=history.trajectory.reshape(history.ticks + 1, history.n, dims),
         leader=history.leader.copy(),
         late=history.late.copy(),
+        alive=history.alive.astype(bool),
         radio=radio,
         wall_seconds=history.wall_seconds,
         procs=procs,

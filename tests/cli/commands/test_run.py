@@ -1,4 +1,5 @@
-"""`coopsense run` end to end, as a user runs it: outputs, bad input, Ctrl-C."""
+"""`coopsense run` end to end, as a user runs it: outputs, bad input, Ctrl-C (a Stop sent by
+another tool: tests/test_readme.py, which puts the README's own)."""
 
 import json
 import os
@@ -117,12 +118,16 @@ def test_no_animation_writes_no_gif(tmp_path: Path) -> None:
         (["--filter", "nocolon"], "--filter 'nocolon': neither path.py:ClassName nor"),
         (["--filter", "gone.py:X"], "--filter 'gone.py:X': no such file gone.py"),
         (["--filter", "a.py:stream"], "--filter a.py:stream: "),
+        (["--variant", "ratio"], "--variant ratio: default_variant ratio is not among the maps"),
+        (["--maps", "ratio", "--variant", "stream"], "--variant stream: default_variant stream"),
     ],
 )
 def test_bad_input_exits_2_with_a_clear_message(args: list[str], message: str) -> None:
     result = CliRunner().invoke(app, ["run", *args])
     assert result.exit_code == 2
+    assert result.stderr.startswith("coopsense: ")
     assert message in result.stderr
+    assert result.stderr.count("\n") == 1
 
 
 @pytest.mark.slow
