@@ -73,6 +73,20 @@ NOT_WALKED = {
         "tests/examples/test_gossip_filter.py simulates the example's filter, as here",
     ),
     ("Layout", 0): ("protocol/", "the folders of the repository, not a command"),
+    ("Many missions: sweeps and error bars", 0): (
+        "coopsense sweep --seeds 20 --set radio.loss=0,0.1,0.3",
+        "180 missions with a per-sensor Python filter: hours; tests/cli/commands/test_sweep.py "
+        "runs sweep, Ctrl-C and --resume on small missions",
+    ),
+    ("Many missions: sweeps and error bars", 1): (
+        '"radio.loss" = [0, 0.1, 0.3]',
+        "tests/cli/sweep/test_sweep_file.py reads this very block",
+    ),
+    ("Many missions: sweeps and error bars", 2): (
+        "coopsense sweep --scheduler tcp://192.168.1.10:8786",
+        "other machines; tests/cli/sweep/test_cluster.py runs a sweep on Dask's own "
+        "LocalCluster (a scheduler and two workers) and compares it with this machine's",
+    ),
     ("Watching live in Foxglove", 0): (
         "coopsense view -e tcp/127.0.0.1:7447",
         "tests/cli/commands/test_view.py runs view against a live swarm through a Foxglove "
