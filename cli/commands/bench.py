@@ -19,11 +19,13 @@ from coopsense.cli.bench.realtime import bench_realtime
 from coopsense.cli.bench.record import bench_record
 from coopsense.cli.bench.reference import bench_reference
 from coopsense.cli.bench.startup import bench_startup
+from coopsense.cli.bench.sweep import bench_sweep
 from coopsense.cli.bench.traffic import bench_traffic
 from coopsense.cli.bench.view import bench_view
 from coopsense.cli.commands.common import fail
 from coopsense.cli.reports.summary import json_safe
 from coopsense.cli.reports.tables import fitted, rows_table
+from coopsense.cli.sweep.local import cores
 
 Which = Literal[
     "all",
@@ -38,6 +40,7 @@ Which = Literal[
     "realtime",
     "view",
     "startup",
+    "sweep",
 ]
 # draws a table: its title, its rows
 Show = Callable[[str, list[dict[str, Any]]], None]
@@ -53,7 +56,7 @@ Procs = Annotated[
         "--procs",
         min=1,
         help="Sensor processes (when not given: the cores left after the world and the radio, "
-        "at least one).",
+        "at least one); sweep: worker processes (when not given: the cores).",
         show_default=False,
     ),
 ]
@@ -70,6 +73,7 @@ Rounds = Annotated[
     int,
     typer.Option("--rounds", min=1, help="Record, filters and view: runs each way (alternated)."),
 ]
+Seeds = Annotated[int, typer.Option("--seeds", min=1, help="Sweep: paper missions, one a seed.")]
 Short = Annotated[
     bool, typer.Option("--short", help="Flock: the missions' first passes only, not whole.")
 ]
@@ -82,6 +86,7 @@ def bench(
     sizes: Sizes = _ALL_SIZES,
     hog: Hog = False,
     short: Short = False,
+    seeds: Seeds = 20,
     as_json: AsJson = False,
     rounds: Rounds = 2,
 ) -> None:
@@ -109,6 +114,7 @@ def bench(
         "realtime": lambda: bench_realtime(chosen, min(ticks, 60), procs, hog=hog),
         "view": lambda: bench_view(view_sizes, min(ticks, 60), procs, rounds),
         "startup": bench_startup,
+        "sweep": lambda: bench_sweep(seeds, procs or cores()),
     }
     report: dict[str, Any] = {}
     for name, measure in measures.items():
@@ -192,6 +198,12 @@ def _show_view(view: dict[str, Any], show: Show) -> None:
     show("Live view: medians", view["summary"])
 
 
+def _show_sweep(sweep: dict[str, Any], show: Show) -> None:
+    show("Sweep: the paper mission, every filter, a seed per mission", sweep["runs"])
+    summary = {k: v for k, v in sweep.items() if k != "runs"}
+    show("Sweep: speed-up over one worker process", [summary])
+
+
 def _show_startup(startup: dict[str, Any], show: Show) -> None:
     show("Start-up: `coopsense --help`, fresh processes", [startup])
 
@@ -208,6 +220,7 @@ _SHOWN: dict[str, Callable[[Any, Show], None]] = {
     "realtime": _show_realtime,
     "view": _show_view,
     "startup": _show_startup,
+    "sweep": _show_sweep,
 }
 
 
