@@ -124,8 +124,8 @@ class SensorNodes:
         self.states = {
             i: SensorState(i, row, self.rows.counts[row]) for row, i in enumerate(self.ids)
         }
-        # per row and sender: the newest incarnation heard from it
-        self.heard_incarnation = np.zeros((len(self.ids), self.n), dtype=np.int64)
+        # per row and sender: the newest incarnation heard from it (plain ints: read per frame)
+        self.heard_incarnation = [[0] * self.n for _ in self.ids]
 
     def __getitem__(self, sensor: int) -> SensorState:
         return self.states[sensor]
@@ -249,7 +249,7 @@ class SensorNodes:
         known = self.heard_incarnation[st.row]
         out = []
         for f in frames:
-            had = int(known[f.sender])
+            had = known[f.sender]
             if f.incarnation < had:
                 st.counts["old-incarnation"] += 1
                 continue
@@ -387,7 +387,7 @@ class SensorNodes:
         st = self.states[sensor]
         record = self.crash_record(sensor)
         self.rows.reset(st.row)
-        self.heard_incarnation[st.row] = 0
+        self.heard_incarnation[st.row] = [0] * self.n
         self.states[sensor] = SensorState(sensor, st.row, self.rows.counts[st.row])
         self.set_incarnation(sensor, st.incarnation)
         return record
@@ -518,16 +518,18 @@ def _split(
 ) -> tuple[list[FrameRef], list[FrameRef]]:
     """The frames of (tick, round) of others, one per sender (a duplicate changes nothing),
     sorted by sender; and the stale ones (of another phase, or the sensor's own)."""
-    wanted = (Beacon if round_ == 0 else RoundFrame).LAYOUT.kind
+    wanted = _BEACON if round_ == 0 else _ROUND
     fresh: dict[int, FrameRef] = {}
     stale: list[FrameRef] = []
     for f in frames:
-        sender = f.sender
-        if f.kind != wanted or f.round != round_ or f.tick != tick or sender == me:
+        if f.kind != wanted or f.round != round_ or f.tick != tick or f.sender == me:
             stale.append(f)
-            continue
-        fresh.setdefault(sender, f)
+        elif f.sender not in fresh:
+            fresh[f.sender] = f
     return [fresh[s] for s in sorted(fresh)], stale
+
+
+_BEACON, _ROUND = Beacon.LAYOUT.kind, RoundFrame.LAYOUT.kind
 
 
 def _empty(kind: type[Beacon] | type[RoundFrame]) -> FrameTable:

@@ -240,3 +240,62 @@ def push(
         rows, degree, (-counter) % refresh, tolerance, seq, mass, sigma, last_pushed, changed,
         phase, newest, slots, by_row, slot_epoch, fresh, fresh_any, pushed, sent,
     )  # fmt: skip
+
+
+@njit(cache=True, nogil=True)
+def fresh_baselines(
+    slots: IntArray, fresh: IntArray, synced: IntArray, baseline: FloatArray
+) -> tuple[IntArray, IntArray, FloatArray]:  # pragma: no cover - compiled; DESIGN.md §3.5
+    """For each out-link slots[k]: the cells first changed on it after the frame its
+    receiver is synced at (fresh > synced), ascending, with their baselines. Returns (each
+    link's count, the cells end to end, their (y, z) baselines)."""
+    sizes = np.zeros(len(slots), dtype=np.int64)
+    c = fresh.shape[1]
+    for k in range(len(slots)):
+        s = slots[k]
+        for cell in range(c):
+            if fresh[s, cell] > synced[s]:
+                sizes[k] += 1
+    total = 0
+    for k in range(len(slots)):
+        total += sizes[k]
+    cells = np.empty(total, dtype=np.int64)
+    values = np.empty((total, 2), dtype=np.float64)
+    at = 0
+    for k in range(len(slots)):
+        s = slots[k]
+        if sizes[k] == 0:
+            continue
+        for cell in range(c):
+            if fresh[s, cell] > synced[s]:
+                cells[at] = cell
+                values[at, 0], values[at, 1] = baseline[s, cell, 0], baseline[s, cell, 1]
+                at += 1
+    return sizes, cells, values
+
+
+@njit(cache=True, nogil=True)
+def carried(
+    rows: IntArray, changed: IntArray, threshold: IntArray, sigma: FloatArray
+) -> tuple[IntArray, IntArray, FloatArray]:  # pragma: no cover - compiled; DESIGN.md §3.4
+    """For each row rows[k]: the cells changed after threshold[k] (ascending), with their
+    sigma. Returns (where each row's cells start, R + 1 of them; the cells; their sigma)."""
+    c = changed.shape[1]
+    starts = np.zeros(len(rows) + 1, dtype=np.int64)
+    for k in range(len(rows)):
+        n = 0
+        for cell in range(c):
+            if changed[rows[k], cell] > threshold[k]:
+                n += 1
+        starts[k + 1] = starts[k] + n
+    cells = np.empty(starts[len(rows)], dtype=np.int64)
+    values = np.empty((starts[len(rows)], 2), dtype=np.float64)
+    at = 0
+    for k in range(len(rows)):
+        row = rows[k]
+        for cell in range(c):
+            if changed[row, cell] > threshold[k]:
+                cells[at] = cell
+                values[at, 0], values[at, 1] = sigma[row, cell, 0], sigma[row, cell, 1]
+                at += 1
+    return starts, cells, values

@@ -54,7 +54,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from coopsense.agents.push import refresh_phase, round_counter
-from coopsense.agents.stream_kernels import credit, find_in, push, take_baselines
+from coopsense.agents.stream_kernels import (
+    carried,
+    credit,
+    find_in,
+    fresh_baselines,
+    push,
+    take_baselines,
+)
 from coopsense.protocol.frame_table import Column, FrameTable
 from coopsense.protocol.scenario import Scenario
 
@@ -318,16 +325,12 @@ class StreamRows:
         sends = np.flatnonzero(degree)
         if len(sends):
             threshold[sends] = np.minimum.reduceat(bases, by_row[sends])
-        sel = self._sel(rows)
-        who, cells = np.nonzero(self.changed[sel] > threshold[:, None])
-        cell_starts = starts_of(who, len(rows))
-        self.counts["carried"][sel] += np.diff(cell_starts)
+        cell_starts, cells, sigma = carried(rows, self.changed, threshold, self.sigma)
+        self.counts["carried"][self._sel(rows)] += np.diff(cell_starts)
         epochs = self.outs.epoch[slots]
         out = {
             "stream.cells": Column(cells, cell_starts),
-            "stream.sigma": Column(
-                pairs(items(self.sigma).take(rows[who] * self.c + cells)), cell_starts
-            ),
+            "stream.sigma": Column(sigma, cell_starts),
             "stream.to": Column(dst, by_row),
             "stream.to_link": Column(np.column_stack([epochs, bases]), by_row),
         }
@@ -425,14 +428,14 @@ class StreamRows:
         if not len(maybe):
             return {}
         s = slots[maybe]
-        link, cell = np.nonzero(self.outs.cells["fresh"][s] > self.outs.synced[s][:, None])
-        sizes = np.bincount(link, minlength=len(s))
+        pool = self.outs
+        sizes, cell, values = fresh_baselines(
+            s, pool.cells["fresh"], pool.synced, pool.cells["baseline"]
+        )
         self.outs_fresh_any[s] = sizes > 0
         has = np.flatnonzero(sizes)
         if not len(has):
             return {}
-        base = self.outs.cells["baseline"]
-        values = pairs(items(base).take(s[link] * self.c + cell))
         owner = at[maybe[has]]  # the group row of each receiver with baselines
         by_row = starts_of(owner, len(rows))
         cells_by_row = np.zeros(len(rows) + 1, dtype=np.int64)
@@ -554,8 +557,9 @@ class StreamRows:
     ) -> None:
         """A sender that says it took a dead link's rest back: the row stops reporting it."""
         to, epochs = table.column("stream.reclaimed_to"), table.column("stream.reclaimed_epoch")
-        for row, f, j, i in zip(pair_row.tolist(), pair_frame.tolist(), sender.tolist(),
-                                me.tolist(), strict=True):  # fmt: skip
+        some = np.flatnonzero(to.counts[pair_frame])  # few frames say any
+        for row, f, j, i in zip(pair_row[some].tolist(), pair_frame[some].tolist(),
+                                sender[some].tolist(), me[some].tolist(), strict=True):  # fmt: skip
             mine = to.of(f) == i
             if mine.any():
                 for e in epochs.of(f)[mine].tolist():

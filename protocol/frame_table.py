@@ -209,35 +209,32 @@ def concat(tables: Sequence[FrameTable]) -> FrameTable:
 
 
 class FrameRef(NamedTuple):
-    """Frame k of a table: how a receiver holds a frame it heard without copying it out."""
+    """Frame k of a table: how a receiver holds a frame it heard without copying it out. Its
+    header fields come along as plain ints (`refs_in`), so that sorting and splitting a
+    sensor's frames reads no array."""
 
     table: FrameTable
     k: int
+    kind: int
+    sender: int
+    incarnation: int
+    tick: int
+    round: int
 
-    @property
-    def kind(self) -> int:
-        return self.table.layout.kind
 
-    @property
-    def sender(self) -> int:
-        return int(self.table.sender[self.k])
-
-    @property
-    def incarnation(self) -> int:
-        return int(self.table.incarnation[self.k])
-
-    @property
-    def tick(self) -> int:
-        return int(self.table.tick[self.k])
-
-    @property
-    def round(self) -> int:
-        return int(self.table.round[self.k])
+def refs_in(table: FrameTable, rows: Sequence[int]) -> list[FrameRef]:
+    """These rows of a table, as references."""
+    kind = table.layout.kind
+    heads = zip(
+        table.sender[rows].tolist(), table.incarnation[rows].tolist(),
+        table.tick[rows].tolist(), table.round[rows].tolist(), strict=True,
+    )  # fmt: skip
+    return [FrameRef(table, k, kind, *head) for k, head in zip(rows, heads, strict=True)]
 
 
 def refs_of(table: FrameTable) -> list[FrameRef]:
     """Every frame of a table, as a reference."""
-    return [FrameRef(table, k) for k in range(len(table))]
+    return refs_in(table, list(range(len(table))))
 
 
 def refs_to(frames: Sequence[WireMessage]) -> list[FrameRef]:
@@ -248,8 +245,8 @@ def refs_to(frames: Sequence[WireMessage]) -> list[FrameRef]:
     out: list[FrameRef | None] = [None] * len(frames)
     for ks in by_kind.values():
         table = FrameTable.of_frames([frames[k] for k in ks], frames[ks[0]].LAYOUT)
-        for row, k in enumerate(ks):
-            out[k] = FrameRef(table, row)
+        for k, ref in zip(ks, refs_of(table), strict=True):
+            out[k] = ref
     return [r for r in out if r is not None]
 
 

@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 from coopsense.protocol.checks import Context, Rejected
 from coopsense.protocol.codec import decode
 from coopsense.protocol.frame_batch import read_frames, starts_of
-from coopsense.protocol.frame_table import FrameRef
+from coopsense.protocol.frame_table import FrameRef, refs_in
 from coopsense.protocol.frames import Batch, Beacon, Delivery, RoundFrame, WireMessage, read
 from coopsense.protocol.messages import Message
 from coopsense.protocol.wire import DEFAULT_LIMITS, Limits, peek
@@ -154,9 +154,9 @@ def frames_heard(
     read = read_frames(data, starts_of(sizes), sizes, ctx)
     refs: list[FrameRef | None] = [None] * len(senders)
     for where, table in read.tables.values():
-        for row, k in enumerate(where.tolist()):
-            if int(table.sender[row]) == senders[k]:
-                refs[k] = FrameRef(table, row)
+        named = np.flatnonzero(table.sender == senders[where])
+        for k, ref in zip(where[named].tolist(), refs_in(table, named.tolist()), strict=True):
+            refs[k] = ref
     verdicts: dict[int, tuple[str, str]] = {}
     out = []
     picks, at = got.get("picks").tolist(), 0
