@@ -148,6 +148,7 @@ class SensorHost:
         self.link = Link()  # this process's link to the router, which its sensors share
         self._checked_at = 0.0
         self.killed: list[asyncio.Task[None]] = []  # the tasks of actors killed, ending
+        self._ended: asyncio.Future[None] | None = None  # resolved when an actor's task ends
 
     # -- the sensors' traffic ---------------------------------------------------------------
 
@@ -417,10 +418,11 @@ class SensorHost:
             for i in self._live_ids():
                 wait = min(wait, self.clocks[i].wait_for(now, wait))
             return wait
-        for running in self.running.values():
-            if self.nodes[running.actor.id].phase is not Phase.IDLE:
-                wait = min(wait, max(running.since, running.resent_at) + _RESEND - now)
-                wait = min(wait, self._gives_up_at(running.since) - now)
+        states = self.nodes.states
+        busy = [r for i, r in self.running.items() if states[i].phase is not Phase.IDLE]
+        if busy:  # the earliest resend, and the earliest give-up (it grows with `since`)
+            wait = min(wait, min(max(r.since, r.resent_at) for r in busy) + _RESEND - now)
+            wait = min(wait, self._gives_up_at(min(r.since for r in busy)) - now)
         return max(wait, 0.0)
 
     # -- the host's own loop ------------------------------------------------------------------
@@ -466,7 +468,13 @@ class SensorHost:
     def _start(self, i: int) -> None:
         actor = SensorActor(self.bus, self.swarm, i, self.nodes, self.clocks[i], self._resumed)
         task = asyncio.create_task(actor.run(), name=f"sensor-{i}")
+        task.add_done_callback(self._actor_ended)
         self.running[i] = _Running(actor, task, time.monotonic(), Resender())
+
+    def _actor_ended(self, _: asyncio.Task[None]) -> None:
+        """An actor's task ended (failed, or stopped): the loop looks at once."""
+        if self._ended is not None and not self._ended.done():
+            self._ended.set_result(None)
 
     def _resumed(self, sensor: int) -> None:
         """A pause is over: drop what waited in its clock and the tick in hand, and wait for
@@ -483,18 +491,24 @@ class SensorHost:
 
     async def _loop(self) -> None:
         wait = asyncio.create_task(self.inbox.get_batch())
+        loop = asyncio.get_running_loop()
+        self._ended = loop.create_future()
+        for running in self.running.values():
+            if running.task.done():
+                self._actor_ended(running.task)
         try:
             while not self.stopping:
                 now = time.monotonic()
-                tasks = [r.task for r in self.running.values()]
+                # two futures to wait on, whatever the sensors: an actor's end resolves one
+                ended: asyncio.Future[Any] = self._ended
                 done, _ = await asyncio.wait(
-                    [wait, *tasks],
+                    [wait, ended],
                     timeout=self._next_wait(now),
                     return_when=asyncio.FIRST_COMPLETED,
                 )
-                for i, running in list(self.running.items()):
-                    if running.task in done and running.task.exception() is not None:
-                        raise RuntimeError(f"sensor {i} failed") from running.task.exception()
+                if ended in done:
+                    self._ended = loop.create_future()
+                    self._raise_if_failed()
                 now = time.monotonic()
                 self._apply_due()
                 if wait in done:
@@ -524,6 +538,12 @@ class SensorHost:
                 running.actor.stop()
             ending = [*(r.task for r in self.running.values()), *self.killed]
             await asyncio.gather(*ending, return_exceptions=True)
+
+    def _raise_if_failed(self) -> None:
+        for i, running in list(self.running.items()):
+            task = running.task
+            if task.done() and not task.cancelled() and task.exception() is not None:
+                raise RuntimeError(f"sensor {i} failed") from task.exception()
 
     def stop(self) -> None:
         self.stopping = True

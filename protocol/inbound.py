@@ -208,14 +208,16 @@ def frames_sent(
     ours = np.isin(ids, np.fromiter(mine, dtype=np.int64, count=len(mine)))
     taken: dict[tuple[int, int], list[tuple[int, bytes]]] = {}
     refused = np.ones(len(ids), dtype=bool)
+    raw = data.tobytes()
+    begins, ends, senders = starts.tolist(), (starts + sizes).tolist(), ids.tolist()
     for where, table in read.tables.values():
-        good = ours[where] & (table.sender == ids[where])
+        good = np.flatnonzero(ours[where] & (table.sender == ids[where]))
         refused[where[good]] = False
-        for row in np.flatnonzero(good).tolist():
-            k = int(where[row])
-            slot = (int(table.tick[row]), int(table.round[row]))
-            taken.setdefault(slot, []).append(
-                (int(ids[k]), data[starts[k] : starts[k] + sizes[k]].tobytes())
+        at = where[good].tolist()
+        for k, tick, round_ in zip(at, table.tick[good].tolist(), table.round[good].tolist(),
+                                   strict=True):  # fmt: skip
+            taken.setdefault((tick, round_), []).append(
+                (senders[k], raw[begins[k] : ends[k]])
             )
     for k in np.flatnonzero(refused).tolist():
         sender = int(ids[k])
