@@ -147,5 +147,5 @@ def bench_codec(repeats: int = 5) -> dict[str, Any]:
             {"frames of": "first 10% of ticks", **_measure(scenario, early, states, repeats)},
             {"frames of": "last 10% of ticks", **_measure(scenario, late, states, repeats)},
         ],
-        "targets": {"codec_us": 50.0, "codec_goal_us": 30.0, "radio_us": 15.0},
+        "targets": {"codec_us": 50.0, "codec_goal_us": 30.0, "radio_us": 10.0, "radio_goal_us": 5.0},
     }
