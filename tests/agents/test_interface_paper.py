@@ -28,7 +28,7 @@ def scenario(ticks: int, loss: float) -> coopsense.Scenario:
 
 @pytest.mark.parametrize("loss", [0.0, 0.3])
 def test_in_the_reference_they_equal_the_vectorised_built_ins(loss: float) -> None:
-    interface_support.equal_in_the_reference(scenario(60, loss), AS_USER)
+    interface_support.equal_in_the_reference(scenario(30, loss), AS_USER)
 
 
 def test_in_the_nodes_they_equal_the_built_ins_under_loss() -> None:

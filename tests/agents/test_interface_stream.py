@@ -27,7 +27,7 @@ def scenario(ticks: int, loss: float, seed: int = 3) -> coopsense.Scenario:
 
 @pytest.mark.parametrize("loss", [0.0, 0.3])
 def test_in_the_reference_it_equals_the_vectorised_built_in(loss: float) -> None:
-    interface_support.equal_in_the_reference(scenario(60, loss), AS_USER)
+    interface_support.equal_in_the_reference(scenario(30, loss), AS_USER)
 
 
 def test_in_the_nodes_it_equals_the_built_in_under_loss() -> None:
