@@ -44,6 +44,7 @@ import argparse
 import asyncio
 import contextlib
 import json
+import math
 import os
 import secrets
 import shutil
@@ -407,7 +408,7 @@ async def follow(
     try:
         states = bus.subscribe(keys.world_state, maxlen=65536)
         await asyncio.to_thread(ready.write_text, "subscribed\n")
-        deadline, noted = time.monotonic() + seconds, 0.0
+        deadline, noted, first = time.monotonic() + seconds, 0.0, math.nan
         while not result["final"] and time.monotonic() < deadline:
             try:
                 items = await asyncio.wait_for(states.get_batch(), 0.5)
@@ -415,9 +416,12 @@ async def follow(
                 continue
             for item in items:
                 state = decode(item.payload, WorldState)
+                first = time.monotonic() if math.isnan(first) else first
                 result["states"] += 1
                 result["last_tick"] = max(result["last_tick"], state.tick)
                 result["final"] = result["final"] or state.final
+            # from the first state heard to the last: the mission's pace, as this host saw it
+            result["seconds"] = time.monotonic() - first
             if progress is not None and time.monotonic() >= noted + 0.1:
                 noted = time.monotonic()
                 await asyncio.to_thread(_note, progress, result["last_tick"])

@@ -133,7 +133,7 @@ def router_link_cut() -> Check:
         "the mission ends and every part exits 0, the routers alive; no NaN in the stream maps, "
         "none in the others but where the reference has one; the books balance to 1e-9; after "
         "the quiet ticks the stream maps agree within 1e-9 of the map's scale; maps equal the "
-        "reference's (1e-9)",
+        "reference's bit for bit",
     )
     sc, cut, peers, (result, codes, alive) = _cut_mission()
     ticks = mission_ticks(sc)

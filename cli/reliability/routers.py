@@ -21,6 +21,7 @@ the mission's start and end and how a result is judged are here, for both.
 from __future__ import annotations
 
 import json
+import math
 import os
 import secrets
 import tempfile
@@ -104,8 +105,8 @@ def routers_joined(links: Sequence[Link], rate: float | None = None) -> Check:
         "the mission ends and every part exits 0, the routers alive; the sensors connect only "
         f"to their own host's router; over {_show(carried)} more than {CROSSED} bytes each way; "
         + (
-            "maps equal the reference's (1e-9), the fusion centre's (1e-12); no unknown cell in "
-            "the answer's map; the books balance to 1e-9"
+            "maps equal the reference's bit for bit, the fusion centre's too; no unknown cell "
+            "in the answer's map; the books balance to 1e-9"
             if rate is None
             else "no unknown cell in the stream maps; the books balance to 1e-9; every sensor's "
             f"stream map RMSE at most {RMSE_BOUND}x the fusion centre's (real time does not "
@@ -149,7 +150,11 @@ def routers_joined(links: Sequence[Link], rate: float | None = None) -> Check:
         )
     else:
         worst, centre = mission.rmse()
+        nominal = (result["last_tick"] - 1) / rate  # from the first state heard to the last
         check.measured |= {
+            "seconds from the world's first state to its last (nominal)": (
+                f"{result.get('seconds', math.nan):.1f} ({nominal:.1f})"
+            ),
             "sensors that answered": f"{mission.answered} of {sc.sensors.count}",
             "stream map cells unknown": mission.unknown(STREAM),
             "books error": f"{mission.books:.1e}",
@@ -280,14 +285,10 @@ class Mission:
         self.books = books_error(result)
         common = sorted(set(self.maps) & set(self.ref.maps))
         self.unequal = [
-            v
-            for v in common
-            if not np.allclose(self.maps[v], self.ref.maps[v], rtol=1e-9, atol=1e-9, equal_nan=True)
+            v for v in common if not np.array_equal(self.maps[v], self.ref.maps[v], equal_nan=True)
         ]
         self.equal = bool(common) and not self.unequal
-        self.centre_equal = bool(
-            np.allclose(self.central, self.ref.centralized, rtol=1e-12, equal_nan=True)
-        )
+        self.centre_equal = bool(np.array_equal(self.central, self.ref.centralized, equal_nan=True))
 
     def ran(self, codes: dict[str, int | None], alive: bool, ticks: int) -> bool:
         """Every part waited for (`codes`) exited 0, the routers stayed, the mission reached
@@ -326,8 +327,8 @@ class Mission:
         equal: Any = self.equal if not self.unequal else f"False ({', '.join(self.unequal)})"
         return {
             "sensors that answered": f"{self.answered} of {self.sc.sensors.count}",
-            "maps equal the reference's (1e-9)": equal,
-            "fusion centre's map equals the reference's (1e-12)": self.centre_equal,
+            "maps equal the reference's bit for bit": equal,
+            "fusion centre's map equals the reference's bit for bit": self.centre_equal,
             f"{default_map(self.sc.consensus.answer)} map cells unknown": self.unknown(
                 default_map(self.sc.consensus.answer)
             ),

@@ -147,11 +147,12 @@ def test_a_mission_spread_over_three_hosts(hosts: Hosts, tmp_path: Path) -> None
     gap = np.abs(maps[answer] - central).max()
     assert gap <= 0.05 * np.abs(central).max(), f"{answer} is {gap} from the centralized map"
 
-    # Spreading the swarm over three hosts changes nothing: lockstep equals the reference.
+    # Spreading the swarm over three hosts changes nothing: lockstep equals the reference bit
+    # for bit (the maps come through JSON, whose floats round-trip exactly).
     ref = run_reference(sc, with_loss=True, metrics_every=0)
     for v in sorted(set(names) & set(ref.maps)):
-        assert np.allclose(maps[v], ref.maps[v], rtol=1e-9, atol=1e-9, equal_nan=True), v
-    assert np.allclose(central, ref.centralized, rtol=1e-12, equal_nan=True)
+        assert np.array_equal(maps[v], ref.maps[v], equal_nan=True), v
+    assert np.array_equal(central, ref.centralized, equal_nan=True)
 
     # Frames flowed from the sensors in B and C to the radio in A and back, over the veth links:
     # every sensor sent frames, and took in exactly those the radio delivered to it.

@@ -39,10 +39,11 @@ def emulate(sc: Scenario, procs: int) -> EmulatorResult:
 def assert_equals_reference(result: EmulatorResult, sc: Scenario) -> None:
     ref = run_reference(sc, with_loss=True, metrics_every=0)
     assert result.ticks == ref.ticks
-    assert np.allclose(result.trajectory, ref.trajectory, rtol=0, atol=1e-9)
+    # bit for bit, as the README says: the same numbers computed in the same order
+    assert np.array_equal(result.trajectory, ref.trajectory)
     for v in MAPS:
-        assert np.allclose(result.maps[v], ref.maps[v], rtol=1e-9, atol=1e-9, equal_nan=True), v
-    assert np.allclose(result.centralized, ref.centralized, rtol=1e-12, equal_nan=True)
+        assert np.array_equal(result.maps[v], ref.maps[v], equal_nan=True), v
+    assert np.array_equal(result.centralized, ref.centralized, equal_nan=True)
 
 
 @pytest.mark.slow

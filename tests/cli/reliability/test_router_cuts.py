@@ -31,4 +31,4 @@ def test_a_partition_between_routers_is_ridden_out_and_heals() -> None:
 def test_a_link_between_routers_cut_and_mended_mid_mission_is_ridden_out() -> None:
     check = run(router_cuts.routers_cut)
     assert check.measured["A-B seen down, then up"] == "True, True"
-    assert check.measured["maps equal the reference's (1e-9)"] is True
+    assert check.measured["maps equal the reference's bit for bit"] is True

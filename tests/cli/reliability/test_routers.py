@@ -20,20 +20,23 @@ pytestmark = [
 
 def test_a_router_per_host_joined_as_a_chain_equals_the_reference() -> None:
     check = run(routers.routers_chain)
-    assert check.measured["maps equal the reference's (1e-9)"] is True
+    assert check.measured["maps equal the reference's bit for bit"] is True
     # C's frames pass B's router: both links carried them.
     assert set(routers.carrying(CHAIN)) == {("a", "b"), ("b", "c")}
 
 
 def test_a_router_per_host_joined_as_a_mesh_equals_the_reference() -> None:
     check = run(routers.routers_mesh)
-    assert check.measured["maps equal the reference's (1e-9)"] is True
+    assert check.measured["maps equal the reference's bit for bit"] is True
     assert check.measured["books error"] != "nan"
 
 
 def test_a_router_per_host_joined_as_a_chain_in_real_time_keeps_its_maps_sound() -> None:
     check = run(routers.routers_chain_realtime)
-    assert "real time, 4 ticks/s" in check.injected
+    # on the clock: the follower in A saw the ticks come at the rate, not as fast as lockstep's
+    pace = check.measured["seconds from the world's first state to its last (nominal)"]
+    paced, nominal = (float(x.strip("()")) for x in pace.split())
+    assert paced >= 0.98 * nominal, pace
     for (x, y), at in ((("a", "b"), "A"), (("b", "c"), "B")):
         carried = check.measured[f"bytes over {x.upper()}-{y.upper()} (in / out at {at})"]
         assert min(int(n) for n in carried.split(" / ")) > routers.CROSSED
