@@ -1,5 +1,13 @@
 """What the tests of our filters written against the filter interface share: a scenario that
-runs a built-in filter and its interface copies, and the checks that their maps are equal."""
+runs a built-in filter and its interface copies, and the checks that their maps are equal.
+
+These are tests of the interface's plumbing, not of the filters' math: each copy runs the same
+step as its built-in (the same class: `PaperConsensus`, the ratio filter's, the streaming
+filter's), so equal maps show that the interface hands a user's filter the same inputs, in the
+same order, as the node gives its built-ins (readings, beacons, neighbours, frames, late frames,
+checkpoints), and carries what it sends to the right receivers. That the math is the paper's is
+tested against independent figures in tests/agents/test_consensus.py, test_streaming.py and
+tests/broker_sim/."""
 
 from __future__ import annotations
 
@@ -31,7 +39,8 @@ def scenario(
 
 
 def equal_in_the_reference(sc: coopsense.Scenario, as_user: Mapping[str, str]) -> None:
-    """Each user map of `as_user` (user map -> built-in map) equals its built-in, bit for bit."""
+    """Each user map of `as_user` (user map -> built-in map) equals its built-in, bit for bit:
+    the reference hands the interface what the vectorised built-ins take."""
     ref = coopsense.simulate(sc)
     for user, built_in in as_user.items():
         assert np.isfinite(ref.maps[built_in]).any()  # the filter made a map to compare

@@ -94,14 +94,20 @@ def test_cf1_and_cf2_rows_sum_to_one_and_stay_nonnegative(graph: tuple[int, int,
     c1 = 0.99 * design1_bound(c_v, r_s, int(deg.max()))
     c2 = 0.99 * design2_bound(c_v, r_s)
     w2_self = design2_self_weights(v, c2)
+    level = rng.normal()
     for w in (
         design1_weights(v[dst], v[src], c1),
         design2_weights(w2_self[dst], deg[dst]),
         metropolis_weights(deg[dst], deg[src]),
     ):
-        m = as_matrix(n, src, dst, w)
-        assert np.allclose(m.sum(axis=1), 1.0)  # eq 13
-        assert m.min() >= 0.0
+        # eq 13, W 1 = 1, judged through the step itself: sensors that agree stay agreed
+        agreed = np.full((n, 1), level)
+        stepped = consensus_step(agreed, Groups(dst, n), agreed[src], w)
+        assert np.allclose(stepped, level, rtol=1e-12, atol=0)
+        # and no weight is negative: the edges' and w_ii = 1 - sum_j w_ij (eq 14), whose sums
+        # are taken here, not by the code under test
+        assert w.min() >= 0.0
+        assert np.bincount(dst, weights=w, minlength=n).max() <= 1.0
     # design 2's vertex weights are the ones eq 21 sets
     assert np.allclose(
         np.diag(as_matrix(n, src, dst, design2_weights(w2_self[dst], deg[dst]))), w2_self

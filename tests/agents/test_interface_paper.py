@@ -1,6 +1,8 @@
 """The paper's filters written against the filter interface (a beacon part, then rounds) equal
 the built-in ones to the last bit: in the reference (vectorised against per-sensor Python) and
-in the emulator's nodes, under loss."""
+in the emulator's nodes, under loss. Plumbing tests: each runs the built-ins' own
+`PaperConsensus` step, so what is tested is that the interface feeds it the same inputs in the
+same order (tests/agents/interface_support.py); the math is tested in test_consensus.py."""
 
 from __future__ import annotations
 
@@ -27,11 +29,11 @@ def scenario(ticks: int, loss: float) -> coopsense.Scenario:
 
 
 @pytest.mark.parametrize("loss", [0.0, 0.3])
-def test_in_the_reference_they_equal_the_vectorised_built_ins(loss: float) -> None:
+def test_the_interface_plumbing_in_the_reference_gives_them_the_built_ins_maps(loss: float) -> None:
     interface_support.equal_in_the_reference(scenario(60, loss), AS_USER)
 
 
-def test_in_the_nodes_they_equal_the_built_ins_under_loss() -> None:
+def test_the_interface_plumbing_in_the_nodes_gives_them_the_built_ins_maps_under_loss() -> None:
     interface_support.equal_in_the_nodes(scenario(15, 0.3), AS_USER)
 
 

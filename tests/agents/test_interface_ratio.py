@@ -1,6 +1,8 @@
 """The built-in ratio filter written against the filter interface equals the built-in one to
 the last bit: in the reference (vectorised against per-sensor Python) and in the emulator's
-nodes, under loss."""
+nodes, under loss. Plumbing tests: it runs the built-in's own step, so what is tested is that
+the interface feeds it the same inputs in the same order (tests/agents/interface_support.py);
+the Metropolis weights are checked by hand below, the math in test_consensus.py."""
 
 from __future__ import annotations
 
@@ -24,11 +26,11 @@ def scenario(ticks: int, loss: float) -> coopsense.Scenario:
 
 
 @pytest.mark.parametrize("loss", [0.0, 0.3])
-def test_in_the_reference_it_equals_the_vectorised_built_in(loss: float) -> None:
+def test_the_interface_plumbing_in_the_reference_gives_it_the_built_ins_map(loss: float) -> None:
     interface_support.equal_in_the_reference(scenario(60, loss), AS_USER)
 
 
-def test_in_the_nodes_it_equals_the_built_in_under_loss() -> None:
+def test_the_interface_plumbing_in_the_nodes_gives_it_the_built_ins_map_under_loss() -> None:
     interface_support.equal_in_the_nodes(scenario(15, 0.3), AS_USER)
 
 

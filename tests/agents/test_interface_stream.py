@@ -1,6 +1,8 @@
 """The built-in streaming filter written against the filter interface equals the built-in one
 to the last bit: in the reference (vectorised over links against per-sensor Python) and in the
-emulator's nodes, under loss."""
+emulator's nodes, under loss. Plumbing tests: it runs the built-in's own running sums, so what
+is tested is that the interface feeds them the same inputs in the same order, checkpoints
+included (tests/agents/interface_support.py); the math is tested in test_streaming.py."""
 
 from __future__ import annotations
 
@@ -26,11 +28,11 @@ def scenario(ticks: int, loss: float, seed: int = 3) -> coopsense.Scenario:
 
 
 @pytest.mark.parametrize("loss", [0.0, 0.3])
-def test_in_the_reference_it_equals_the_vectorised_built_in(loss: float) -> None:
+def test_the_interface_plumbing_in_the_reference_gives_it_the_built_ins_map(loss: float) -> None:
     interface_support.equal_in_the_reference(scenario(60, loss), AS_USER)
 
 
-def test_in_the_nodes_it_equals_the_built_in_under_loss() -> None:
+def test_the_interface_plumbing_in_the_nodes_gives_it_the_built_ins_map_under_loss() -> None:
     interface_support.equal_in_the_nodes(scenario(15, 0.3), AS_USER)
 
 
@@ -38,7 +40,7 @@ def test_our_entry_point_names_it_as_a_user_would() -> None:
     assert load_filter("stream_via_interface") is StreamFilter
 
 
-def test_a_sensor_started_again_from_its_checkpoint_still_equals_the_built_in() -> None:
+def test_the_interface_plumbing_of_a_checkpoint_gives_a_restarted_sensor_the_built_ins_map() -> None:
     # seed 4: a frame on a link with the old incarnation reaches the new one (start's case)
     sc = scenario(16, 0.3, seed=4)
     restarted = 3
