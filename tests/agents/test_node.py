@@ -107,12 +107,12 @@ def test_the_swarm_books_catch_a_credit_counted_twice_which_local_books_cannot()
     assert swarm > 1e-3  # ... the swarm's do not
 
 
-def tick_msg(tick: int, sensor: int = 0) -> TickMsg:
+def tick_msg(tick: int, sensor: int = 0, values: tuple[float, float] = (1.0, 2.0)) -> TickMsg:
     blocks = {
         "q": np.zeros(2),
         "p": np.zeros(2),
         "cells": np.array([5, 6], "<i4"),
-        "values": np.array([1.0, 2.0]),
+        "values": np.array(values),
         "variances": np.array([0.5, 0.25]),
     }
     return TickMsg(sensor, tick, blocks)
@@ -395,6 +395,50 @@ def test_in_real_time_a_skipped_tick_and_a_late_frame_reach_a_user_filter_too() 
     assert np.array_equal(maps["StreamFilter"][0], maps[STREAM][0], equal_nan=True)
     assert np.array_equal(maps["StreamFilter"][1], maps[STREAM][1])
     assert (maps[STREAM][1][[5, 6]] > before[[5, 6]]).all()  # b's share came with it
+
+
+def test_a_late_frame_is_credited_by_the_stream_and_left_out_of_every_per_tick_filter() -> None:
+    """Two copies of sensor 0 hear the same frames in time; one of them also gets, in the same
+    round of the next tick, a round frame it missed. Only its stream takes that in: every
+    per-tick map of the two (the paper's filters, the ratio filter) stays equal to the bit."""
+    sc = small(emulator={"timing": "realtime"}, consensus=EVERY)
+    late, twin, b = SensorNode(sc, 0), SensorNode(sc, 0), SensorNode(sc, 1)
+    beacon_a = late.on_tick(tick_msg(1, 0))[0]
+    twin.on_tick(tick_msg(1, 0))
+    beacon_b = b.on_tick(tick_msg(1, 1, (3.0, 5.0)))[0]  # b reads other values
+    assert isinstance(beacon_a, Beacon)
+    assert isinstance(beacon_b, Beacon)
+    frame_b = b.on_bundle(1, 0, [beacon_a])[1]  # b heard sensor 0: its frame is for it
+    assert isinstance(frame_b, RoundFrame)
+    assert frame_b.round == 1
+    for round_ in range(1, b.rounds + 1):
+        b.on_bundle(1, round_, [])
+    beacon_b2 = b.on_tick(tick_msg(2, 1, (3.0, 5.0)))[0]  # b is a neighbour in tick 2 too
+    assert isinstance(beacon_b2, Beacon)
+    for node in (late, twin):
+        node.on_bundle(1, 0, [beacon_b])
+        for round_ in range(1, node.rounds + 1):
+            node.on_bundle(1, round_, [])  # b's frame did not come in time
+        node.on_tick(tick_msg(2, 0))
+        node.on_bundle(2, 0, [beacon_b2])
+    late.on_bundle(2, 1, [frame_b])  # ... but to one of them in round 1 of the next tick
+    twin.on_bundle(2, 1, [])
+    for node in (late, twin):
+        for round_ in range(2, node.rounds + 1):
+            node.on_bundle(2, round_, [])
+    assert (late.counts["stale-frame"], late.counts["late-credited"]) == (1, 1)
+    assert (twin.counts["stale-frame"], twin.counts["late-credited"]) == (0, 0)
+    mine, theirs = late.maps(), twin.maps()
+    # b's share came to the one stream that took the frame: its map moved toward b's readings
+    assert theirs[STREAM][0][[5, 6]].tolist() == [1.0, 2.0]
+    assert (mine[STREAM][0][[5, 6]] > [1.0, 2.0]).all()
+    assert (mine[STREAM][0][[5, 6]] < [3.0, 5.0]).all()
+    per_tick = [v for v in mine if v != STREAM]
+    assert sorted(per_tick) == sorted(VARIANTS)  # the paper's filters and the ratio filter
+    for v in per_tick:
+        assert np.isfinite(mine[v][0][[5, 6]]).all(), v  # the tick's maps were made
+        assert np.array_equal(mine[v][0], theirs[v][0], equal_nan=True), v
+        assert np.array_equal(mine[v][1], theirs[v][1]), v
 
 
 def test_a_user_filters_state_rides_in_the_checkpoint_and_a_damaged_one_changes_nothing() -> None:

@@ -84,8 +84,11 @@ def test_under_loss_every_map_stays_within_1_percent_and_the_paper_filters_drift
     assert np.abs(paper - 1.0).max() > 5 * np.abs(ratio - 1.0).max()
 
 
-def test_frames_later_than_their_round_are_counted_stale_and_credited_only_by_the_stream() -> None:
-    # a phase lasts 0.9 / 6 of a 100 ms tick = 15 ms; most deliveries take 20 +- 10 ms
+def test_frames_later_than_their_round_are_counted_stale_and_credited_by_the_stream() -> None:
+    # a phase lasts 0.9 / 6 of a 100 ms tick = 15 ms; most deliveries take 20 +- 10 ms. That
+    # the per-tick filters leave late frames out cannot be told from a real-time run (nothing
+    # to compare it with); tests/agents/test_node.py's
+    # test_a_late_frame_is_credited_by_the_stream_and_left_out_of_every_per_tick_filter does.
     result = emulate(realtime({"latency_ms": 20, "jitter_ms": 10}, "all"), "rt-late")
     stale, fresh = counted(result, "stale-frame"), counted(result, "frames-in")
     assert stale > 0.3 * fresh, (stale, fresh)
