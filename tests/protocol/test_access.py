@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import asyncio
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from pathlib import Path
 
 import pytest
@@ -11,12 +11,20 @@ import pytest_asyncio
 
 from coopsense.cli.mission.secrets import write_users
 from coopsense.protocol.access import AccessPlan, acl, router_settings
-from coopsense.protocol.bus import Bus, BusConfig, BusError, Router, free_tcp_endpoint
+from coopsense.protocol.bus import (
+    Bus,
+    BusConfig,
+    BusError,
+    Inbox,
+    Received,
+    Router,
+    free_tcp_endpoint,
+)
 from coopsense.protocol.keys import Keys
 
 KEYS = Keys("acl")
-SETTLE = 0.5  # declarations reach the router; then puts are sent and we look
 HOSTS = ["0-1", "2-3"]  # the hosts of batches sensors-0 and sensors-1
+WAIT = 10.0  # seconds: bound on a delivery that must come
 
 
 @pytest_asyncio.fixture
@@ -32,22 +40,53 @@ async def login(plan: AccessPlan, endpoint: str, user: str, password: str | None
     return await Bus.open(BusConfig(mode="client", connect=[endpoint], user=user, password=secret))
 
 
+async def heard_until(
+    inbox: Inbox[Received], send: Callable[[bytes], None], marks: set[str]
+) -> set[str]:
+    """Call `send(tag)` (whose last puts are the markers, one on each key of `marks`, with
+    payload `tag`) every 0.1 s until every key of `marks` has come into `inbox`, then once more
+    with a tag of its own, and wait for that round's markers too; the keys of all it received.
+
+    The positive control of a negative assertion: the first markers show the subscriptions
+    live, so the last round went to live ones; once its markers, put after the rest of it on
+    the same session, have come through the router, so has anything of it that was going to
+    (one session, one router: the order holds)."""
+    keys: set[str] = set()
+    async with asyncio.timeout(WAIT):
+        while not marks <= keys:
+            send(b"marker")
+            await asyncio.sleep(0.1)
+            keys |= {item.key for item in inbox.get_nowait_all()}
+        send(b"last marker")
+        last: set[str] = set()
+        while not marks <= last:
+            for item in await inbox.get_batch():
+                keys.add(item.key)
+                if item.payload == b"last marker":
+                    last.add(item.key)
+    return keys
+
+
 @pytest.mark.asyncio
 async def test_a_sensor_batch_sends_only_on_its_own_hosts_keys(
     swarm: tuple[AccessPlan, str],
 ) -> None:
     plan, endpoint = swarm
     async with await login(plan, endpoint, "broker") as broker:
-        radio = broker.subscribe(KEYS.tx("*"))
-        world = broker.subscribe(KEYS.control("*"))
+        heard = broker.subscribe(KEYS.tx("*"))  # the radio's
+        broker.subscribe(KEYS.control("*"), into=heard)  # and the world's
         async with await login(plan, endpoint, "sensors-0") as batch:
-            await asyncio.sleep(SETTLE)
-            for host in [*HOSTS, "0-3"]:
-                batch.put(KEYS.tx(host), b"frames")
-                batch.put(KEYS.control(host), b"controls")
-            await asyncio.sleep(SETTLE)
-    assert [item.key for item in radio.get_nowait_all()] == [KEYS.tx("0-1")]
-    assert [item.key for item in world.get_nowait_all()] == [KEYS.control("0-1")]
+
+            def send(tag: bytes) -> None:
+                for host in [*HOSTS, "0-3"]:
+                    batch.put(KEYS.tx(host), b"frames")
+                    batch.put(KEYS.control(host), b"controls")
+                batch.put(KEYS.tx("0-1"), tag)  # the markers: on its own host's keys
+                batch.put(KEYS.control("0-1"), tag)
+
+            own = {KEYS.tx("0-1"), KEYS.control("0-1")}
+            keys = await heard_until(heard, send, own)
+    assert keys == own  # what it may send came through, and nothing else
 
 
 @pytest.mark.asyncio
@@ -63,13 +102,17 @@ async def test_a_sensor_batch_hears_only_its_own_hosts_traffic(
         for host in HOSTS:
             batch.subscribe(KEYS.rx(host), into=heard)
             batch.subscribe(KEYS.tick(host), into=heard)
-        await asyncio.sleep(SETTLE)
-        for host in HOSTS:
-            broker.put(KEYS.rx(host), b"delivery")
-            broker.put(KEYS.tick(host), b"ticks")
-        await asyncio.sleep(SETTLE)
-        keys = sorted({item.key for item in heard.get_nowait_all()})  # two subscriptions match rx
-    assert keys == sorted([KEYS.rx("0-1"), KEYS.tick("0-1")])
+
+        def send(tag: bytes) -> None:
+            for host in HOSTS:
+                broker.put(KEYS.rx(host), b"delivery")
+                broker.put(KEYS.tick(host), b"ticks")
+            broker.put(KEYS.rx("0-1"), tag)  # the markers: on its own host's keys
+            broker.put(KEYS.tick("0-1"), tag)
+
+        own = {KEYS.rx("0-1"), KEYS.tick("0-1")}
+        keys = await heard_until(heard, send, own)
+    assert keys == own  # its own traffic came (two subscriptions match rx), and none else
 
 
 @pytest.mark.asyncio

@@ -13,24 +13,40 @@ import pytest
 from typer.testing import CliRunner
 
 from coopsense.cli.app import app
-from coopsense.protocol.bus import Bus, BusConfig, Router
+from coopsense.protocol.bus import Bus, BusConfig, Inbox, Received, Router
 from coopsense.protocol.codec import decode
 from coopsense.protocol.keys import Keys
 from coopsense.protocol.messages import Fault
 from tests.conftest import OpenClient
 from tests.processes import spawn, world_final
 
+MARKER = b"marker"  # not a Fault: what the test itself puts on admin/fault
+
+
+async def marked(probe: Bus, heard: Inbox[Received], key: str) -> list[Received]:
+    """Put a marker on `key` from another session and wait (bounded) for it in `heard`: the
+    subscription is live at the router. What came before it, markers left out."""
+    got: list[Received] = []
+    async with asyncio.timeout(10):
+        while not any(item.payload == MARKER for item in got):
+            probe.put(key, MARKER)
+            await asyncio.sleep(0.05)
+            got += heard.get_nowait_all()
+    return [item for item in got if item.payload != MARKER]
+
 
 async def send_and_hear(args: list[str]) -> tuple[int, list[Fault]]:
     """Run the command against a real router with no swarm on it; return its exit code and
-    what was heard."""
+    what was heard, on a subscription shown live before the command and after it."""
+    key = Keys("lab").fault
     with Router() as router:
-        async with await Bus.open(BusConfig(mode="client", connect=[router.endpoint])) as bus:
-            heard = bus.subscribe(Keys("lab").fault)
-            await asyncio.sleep(0.2)
+        config = BusConfig(mode="client", connect=[router.endpoint])
+        async with await Bus.open(config) as bus, await Bus.open(config) as probe:
+            heard = bus.subscribe(key)
+            await marked(probe, heard, key)
             cmd = ["fault", *args, "-e", router.endpoint, "--swarm", "lab"]
             result = await asyncio.to_thread(CliRunner().invoke, app, cmd)
-            items = heard.get_nowait_all()  # the command waited 3 s for answers
+            items = await marked(probe, heard, key)  # the command waited 3 s for answers
     if items:  # sent, and no part answered
         assert result.exit_code == 1
         assert result.stderr.startswith("coopsense: no part of swarm lab answered within 3 s")

@@ -1,7 +1,7 @@
 """`coopsense run` end to end, as a user runs it: outputs, bad input, Ctrl-C."""
 
+import asyncio
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -17,7 +17,9 @@ from coopsense.agents.fusion import MAPS
 from coopsense.cli.app import app
 from coopsense.cli.mission.animated import frame_ticks
 from coopsense.cli.reports.run_report import warnings_of
-from coopsense.protocol.bus import free_tcp_endpoint
+from coopsense.protocol.bus import Bus, BusConfig, BusError, free_tcp_endpoint
+from coopsense.protocol.keys import Keys
+from tests.processes import world_at
 
 SMALL = {"seed": 1, "ticks": 30, "sensors": {"count": 6}}
 
@@ -80,7 +82,10 @@ def test_run_writes_its_summary_figures_and_maps(tmp_path: Path) -> None:
     assert saved["radio"]["frames_dropped"] > 0
     assert saved["ticks_per_second"] > 0
     assert 0 < saved["swarm"]["coverage"] <= 1
-    for name in saved["figures"]:
+    # the figures, each a PNG (what they draw is read back in tests/cli/reports/test_figures.py)
+    figures = ["truth_and_maps.png", "error.png", "confidence.png", "trajectories.png"]
+    assert saved["figures"] == figures
+    for name in figures:
         assert (out / name).read_bytes()[:4] == b"\x89PNG"
     assert saved["animation"] == "flock.gif"  # by default: the flock building its map
     with Image.open(out / "flock.gif") as gif:
@@ -125,10 +130,25 @@ def test_bad_input_exits_2_with_a_clear_message(args: list[str], message: str) -
     assert message in result.stderr
 
 
+async def mission_at(endpoint: str, swarm: str, tick: int) -> None:
+    """Wait (at most 60 s) for the world of the mission on `endpoint` at `tick`."""
+    async with asyncio.timeout(60):
+        while True:  # the router may not be up yet
+            try:
+                bus = await Bus.open(BusConfig(mode="client", connect=[endpoint]))
+            except BusError:
+                await asyncio.sleep(0.1)
+                continue
+            async with bus:
+                await world_at(bus.subscribe(Keys(swarm).world_state), tick)
+                return
+
+
 @pytest.mark.slow
 def test_ctrl_c_stops_every_worker_and_exits_130(tmp_path: Path) -> None:
     scenario = tmp_path / "long.json"
     scenario.write_text(json.dumps({**SMALL, "ticks": 100_000}))
+    listen = free_tcp_endpoint()
     proc = subprocess.Popen(
         [
             sys.executable,
@@ -138,20 +158,19 @@ def test_ctrl_c_stops_every_worker_and_exits_130(tmp_path: Path) -> None:
             "--scenario",
             str(scenario),
             "--out",
-            str(tmp_path),
+            str(tmp_path / "out"),
             "--swarm",
             "ctrlc",
+            "--listen",
+            listen,
             "--quiet",
         ],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
     )
     try:
-        deadline = time.monotonic() + 60
-        while len(workers_of("ctrlc")) < 3 and time.monotonic() < deadline:
-            time.sleep(0.1)
-        assert len(workers_of("ctrlc")) == 3, "the workers never started"
-        time.sleep(1.0)  # let the mission get going before interrupting it
+        asyncio.run(mission_at(listen, "ctrlc", 5))  # the mission under way, then Ctrl-C
+        assert len(workers_of("ctrlc")) == 3
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=60)
     finally:
@@ -163,7 +182,6 @@ def test_ctrl_c_stops_every_worker_and_exits_130(tmp_path: Path) -> None:
     while workers_of("ctrlc") and time.monotonic() < deadline:
         time.sleep(0.1)
     assert workers_of("ctrlc") == [], "a worker outlived the interrupted run"
-    assert os.path.exists(tmp_path)
 
 
 def test_warnings_name_the_split_and_the_sensors_gone_with_their_ticks() -> None:
