@@ -19,13 +19,14 @@ from typing import Any
 
 import numpy as np
 import pytest
+from numpy.typing import NDArray
 from typer.testing import CliRunner
 
 from coopsense.cli.app import app
-from coopsense.protocol.bus import Bus, Inbox, IncomingQuery, free_tcp_endpoint
-from coopsense.protocol.codec import encode
+from coopsense.protocol.bus import Bus, BusConfig, Inbox, IncomingQuery, free_tcp_endpoint
+from coopsense.protocol.codec import decode, encode
 from coopsense.protocol.keys import Keys
-from coopsense.protocol.messages import RadioStats
+from coopsense.protocol.messages import MapReply, RadioStats
 from coopsense.protocol.scenario import Scenario
 from tests.conftest import OpenClient
 from tests.swarms import SMALL, WAIT, LiveSwarm, reply_of, running_swarm
@@ -60,18 +61,48 @@ def test_once_json_lists_every_sensor_alive_with_its_counts(live: LiveSwarm) -> 
     assert snap["variant"] in ("stream", "ratio-weighted")  # the scenario's default filter
     rows = snap["sensors"]
     assert [r["id"] for r in rows] == list(range(n))
+    # the figures, worked out here from what the swarm (done, idle) answers us
+    maps, centre, counts = asyncio.run(answers(live, snap["variant"]))
+    seen = ~np.isnan(centre)
+    known = ~np.isnan(maps)
+    mean = np.where(known, maps, 0.0).sum(axis=0) / np.maximum(known.sum(axis=0), 1)
     for r in rows:
+        i = r["id"]
         assert r["alive"] is True
         assert r["tick"] == live.last_tick
-        assert r["frames_in"] > 0
-        assert r["frames_out"] > 0
+        assert r["frames_in"] == counts[i]["frames-in"] > 0
+        assert r["frames_out"] == counts[i]["frames-out"] > 0
         assert r["dropped"] == 0  # no loss model in this scenario
-        assert r["refused"] >= 0
+        refused = sum(v for k, v in counts[i].items() if k.startswith(("stale-", "rejected-")))
+        assert r["refused"] == refused
+        assert r["known"] == pytest.approx(known[i, seen].mean(), abs=1e-12)
         assert 0 < r["known"] <= 1
-        assert r["map_error"] >= 0
-        assert r["disagreement"] >= 0
+        error = np.sqrt(np.mean((np.nan_to_num(maps[i, seen]) - centre[seen]) ** 2))
+        assert r["map_error"] == pytest.approx(error, rel=1e-9, abs=1e-12)
+        apart = np.sqrt(np.mean((maps[i, known[i]] - mean[known[i]]) ** 2))
+        assert r["disagreement"] == pytest.approx(apart, rel=1e-9, abs=1e-12)
         # a lossless flock this small agrees with the centre to well within the field's range
         assert r["map_error"] < 1.0
+
+
+async def answers(
+    live: LiveSwarm, variant: str
+) -> tuple[NDArray[np.float64], NDArray[np.float64], list[dict[str, int]]]:
+    """The sensors' maps of `variant` (NaN where unknown), the centre's map and the sensors'
+    counts, as the swarm answers them."""
+    keys = Keys(live.swarm)
+    n, cells = live.scenario.sensors.count, live.scenario.grid.n_cells
+    maps, counts = np.full((n, cells), np.nan), [dict[str, int]() for _ in range(n)]
+    async with await Bus.open(BusConfig(mode="client", connect=[live.endpoint])) as bus:
+        for reply in await bus.get(keys.agent_map("*"), timeout=WAIT):
+            msg = decode(reply.payload, MapReply)
+            i = keys.sensor_of(reply.key)
+            row = msg.variants.index(variant)
+            maps[i] = np.where(msg.known[row] > 0, msg.estimate[row], np.nan)
+            counts[i] = dict(msg.counts)
+        (fusion,) = await bus.get(keys.fusion_map, timeout=WAIT)
+    centre = decode(fusion.payload, MapReply)
+    return maps, np.where(centre.known[0] > 0, centre.estimate[0], np.nan), counts
 
 
 @pytest.mark.slow
