@@ -29,12 +29,14 @@ What is reliable and what may be lost:
 from __future__ import annotations
 
 import asyncio
+import atexit
 import contextlib
 import functools
 import json
 import re
 import socket
 import threading
+import time
 from collections import deque
 from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass
@@ -54,6 +56,7 @@ T = TypeVar("T")
 _ENDPOINT = re.compile(r"(?P<proto>[a-z][a-z0-9-]*)/(?P<addr>\S+)")
 _HOST_PORT_PROTOS = frozenset({"tcp", "udp", "tls", "quic", "ws"})
 _CLOSE_TIMEOUT = 5.0
+_EXIT_TIMEOUT = 30.0  # seconds: at the process's exit, for the sessions still closing
 
 
 class BusError(RuntimeError):
@@ -571,9 +574,73 @@ class Meter:
         self.count += 1
 
 
+class _Sessions:
+    """Every zenoh session of this process whose close has not finished, and the closes
+    under way; `at_exit` closes the rest and waits for them all before the interpreter
+    finalizes (registered with atexit, which runs before it does).
+
+    A zenoh session still open, or still closing, when the interpreter finalizes is dropped
+    there, with its threads still calling into Python: a Rust panic then aborts the process
+    (SIGABRT) after its work was done, and a mission's worker exits -6. `Bus.close` and
+    `Router.close` give up waiting after `close_timeout` so as never to hang the event loop;
+    this is where what they left is finished. Thread-safe: sessions open in worker threads."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        # by the session's id(), until its close has finished (a reference is kept: no id of a
+        # session in them is reused)
+        self.open: dict[int, _Closable] = {}
+        self.closing: dict[int, threading.Thread] = {}
+
+    def opened(self, session: _Closable) -> None:
+        with self.lock:
+            self.open[id(session)] = session
+
+    def close_in_thread(
+        self, session: _Closable, work: Callable[[], object], on_done: Callable[[], object]
+    ) -> None:
+        """Run `work` (which closes `session`) in a thread of its own, then `on_done`."""
+
+        # A daemon thread, not asyncio.to_thread: the default executor is joined at
+        # interpreter and asyncio.run() exit, so a hung zenoh close there would hang the whole
+        # process; `at_exit` waits for it, a bounded time.
+        def run() -> None:
+            try:
+                work()
+            finally:
+                with self.lock:
+                    self.open.pop(id(session), None)
+                    self.closing.pop(id(session), None)
+                on_done()
+
+        thread = threading.Thread(target=run, name="coopsense-bus-close", daemon=True)
+        with self.lock:
+            self.closing[id(session)] = thread
+        thread.start()
+
+    def at_exit(self, timeout: float = _EXIT_TIMEOUT) -> None:
+        """Close every session still open and wait, at most `timeout` s in all, until every
+        close has finished."""
+        with self.lock:
+            left = [s for key, s in self.open.items() if key not in self.closing]
+        for session in left:
+            self.close_in_thread(session, session.close, lambda: None)
+        deadline = time.monotonic() + timeout
+        with self.lock:
+            threads = list(self.closing.values())
+        for thread in threads:
+            thread.join(max(0.0, deadline - time.monotonic()))
+
+
+_SESSIONS = _Sessions()
+atexit.register(_SESSIONS.at_exit)
+
+
 def _open_session(config: BusConfig) -> zenoh.Session:
     try:
-        return zenoh.open(config.to_zenoh())
+        session = zenoh.open(config.to_zenoh())
+        _SESSIONS.opened(session)
+        return session
     except zenoh.ZError as exc:
         where = [f"connect {e}" for e in config.connect] + [f"listen {e}" for e in config.listen]
         raise BusError(
@@ -614,18 +681,6 @@ def _set_soon(loop: asyncio.AbstractEventLoop, future: asyncio.Future[None]) -> 
 
     with contextlib.suppress(RuntimeError):
         loop.call_soon_threadsafe(resolve)
-
-
-def _close_in_thread(work: Callable[[], object], on_done: Callable[[], object]) -> None:
-    # A daemon thread, not asyncio.to_thread: the default executor is joined at interpreter
-    # and asyncio.run() exit, so a hung zenoh close there would hang the whole process.
-    def run() -> None:
-        try:
-            work()
-        finally:
-            on_done()
-
-    threading.Thread(target=run, name="coopsense-bus-close", daemon=True).start()
 
 
 class Bus:
@@ -907,9 +962,10 @@ class Bus:
                     entity.undeclare()
                 session.close()
 
-            _close_in_thread(work, lambda: _set_soon(self._loop, closing))
+            _SESSIONS.close_in_thread(session, work, lambda: _set_soon(self._loop, closing))
         with contextlib.suppress(TimeoutError):
-            # Never hang at exit: a stuck close is left to its daemon thread.
+            # Never hang the loop: a slow close is left to its thread, which the process
+            # waits for at its exit (`_Sessions.at_exit`).
             await asyncio.wait_for(asyncio.shield(self._closing), self.close_timeout)
 
 
@@ -940,7 +996,7 @@ class Router:
         if self._session is not None:
             session, self._session = self._session, None
             finished = threading.Event()
-            _close_in_thread(session.close, finished.set)
+            _SESSIONS.close_in_thread(session, session.close, finished.set)
             finished.wait(timeout)
 
     def __enter__(self) -> Self:

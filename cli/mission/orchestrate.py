@@ -36,7 +36,12 @@ from coopsense.agents.streaming import (
     swarm_mass_error,
 )
 from coopsense.cli.mission.secrets import make_tls, write_users
-from coopsense.cli.mission.supervisor import MissionFailedError, RestartIntensity, Supervisor
+from coopsense.cli.mission.supervisor import (
+    MissionFailedError,
+    RestartIntensity,
+    Supervisor,
+    tail,
+)
 from coopsense.protocol.access import ADMIN, BROKER, AccessPlan, router_settings
 from coopsense.protocol.bus import (
     Bus,
@@ -66,6 +71,7 @@ from coopsense.protocol.scenario import Scenario
 FloatArray = NDArray[np.float64]
 _QUERY_TIMEOUT = 10.0
 _RECORD_TIMEOUT = 3 * _QUERY_TIMEOUT  # the recorder asks what `collect` asks, then writes
+_TAIL_BYTES = 16384  # of a failed worker's log read back for its last lines
 
 
 @dataclass
@@ -363,6 +369,17 @@ class _Launcher:
         secret = None if plan is None else plan.passwords[user]
         return _spawn([*args, *login, *self.common], self.logs, name, secret)
 
+    def last_words(self, name: str) -> str:
+        """The last lines the worker `name` wrote (its log: stdout and stderr), for the
+        message of its failure."""
+        path = self.logs / f"{name}.log"
+        try:
+            with path.open("rb") as log:
+                log.seek(max(0, path.stat().st_size - _TAIL_BYTES))
+                return tail(log.read().decode(errors="replace"))
+        except OSError:
+            return ""
+
 
 def _launcher(
     scenario: Scenario,
@@ -486,7 +503,12 @@ async def run_emulated(
         reach = local_endpoint(router.endpoint)
         launcher = _launcher(scenario, swarm, plan, reach, tmp_dir, log_dir)
         # a sensor batch that dies is started again: its sensors rejoin from their checkpoints
-        supervisor = Supervisor(launcher.start, lambda name: name.startswith("sensors-"), intensity)
+        supervisor = Supervisor(
+            launcher.start,
+            lambda name: name.startswith("sensors-"),
+            intensity,
+            launcher.last_words,
+        )
         bus = await _open_admin_bus(router, reach, plan)
         try:
             recorded = bus.subscribe(keys.recorded, maxlen=4) if record is not None else None
@@ -501,9 +523,9 @@ async def run_emulated(
                 await _recording_whole(recorded, record, supervisor)
         finally:
             codes = await _shut_down(bus, keys, supervisor.workers, router)
-    bad = {name: code for name, code in codes.items() if code not in (0, None)}
-    if bad:
-        raise MissionFailedError(f"workers exited badly: {bad}")
+        said = supervisor.failures(codes)  # while their logs are there
+    if said:
+        raise MissionFailedError(f"workers exited badly: {said}")
     result.snapshots = snapshots
     result.restarts = dict(supervisor.restarts)
     return result

@@ -6,6 +6,8 @@ import contextlib
 import json
 import signal
 import subprocess
+import sys
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -263,3 +265,34 @@ async def test_batches_end_with_0_when_the_world_is_stopped_after_the_mission(
             proc.wait(timeout=30)
     assert code == 0
     log_line(tmp_path / "batch.log", "the world went away after the mission's end", 5)
+
+
+MISSIONS, AT_ONCE = 100, 4
+TINY = {
+    "seed": 1,
+    "ticks": 3,
+    "sensors": {"count": 2},
+    "grid": {"x_min": -3, "x_max": 3, "y_min": -3, "y_max": 3, "cells_x": 5, "cells_y": 5},
+}
+
+
+def test_a_hundred_tiny_missions_every_part_exits_0(router_endpoint: str, tmp_path: Path) -> None:
+    """Every part ends as it should: its sessions closed before the interpreter finalizes (a
+    session still closing then aborts the process, -6). 300 processes (follower, world,
+    sensors), forked, 4 missions at a time (tests/forked_missions.py): about 60 s of CPU."""
+    scenario = tmp_path / "tiny.json"
+    scenario.write_text(json.dumps(TINY))
+    done = subprocess.run(
+        [sys.executable, "-m", "tests.forked_missions", router_endpoint, str(scenario),
+         str(tmp_path), str(MISSIONS), str(AT_ONCE)],
+        capture_output=True,
+        text=True,
+        timeout=280,
+        check=False,
+        cwd=Path(__file__).resolve().parents[3],
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr[-3000:]
+    ended = [json.loads(line) for line in done.stdout.splitlines()]
+    codes = Counter((e["part"], e["code"]) for e in ended)
+    want = {(part, 0): MISSIONS for part in ("follower", "world", "sensors")}
+    assert codes == want, f"{codes}\n{done.stderr[-3000:]}"

@@ -5,11 +5,20 @@ import asyncio
 import os
 import signal
 import subprocess
+import sys
+from collections.abc import Callable
+from pathlib import Path
 
 import pytest
 
 from coopsense.cli.mission.orchestrate import run_emulated
-from coopsense.cli.mission.supervisor import MissionFailedError, RestartIntensity
+from coopsense.cli.mission.supervisor import (
+    MissionFailedError,
+    RestartIntensity,
+    Supervisor,
+    exit_code,
+    tail,
+)
 from coopsense.protocol.bus import Bus, BusConfig
 from coopsense.protocol.keys import Keys
 from coopsense.protocol.scenario import Scenario
@@ -83,5 +92,50 @@ def test_a_batch_that_keeps_dying_fails_the_mission_naming_it() -> None:
     run = run_emulated(
         mission(), procs=2, swarm="sup-two", during=killing, intensity=RestartIntensity(1, 60.0)
     )
-    with pytest.raises(MissionFailedError, match="sensors-1 exited with code -9 after 1 restarts"):
+    said = r"sensors-1 exited with code -9 \(SIGKILL\) after 1 restarts within 60 s: giving up"
+    with pytest.raises(MissionFailedError, match=said) as failure:
         asyncio.run(asyncio.wait_for(run, 180))
+    # and what the batch wrote last: its log lines (the sensors it ran, started again)
+    assert "; the end of its output:\n    " in str(failure.value)
+
+
+def exits(code: int, said: str, log: Path) -> Callable[[str], subprocess.Popen[bytes]]:
+    """A `start` whose worker writes `said` on stderr (into `log`) and exits with `code`."""
+
+    def start(_: str) -> subprocess.Popen[bytes]:
+        with log.open("ab") as out:
+            script = f"import os, sys; print({said!r}, file=sys.stderr); sys.stdout.flush()"
+            script += f"; os.kill(os.getpid(), {-code})" if code < 0 else f"; sys.exit({code})"
+            return subprocess.Popen([sys.executable, "-c", script], stdout=out, stderr=out)
+
+    return start
+
+
+def test_a_worker_that_fails_is_said_with_its_exit_code_signal_and_last_lines(
+    tmp_path: Path,
+) -> None:
+    log = tmp_path / "world.log"
+    log.write_text("".join(f"line {k}\n" for k in range(30)))  # what it wrote before
+    supervisor = Supervisor(
+        exits(-6, "panicked: the end", log),
+        lambda _: False,
+        last_words=lambda _: tail(log.read_text()),
+    )
+    supervisor.add("world")
+    supervisor.workers["world"].wait(timeout=30)
+    with pytest.raises(MissionFailedError) as failure:
+        supervisor.check()
+    said = str(failure.value).splitlines()
+    assert said[0] == "world exited early with code -6 (SIGABRT); the end of its output:"
+    assert said[1:] == [f"    line {k}" for k in range(11, 30)] + ["    panicked: the end"]
+    at_end = supervisor.failures({"world": -6, "sensors-0": 0, "radio": None})  # bad ones only
+    assert at_end == str(failure.value).replace("exited early", "exited")
+    assert supervisor.failures({"world": 0}) == ""
+
+
+def test_an_exit_code_names_the_signal_that_ended_the_process() -> None:
+    assert exit_code(0) == "code 0"
+    assert exit_code(1) == "code 1"
+    assert exit_code(-9) == "code -9 (SIGKILL)"
+    assert exit_code(-6) == "code -6 (SIGABRT)"
+    assert exit_code(-200) == "code -200"  # no such signal
