@@ -12,6 +12,7 @@ to docs/RELIABILITY.md.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 import os
 import shutil
@@ -37,8 +38,8 @@ from coopsense.cli.reliability.check import RMSE_BOUND, Check
 from coopsense.cli.reliability.router import router_restarted
 from coopsense.cli.reliability.router_cuts import routers_cut, routers_partition
 from coopsense.cli.reliability.routers import routers_chain, routers_chain_realtime, routers_mesh
-from coopsense.protocol.access import AccessPlan
-from coopsense.protocol.bus import Bus, BusConfig, BusError
+from coopsense.protocol.access import ADMIN, AccessPlan
+from coopsense.protocol.bus import Bus, BusConfig, BusError, Received
 from coopsense.protocol.codec import decode
 from coopsense.protocol.keys import Keys
 from coopsense.protocol.messages import Fault, MapReply, WorldState
@@ -198,12 +199,32 @@ def kill_and_restart() -> Check:
     return check
 
 
+# The degraded rows' bounds. A map is judged against the fault-free reference run of the same
+# scenario and seed (lockstep equals it bit for bit), over the cells both runs observed, so that
+# a cell only one of them glimpsed at the edge of its sensing range (a single noisy reading)
+# does not decide the row: it doubled the 4 ticks/s latency row's RMSE in some runs. Measured
+# when the bounds were set (issue 27): the loss rows' worst RMSE is 0.80-0.99x the fault-free
+# run's, the latency rows' 0.87-1.00x; a swarm answering 0 everywhere is 4.2-4.3x (loss rows)
+# and 1.5x (latency: at tick 100 the flock has not reached the field's peak, so zeros are not
+# far off). 1.25x (RMSE_BOUND, the kill rows' bound) passes the first with a fifth to spare and
+# fails the second. The RMSE against the truth cannot tell much more (the readings' noise sets
+# its floor), so each map is also held to the run's own fusion centre, which fused every
+# reading the swarm took: measured at most 6.6e-5 of the field's spread (RMS over the observed
+# cells), a swarm of zeros 0.096-0.18; the bound, 1e-2, is 150x the one and a tenth of the
+# other.
+DEGRADED_CENTRE = 1e-2  # of the field's spread: a map's RMS distance from the fusion centre's
+DEGRADED_DISAGREEMENT = 1e-3  # of the field's spread: 5.5x the worst measured (1.8e-4)
+
+
 def _degraded(name: str, swarm: str, injected: str, sc: Scenario, faults: list[Fault]) -> Check:
     check = Check(
         name,
         injected,
         "no NaN where the swarm observed, no divergence (every map within the field's range "
-        "+- its spread), disagreement between sensors at most the field's spread / 4",
+        f"+- its spread); every sensor's map RMSE at most {RMSE_BOUND}x the fault-free "
+        "run's (the reference's, same seed; over the cells both observed) and its RMS "
+        f"distance from the run's fusion centre's map at most {DEGRADED_CENTRE:g} of the "
+        f"field's spread; disagreement between sensors at most {DEGRADED_DISAGREEMENT:g} of it",
     )
     result = emulate(sc, swarm, faults)
     true = truth(sc)
@@ -213,13 +234,21 @@ def _degraded(name: str, swarm: str, injected: str, sc: Scenario, faults: list[F
     dropped, delivered = int(result.radio.dropped.sum()), int(result.radio.delivered.sum())
     worst = float(np.nanmax(np.abs(maps))) if maps.size else math.inf
     split = metrics.disagreement(result.maps[STREAM], seen)
+    clean = run_reference(sc, metrics_every=0)
+    both = seen & (clean.centralized_confidence > 0)
+    base = float(metrics.map_rmse(clean.maps[STREAM], true, both).max())
+    rmse = float(metrics.map_rmse(result.maps[STREAM], true, both).max())
+    off = float(metrics.map_rmse(result.maps[STREAM], result.centralized, seen).max())
     check.measured = {
         "frames dropped": f"{dropped / max(1, dropped + delivered):.1%}",
         "late frames (sensors)": counted(result, "stale-frame"),
         "NaN where observed": int(np.isnan(maps).sum()),
         "largest |map| / field range": round(worst / spread, 3),
-        "disagreement / field range": round(split / spread, 4),
-        "worst RMSE": round(float(stream_rmse(result, range(SENSORS)).max()), 4),
+        "disagreement / field range": f"{split / spread:.1e}",
+        "worst RMSE / fault-free (cells both observed)": (
+            f"{rmse:.4f} / {base:.4f} = {rmse / base:.3f}"
+        ),
+        "farthest map from the fusion centre's / field range": f"{off / spread:.1e}",
     }
     faults_logged = sum(len(logged(result, f.kind)) for f in faults)
     check.happened = faults_logged == len(faults) and (
@@ -228,7 +257,9 @@ def _degraded(name: str, swarm: str, injected: str, sc: Scenario, faults: list[F
     check.held = (
         not np.isnan(maps).any()
         and worst <= float(np.abs(true).max()) + spread
-        and split <= spread / 4
+        and rmse <= RMSE_BOUND * base
+        and off <= DEGRADED_CENTRE * spread
+        and split <= DEGRADED_DISAGREEMENT * spread
     )
     return check
 
@@ -324,7 +355,11 @@ def pause() -> Check:
         f"sensor 4 frozen for 3 s from tick 30 of {_PAUSE_TICKS} (its token is withdrawn, as "
         "a lapsed lease would take it; lockstep)",
         "declared dead within 1 s; back after the pause; what queued meanwhile is dropped, "
-        "not replayed; its final map as good as the others' (RMSE within 1.1x their median)",
+        "not replayed (it counts messages dropped; of the frames the radio delivered to it, "
+        "fewer reached its filters, while every other sensor took in all of its own; it "
+        "counts no stale tick, bundle or frame, which a replayed queue would bring: in "
+        "lockstep nothing else comes late); its final map as good as the others' (RMSE within "
+        "1.1x their median)",
     )
     sc = scenario(_PAUSE_TICKS, consensus={"quiet_ticks": 20})
     result = emulate(sc, "rel-pause", [Fault(kind="pause", sensors=[4], seconds=3.0, at_tick=30)])
@@ -334,13 +369,23 @@ def pause() -> Check:
     rmse = stream_rmse(result, range(SENSORS))
     others = [i for i in range(SENSORS) if i != 4]
     ratio = float(rmse[4] / np.median(rmse[others]))
-    dropped = result.sensor_counts[4].get("dropped-while-paused", 0)
+    mine = result.sensor_counts[4]
+    dropped = mine.get("dropped-while-paused", 0)
+    untaken = [
+        int(result.radio.delivered[i]) - c.get("frames-in", 0)
+        for i, c in enumerate(result.sensor_counts)
+    ]
+    stale = sum(v for k, v in mine.items() if k.startswith("stale-"))
     ticks_after = sc.ticks - logged(result, "back")[0]["tick"] if back else 0
     check.measured = {
         "declared dead after (s)": round(gone[0] - pause_at, 3) if gone else "never",
         "back after (s)": round(back[0] - pause_at, 3) if back else "never",
         "ticks left after its return": ticks_after,
         "messages dropped while paused": dropped,
+        "frames delivered to it it never took in / to the others": (
+            f"{untaken[4]} / {sum(untaken) - untaken[4]}"
+        ),
+        "stale ticks, bundles and frames it counted": stale,
         "its RMSE / others' median": round(ratio, 4),
     }
     # its map can only be judged if it had ticks left to catch up in: lockstep runs as fast
@@ -354,6 +399,7 @@ def pause() -> Check:
         bool(gone) and gone[0] - pause_at <= 1.0 and bool(back) and back[0] - pause_at >= 2.5
     )
     check.held &= ratio <= 1.1
+    check.held &= dropped > 0 and untaken[4] > 0 and sum(untaken) == untaken[4] and stale == 0
     return check
 
 
@@ -460,8 +506,11 @@ def sigstop_a_worker() -> Check:
         f"of {_FREEZE_TICKS} for {freeze:g} s, 3 leases of {_FREEZE_LEASE:g} s, then continued "
         "(lockstep)",
         "its sensors are declared gone while it is frozen; after SIGCONT it starts again in "
-        "place and they rejoin from their checkpoints (nothing of the frozen state replayed); "
-        "every one's final map RMSE at most 1.25x the others' median",
+        "place (the supervisor starts nothing) and they rejoin from their checkpoints (each "
+        "a newer incarnation, the swarm's mass restored from checkpoints above 0); nothing "
+        "of the frozen state replayed (each runs only the ticks from its rejoin on, and "
+        "counts no stale tick, bundle or frame; no other sensor counts a frame of an old "
+        f"incarnation); every one's final map RMSE at most {RMSE_BOUND}x the others' median",
     )
     sent: list[int] = []
     declared: list[float] = []
@@ -483,15 +532,33 @@ def sigstop_a_worker() -> Check:
         sc, swarm, during=_signal_at_tick(swarm, _BATCH_PART, _SIGNAL_AT_TICK, freeze_for, sent)
     )
     gone, back, ratio = _rejoined(result)
+    counts = result.sensor_counts
+    incarnations = [counts[i].get("incarnation", 0) for i in _BATCH]
+    fresh = [counts[i].get("ticks", 0) + counts[i].get("incarnation", 0) for i in _BATCH]
+    stale = sum(v for i in _BATCH for k, v in counts[i].items() if k.startswith("stale-"))
+    old = sum(c.get("old-incarnation", 0) for i, c in enumerate(counts) if i not in _BATCH)
+    restarts = sum(result.restarts.values())
     check.measured = {
         "frozen for (s)": round(declared[0], 2) if declared else "never",
         "sensors gone / back": f"{len(gone)} / {len(back)}",
-        "workers started again by the supervisor": sum(result.restarts.values()),
+        "workers started again by the supervisor": restarts,
+        "the batch's incarnations at the end": _show_values(incarnations),
+        "mass restored from checkpoints (of the swarm's)": f"{result.restored_mass():.1%}",
+        "ticks run + incarnation, per sensor of the batch": _show_values(fresh),
+        "stale ticks, bundles and frames counted by the batch": stale,
+        "old-incarnation frames counted by the others": old,
         "worst rejoined RMSE / others' median": round(ratio, 4),
     }
     check.happened = bool(declared)
-    check.held = gone == back == _BATCH and ratio <= RMSE_BOUND
+    check.held = gone == back == _BATCH and ratio <= RMSE_BOUND and restarts == 0
+    check.held &= min(incarnations) > _SIGNAL_AT_TICK and result.restored_mass() > 0
+    check.held &= fresh == [sc.ticks] * len(_BATCH) and stale == 0 and old == 0
     return check
+
+
+def _show_values(values: Sequence[int]) -> str:
+    """A list of counts as a row shows it: one figure if they are all the same."""
+    return str(values[0]) if len(set(values)) == 1 else ", ".join(map(str, values))
 
 
 def world_killed() -> Check:
@@ -577,7 +644,7 @@ def strangers() -> Check:
 
     async def intrude(endpoint: str, plan: AccessPlan | None) -> None:
         assert plan is not None
-        await asyncio.sleep(2.0)  # the mission is under way
+        await _world_at(endpoint, plan, "rel-acl", _INTRUDE_AT_TICK)  # the mission under way
         await _knock(endpoint, plan, tries)
         await _forge(endpoint, plan, tries, heard)
 
@@ -595,8 +662,10 @@ def strangers() -> Check:
         "samples overheard": len(heard),
         "maps equal to the reference": same,
     }
-    check.happened = tries["forged"] == 600 and (
-        tries["no credentials: refused"] + tries["no credentials: connected"] == 1
+    check.happened = (
+        tries["forged"] == 600
+        and tries["no credentials: refused"] + tries["no credentials: connected"] == 1
+        and tries["its own host's deliveries heard after the forgeries (the control)"] >= _OWN
     )
     check.held = (
         tries["no credentials: refused"] == 1
@@ -626,23 +695,53 @@ async def _knock(endpoint: str, plan: AccessPlan, tries: Counter[str]) -> None:
             tries[f"{name}: refused"] += 1
 
 
+_INTRUDE_AT_TICK = 20  # the intrusion starts once the world is there: the mission under way
+_OWN = 10  # the control: its own host's deliveries heard after the forgeries, at least
+
+
+async def _world_at(endpoint: str, plan: AccessPlan, swarm: str, tick: int) -> None:
+    """Wait (as the operator, who may hear the world's states) for the world at `tick`."""
+    admin = {"user": ADMIN, "password": plan.passwords[ADMIN], "overrides": plan.client_settings}
+    async with await Bus.open(BusConfig(mode="client", connect=[endpoint], **admin)) as bus:
+        states = bus.subscribe(Keys(swarm).world_state)
+        while max(decode(m.payload, WorldState).tick for m in await states.get_batch()) < tick:
+            pass
+
+
 async def _forge(endpoint: str, plan: AccessPlan, tries: Counter[str], heard: list[str]) -> None:
     """Sensor batch 0's own user forges frames and controls of batch 1's sensors and listens to
-    their traffic: the forgeries count in `tries`, what it hears goes to `heard`."""
+    their traffic: the forgeries count in `tries`, what it hears of them goes to `heard`. The
+    same subscription also hears its own host's deliveries from the radio (a key it forges
+    nothing on: a session hears its own puts without the router): it goes on until _OWN of
+    those have come after the forgeries, each round the radio also delivered to batch 1, so
+    that an empty `heard` shows that nothing came, not that nothing could."""
     # sensor batch 0 runs sensors 0-4 (host 0-4); the forgeries are for batch 1's host 5-9
     login = {"overrides": plan.client_settings, **_batch0(plan)}
     keys = Keys("rel-acl")
     async with await Bus.open(BusConfig(mode="client", connect=[endpoint], **login)) as bus:
         ears = bus.subscribe(keys.rx("5-9"))
         bus.subscribe(keys.tick("5-9"), into=ears)
+        bus.subscribe(keys.rx("0-4"), into=ears)  # the control: its own host's deliveries
         for k in range(200):
             bus.put(keys.tx("5-9"), b"forged frame %d" % k)
             bus.put(keys.control("5-9"), b"forged control %d" % k)
             bus.put(keys.tick("0-4"), b"forged tick %d" % k)  # its own host, the world's key
             tries["forged"] += 3
             await asyncio.sleep(0.005)
-        await asyncio.sleep(1.0)
-        heard.extend(item.key for item in ears.get_nowait_all())
+        own = "its own host's deliveries heard after the forgeries (the control)"
+
+        def overheard(item: Received) -> bool:
+            return item.key != keys.rx("0-4")
+
+        heard.extend(item.key for item in ears.get_nowait_all() if overheard(item))
+        with contextlib.suppress(TimeoutError):
+            async with asyncio.timeout(10.0):
+                while tries[own] < _OWN:
+                    for item in await ears.get_batch():
+                        if overheard(item):
+                            heard.append(item.key)
+                        else:
+                            tries[own] += 1
 
 
 def _batch0(plan: AccessPlan) -> dict[str, str]:
