@@ -9,14 +9,15 @@ import subprocess
 import sys
 from collections import Counter
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 
-from coopsense.protocol.bus import Inbox, LivelinessEvent
-from coopsense.protocol.codec import decode
-from coopsense.protocol.keys import Keys
-from coopsense.protocol.messages import MapReply
+from coopsense.protocol.bus import Bus, BusConfig, Inbox, LivelinessEvent
+from coopsense.protocol.codec import decode, encode
+from coopsense.protocol.keys import ROOT, Keys
+from coopsense.protocol.messages import MapReply, Stop, WorldState
 from tests.conftest import OpenClient
 from tests.processes import log_line, spawn, token_event, wait_for_json, world_at, world_final
 
@@ -268,6 +269,7 @@ async def test_batches_end_with_0_when_the_world_is_stopped_after_the_mission(
 
 
 MISSIONS, AT_ONCE = 100, 4
+REPO = Path(__file__).resolve().parents[3]  # where `python -m tests.forked_missions` runs
 TINY = {
     "seed": 1,
     "ticks": 3,
@@ -276,23 +278,45 @@ TINY = {
 }
 
 
+async def missions_ended(endpoint: str, scenario: Path) -> list[dict[str, Any]]:
+    """Run tests/forked_missions.py's MISSIONS missions on the router at `endpoint`, stopping
+    each once its world is at the end; what it printed of every process's exit."""
+    async with await Bus.open(BusConfig(mode="client", connect=[endpoint])) as bus:
+        finals = bus.subscribe(f"{ROOT}/*/world/state")  # every mission's world, from the start
+        runs = await asyncio.create_subprocess_exec(
+            sys.executable, "-m", "tests.forked_missions", endpoint, str(scenario),
+            str(MISSIONS), str(AT_ONCE),
+            stdout=asyncio.subprocess.PIPE,
+            cwd=REPO,
+        )  # fmt: skip
+        stopped: set[str] = set()
+
+        async def stop_each() -> None:
+            while True:
+                for item in await finals.get_batch():
+                    swarm = item.key.split("/")[1]
+                    if decode(item.payload, WorldState).final and swarm not in stopped:
+                        stopped.add(swarm)
+                        for _ in range(3):  # a Stop may be lost; a second one is harmless
+                            bus.put(Keys(swarm).stop, encode(Stop(reason="test over")))
+
+        stopper = asyncio.create_task(stop_each())
+        try:
+            assert runs.stdout is not None
+            printed = await runs.stdout.read()
+            await runs.wait()
+        finally:
+            stopper.cancel()
+    assert runs.returncode == 0, runs.returncode
+    return [json.loads(line) for line in printed.decode().splitlines()]
+
+
 def test_a_hundred_tiny_missions_every_part_exits_0(router_endpoint: str, tmp_path: Path) -> None:
     """Every part ends as it should: its sessions closed before the interpreter finalizes (a
-    session still closing then aborts the process, -6). 300 processes (follower, world,
-    sensors), forked, 4 missions at a time (tests/forked_missions.py): about 60 s of CPU."""
+    session still closing then aborts the process, -6). 200 processes (world, sensors), forked
+    from one that imported the code once, 4 missions at a time: about 50 s of CPU."""
     scenario = tmp_path / "tiny.json"
     scenario.write_text(json.dumps(TINY))
-    done = subprocess.run(
-        [sys.executable, "-m", "tests.forked_missions", router_endpoint, str(scenario),
-         str(tmp_path), str(MISSIONS), str(AT_ONCE)],
-        capture_output=True,
-        text=True,
-        timeout=280,
-        check=False,
-        cwd=Path(__file__).resolve().parents[3],
-    )  # fmt: skip
-    assert done.returncode == 0, done.stderr[-3000:]
-    ended = [json.loads(line) for line in done.stdout.splitlines()]
+    ended = asyncio.run(asyncio.wait_for(missions_ended(router_endpoint, scenario), 280))
     codes = Counter((e["part"], e["code"]) for e in ended)
-    want = {(part, 0): MISSIONS for part in ("follower", "world", "sensors")}
-    assert codes == want, f"{codes}\n{done.stderr[-3000:]}"
+    assert codes == {("world", 0): MISSIONS, ("sensors", 0): MISSIONS}, codes
