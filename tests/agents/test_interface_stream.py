@@ -40,7 +40,7 @@ def test_our_entry_point_names_it_as_a_user_would() -> None:
     assert load_filter("stream_via_interface") is StreamFilter
 
 
-def test_the_interface_plumbing_of_a_checkpoint_gives_a_restarted_sensor_the_built_ins_map() -> None:
+def test_the_plumbing_of_a_checkpoint_gives_a_restarted_sensor_the_built_ins_map() -> None:
     # seed 4: a frame on a link with the old incarnation reaches the new one (start's case)
     sc = scenario(16, 0.3, seed=4)
     restarted = 3
