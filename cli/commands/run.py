@@ -2,7 +2,8 @@
 
 With no arguments it runs the paper scenario in lockstep: an embedded router on a free loopback
 port, the world, radio and fusion centre in one worker process, the sensors over `--procs`
-worker processes. Exit codes: 0 done, 1 a part failed, 2 bad input, 130 interrupted.
+worker processes. Exit codes: 0 done, 1 a part failed, 2 bad input, 130 interrupted (Ctrl-C,
+or a Stop that another tool sent on admin/stop, which ends every part).
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ from coopsense.cli.commands.connection import Connection, connection_options
 from coopsense.cli.exits import EXIT_FAILED, EXIT_INTERRUPTED
 from coopsense.cli.mission.animated import animation_ticks
 from coopsense.cli.mission.orchestrate import EmulatorResult, run_emulated
+from coopsense.cli.mission.stops import MissionStoppedError
 from coopsense.cli.mission.supervisor import MissionFailedError
 from coopsense.cli.reports.progress import ProgressBar
 from coopsense.cli.reports.run_report import print_report, write_outputs
@@ -75,7 +77,16 @@ LatencyMs = Annotated[
 JitterMs = Annotated[
     float | None, typer.Option("--jitter-ms", help="Real time: +- on the delay (ms).")
 ]
-Procs = Annotated[int, typer.Option("--procs", min=1, help="Sensor worker processes.")]
+Procs = Annotated[
+    int | None,
+    typer.Option(
+        "--procs",
+        min=1,
+        help="Sensor worker processes [default: the cores left after the world and the radio, "
+        "at least 1].",
+        show_default=False,
+    ),
+]
 AsJson = Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")]
 Record = Annotated[
     Path | None,
@@ -104,7 +115,7 @@ def run(
     tick_rate: TickRate = None,
     latency_ms: LatencyMs = None,
     jitter_ms: JitterMs = None,
-    procs: Procs = 2,
+    procs: Procs = None,
     out: Out = DEFAULT_OUT,
     as_json: AsJson = False,
     quiet: Quiet = False,
@@ -145,6 +156,9 @@ def run(
         sc, name, endpoints, procs, snapshots, quiet=quiet, as_json=as_json, record=record
     )
     report = write_outputs(result, out, started, animation=animation)
+    if not quiet:  # stderr too: a --json summary's reader sees it, and so does a log
+        for warning in report["warnings"]:
+            typer.echo(f"coopsense: warning: {warning}", err=True)
     if as_json:
         typer.echo(json.dumps(report, indent=2, allow_nan=False))
     elif not quiet:
@@ -155,7 +169,7 @@ def _run_with_progress(
     sc: Scenario,
     name: str,
     endpoints: list[str],
-    procs: int,
+    procs: int | None,
     snapshot_ticks: list[int],
     *,
     quiet: bool,
@@ -165,7 +179,7 @@ def _run_with_progress(
     """Run the mission of `run` under a progress bar (none when `quiet` or `as_json`), taking
     every sensor's maps at `snapshot_ticks`, saying on stderr where the router listens (unless
     `quiet`), recording it into `record` (None: not recorded); exits 1 when it fails, 130 when
-    it is interrupted."""
+    it is interrupted (Ctrl-C, or a Stop someone else sent on admin/stop)."""
     with ProgressBar("mission", quiet=quiet or as_json) as bar:
 
         def announce(endpoint: str) -> None:
@@ -196,6 +210,9 @@ def _run_with_progress(
             code = run_until_signal(mission)
         except MissionFailedError as err:
             raise fail(f"the mission failed: {err}", EXIT_FAILED) from None
+        except MissionStoppedError as err:
+            said = f"the mission was {err}: every part ends at a Stop, so it has no outputs"
+            raise fail(said, EXIT_INTERRUPTED) from None
         except BusError as err:
             raise fail(f"-l/--listen: {err}", EXIT_FAILED) from None
     if code == EXIT_INTERRUPTED or not holder:

@@ -1,13 +1,12 @@
 """What the tests of our filters written against the filter interface share: a scenario that
 runs a built-in filter and its interface copies, and the checks that their maps are equal.
 
-These are tests of the interface's plumbing, not of the filters' math: each copy runs the same
-step as its built-in (the same class: `PaperConsensus`, the ratio filter's, the streaming
-filter's), so equal maps show that the interface hands a user's filter the same inputs, in the
-same order, as the node gives its built-ins (readings, beacons, neighbours, frames, late frames,
-checkpoints), and carries what it sends to the right receivers. That the math is the paper's is
-tested against independent figures in tests/agents/test_consensus.py, test_streaming.py and
-tests/broker_sim/."""
+These are tests of the interface's plumbing, not of the filters' maths: each copy runs the
+same maths as its built-in, so equal maps show that the interface hands a user's filter the
+same inputs, in the same order, as the node gives its built-ins (readings, beacons, neighbours,
+frames, late frames, checkpoints), and carries what it sends to the right receivers. The maths
+answers to independent figures: tests/agents/oracle.py (written from DESIGN.md, through
+test_sensor_rows.py) and tests/agents/test_consensus.py."""
 
 from __future__ import annotations
 
@@ -17,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 import coopsense
+from coopsense.agents.nodes import SensorNodes
 from coopsense.broker_sim.lockstep import run_lockstep_inprocess
 
 
@@ -49,12 +49,19 @@ def equal_in_the_reference(sc: coopsense.Scenario, as_user: Mapping[str, str]) -
 
 def equal_in_the_nodes(sc: coopsense.Scenario, as_user: Mapping[str, str]) -> None:
     """The same in every node of an in-process lockstep mission; its loss dropped frames."""
-    nodes, _, radio = run_lockstep_inprocess(sc, sc.ticks or 0, hosts=2)
-    assert sum(radio.dropped.values()) > 0  # the loss decided something
-    for node in nodes:
-        maps = node.maps()
-        assert node.counts["frames-in"] > 0
-        assert not [k for k in node.counts if k.startswith("user-")]  # nothing refused
-        for user, built_in in as_user.items():
-            assert np.isfinite(maps[built_in][0]).any()
-            assert np.array_equal(maps[user][0], maps[built_in][0], equal_nan=True), user
+    swarm, _, radio = run_lockstep_inprocess(sc, sc.ticks or 0, hosts=2)
+    assert int(radio.dropped.sum()) > 0  # the loss decided something
+    for nodes in swarm:
+        for i in nodes.ids:
+            check_sensor(nodes, i, as_user)
+
+
+def check_sensor(nodes: SensorNodes, i: int, as_user: Mapping[str, str]) -> None:
+    """Sensor i heard frames, its user filters refused nothing, and their maps equal their
+    built-ins'."""
+    maps, counts = nodes.maps(i), nodes[i].counts
+    assert counts["frames-in"] > 0
+    assert not [k for k in counts if k.startswith("user-")]  # nothing refused
+    for user, built_in in as_user.items():
+        assert np.isfinite(maps[built_in][0]).any()
+        assert np.array_equal(maps[user][0], maps[built_in][0], equal_nan=True), user

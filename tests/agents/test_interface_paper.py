@@ -1,8 +1,9 @@
 """The paper's filters written against the filter interface (a beacon part, then rounds) equal
 the built-in ones to the last bit: in the reference (vectorised against per-sensor Python) and
-in the emulator's nodes, under loss. Plumbing tests: each runs the built-ins' own
-`PaperConsensus` step, so what is tested is that the interface feeds it the same inputs in the
-same order (tests/agents/interface_support.py); the math is tested in test_consensus.py."""
+in the emulator's nodes, under loss. Plumbing tests: each runs the built-ins' own maths
+(`agents.tick_filters.PaperRows`), so what is tested is that the interface feeds it the same
+inputs in the same order (tests/agents/interface_support.py); the maths answers to
+tests/agents/oracle.py."""
 
 from __future__ import annotations
 
