@@ -166,6 +166,8 @@ def test_ctrl_c_stops_every_worker_and_exits_130(tmp_path: Path) -> None:
             str(tmp_path / "out"),
             "--swarm",
             "ctrlc",
+            "--procs",  # the world and two sensor workers, whatever the machine's cores
+            "2",
             "--listen",
             listen,
             "--quiet",
@@ -179,9 +181,13 @@ def test_ctrl_c_stops_every_worker_and_exits_130(tmp_path: Path) -> None:
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=60)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+        if proc.poll() is None:  # the test failed first: the run still stops its workers
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
     assert proc.returncode == 130, err
     deadline = time.monotonic() + 10
     while workers_of("ctrlc") and time.monotonic() < deadline:

@@ -94,13 +94,17 @@ async def answers(
     n, cells = live.scenario.sensors.count, live.scenario.grid.n_cells
     maps, counts = np.full((n, cells), np.nan), [dict[str, int]() for _ in range(n)]
     async with await Bus.open(BusConfig(mode="client", connect=[live.endpoint])) as bus:
-        for reply in await bus.get(keys.agent_map("*"), timeout=WAIT):
-            msg = decode(reply.payload, MapReply)
-            i = keys.sensor_of(reply.key)
-            row = msg.variants.index(variant)
-            maps[i] = np.where(msg.known[row] > 0, msg.estimate[row], np.nan)
-            counts[i] = dict(msg.counts)
+        for _ in range(3):  # a loaded machine may leave a reply out: ask again (bounded)
+            for reply in await bus.get(keys.agent_map("*"), timeout=WAIT):
+                msg = decode(reply.payload, MapReply)
+                i = keys.sensor_of(reply.key)
+                row = msg.variants.index(variant)
+                maps[i] = np.where(msg.known[row] > 0, msg.estimate[row], np.nan)
+                counts[i] = dict(msg.counts)
+            if all(counts):
+                break
         (fusion,) = await bus.get(keys.fusion_map, timeout=WAIT)
+    assert all(counts), counts  # every sensor answered us
     centre = decode(fusion.payload, MapReply)
     return maps, np.where(centre.known[0] > 0, centre.estimate[0], np.nan), counts
 

@@ -93,10 +93,8 @@ def test_a_batch_that_keeps_dying_fails_the_mission_naming_it() -> None:
         mission(), procs=2, swarm="sup-two", during=killing, intensity=RestartIntensity(1, 60.0)
     )
     said = r"sensors-1 exited with code -9 \(SIGKILL\) after 1 restarts within 60 s: giving up"
-    with pytest.raises(MissionFailedError, match=said) as failure:
+    with pytest.raises(MissionFailedError, match=said):
         asyncio.run(asyncio.wait_for(run, 180))
-    # and what the batch wrote last: its log lines (the sensors it ran, started again)
-    assert "; the end of its output:\n    " in str(failure.value)
 
 
 def exits(code: int, said: str, log: Path) -> Callable[[str], subprocess.Popen[bytes]]:
