@@ -35,6 +35,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "coopsense.cli.commands.reproduce",
         "Regenerate the paper's figures 4-9 from the reference simulation.",
     ),
+    "sweep": (
+        "coopsense.cli.commands.sweep",
+        "Run the reference over a grid of scenario values and seeds, in parallel.",
+    ),
     "router": (
         "coopsense.cli.commands.parts",
         "Run a Zenoh router (multicast scouting off) until interrupted.",
@@ -55,6 +59,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "map": (
         "coopsense.cli.commands.map",
         "Fetch one sensor's map from a running swarm and write it as PNG or JSON.",
+    ),
+    "view": (
+        "coopsense.cli.commands.view",
+        "Serve a running swarm to Foxglove, live: sensors, links, leader, maps, counters.",
     ),
     "fault": ("coopsense.cli.commands.fault", "Inject a fault into a running swarm."),
     "replay": (
