@@ -26,11 +26,11 @@ def scenario(ticks: int, loss: float, seed: int = 3) -> coopsense.Scenario:
 
 
 @pytest.mark.parametrize("loss", [0.0, 0.3])
-def test_in_the_reference_it_equals_the_vectorised_built_in(loss: float) -> None:
+def test_the_interface_plumbing_in_the_reference_gives_it_the_built_ins_map(loss: float) -> None:
     interface_support.equal_in_the_reference(scenario(30, loss), AS_USER)
 
 
-def test_in_the_nodes_it_equals_the_built_in_under_loss() -> None:
+def test_the_interface_plumbing_in_the_nodes_gives_it_the_built_ins_map_under_loss() -> None:
     interface_support.equal_in_the_nodes(scenario(15, 0.3), AS_USER)
 
 
@@ -38,7 +38,7 @@ def test_our_entry_point_names_it_as_a_user_would() -> None:
     assert load_filter("stream_via_interface") is StreamFilter
 
 
-def test_a_sensor_started_again_from_its_checkpoint_still_equals_the_built_in() -> None:
+def test_the_plumbing_of_a_checkpoint_gives_a_restarted_sensor_the_built_ins_map() -> None:
     # seed 4: a frame on a link with the old incarnation reaches the new one (start's case)
     sc = scenario(16, 0.3, seed=4)
     restarted = 3
