@@ -216,9 +216,7 @@ def frames_sent(
         at = where[good].tolist()
         for k, tick, round_ in zip(at, table.tick[good].tolist(), table.round[good].tolist(),
                                    strict=True):  # fmt: skip
-            taken.setdefault((tick, round_), []).append(
-                (senders[k], raw[begins[k] : ends[k]])
-            )
+            taken.setdefault((tick, round_), []).append((senders[k], raw[begins[k] : ends[k]]))
     for k in np.flatnonzero(refused).tolist():
         sender = int(ids[k])
         if not ours[k]:
