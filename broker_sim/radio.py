@@ -75,7 +75,8 @@ class RadioActor:
         self.alive = bus.watch_liveliness(self.keys.alive("*", "*"))
         self.hosts: dict[str, list[int]] = {}  # live hosts, by name
         self.rx_pubs: dict[str, Publisher] = {}
-        self._host_arrays: dict[str, IntArray] = {}
+        self._owners_key: list[tuple[str, int]] = []
+        self._owners_of: tuple[list[str], IntArray] = ([], np.zeros(0, dtype=np.int64))
         self.first_seen: dict[tuple[int, int], float] = {}
         self.round_timeout = scenario.emulator.round_timeout
         self.realtime = scenario.emulator.timing == "realtime"
@@ -273,12 +274,13 @@ class RadioActor:
         frames they heard, each once."""
         if self.decided is not None:
             self.decided(tick, round_, decided.to)
-        for name, ids in self.hosts.items():
-            host = self._host_ids(name, ids)
-            receivers = decided.receivers[np.isin(decided.receivers, host)]
+        names, owner = self._owners()
+        to_host, dst_host = owner[decided.receivers], owner[decided.dst]
+        for h, name in enumerate(names):
+            receivers = decided.receivers[to_host == h]
             if not len(receivers):
                 continue
-            mine = np.isin(decided.dst, host)
+            mine = dst_host == h
             dst, src = decided.dst[mine], decided.src[mine]
             pub = self.rx_pubs.get(name)
             if pub is None:
@@ -293,11 +295,18 @@ class RadioActor:
             for raw in deliveries(tick, round_, to):  # too big for one: several
                 pub.put(raw)
 
-    def _host_ids(self, name: str, ids: list[int]) -> IntArray:
-        got = self._host_arrays.get(name)
-        if got is None or len(got) != len(ids):
-            got = self._host_arrays[name] = np.array(ids, dtype=np.int64)
-        return got
+    def _owners(self) -> tuple[list[str], IntArray]:
+        """The live hosts' names, and by sensor the index of the host that runs it (-1: none),
+        worked out again only when the hosts change. (Two live hosts never claim one sensor:
+        `protocol.claims` lets the older claim stand.)"""
+        key = [(name, len(ids)) for name, ids in self.hosts.items()]
+        if key != self._owners_key:
+            owner = np.full(self.scenario.sensors.count, -1, dtype=np.int64)
+            n = len(owner)
+            for h, ids in enumerate(self.hosts.values()):
+                owner[[i for i in ids if 0 <= i < n]] = h
+            self._owners_key, self._owners_of = key, (list(self.hosts), owner)
+        return self._owners_of
 
     def stats(self) -> RadioStats:
         model = self.model

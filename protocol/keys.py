@@ -84,12 +84,16 @@ def ids_of(spec: str) -> list[int]:
     return ids
 
 
+_KEYS_REMEMBERED = 1024  # per-host keys whose parse is kept (a swarm has a few per host)
+
+
 class Keys:
     """Every key of one swarm."""
 
     def __init__(self, swarm: str) -> None:
         self.swarm = check_swarm(swarm)
         self.prefix = f"{ROOT}/{swarm}"
+        self._hosts_of: dict[str, tuple[HostKeyKind, str, list[int]]] = {}
 
     def tick(self, host: str) -> str:
         return f"{self.prefix}/world/tick/{host}"
@@ -180,7 +184,17 @@ class Keys:
         return parts[2:]
 
     def host_of(self, key: str) -> tuple[HostKeyKind, str, list[int]]:
-        """(kind, host name, its ids) of a per-host key; raises KeyError_ for anything else."""
+        """(kind, host name, its ids) of a per-host key; raises KeyError_ for anything else.
+        (The few keys a swarm has are parsed once each: this is asked of every message.)"""
+        known = self._hosts_of.get(key)
+        if known is None:
+            known = self._hosts_of[key] = self._host_of(key)
+            if len(self._hosts_of) > _KEYS_REMEMBERED:
+                self._hosts_of.pop(next(iter(self._hosts_of)))
+        kind, name, ids = known
+        return kind, name, list(ids)
+
+    def _host_of(self, key: str) -> tuple[HostKeyKind, str, list[int]]:
         rest = self._parts(key)
         kinds: dict[tuple[str, str], HostKeyKind] = {
             ("world", "tick"): "tick",
