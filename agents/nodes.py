@@ -126,6 +126,8 @@ class SensorNodes:
         }
         # per row and sender: the newest incarnation heard from it (plain ints: read per frame)
         self.heard_incarnation = [[0] * self.n for _ in self.ids]
+        for i in self.ids:
+            self.set_incarnation(i, 0)  # the gauge is there from the start, as in every reply
 
     def __getitem__(self, sensor: int) -> SensorState:
         return self.states[sensor]

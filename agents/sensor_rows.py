@@ -61,6 +61,14 @@ class Readings:
         """The group row (0..) of each reading."""
         return np.repeat(np.arange(len(self.at) - 1, dtype=np.int64), np.diff(self.at))
 
+    def take(self, k: IntArray) -> Readings:
+        """The readings of group rows `k` (ascending), as a group of their own."""
+        counts = np.diff(self.at)[k]
+        at = np.zeros(len(k) + 1, dtype=np.int64)
+        np.cumsum(counts, out=at[1:])
+        pick = np.repeat(self.at[k], counts) + np.arange(int(at[-1])) - np.repeat(at[:-1], counts)
+        return Readings(at, self.cells[pick], self.values[pick], self.variances[pick])
+
 
 @dataclass
 class _Tick:
@@ -71,7 +79,9 @@ class _Tick:
     q: FloatArray
     p: FloatArray
     readings: Readings
-    round: int = 0
+    # each group row's round: rows that began together need not end their rounds together
+    # (a round delivered again to one sensor alone, real time's clocks)
+    rounds: IntArray = field(default_factory=lambda: _NONE)
     # after the beacons: the neighbours heard (group row, sender), sorted so
     near_row: IntArray = field(default_factory=lambda: _NONE)
     near_sender: IntArray = field(default_factory=lambda: _NONE)
@@ -165,7 +175,7 @@ class SensorRows:
     ) -> FrameTable:
         """Rows `rows` (ascending) begin tick `tick` from their true state (q, p), one row
         each, and their readings: fold them in, and return their beacons."""
-        t = _Tick(tick, rows, q, p, readings)
+        t = _Tick(tick, rows, q, p, readings, np.zeros(len(rows), dtype=np.int64))
         for k, row in enumerate(rows.tolist()):
             self.ticks[row] = t
             self.local[row] = k
@@ -204,7 +214,7 @@ class SensorRows:
         """The beacon round's end for rows `rows` of one group: the beacons heard (pair_row[k]
         heard beacons' frame pair_frame[k], sorted by row, then sender). Returns each row's
         control u (eq 40) and its first round's frame."""
-        t = self._tick_of(rows)
+        t = self._own_tick(rows)
         tick, k = t.tick, self.local[rows]
         near_row, sender = self.local[pair_row], beacons.sender[pair_frame]
         t.near_row, t.near_sender = near_row, sender
@@ -235,8 +245,8 @@ class SensorRows:
                 self.n, self.c, len(t.rows), entries.row, entries.cells, entries.values,
                 entries.variances, near_row, sender,
             )  # fmt: skip
-        t.round = 1
-        return controls, self._round_frames(rows, t)
+        t.rounds[k] = 1
+        return controls, self._round_frames(rows, t, 1)
 
     def _receivers(self, rows: IntArray, tick: int, q: FloatArray) -> BoolArray:
         """D of every row of the group for this tick (`LinkMemory.receivers`); rows of the
@@ -306,7 +316,7 @@ class SensorRows:
         per-tick filters step on the neighbours' (those heard at the beacon). Returns the next
         round's frames, or None after the last round (the tick is then done)."""
         t = self._tick_of(rows)
-        tick = t.tick
+        tick, round_ = t.tick, self._round_of(rows, t)
         sender = frames.sender[pair_frame]
         self._note_heard(rows, tick, t, pair_row, sender)
         if self.stream is not None:
@@ -318,12 +328,12 @@ class SensorRows:
             t.ratio.step(frames, self.local[pair_row[near]], pair_frame[near])
         if self.users:
             self.users.receive(
-                rows, tick, t.round, frames, (pair_row[near], pair_frame[near]),
+                rows, tick, round_, frames, (pair_row[near], pair_frame[near]),
                 (pair_row, pair_frame),
             )  # fmt: skip
-        if t.round < self.rounds:
-            t.round += 1
-            return self._round_frames(rows, t)
+        if round_ < self.rounds:
+            t.rounds[self.local[rows]] = round_ + 1
+            return self._round_frames(rows, t, round_ + 1)
         self._finish(rows, t)
         return None
 
@@ -410,15 +420,35 @@ class SensorRows:
         for row in rows.tolist():
             self.drop(row)
 
+    def _own_tick(self, rows: IntArray) -> _Tick:
+        """The tick rows `rows` began together, as a group of their own when others of their
+        group are not with them: what the beacon round's end builds (neighbours, receivers,
+        the per-tick filters' graphs) is the group's, and the others' beacons end apart."""
+        t = self._tick_of(rows)
+        if len(rows) == len(t.rows):
+            return t
+        k = self.local[rows]
+        own = _Tick(t.tick, rows, t.q[k], t.p[k], t.readings.take(k), t.rounds[k])
+        for j, row in enumerate(rows.tolist()):
+            self.ticks[row] = own
+            self.local[row] = j
+        return own
+
     def _tick_of(self, rows: IntArray) -> _Tick:
         t = self.ticks[int(rows[0])]
         if any(self.ticks.get(r) is not t for r in rows.tolist()):
             raise ValueError("rows of one step must have begun their tick together")
         return t
 
-    def _round_frames(self, rows: IntArray, t: _Tick) -> FrameTable:
-        """Each row's frame of the tick's current round."""
-        tick, round_ = t.tick, t.round
+    def _round_of(self, rows: IntArray, t: _Tick) -> int:
+        at = t.rounds[self.local[rows]]
+        if (at != at[0]).any():
+            raise ValueError("rows of one step must be in the same round of their tick")
+        return int(at[0])
+
+    def _round_frames(self, rows: IntArray, t: _Tick, round_: int) -> FrameTable:
+        """Each row's frame of round `round_` of the tick."""
+        tick = t.tick
         k = self.local[rows]
         columns: dict[str, Column] = {}
         whole = len(rows) == len(t.rows)

@@ -46,10 +46,14 @@ def run_lockstep_inprocess(
     tally: Tally = _quiet,
     hosts: int = 1,
     between_ticks: Callable[[int, list[SensorNodes]], None] | None = None,
+    *,
+    one_by_one: bool = False,
 ) -> tuple[list[SensorNodes], WorldModel, RadioModel]:
     """Run `ticks` ticks of the mission with the sensors in `hosts` hosts (as evenly as
     possible); returns the hosts' sensors, the world and the radio. `between_ticks(tick,
-    hosts)` is called before each tick: it may restart a sensor, say."""
+    hosts)` is called before each tick: it may restart a sensor, say. `one_by_one`: each
+    receiver's bundle is given its host in a call of its own, the highest id first (as when
+    a round is delivered again to one sensor alone), not the host's all at once."""
     world, radio = WorldModel(scenario), RadioModel(scenario)
     n = scenario.sensors.count
     ctx = Context(
@@ -95,14 +99,25 @@ def run_lockstep_inprocess(
                 host_said = Said()
                 for raw in deliveries(tick, round_, {r: to[r] for r in ids if r in to}):
                     tally("radio/rx", raw)
-                    got = read(raw, (Delivery,), ctx)
-                    heard = frames_heard(got, ctx, lambda _: log, "radio/rx")
-                    host_said += nodes.on_bundles((r, tick, round_, fs) for r, fs in heard)
+                    host_said += _heard(nodes, read(raw, (Delivery,), ctx), ctx, log, one_by_one)
                 said.append(host_said)
         assert not any(out.tables for out in said)
         assert world.ready()
         world.end_tick()
     return swarm, world, radio
+
+
+def _heard(
+    nodes: SensorNodes, got: Delivery, ctx: Context, log: RejectLog, one_by_one: bool
+) -> Said:
+    """A host's sensors take a delivery: at once, or each receiver's bundle on its own."""
+    heard = frames_heard(got, ctx, lambda _: log, "radio/rx")
+    if not one_by_one:
+        return nodes.on_bundles((r, got.tick, got.round, fs) for r, fs in heard)
+    said = Said()
+    for r, fs in sorted(heard, key=lambda rf: -rf[0]):
+        said += nodes.on_bundles([(r, got.tick, got.round, fs)])
+    return said
 
 
 def written(said: Said) -> tuple[list[Part], list[Part]]:

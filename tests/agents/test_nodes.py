@@ -498,3 +498,34 @@ def test_a_user_filters_state_rides_in_the_checkpoint_and_a_damaged_one_changes_
         untouched.restore(buffer.getvalue())
     assert stream_of(untouched).books(0)["restored_z"] == 0  # nothing half restored
     assert np.isnan(untouched.maps()["StreamFilter"][0]).all()
+
+
+def test_a_map_reply_names_the_incarnation_from_the_start_and_after_a_restart() -> None:
+    nodes = SensorNodes(small(), [2, 5])
+    assert nodes.map_reply(2).counts["incarnation"] == 0  # a gauge, there before any restart
+    nodes.kill(5)
+    nodes.set_incarnation(5, 3)
+    assert nodes.map_reply(5).counts["incarnation"] == 3
+    assert nodes.map_reply(2).counts["incarnation"] == 0
+
+
+@pytest.mark.parametrize("maps", ["all", "stream"])
+def test_sensors_that_began_a_tick_together_may_end_its_rounds_apart(maps: str) -> None:
+    """A host's sensors step their tick's maths together, but a round may end for one of
+    them alone (the radio delivers it again to one sensor, or real time's clocks): given its
+    bundles one receiver at a time, each sensor runs every round once and ends as it would
+    have with its host's bundles given all at once."""
+    sc = small(consensus={"maps": maps})
+    ticks = 12
+    whole, _, _ = run_lockstep_inprocess(sc, ticks, hosts=2)
+    apart, _, radio = run_lockstep_inprocess(sc, ticks, hosts=2, one_by_one=True)
+    frames_each = ticks * (sc.consensus.iterations + 1)
+    for (a, i), (w, _) in zip(sensors_of(apart), sensors_of(whole), strict=True):
+        assert int(radio.sent[i]) == frames_each  # every round's frame said, none skipped
+        assert a[i].counts["frames-out"] == frames_each
+        assert a[i].counts["ticks"] == ticks
+        mine, theirs = a.maps(i), w.maps(i)
+        assert mine.keys() == theirs.keys()
+        for v in mine:
+            for got, want in zip(mine[v], theirs[v], strict=True):
+                assert np.array_equal(got, want, equal_nan=True), (i, v)
