@@ -8,10 +8,14 @@ live in `COMMANDS`; a test holds them equal to the commands' own docstrings.
 
 from __future__ import annotations
 
+import atexit
+import contextlib
 import functools
 import importlib
 import logging
+import os
 import sys
+import traceback
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Annotated, Any
 
@@ -181,5 +185,40 @@ class LogLines(logging.Formatter):
 
 
 def main() -> None:
-    """Console-script entry point."""
-    app()
+    """Console-script entry point. The process leaves by `os._exit` once its exit handlers
+    have run (every zenoh session closed, `protocol.bus`) and its output is flushed, with
+    the exit code the command chose: the interpreter's finalization stops the threads still
+    alive mid-call, and a zenoh thread stopped so aborts the process (SIGABRT, "FATAL:
+    exception not rethrown") after its work was done. Nothing is left for finalization but
+    freeing memory."""
+    code = 0
+    try:
+        app()
+    except SystemExit as exc:
+        code = _exit_code(exc.code)
+    except KeyboardInterrupt:
+        code = 130
+    except Exception:  # noqa: BLE001 - printed as the interpreter would, with its exit code
+        traceback.print_exc()
+        code = 1
+    _leave(code)
+
+
+def _exit_code(code: object) -> int:
+    """SystemExit's code as the interpreter takes it: None is 0; a message goes to stderr,
+    and is 1."""
+    if code is None:
+        return 0
+    if isinstance(code, int):
+        return code
+    print(code, file=sys.stderr)
+    return 1
+
+
+def _leave(code: int) -> None:
+    atexit._run_exitfuncs()  # the interpreter's own exit handlers, run now
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):  # a closed pipe: nothing more can be said
+            stream.flush()
+    os._exit(code)

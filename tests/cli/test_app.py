@@ -91,3 +91,35 @@ def test_an_error_in_a_parts_log_is_one_line_in_our_style_and_a_notice_keeps_its
     assert "ValueError: deep inside" in loud
     notice = quiet.format(_record(logging.WARNING, "sensor 3 is back"))
     assert notice.endswith(" coopsense.parts WARNING sensor 3 is back")
+
+
+_LEAVE = """
+import atexit, sys
+atexit.register(lambda: print("exit handlers ran", file=sys.stderr))
+sys.argv = ["coopsense", *sys.argv[1:]]
+from coopsense.cli.app import main
+main()
+"""
+
+
+@pytest.mark.parametrize(
+    ("args", "code", "said"),
+    [(["nosuch"], 2, "coopsense: No such command 'nosuch'"), (["--help"], 0, "")],
+)
+def test_the_process_leaves_with_the_commands_code_its_exit_handlers_run(
+    args: list[str], code: int, said: str
+) -> None:
+    """main leaves by os._exit, skipping the interpreter's finalization: the command's code,
+    what it printed, and every exit handler (zenoh sessions are closed in one) still come."""
+    done = subprocess.run(
+        [sys.executable, "-c", _LEAVE, *args],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == code
+    assert done.stderr.startswith(said)
+    assert done.stderr.rstrip().endswith("exit handlers ran")
+    if code == 0:
+        assert "Usage" in done.stdout  # printed, and flushed before the exit
