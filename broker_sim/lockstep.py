@@ -145,3 +145,21 @@ def swarm_maps(
         )
         for v in names
     }
+
+
+WARM_UP_SENSORS = 3
+WARM_UP_TICKS = 3
+
+
+def warm_up(scenario: Scenario) -> None:
+    """A few ticks of a small copy of `scenario` (its grid, filters and radio; 3 sensors),
+    in process and lockstep, thrown away. Real time calls it before a part goes live: the
+    first call of each compiled loop loads it from its cache, and other first calls cost
+    too, about 0.1 s in all, which in the mission's first tick overran every phase (15 ms
+    each at 10 ticks/s) and made its frames late. The copy shares no state with the mission."""
+    data = scenario.model_dump()
+    data["sensors"]["count"] = min(WARM_UP_SENSORS, scenario.sensors.count)
+    data["ticks"] = WARM_UP_TICKS
+    data["consensus"]["quiet_ticks"] = 0
+    data["emulator"]["timing"] = "lockstep"
+    run_lockstep_inprocess(Scenario.model_validate(data), WARM_UP_TICKS, hosts=2)

@@ -17,6 +17,7 @@ import typer
 
 from coopsense.agents.host import ClaimRefusedError, run_sensors
 from coopsense.broker_sim.host import BrokerRole, run_broker
+from coopsense.broker_sim.lockstep import warm_up
 from coopsense.cli.commands.common import (
     fail,
     mission_scenario_options,
@@ -132,6 +133,7 @@ def world(
         beside.append(lambda bus, _: OutputWriter(bus, sc, name, out, started))
     if record is not None:
         beside.append(recorder_beside(sc, name, record.absolute()))
+    _warm_up(sc)
     raise typer.Exit(_serve(lambda stop: run_broker(conf, sc, name, chosen, stop, beside)))
 
 
@@ -155,6 +157,7 @@ def agents(
         finally:
             frozen.cancel()
 
+    _warm_up(sc)
     try:
         code = _serve(main)
     except ClaimRefusedError as err:
@@ -165,6 +168,17 @@ def agents(
 def register(app: typer.Typer) -> None:
     for command in (router, world, agents):
         app.command()(command)
+
+
+def _warm_up(sc: Scenario) -> None:
+    """Real time: the first calls paid before the part goes live (`lockstep.warm_up`), not
+    in the mission's first tick. A warm-up that fails costs only that: the part runs."""
+    if sc.emulator.timing != "realtime":
+        return
+    try:
+        warm_up(sc)
+    except Exception as err:  # noqa: BLE001 - said, and the part goes on without it
+        log.warning("no warm-up before real time (%s): the first tick may overrun", err)
 
 
 def _serve(main: object) -> int:
