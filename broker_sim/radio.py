@@ -147,6 +147,7 @@ class RadioActor:
                 return
             if alive:
                 self.hosts[ident] = ids
+                self._rx_pub(ident)  # declared now, not at the first round's delivery
             else:
                 self.hosts.pop(ident, None)
 
@@ -282,9 +283,7 @@ class RadioActor:
                 continue
             mine = dst_host == h
             dst, src = decided.dst[mine], decided.src[mine]
-            pub = self.rx_pubs.get(name)
-            if pub is None:
-                pub = self.rx_pubs[name] = self.bus.publisher(self.keys.rx(name), block=True)
+            pub = self._rx_pub(name)
             heard = np.unique(src)
             if sum(len(decided.frames[s]) for s in heard.tolist()) <= DELIVERY_BUDGET:
                 pub.put(delivery_bytes(tick, round_, receivers, dst, src, decided.frames))
@@ -294,6 +293,12 @@ class RadioActor:
                 to[d].append((s_, decided.frames[s_]))
             for raw in deliveries(tick, round_, to):  # too big for one: several
                 pub.put(raw)
+
+    def _rx_pub(self, name: str) -> Publisher:
+        pub = self.rx_pubs.get(name)
+        if pub is None:
+            pub = self.rx_pubs[name] = self.bus.publisher(self.keys.rx(name), block=True)
+        return pub
 
     def _owners(self) -> tuple[list[str], IntArray]:
         """The live hosts' names, and by sensor the index of the host that runs it (-1: none),
