@@ -612,18 +612,26 @@ def bad_traffic() -> Check:
     result = emulate(sc, "rel-flood", during=attack)
     ref = run_reference(sc, metrics_every=0)
     same = all(np.array_equal(result.maps[v], ref.maps[v], equal_nan=True) for v in ref.maps)
-    at_radio = sum(result.radio.rejected.values())
+    # a sensor's own frame said again (lockstep's resend after a second of silence, which
+    # the flood's load can bring) is dropped by the radio's model as a duplicate or answered
+    # with the delivery again: counted apart, as no bad frame can be either
+    resent = sum(n for why, n in result.radio.rejected.items() if why in _SAID_AGAIN)
+    at_radio = sum(result.radio.rejected.values()) - resent
     at_sensors = counted(result, "rejected-") + sum(sum(h.rejected.values()) for h in result.hosts)
     total_sent = sum(sent.values())
     check.measured = {
         "bad frames sent": total_sent,
         "rejected at the radio": at_radio,
         "rejected at the sensor hosts": at_sensors,
+        "good frames said again and dropped as duplicates": resent,
         "maps equal to the reference": same,
     }
     check.happened = bool(finished) and total_sent >= count
     check.held = at_radio + at_sensors == total_sent and same
     return check
+
+
+_SAID_AGAIN = ("duplicate-frame", "redelivered")  # broker_sim/radio_model.py `on_frame`
 
 
 def strangers() -> Check:
