@@ -81,7 +81,7 @@ class _Tick:
     readings: Readings
     # each group row's round: rows that began together need not end their rounds together
     # (a round delivered again to one sensor alone, real time's clocks)
-    rounds: IntArray = field(default_factory=lambda: _NONE)
+    rounds: IntArray
     # after the beacons: the neighbours heard (group row, sender), sorted so
     near_row: IntArray = field(default_factory=lambda: _NONE)
     near_sender: IntArray = field(default_factory=lambda: _NONE)

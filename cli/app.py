@@ -216,8 +216,8 @@ def _exit_code(code: object) -> int:
 
 
 def _leave(code: int) -> None:
-    atexit._run_exitfuncs()  # the interpreter's own exit handlers, run now
-    logging.shutdown()
+    # the interpreter's own exit handlers, run now: the sessions' close, logging's shutdown
+    atexit._run_exitfuncs()
     for stream in (sys.stdout, sys.stderr):
         with contextlib.suppress(Exception):  # a closed pipe: nothing more can be said
             stream.flush()
