@@ -1,6 +1,7 @@
-"""Tiny missions, several at a time, each part a real process that ends as a part ends (the
-interpreter exits and finalizes), made cheaply: forked from this one, which imported the code
-once, rather than a fresh interpreter each (whose imports cost a second and a half of CPU).
+"""Tiny missions, several at a time, each part a real process that ends as a part ends (by
+its console script's entry point, which runs the exit handlers and leaves), made cheaply:
+forked from this one, which imported the code once, rather than a fresh interpreter each
+(whose imports cost a second and a half of CPU).
 
     python -m tests.forked_missions ENDPOINT SCENARIO COUNT AT_ONCE
 
@@ -31,11 +32,12 @@ def swarm_of(k: int) -> str:
 
 
 def forked(run: list[str]) -> int:
-    """A child running our CLI with the arguments `run`, which ends as the command ends: its
-    SystemExit goes up to the top, then the interpreter exits."""
+    """A child running our CLI with the arguments `run` through its console script's entry
+    point (`cli.main`), which ends the process as a part's ends."""
     pid = os.fork()
     if pid == 0:
-        sys.exit(cli.app(run))
+        sys.argv = ["coopsense", *run]
+        cli.main()
     return pid
 
 

@@ -4,10 +4,10 @@ The layouts and their parts are `cli.reliability.routers`'s (a router per networ
 the world in A, sensor batches in B and C).
 
 - `router_link_cut` (`routers_cut`): in the mesh, the link A-B brought down mid-mission (``ip
-  link set DEV down`` at both ends) and up again is ridden out: B's traffic goes round by C
-  while it lasts, the mission ends, no map holds a NaN, the streaming books balance, every
-  sensor's maps agree within 1e-9 of the map's scale after the quiet ticks, and lockstep still
-  equals the reference.
+  link set DEV down`` at both ends) until the world has taken ROUND_TICKS ticks with B's
+  traffic round by C, and up again, is ridden out: the mission ends, no map holds a NaN, the
+  streaming books balance, every sensor's maps agree within 1e-9 of the map's scale after the
+  quiet ticks, and lockstep still equals the reference.
 - `chain_partitioned` (`routers_partition`): in the chain, the link B-C brought down for
   SPLIT_SECONDS is a real partition: C's sensors reach neither the world nor B's. The world is
   every sensor's clock (in real time as in lockstep), so the side cut from it takes no tick: the
@@ -107,6 +107,8 @@ AGREE = 1e-9  # of the map's scale: the sensors' maps agree within this, as one 
 CUT: Link = ("a", "b")  # the world's link to B: B's traffic goes round by C while it is down
 CUT_AT_TICK = 20
 DOWN_SECONDS = 4.0  # twice the routers' lease: they notice, and route round
+ROUND_TICKS = 10  # the link stays down until the world has taken these many ticks through C
+_ROUND_SECONDS = 30.0  # at most, in all: mended then, and the check tells it did not go round
 _TICK_SECONDS = 60.0  # for the mission to reach CUT_AT_TICK (SPLIT_AT_TICK)
 _CUT_SECONDS = 240.0  # for the parts of the long one
 
@@ -128,8 +130,9 @@ def router_link_cut() -> Check:
         "a link between routers cut and mended",
         f"a router per host (3 network namespaces) joined as a full mesh; link {x}-{y} brought "
         f"down at both ends (ip link set DEV down) at tick {CUT_AT_TICK} of "
-        f"{PARTITION['ticks']} and up again {DOWN_SECONDS:g} s later (the routers' lease: 2 s), "
-        "before the quiet ticks; B's traffic must go round by C (lockstep)",
+        f"{PARTITION['ticks']} and up again once the world has taken {ROUND_TICKS} ticks, "
+        f"{DOWN_SECONDS:g} s at the least (the routers' lease: 2 s), before the quiet ticks; "
+        "B's traffic must go round by C (lockstep)",
         "the mission ends and every part exits 0, the routers alive; no NaN in the stream maps, "
         "none in the others but where the reference has one; the books balance to 1e-9; after "
         "the quiet ticks the stream maps agree within 1e-9 of the map's scale; maps equal the "
@@ -145,7 +148,8 @@ def router_link_cut() -> Check:
     check.measured = {
         "cut / mended at tick": f"{cut.at_cut} / {cut.at_heal} (quiet from {quiet_from})",
         f"{x}-{y} seen down, then up": f"{cut.seen_down}, {cut.seen_up}",
-        f"B-C bytes in {DOWN_SECONDS:g} s before the cut / during it": (
+        "seconds down": f"{cut.seconds:.1f}",
+        "B-C bytes before the cut (as many seconds) / during it": (
             f"{cut.before:.0f} / {cut.during}"
         ),
         "ticks": f"{result['last_tick']} of {ticks}",
@@ -164,7 +168,8 @@ def router_link_cut() -> Check:
         cut.seen_down
         and cut.seen_up
         and cut.world_running
-        and CUT_AT_TICK <= cut.at_cut <= cut.at_heal < quiet_from
+        and cut.at_cut >= CUT_AT_TICK
+        and cut.at_cut + ROUND_TICKS <= cut.at_heal < quiet_from
         and cut.during > 10 * cut.before + CROSSED
         and on_own_router(peers)
     )
@@ -327,26 +332,36 @@ class Cut:
     seen_down: bool
     seen_up: bool
     world_running: bool  # at the heal
-    before: float  # bytes B and C exchanged directly in DOWN_SECONDS before the cut
+    seconds: float  # how long CUT was down
+    before: float  # bytes B and C exchanged directly in as many seconds before the cut
     during: int  # bytes they exchanged during the cut
 
 
 def cut_and_mend(hosts: Hosts, progress: Path) -> Cut:
-    """Bring CUT down at both ends for DOWN_SECONDS and up again; what B-C carried meanwhile."""
+    """Bring CUT down at both ends for DOWN_SECONDS, and on until the world has taken
+    ROUND_TICKS ticks (B's traffic round by C; _ROUND_SECONDS at most), and up again; what
+    B-C carried meanwhile. How long the routers take to route round varies (their lease, then
+    lockstep's resend of what the dead link swallowed), so a fixed time may see none of it."""
     start = sum(hosts.link_bytes("b", dev("b", "c")))
     time.sleep(1.0)  # what B and C exchange directly with every link up: their routers' upkeep
     direct = sum(hosts.link_bytes("b", dev("b", "c")))
-    before = (direct - start) * DOWN_SECONDS  # as much time as the cut will last
+    upkeep = direct - start  # a second's
     hosts.set_link(*CUT, up=False)
+    down_at = time.monotonic()
     at_cut = last_tick(progress)
     seen_down = not hosts.link_up(*CUT)
-    time.sleep(DOWN_SECONDS)  # the cut itself: nothing to poll for
+    time.sleep(DOWN_SECONDS)  # the routers cannot have routed round before their lease
+    while last_tick(progress) < at_cut + ROUND_TICKS:
+        if time.monotonic() - down_at > _ROUND_SECONDS:
+            break  # mended anyway: the check tells the ticks did not go round
+        time.sleep(0.05)
     during = sum(hosts.link_bytes("b", dev("b", "c"))) - direct
     hosts.set_link(*CUT, up=True)
+    seconds = time.monotonic() - down_at
     at_heal = last_tick(progress)
     seen_up = hosts.link_up(*CUT)
     running = hosts.procs["world"].poll() is None
-    return Cut(at_cut, at_heal, seen_down, seen_up, running, before, during)
+    return Cut(at_cut, at_heal, seen_down, seen_up, running, seconds, upkeep * seconds, during)
 
 
 @dataclass

@@ -324,8 +324,9 @@ async def missions_ended(endpoint: str, scenario: Path) -> list[dict[str, Any]]:
 
 
 def test_a_hundred_tiny_missions_every_part_exits_0(router_endpoint: str, tmp_path: Path) -> None:
-    """Every part ends as it should: its sessions closed before the interpreter finalizes (a
-    session still closing then aborts the process, -6). 200 processes (world, sensors), forked
+    """Every part ends as it should, through the entry point a part runs: its sessions closed,
+    and nothing of zenoh left to the interpreter's finalization (a zenoh thread stopped by it
+    aborts the process, -6). 200 processes (world, sensors), forked
     from one that imported the code once, 4 missions at a time: about 66 s of CPU."""
     scenario = tmp_path / "tiny.json"
     scenario.write_text(json.dumps(TINY))
