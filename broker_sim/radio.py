@@ -215,7 +215,9 @@ class RadioActor:
     def _route(self, tick: int, round_: int, sent: dict[int, bytes]) -> None:
         """Real time: these senders' frames of (tick, round) go out after their delays (held
         until the world's state of their tick has come)."""
-        routed = self.model.route(tick, round_, np.array(sorted(sent), dtype=np.int64))
+        senders = sorted(sent)
+        sizes = np.array([len(sent[s]) for s in senders], dtype=np.int64)
+        routed = self.model.route(tick, round_, np.array(senders, dtype=np.int64), sizes)
         if routed is None:
             self.held.append((tick, round_, sent))
             return
@@ -317,8 +319,10 @@ class RadioActor:
         model = self.model
         return RadioStats(
             sent=model.sent.astype("<i8"),
+            sent_bytes=model.sent_bytes.astype("<i8"),
             delivered=model.delivered.astype("<i8"),
             dropped=model.dropped.astype("<i8"),
+            channel=model.channel.astype("<i8"),
             rejected=dict(self.rejects.counts + self.model.counts),
             published_bytes=sum(pub.bytes for pub in self.rx_pubs.values()),
         )

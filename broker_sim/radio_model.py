@@ -1,9 +1,11 @@
 """The radio medium, sans-IO: who hears whom, what is lost, and the counts.
 
 A frame a sensor transmits at (tick, round) reaches every other live sensor within range r of
-the sender's true position at that tick (the world's WorldState), unless the loss model drops
-that delivery. Range and loss are decided exactly as in the reference simulation (the same
-neighbour search, the same `LossModel`), so the two lose the same frames.
+the sender's true position at that tick (the world's WorldState), unless the channel has no
+room for it (`broker_sim.channel`, when the scenario bounds it) or the loss model drops that
+delivery. Range, channel and loss are decided exactly as in the reference simulation (the same
+neighbour search, the same `channel.carried`, the same `LossModel`), so the two lose the same
+frames.
 
 Two ways to use it: lockstep collects a (tick, round)'s frames and `deliver`s them at once;
 real time `route`s each frame as it comes, with a delay per delivery (latency +- jitter) that
@@ -18,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from coopsense.broker_sim.channel import Airtime, carried, phase_bytes
 from coopsense.broker_sim.geometry import directed_edges
 from coopsense.broker_sim.loss import LossModel
 from coopsense.broker_sim.streams import Stream, uniform
@@ -122,7 +125,15 @@ class RadioModel:
         n = scenario.sensors.count
         self.delivered = np.zeros(n, dtype=np.int64)  # per receiver
         self.dropped = np.zeros(n, dtype=np.int64)  # per receiver
+        self.channel = np.zeros(n, dtype=np.int64)  # per receiver: lost to the channel
+        self.phase_bytes = phase_bytes(scenario)
+        capacity = scenario.radio.channel.capacity
+        self.airtime = (
+            None if self.phase_bytes is None or capacity is None
+            else Airtime(self.phase_bytes, capacity)
+        )  # fmt: skip
         self.sent = np.zeros(n, dtype=np.int64)  # per sender
+        self.sent_bytes = np.zeros(n, dtype=np.int64)  # per sender: its frames' bytes
         self.counts: Counter[str] = Counter()
         self._partition: dict[int, int] | None = None
         self._group = np.zeros(0, dtype=np.int64)  # per sensor, its partition's group
@@ -208,6 +219,7 @@ class RadioModel:
             return None
         slot[sender] = raw
         self.sent[sender] += 1
+        self.sent_bytes[sender] += len(raw)
         self.newest[sender] = max(self.newest.get(sender, (tick, round_)), (tick, round_))
         return None
 
@@ -254,34 +266,89 @@ class RadioModel:
             sending[np.fromiter(slot, dtype=np.int64, count=len(slot))] = True
             keep = sending[src_id]
             src_id, dst_id, dist = src_id[keep], dst_id[keep], dist[keep]
-        ok = self._allowed(tick, round_, src_id, dst_id, dist)
-        np.add.at(self.delivered, dst_id[ok], 1)
-        np.add.at(self.dropped, dst_id[~ok], 1)
+        heard = self._heard(src_id, dst_id)
+        size = np.zeros(self.scenario.sensors.count, dtype=np.int64)
+        if self.phase_bytes is not None:
+            size[np.fromiter(slot, dtype=np.int64, count=len(slot))] = [
+                len(raw) for raw in slot.values()
+            ]
+        lost = self._on_channel(tick, round_, (src_id, dst_id), heard, size, as_they_come=False)
+        ok = self._lost(tick, round_, src_id, dst_id, dist, heard, lost)
         out.dst, out.src = dst_id[ok], src_id[ok]  # sorted by (receiver, sender) as found
         return out
 
-    def _allowed(
-        self, tick: int, round_: int, src: IntArray, dst: IntArray, dist: FloatArray
+    def _heard(self, src: IntArray, dst: IntArray) -> NDArray[np.bool_]:
+        """Which deliveries in range the partition lets through (before the channel)."""
+        if self.partition is None:
+            return np.ones(len(src), dtype=bool)
+        return np.asarray(self._group[src] == self._group[dst])
+
+    def _on_channel(
+        self,
+        tick: int,
+        round_: int,
+        pairs: tuple[IntArray, IntArray],
+        heard: NDArray[np.bool_],
+        size: IntArray,
+        *,
+        as_they_come: bool,
     ) -> NDArray[np.bool_]:
-        """Which deliveries the loss model and the partition let through."""
-        ok = self.loss.delivered(tick, round_, src, dst, dist)
-        if self.partition is not None:
-            ok &= self._group[src] == self._group[dst]
+        """Which deliveries (src, dst) of those `heard` their receiver's channel has no room
+        for (frames of `size[sender]` bytes): counted, and no longer heard. In lockstep the
+        phase's frames go out in their seeded order (`channel.carried`, as in the reference);
+        in real time (`as_they_come`) in the order they come."""
+        lost = np.zeros(len(heard), dtype=bool)
+        if self.phase_bytes is None:
+            return lost
+        src, dst = pairs
+        on_air = np.flatnonzero(heard)
+        if as_they_come and self.airtime is not None:
+            room = self.airtime.take(tick, round_, dst[on_air], size[src[on_air]])
+        else:
+            seed = self.scenario.seed
+            pair = (src[on_air], dst[on_air])
+            room = carried(seed, tick, round_, pair, size[src[on_air]], self.phase_bytes)
+        lost[on_air[~room]] = True
+        heard[lost] = False
+        np.add.at(self.channel, dst[lost], 1)
+        return lost
+
+    def _lost(
+        self,
+        tick: int,
+        round_: int,
+        src: IntArray,
+        dst: IntArray,
+        dist: FloatArray,
+        heard: NDArray[np.bool_],
+        channel_lost: NDArray[np.bool_],
+    ) -> NDArray[np.bool_]:
+        """Which deliveries get through: those `heard` (partition and channel) that the loss
+        model does not drop; the rest counted as dropped, but those the channel took (counted
+        already, apart). The loss model draws for every link in range, so that a channel or a
+        partition changes no other link's draws (a Gilbert-Elliott chain advances per
+        transmission)."""
+        ok = self.loss.delivered(tick, round_, src, dst, dist) & heard
+        np.add.at(self.delivered, dst[ok], 1)
+        np.add.at(self.dropped, dst[~ok & ~channel_lost], 1)
         return ok
 
-    def route(self, tick: int, round_: int, senders: IntArray) -> Routed | None:
-        """Real time: who gets each of these senders' frames of (tick, round), each after how
-        many seconds; None while the world's state of `tick` has not come (the caller holds
-        the frames and asks again). A frame of a sensor not alive at its tick, or one it sent
-        already, goes to no one (counted)."""
+    def route(
+        self, tick: int, round_: int, senders: IntArray, sizes: IntArray | None = None
+    ) -> Routed | None:
+        """Real time: who gets each of these senders' frames of (tick, round) (of `sizes`
+        bytes, by sender; needed when the channel is bounded), each after how many seconds;
+        None while the world's state of `tick` has not come (the caller holds the frames and
+        asks again). A frame of a sensor not alive at its tick, or one it sent already, goes to
+        no one (counted)."""
         if not self._in_window(tick):
             return Routed.none()
         view = self._view(tick)
         if view is None:
             return None
         seen = self.frames.setdefault((tick, round_), {})
-        fresh = []
-        for s in senders.tolist():
+        fresh, fresh_size = [], []
+        for k, s in enumerate(senders.tolist()):
             if s not in view.ids:
                 self.counts["frame-of-no-live-sensor"] += 1
             elif s in seen:
@@ -289,22 +356,30 @@ class RadioModel:
             else:
                 seen[s] = b""  # remembered, not kept: a routed frame is not delivered again
                 fresh.append(s)
+                fresh_size.append(0 if sizes is None else int(sizes[k]))
         for old in [k for k in self.frames if k[0] < tick - self.keep_ticks]:
             del self.frames[old]
+        if self.airtime is not None:
+            self.airtime.forget_before(tick - self.keep_ticks)
         if not fresh:
             return Routed.none()
         mine = np.array(fresh, dtype=np.int64)
         np.add.at(self.sent, mine, 1)
+        np.add.at(self.sent_bytes, mine, fresh_size)
         src_id, dst_id, dist = view.by_sender(self.r, mine)
-        ok = self._allowed(tick, round_, src_id, dst_id, dist)
-        np.add.at(self.delivered, dst_id[ok], 1)
-        np.add.at(self.dropped, dst_id[~ok], 1)
+        heard = self._heard(src_id, dst_id)
+        size = np.zeros(self.scenario.sensors.count, dtype=np.int64)
+        size[mine] = fresh_size
+        lost = self._on_channel(tick, round_, (src_id, dst_id), heard, size, as_they_come=True)
+        ok = self._lost(tick, round_, src_id, dst_id, dist, heard, lost)
         src_ok, dst_ok = src_id[ok], dst_id[ok]
         if self.jitter_ms == 0.0:  # nothing to draw: every delivery waits the same
             delay = np.full(len(src_ok), max(self.latency_ms, 0.0) / 1000.0)
         else:
             u = uniform(self.scenario.seed, Stream.JITTER, tick, round_, src_ok, dst_ok)
             delay = np.maximum(self.latency_ms + self.jitter_ms * (2.0 * u - 1.0), 0.0) / 1000.0
+        if self.airtime is not None:
+            delay = delay + self.airtime.delay(size[src_ok])
         return Routed(src_ok, dst_ok, delay)
 
     def apply(self, fault: Fault) -> None:

@@ -12,7 +12,9 @@ order:
 The fusion centre folds in every reading (not through the radio). Loss is off unless
 `with_loss`: then the scenario's loss model decides each delivery from (seed, tick, round,
 link). The radio here is the emulator's rule without the transport: a frame reaches every
-other sensor within r of its sender's true position, unless its delivery is lost.
+other sensor within r of its sender's true position, unless its receiver's channel has no room
+for it (`broker_sim.channel`, when the scenario bounds it; always, as range is) or its delivery
+is lost.
 """
 
 from __future__ import annotations
@@ -28,11 +30,14 @@ from coopsense.agents.fusion import STREAM
 from coopsense.agents.sensor_rows import Readings, SensorRows
 from coopsense.broker_sim import metrics
 from coopsense.broker_sim.centralized import CentralizedFusion
+from coopsense.broker_sim.channel import carried, phase_bytes
 from coopsense.broker_sim.dynamics import initial_state, integrate
 from coopsense.broker_sim.geometry import directed_edges
 from coopsense.broker_sim.heap import retain_freed_memory
 from coopsense.broker_sim.loss import LossModel
 from coopsense.broker_sim.sensing import Sensing
+from coopsense.protocol.frame_batch import write_frames
+from coopsense.protocol.frame_table import FrameTable
 from coopsense.protocol.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
@@ -73,6 +78,7 @@ class ReferenceResult:
     leader: FloatArray
     frames_sent: int = 0
     frames_lost: int = 0
+    frames_lost_to_channel: int = 0
 
 
 class ReferenceSimulation:
@@ -89,6 +95,7 @@ class ReferenceSimulation:
         self.path = CoveragePath(scenario)
         self.loss = LossModel(scenario.radio.loss, scenario.seed, scenario.sensors.comm_range)
         self.with_loss = with_loss
+        self.phase_bytes = phase_bytes(scenario)
         self.quiet_from = mission_ticks(scenario) - scenario.consensus.quiet_ticks
         self.q, self.p = initial_state(scenario)
         self.centre = CentralizedFusion(scenario.grid.n_cells)
@@ -100,19 +107,33 @@ class ReferenceSimulation:
         self.tick = 0
         self.frames_sent = 0
         self.frames_lost = 0
+        self.frames_lost_to_channel = 0
         for i in range(self.n):
             self.rows.start(i, 0)
 
     def _heard(
-        self, tick: int, round_: int, src: IntArray, dst: IntArray, dist: FloatArray
+        self,
+        tick: int,
+        round_: int,
+        links: tuple[IntArray, IntArray, FloatArray],
+        frames: FrameTable,
     ) -> tuple[IntArray, IntArray]:
-        """The deliveries of a (tick, round): (receiver, sender) of each frame not lost,
-        sorted by receiver, then sender."""
+        """The deliveries of a (tick, round) over the links in range (src, dst, dist; sorted by
+        dst, then src) of `frames`: (receiver, sender) of each frame its receiver's channel
+        carried and the loss model did not drop, sorted by receiver, then sender. As the
+        radio's (`RadioModel.deliver`): the loss model draws for every link in range."""
+        src, dst, dist = links
         self.frames_sent += len(src)
-        if not self.with_loss:
-            return dst, src
-        ok = self.loss.delivered(tick, round_, src, dst, dist)
-        self.frames_lost += int((~ok).sum())
+        ok = np.ones(len(src), dtype=bool)
+        if self.phase_bytes is not None:
+            size = np.zeros(self.n, dtype=np.int64)
+            size[frames.sender] = write_frames(frames)[1]
+            ok = carried(self.scenario.seed, tick, round_, (src, dst), size[src], self.phase_bytes)
+            self.frames_lost_to_channel += int((~ok).sum())
+        if self.with_loss:
+            delivered = self.loss.delivered(tick, round_, src, dst, dist)
+            self.frames_lost += int((ok & ~delivered).sum())
+            ok &= delivered
         return dst[ok], src[ok]
 
     def step(self) -> None:
@@ -126,10 +147,11 @@ class ReferenceSimulation:
         # who is in range of whom: the same for all the tick's rounds (sorted by dst, src)
         src, dst = directed_edges(self.q, sc.sensors.comm_range)
         dist = np.linalg.norm(self.q[src] - self.q[dst], axis=1)
-        u, frames = rows.after_beacons(self.all, beacons, *self._heard(t, 0, src, dst, dist))
+        links = (src, dst, dist)
+        u, frames = rows.after_beacons(self.all, beacons, *self._heard(t, 0, links, beacons))
         for round_ in range(1, sc.consensus.iterations + 1):
             # every sensor's frame is table row `sender`: the pairs name frames by sender
-            heard = self._heard(t, round_, src, dst, dist)
+            heard = self._heard(t, round_, links, frames)
             got = rows.after_round(self.all, frames, *heard)
             if got is not None:
                 frames = got
@@ -212,6 +234,7 @@ class ReferenceSimulation:
             leader=leader,
             frames_sent=self.frames_sent,
             frames_lost=self.frames_lost,
+            frames_lost_to_channel=self.frames_lost_to_channel,
         )
 
 

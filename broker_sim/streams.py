@@ -28,6 +28,7 @@ class Stream(IntEnum):
     GILBERT_ELLIOTT = 3
     START = 4
     JITTER = 5
+    CHANNEL = 6
 
 
 def _mix(z: NDArray[np.uint64]) -> NDArray[np.uint64]:

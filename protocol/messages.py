@@ -271,18 +271,23 @@ class HistoryReply(Message):
 
 
 class RadioStats(Message):
-    """Radio -> whoever asks: frames per sensor, what was rejected, by reason, and the payload
-    bytes the radio published (its bundles)."""
+    """Radio -> whoever asks: frames per sensor (sent by it, and their bytes; delivered to it,
+    dropped on the way to it by loss or a partition, and lost to its channel), what was
+    rejected, by reason, and the payload bytes the radio published (its bundles). Version 2
+    added `sent_bytes` and `channel`."""
 
     KIND = 11
+    VERSION = 2
     sent: I64
+    sent_bytes: I64
     delivered: I64
     dropped: I64
+    channel: I64
     rejected: dict[str, int]
     published_bytes: NonNegInt = 0
 
     def _invariants(self) -> None:
-        _same_length(self.sent, self.delivered, self.dropped)
+        _same_length(self.sent, self.sent_bytes, self.delivered, self.dropped, self.channel)
 
 
 class HostStats(Message):

@@ -337,10 +337,30 @@ class LossSpec(_Model):
     loss_bad: Probability = Field(1.0, description="Gilbert-Elliott: loss in bad state")
 
 
+class ChannelSpec(_Model):
+    """What the medium carries in a second (DESIGN.md §4.5). Off by default: any frame of any
+    size gets through, as before.
+
+    Every receiver is a collision domain of its own: the frames of the senders it hears in a
+    phase (the beacon, or a round) share its airtime, capacity / (emulator.tick_rate * (1 +
+    consensus.iterations)) bytes, in lockstep and in the reference as in real time. Of them it
+    gets those that end within the phase, in a seeded order of transmission (a draw of (seed,
+    tick, round, link), as the loss models draw); the rest are lost to the channel, counted
+    apart from loss (`channel`). A frame larger than a phase's airtime reaches no one. In real
+    time a frame also takes its airtime, bytes / capacity, on top of the latency."""
+
+    capacity: Annotated[float, Field(gt=0, allow_inf_nan=False)] | None = Field(
+        None,
+        description="bytes per second a receiver's channel carries, shared by every sender it "
+        "hears (an IEEE 802.15.4 radio: 31250); None: unlimited",
+    )
+
+
 class RadioSpec(_Model):
     """The simulated medium between sensors."""
 
     loss: LossSpec = Field(default_factory=LossSpec)
+    channel: ChannelSpec = Field(default_factory=ChannelSpec)
     latency_ms: Annotated[float, Field(ge=0, le=60_000)] = Field(
         0.0, description="realtime: delay of every delivery (lockstep ignores it)"
     )

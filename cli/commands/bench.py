@@ -11,6 +11,7 @@ import typer
 from rich.console import Console
 
 from coopsense.cli.bench.bus import bench_bus
+from coopsense.cli.bench.channel import bench_channel
 from coopsense.cli.bench.codec import bench_codec
 from coopsense.cli.bench.filters import bench_filters
 from coopsense.cli.bench.flock import bench_flock
@@ -36,6 +37,7 @@ Which = Literal[
     "filters",
     "codec",
     "traffic",
+    "channel",
     "bus",
     "realtime",
     "view",
@@ -110,6 +112,7 @@ def bench(
         "filters": lambda: bench_filters(min(ticks, 60), rounds),
         "codec": bench_codec,
         "traffic": bench_traffic,
+        "channel": bench_channel,
         "bus": bench_bus,
         "realtime": lambda: bench_realtime(chosen, min(ticks, 60), procs, hog=hog),
         "view": lambda: bench_view(view_sizes, min(ticks, 60), procs, rounds),
@@ -183,6 +186,10 @@ def _show_traffic(traffic: dict[str, Any], show: Show) -> None:
     show("Large grid (100 sensors, 100 x 100)", [traffic["large_grid"]])
 
 
+def _show_channel(rows: list[dict[str, Any]], show: Show) -> None:
+    show("The channel: maps' RMSE over the centre's, by what a receiver's air carries", rows)
+
+
 def _show_bus(rows: list[dict[str, Any]], show: Show) -> None:
     show("Bus into asyncio vs raw zenoh-python", rows)
 
@@ -216,6 +223,7 @@ _SHOWN: dict[str, Callable[[Any, Show], None]] = {
     "filters": _show_filters,
     "codec": _show_codec,
     "traffic": _show_traffic,
+    "channel": _show_channel,
     "bus": _show_bus,
     "realtime": _show_realtime,
     "view": _show_view,

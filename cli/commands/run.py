@@ -80,6 +80,15 @@ LatencyMs = Annotated[
 JitterMs = Annotated[
     float | None, typer.Option("--jitter-ms", help="Real time: +- on the delay (ms).")
 ]
+ChannelCapacity = Annotated[
+    float | None,
+    typer.Option(
+        "--channel-capacity",
+        help="Bytes per second each receiver's channel carries, shared by the senders it hears "
+        "(docs/DESIGN.md §4.5; unbounded when not given).",
+        show_default=False,
+    ),
+]
 Procs = Annotated[
     int | None,
     typer.Option(
@@ -128,6 +137,7 @@ def run(
     tick_rate: TickRate = None,
     latency_ms: LatencyMs = None,
     jitter_ms: JitterMs = None,
+    channel_capacity: ChannelCapacity = None,
     procs: Procs = None,
     out: Out = DEFAULT_OUT,
     as_json: AsJson = False,
@@ -154,6 +164,7 @@ def run(
             ("--tick-rate", "emulator.tick_rate", tick_rate),
             ("--latency-ms", "radio.latency_ms", latency_ms),
             ("--jitter-ms", "radio.jitter_ms", jitter_ms),
+            ("--channel-capacity", "radio.channel.capacity", channel_capacity),
         ],
         filters=user_filter,
     )

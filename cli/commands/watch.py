@@ -12,8 +12,9 @@ Columns: the sensor's last completed tick, its neighbour count (a gauge the sens
 its map for the scenario's default variant against the centralized map over the cells the
 centre knows, an unknown cell counting as 0, as in `coopsense run`), its disagreement (RMSE of
 its map against the mean of all sensors' maps, over the cells it knows), the frames it took in
-and sent, the deliveries to it that the radio dropped, the messages it refused (its stale-*
-and rejected-* counts), and whether its liveliness token is present.
+and sent, the kilobytes of the frames it sent, the deliveries to it that the radio dropped
+(loss, a partition) and that its channel had no room for (`radio.channel`), the messages it
+refused (its stale-* and rejected-* counts), and whether its liveliness token is present.
 
 The swarm's world says the scenario it runs (`cli.mission.attach`): no `--scenario` is needed,
 and one given that disagrees with the swarm's is refused naming the field.

@@ -213,7 +213,9 @@ class SensorRow:
     disagreement: float | None = None  # RMSE against the mean of all sensors' maps
     frames_in: int | None = None
     frames_out: int | None = None
-    dropped: int | None = None  # deliveries to this sensor the radio dropped
+    bytes_out: int | None = None  # the bytes of the frames it sent, as the radio took them
+    dropped: int | None = None  # deliveries to this sensor the radio dropped (loss, partition)
+    channel: int | None = None  # deliveries to this sensor its channel had no room for
     refused: int | None = None  # stale-* and rejected-* counts of the sensor
 
 
@@ -372,7 +374,9 @@ def _sensor_row(
         disagreement=disagreement,
         frames_in=counts.get("frames-in", 0),
         frames_out=counts.get("frames-out", 0),
+        bytes_out=int(radio.sent_bytes[i]) if radio is not None else None,
         dropped=int(radio.dropped[i]) if radio is not None else None,
+        channel=int(radio.channel[i]) if radio is not None else None,
         refused=refused,
     )
 

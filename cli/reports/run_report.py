@@ -72,6 +72,7 @@ def report_of(result: EmulatorResult, out: Path) -> dict[str, Any]:
                 "frames_sent": int(radio.sent.sum()),
                 "frames_delivered": int(radio.delivered.sum()),
                 "frames_dropped": int(radio.dropped.sum()),
+                "frames_lost_to_channel": int(radio.channel.sum()),
                 "rejected": radio.rejected,
             },
             "late_controls": int(result.late.sum()),
@@ -258,6 +259,7 @@ def print_report(report: dict[str, Any], console: Console) -> None:
             "frames sent / delivered / dropped",
             f"{radio['frames_sent']} / {radio['frames_delivered']} / {radio['frames_dropped']}",
         ],
+        ["deliveries lost to the channel", str(radio["frames_lost_to_channel"])],
         ["messages rejected", str(sum(radio["rejected"].values()))],
         ["ticks per second", fmt(report["ticks_per_second"])],
     ]

@@ -31,7 +31,7 @@ def render(snap: Snapshot) -> Table:
     # short headers, so that the table fits 80 columns
     for name in ("id", "alive", "tick", "nbrs", "known", "map err", "disagree"):
         table.add_column(name, justify="left" if name == "alive" else "right")
-    for name in ("in", "out", "drops", "refused"):
+    for name in ("in", "out", "kB out", "drops", "chan", "refused"):
         table.add_column(name, justify="right")
     for r in snap.rows:
         table.add_row(
@@ -44,7 +44,9 @@ def render(snap: Snapshot) -> Table:
             _num(r.disagreement),
             _num(r.frames_in),
             _num(r.frames_out),
+            _num(None if r.bytes_out is None else r.bytes_out // 1000),
             _num(r.dropped),
+            _num(r.channel),
             _num(r.refused),
         )
     return table

@@ -125,6 +125,30 @@ def test_nodes_in_lockstep_equal_the_reference_bit_for_bit(
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("loss", [{"model": "none"}, {"model": "bernoulli", "p": 0.3}])
+def test_nodes_in_lockstep_with_a_bounded_channel_equal_the_reference_bit_for_bit(
+    loss: dict[str, object],
+) -> None:
+    """A channel of 150 kB/s (2.5 kB a phase; 9 sensors' frames of a few kB each) loses
+    frames by their sizes: the reference, which sizes its frames by the same writer, loses
+    the same ones."""
+    channel = {"capacity": 150_000.0}
+    sc = small(
+        radio={"loss": loss, "channel": channel}, consensus={"quiet_ticks": 10, "maps": "all"}
+    )
+    swarm, world, radio = run_lockstep_inprocess(sc, sc.ticks or 0, hosts=3)
+    ref = run_reference(sc, with_loss=True, metrics_every=0)
+    assert int(radio.channel.sum()) == ref.frames_lost_to_channel > 0
+    assert int(radio.dropped.sum()) == ref.frames_lost
+    assert int(radio.delivered.sum()) > 0
+    assert np.array_equal(np.array(world.trajectory), ref.trajectory)
+    emulated = swarm_maps(swarm, sc.sensors.count)
+    for v in ref.maps:
+        assert np.array_equal(emulated[v][0], ref.maps[v], equal_nan=True), v
+        assert np.array_equal(emulated[v][1], ref.confidence[v]), v
+
+
+@pytest.mark.slow
 def test_with_a_push_tolerance_frames_carry_fewer_cells_and_stay_exact() -> None:
     """Frames carry what changed: a tolerance pushes fewer cells than none, and lockstep
     still equals the reference (which pushes by the same rule)."""

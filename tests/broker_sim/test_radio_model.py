@@ -130,3 +130,65 @@ def test_a_frame_of_a_round_delivered_already_gets_its_sender_the_delivery_again
     assert radio.counts["redelivered"] == 1
     assert (5, 1) not in radio.frames  # no new round opened for it
     assert radio.on_frame(0, 5, 2, b"frame 0") is None  # a round not delivered yet: taken
+
+
+def channelled(capacity: float, loss: dict[str, object] | None = None) -> Scenario:
+    return Scenario.model_validate(
+        {
+            "sensors": {"count": 60},
+            "radio": {"loss": loss or {}, "channel": {"capacity": capacity}},
+        }
+    )
+
+
+def test_a_bounded_channel_gives_each_receiver_at_most_its_share_and_counts_the_rest() -> None:
+    sc = channelled(2_000.0, {"model": "bernoulli", "p": 0.2})  # 4 frames of ~8 bytes a phase
+    share = 2_000.0 / (sc.emulator.tick_rate * (1 + sc.consensus.iterations))  # DESIGN §4.5
+    channelled_radio, open_radio = RadioModel(sc), RadioModel(scenario(sc.radio.loss.model_dump()))
+    for tick in range(10):
+        q = positions(tick)
+        to = run_round(channelled_radio, q, tick)
+        unbounded = run_round(open_radio, q, tick)
+        for receiver, frames in to.items():
+            assert sum(len(raw) for _, raw in frames) <= share
+            # the channel only takes away: the loss model's draws are the same without it
+            assert set(frames) <= set(unbounded[receiver])
+    lost = int(channelled_radio.channel.sum())
+    assert lost > 0
+    assert int(channelled_radio.delivered.sum()) > lost / 10  # it does carry some
+    # every delivery in range is delivered, dropped by loss, or lost to the channel: once
+    in_range = int(open_radio.delivered.sum() + open_radio.dropped.sum())
+    taken = channelled_radio.delivered.sum() + channelled_radio.dropped.sum() + lost
+    assert int(taken) == in_range
+
+
+def test_in_real_time_a_frame_takes_its_airtime_on_top_of_the_latency() -> None:
+    sc = Scenario.model_validate(
+        {
+            "sensors": {"count": 3, "comm_range": 100.0},
+            "radio": {"latency_ms": 20.0, "channel": {"capacity": 60_000.0}},
+        }
+    )
+    radio = RadioModel(sc)  # a phase: 60000 / (10 * 6) = 1000 bytes a receiver
+    q = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]])
+    radio.on_state(WorldState(tick=0, ids=i32(np.arange(3)), q=f64(q)))
+    routed = radio.route(0, 1, np.array([0, 1]), np.array([600, 300]))
+    assert routed is not None
+    delays = dict(zip(zip(routed.src.tolist(), routed.dst.tolist(), strict=True),
+                      routed.delay.tolist(), strict=True))  # fmt: skip
+    assert delays[(0, 1)] == 0.02 + 600 / 60_000.0
+    # receiver 2 hears 600 bytes, then 300: 900 fit its 1000
+    assert (0, 2) in delays
+    assert (1, 2) in delays
+    later = radio.route(0, 1, np.array([2]), np.array([200]))
+    assert later is not None
+    # the third frame: receiver 0 has 300 of its 1000 used, receiver 1 600
+    assert sorted(later.dst.tolist()) == [0, 1]
+    last = radio.route(0, 1, np.array([2]), np.array([200]))  # said again: a duplicate
+    assert last is not None
+    assert not len(last.dst)
+    assert int(radio.channel.sum()) == 0
+    big = radio.route(0, 2, np.array([0]), np.array([1001]))  # more than a phase carries
+    assert big is not None
+    assert not len(big.dst)
+    assert radio.channel.tolist() == [0, 1, 1]

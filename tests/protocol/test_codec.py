@@ -133,8 +133,10 @@ def radio_stats(d: Draw) -> RadioStats:
     big = (-(2**63), 2**63 - 1)
     return RadioStats(
         sent=i64(d.rng.integers(*big, size=n, endpoint=True)),
+        sent_bytes=i64(d.rng.integers(*big, size=n, endpoint=True)),
         delivered=i64(d.rng.integers(*big, size=n, endpoint=True)),
         dropped=i64(d.rng.integers(*big, size=n, endpoint=True)),
+        channel=i64(d.rng.integers(*big, size=n, endpoint=True)),
         rejected={"invalid": d.integer(0, 9), d.text(): d.integer(0, 2**50)},
         published_bytes=d.integer(0, 2**62 - 1),
     )

@@ -61,6 +61,8 @@ def test_run_writes_its_summary_figures_and_maps(tmp_path: Path) -> None:
             "0.2",
             "--maps",
             "all",
+            "--channel-capacity",
+            "200000",  # 3.3 kB a phase: less than a receiver hears of frames of a few kB
         ],
     )
     assert result.exit_code == 0, result.output
@@ -81,6 +83,7 @@ def test_run_writes_its_summary_figures_and_maps(tmp_path: Path) -> None:
     assert saved["scenario"]["ticks"] == 30
     assert saved["radio"]["frames_delivered"] > 0
     assert saved["radio"]["frames_dropped"] > 0
+    assert saved["radio"]["frames_lost_to_channel"] > 0
     assert saved["ticks_per_second"] > 0
     assert 0 < saved["swarm"]["coverage"] <= 1
     # the figures, each a PNG (what they draw is read back in tests/cli/reports/test_figures.py)
@@ -118,6 +121,8 @@ def test_no_animation_writes_no_gif(tmp_path: Path) -> None:
     [
         (["--sensors", "0"], "--sensors 0: Input should be greater than or equal to 1"),
         (["--loss", "1.5"], "--loss 1.5: Input should be less than or equal to 1"),
+        (["--channel-capacity", "-5"], "--channel-capacity -5.0: Input should be greater than 0"),
+        (["--channel-capacity", "inf"], "--channel-capacity inf: Input should be a finite number"),
         (["--swarm", "a/b"], "swarm name"),
         (["--scenario", "/nonexistent.toml"], "cannot read"),
         (["--filter", "nocolon"], "--filter 'nocolon': neither path.py:ClassName nor"),

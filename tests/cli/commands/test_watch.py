@@ -73,6 +73,8 @@ def test_once_json_lists_every_sensor_alive_with_its_counts(live: LiveSwarm) -> 
         assert r["frames_in"] == counts[i]["frames-in"] > 0
         assert r["frames_out"] == counts[i]["frames-out"] > 0
         assert r["dropped"] == 0  # no loss model in this scenario
+        assert r["channel"] == 0  # nor a bound on the channel
+        assert r["bytes_out"] > 100 * r["frames_out"]  # frames of a few hundred bytes and more
         refused = sum(v for k, v in counts[i].items() if k.startswith(("stale-", "rejected-")))
         assert r["refused"] == refused
         assert r["known"] == pytest.approx(known[i, seen].mean(), abs=1e-12)
@@ -232,8 +234,10 @@ async def test_malformed_replies_are_counted_and_skipped(
         keys.radio_stats: encode(
             RadioStats(
                 sent=np.zeros(5, "<i8"),
+                sent_bytes=np.zeros(5, "<i8"),
                 delivered=np.zeros(5, "<i8"),
                 dropped=np.zeros(5, "<i8"),
+                channel=np.zeros(5, "<i8"),
                 rejected={},
             )
         ),

@@ -14,9 +14,14 @@ from coopsense.protocol.messages import Fault
 from coopsense.protocol.scenario import Scenario
 
 
-def small(loss: dict[str, object] | None = None, tolerance: float | None = None) -> Scenario:
+def small(
+    loss: dict[str, object] | None = None,
+    tolerance: float | None = None,
+    capacity: float | None = None,
+) -> Scenario:
     """40 ticks of mission and 20 quiet ones, every map running; `tolerance` 0 makes the
-    streaming filter plain running-sums consensus, which the quiet ticks settle to 1e-9."""
+    streaming filter plain running-sums consensus, which the quiet ticks settle to 1e-9;
+    `capacity` bounds the channel (bytes per second)."""
     consensus: dict[str, object] = {"quiet_ticks": 20, "maps": "all"}
     if tolerance is not None:
         consensus["push_tolerance"] = tolerance
@@ -26,7 +31,7 @@ def small(loss: dict[str, object] | None = None, tolerance: float | None = None)
             "ticks": 60,
             "sensors": {"count": 8},
             "consensus": consensus,
-            "radio": {"loss": loss or {}},
+            "radio": {"loss": loss or {}, "channel": {"capacity": capacity}},
             "emulator": {"round_timeout": 20, "control_timeout": 20},
         }
     )
@@ -102,6 +107,16 @@ def test_lockstep_equals_the_reference_under_a_loss_pattern() -> None:
     result = emulate(sc, 2)
     dropped, delivered = int(result.radio.dropped.sum()), int(result.radio.delivered.sum())
     assert 0.2 < dropped / (dropped + delivered) < 0.4
+    assert_equals_reference(result, sc)
+
+
+@pytest.mark.slow
+def test_lockstep_equals_the_reference_through_a_bounded_channel_and_loss() -> None:
+    sc = small({"model": "bernoulli", "p": 0.2}, capacity=150_000.0)
+    result = emulate(sc, 2)
+    ref = run_reference(sc, with_loss=True, metrics_every=0)
+    assert int(result.radio.channel.sum()) == ref.frames_lost_to_channel > 0
+    assert int(result.radio.dropped.sum()) == ref.frames_lost > 0
     assert_equals_reference(result, sc)
 
 

@@ -23,8 +23,10 @@ def ending() -> Ending:
     maps = {i: map_reply(f"sensor/{i}") for i in range(3)}
     radio = RadioStats(
         sent=i64([1, 2, 3]),
+        sent_bytes=i64([10, 20, 30]),
         delivered=i64([2, 2, 2]),
         dropped=i64([0, 1, 0]),
+        channel=i64([0, 0, 2]),
         rejected={"late-round": 1},
         published_bytes=99,
     )

@@ -54,8 +54,10 @@ def test_map_error_and_disagreement_follow_their_definitions() -> None:
         fusion=reply_of("fusion", {"centralized": centre}),
         radio=RadioStats(
             sent=np.zeros(3, "<i8"),
+            sent_bytes=np.array([5000, 0, 0], "<i8"),
             delivered=np.zeros(3, "<i8"),
             dropped=np.array([4, 0, 1], "<i8"),
+            channel=np.array([7, 0, 0], "<i8"),
             rejected={},
         ),
     )
@@ -69,6 +71,8 @@ def test_map_error_and_disagreement_follow_their_definitions() -> None:
     assert r1.disagreement == pytest.approx(np.sqrt(5 / 3))
     assert (r0.alive, r1.alive, r2.alive) == (True, False, True)
     assert r0.dropped == 4
+    assert r0.bytes_out == 5000
+    assert r0.channel == 7  # lost to its channel, apart from what loss dropped
     assert r2 == type(r2)(id=2, alive=True)  # a token, no reply: alive, nothing else
     assert snap.parts == {"world": False, "radio": False, "fusion": True}
     assert snap.fusion_known == 4
