@@ -13,8 +13,9 @@ hear it (`inbound.frames_heard`), and what its sensors say is written at once
 
 It drives its sensors' phases (`agents.nodes.SensorNodes`, sans-IO): every sensor that ends a
 phase in one loop turn does so in the same call, so their arithmetic is done in rows at once.
-Lockstep: a Delivery ends its receivers' phase; a sensor whose phase hears nothing says its
-frame again every second (`Resender`) and, after `round_timeout`, goes on without it. Real
+Lockstep: a Delivery ends its receivers' phase; a sensor whose phase hears nothing new
+(`resender.news_to`) says its frame again every second (`Resender`) and, after
+`round_timeout`, goes on without it. Real
 time: each sensor has its phase clock (`PhaseClock`, sans-IO), which holds its bundles until
 its phase's deadline; the host sleeps until the earliest deadline. The sensors of a host take
 a tick at the same moment, so their phases end together. A sensor is still an actor of its own
@@ -47,7 +48,7 @@ from coopsense.agents.actor import Heard, SensorActor
 from coopsense.agents.coverage import mission_ticks
 from coopsense.agents.nodes import Phase, Said, SensorNodes
 from coopsense.agents.phase_clock import PhaseClock
-from coopsense.agents.resender import Resender
+from coopsense.agents.resender import Resender, news_to
 from coopsense.agents.resender import Said as Said1
 from coopsense.protocol.bus import Bus, BusConfig, InboxClosed, IncomingQuery, Received, Token
 from coopsense.protocol.checks import Context
@@ -260,7 +261,8 @@ class SensorHost:
                 self.joined.add(sensor)
                 if tick.tick > 0 and self.incarnation[sensor] == 0:
                     self._rejoin(sensor, tick.tick)
-            running.since = now
+            if news_to(self.nodes[sensor], tick.tick):
+                running.since = now
             taken.append(tick)
             self.ticked = True
         if not taken:
@@ -300,7 +302,8 @@ class SensorHost:
             if self.realtime:
                 self.clocks[receiver].hold(Heard(got.tick, got.round, heard))
             else:
-                self.running[receiver].since = now
+                if news_to(self.nodes[receiver], got.tick, got.round):
+                    self.running[receiver].since = now
                 bundles.append((receiver, got.tick, got.round, heard))
         if bundles:
             self._say(self.nodes.on_bundles(bundles))

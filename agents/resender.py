@@ -20,6 +20,19 @@ class Said:
     data: bytes
 
 
+def news_to(node: SensorState, tick: int, round_: int | None = None) -> bool:
+    """Whether a tick (`round_` None) or a round's delivery is news to the sensor's phase in
+    hand, so that the phase has heard something (its silence, after which it says its frame
+    again, starts over): a tick that starts an idle sensor's next one, or the delivery of the
+    phase it is in. A tick it has already (done, in hand, or waiting behind the one it runs)
+    or a delivery of another phase is not. Counted as heard, the world's copies of a tick,
+    sent every second while it waits for a control, kept a sensor whose frame was lost (a
+    router restarting) from ever saying it again: its round never ended, nor its tick."""
+    if round_ is None:
+        return node.phase is Phase.IDLE and tick > node.completed_tick
+    return node.phase is not Phase.IDLE and (tick, round_) == (node.tick, node.round)
+
+
 class Resender:
     """Lockstep: what a sensor said last, to say again when it may have been lost (every put
     while the router is away is). Its control of a tick goes again when the world sends that
