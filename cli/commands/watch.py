@@ -12,9 +12,11 @@ Columns: the sensor's last completed tick, its neighbour count (a gauge the sens
 its map for the scenario's default variant against the centralized map over the cells the
 centre knows, an unknown cell counting as 0, as in `coopsense run`), its disagreement (RMSE of
 its map against the mean of all sensors' maps, over the cells it knows), the frames it took in
-and sent, the kilobytes of the frames it sent, the deliveries to it that the radio dropped
-(loss, a partition) and that its channel had no room for (`radio.channel`), the messages it
+and sent, the deliveries to it that the radio dropped (loss, a partition), the messages it
 refused (its stale-* and rejected-* counts), and whether its liveliness token is present.
+Where the swarm's radio bounds its channel (`radio.channel`), also the kilobytes of the frames
+it sent and the deliveries to it its channel had no room for (`chan`); `--json` always has
+both (`bytes_out`, `channel`).
 
 The swarm's world says the scenario it runs (`cli.mission.attach`): no `--scenario` is needed,
 and one given that disagrees with the swarm's is refused naming the field.

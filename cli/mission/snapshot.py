@@ -229,6 +229,7 @@ class Snapshot:
     fusion_known: int | None
     rows: list[SensorRow]
     malformed: dict[str, int]
+    channel_bounded: bool = False  # the swarm's radio bounds its channel (radio.channel)
 
     @property
     def answered(self) -> bool:
@@ -414,6 +415,7 @@ def build_snapshot(scenario: Scenario, swarm: str, replies: Replies, present: se
         fusion_known=int(centre[1].sum()) if centre is not None else None,
         rows=rows,
         malformed=dict(replies.malformed),
+        channel_bounded=scenario.radio.channel.capacity is not None,
     )
 
 

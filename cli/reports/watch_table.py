@@ -31,9 +31,15 @@ def render(snap: Snapshot) -> Table:
     # short headers, so that the table fits 80 columns
     for name in ("id", "alive", "tick", "nbrs", "known", "map err", "disagree"):
         table.add_column(name, justify="left" if name == "alive" else "right")
-    for name in ("in", "out", "kB out", "drops", "chan", "refused"):
+    # a bounded channel adds what it is about: the kilobytes sent, the deliveries it lost
+    channel = ("kB out", "drops", "chan") if snap.channel_bounded else ("drops",)
+    for name in ("in", "out", *channel, "refused"):
         table.add_column(name, justify="right")
     for r in snap.rows:
+        sent = _num(None if r.bytes_out is None else r.bytes_out // 1000)
+        lost = (
+            [sent, _num(r.dropped), _num(r.channel)] if snap.channel_bounded else [_num(r.dropped)]
+        )
         table.add_row(
             str(r.id),
             Text("alive", style="green") if r.alive else Text("gone", style="red"),
@@ -44,9 +50,7 @@ def render(snap: Snapshot) -> Table:
             _num(r.disagreement),
             _num(r.frames_in),
             _num(r.frames_out),
-            _num(None if r.bytes_out is None else r.bytes_out // 1000),
-            _num(r.dropped),
-            _num(r.channel),
+            *lost,
             _num(r.refused),
         )
     return table
