@@ -267,8 +267,9 @@ class RadioModel:
             keep = sending[src_id]
             src_id, dst_id, dist = src_id[keep], dst_id[keep], dist[keep]
         heard = self._heard(src_id, dst_id)
-        size = np.zeros(self.scenario.sensors.count, dtype=np.int64)
+        size = _NONE  # by sender, read only when the channel is bounded
         if self.phase_bytes is not None:
+            size = np.zeros(self.scenario.sensors.count, dtype=np.int64)
             size[np.fromiter(slot, dtype=np.int64, count=len(slot))] = [
                 len(raw) for raw in slot.values()
             ]
@@ -302,7 +303,7 @@ class RadioModel:
             return lost
         src, dst = pairs
         on_air = np.flatnonzero(heard)
-        if as_they_come and self.airtime is not None:
+        if as_they_come and self.airtime is not None:  # always there with phase_bytes
             room = self.airtime.take(tick, round_, dst[on_air], size[src[on_air]])
         else:
             seed = self.scenario.seed

@@ -37,7 +37,7 @@ def render(snap: Snapshot) -> Table:
         table.add_column(name, justify="right")
     for r in snap.rows:
         sent = _num(None if r.bytes_out is None else r.bytes_out // 1000)
-        lost = (
+        channel_cells = (
             [sent, _num(r.dropped), _num(r.channel)] if snap.channel_bounded else [_num(r.dropped)]
         )
         table.add_row(
@@ -50,7 +50,7 @@ def render(snap: Snapshot) -> Table:
             _num(r.disagreement),
             _num(r.frames_in),
             _num(r.frames_out),
-            *lost,
+            *channel_cells,
             _num(r.refused),
         )
     return table
