@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 BoolArray = NDArray[np.bool_]
+_NO_ROWS = np.zeros(0, dtype=np.int64)
 
 
 @njit(cache=True, nogil=True)
@@ -160,6 +161,8 @@ def _push(
     slot_epoch: IntArray,
     fresh: IntArray,
     fresh_any: BoolArray,
+    budgeted: bool,
+    acked: IntArray,
     pushed: IntArray,
     sent: FloatArray,
 ) -> None:  # pragma: no cover - compiled; the oracle holds it to DESIGN.md §3.7
@@ -185,6 +188,9 @@ def _push(
             z = mass[row, k, 1]
             if not z > 0:
                 continue
+            ch = changed[row, k]
+            if budgeted and ch >= 0 and ch * (c + 1) + k > acked[g]:
+                continue  # a receiver has not said it took the last push: wait for it
             y = mass[row, k, 0]
             est = y / z
             if tolerance != 0.0:
@@ -221,6 +227,7 @@ def push(
     state: tuple[FloatArray, FloatArray, FloatArray, IntArray, NDArray[np.int32], IntArray],
     links: tuple[IntArray, IntArray, IntArray, IntArray, BoolArray],
     books: tuple[IntArray, FloatArray],
+    acked: IntArray | None = None,
 ) -> None:
     """The push rule (DESIGN.md §3.7) and the split, for every row of `rows` with receivers
     (`degree[k]` of them): where it holds mass (z > 0), a cell whose estimate y/z moved by
@@ -230,6 +237,12 @@ def push(
     to sigma. With tolerance 0 every cell with mass is pushed. A cell first changed since a
     link's birth is marked fresh on that link (its receiver will need the baseline).
 
+    `acked` (per row of `rows`, given when frames are cut to a budget): the least key its
+    receivers said they are synced at. A cell whose last push is above it is not pushed
+    again until every receiver has said it took that push (DESIGN.md §3.7): so a cut frame's
+    backlog does not pile mass up in flight, and a cell does not move (to a later key) while
+    a frame may still pass its old key without it.
+
     `state`: (mass, sigma, last_pushed, changed, phase, newest out-link epoch), per row;
     `links`: (slots of the rows' links, row k's at by_row[k]:by_row[k + 1], their epochs,
     fresh, fresh_any); `books`: (pushed, sent), per row."""
@@ -238,24 +251,37 @@ def push(
     pushed, sent = books
     _push(
         rows, degree, (-counter) % refresh, tolerance, seq, mass, sigma, last_pushed, changed,
-        phase, newest, slots, by_row, slot_epoch, fresh, fresh_any, pushed, sent,
+        phase, newest, slots, by_row, slot_epoch, fresh, fresh_any,
+        acked is not None, _NO_ROWS if acked is None else acked, pushed, sent,
     )  # fmt: skip
 
 
 @njit(cache=True, nogil=True)
 def fresh_baselines(
-    slots: IntArray, fresh: IntArray, synced: IntArray, baseline: FloatArray
-) -> tuple[IntArray, IntArray, FloatArray]:  # pragma: no cover - compiled; DESIGN.md §3.5
-    """For each out-link slots[k]: the cells first changed on it after the frame its
-    receiver is synced at (fresh > synced), ascending, with their baselines. Returns (each
-    link's count, the cells end to end, their (y, z) baselines)."""
+    slots: IntArray,
+    owner: IntArray,
+    upto: IntArray,
+    changed: IntArray,
+    fresh: IntArray,
+    synced: IntArray,
+    baseline: FloatArray,
+) -> tuple[IntArray, IntArray, IntArray, FloatArray]:  # pragma: no cover - compiled; §3.5
+    """For each out-link slots[k] of row owner[k], whose frame carries the cells up to key
+    upto[k]: the cells first changed on it after the key its receiver is synced at (fresh
+    key > synced), ascending, with their baselines, among those the frame carries (key <=
+    upto). Returns (each link's pending count, carried or not; each link's count; the cells
+    end to end; their (y, z) baselines). A key is seq * (C + 1) + cell (DESIGN.md §3.7)."""
+    pending = np.zeros(len(slots), dtype=np.int64)
     sizes = np.zeros(len(slots), dtype=np.int64)
     c = fresh.shape[1]
     for k in range(len(slots)):
-        s = slots[k]
+        s, row = slots[k], owner[k]
         for cell in range(c):
-            if fresh[s, cell] > synced[s]:
-                sizes[k] += 1
+            f = fresh[s, cell]
+            if f >= 0 and f * (c + 1) + cell > synced[s]:
+                pending[k] += 1
+                if changed[row, cell] * (c + 1) + cell <= upto[k]:
+                    sizes[k] += 1
     total = 0
     for k in range(len(slots)):
         total += sizes[k]
@@ -263,29 +289,33 @@ def fresh_baselines(
     values = np.empty((total, 2), dtype=np.float64)
     at = 0
     for k in range(len(slots)):
-        s = slots[k]
+        s, row = slots[k], owner[k]
         if sizes[k] == 0:
             continue
         for cell in range(c):
-            if fresh[s, cell] > synced[s]:
+            f = fresh[s, cell]
+            due = f >= 0 and f * (c + 1) + cell > synced[s]
+            if due and changed[row, cell] * (c + 1) + cell <= upto[k]:
                 cells[at] = cell
                 values[at, 0], values[at, 1] = baseline[s, cell, 0], baseline[s, cell, 1]
                 at += 1
-    return sizes, cells, values
+    return pending, sizes, cells, values
 
 
 @njit(cache=True, nogil=True)
 def carried(
     rows: IntArray, changed: IntArray, threshold: IntArray, sigma: FloatArray
 ) -> tuple[IntArray, IntArray, FloatArray]:  # pragma: no cover - compiled; DESIGN.md §3.4
-    """For each row rows[k]: the cells changed after threshold[k] (ascending), with their
-    sigma. Returns (where each row's cells start, R + 1 of them; the cells; their sigma)."""
+    """For each row rows[k]: the cells whose key (seq * (C + 1) + cell, from the seq of the
+    last change) is above threshold[k], ascending, with their sigma. Returns (where each row's
+    cells start, R + 1 of them; the cells; their sigma)."""
     c = changed.shape[1]
     starts = np.zeros(len(rows) + 1, dtype=np.int64)
     for k in range(len(rows)):
         n = 0
         for cell in range(c):
-            if changed[rows[k], cell] > threshold[k]:
+            ch = changed[rows[k], cell]
+            if ch >= 0 and ch * (c + 1) + cell > threshold[k]:
                 n += 1
         starts[k + 1] = starts[k] + n
     cells = np.empty(starts[len(rows)], dtype=np.int64)
@@ -294,8 +324,107 @@ def carried(
     for k in range(len(rows)):
         row = rows[k]
         for cell in range(c):
-            if changed[row, cell] > threshold[k]:
+            ch = changed[row, cell]
+            if ch >= 0 and ch * (c + 1) + cell > threshold[k]:
                 cells[at] = cell
                 values[at, 0], values[at, 1] = sigma[row, cell, 0], sigma[row, cell, 1]
                 at += 1
     return starts, cells, values
+
+
+CELL_BYTES = 20  # a carried cell: its id (i4) and its sigma (2 x f8)
+BASE_BYTES = 20  # a baseline: its cell (i4) and its value (2 x f8)
+
+
+@njit(cache=True, nogil=True)
+def _candidates(
+    changed: IntArray,
+    threshold: int,
+    slots: IntArray,
+    fresh: IntArray,
+    fresh_any: BoolArray,
+    synced: IntArray,
+) -> tuple[IntArray, IntArray]:  # pragma: no cover - compiled
+    """A row's cells above `threshold` (`changed`: its row), ascending: their keys, and the
+    bytes each would take, its baselines to the receivers of `slots` included."""
+    c = len(changed)
+    n = 0
+    for cell in range(c):
+        if changed[cell] >= 0 and changed[cell] * (c + 1) + cell > threshold:
+            n += 1
+    keys = np.empty(n, dtype=np.int64)
+    cost = np.empty(n, dtype=np.int64)
+    q = 0
+    for cell in range(c):
+        key = changed[cell] * (c + 1) + cell
+        if changed[cell] >= 0 and key > threshold:
+            keys[q], cost[q] = key, CELL_BYTES
+            for s in slots:
+                f = fresh[s, cell]
+                if fresh_any[s] and f >= 0 and f * (c + 1) + cell > synced[s]:
+                    cost[q] += BASE_BYTES
+            q += 1
+    return keys, cost
+
+
+@njit(cache=True, nogil=True)
+def _prefix(keys: IntArray, cost: IntArray, room: int, c: int) -> tuple[IntArray, int]:
+    """The cells of the longest prefix of `keys` in key order whose `cost` fits `room` (at
+    least the first), ascending, and the key of its last."""
+    if len(keys) == 0 or cost.sum() <= room:  # all of them fit: in cell order already
+        return keys % (c + 1), keys[-1] if len(keys) else -1
+    order = np.argsort(keys)  # keys differ (the cell is in them): any sort is this one
+    used, take = 0, 0
+    while take < len(keys) and (take == 0 or used + cost[order[take]] <= room):
+        used += cost[order[take]]
+        take += 1
+    return np.sort(keys[order[:take]] % (c + 1)), keys[order[take - 1]]
+
+
+@njit(cache=True, nogil=True)
+def carried_within(
+    rows: IntArray,
+    changed: IntArray,
+    threshold: IntArray,
+    sigma: FloatArray,
+    room: IntArray,
+    whole: IntArray,
+    links: tuple[IntArray, IntArray, IntArray, BoolArray, IntArray],
+) -> tuple[IntArray, IntArray, FloatArray, IntArray]:  # pragma: no cover - compiled; §3.7
+    """`carried`, cut to a budget: row rows[k] carries, of the cells above threshold[k],
+    the longest prefix in key order (oldest change first, then cell) whose cells and
+    baselines fit room[k] bytes (CELL_BYTES a cell, BASE_BYTES a baseline it brings a
+    receiver, `fresh_baselines`' rule), and always the first (so that every frame moves its
+    receivers on, even one over the budget). Returns `carried`'s three and each row's upto:
+    the key of its last cell carried, whole[k] if it carries every one (a whole frame's key).
+
+    `links`: (the rows' out-link slots, row k's at by_row[k]:by_row[k + 1], fresh, fresh_any,
+    synced keys)."""
+    slots, by_row, fresh, fresh_any, synced = links
+    c = changed.shape[1]
+    r = len(rows)
+    starts = np.zeros(r + 1, dtype=np.int64)
+    upto = np.empty(r, dtype=np.int64)
+    most = 0
+    for k in range(r):
+        for cell in range(c):
+            ch = changed[rows[k], cell]
+            if ch >= 0 and ch * (c + 1) + cell > threshold[k]:
+                most += 1
+    cells = np.empty(most, dtype=np.int64)
+    values = np.empty((most, 2), dtype=np.float64)
+    at = 0
+    for k in range(r):
+        row = rows[k]
+        keys, cost = _candidates(
+            changed[row], threshold[k], slots[by_row[k] : by_row[k + 1]], fresh, fresh_any,
+            synced,
+        )  # fmt: skip
+        chosen, last = _prefix(keys, cost, room[k], c)
+        upto[k] = whole[k] if len(chosen) == len(keys) else last
+        for cell in chosen:
+            cells[at] = cell
+            values[at, 0], values[at, 1] = sigma[row, cell, 0], sigma[row, cell, 1]
+            at += 1
+        starts[k + 1] = at
+    return starts, cells[:at].copy(), values[:at].copy(), upto

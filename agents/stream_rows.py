@@ -17,11 +17,15 @@ reads another's state, so a row computes the same numbers whichever batch it is 
 lockstep mission equals the reference to the last bit by construction. The batch is only a
 way to do every row's arithmetic in a few numpy calls instead of many per sensor.
 
-Frames carry only what changed (DESIGN.md §3.7). Each receiver says, per link, the newest
-frame up to which its rho equals the sender's sigma on every cell (it is *synced* there); a
-frame carries every cell changed since the oldest synced frame among its receivers (a new
-link: since its birth) and names each receiver's base. So every frame that arrives brings its
-receiver level with the sender on every cell, as a whole map would.
+Frames carry only what changed (DESIGN.md §3.7). A cell's key is seq * (C + 1) + cell, from
+the seq of its last push; each receiver says, per link, the key up to which its rho equals
+the sender's sigma (it is *synced* there); a frame carries every cell whose key is above the
+least synced key among its receivers (a new link: synced just before its birth) and names
+each receiver's base. So every whole frame that arrives brings its receiver level with the
+sender on every cell, as a whole map would. Under a budget (`frame_bytes`) a frame carries
+the oldest of those changes that fit (`stream_budget`) and names the key of its last
+(`stream.upto`): its receivers are synced up to there, and a cell is pushed again only once
+every receiver is synced past its last push.
 
 Links come and go (DESIGN.md §3.5). A link j -> i is born when i joins D_j: its epoch is the
 sequence number of its first frame, its baseline j's sigma just before it. j attaches the
@@ -54,8 +58,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from coopsense.agents.push import refresh_phase, round_counter
+from coopsense.agents.stream_budget import acks_per_frame, frame_bytes, room
 from coopsense.agents.stream_kernels import (
     carried,
+    carried_within,
     credit,
     find_in,
     fresh_baselines,
@@ -82,6 +88,12 @@ _HANDSHAKE = (
 def epoch_of(tick: int, round_: int) -> int:
     """A (tick, round) as one sortable number: a link's epoch, a frame's sequence number."""
     return tick * 1024 + round_
+
+
+def whole_key(seq: IntArray | int, n_cells: int) -> Any:
+    """The sync key of a whole frame of sequence number `seq`: above the key
+    (seq * (C + 1) + cell) of every cell last changed at or before it (DESIGN.md §3.7)."""
+    return seq * (n_cells + 1) + n_cells
 
 
 def items(a: FloatArray) -> Items:
@@ -196,8 +208,10 @@ class StreamRows:
         rounds: int = 5,
         tolerance: float = 0.0,
         refresh: int = 50,
+        frame_bytes: int | None = None,
     ) -> None:
         self.n, self.c = n_sensors, n_cells
+        self.frame_bytes = frame_bytes  # the budget of a frame's stream part; None: none
         self.ids = np.asarray(ids, dtype=np.int64)
         r = len(self.ids)
         self.rounds, self.tolerance, self.refresh = rounds, tolerance, refresh
@@ -232,6 +246,11 @@ class StreamRows:
             k: np.zeros(r, dtype=np.int64)
             for k in ("stale", "links_born", "links_died", "pushed", "carried")
         }
+        self.cut = np.zeros(r, dtype=np.int64)  # frames cut to the budget
+        self.over = np.zeros(r, dtype=np.int64)  # frames over it, by what cannot be cut
+        self.largest = np.zeros(r, dtype=np.int64)  # bytes of the largest frame (stream part)
+        self.bytes_out = np.zeros(r, dtype=np.int64)  # ... and of all of them
+
         self._total = np.zeros((r, n_cells, 2))  # each round's credit sums, 0 between rounds
 
     @classmethod
@@ -244,6 +263,7 @@ class StreamRows:
             cons.iterations,
             cons.push_tolerance,
             cons.push_refresh,
+            cons.frame_bytes,
         )
 
     def __len__(self) -> int:
@@ -278,6 +298,10 @@ class StreamRows:
             books[row] = 0.0
         for count in self.counts.values():
             count[row] = 0
+        self.cut[row] = 0
+        self.over[row] = 0
+        self.largest[row] = 0
+        self.bytes_out[row] = 0
 
     def start(self, row: int, tick: int) -> None:
         """Row `row`'s sensor heard of its first tick, `tick`: a link into it born before was
@@ -319,24 +343,42 @@ class StreamRows:
         degree = np.bincount(at, minlength=len(rows))
         slots = self.out_slot[rows[at], dst]  # the links are the receivers now
         by_row = starts_of(at, len(rows))
-        self._push(rows, tick, round_, degree, seq, slots, by_row)
         bases = self.outs.synced[slots]
-        threshold = np.full(len(rows), seq, dtype=np.int64)
+        threshold = np.full(len(rows), whole_key(seq, self.c), dtype=np.int64)
         sends = np.flatnonzero(degree)
         if len(sends):
             threshold[sends] = np.minimum.reduceat(bases, by_row[sends])
-        cell_starts, cells, sigma = carried(rows, self.changed, threshold, self.sigma)
-        self.counts["carried"][self._sel(rows)] += np.diff(cell_starts)
+        self._push(rows, tick, round_, degree, seq, slots, by_row, threshold)
         epochs = self.outs.epoch[slots]
         out = {
-            "stream.cells": Column(cells, cell_starts),
-            "stream.sigma": Column(sigma, cell_starts),
             "stream.to": Column(dst, by_row),
             "stream.to_link": Column(np.column_stack([epochs, bases]), by_row),
         }
-        out |= self._heard_columns(rows, tick)
-        out |= self._baseline_columns(rows, at, dst, slots)
+        out |= self._heard_columns(rows, tick, seq)
         out |= self._handshake_columns(rows, tick)
+        upto = np.full(len(rows), whole_key(seq, self.c), dtype=np.int64)
+        if self.frame_bytes is None:
+            cell_starts, cells, sigma = carried(rows, self.changed, threshold, self.sigma)
+        else:
+            owed = np.bincount(at, weights=self.outs_fresh_any[slots], minlength=len(rows))
+            cell_starts, cells, sigma, upto = carried_within(
+                rows, self.changed, threshold, self.sigma,
+                room(self.frame_bytes, out, owed.astype(np.int64)), upto,
+                (slots, by_row, self.outs.cells["fresh"], self.outs_fresh_any, self.outs.synced),
+            )  # fmt: skip
+            cut = np.flatnonzero(upto != whole_key(seq, self.c))
+            self.cut[self._sel(rows)] += upto != whole_key(seq, self.c)
+            out["stream.upto"] = Column(upto[cut], starts_of(cut, len(rows)))
+        self.counts["carried"][self._sel(rows)] += np.diff(cell_starts)
+        out["stream.cells"] = Column(cells, cell_starts)
+        out["stream.sigma"] = Column(sigma, cell_starts)
+        out |= self._baseline_columns(rows, at, dst, slots, upto)
+        size = frame_bytes(out, len(rows))
+        sel = self._sel(rows)
+        self.largest[sel] = np.maximum(self.largest[sel], size)
+        self.bytes_out[sel] += size
+        if self.frame_bytes is not None:  # what cannot be cut may alone be over the budget
+            self.over[sel] += size > self.frame_bytes
         return out
 
     def _relink(self, rows: IntArray, seq: int, receivers: BoolArray) -> None:
@@ -371,7 +413,7 @@ class StreamRows:
         self.out_slot[owner, born] = slots
         pool = self.outs
         pool.row[slots], pool.other[slots] = owner, born
-        pool.epoch[slots], pool.synced[slots] = seq, seq - 1
+        pool.epoch[slots], pool.synced[slots] = seq, whole_key(seq - 1, self.c)
         pool.cells["baseline"][slots] = self.sigma[owner]
         pool.cells["fresh"][slots] = NEVER
         self.outs_fresh_any[slots] = False
@@ -387,6 +429,7 @@ class StreamRows:
         seq: int,
         slots: IntArray,
         by_row: IntArray,
+        acked: IntArray,
     ) -> None:
         """Split the mass of the cells the push rule picks over each row's receivers (their
         links' `slots`, row k's at by_row[k]:by_row[k + 1]): one share of mass / (1 + |D|)
@@ -397,15 +440,20 @@ class StreamRows:
             (self.mass, self.sigma, self.last_pushed, self.changed, self.phase, self.newest_out),
             (slots, by_row, self.outs.epoch, self.outs.cells["fresh"], self.outs_fresh_any),
             (self.counts["pushed"], self.sent),
+            None if self.frame_bytes is None else acked,
         )  # fmt: skip
 
-    def _heard_columns(self, rows: IntArray, tick: int) -> dict[str, Column]:
+    def _heard_columns(self, rows: IntArray, tick: int, seq: int) -> dict[str, Column]:
         """Per sender heard in the last ACK_TICKS ticks (or that a row holds a link from): the
-        newest frame taken, and the link from it (epoch, and the frame up to which the row is
-        synced; -1 for none)."""
+        newest frame taken, and the link from it (epoch, and the key up to which the row is
+        synced; -1 for none). Under a budget a frame says at most `acks_per_frame` of them,
+        a window that turns with the frame's seq over the senders in id order: each is said
+        again in a later frame, and what it says only ever moves on."""
         sel = self._sel(rows)
         inn = self.in_slot[sel]
         who, j = np.nonzero((self.seen_tick[sel] >= tick - ACK_TICKS) | (inn >= 0))
+        if self.frame_bytes is not None and len(who):
+            who, j = self._ack_window(who, j, len(rows), seq)
         slot = inn[who, j]
         has = slot >= 0
         safe = np.maximum(slot, 0)
@@ -419,20 +467,34 @@ class StreamRows:
         at = starts_of(who, len(rows))
         return {"stream.from": Column(j, at), "stream.from_link": Column(link, at)}
 
+    def _ack_window(
+        self, who: IntArray, j: IntArray, groups: int, seq: int
+    ) -> tuple[IntArray, IntArray]:
+        """Of each group's entries (`who` sorted), the `acks_per_frame` from position seq mod
+        its count on, cyclically."""
+        assert self.frame_bytes is not None
+        most = acks_per_frame(self.frame_bytes)
+        at = starts_of(who, groups)
+        count = np.diff(at)[who]
+        pos = np.arange(len(who)) - at[who]
+        keep = (pos - seq) % np.maximum(count, 1) < most
+        return who[keep], j[keep]
+
     def _baseline_columns(
-        self, rows: IntArray, at: IntArray, dst: IntArray, slots: IntArray
+        self, rows: IntArray, at: IntArray, dst: IntArray, slots: IntArray, upto: IntArray
     ) -> dict[str, Column]:
-        """The baselines of the cells a receiver may not hold: first changed on its link
-        after the frame it is synced at (each among the carried cells)."""
+        """The baselines of the carried cells (key up to each row's `upto`) a receiver may
+        not hold: first changed on its link after the key it is synced at."""
         maybe = np.flatnonzero(self.outs_fresh_any[slots])
         if not len(maybe):
             return {}
         s = slots[maybe]
         pool = self.outs
-        sizes, cell, values = fresh_baselines(
-            s, pool.cells["fresh"], pool.synced, pool.cells["baseline"]
-        )
-        self.outs_fresh_any[s] = sizes > 0
+        pending, sizes, cell, values = fresh_baselines(
+            s, rows[at[maybe]], upto[at[maybe]], self.changed, pool.cells["fresh"],
+            pool.synced, pool.cells["baseline"],
+        )  # fmt: skip
+        self.outs_fresh_any[s] = pending > 0
         has = np.flatnonzero(sizes)
         if not len(has):
             return {}
@@ -600,8 +662,13 @@ class StreamRows:
             links=(self.ins.cells["known"], self.ins.cells["rho"]),
             rows=(self.mass, self._total, self.credited),
         )  # fmt: skip
+        upto = whole_key(seq[ok], self.c)
+        if table.has("stream.upto"):  # a cut frame: synced up to its last cell's key
+            cut = table.column("stream.upto")
+            has = cut.counts[f] > 0
+            upto[has] = np.minimum(upto[has], cut.values[cut.starts[f[has]]])
         in_sync = self.ins.synced[slot] >= base[ok]
-        self.ins.synced[slot[in_sync]] = seq[ok][in_sync]
+        self.ins.synced[slot[in_sync]] = np.maximum(self.ins.synced[slot[in_sync]], upto[in_sync])
 
     def _open_in(self, row: IntArray, j: IntArray, epoch: IntArray) -> IntArray:
         """New links j -> row of these epochs: rho unknown everywhere, synced just before."""
@@ -609,7 +676,7 @@ class StreamRows:
         slots = pool.alloc(len(row))
         self.in_slot[row, j] = slots
         pool.row[slots], pool.other[slots] = row, j
-        pool.epoch[slots], pool.synced[slots] = epoch, epoch - 1
+        pool.epoch[slots], pool.synced[slots] = epoch, whole_key(epoch - 1, self.c)
         pool.cells["rho"][slots] = 0.0
         pool.cells["known"][slots] = False
         pool.cells["start"][slots] = 0.0
@@ -762,20 +829,25 @@ class StreamRows:
         """Row `row`'s share of the swarm's books (`agents.stream_books.swarm_mass_error`)."""
         held = self.mass[row].sum(axis=0)
         counts = {k: float(v[row]) for k, v in self.counts.items() if k != "stale"}
-        return counts | {
-            "injected_y": float(self.injected[row, 0]),
-            "injected_z": float(self.injected[row, 1]),
-            "held_y": float(held[0]),
-            "held_z": float(held[1]),
-            "sent_y": float(self.sent[row, 0]),
-            "sent_z": float(self.sent[row, 1]),
-            "credited_y": float(self.credited[row, 0]),
-            "credited_z": float(self.credited[row, 1]),
-            "reclaimed_z": float(self.reclaimed[row, 1]),
-            "restored_y": float(self.restored[row, 0]),
-            "restored_z": float(self.restored[row, 1]),
-            "closing": float(sum(map(len, self.dead[row].closing.values()))),
-        }
+        budget = {"cut": float(self.cut[row]), "over_budget": float(self.over[row])}
+        return (
+            counts
+            | budget
+            | {
+                "injected_y": float(self.injected[row, 0]),
+                "injected_z": float(self.injected[row, 1]),
+                "held_y": float(held[0]),
+                "held_z": float(held[1]),
+                "sent_y": float(self.sent[row, 0]),
+                "sent_z": float(self.sent[row, 1]),
+                "credited_y": float(self.credited[row, 0]),
+                "credited_z": float(self.credited[row, 1]),
+                "reclaimed_z": float(self.reclaimed[row, 1]),
+                "restored_y": float(self.restored[row, 0]),
+                "restored_z": float(self.restored[row, 1]),
+                "closing": float(sum(map(len, self.dead[row].closing.values()))),
+            }
+        )
 
     def link_books(self, row: int) -> dict[str, list[list[float]]]:
         """Both ends' view of every link row `row` is on, as information (z) totals: what it

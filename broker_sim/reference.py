@@ -79,6 +79,10 @@ class ReferenceResult:
     frames_sent: int = 0
     frames_lost: int = 0
     frames_lost_to_channel: int = 0
+    frames_cut: int = 0  # the stream filter's frames cut to `consensus.frame_bytes`
+    frames_over_budget: int = 0  # ... and those over it, by what a frame cannot cut
+    largest_frame_bytes: int = 0  # the stream part of the largest round frame
+    stream_bytes: int = 0  # ... and of all of them
 
 
 class ReferenceSimulation:
@@ -235,7 +239,19 @@ class ReferenceSimulation:
             frames_sent=self.frames_sent,
             frames_lost=self.frames_lost,
             frames_lost_to_channel=self.frames_lost_to_channel,
+            **self._budget_counts(),
         )
+
+    def _budget_counts(self) -> dict[str, int]:
+        s = self.stream
+        if s is None:
+            return {}
+        return {
+            "frames_cut": int(s.cut.sum()),
+            "frames_over_budget": int(s.over.sum()),
+            "largest_frame_bytes": int(s.largest.max(initial=0)),
+            "stream_bytes": int(s.bytes_out.sum()),
+        }
 
 
 def run_reference(

@@ -37,7 +37,7 @@ ROUND_BLOCKS = (
     "stream.from_link", "stream.base_to", "stream.base_sizes", "stream.base_cells",
     "stream.base", "stream.closed_to", "stream.closed_link", "stream.closed_cells",
     "stream.closed_rho", "stream.reclaimed_to", "stream.reclaimed_epoch", "paper.cells",
-    "paper.degree", "paper.state", "ratio.cells", "ratio.state", "user.values",
+    "paper.degree", "paper.state", "ratio.cells", "ratio.state", "user.values", "stream.upto",
 )  # fmt: skip
 BEACON_BLOCKS = ("q", "p", "paper.cells", "paper.variances", "user.values")
 
@@ -103,7 +103,7 @@ def round_failures(
     closed_to, closed_link, closed_cells, closed_rho = at[10], at[11], at[12], at[13]
     reclaimed_to, reclaimed_epoch = at[14], at[15]
     paper_cells, paper_degree, paper_state = at[16], at[17], at[18]
-    ratio_cells, ratio_state, user_values = at[19], at[20], at[21]
+    ratio_cells, ratio_state, user_values, upto = at[19], at[20], at[21], at[22]
     f = len(sender)
     fail = np.zeros(f, dtype=np.bool_)
     for g in range(f):
@@ -113,6 +113,9 @@ def round_failures(
         _finite(buf, byte_at, rows_at, j, width, fail)
     _same_counts(rows_at, cells, sigma, fail)
     fail |= bad_ids(_ints(buf, byte_at, cells), rows_at[cells], c, strict=True)
+    for g in range(f):  # a cut frame's last key: at most one, >= 0
+        fail[g] |= rows_at[upto, g + 1] - rows_at[upto, g] > 1
+    fail |= bad_floor(_longs(buf, byte_at, upto), rows_at[upto], 0)
     _same_counts(rows_at, to, to_link, fail)
     fail |= bad_ids(_ints(buf, byte_at, to), rows_at[to], n, strict=True)
     links = _longs(buf, byte_at, to_link)

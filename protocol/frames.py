@@ -306,6 +306,7 @@ class RoundFrame(WireMessage):
             (16, "user.arrays", "<i4", 4),  # (name bytes, columns, rows, kind)
             (17, "user.names", "|u1", 1),
             (18, "user.ints", "<i8", 1),
+            (19, "stream.upto", "<i8", 1),  # a cut frame's last key (DESIGN.md §3.7)
             (20, "paper.cells", "<i4", 1),
             (21, "ratio.cells", "<i4", 1),
             (40, "stream.sigma", "<f8", 2),
@@ -316,12 +317,19 @@ class RoundFrame(WireMessage):
             (60, "ratio.state", "<f8", 2),
             (70, "user.values", "<f8", 1),
         ],
-        version=3,  # 2: the user filters' section; 3: its free arrays (protocol.user_arrays)
+        # 2: the user filters' section; 3: its free arrays (protocol.user_arrays); 4: stream.upto
+        version=4,
     )
 
     @property
     def sender(self) -> int:
         return self.ident
+
+    def _upto(self) -> None:
+        """A cut frame's last key (DESIGN.md §3.7): at most one, >= 0."""
+        upto = self.blocks.get("stream.upto")
+        if upto is not None and (len(upto) > 1 or (upto < 0).any()):
+            raise Rejected("invalid", "stream.upto: at most one key, >= 0")
 
     def _check(self, ctx: Context) -> None:
         ids_in("sender", self.ident, ctx.n_sensors)
@@ -337,6 +345,7 @@ class RoundFrame(WireMessage):
             links = self.get("stream.to_link").tolist()
             if any(epoch < 0 or base < -1 for epoch, base in links):
                 raise Rejected("invalid", "stream.to_link: epochs >= 0, bases >= -1")
+        self._upto()
         if "stream.from" in blocks or "stream.from_link" in blocks:
             self._rows("stream.from", "stream.from_link")
             self._ids("stream.from", ctx)

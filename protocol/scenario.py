@@ -251,6 +251,15 @@ class ConsensusSpec(_Model):
         description="streaming filter: rounds between two pushes of a cell however little "
         "it moved (staggered over cells and sensors), so held mass keeps mixing",
     )
+    frame_bytes: Annotated[int, Field(ge=256, le=16 * 1024 * 1024)] | None = Field(
+        5300,
+        description="streaming filter: the largest round frame in bytes (its header and "
+        "every stream block: cells, baselines, links and acknowledgements); a sender carries "
+        "its oldest changes first, as many as fit, and the rest stay in its running sums for "
+        "a later frame (DESIGN.md §3.7). The default is the smallest budget whose paper "
+        "mission maps within 1.001x of whole frames (`coopsense bench budget`). "
+        "'unbounded' (or None): every frame whole",
+    )
     quiet_ticks: Annotated[int, Field(ge=0)] = Field(
         0, description="last ticks of the mission with sensing off, so the consensus settles"
     )
@@ -277,6 +286,11 @@ class ConsensusSpec(_Model):
         if not value:
             raise ValueError("name at least one map: stream, ratio, design1, design2 or all")
         return tuple(f for f in FILTERS if f in value)
+
+    @field_validator("frame_bytes", mode="before")
+    @classmethod
+    def _unbounded(cls, value: object) -> object:
+        return None if value == "unbounded" else value
 
     @field_validator("user_filters")
     @classmethod

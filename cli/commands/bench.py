@@ -5,11 +5,13 @@ from __future__ import annotations
 import importlib.util
 import json
 from collections.abc import Callable
+from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import typer
 from rich.console import Console
 
+from coopsense.cli.bench.budget import bench_budget
 from coopsense.cli.bench.bus import bench_bus
 from coopsense.cli.bench.channel import bench_channel
 from coopsense.cli.bench.codec import bench_codec
@@ -38,6 +40,7 @@ Which = Literal[
     "codec",
     "traffic",
     "channel",
+    "budget",
     "bus",
     "realtime",
     "view",
@@ -76,6 +79,7 @@ Rounds = Annotated[
     typer.Option("--rounds", min=1, help="Record, filters and view: runs each way (alternated)."),
 ]
 Seeds = Annotated[int, typer.Option("--seeds", min=1, help="Sweep: paper missions, one a seed.")]
+Out = Annotated[Path, typer.Option("--out", help="Budget: the folder of its figure.")]
 Short = Annotated[
     bool, typer.Option("--short", help="Flock: the missions' first passes only, not whole.")
 ]
@@ -91,6 +95,7 @@ def bench(
     seeds: Seeds = 20,
     as_json: AsJson = False,
     rounds: Rounds = 2,
+    out: Out = Path("out/bench"),
 ) -> None:
     """Measure the reference simulation, the emulators, the per-frame codec, the bus."""
     chosen = _parse_sizes(sizes)
@@ -113,6 +118,7 @@ def bench(
         "codec": bench_codec,
         "traffic": bench_traffic,
         "channel": bench_channel,
+        "budget": lambda: bench_budget(out=out),
         "bus": bench_bus,
         "realtime": lambda: bench_realtime(chosen, min(ticks, 60), procs, hog=hog),
         "view": lambda: bench_view(view_sizes, min(ticks, 60), procs, rounds),
@@ -190,6 +196,13 @@ def _show_channel(rows: list[dict[str, Any]], show: Show) -> None:
     show("The channel: maps' RMSE over the centre's, by what a receiver's air carries", rows)
 
 
+def _show_budget(budget: dict[str, Any], show: Show) -> None:
+    show("The frame budget: maps' RMSE over the centre's, on an unlimited channel",
+         budget["by_budget"])  # fmt: skip
+    show("The paper mission: by the channel's capacity and the budget", budget["by_capacity"])
+    show("The budget", [{"default_budget": budget["default_budget"], "figure": budget["figure"]}])
+
+
 def _show_bus(rows: list[dict[str, Any]], show: Show) -> None:
     show("Bus into asyncio vs raw zenoh-python", rows)
 
@@ -224,6 +237,7 @@ _SHOWN: dict[str, Callable[[Any, Show], None]] = {
     "codec": _show_codec,
     "traffic": _show_traffic,
     "channel": _show_channel,
+    "budget": _show_budget,
     "bus": _show_bus,
     "realtime": _show_realtime,
     "view": _show_view,

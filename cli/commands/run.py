@@ -89,6 +89,16 @@ ChannelCapacity = Annotated[
         show_default=False,
     ),
 ]
+FrameBytes = Annotated[
+    str | None,
+    typer.Option(
+        "--frame-bytes",
+        help="The streaming filter's largest round frame in bytes, 256 or more, or "
+        "'unbounded': each frame carries its oldest changes first, as many as fit "
+        "(docs/DESIGN.md §3.7; the scenario's consensus.frame_bytes, 5300, when not given).",
+        show_default=False,
+    ),
+]
 Procs = Annotated[
     int | None,
     typer.Option(
@@ -138,6 +148,7 @@ def run(
     latency_ms: LatencyMs = None,
     jitter_ms: JitterMs = None,
     channel_capacity: ChannelCapacity = None,
+    frame_bytes: FrameBytes = None,
     procs: Procs = None,
     out: Out = DEFAULT_OUT,
     as_json: AsJson = False,
@@ -165,6 +176,7 @@ def run(
             ("--latency-ms", "radio.latency_ms", latency_ms),
             ("--jitter-ms", "radio.jitter_ms", jitter_ms),
             ("--channel-capacity", "radio.channel.capacity", channel_capacity),
+            ("--frame-bytes", "consensus.frame_bytes", frame_bytes),
         ],
         filters=user_filter,
     )

@@ -166,7 +166,19 @@ class EmulatorResult:
         ticks = max(1, self.ticks)
         return {
             "bytes_per_tick": total / ticks,
+            "sensor_bytes_per_tick": sensors / ticks,  # frames, beacons, controls
+            "radio_bytes_per_tick": self.radio.published_bytes / ticks,  # its deliveries
+            "world_bytes_per_tick": self.world_bytes / ticks,
             "frames_per_tick": self.counted("frames-out") / ticks,
+        }
+
+    def budget(self) -> dict[str, Any]:
+        """The stream filter's frame budget and the frames it shaped (`consensus.frame_bytes`,
+        DESIGN.md §3.7): cut to it, and over it by what a frame cannot cut."""
+        return {
+            "frame_bytes": self.scenario.consensus.frame_bytes,
+            "frames_cut": int(sum(b.get("cut", 0.0) for b in self.sensor_books)),
+            "frames_over_budget": int(sum(b.get("over_budget", 0.0) for b in self.sensor_books)),
         }
 
 

@@ -80,6 +80,7 @@ def report_of(result: EmulatorResult, out: Path) -> dict[str, Any]:
             "faults": [_logged(f) for f in result.faults],
             "realtime": result.realtime(),
             "traffic": result.traffic(),
+            "frame_budget": result.budget(),
             "processes": {"sensor_processes": result.procs, "restarts": result.restarts},
             "wall_seconds": result.wall_seconds,
             "ticks_per_second": result.ticks_per_second,

@@ -125,20 +125,28 @@ def test_nodes_in_lockstep_equal_the_reference_bit_for_bit(
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("loss", [{"model": "none"}, {"model": "bernoulli", "p": 0.3}])
+@pytest.mark.parametrize(
+    ("loss", "frame_bytes"),
+    [({"model": "none"}, None), ({"model": "bernoulli", "p": 0.3}, None),
+     ({"model": "none"}, 900), ({"model": "bernoulli", "p": 0.3}, 900)],
+)  # fmt: skip
 def test_nodes_in_lockstep_with_a_bounded_channel_equal_the_reference_bit_for_bit(
-    loss: dict[str, object],
+    loss: dict[str, object], frame_bytes: int | None
 ) -> None:
     """A channel of 150 kB/s (2.5 kB a phase; 9 sensors' frames of a few kB each) loses
     frames by their sizes: the reference, which sizes its frames by the same writer, loses
-    the same ones."""
+    the same ones; with a frame budget, the hosts cut the frames the reference cuts."""
     channel = {"capacity": 150_000.0}
     sc = small(
-        radio={"loss": loss, "channel": channel}, consensus={"quiet_ticks": 10, "maps": "all"}
+        radio={"loss": loss, "channel": channel},
+        consensus={"quiet_ticks": 10, "maps": "all", "frame_bytes": frame_bytes},
     )
     swarm, world, radio = run_lockstep_inprocess(sc, sc.ticks or 0, hosts=3)
     ref = run_reference(sc, with_loss=True, metrics_every=0)
     assert int(radio.channel.sum()) == ref.frames_lost_to_channel > 0
+    cut = sum(int(nodes.rows.stream.cut.sum()) for nodes in swarm if nodes.rows.stream)
+    assert cut == ref.frames_cut
+    assert (cut > 0) == (frame_bytes is not None)
     assert int(radio.dropped.sum()) == ref.frames_lost
     assert int(radio.delivered.sum()) > 0
     assert np.array_equal(np.array(world.trajectory), ref.trajectory)

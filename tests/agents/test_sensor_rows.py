@@ -45,6 +45,8 @@ def scenario(tolerance: float, maps: object = "all") -> Scenario:
                 "push_tolerance": tolerance,
                 "push_refresh": 5,
                 "link_hold_ticks": 2,
+                # the oracle's frames are whole (a budget's cut frames: test_stream_budget.py)
+                "frame_bytes": None,
             },
         }
     )

@@ -24,9 +24,13 @@ ROW = np.zeros(1, dtype=np.int64)
 class One:
     """One sensor's filter: a batch of one row, seen as a sensor."""
 
-    def __init__(self, n: int, cells: int, me: int, tolerance: float = 0.0) -> None:
+    def __init__(
+        self, n: int, cells: int, me: int, tolerance: float = 0.0, frame_bytes: int | None = None
+    ) -> None:
         self.me, self.n_cells = me, cells
-        self.rows = StreamRows(n, cells, np.array([me]), tolerance=tolerance, refresh=10**6)
+        self.rows = StreamRows(
+            n, cells, np.array([me]), tolerance=tolerance, refresh=10**6, frame_bytes=frame_bytes
+        )
 
     @property
     def mass(self) -> np.ndarray:
@@ -167,8 +171,9 @@ def test_frames_carry_only_the_cells_changed_since_their_receivers_hold_them() -
     sensors[0].inject(np.array([4]), np.array([2.0]), np.array([0.5]))
     news = exchange(sensors, 0, 5, links)
     assert news[0].get("stream.cells").tolist() == [0, 4]
-    # b's next frame says it holds a's sums up to that frame: a carries nothing stale
-    assert news[1].get("stream.from_link").tolist() == [[4 + 0 * 1024, 1, 4]]
+    # b's next frame says it holds a's sums up to that frame: a carries nothing stale. The
+    # sync key of a whole frame of seq s is s * (C + 1) + C (DESIGN.md §3.7): 4 * 7 + 6
+    assert news[1].get("stream.from_link").tolist() == [[4 + 0 * 1024, 1, 4 * 7 + 6]]
 
 
 def test_a_receiver_that_lost_frames_gets_everything_changed_since_it_last_held_all() -> None:

@@ -210,6 +210,7 @@ def round_frame(g: Gen) -> Sample:
         "stream.closed_cells": closed_cells,
         "stream.reclaimed_to": g.repeated_ids(r := g.rows()),
         "stream.reclaimed_epoch": g.at_least(0, r),
+        "stream.upto": g.at_least(0, 1),
         "paper.cells": g.cells(paper),
         "ratio.cells": g.cells(ratio),
         "stream.sigma": g.floats(m, 2),

@@ -98,6 +98,7 @@ DOC: dict[type[WireMessage], tuple[int, list[tuple[int, str, str, int]]]] = {
             (16, "user.arrays", "i4", 4),
             (17, "user.names", "u1", 1),
             (18, "user.ints", "i8", 1),
+            (19, "stream.upto", "i8", 1),
             (20, "paper.cells", "i4", 1),
             (21, "ratio.cells", "i4", 1),
             (40, "stream.sigma", "f8", 2),
@@ -125,7 +126,7 @@ DOC: dict[type[WireMessage], tuple[int, list[tuple[int, str, str, int]]]] = {
 ITEM = {"i4": 4, "i8": 8, "f8": 8, "u1": 1}
 # each kind's schema version, as WIRE.md's header table says: 3 for a beacon and a round frame
 # (user.*, with its free arrays)
-VERSION = {TickMsg: 1, ControlMsg: 1, Beacon: 3, RoundFrame: 3, Batch: 1, Delivery: 1}
+VERSION = {TickMsg: 1, ControlMsg: 1, Beacon: 3, RoundFrame: 4, Batch: 1, Delivery: 1}
 HEAD = "<2sBBBBHIIIHH"  # magic, format, kind, schema, flags, k, id, inc, tick, round, degree
 FIELDS = ("magic", "format", "kind", "schema", "flags", "k", "id", "inc", "tick", "round", "degree")
 
@@ -597,6 +598,14 @@ def frame_payload(kind: str) -> list[Case]:
             block("stream.from_link", drop),
             "invalid",
             "stream.from, stream.from_link",
+        ),
+        at_least(kind, "stream.upto", 0, 0),
+        Case(
+            "stream.upto:two-keys",
+            kind,
+            block("stream.upto", lambda a, _s: np.concatenate([a, a])),
+            "invalid",
+            "stream.upto",
         ),
         *sorted_ids(kind, "stream.base_to", "sensors", "stream.base_to, stream.base_sizes"),
         Case(

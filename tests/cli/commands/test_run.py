@@ -63,6 +63,8 @@ def test_run_writes_its_summary_figures_and_maps(tmp_path: Path) -> None:
             "all",
             "--channel-capacity",
             "200000",  # 3.3 kB a phase: less than a receiver hears of frames of a few kB
+            "--frame-bytes",
+            "700",  # less than a frame of 6 sensors' maps at their start
         ],
     )
     assert result.exit_code == 0, result.output
@@ -84,6 +86,11 @@ def test_run_writes_its_summary_figures_and_maps(tmp_path: Path) -> None:
     assert saved["radio"]["frames_delivered"] > 0
     assert saved["radio"]["frames_dropped"] > 0
     assert saved["radio"]["frames_lost_to_channel"] > 0
+    assert saved["frame_budget"]["frame_bytes"] == 700
+    assert saved["frame_budget"]["frames_cut"] > 0
+    traffic = saved["traffic"]
+    parts = ("sensor_bytes_per_tick", "radio_bytes_per_tick", "world_bytes_per_tick")
+    assert sum(traffic[k] for k in parts) == pytest.approx(traffic["bytes_per_tick"])
     assert saved["ticks_per_second"] > 0
     assert 0 < saved["swarm"]["coverage"] <= 1
     # the figures, each a PNG (what they draw is read back in tests/cli/reports/test_figures.py)
@@ -123,6 +130,7 @@ def test_no_animation_writes_no_gif(tmp_path: Path) -> None:
         (["--loss", "1.5"], "--loss 1.5: Input should be less than or equal to 1"),
         (["--channel-capacity", "-5"], "--channel-capacity -5.0: Input should be greater than 0"),
         (["--channel-capacity", "inf"], "--channel-capacity inf: Input should be a finite number"),
+        (["--frame-bytes", "100"], "--frame-bytes 100: Input should be greater than or equal to"),
         (["--swarm", "a/b"], "swarm name"),
         (["--scenario", "/nonexistent.toml"], "cannot read"),
         (["--filter", "nocolon"], "--filter 'nocolon': neither path.py:ClassName nor"),

@@ -18,11 +18,12 @@ def small(
     loss: dict[str, object] | None = None,
     tolerance: float | None = None,
     capacity: float | None = None,
+    frame_bytes: int | None = None,
 ) -> Scenario:
     """40 ticks of mission and 20 quiet ones, every map running; `tolerance` 0 makes the
     streaming filter plain running-sums consensus, which the quiet ticks settle to 1e-9;
-    `capacity` bounds the channel (bytes per second)."""
-    consensus: dict[str, object] = {"quiet_ticks": 20, "maps": "all"}
+    `capacity` bounds the channel (bytes per second), `frame_bytes` the stream's frames."""
+    consensus: dict[str, object] = {"quiet_ticks": 20, "maps": "all", "frame_bytes": frame_bytes}
     if tolerance is not None:
         consensus["push_tolerance"] = tolerance
     return Scenario.model_validate(
@@ -111,11 +112,12 @@ def test_lockstep_equals_the_reference_under_a_loss_pattern() -> None:
 
 
 @pytest.mark.slow
-def test_lockstep_equals_the_reference_through_a_bounded_channel_and_loss() -> None:
-    sc = small({"model": "bernoulli", "p": 0.2}, capacity=150_000.0)
+def test_lockstep_equals_the_reference_through_a_bounded_channel_a_budget_and_loss() -> None:
+    sc = small({"model": "bernoulli", "p": 0.2}, capacity=150_000.0, frame_bytes=900)
     result = emulate(sc, 2)
     ref = run_reference(sc, with_loss=True, metrics_every=0)
     assert int(result.radio.channel.sum()) == ref.frames_lost_to_channel > 0
+    assert sum(b.get("cut", 0.0) for b in result.sensor_books) == ref.frames_cut > 0
     assert int(result.radio.dropped.sum()) == ref.frames_lost > 0
     assert_equals_reference(result, sc)
 
