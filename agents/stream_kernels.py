@@ -144,6 +144,44 @@ def take_baselines(
 
 
 @njit(cache=True, nogil=True)
+def _spread(mass: FloatArray) -> float:  # pragma: no cover - compiled
+    """max - min of a row's estimates y / z where it holds information (0 where none)."""
+    lo, hi = np.inf, -np.inf
+    for k in range(mass.shape[0]):
+        z = mass[k, 1]
+        if z > 0:
+            e = mass[k, 0] / z
+            lo, hi = min(lo, e), max(hi, e)
+    spread = hi - lo
+    return spread if np.isfinite(spread) else 0.0
+
+
+@njit(cache=True, nogil=True)
+def _held(
+    cell: int,
+    changed: IntArray,
+    carried_upto: int,
+    pending: bool,
+    links: IntArray,
+    fresh: IntArray,
+    fresh_any: BoolArray,
+    synced: IntArray,
+) -> bool:  # pragma: no cover - compiled; DESIGN.md §3.7
+    """Under a budget, whether `cell` waits: its last push not carried yet, or its baseline
+    owed to the receiver of one of `links` (`changed`: the row's)."""
+    c = len(changed)
+    ch = changed[cell]
+    if ch >= 0 and ch * (c + 1) + cell > carried_upto:
+        return True
+    if pending:
+        for s in links:
+            f = fresh[s, cell]
+            if fresh_any[s] and f >= 0 and f * (c + 1) + cell > synced[s]:
+                return True
+    return False
+
+
+@njit(cache=True, nogil=True)
 def _push(
     rows: IntArray,
     degree: IntArray,
@@ -161,8 +199,9 @@ def _push(
     slot_epoch: IntArray,
     fresh: IntArray,
     fresh_any: BoolArray,
+    synced: IntArray,
     budgeted: bool,
-    acked: IntArray,
+    carried_upto: IntArray,
     pushed: IntArray,
     sent: FloatArray,
 ) -> None:  # pragma: no cover - compiled; the oracle holds it to DESIGN.md §3.7
@@ -172,25 +211,18 @@ def _push(
         if d == 0:
             continue  # no receivers: it keeps everything
         row = rows[g]
-        threshold = 0.0
-        if tolerance != 0.0:
-            lo, hi = np.inf, -np.inf
-            for k in range(c):
-                z = mass[row, k, 1]
-                if z > 0:
-                    e = mass[row, k, 0] / z
-                    lo, hi = min(lo, e), max(hi, e)
-            spread = hi - lo
-            threshold = tolerance * (spread if np.isfinite(spread) else 0.0)
+        threshold = tolerance * _spread(mass[row]) if tolerance != 0.0 else 0.0
+        links_of = slots[by_row[g] : by_row[g + 1]]
+        pending = budgeted and bool(fresh_any[links_of].any())  # a link may lack a baseline
         divisor = 1.0 + d
         count, sy, sz = 0, 0.0, 0.0
         for k in range(c):
             z = mass[row, k, 1]
             if not z > 0:
                 continue
-            ch = changed[row, k]
-            if budgeted and ch >= 0 and ch * (c + 1) + k > acked[g]:
-                continue  # a receiver has not said it took the last push: wait for it
+            if budgeted and _held(k, changed[row], carried_upto[row], pending, links_of, fresh,
+                                  fresh_any, synced):  # fmt: skip
+                continue
             y = mass[row, k, 0]
             est = y / z
             if tolerance != 0.0:
@@ -225,9 +257,9 @@ def push(
     tolerance: float,
     seq: int,
     state: tuple[FloatArray, FloatArray, FloatArray, IntArray, NDArray[np.int32], IntArray],
-    links: tuple[IntArray, IntArray, IntArray, IntArray, BoolArray],
+    links: tuple[IntArray, IntArray, IntArray, IntArray, BoolArray, IntArray],
     books: tuple[IntArray, FloatArray],
-    acked: IntArray | None = None,
+    carried_upto: IntArray | None = None,
 ) -> None:
     """The push rule (DESIGN.md §3.7) and the split, for every row of `rows` with receivers
     (`degree[k]` of them): where it holds mass (z > 0), a cell whose estimate y/z moved by
@@ -237,22 +269,24 @@ def push(
     to sigma. With tolerance 0 every cell with mass is pushed. A cell first changed since a
     link's birth is marked fresh on that link (its receiver will need the baseline).
 
-    `acked` (per row of `rows`, given when frames are cut to a budget): the least key its
-    receivers said they are synced at. A cell whose last push is above it is not pushed
-    again until every receiver has said it took that push (DESIGN.md §3.7): so a cut frame's
-    backlog does not pile mass up in flight, and a cell does not move (to a later key) while
-    a frame may still pass its old key without it.
+    `carried_upto` (per row, given when frames are cut to a budget): the key up to which the
+    row's last frame carried its changes. Under a budget a cell is held (not pushed) while
+    its last push is above it, or while a receiver may lack its baseline (its fresh key above
+    the receiver's synced key): so a cut frame's backlog does not pile mass up in flight, and
+    a cell a receiver does not hold yet does not move to a later key, where a cut frame could
+    pass its old one without it (DESIGN.md §3.7).
 
     `state`: (mass, sigma, last_pushed, changed, phase, newest out-link epoch), per row;
     `links`: (slots of the rows' links, row k's at by_row[k]:by_row[k + 1], their epochs,
-    fresh, fresh_any); `books`: (pushed, sent), per row."""
+    fresh, fresh_any, synced keys); `books`: (pushed, sent), per row."""
     mass, sigma, last_pushed, changed, phase, newest = state
-    slots, by_row, slot_epoch, fresh, fresh_any = links
+    slots, by_row, slot_epoch, fresh, fresh_any, synced = links
     pushed, sent = books
     _push(
         rows, degree, (-counter) % refresh, tolerance, seq, mass, sigma, last_pushed, changed,
-        phase, newest, slots, by_row, slot_epoch, fresh, fresh_any,
-        acked is not None, _NO_ROWS if acked is None else acked, pushed, sent,
+        phase, newest, slots, by_row, slot_epoch, fresh, fresh_any, synced,
+        carried_upto is not None, _NO_ROWS if carried_upto is None else carried_upto, pushed,
+        sent,
     )  # fmt: skip
 
 

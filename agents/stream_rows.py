@@ -77,6 +77,7 @@ BoolArray = NDArray[np.bool_]
 Items = NDArray[np.complex128]  # (y, z) pairs as 16-byte items: a container, never arithmetic
 
 NEVER = -(2**62)  # a sequence number before every frame
+CARRIED_ALL = 2**62  # a key after every cell's: no change waits for a frame
 ACK_TICKS = 5  # ticks a sensor keeps saying what it took from a sender, or that it took back
 _NONE = np.zeros(0, dtype=np.int64)
 # the close handshake's blocks (`stream.<name>`): dead in-links' reports, and acknowledgements
@@ -249,6 +250,8 @@ class StreamRows:
         self.cut = np.zeros(r, dtype=np.int64)  # frames cut to the budget
         self.over = np.zeros(r, dtype=np.int64)  # frames over it, by what cannot be cut
         self.largest = np.zeros(r, dtype=np.int64)  # bytes of the largest frame (stream part)
+        # the key up to which a row's last frame carried its changes (DESIGN.md §3.7)
+        self.carried_upto = np.full(r, CARRIED_ALL, dtype=np.int64)
         self.bytes_out = np.zeros(r, dtype=np.int64)  # ... and of all of them
 
         self._total = np.zeros((r, n_cells, 2))  # each round's credit sums, 0 between rounds
@@ -301,6 +304,7 @@ class StreamRows:
         self.cut[row] = 0
         self.over[row] = 0
         self.largest[row] = 0
+        self.carried_upto[row] = CARRIED_ALL
         self.bytes_out[row] = 0
 
     def start(self, row: int, tick: int) -> None:
@@ -348,7 +352,7 @@ class StreamRows:
         sends = np.flatnonzero(degree)
         if len(sends):
             threshold[sends] = np.minimum.reduceat(bases, by_row[sends])
-        self._push(rows, tick, round_, degree, seq, slots, by_row, threshold)
+        self._push(rows, tick, round_, degree, seq, slots, by_row)
         epochs = self.outs.epoch[slots]
         out = {
             "stream.to": Column(dst, by_row),
@@ -368,6 +372,7 @@ class StreamRows:
             )  # fmt: skip
             cut = np.flatnonzero(upto != whole_key(seq, self.c))
             self.cut[self._sel(rows)] += upto != whole_key(seq, self.c)
+            self.carried_upto[self._sel(rows)] = upto
             out["stream.upto"] = Column(upto[cut], starts_of(cut, len(rows)))
         self.counts["carried"][self._sel(rows)] += np.diff(cell_starts)
         out["stream.cells"] = Column(cells, cell_starts)
@@ -429,7 +434,6 @@ class StreamRows:
         seq: int,
         slots: IntArray,
         by_row: IntArray,
-        acked: IntArray,
     ) -> None:
         """Split the mass of the cells the push rule picks over each row's receivers (their
         links' `slots`, row k's at by_row[k]:by_row[k + 1]): one share of mass / (1 + |D|)
@@ -438,9 +442,10 @@ class StreamRows:
             rows, degree, round_counter(tick, round_, self.rounds), self.refresh,
             self.tolerance, seq,
             (self.mass, self.sigma, self.last_pushed, self.changed, self.phase, self.newest_out),
-            (slots, by_row, self.outs.epoch, self.outs.cells["fresh"], self.outs_fresh_any),
+            (slots, by_row, self.outs.epoch, self.outs.cells["fresh"], self.outs_fresh_any,
+             self.outs.synced),
             (self.counts["pushed"], self.sent),
-            None if self.frame_bytes is None else acked,
+            None if self.frame_bytes is None else self.carried_upto,
         )  # fmt: skip
 
     def _heard_columns(self, rows: IntArray, tick: int, seq: int) -> dict[str, Column]:

@@ -15,7 +15,9 @@ def mission(
 ) -> ReferenceResult:
     consensus: dict[str, object] = {"quiet_ticks": quiet, "maps": "all"}
     if tolerance is not None:
-        consensus["push_tolerance"] = tolerance
+        # whole frames: under the default budget, pushing every cell every round cuts
+        # nearly every frame, and 40 quiet ticks settle to 1.9e-6, not 1e-9 (DESIGN.md §3.7)
+        consensus |= {"push_tolerance": tolerance, "frame_bytes": None}
     sc = Scenario.model_validate({"consensus": consensus, "radio": {"loss": loss}})
     return run_reference(sc, with_loss=True, metrics_every=25)
 
