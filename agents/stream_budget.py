@@ -45,28 +45,39 @@ def acks_per_frame(budget: int) -> int:
     return max(1, budget // ACK_SHARE // ACK_BYTES)
 
 
+_ROW_BYTES = {b.name: b.row_bytes for b in RoundFrame.LAYOUT.order}
+
+
 def block_bytes(rows: IntArray, name: str) -> IntArray:
     """The bytes block `name` takes in a frame per its rows: nothing when empty, else its
     directory entry and its data padded to 8."""
-    row_bytes = RoundFrame.LAYOUT.by_name[name].row_bytes
-    data = (rows * row_bytes + 7) // 8 * 8
-    return np.where(rows > 0, ENTRY_SIZE + data, 0).astype(np.int64)
+    return _blocks_bytes(rows[None, :], np.array([_ROW_BYTES[name]], dtype=np.int64))
 
 
-def room(budget: int, fixed: dict[str, Column], owed: IntArray) -> IntArray:
+def _blocks_bytes(rows: IntArray, row_bytes: IntArray) -> IntArray:
+    """`block_bytes` of k blocks at once, summed: rows (k, F), row_bytes (k,)."""
+    data = (rows * row_bytes[:, None] + 7) // 8 * 8
+    return np.asarray(np.where(rows > 0, ENTRY_SIZE + data, 0).sum(axis=0), dtype=np.int64)
+
+
+def blocks_bytes(columns: dict[str, Column], frames: int) -> IntArray:
+    """The bytes the blocks `columns` take per frame, header not included."""
+    if not columns:
+        return np.zeros(frames, dtype=np.int64)
+    rows = np.array([col.counts for col in columns.values()], dtype=np.int64)
+    return _blocks_bytes(rows, np.array([_ROW_BYTES[n] for n in columns], dtype=np.int64))
+
+
+def room(budget: int, fixed: IntArray, owed: IntArray) -> IntArray:
     """Per frame: the bytes a budget of `budget` leaves for cells and baselines, after the
-    header, the blocks `fixed` (columns, one group per frame) and the cut's reserve (with
-    `owed[k]` receivers of frame k that may be owed a baseline). Negative: none."""
-    used = np.full(len(owed), HEADER.size + CUT_RESERVE, dtype=np.int64)
+    header, the blocks that cannot be cut (`fixed`, their bytes per frame, `blocks_bytes`)
+    and the cut's reserve (with `owed[k]` receivers of frame k that may be owed a baseline).
+    Negative: none."""
+    used = HEADER.size + CUT_RESERVE + fixed
     used += np.where(owed > 0, BASE_TO_RESERVE + BASE_TO_BYTES * owed, 0)
-    for name, col in fixed.items():
-        used += block_bytes(col.counts.astype(np.int64), name)
     return budget - used
 
 
 def frame_bytes(columns: dict[str, Column], frames: int) -> IntArray:
     """Per frame: the bytes of the header and of the blocks `columns` on the wire."""
-    used = np.full(frames, HEADER.size, dtype=np.int64)
-    for name, col in columns.items():
-        used += block_bytes(col.counts.astype(np.int64), name)
-    return used
+    return HEADER.size + blocks_bytes(columns, frames)

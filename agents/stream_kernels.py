@@ -159,25 +159,22 @@ def _spread(mass: FloatArray) -> float:  # pragma: no cover - compiled
 @njit(cache=True, nogil=True)
 def _held(
     cell: int,
-    changed: IntArray,
+    changed: int,
+    c: int,
     carried_upto: int,
-    pending: bool,
-    links: IntArray,
+    owed: IntArray,
     fresh: IntArray,
-    fresh_any: BoolArray,
     synced: IntArray,
 ) -> bool:  # pragma: no cover - compiled; DESIGN.md §3.7
-    """Under a budget, whether `cell` waits: its last push not carried yet, or its baseline
-    owed to the receiver of one of `links` (`changed`: the row's)."""
-    c = len(changed)
-    ch = changed[cell]
-    if ch >= 0 and ch * (c + 1) + cell > carried_upto:
+    """Under a budget, whether `cell` (last pushed at seq `changed`, of C = c cells) waits:
+    its last push not carried yet, or its baseline owed on one of the links `owed` (those of
+    the row with baselines pending)."""
+    if changed >= 0 and changed * (c + 1) + cell > carried_upto:
         return True
-    if pending:
-        for s in links:
-            f = fresh[s, cell]
-            if fresh_any[s] and f >= 0 and f * (c + 1) + cell > synced[s]:
-                return True
+    for s in owed:
+        f = fresh[s, cell]
+        if f >= 0 and f * (c + 1) + cell > synced[s]:
+            return True
     return False
 
 
@@ -213,15 +210,14 @@ def _push(
         row = rows[g]
         threshold = tolerance * _spread(mass[row]) if tolerance != 0.0 else 0.0
         links_of = slots[by_row[g] : by_row[g + 1]]
-        pending = budgeted and bool(fresh_any[links_of].any())  # a link may lack a baseline
+        owed = links_of[fresh_any[links_of]] if budgeted else links_of[:0]  # baselines due
         divisor = 1.0 + d
         count, sy, sz = 0, 0.0, 0.0
         for k in range(c):
             z = mass[row, k, 1]
             if not z > 0:
                 continue
-            if budgeted and _held(k, changed[row], carried_upto[row], pending, links_of, fresh,
-                                  fresh_any, synced):  # fmt: skip
+            if budgeted and _held(k, changed[row, k], c, carried_upto[row], owed, fresh, synced):
                 continue
             y = mass[row, k, 0]
             est = y / z

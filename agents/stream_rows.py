@@ -58,7 +58,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from coopsense.agents.push import refresh_phase, round_counter
-from coopsense.agents.stream_budget import acks_per_frame, frame_bytes, room
+from coopsense.agents.stream_budget import acks_per_frame, blocks_bytes, frame_bytes, room
 from coopsense.agents.stream_kernels import (
     carried,
     carried_within,
@@ -360,6 +360,7 @@ class StreamRows:
         }
         out |= self._heard_columns(rows, tick, seq)
         out |= self._handshake_columns(rows, tick)
+        fixed = blocks_bytes(out, len(rows))  # what a cut cannot take from
         upto = np.full(len(rows), whole_key(seq, self.c), dtype=np.int64)
         if self.frame_bytes is None:
             cell_starts, cells, sigma = carried(rows, self.changed, threshold, self.sigma)
@@ -367,7 +368,7 @@ class StreamRows:
             owed = np.bincount(at, weights=self.outs_fresh_any[slots], minlength=len(rows))
             cell_starts, cells, sigma, upto = carried_within(
                 rows, self.changed, threshold, self.sigma,
-                room(self.frame_bytes, out, owed.astype(np.int64)), upto,
+                room(self.frame_bytes, fixed, owed.astype(np.int64)), upto,
                 (slots, by_row, self.outs.cells["fresh"], self.outs_fresh_any, self.outs.synced),
             )  # fmt: skip
             cut = np.flatnonzero(upto != whole_key(seq, self.c))
@@ -375,10 +376,14 @@ class StreamRows:
             self.carried_upto[self._sel(rows)] = upto
             out["stream.upto"] = Column(upto[cut], starts_of(cut, len(rows)))
         self.counts["carried"][self._sel(rows)] += np.diff(cell_starts)
-        out["stream.cells"] = Column(cells, cell_starts)
-        out["stream.sigma"] = Column(sigma, cell_starts)
-        out |= self._baseline_columns(rows, at, dst, slots, upto)
-        size = frame_bytes(out, len(rows))
+        cut_part = {
+            "stream.cells": Column(cells, cell_starts),
+            "stream.sigma": Column(sigma, cell_starts),
+        } | self._baseline_columns(rows, at, dst, slots, upto)
+        if "stream.upto" in out:
+            cut_part["stream.upto"] = out.pop("stream.upto")
+        out |= cut_part
+        size = frame_bytes(cut_part, len(rows)) + fixed
         sel = self._sel(rows)
         self.largest[sel] = np.maximum(self.largest[sel], size)
         self.bytes_out[sel] += size

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from coopsense.agents.stream_books import swarm_mass_error
-from coopsense.agents.stream_budget import room
+from coopsense.agents.stream_budget import blocks_bytes, room
 from coopsense.agents.stream_rows import epoch_of
 from coopsense.protocol.frame_table import Column
 from coopsense.protocol.frames import RoundFrame
@@ -159,11 +159,13 @@ def test_the_books_balance_with_cut_frames_loss_and_a_crash_restarted_from_a_che
 def test_room_counts_the_fixed_blocks_and_the_cut_reserve() -> None:
     to = Column(np.arange(3), np.array([0, 3]))
     link = Column(np.zeros((3, 2), dtype=np.int64), np.array([0, 3]))
-    left = room(1000, {"stream.to": to, "stream.to_link": link}, np.array([0]))
-    # header 24, to: 8 + 16 (12 bytes padded), to_link: 8 + 48; the cut blocks' reserve:
-    # cells' and sigma's entries (16) and padding (4), upto's entry and row (16)
-    assert left.tolist() == [1000 - 24 - 24 - 56 - 36]
+    fixed = blocks_bytes({"stream.to": to, "stream.to_link": link}, 1)
+    # to: 8 + 16 (12 bytes padded), to_link: 8 + 48
+    assert fixed.tolist() == [24 + 56]
+    # the header 24; the cut blocks' reserve: cells' and sigma's entries (16) and padding (4),
+    # upto's entry and row (16)
+    assert room(1000, fixed, np.array([0])).tolist() == [1000 - 24 - 80 - 36]
     # baselines owed to 2 receivers: base_to's and base_sizes' entries, padding and rows,
     # base_cells' and base's entries and padding
-    owed = room(1000, {}, np.array([2]))
+    owed = room(1000, np.array([0]), np.array([2]))
     assert owed.tolist() == [1000 - 24 - 36 - 2 * (8 + 4) - 2 * 8 - 2 * 8 - 4]
