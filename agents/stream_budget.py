@@ -11,7 +11,7 @@ the stream filter's and are not counted.
 
 What cannot be cut can alone be over the budget (a sensor with many receivers, or heard from
 many, under a small budget): such a frame carries no cells, goes out as it is, and is counted
-(`StreamRows.over`, `frame_bytes` below measures it).
+(`StreamRows.counts["over_budget"]`; `frame_bytes` below measures it).
 """
 
 from __future__ import annotations
@@ -48,14 +48,9 @@ def acks_per_frame(budget: int) -> int:
 _ROW_BYTES = {b.name: b.row_bytes for b in RoundFrame.LAYOUT.order}
 
 
-def block_bytes(rows: IntArray, name: str) -> IntArray:
-    """The bytes block `name` takes in a frame per its rows: nothing when empty, else its
-    directory entry and its data padded to 8."""
-    return _blocks_bytes(rows[None, :], np.array([_ROW_BYTES[name]], dtype=np.int64))
-
-
 def _blocks_bytes(rows: IntArray, row_bytes: IntArray) -> IntArray:
-    """`block_bytes` of k blocks at once, summed: rows (k, F), row_bytes (k,)."""
+    """The bytes k blocks take per frame, summed: rows (k, F), row_bytes (k,). A block takes
+    nothing where it has no rows, else its directory entry and its data padded to 8."""
     data = (rows * row_bytes[:, None] + 7) // 8 * 8
     return np.asarray(np.where(rows > 0, ENTRY_SIZE + data, 0).sum(axis=0), dtype=np.int64)
 

@@ -144,6 +144,14 @@ def take_baselines(
 
 
 @njit(cache=True, nogil=True)
+def _owes(fresh: IntArray, synced: IntArray, s: int, cell: int, c: int) -> bool:  # pragma: no cover
+    """Whether out-link `s` may still owe its receiver `cell`'s baseline: the cell first
+    changed on it after the key the receiver is synced at (DESIGN.md §3.5, §3.7)."""
+    f = fresh[s, cell]
+    return bool(f >= 0 and f * (c + 1) + cell > synced[s])
+
+
+@njit(cache=True, nogil=True)
 def _spread(mass: FloatArray) -> float:  # pragma: no cover - compiled
     """max - min of a row's estimates y / z where it holds information (0 where none)."""
     lo, hi = np.inf, -np.inf
@@ -171,9 +179,8 @@ def _held(
     the row with baselines pending)."""
     if changed >= 0 and changed * (c + 1) + cell > carried_upto:
         return True
-    for s in owed:
-        f = fresh[s, cell]
-        if f >= 0 and f * (c + 1) + cell > synced[s]:
+    for s in owed:  # noqa: SIM110 - numba compiles a loop, not a generator
+        if _owes(fresh, synced, s, cell, c):
             return True
     return False
 
@@ -307,8 +314,7 @@ def fresh_baselines(
     for k in range(len(slots)):
         s, row = slots[k], owner[k]
         for cell in range(c):
-            f = fresh[s, cell]
-            if f >= 0 and f * (c + 1) + cell > synced[s]:
+            if _owes(fresh, synced, s, cell, c):
                 pending[k] += 1
                 if changed[row, cell] * (c + 1) + cell <= upto[k]:
                     sizes[k] += 1
@@ -323,8 +329,7 @@ def fresh_baselines(
         if sizes[k] == 0:
             continue
         for cell in range(c):
-            f = fresh[s, cell]
-            due = f >= 0 and f * (c + 1) + cell > synced[s]
+            due = _owes(fresh, synced, s, cell, c)
             if due and changed[row, cell] * (c + 1) + cell <= upto[k]:
                 cells[at] = cell
                 values[at, 0], values[at, 1] = baseline[s, cell, 0], baseline[s, cell, 1]
@@ -390,8 +395,7 @@ def _candidates(
         if changed[cell] >= 0 and key > threshold:
             keys[q], cost[q] = key, CELL_BYTES
             for s in slots:
-                f = fresh[s, cell]
-                if fresh_any[s] and f >= 0 and f * (c + 1) + cell > synced[s]:
+                if fresh_any[s] and _owes(fresh, synced, s, cell, c):
                     cost[q] += BASE_BYTES
             q += 1
     return keys, cost

@@ -24,8 +24,8 @@ least synced key among its receivers (a new link: synced just before its birth) 
 each receiver's base. So every whole frame that arrives brings its receiver level with the
 sender on every cell, as a whole map would. Under a budget (`frame_bytes`) a frame carries
 the oldest of those changes that fit (`stream_budget`) and names the key of its last
-(`stream.upto`): its receivers are synced up to there, and a cell is pushed again only once
-every receiver is synced past its last push.
+(`stream.upto`): its receivers are synced up to there, and a cell waits (is not pushed again)
+while its last push is not in a frame yet or a receiver may lack its baseline.
 
 Links come and go (DESIGN.md §3.5). A link j -> i is born when i joins D_j: its epoch is the
 sequence number of its first frame, its baseline j's sigma just before it. j attaches the
@@ -77,6 +77,8 @@ BoolArray = NDArray[np.bool_]
 Items = NDArray[np.complex128]  # (y, z) pairs as 16-byte items: a container, never arithmetic
 
 NEVER = -(2**62)  # a sequence number before every frame
+# per row; cut: frames cut to the budget, over_budget: over it, by what cannot be cut
+COUNTS = ("stale", "links_born", "links_died", "pushed", "carried", "cut", "over_budget")
 CARRIED_ALL = 2**62  # a key after every cell's: no change waits for a frame
 ACK_TICKS = 5  # ticks a sensor keeps saying what it took from a sender, or that it took back
 _NONE = np.zeros(0, dtype=np.int64)
@@ -243,16 +245,11 @@ class StreamRows:
         self.credited = np.zeros((r, 2))  # reclaimed included
         self.reclaimed = np.zeros((r, 2))
         self.restored = np.zeros((r, 2))  # from a checkpoint
-        self.counts = {
-            k: np.zeros(r, dtype=np.int64)
-            for k in ("stale", "links_born", "links_died", "pushed", "carried")
-        }
-        self.cut = np.zeros(r, dtype=np.int64)  # frames cut to the budget
-        self.over = np.zeros(r, dtype=np.int64)  # frames over it, by what cannot be cut
+        self.counts = {k: np.zeros(r, dtype=np.int64) for k in COUNTS}
         self.largest = np.zeros(r, dtype=np.int64)  # bytes of the largest frame (stream part)
+        self.bytes_out = np.zeros(r, dtype=np.int64)  # ... and of all of them
         # the key up to which a row's last frame carried its changes (DESIGN.md §3.7)
         self.carried_upto = np.full(r, CARRIED_ALL, dtype=np.int64)
-        self.bytes_out = np.zeros(r, dtype=np.int64)  # ... and of all of them
 
         self._total = np.zeros((r, n_cells, 2))  # each round's credit sums, 0 between rounds
 
@@ -301,11 +298,9 @@ class StreamRows:
             books[row] = 0.0
         for count in self.counts.values():
             count[row] = 0
-        self.cut[row] = 0
-        self.over[row] = 0
         self.largest[row] = 0
-        self.carried_upto[row] = CARRIED_ALL
         self.bytes_out[row] = 0
+        self.carried_upto[row] = CARRIED_ALL
 
     def start(self, row: int, tick: int) -> None:
         """Row `row`'s sensor heard of its first tick, `tick`: a link into it born before was
@@ -361,35 +356,32 @@ class StreamRows:
         out |= self._heard_columns(rows, tick, seq)
         out |= self._handshake_columns(rows, tick)
         fixed = blocks_bytes(out, len(rows))  # what a cut cannot take from
-        upto = np.full(len(rows), whole_key(seq, self.c), dtype=np.int64)
+        sel = self._sel(rows)
+        whole = np.full(len(rows), whole_key(seq, self.c), dtype=np.int64)
+        upto, cut_part = whole, {}
         if self.frame_bytes is None:
             cell_starts, cells, sigma = carried(rows, self.changed, threshold, self.sigma)
         else:
             owed = np.bincount(at, weights=self.outs_fresh_any[slots], minlength=len(rows))
             cell_starts, cells, sigma, upto = carried_within(
                 rows, self.changed, threshold, self.sigma,
-                room(self.frame_bytes, fixed, owed.astype(np.int64)), upto,
+                room(self.frame_bytes, fixed, owed.astype(np.int64)), whole,
                 (slots, by_row, self.outs.cells["fresh"], self.outs_fresh_any, self.outs.synced),
             )  # fmt: skip
-            cut = np.flatnonzero(upto != whole_key(seq, self.c))
-            self.cut[self._sel(rows)] += upto != whole_key(seq, self.c)
-            self.carried_upto[self._sel(rows)] = upto
-            out["stream.upto"] = Column(upto[cut], starts_of(cut, len(rows)))
-        self.counts["carried"][self._sel(rows)] += np.diff(cell_starts)
-        cut_part = {
-            "stream.cells": Column(cells, cell_starts),
-            "stream.sigma": Column(sigma, cell_starts),
-        } | self._baseline_columns(rows, at, dst, slots, upto)
-        if "stream.upto" in out:
-            cut_part["stream.upto"] = out.pop("stream.upto")
-        out |= cut_part
+            cut = np.flatnonzero(upto != whole)
+            self.counts["cut"][sel] += upto != whole
+            self.carried_upto[sel] = upto
+            cut_part["stream.upto"] = Column(upto[cut], starts_of(cut, len(rows)))
+        self.counts["carried"][sel] += np.diff(cell_starts)
+        cut_part["stream.cells"] = Column(cells, cell_starts)
+        cut_part["stream.sigma"] = Column(sigma, cell_starts)
+        cut_part |= self._baseline_columns(rows, at, dst, slots, upto)
         size = frame_bytes(cut_part, len(rows)) + fixed
-        sel = self._sel(rows)
         self.largest[sel] = np.maximum(self.largest[sel], size)
         self.bytes_out[sel] += size
         if self.frame_bytes is not None:  # what cannot be cut may alone be over the budget
-            self.over[sel] += size > self.frame_bytes
-        return out
+            self.counts["over_budget"][sel] += size > self.frame_bytes
+        return out | cut_part
 
     def _relink(self, rows: IntArray, seq: int, receivers: BoolArray) -> None:
         """Close the links to those no longer in D, open links to those new in it."""
@@ -839,25 +831,20 @@ class StreamRows:
         """Row `row`'s share of the swarm's books (`agents.stream_books.swarm_mass_error`)."""
         held = self.mass[row].sum(axis=0)
         counts = {k: float(v[row]) for k, v in self.counts.items() if k != "stale"}
-        budget = {"cut": float(self.cut[row]), "over_budget": float(self.over[row])}
-        return (
-            counts
-            | budget
-            | {
-                "injected_y": float(self.injected[row, 0]),
-                "injected_z": float(self.injected[row, 1]),
-                "held_y": float(held[0]),
-                "held_z": float(held[1]),
-                "sent_y": float(self.sent[row, 0]),
-                "sent_z": float(self.sent[row, 1]),
-                "credited_y": float(self.credited[row, 0]),
-                "credited_z": float(self.credited[row, 1]),
-                "reclaimed_z": float(self.reclaimed[row, 1]),
-                "restored_y": float(self.restored[row, 0]),
-                "restored_z": float(self.restored[row, 1]),
-                "closing": float(sum(map(len, self.dead[row].closing.values()))),
-            }
-        )
+        return counts | {
+            "injected_y": float(self.injected[row, 0]),
+            "injected_z": float(self.injected[row, 1]),
+            "held_y": float(held[0]),
+            "held_z": float(held[1]),
+            "sent_y": float(self.sent[row, 0]),
+            "sent_z": float(self.sent[row, 1]),
+            "credited_y": float(self.credited[row, 0]),
+            "credited_z": float(self.credited[row, 1]),
+            "reclaimed_z": float(self.reclaimed[row, 1]),
+            "restored_y": float(self.restored[row, 0]),
+            "restored_z": float(self.restored[row, 1]),
+            "closing": float(sum(map(len, self.dead[row].closing.values()))),
+        }
 
     def link_books(self, row: int) -> dict[str, list[list[float]]]:
         """Both ends' view of every link row `row` is on, as information (z) totals: what it

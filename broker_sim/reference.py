@@ -247,8 +247,8 @@ class ReferenceSimulation:
         if s is None:
             return {}
         return {
-            "frames_cut": int(s.cut.sum()),
-            "frames_over_budget": int(s.over.sum()),
+            "frames_cut": int(s.counts["cut"].sum()),
+            "frames_over_budget": int(s.counts["over_budget"].sum()),
             "largest_frame_bytes": int(s.largest.max(initial=0)),
             "stream_bytes": int(s.bytes_out.sum()),
         }

@@ -144,7 +144,7 @@ def test_nodes_in_lockstep_with_a_bounded_channel_equal_the_reference_bit_for_bi
     swarm, world, radio = run_lockstep_inprocess(sc, sc.ticks or 0, hosts=3)
     ref = run_reference(sc, with_loss=True, metrics_every=0)
     assert int(radio.channel.sum()) == ref.frames_lost_to_channel > 0
-    cut = sum(int(nodes.rows.stream.cut.sum()) for nodes in swarm if nodes.rows.stream)
+    cut = sum(int(nodes.rows.stream.counts["cut"].sum()) for nodes in swarm if nodes.rows.stream)
     assert cut == ref.frames_cut
     assert (cut > 0) == (frame_bytes is not None)
     assert int(radio.dropped.sum()) == ref.frames_lost

@@ -62,10 +62,10 @@ def test_a_budgeted_frame_is_never_larger_than_its_budget_on_the_wire(budget: in
         tick, round_ = r // 5, r % 5 + 1
         links = {i: [j for j in range(6) if j != i and rng.random() < 0.6] for i in range(6)}
         lost = {(i, j) for i in range(6) for j in range(6) if rng.random() < 0.2}
-        over = [int(s.rows.over[0]) for s in sensors]
+        over = [int(s.rows.counts["over_budget"][0]) for s in sensors]
         frames = exchange(sensors, tick, round_, links, lost)
         for s, f in zip(sensors, frames.values(), strict=True):
-            said_over = int(s.rows.over[0]) - over[s.me]
+            said_over = int(s.rows.counts["over_budget"][0]) - over[s.me]
             if stream_bytes(f) > budget:  # counted, and over by what cannot be cut and
                 assert said_over == 1  # at most the one cell every frame carries
                 assert len(f.get("stream.cells")) <= 1
