@@ -22,8 +22,8 @@ filter gives the same maps in both, to the last bit in lockstep):
     end_tick(tick)
 
 `estimate()` may be asked at any time. Besides, as they happen: `forget(sender)` when a
-sender's new incarnation is heard (it restarted: what the filter kept of the old one is
-stale), and in real time `skip(tick, ...)` for a tick the sensor fell too far behind to run
+sender is gone (its token went, or its new incarnation is heard: what the filter kept of it
+is stale), and in real time `skip(tick, ...)` for a tick the sensor fell too far behind to run
 and `receive_late(sender, tick, round_, ...)` for a frame of another round than the one under
 way. `state()` is what a checkpoint keeps, given back by `restore` to a sensor started again.
 The harness calls these names on the filter's class (an instance attribute of the same name
@@ -142,7 +142,8 @@ class SensorFilter(ABC):
         sent them."""
 
     def forget(self, sender: int) -> None:  # noqa: B027 - optional hooks
-        """`sender` restarted: its new incarnation was heard, and what it knew is gone."""
+        """`sender` is gone: its token went (it crashed, froze, paused), or its new
+        incarnation was heard; what it knew is gone."""
 
     def state(self) -> Mapping[str, FloatArray]:
         """What a checkpoint keeps of the filter: float64 arrays, by names of letters, digits

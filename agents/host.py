@@ -106,7 +106,6 @@ class SensorHost:
         self.keys = Keys(swarm)
         self.ids = sorted(ids)
         self.name = spec_of(self.ids)
-        self.every = scenario.emulator.checkpoint_every
         self.dir = checkpoint_dir or Path(tempfile.gettempdir()) / f"coopsense-{swarm}-checkpoints"
         self.dir.mkdir(parents=True, exist_ok=True)
         self.ctx = Context(
@@ -193,6 +192,9 @@ class SensorHost:
     def _on_item(self, item: Received, now: float) -> None:
         if item.key == self.keys.fault:
             fault = accept(item.payload, Fault, self.ctx, self.rejects, key=item.key)
+            if fault is not None and fault.kind == "kill":  # gone to all here, from its tick
+                for j in fault.sensors:
+                    self.nodes.killed(j, fault.at_tick)
             mine = [] if fault is None else [i for i in fault.sensors if i in self.incarnation]
             if fault is not None and mine:
                 self._ack(fault, mine)
@@ -483,7 +485,8 @@ class SensorHost:
         """A pause is over: drop what waited in its clock and the tick in hand, and wait for
         the next tick."""
         self.nodes[sensor].counts["dropped-while-paused"] += self.clocks[sensor].clear()
-        self.nodes.resync(sensor)
+        self.incarnation[sensor] += 1
+        self.nodes.resync(sensor, self.incarnation[sensor])
 
     async def run(self) -> None:
         alive = self.keys.alive("host", self.name)
@@ -594,6 +597,7 @@ class SensorHost:
         mine = [i for i in fault.sensors if i in self.incarnation]
         for i in mine:
             if fault.kind == "kill" and i in self.running:
+                self._write_checkpoint(i)  # its last, taken at a tick's end, not lost with it
                 running = self.running.pop(i)
                 running.actor.stop()  # its task ends by itself, its token with it
                 self.killed.append(running.task)
@@ -619,11 +623,16 @@ class SensorHost:
         return self.dir / f"sensor-{i}.npz"
 
     def _checkpoint_due(self) -> None:
+        """Write each sensor's newest checkpoint (`SensorNodes`: taken as it completed a tick
+        every `checkpoint_every`) not written yet."""
         for i in self.running:
-            done = self.nodes[i].completed_tick
-            if done >= 0 and done // self.every > self.saved_tick[i] // self.every:
-                self._save(i, self.nodes.checkpoint(i))
-                self.saved_tick[i] = done
+            self._write_checkpoint(i)
+
+    def _write_checkpoint(self, i: int) -> None:
+        taken = self.nodes[i].checkpointed
+        if taken is not None and taken[0] > self.saved_tick[i]:
+            self._save(i, taken[1])
+            self.saved_tick[i] = taken[0]
 
     def _save(self, i: int, data: bytes) -> None:
         path = self._path(i)

@@ -14,8 +14,8 @@ by the link rule from the beacons heard (LINKS); its frame's records that are no
 (receivers with their links' epochs and bases, what it took from whom, baselines, the close
 handshake) as free-form arrays (LISTS, named as the built-in's blocks `stream.<name>`);
 `start` (its first tick: links into it born before were a previous incarnation's), `forget`
-(a neighbour's new incarnation), `skip` and `receive_late` (real time), and its mass in a
-checkpoint (`state`, `restore`).
+(a neighbour gone or of a new incarnation: undone), `skip` and `receive_late` (real time), and
+its own readings in a checkpoint (`state`, `restore`).
 """
 
 from __future__ import annotations
@@ -99,16 +99,16 @@ class StreamFilter(SensorFilter):
             self.stream.receive(table, np.zeros(len(frames), dtype=np.int64), k, tick)
 
     def forget(self, sender: int) -> None:
-        self.stream.forget(0, sender)
+        self.stream.undo(0, sender)
 
     def state(self) -> Mapping[str, FloatArray]:
-        return {"mass": self.stream.mass[0]}
+        return {"own": self.stream.own[0]}
 
     def restore(self, state: Mapping[str, FloatArray]) -> None:
-        mass = state["mass"]
-        if mass.shape != (self.n_cells, 2) or not np.isfinite(mass).all() or (mass[:, 1] < 0).any():
-            raise ValueError("a checkpoint's mass that does not fit this sensor")
-        self.stream.restore(0, mass)
+        own = state["own"]
+        if own.shape != (self.n_cells, 2) or not np.isfinite(own).all() or (own[:, 1] < 0).any():
+            raise ValueError("a checkpoint's own readings that do not fit this sensor")
+        self.stream.restore(0, own)
 
     def estimate(self) -> tuple[FloatArray, FloatArray]:
         est, conf = self.stream.estimate(_ROW)

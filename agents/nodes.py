@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from coopsense.agents.sensor_rows import Readings, SensorRows
+from coopsense.agents.sensor_rows import FUSION_PARTS, Readings, Saved, SensorRows
 from coopsense.protocol.frame_table import Column, FrameRef, FrameTable, gathered
 from coopsense.protocol.frames import Beacon, ControlMsg, RoundFrame, TickMsg, WireMessage
 from coopsense.protocol.messages import MapReply, f64
@@ -44,8 +44,7 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 Bundle = tuple[int, int, int, list[FrameRef]]  # (sensor, tick, round, the frames it heard)
 
-_FUSION_PARTS = ("weighted_num", "weighted_den", "normal_sum", "normal_count")
-_STREAM_MASS = "stream.mass"  # a checkpoint's streaming mass, (cells, 2)
+_STREAM_OWN = "stream.own"  # a checkpoint's streaming own readings, (cells, 2)
 _USER = "user."  # a checkpoint's user filter state: user.<map name>.<its name>
 
 
@@ -70,6 +69,11 @@ class SensorState:
     heard_tick: int = -1  # the newest tick heard of (run, queued or skipped)
     pending: dict[int, TickMsg] = field(default_factory=dict)
     started: bool = False  # whether this incarnation heard of its first tick
+    gone: set[int] = field(default_factory=set)  # sensors to undo as its next tick begins
+    killed: dict[int, int] = field(default_factory=dict)  # sensor -> the tick it is out from
+    quiet: set[int] = field(default_factory=set)  # undone, and heard of no more since
+    saved_z: float = 0.0  # its own readings' information (z) in its last checkpoint
+    checkpointed: tuple[int, bytes] | None = None  # (completed tick, checkpoint), the newest
     neighbours: list[int] = field(default_factory=list)
 
 
@@ -197,6 +201,8 @@ class SensorNodes:
             for st, _ in group:
                 st.phase, st.tick, st.round = Phase.BEACON, tick, 0
                 self._first_tick(st, tick)
+                self._take_kills(st, tick)
+                self._undo_gone(st)
                 st.counts["frames-out"] += 1
             msgs = [m for _, m in group]
             rows = np.array([st.row for st, _ in group], dtype=np.int64)
@@ -257,7 +263,9 @@ class SensorNodes:
                 continue
             if f.incarnation > had:
                 known[f.sender] = f.incarnation
-                self.rows.forget(st.row, f.sender)
+                self.rows.undo(st.row, f.sender)
+                st.gone.discard(f.sender)
+            st.quiet.discard(f.sender)
             out.append(f)
         return out
 
@@ -309,6 +317,7 @@ class SensorNodes:
         starting = []
         for st in done:
             st.completed_tick = st.tick
+            self._checkpoint_due(st)
             st.phase = Phase.IDLE
             st.counts["ticks"] += 1
             nxt = st.pending.pop(st.tick + 1, None)
@@ -365,22 +374,59 @@ class SensorNodes:
 
     def neighbour_gone(self, j: int) -> None:
         """Sensor j's liveliness token went (it crashed, froze or lost its router): from the
-        next tick on, no sensor here sends it anything until its beacon is heard again. Held
-        among the receivers over its missed beacons (`LinkMemory.receivers`), it would be
-        pushed a share of every pushed cell each round that no one credits: stranded once its
-        next incarnation's links start afresh. The tick under way keeps its receivers."""
+        next tick on, no sensor here sends it anything until its beacon is heard again (held
+        among the receivers over its missed beacons, `LinkMemory.receivers`, it would be
+        pushed a share of every pushed cell each round), and as that tick begins each sensor
+        here undoes j (`StreamRows.undo`) and takes no more of the incarnation it knew: the
+        tick under way keeps its receivers, and what it pushes j is taken back then."""
         if not 0 <= j < self.n:
             return
         self.rows.neighbour_gone(j)
         for st in self.states.values():
             if st.sensor != j:
                 st.counts["neighbours-gone"] += 1
+                st.gone.add(j)
 
-    def resync(self, sensor: int) -> None:
-        """After a pause: drop the tick in hand and any queued, and wait for the next."""
+    def killed(self, j: int, tick: int | None) -> None:
+        """Sensor j is killed (a fault heard, `at_tick` `tick`; None: at once): as each
+        sensor here begins that tick (or its next), j is gone to it, as when its token goes
+        (`neighbour_gone`), but at a tick every part knows: a lockstep mission with kills is
+        reproducible, and equals the reference (`ReferenceSimulation`)."""
+        for st in self.states.values():
+            if st.sensor != j:
+                st.killed[j] = -1 if tick is None else tick
+
+    def _take_kills(self, st: SensorState, tick: int) -> None:
+        """The kills due as `st` begins `tick`: from it on, the sensor killed is gone."""
+        due = sorted(j for j, at in st.killed.items() if at <= tick)
+        if due:
+            self.rows.neighbour_gone_all(np.array(due, dtype=np.int64))
+        for j in due:
+            del st.killed[j]
+            st.gone.add(j)
+
+    def _undo_gone(self, st: SensorState) -> None:
+        """Undo the sensors gone since `st` began its last tick; a frame of the incarnation
+        it knew of one is old from now on (a newer one starts afresh). One undone and heard
+        of no more since (a kill heard as a fault, then its token gone) is not undone again."""
+        known = self.heard_incarnation[st.row]
+        for j in sorted(st.gone - st.quiet):
+            self.rows.undo(st.row, j)
+            known[j] += 1
+            st.quiet.add(j)
+            st.counts["undone"] += 1
+        st.gone.clear()
+
+    def resync(self, sensor: int, incarnation: int) -> None:
+        """After a pause: drop the tick in hand and any queued, and wait for the next, as
+        incarnation `incarnation` (newer): its neighbours may have undone it while its token
+        was away, so it starts again from its own readings (`StreamRows.reborn`) and they,
+        hearing the newer one, undo the old if they had not."""
         st = self.states[sensor]
         st.phase, st.pending = Phase.IDLE, {}
-        self.rows.drop(st.row)
+        self.rows.reborn(st.row)
+        st.started = False
+        self.set_incarnation(sensor, incarnation)
         st.counts["resyncs"] += 1
 
     def kill(self, sensor: int) -> dict[str, Any]:
@@ -400,27 +446,35 @@ class SensorNodes:
             "sensor": sensor,
             "incarnation": st.incarnation,
             "tick": st.completed_tick,
-            "books": {} if stream is None else stream.books(st.row),
+            "books": {} if stream is None else stream.books(st.row) | {"saved_z": st.saved_z},
             "links": {} if stream is None else stream.link_books(st.row),
         }
 
+    def _checkpoint_due(self, st: SensorState) -> None:
+        """Every `emulator.checkpoint_every` ticks, as the sensor completes one (before the
+        next begins: its content is a tick's end, whenever the host writes it), its checkpoint
+        (`checkpointed`)."""
+        every = self.scenario.emulator.checkpoint_every
+        last = -1 if st.checkpointed is None else st.checkpointed[0]
+        if st.completed_tick // every > last // every:
+            st.checkpointed = (st.completed_tick, self.checkpoint(st.sensor))
+
     def checkpoint(self, sensor: int) -> bytes:
         """What a restart restores (`restore`), as npz: every per-tick filter's temporal fusion
-        and the streaming filter's mass (a restart counts it anew rather than lose the sensor's
-        share of every cell: `agents.stream_rows`)."""
+        and the streaming filter's own readings (its own only: the mass it held of others'
+        is theirs again once they undo it, `agents.stream_rows`)."""
         st = self.states[sensor]
-        span = slice(st.row * self.n_cells, (st.row + 1) * self.n_cells)
+        saved = self.rows.saved(st.row)
         arrays: dict[str, FloatArray] = {
             "completed_tick": np.array([st.completed_tick]),
             # a sensor started again in a new process must come back as a newer incarnation
             "incarnation": np.array([st.incarnation]),
         }
-        for name, tf in self.rows.fusion.items():
-            for part in _FUSION_PARTS:
-                arrays[f"{name}.{part}"] = getattr(tf, part)[span]
-        if self.rows.stream is not None:
-            arrays[_STREAM_MASS] = self.rows.stream.mass[st.row]
-        for name, state in self.rows.users.state(st.row).items():
+        arrays |= {f"{name}.{part}": value for (name, part), value in saved.fusion.items()}
+        if saved.own is not None:
+            arrays[_STREAM_OWN] = saved.own
+            st.saved_z = float(np.add.reduce(saved.own[:, 1]))
+        for name, state in saved.users.items():
             arrays |= {f"{_USER}{name}.{key}": value for key, value in state.items()}
         buffer = io.BytesIO()
         np.savez(buffer, **arrays)  # type: ignore[arg-type]
@@ -449,14 +503,14 @@ class SensorNodes:
         """`restore`, returning the checkpoint's tick and incarnation (-1 in a checkpoint
         older than incarnations in it)."""
         st, rows = self.states[sensor], self.rows
-        names = [(name, part) for name in rows.fusion for part in _FUSION_PARTS]
+        names = [(name, part) for name in rows.fusion for part in FUSION_PARTS]
         try:
             with np.load(io.BytesIO(data), allow_pickle=False) as saved:
                 arrays = {key: np.asarray(saved[f"{key[0]}.{key[1]}"]) for key in names}
                 tick = int(np.asarray(saved["completed_tick"]).ravel()[0])
                 kept = saved["incarnation"] if "incarnation" in saved else np.array([-1])
                 incarnation = int(np.asarray(kept).ravel()[0])
-                mass = np.asarray(saved[_STREAM_MASS]) if _STREAM_MASS in saved else None
+                mass = np.asarray(saved[_STREAM_OWN]) if _STREAM_OWN in saved else None
                 users = {
                     k: np.array(saved[k], dtype=np.float64)
                     for k in saved.files
@@ -469,19 +523,16 @@ class SensorNodes:
         for (name, part), value in arrays.items():
             _check_fits(f"{name}.{part}", value, (self.n_cells,))
         if rows.stream is not None and mass is not None:
-            _check_fits(_STREAM_MASS, mass, (self.n_cells, 2))
+            _check_fits(_STREAM_OWN, mass, (self.n_cells, 2))
             if (mass[:, 1] < 0).any():
-                raise ValueError(f"{_STREAM_MASS} holds a negative information")
-        span = slice(st.row * self.n_cells, (st.row + 1) * self.n_cells)
-        for (name, part), value in arrays.items():
-            getattr(rows.fusion[name], part)[span] = value
-        if rows.stream is not None and mass is not None:
-            rows.stream.restore(st.row, mass)
+                raise ValueError(f"{_STREAM_OWN} holds a negative information")
         by_map: dict[str, dict[str, FloatArray]] = {}
         for name in self.scenario.consensus.user_maps:
             prefix = f"{_USER}{name}."
             by_map[name] = {k[len(prefix) :]: v for k, v in users.items() if k.startswith(prefix)}
-        rows.users.restore(st.row, by_map)
+        rows.take_saved(st.row, Saved(arrays, mass, by_map))
+        if mass is not None:
+            st.saved_z = float(np.add.reduce(mass[:, 1]))
         return tick, incarnation
 
     # -- outputs on demand ----------------------------------------------------------------

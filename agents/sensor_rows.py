@@ -41,6 +41,20 @@ from coopsense.protocol.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
+FUSION_PARTS = ("weighted_num", "weighted_den", "normal_sum", "normal_count")
+
+
+@dataclass
+class Saved:
+    """A row's checkpoint: the per-tick filters' temporal sums by (filter, part), the
+    streaming filter's own readings (None: it does not run, or a checkpoint without them),
+    each user filter's state by its map's name."""
+
+    fusion: dict[tuple[str, str], FloatArray]
+    own: FloatArray | None
+    users: dict[str, dict[str, FloatArray]]
+
+
 BoolArray = NDArray[np.bool_]
 
 LATE_BEACON_TICKS = 2  # real time: how old a late beacon may be and still place a neighbour
@@ -157,16 +171,52 @@ class SensorRows:
         self.ticks.pop(row, None)
         self.local[row] = -1
 
-    def forget(self, row: int, sender: int) -> None:
-        """Row `row` heard a new incarnation of `sender`: its links with the old one go."""
+    def undo(self, row: int, sender: int) -> None:
+        """Row `row` learnt that `sender` is gone (its token went, or a newer incarnation of
+        it was heard): the streaming filter undoes it (`StreamRows.undo`), the user filters
+        forget their links with it."""
         if self.stream is not None:
-            self.stream.forget(row, sender)
+            self.stream.undo(row, sender)
         self.users.forget(row, sender)
+
+    def reborn(self, row: int) -> None:
+        """Row `row` goes on as a new incarnation that its neighbours may have undone (a
+        pause): the streaming filter starts again from its own readings."""
+        self.drop(row)
+        if self.stream is not None:
+            self.stream.reborn(row)
+
+    def saved(self, row: int) -> Saved:
+        """What a checkpoint keeps of row `row` (copies): every per-tick filter's temporal
+        sums, the streaming filter's own readings (its own only: the mass it held of others'
+        is theirs again once they undo it), each user filter's state."""
+        span = slice(row * self.c, (row + 1) * self.c)
+        fusion = {
+            (name, part): getattr(tf, part)[span].copy()
+            for name, tf in self.fusion.items()
+            for part in FUSION_PARTS
+        }
+        own = None if self.stream is None else self.stream.own[row].copy()
+        return Saved(fusion, own, self.users.state(row))
+
+    def take_saved(self, row: int, saved: Saved) -> None:
+        """Row `row`, before its first tick, starts from `saved` (its streaming own readings
+        counted as put in anew, `StreamRows.restore`)."""
+        span = slice(row * self.c, (row + 1) * self.c)
+        for (name, part), value in saved.fusion.items():
+            getattr(self.fusion[name], part)[span] = value
+        if self.stream is not None and saved.own is not None:
+            self.stream.restore(row, saved.own)
+        self.users.restore(row, saved.users)
 
     def neighbour_gone(self, sender: int) -> None:
         """Sensor `sender`'s token went (crashed, frozen): from the next tick no row holds it
         among its receivers until its beacon is heard again (`LinkMemory.gone`)."""
-        self.memory.gone(np.array([sender], dtype=np.int64))
+        self.neighbour_gone_all(np.array([sender], dtype=np.int64))
+
+    def neighbour_gone_all(self, senders: IntArray) -> None:
+        """`neighbour_gone` of each of `senders`."""
+        self.memory.gone(senders)
 
     # -- a tick ----------------------------------------------------------------------------
 

@@ -38,10 +38,17 @@ j takes back sigma_final - rho (or sigma_final - baseline once i has taken frame
 close without reporting: it never held the link). What stays stranded is what was on a link
 whose ends never hear each other again.
 
-A sensor that crashes takes its mass with it; its new incarnation starts from its
-checkpoint's mass (`restore`, counted as put in anew) and every link afresh; its neighbours,
-hearing the new incarnation, forget their links with the old one (`forget`), keeping their
-totals in the books (DESIGN.md §7.2).
+A sensor keeps, per other sensor, the net mass their finished links brought it (credited less
+sent, plus what it took back: `settled`); with its live links' it is all that ever passed
+between the two. When a neighbour is gone (its token went, or a newer incarnation of it is
+heard) each survivor undoes it (`undo`): takes back all it sent it and gives back all it
+credited from it, so that nothing of that sensor's links is left anywhere and the survivors
+hold their own readings and each other's (flow updating: Jesus, Baquero, Almeida 2009/2015).
+A crash then takes only the crashed sensor's own readings; its next incarnation starts from
+its checkpoint's own readings (`own`: `restore`, counted as put in anew), and a sensor whose
+neighbours may have undone it without its knowing (a pause) starts again from all of its own
+(`reborn`). An undo can leave a row's z on a cell below zero for a while; there it shows the
+estimate it last pushed, and pushes nothing (DESIGN.md §3.5, §7.2).
 
 Credits go in one order, the one every row adds in: per cell, ((0 + d_1) + d_2) + ... over
 its senders in id order, then mass + that. Rows of the (y, z) arrays are read and written as
@@ -77,8 +84,12 @@ BoolArray = NDArray[np.bool_]
 Items = NDArray[np.complex128]  # (y, z) pairs as 16-byte items: a container, never arithmetic
 
 NEVER = -(2**62)  # a sequence number before every frame
-# per row; cut: frames cut to the budget, over_budget: over it, by what cannot be cut
-COUNTS = ("stale", "links_born", "links_died", "pushed", "carried", "cut", "over_budget")
+# per row; cut: frames cut to the budget, over_budget: over it, by what cannot be cut;
+# undone: neighbours undone (`StreamRows.undo`) with something between them
+COUNTS = (
+    "stale", "links_born", "links_died", "pushed", "carried", "cut", "over_budget", "undone"
+)  # fmt: skip
+DUST = 1e-13  # |z| below this share of a row's largest, after an undo: rounding, dropped
 CARRIED_ALL = 2**62  # a key after every cell's: no change waits for a frame
 ACK_TICKS = 5  # ticks a sensor keeps saying what it took from a sender, or that it took back
 _NONE = np.zeros(0, dtype=np.int64)
@@ -86,6 +97,15 @@ _NONE = np.zeros(0, dtype=np.int64)
 _HANDSHAKE = (
     "closed_to", "closed_link", "closed_cells", "closed_rho", "reclaimed_to", "reclaimed_epoch"
 )  # fmt: skip
+
+
+def min_z(scenario: Scenario) -> float:
+    """The least information (z) a cell's estimate is taken from: a millionth of one reading's
+    least (1 / V at the sensing range, eq 5) spread over the swarm. Less is what undos leave
+    to cancel out between sensors (its y / z means nothing), or too little to matter."""
+    s = scenario.sensors
+    least = s.sensing_range**2 / (s.sensing_range**2 + s.c_v)
+    return 1e-6 * least / s.count
 
 
 def epoch_of(tick: int, round_: int) -> int:
@@ -140,9 +160,10 @@ class _RowLinks:
     closing: dict[int, dict[int, _Closing]] = field(default_factory=dict)  # by (i, epoch)
     closed: dict[tuple[int, int], _Report] = field(default_factory=dict)  # by (j, epoch)
     reclaim_acks: dict[tuple[int, int], int] = field(default_factory=dict)  # -> tick said
-    # links with a previous incarnation of their other end: (other end, epoch, z total)
-    forgot_out: list[tuple[int, int, float]] = field(default_factory=list)
-    forgot_in: list[tuple[int, int, float]] = field(default_factory=list)
+    # per other end: the net (y, z) mass per cell its finished links brought (DESIGN.md §3.5)
+    settled: dict[int, FloatArray] = field(default_factory=dict)
+    # per other end: the epoch of the first link with it since it was last undone
+    first: dict[int, int] = field(default_factory=dict)
 
 
 class _Pool:
@@ -212,14 +233,17 @@ class StreamRows:
         tolerance: float = 0.0,
         refresh: int = 50,
         frame_bytes: int | None = None,
+        min_z: float = 0.0,
     ) -> None:
         self.n, self.c = n_sensors, n_cells
+        self.min_z = min_z  # the least z a cell's estimate y / z is taken at (`estimate`)
         self.frame_bytes = frame_bytes  # the budget of a frame's stream part; None: none
         self.ids = np.asarray(ids, dtype=np.int64)
         r = len(self.ids)
         self.rounds, self.tolerance, self.refresh = rounds, tolerance, refresh
         self.phase = refresh_phase(self.ids, n_cells, refresh)
         self.mass = np.zeros((r, n_cells, 2))
+        self.own = np.zeros((r, n_cells, 2))  # its own readings (and those restored): no one's else
         self.sigma = np.zeros((r, n_cells, 2))
         self.changed = np.full((r, n_cells), NEVER, dtype=np.int64)  # seq of the last push
         self.last_pushed = np.full((r, n_cells), np.nan)  # the estimate at the last push
@@ -245,6 +269,7 @@ class StreamRows:
         self.credited = np.zeros((r, 2))  # reclaimed included
         self.reclaimed = np.zeros((r, 2))
         self.restored = np.zeros((r, 2))  # from a checkpoint
+        self.dust = np.zeros((r, 2))  # rounding dropped after undos (`DUST`)
         self.counts = {k: np.zeros(r, dtype=np.int64) for k in COUNTS}
         self.largest = np.zeros(r, dtype=np.int64)  # bytes of the largest frame (stream part)
         self.bytes_out = np.zeros(r, dtype=np.int64)  # ... and of all of them
@@ -264,6 +289,7 @@ class StreamRows:
             cons.push_tolerance,
             cons.push_refresh,
             cons.frame_bytes,
+            min_z(scenario),
         )
 
     def __len__(self) -> int:
@@ -280,9 +306,28 @@ class StreamRows:
         """Row `row` starts afresh, as a new sensor would: nothing held, no link (a crashed
         sensor's all goes with it)."""
         self.mass[row] = 0.0
+        self.own[row] = 0.0
+        self._unlink(row)
+        self.last_pushed[row] = np.nan
+        for books in (self.injected, self.sent, self.credited, self.reclaimed, self.restored):
+            books[row] = 0.0
+        self.dust[row] = 0.0
+        for count in self.counts.values():
+            count[row] = 0
+        self.largest[row] = 0
+        self.bytes_out[row] = 0
+
+    def reborn(self, row: int) -> None:
+        """Row `row` starts again from all of its own readings, with no link, as a new
+        incarnation (one its neighbours may have undone: a pause). Nothing is lost: the mass
+        of others it held is theirs again once they undo it (`undo`)."""
+        self.mass[row] = self.own[row]
+        self._unlink(row)
+
+    def _unlink(self, row: int) -> None:
+        """Row `row` holds no link and has heard no one (its books stay)."""
         self.sigma[row] = 0.0
         self.changed[row] = NEVER
-        self.last_pushed[row] = np.nan
         self.seen[row] = -1
         self.seen_tick[row] = NEVER
         self.since[row] = NEVER
@@ -294,12 +339,6 @@ class StreamRows:
         self.closing_to[row] = False
         self.newest_out[row] = NEVER
         self.handshaking[row] = False
-        for books in (self.injected, self.sent, self.credited, self.reclaimed, self.restored):
-            books[row] = 0.0
-        for count in self.counts.values():
-            count[row] = 0
-        self.largest[row] = 0
-        self.bytes_out[row] = 0
         self.carried_upto[row] = CARRIED_ALL
 
     def start(self, row: int, tick: int) -> None:
@@ -314,20 +353,21 @@ class StreamRows:
         """Fold readings in: (m / V, 1 / V) on (row[k], cell[k]), no pair twice."""
         flat = row * self.c + cell
         y, z = value / variance, 1.0 / variance
-        mass = self.mass.reshape(-1, 2)
-        mass[flat, 0] += y
-        mass[flat, 1] += z
+        for held in (self.mass.reshape(-1, 2), self.own.reshape(-1, 2)):
+            held[flat, 0] += y
+            held[flat, 1] += z
         if len(row):
             at = starts_of(row, len(self.ids))
             has = np.flatnonzero(np.diff(at))
             self.injected[has, 0] += np.add.reduceat(y, at[has])
             self.injected[has, 1] += np.add.reduceat(z, at[has])
 
-    def restore(self, row: int, mass: FloatArray) -> None:
-        """Start row `row` from a checkpoint's `mass` (cells, 2), before its first tick: the
-        books count it as put in anew (`restored`)."""
-        self.mass[row] = mass
-        self.restored[row] += mass.sum(axis=0)
+    def restore(self, row: int, own: FloatArray) -> None:
+        """Start row `row` from a checkpoint's own readings `own` (cells, 2), before its first
+        tick: the books count them as put in anew (`restored`)."""
+        self.mass[row] = own
+        self.own[row] = own
+        self.restored[row] += own.sum(axis=0)
 
     # -- sending ---------------------------------------------------------------------------
 
@@ -392,9 +432,10 @@ class StreamRows:
         for k, i in zip(gone_at.tolist(), gone.tolist(), strict=True):
             row = int(rows[k])
             slot = int(self.out_slot[row, i])
-            self.dead[row].closing.setdefault(i, {})[int(self.outs.epoch[slot])] = _Closing(
-                self.sigma[row].copy(), self.outs.cells["baseline"][slot].copy(), seq
-            )
+            baseline = self.outs.cells["baseline"][slot].copy()
+            closing = _Closing(self.sigma[row].copy(), baseline, seq)
+            self.dead[row].closing.setdefault(i, {})[int(self.outs.epoch[slot])] = closing
+            self._settle(row, i, closing.baseline - closing.sigma)  # all it sent, until reclaimed
             self.closing_to[row, i] = True
             self.out_slot[row, i] = -1
             self.outs.release(np.array([slot]))
@@ -416,6 +457,8 @@ class StreamRows:
         pool = self.outs
         pool.row[slots], pool.other[slots] = owner, born
         pool.epoch[slots], pool.synced[slots] = seq, whole_key(seq - 1, self.c)
+        for k, i in zip(owner.tolist(), born.tolist(), strict=True):
+            self.dead[k].first.setdefault(i, seq)
         pool.cells["baseline"][slots] = self.sigma[owner]
         pool.cells["fresh"][slots] = NEVER
         self.outs_fresh_any[slots] = False
@@ -677,6 +720,8 @@ class StreamRows:
         pool = self.ins
         slots = pool.alloc(len(row))
         self.in_slot[row, j] = slots
+        for k, other, e in zip(row.tolist(), j.tolist(), epoch.tolist(), strict=True):
+            self.dead[k].first.setdefault(other, e)
         pool.row[slots], pool.other[slots] = row, j
         pool.epoch[slots], pool.synced[slots] = epoch, whole_key(epoch - 1, self.c)
         pool.cells["rho"][slots] = 0.0
@@ -694,16 +739,30 @@ class StreamRows:
         self.dead[row].closed[(j, int(pool.epoch[slot]))] = _Report(
             cells, rho[cells], self._credited_on(slot)
         )
+        self._settle(row, j, self._gained_on(slot))
         self.handshaking[row] = True
         self.in_slot[row, j] = -1
         pool.release(np.array([slot]))
 
+    def _gained_on(self, slot: int) -> FloatArray:
+        """(y, z) per cell credited on in-link `slot` so far: rho less the baseline, where
+        known."""
+        pool = self.ins
+        gained: FloatArray = pool.cells["rho"][slot] - pool.cells["start"][slot]
+        gained[~pool.cells["known"][slot]] = 0.0
+        return gained
+
+    def _settle(self, row: int, other: int, net: FloatArray) -> None:
+        """Add `net` (cells, 2) to what row's finished links with `other` brought it."""
+        settled = self.dead[row].settled
+        if other in settled:
+            settled[other] += net
+        else:
+            settled[other] = net.copy()
+
     def _credited_on(self, slot: int) -> float:
         """Information (z) credited on in-link `slot` so far: rho less the baseline."""
-        pool = self.ins
-        known = pool.cells["known"][slot]
-        gained = pool.cells["rho"][slot, :, 1] - pool.cells["start"][slot, :, 1]
-        return float(np.add.reduce(gained[known]))
+        return float(np.add.reduce(self._gained_on(slot)[:, 1]))
 
     def _sent_on(self, slot: int) -> float:
         """Information (z) sent on out-link `slot` so far: sigma less the baseline."""
@@ -761,6 +820,7 @@ class StreamRows:
                     cells, rho = report
                     amount[cells] = c.sigma[cells] - rho
                 amounts.setdefault(row, []).append(amount)
+                self._settle(row, i, amount)
                 del mine[e]
                 dead.reclaim_acks[(i, e)] = tick
             if dead.reclaim_acks:
@@ -793,38 +853,52 @@ class StreamRows:
             out[int(link[k, 0])] = (cells[lo:hi].astype(np.int64), rho[lo:hi])
         return out
 
-    def forget(self, row: int, j: int) -> None:
-        """Sensor j is reborn as a new incarnation: row `row` drops every link with the old
-        one, live or closing, in both directions. What they carried is stranded; their totals
-        stay in the books (`forgot_out`, `forgot_in`), for `swarm_mass_error` to match with the
-        old incarnation's books at its crash."""
+    def undo(self, row: int, j: int) -> None:
+        """Sensor j is gone (its token went, or a newer incarnation of it was heard): row `row`
+        undoes it. It takes back all it ever sent j and gives back all it credited from j,
+        over every link between them, live, dying or finished, so that it holds what it would
+        hold had it never exchanged with j (flow updating, DESIGN.md §3.5); the links go, and
+        what j said of them is forgotten. Rounding left by the subtraction (|z| under `DUST`
+        of the row's largest) is dropped, and counted (`dust`)."""
         dead = self.dead[row]
+        dead.first.pop(j, None)
+        net = self._net(row, j)
+        dead.settled.pop(j, None)
         out = int(self.out_slot[row, j])
         if out >= 0:
-            dead.forgot_out.append((j, int(self.outs.epoch[out]), self._sent_on(out)))
             self.out_slot[row, j] = -1
             self.outs.release(np.array([out]))
-        for e, c in sorted(dead.closing.pop(j, {}).items()):
-            sent = float(np.add.reduce(c.sigma[:, 1] - c.baseline[:, 1]))
-            dead.forgot_out.append((j, e, sent))
+        dead.closing.pop(j, None)  # what it sent on them, less what it took back: in `net`
         self.closing_to[row, j] = False
         into = int(self.in_slot[row, j])
         if into >= 0:
-            dead.forgot_in.append((j, int(self.ins.epoch[into]), self._credited_on(into)))
             self.in_slot[row, j] = -1
             self.ins.release(np.array([into]))
-        for key in [k for k in sorted(dead.closed) if k[0] == j]:
-            dead.forgot_in.append((j, key[1], dead.closed.pop(key).credited))
+        for key in [k for k in dead.closed if k[0] == j]:
+            del dead.closed[key]  # what it credited on them: in `net`
+        for key in [k for k in dead.reclaim_acks if k[0] == j]:
+            del dead.reclaim_acks[key]
         self.seen[row, j] = -1
         self.seen_tick[row, j] = NEVER
+        if not net.any():
+            return
+        self.counts["undone"][row] += 1
+        mass = self.mass[row]
+        mass -= net
+        z = mass[:, 1]
+        dust = np.abs(z) <= DUST * np.abs(z).max()
+        self.dust[row] += mass[dust].sum(axis=0)
+        mass[dust] = 0.0
 
     # -- what it knows ---------------------------------------------------------------------
 
     def estimate(self, rows: IntArray | slice = slice(None)) -> tuple[FloatArray, FloatArray]:
-        """(y / z, z) of `rows`: the estimate (NaN where no information) and the confidence."""
+        """(y / z, z) of `rows`: the estimate and the confidence. Where z is below `min_z`
+        (an undo leaves what it took from others' hands to cancel out, above and below zero,
+        DESIGN.md §3.5) the estimate is the one last pushed there (NaN where none ever was)."""
         y, z = self.mass[rows, :, 0], self.mass[rows, :, 1]
-        out = np.full(y.shape, np.nan)
-        np.divide(y, z, out=out, where=z > 0)
+        out = np.array(self.last_pushed[rows], dtype=np.float64)
+        np.divide(y, z, out=out, where=z > self.min_z)
         return out, z.copy()
 
     def books(self, row: int) -> dict[str, float]:
@@ -843,6 +917,9 @@ class StreamRows:
             "reclaimed_z": float(self.reclaimed[row, 1]),
             "restored_y": float(self.restored[row, 0]),
             "restored_z": float(self.restored[row, 1]),
+            "own_z": float(np.add.reduce(self.own[row, :, 1])),
+            "dust_z": float(self.dust[row, 1]),
+            "since": float(self.since[row]),
             "closing": float(sum(map(len, self.dead[row].closing.values()))),
         }
 
@@ -862,9 +939,25 @@ class StreamRows:
             ],
             "into": [[j, int(self.ins.epoch[s]), self._credited_on(s)] for j, s in ins],
             "closed": [[j, e, r.credited] for (j, e), r in dead.closed.items()],
-            "forgot_out": [[i, e, z] for i, e, z in dead.forgot_out],
-            "forgot_in": [[j, e, z] for j, e, z in dead.forgot_in],
+            "net": [[j, e, self._net_z(row, j)] for j, e in sorted(dead.first.items())],
         }
+
+    def _net(self, row: int, j: int) -> FloatArray:
+        """(y, z) per cell that all that passed between row `row` and sensor j brought the
+        row: its finished links' (`settled`), less what its live out-link sent, plus what its
+        live in-link credited; what an undo of j takes from it (`undo`)."""
+        settled = self.dead[row].settled.get(j)
+        net = np.zeros((self.c, 2)) if settled is None else settled.copy()
+        out, into = int(self.out_slot[row, j]), int(self.in_slot[row, j])
+        if out >= 0:
+            net -= self.sigma[row] - self.outs.cells["baseline"][out]
+        if into >= 0:
+            net += self._gained_on(into)
+        return net
+
+    def _net_z(self, row: int, j: int) -> float:
+        """The information (z) of `_net`."""
+        return float(np.add.reduce(self._net(row, j)[:, 1]))
 
     # -- the books of a whole swarm ----------------------------------------------------------
 
@@ -877,7 +970,7 @@ class StreamRows:
         taken = float(self.injected[:, 1].sum() + self.restored[:, 1].sum())
         if taken <= 0:
             return 0.0, 0.0
-        held = float(self.mass[:, :, 1].sum())
+        held = float(self.mass[:, :, 1].sum() + self.dust[:, 1].sum())
         ids = self.ids
         outs, ins = np.flatnonzero(self.outs.live), np.flatnonzero(self.ins.live)
         sent = np.add.reduce(
@@ -898,15 +991,11 @@ class StreamRows:
             me = int(ids[row])
             for (j, e), report in dead.closed.items():
                 credited[_link_key(j, me, e, self.n)] = report.credited
-            for j, e, z in dead.forgot_in:
-                credited[_link_key(j, me, e, self.n)] = z
             for i, by_epoch in dead.closing.items():
                 for e, c in by_epoch.items():
                     dead_sent[_link_key(me, i, e, self.n)] = float(
                         np.add.reduce(c.sigma[:, 1] - c.baseline[:, 1])
                     )
-            for i, e, z in dead.forgot_out:
-                dead_sent[_link_key(me, i, e, self.n)] = z
         order = np.argsort(in_key)
         at = np.minimum(np.searchsorted(in_key[order], out_key), max(len(in_key) - 1, 0))
         live = np.zeros(len(out_key))

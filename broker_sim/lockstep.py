@@ -9,7 +9,7 @@ sees every message's key kind and bytes, for the traffic benchmark.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -30,6 +30,7 @@ from coopsense.protocol.frames import (
     read,
 )
 from coopsense.protocol.inbound import RejectLog, frames_heard, frames_sent
+from coopsense.protocol.messages import Fault
 from coopsense.protocol.scenario import Scenario
 
 Tally = Callable[[str, bytes], None]
@@ -48,12 +49,15 @@ def run_lockstep_inprocess(
     between_ticks: Callable[[int, list[SensorNodes]], None] | None = None,
     *,
     one_by_one: bool = False,
+    faults: Sequence[Fault] = (),
 ) -> tuple[list[SensorNodes], WorldModel, RadioModel]:
     """Run `ticks` ticks of the mission with the sensors in `hosts` hosts (as evenly as
     possible); returns the hosts' sensors, the world and the radio. `between_ticks(tick,
     hosts)` is called before each tick: it may restart a sensor, say. `one_by_one`: each
     receiver's bundle is given its host in a call of its own, the highest id first (as when
-    a round is delivered again to one sensor alone), not the host's all at once."""
+    a round is delivered again to one sensor alone), not the host's all at once. `faults`:
+    kills and restarts, each at its `at_tick`, done as the parts of a lockstep mission do them
+    (`_at_tick`)."""
     world, radio = WorldModel(scenario), RadioModel(scenario)
     n = scenario.sensors.count
     ctx = Context(
@@ -62,7 +66,9 @@ def run_lockstep_inprocess(
     groups = [g.tolist() for g in np.array_split(np.arange(n), max(1, min(hosts, n))) if len(g)]
     swarm = [SensorNodes(scenario, ids) for ids in groups]
     log = RejectLog("twin")
+    saved: dict[int, bytes] = {}
     for tick in range(ticks):
+        _at_tick([f for f in faults if f.at_tick == tick], world, swarm, saved)
         if between_ticks is not None:
             between_ticks(tick, swarm)
         tick_msgs, state, readings = world.begin_tick()
@@ -105,6 +111,35 @@ def run_lockstep_inprocess(
         assert world.ready()
         world.end_tick()
     return swarm, world, radio
+
+
+def _at_tick(
+    faults: list[Fault], world: WorldModel, swarm: list[SensorNodes], saved: dict[int, bytes]
+) -> None:
+    """Kills and restarts as their tick opens, as the parts do them (DESIGN.md §7.1): every
+    host hears a kill (its sensors undo the killed as they begin the tick); the killed one's
+    host writes its last checkpoint and drops it, the world takes it out. A restart: its host
+    starts it as a newer incarnation from that checkpoint, its token comes, the world takes it
+    back."""
+    if not faults:
+        return
+    for fault, j in [(f, j) for f in faults for j in f.sensors]:
+        owner = next(nodes for nodes in swarm if j in nodes.ids)
+        if fault.kind == "kill":
+            for nodes in swarm:
+                nodes.killed(j, fault.at_tick)
+            taken = owner[j].checkpointed
+            if taken is not None:
+                saved[j] = taken[1]
+            owner.kill(j)
+            world.take(fault)
+        elif fault.kind == "restart":
+            owner.set_incarnation(j, owner[j].incarnation + 1)
+            if j in saved:
+                owner.restore(j, saved[j])
+            world.on_token(f"sensor/{j}", alive=True, wall=0.0)
+    world.apply_due(0.0)
+    world.rejoin(0.0)
 
 
 def _heard(

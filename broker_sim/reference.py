@@ -9,6 +9,11 @@ order:
    CF1/CF2 under both designs, the per-tick ratio filter), each round's frames subject to loss;
 5. temporal fusion of every per-tick filter (eqs 28-30, and the normal average);
 6. the world integrates (eq 31).
+Kills and restarts (`faults`, each at a tick) do what they do in a lockstep mission (DESIGN.md
+§7.1, §7.2): a sensor killed at T has done T - 1; from T it reads, hears and says nothing, its
+body stopped where it was, its row reset, and every sensor undoes it as it begins T
+(`StreamRows.undo`); restarted at T2, it takes back, before T2, its last checkpoint (taken as it
+completed a tick every `emulator.checkpoint_every`) and goes on from rest where it stopped.
 The fusion centre folds in every reading (not through the radio). Loss is off unless
 `with_loss`: then the scenario's loss model decides each delivery from (seed, tick, round,
 link). The radio here is the emulator's rule without the transport: a frame reaches every
@@ -27,7 +32,7 @@ from numpy.typing import NDArray
 
 from coopsense.agents.coverage import CoveragePath, mission_ticks
 from coopsense.agents.fusion import STREAM
-from coopsense.agents.sensor_rows import Readings, SensorRows
+from coopsense.agents.sensor_rows import Readings, Saved, SensorRows
 from coopsense.broker_sim import metrics
 from coopsense.broker_sim.centralized import CentralizedFusion
 from coopsense.broker_sim.channel import carried, phase_bytes
@@ -38,6 +43,7 @@ from coopsense.broker_sim.loss import LossModel
 from coopsense.broker_sim.sensing import Sensing
 from coopsense.protocol.frame_batch import write_frames
 from coopsense.protocol.frame_table import FrameTable
+from coopsense.protocol.messages import Fault
 from coopsense.protocol.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
@@ -87,10 +93,16 @@ class ReferenceResult:
 
 class ReferenceSimulation:
     """Steps a mission tick by tick; `run()` does the whole of it. `filters` are the filters
-    that run (None: the scenario's `consensus.maps`)."""
+    that run (None: the scenario's `consensus.maps`); `faults`: kills and restarts, each with
+    its `at_tick` (ValueError for another fault, or one without a tick)."""
 
     def __init__(
-        self, scenario: Scenario, *, with_loss: bool = False, filters: Sequence[str] | None = None
+        self,
+        scenario: Scenario,
+        *,
+        with_loss: bool = False,
+        filters: Sequence[str] | None = None,
+        faults: Sequence[Fault] = (),
     ) -> None:
         retain_freed_memory()  # each round's temporaries reuse the last round's pages
         self.scenario = scenario
@@ -114,6 +126,14 @@ class ReferenceSimulation:
         self.frames_lost_to_channel = 0
         for i in range(self.n):
             self.rows.start(i, 0)
+        for f in faults:
+            if f.kind not in ("kill", "restart") or f.at_tick is None:
+                raise ValueError(
+                    f"the reference takes kills and restarts at a tick, not {f.kind} at {f.at_tick}"
+                )
+        self.faults = sorted(faults, key=lambda f: f.at_tick or 0)
+        self.live = np.ones(self.n, dtype=bool)
+        self.saved: dict[int, tuple[int, Saved]] = {}  # sensor -> its last checkpoint
 
     def _heard(
         self,
@@ -121,10 +141,12 @@ class ReferenceSimulation:
         round_: int,
         links: tuple[IntArray, IntArray, FloatArray],
         frames: FrameTable,
+        live: IntArray,
     ) -> tuple[IntArray, IntArray]:
         """The deliveries of a (tick, round) over the links in range (src, dst, dist; sorted by
         dst, then src) of `frames`: (receiver, sender) of each frame its receiver's channel
-        carried and the loss model did not drop, sorted by receiver, then sender. As the
+        carried and the loss model did not drop, sorted by receiver, then sender, each frame
+        named by its row in `frames` (the sensors in the mission, `live`, in id order). As the
         radio's (`RadioModel.deliver`): the loss model draws for every link in range."""
         src, dst, dist = links
         self.frames_sent += len(src)
@@ -138,29 +160,62 @@ class ReferenceSimulation:
             delivered = self.loss.delivered(tick, round_, src, dst, dist)
             self.frames_lost += int((ok & ~delivered).sum())
             ok &= delivered
-        return dst[ok], src[ok]
+        return dst[ok], np.searchsorted(live, src[ok]).astype(np.int64)
 
     def step(self) -> None:
         """One tick of the mission (see the module docstring for its order)."""
         sc, t, rows = self.scenario, self.tick, self.rows
-        readings = self.sensing.read(self.q, t, sensing=t < self.quiet_from)
+        self._faults_due(t)
+        live = self.all[self.live]
+        readings = self.sensing.read(self.q[live], t, live, sensing=t < self.quiet_from)
         self.centre.add(readings.cell, readings.value, readings.variance)
-        at = np.searchsorted(readings.sensor, np.arange(self.n + 1)).astype(np.int64)
+        at = np.searchsorted(readings.sensor, np.append(live, self.n)).astype(np.int64)
         mine = Readings(at, readings.cell, readings.value, readings.variance)
-        beacons = rows.begin(self.all, t, self.q, self.p, mine)
+        beacons = rows.begin(live, t, self.q[live], self.p[live], mine)
         # who is in range of whom: the same for all the tick's rounds (sorted by dst, src)
-        src, dst = directed_edges(self.q, sc.sensors.comm_range)
+        src, dst = (live[e] for e in directed_edges(self.q[live], sc.sensors.comm_range))
         dist = np.linalg.norm(self.q[src] - self.q[dst], axis=1)
         links = (src, dst, dist)
-        u, frames = rows.after_beacons(self.all, beacons, *self._heard(t, 0, links, beacons))
+        u, frames = rows.after_beacons(live, beacons, *self._heard(t, 0, links, beacons, live))
         for round_ in range(1, sc.consensus.iterations + 1):
-            # every sensor's frame is table row `sender`: the pairs name frames by sender
-            heard = self._heard(t, round_, links, frames)
-            got = rows.after_round(self.all, frames, *heard)
+            heard = self._heard(t, round_, links, frames, live)
+            got = rows.after_round(live, frames, *heard)
             if got is not None:
                 frames = got
-        self.q, self.p = integrate(self.q, self.p, u, sc.dt)
+        self._checkpoint_due(live, t)
+        control = np.zeros_like(self.q)
+        control[live] = u
+        self.p[~self.live] = 0.0  # crash-stopped: q + 0 dt + 0 dt^2 / 2 is q, exactly
+        self.q, self.p = integrate(self.q, self.p, control, sc.dt)
         self.tick += 1
+
+    def _faults_due(self, t: int) -> None:
+        """The kills and restarts at tick t, in the order given: a killed sensor's row starts
+        afresh and every sensor in the mission undoes it; a restarted one takes its last
+        checkpoint back."""
+        for f in [f for f in self.faults if f.at_tick == t]:
+            for j in f.sensors:
+                if f.kind == "kill" and self.live[j]:
+                    self.live[j] = False
+                    self.rows.reset(j)
+                    self.rows.neighbour_gone_all(np.array([j], dtype=np.int64))
+                    for i in self.all[self.live].tolist():
+                        self.rows.undo(i, j)
+                elif f.kind == "restart" and not self.live[j]:
+                    self.live[j] = True
+                    if j in self.saved:
+                        self.rows.take_saved(j, self.saved[j][1])
+                    self.saved.pop(j, None)  # its next incarnation checkpoints anew
+                    self.rows.start(j, t)
+
+    def _checkpoint_due(self, live: IntArray, t: int) -> None:
+        """Each sensor's checkpoint as it completes a tick every `checkpoint_every`, as a
+        node takes it (`SensorNodes`)."""
+        every = self.scenario.emulator.checkpoint_every
+        for i in live.tolist():
+            last = self.saved[i][0] if i in self.saved else -1
+            if t // every > last // every:
+                self.saved[i] = (t, self.rows.saved(i))
 
     def maps(self) -> dict[str, FloatArray]:
         return {v: est for v, (est, _) in self.rows.maps_of(self.all).items()}
@@ -262,7 +317,9 @@ def run_reference(
     ticks: int | None = None,
     metrics_every: int = 1,
     progress: Callable[[int, int], None] | None = None,
+    faults: Sequence[Fault] = (),
 ) -> ReferenceResult:
-    """Run a whole mission in the reference simulation (`filters`: see ReferenceSimulation)."""
-    sim = ReferenceSimulation(scenario, with_loss=with_loss, filters=filters)
+    """Run a whole mission in the reference simulation (`filters`, `faults`: see
+    ReferenceSimulation)."""
+    sim = ReferenceSimulation(scenario, with_loss=with_loss, filters=filters, faults=faults)
     return sim.run(ticks, metrics_every=metrics_every, progress=progress)

@@ -149,6 +149,7 @@ class WorldActor:
         """Tokens that came are taken at once; one that went is taken for its part's going
         only once `Link.settled` says so: with the router lost, every token goes at once,
         and comes back with it (DESIGN.md §7.3)."""
+        self._hear_faults()  # a restart heard before its sensor's token: back at its tick
         now = time.monotonic()
         if self.link.observe(self.bus.routers(), now):
             log.warning("swarm %s: back on the router after losing it", self.keys.swarm)
@@ -210,13 +211,17 @@ class WorldActor:
             said.append(f"a batch running sensors {spec_of(unhosted)}")
         return ", ".join(said) or "nothing"
 
-    def _take_faults(self) -> None:
-        """Faults heard so far, each answered; those due at this tick take effect (kill,
-        restart) and are logged with the tick and the wall time (`WorldModel.apply_due`)."""
+    def _hear_faults(self) -> None:
+        """Faults heard so far, each answered and kept until its tick (`WorldModel.take`)."""
         for item in self.faults_in.get_nowait_all():
             fault = accept(item.payload, Fault, self.ctx, self.rejects, key=item.key)
             if fault is not None:
                 acknowledge(self.bus, self.keys, self.model.take(fault))
+
+    def _take_faults(self) -> None:
+        """Faults heard so far, each answered; those due at this tick take effect (kill,
+        restart) and are logged with the tick and the wall time (`WorldModel.apply_due`)."""
+        self._hear_faults()
         for fault in self.model.apply_due(self._wall()):
             log.warning("fault at tick %d: %s", self.model.tick, fault.kind)
 

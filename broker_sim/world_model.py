@@ -143,16 +143,18 @@ class WorldModel:
 
     def on_token(self, who: str, *, alive: bool, wall: float) -> int | None:
         """The token of part `who` ("sensor/3", "radio/0", "host/0-9") came or went. A sensor
-        whose token came while it is out of the mission is back from the next `rejoin()`; one
-        whose token went is out at once (no longer waited for) and logged "gone". Returns the
-        sensor whose token went, else None."""
+        whose token came while it is out of the mission is back from the next `rejoin()`, or,
+        with a restart of it pending at a tick, from that tick (its batch restarts it as soon
+        as it hears the fault, ahead of the tick: so a lockstep mission with restarts at ticks
+        is reproducible); one whose token went is out at once (no longer waited for) and logged
+        "gone". Returns the sensor whose token went, else None."""
         role, _, ident = who.partition("/")
         sensor = int(ident) if role == "sensor" and ident.isdigit() else None
         if sensor is not None and sensor >= self.n:
             sensor = None
         if alive:
             self.present.add(who)
-            if sensor is not None and not self.live[sensor]:
+            if sensor is not None and not self.live[sensor] and not self._restart_pending(sensor):
                 self.rejoining.add(sensor)  # back (restarted): from the next tick
             return None
         self.present.discard(who)
@@ -183,6 +185,13 @@ class WorldModel:
 
     def _kill_pending(self, sensor: int) -> bool:
         return any(f.kind == "kill" and sensor in f.sensors for f in self.schedule.pending)
+
+    def _restart_pending(self, sensor: int) -> bool:
+        """A restart of `sensor` at a tick to come: it takes the sensor back then."""
+        return any(
+            f.kind == "restart" and sensor in f.sensors and (f.at_tick or 0) > self.tick
+            for f in self.schedule.pending
+        )
 
     def apply_due(self, wall: float) -> list[Fault]:
         """Apply the faults due at the current tick, in the order heard, each logged: a kill

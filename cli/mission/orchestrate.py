@@ -28,12 +28,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from coopsense.agents.coverage import mission_ticks
-from coopsense.agents.fusion import scenario_maps
+from coopsense.agents.fusion import STREAM, scenario_maps
 from coopsense.agents.stream_books import (
     lost_mass,
     restored_mass,
     stranded_mass,
     swarm_mass_error,
+    taken_in,
 )
 from coopsense.cli.mission.secrets import make_tls, write_users
 from coopsense.cli.mission.stops import MissionStoppedError, stop_in, stop_within
@@ -104,8 +105,8 @@ class EmulatorResult:
     restarts: dict[str, int] = field(default_factory=dict)  # workers started again, by name
 
     def mass_error(self) -> float:
-        """The streaming filter's swarm-wide books (`agents.streaming.swarm_mass_error`),
-        the books of the sensors killed (`HostStats.crashed`) counted, their mass as lost."""
+        """The streaming filter's swarm-wide books (`stream_books.swarm_mass_error`), the books
+        of the sensors killed (`HostStats.crashed`) counted, their own readings as lost."""
         return swarm_mass_error(self.running_books(), self.sensor_links, self.crashed_books())
 
     def running_books(self) -> dict[int, dict[str, float]]:
@@ -122,18 +123,55 @@ class EmulatorResult:
         ]
 
     def lost_mass(self) -> float:
-        """The information the killed sensors held at their crash, as a share of what the
-        swarm injected (`agents.streaming.lost_mass`)."""
+        """The own readings the killed sensors had at their crash (all a crash takes once every
+        survivor undid it), as a share of what the swarm took in (`stream_books.lost_mass`)."""
         return lost_mass(self.running_books(), self.crashed_books())
 
+    def crashes(self) -> list[dict[str, Any]]:
+        """Every crash the books saw (a kill: a signalled process takes its books with it):
+        what it took, its own readings since its last checkpoint, against what it held then
+        (what a crash took before undos), as information (z) and as shares of all the swarm
+        took in."""
+        crashed = self.crashed_books()
+        total = taken_in(self.running_books(), crashed) or 1.0
+        out = []
+        for h in self.hosts:
+            for c in h.crashed:
+                b = c["books"]
+                if not b:
+                    continue
+                took = b.get("own_z", 0.0) - b.get("saved_z", 0.0)
+                out.append(
+                    {
+                        "sensor": int(c["sensor"]),
+                        "incarnation": int(c["incarnation"]),
+                        "tick": int(c["tick"]),
+                        "took_z": took,
+                        "held_z": b["held_z"],
+                        "took_share": took / total,
+                        "held_share": b["held_z"] / total,
+                    }
+                )
+        return out
+
+    def information_share(self) -> float:
+        """The median, over the cells the fusion centre observed, of the information (z) the
+        sensors in the mission at the end hold together, as a share of the centre's."""
+        seen = self.centralized_confidence > 0
+        conf = self.confidence.get(STREAM)
+        if conf is None or not seen.any() or not self.alive_at_end:
+            return 0.0
+        held = conf[self.alive_at_end].sum(axis=0)[seen] / self.centralized_confidence[seen]
+        return float(np.median(held))
+
     def stranded_mass(self) -> float:
-        """What the links forgotten on restarts carried uncredited, as a share of what the
-        swarm took in (`agents.streaming.stranded_mass`)."""
+        """What running sensors still have on links with a sensor gone (not undone yet), as
+        a share of what the swarm took in (`stream_books.stranded_mass`)."""
         return stranded_mass(self.running_books(), self.sensor_links, self.crashed_books())
 
     def restored_mass(self) -> float:
-        """The information restarted sensors took back from their checkpoints, as a share of
-        what the swarm took in (`agents.streaming.restored_mass`)."""
+        """The own readings restarted sensors took back from their checkpoints, as a share of
+        what the swarm took in (`stream_books.restored_mass`)."""
         return restored_mass(self.running_books(), self.crashed_books())
 
     @property

@@ -7,10 +7,13 @@ After the final heal and the quiet ticks the run checks, from the mission's own 
 2. no part died that was not killed: every sensor the world saw go was down by the plan then
    (a kill, a pause, a signalled worker), every one is back at the end, and the supervisor
    started a worker again only after a SIGKILL the nemesis sent;
-3. the books balance to 1e-9 (`EmulatorResult.mass_error`), the mass each killed sensor held at
-   its crash counted as lost. A signalled worker (SIGKILL, or SIGSTOP past its lease, after
-   which it starts itself again) takes its sensors' books with it: with signals sent, this
-   verdict is not given (and says why);
+3. the books balance to 1e-9 (`EmulatorResult.mass_error`), each killed sensor's own readings at
+   its crash counted as lost (every survivor undid it: nothing else of it is left anywhere),
+   and say, over all crashes, what they took (their own readings since their last checkpoint)
+   against what they held (what a crash took before undos). A signalled worker (SIGKILL, or
+   SIGSTOP past its lease, after which it starts itself again) takes its sensors' books with
+   it; the survivors undid them all the same, so the running sensors' books balance without
+   theirs, which the verdict then says;
 4. every surviving map's RMSE at most 1.25x the fusion centre's (the kill row's bound).
 
 `coopsense reliability --nemesis SECONDS --seed S` runs it; tests/cli/reliability runs a short
@@ -66,6 +69,7 @@ class NemesisRun:
     seconds: float
     history: list[dict[str, Any]] = field(default_factory=list)  # tick, wall, kind, what
     verdicts: list[Verdict] = field(default_factory=list)
+    crashes: list[dict[str, Any]] = field(default_factory=list)  # `EmulatorResult.crashes`
     happened: bool = False  # every planned fault logged, every signal sent
     error: str = ""
 
@@ -89,8 +93,9 @@ class NemesisRun:
             f"{nem.sensors} sensors, at most half down at once): {drawn}; final heal at tick "
             f"{nem.heal_tick}, then {nem.quiet_ticks} quiet ticks of {nem.ticks}",
             "no NaN; no part died that was not killed; the books balance to 1e-9 with the "
-            "killed sensors' mass at their crash counted as lost (not given after a signal: "
-            "the process takes its books with it); every surviving map RMSE at most 1.25x the "
+            "killed sensors' own readings at their crash counted as lost (after a signal, "
+            "without the books the process took with it); every surviving map RMSE at most "
+            "1.25x the "
             "fusion centre's",
         )
         row.measured = {v.name: v.measured for v in self.verdicts}
@@ -142,6 +147,7 @@ def run_nemesis(seconds: float, seed: int, *, signals: bool = False) -> NemesisR
     signalled = [s for s in sent if s.get("pid")]
     run.happened = all(f.ident in logged for f in nem.faults) and len(signalled) == len(nem.signals)
     run.verdicts = judge(result, nem, sent)
+    run.crashes = result.crashes()
     return run
 
 
@@ -203,21 +209,22 @@ def _no_death(result: EmulatorResult, nem: Nemesis, sent: list[dict[str, Any]]) 
 
 
 def _books(result: EmulatorResult, sent: list[dict[str, Any]]) -> Verdict:
-    error, lost, restored = result.mass_error(), result.lost_mass(), result.restored_mass()
-    crashed = len(result.crashed_books())
-    if sent:
-        return Verdict(
-            "books error (lost with the killed)",
-            f"{error:.1e} ({lost:.1%} lost, {crashed} crashes): not judged, a signalled "
-            "process took its sensors' books with it",
-            None,
+    error, stranded = result.mass_error(), result.stranded_mass()
+    crashes = result.crashes()
+    took = sum(c["took_share"] for c in crashes)
+    held = sum(c["held_share"] for c in crashes)
+    said = (
+        f"the {len(crashes)} crashes took {took:.2%} of all taken in (their unsaved readings; "
+        f"they held {held:.1%}, what crashes took before undos), {result.restored_mass():.1%} "
+        f"restored, {stranded:.2%} stranded on links with the gone"
+    )
+    if sent:  # the survivors undid the signalled sensors: the running books balance alone
+        said += (
+            "; a signalled process took its sensors' books with it: those crashes, and what "
+            "their sensors read before them, are not counted"
         )
     return Verdict(
-        "books error (lost with the killed)",
-        f"{error:.1e} ({lost:.1%} held by the {crashed} killed at their crash, {restored:.1%} "
-        f"restored from their checkpoints, {result.stranded_mass():.1%} stranded on the links "
-        "with them)",
-        error < BOOKS_BOUND,
+        "books error (lost with the killed)", f"{error:.1e} ({said})", error < BOOKS_BOUND
     )
 
 
@@ -228,15 +235,30 @@ def _rmse(result: EmulatorResult) -> Verdict:
     seen = result.centralized_confidence > 0
     alive = result.alive_at_end
     centre = float(metrics.map_rmse(result.centralized, true, seen))
-    worst = float(metrics.map_rmse(result.maps[STREAM][alive], true, seen).max()) if alive else 0
+    each = metrics.map_rmse(result.maps[STREAM][alive], true, seen)
+    worst = float(each.max()) if alive else 0
     ratio = worst / centre if centre > 0 else math.inf
-    held = result.confidence[STREAM][alive].sum(axis=0)[seen] / result.centralized_confidence[seen]
-    share = float(np.median(held)) if held.size else 0.0
+    share = result.information_share()
+    where = _worst_cell(result, alive[int(each.argmax())]) if alive else ""
     return Verdict(
         "worst surviving RMSE / fusion centre's",
         f"{worst:.4f} / {centre:.4f} = {ratio:.3f} (the swarm holds a median {share:.1e} of "
-        "the centre's information per cell)",
+        f"the centre's information per cell{where})",
         ratio <= RMSE_BOUND,
+    )
+
+
+def _worst_cell(result: EmulatorResult, sensor: int) -> str:
+    """Where the worst surviving map is furthest from the centre's, to read a failure by:
+    its estimate and its z there, the survivors' summed z and the centre's."""
+    seen = np.flatnonzero(result.centralized_confidence > 0)
+    est, z = result.maps[STREAM][sensor, seen], result.confidence[STREAM][sensor, seen]
+    k = int(np.argmax(np.abs(np.nan_to_num(est) - result.centralized[seen])))
+    swarm_z = float(np.nansum(result.confidence[STREAM][result.alive_at_end][:, seen[k]]))
+    return (
+        f"; worst: sensor {sensor}, at cell {int(seen[k])} {est[k]:.3g} against the centre's "
+        f"{result.centralized[seen[k]]:.3g}, z {z[k]:.3g} there, {swarm_z:.3g} over the "
+        f"survivors, {result.centralized_confidence[seen[k]]:.3g} at the centre"
     )
 
 
@@ -294,6 +316,17 @@ def show(run: NemesisRun, echo: Callable[[str], None]) -> None:
     echo("history (tick, wall s, what):")
     for h in run.history:
         echo(f"  {h['tick']:6d} {h['wall']:8.2f}  {h['kind']:9} {h['what']}")
+    if run.crashes:
+        echo(
+            "crashes (tick, sensor.incarnation, what it took: its readings since its last "
+            "checkpoint, and what it held then, what a crash took before undos; shares of all "
+            "taken in):"
+        )
+    for c in run.crashes:
+        echo(
+            f"  {c['tick']:6d}  {c['sensor']}.{c['incarnation']:<4d} took {c['took_share']:.3%}"
+            f"  held {c['held_share']:.2%}"
+        )
     if not run.happened:
         echo("not every planned fault was logged by the world, or a signal was not sent")
     if run.error:

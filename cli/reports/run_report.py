@@ -78,6 +78,7 @@ def report_of(result: EmulatorResult, out: Path) -> dict[str, Any]:
             "late_controls": int(result.late.sum()),
             # as the world logged them: each injected fault, and each sensor gone or back
             "faults": [_logged(f) for f in result.faults],
+            "information": _information(result),
             "realtime": result.realtime(),
             "traffic": result.traffic(),
             "frame_budget": result.budget(),
@@ -116,6 +117,23 @@ def _swarm(
         ),
         "most_sensors_out": int(out.max(initial=0)),
         "sensors_out_at_end": int(out[-1]) if len(out) else 0,
+    }
+
+
+def _information(result: EmulatorResult) -> dict[str, Any]:
+    """The streaming filter's information over the mission (DESIGN.md §3.5, §7.2): the
+    swarm's median share of the fusion centre's per cell at the end, the books, and every
+    crash with what it took (its own unsaved readings) and what it held (its loss before
+    undos)."""
+    crashes = result.crashes()
+    return {
+        "swarm_share_of_centre_median": result.information_share(),
+        "books_error": result.mass_error() if result.running_books() else None,
+        "stranded_share": result.stranded_mass(),
+        "restored_share": result.restored_mass(),
+        "crashes_took_share": sum(c["took_share"] for c in crashes),
+        "crashes_held_share": sum(c["held_share"] for c in crashes),
+        "crashes": crashes,
     }
 
 

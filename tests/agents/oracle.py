@@ -71,7 +71,10 @@ class PlainStream:
     rounds: int
     tolerance: float
     refresh: int
+    min_z: float = 0.0  # the least z an estimate is taken at (DESIGN.md §3.5)
     mass: Floats = field(init=False)
+    own: Floats = field(init=False)  # its readings: (m / V, 1 / V) summed
+    flow: dict[int, Floats] = field(default_factory=dict)  # j -> credited from j less sent j
     sigma: Floats = field(init=False)
     last_pushed: Floats = field(init=False)
     out: dict[int, tuple[int, Floats]] = field(default_factory=dict)  # i -> (epoch, baseline)
@@ -85,14 +88,16 @@ class PlainStream:
 
     def __post_init__(self) -> None:
         self.mass = np.zeros((self.c, 2))
+        self.own = np.zeros((self.c, 2))
         self.sigma = np.zeros((self.c, 2))
         self.last_pushed = np.full(self.c, np.nan)
 
     def inject(self, cells: list[int], values: list[float], variances: list[float]) -> None:
         """A reading m of variance V adds (m / V, 1 / V)."""
         for k, m, v in zip(cells, values, variances, strict=True):
-            self.mass[k, 0] += m / v
-            self.mass[k, 1] += 1.0 / v
+            for held in (self.mass, self.own):
+                held[k, 0] += m / v
+                held[k, 1] += 1.0 / v
 
     def _pushes(self, cell: int, counter: int, spread: float) -> bool:
         """DESIGN.md §3.7: where it holds mass, a cell whose estimate moved by more than the
@@ -127,6 +132,8 @@ class PlainStream:
                 share = self.mass[cell] / shares
                 self.mass[cell] = share
                 self.sigma[cell] = self.sigma[cell] + share
+                for i in receivers:  # a share to each: sent
+                    self._flow(i)[cell] -= share
         for key in [k for k, at in self.acks.items() if at < tick - ACK_TICKS]:
             del self.acks[key]
         lately = {j for j, at in self.seen_tick.items() if at >= tick - ACK_TICKS}
@@ -165,6 +172,7 @@ class PlainStream:
             if link is None:
                 link = self.into[j] = _In(epoch, f.baseline[self.me].copy())
             total = total + (f.sigma - link.rho)
+            self._flow(j)[:] += f.sigma - link.rho
             link.rho = f.sigma.copy()
             credited = True
         if credited:
@@ -186,15 +194,24 @@ class PlainStream:
                 report = f.reports.get((self.me, e))
                 if report is None and f.took.get(self.me, -1) < dead.closed_seq:
                     continue  # i may still hold that link
-                back = back + (dead.sigma - (dead.baseline if report is None else report))
+                rest = dead.sigma - (dead.baseline if report is None else report)
+                back = back + rest
+                self._flow(i)[:] += rest  # sent, then taken back: not sent
                 amounts += 1
                 del self.dead[(who, e)]
                 self.acks[(i, e)] = tick
         if amounts:
             self.mass = self.mass + back
 
-    def forget(self, j: int) -> None:
-        """j's new incarnation was heard: every link with the old one goes."""
+    def _flow(self, j: int) -> Floats:
+        if j not in self.flow:
+            self.flow[j] = np.zeros((self.c, 2))
+        return self.flow[j]
+
+    def undo(self, j: int) -> None:
+        """j is gone: all that ever passed between us goes back where it came from, and every
+        link with it goes."""
+        self.mass = self.mass - self.flow.pop(j, np.zeros((self.c, 2)))
         self.out.pop(j, None)
         self.into.pop(j, None)
         for key in [k for k in self.dead if k[0] == j]:
@@ -205,9 +222,10 @@ class PlainStream:
         self.seen_tick.pop(j, None)
 
     def estimate(self) -> Floats:
-        out = np.full(self.c, np.nan)
+        """y / z where z is above `min_z`; elsewhere the estimate last pushed (NaN: never)."""
+        out = self.last_pushed.copy()
         for k, (y, z) in enumerate(self.mass):
-            if z > 0:
+            if z > self.min_z:
                 out[k] = y / z
         return out
 

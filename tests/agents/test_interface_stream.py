@@ -55,15 +55,15 @@ def test_the_plumbing_of_a_checkpoint_gives_a_restarted_sensor_the_built_ins_map
     assert host[restarted].incarnation == 8
     stream = host.rows.stream
     assert stream is not None
-    assert stream.restored[host[restarted].row, 1] > 0  # its mass came back
-    # its neighbours forgot their links with the old incarnation
-    forgot = [
-        len(h.rows.stream.dead[h[i].row].forgot_out)
+    assert stream.restored[host[restarted].row, 1] > 0  # its own readings came back
+    # its neighbours undid the old incarnation
+    undone = [
+        int(h.rows.stream.counts["undone"][h[i].row])
         for h in swarm
         for i in h.ids
         if h.rows.stream is not None and i != restarted
     ]
-    assert sum(forgot) > 0
+    assert sum(undone) > 0
     for nodes in swarm:
         for i in nodes.ids:
             interface_support.check_sensor(nodes, i, AS_USER)

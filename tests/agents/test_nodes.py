@@ -18,6 +18,7 @@ from coopsense.broker_sim.lockstep import run_lockstep_inprocess, swarm_maps
 from coopsense.broker_sim.reference import run_reference
 from coopsense.protocol.frame_table import refs_to
 from coopsense.protocol.frames import Beacon, ControlMsg, RoundFrame, TickMsg, WireMessage
+from coopsense.protocol.messages import Fault
 from coopsense.protocol.scenario import Scenario
 
 
@@ -360,12 +361,12 @@ def test_a_checkpoint_restores_every_filters_map_and_refuses_a_foreign_one() -> 
         assert np.array_equal(reborn.maps()[variant][0], node.maps()[variant][0], equal_nan=True)
     assert node.stream is not None
     assert reborn.stream is not None
-    assert node.stream.mass[0, :, 1].sum() > 0  # the tick's readings: a mass to restore
-    assert reborn.stream.books(0)["restored_z"] == node.stream.mass[0, :, 1].sum()
+    assert node.stream.own[0, :, 1].sum() > 0  # the tick's readings: its own to restore
+    assert reborn.stream.books(0)["restored_z"] == node.stream.own[0, :, 1].sum()
     for bad, match in ((-1.0, "negative information"), (np.nan, "NaN")):
         with np.load(io.BytesIO(saved)) as arrays:
             damaged = dict(arrays)
-        damaged["stream.mass"][0, 1] = bad
+        damaged["stream.own"][0, 1] = bad
         buffer = io.BytesIO()
         np.savez(buffer, **damaged)
         with pytest.raises(ValueError, match=match):
@@ -516,13 +517,13 @@ def test_a_user_filters_state_rides_in_the_checkpoint_and_a_damaged_one_changes_
         node.on_bundle(0, round_, [])
     saved = node.checkpoint()
     with np.load(io.BytesIO(saved)) as arrays:
-        assert arrays["user.StreamFilter.mass"].tolist() == stream_of(node).mass[0].tolist()
+        assert arrays["user.StreamFilter.own"].tolist() == stream_of(node).own[0].tolist()
         damaged = dict(arrays)
     reborn = Node(sc, 0, incarnation=1)
     assert reborn.restore(saved) == 0
     restored, kept = reborn.maps()["StreamFilter"][0], node.maps()["StreamFilter"][0]
     assert np.array_equal(restored, kept, equal_nan=True)
-    damaged["user.StreamFilter.mass"] = np.zeros(2, dtype=[("x", "f8"), ("y", "i4")])
+    damaged["user.StreamFilter.own"] = np.zeros(2, dtype=[("x", "f8"), ("y", "i4")])
     buffer = io.BytesIO()
     np.savez(buffer, **damaged)
     untouched = Node(sc, 0, incarnation=2)
@@ -561,3 +562,36 @@ def test_sensors_that_began_a_tick_together_may_end_its_rounds_apart(maps: str) 
         for v in mine:
             for got, want in zip(mine[v], theirs[v], strict=True):
                 assert np.array_equal(got, want, equal_nan=True), (i, v)
+
+
+@pytest.mark.parametrize(
+    ("loss", "maps"), [({"model": "none"}, ["stream"]), ({"model": "bernoulli", "p": 0.3}, "all")]
+)
+def test_nodes_in_lockstep_with_kills_and_restarts_equal_the_reference_bit_for_bit(
+    loss: dict[str, object], maps: str | list[str]
+) -> None:
+    """Kills at ticks every part knows, restarts from checkpoints: the survivors undo the
+    killed at the tick it is out from, in the nodes as in the reference."""
+    sc = small(radio={"loss": loss}, consensus={"quiet_ticks": 10, "maps": maps})
+    faults = [
+        Fault(kind="kill", sensors=[2], at_tick=13),
+        Fault(kind="kill", sensors=[5, 7], at_tick=24),
+        Fault(kind="restart", sensors=[2], at_tick=30),
+        Fault(kind="restart", sensors=[5], at_tick=41),
+    ]
+    swarm, world, _ = run_lockstep_inprocess(sc, sc.ticks or 0, hosts=2, faults=faults)
+    ref = run_reference(sc, with_loss=True, metrics_every=0, faults=faults)
+    alive = np.array(world.alive)
+    assert not alive[20, 2]  # it happened
+    assert not alive[35, 7]
+    assert alive[35, 2]
+    assert alive[-1, 5]
+    assert sum(nodes[i].counts["undone"] for nodes, i in sensors_of(swarm)) >= 3 * 6
+    assert np.array_equal(np.array(world.trajectory), ref.trajectory)
+    emulated = swarm_maps(swarm, sc.sensors.count)
+    for v in ref.maps:
+        assert np.array_equal(emulated[v][0], ref.maps[v], equal_nan=True), v
+        assert np.array_equal(emulated[v][1], ref.confidence[v]), v
+    restarted = next(nodes for nodes in swarm if 2 in nodes.ids)
+    assert restarted.rows.stream is not None
+    assert restarted.rows.stream.restored[restarted[2].row, 1] > 0  # from its checkpoint

@@ -9,6 +9,7 @@ the oracle runs sensor by sensor, each frame carrying everything.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import pytest
@@ -16,7 +17,7 @@ from numpy.typing import NDArray
 
 from coopsense.agents.flocking import FlockingParams
 from coopsense.agents.sensor_rows import Readings, SensorRows
-from coopsense.agents.stream_books import swarm_mass_error
+from coopsense.agents.stream_books import stranded_mass, swarm_mass_error
 from coopsense.protocol.frame_table import FrameTable, concat
 from coopsense.protocol.scenario import Scenario
 from tests.agents.oracle import (
@@ -73,22 +74,25 @@ class Oracle:
 
     def _stream(self, i: int) -> PlainStream:
         cons = self.sc.consensus
+        s = self.sc.sensors  # a millionth of one reading's least information, over the swarm
+        least = 1e-6 / (1.0 + s.c_v / s.sensing_range**2) / s.count
         return PlainStream(
-            i, self.sc.grid.n_cells, cons.iterations, cons.push_tolerance, cons.push_refresh
+            i, self.sc.grid.n_cells, cons.iterations, cons.push_tolerance, cons.push_refresh, least
         )
 
     def crash(self, j: int, tick: int) -> None:
-        """j starts again from its mass; its fusion is gone; everyone forgets its links."""
-        mass = self.stream[j].mass.copy()
+        """j starts again from its own readings; its fusion is gone; everyone undoes it."""
+        own = self.stream[j].own.copy()
         self.stream[j] = self._stream(j)
-        self.stream[j].mass = mass
+        self.stream[j].mass = own.copy()
+        self.stream[j].own = own
         self.stream[j].since = seq_of(tick, 0)
         self.links[j] = PlainLinks(j, self.links[j].hold, self.links[j].r, self.links[j].dt)
         for v in self.fused.values():
             v[j] = 0.0
         for i in range(N):
             if i != j:
-                self.stream[i].forget(j)
+                self.stream[i].undo(j)
 
 
 class Swarm:
@@ -99,6 +103,8 @@ class Swarm:
         self.groups = [np.arange(0, 3), np.arange(3, N)]
         self.batches = [SensorRows(sc, g) for g in self.groups]
         self.oracle = Oracle(sc)
+        self.exact = True  # bit for bit, until the first undo
+        self.crashed: list[tuple[int, dict[str, float], dict[str, Any]]] = []
         self.q = self.rng.uniform(-1.5, 1.5, (N, 2))
         self.p = np.zeros((N, 2))
         self.params = FlockingParams.from_scenario(sc)
@@ -113,17 +119,28 @@ class Swarm:
         return self.batches[b], i - int(self.groups[b][0])
 
     def crash(self, j: int, tick: int) -> None:
+        """j crashes and starts again from all its own readings (a checkpoint just taken);
+        the others undo it. From the first undo on, the batch and the oracle add in different
+        orders: equal to rounding, not to the bit."""
         batch, row = self.where(j)
         assert batch.stream is not None
-        mass = batch.stream.mass[row].copy()
+        self.crashed.append((j, batch.stream.books(row), batch.stream.link_books(row)))
+        own = batch.stream.own[row].copy()
         batch.reset(row)
-        batch.stream.restore(row, mass)
+        batch.stream.restore(row, own)
         batch.start(row, tick)
         for i in range(N):
             if i != j:
                 b, r = self.where(i)
-                b.forget(r, j)
+                b.undo(r, j)
         self.oracle.crash(j, tick)
+        self.exact = False
+
+    def same(self, got: Floats, want: Floats) -> bool:
+        if self.exact:
+            return bool(np.array_equal(got, want, equal_nan=True))
+        scale = max(float(np.nanmax(np.abs(want), initial=0.0)), 1.0)
+        return bool(np.allclose(got, want, rtol=1e-9, atol=1e-12 * scale, equal_nan=True))
 
     def heard(self) -> list[tuple[int, int]]:
         """This round's deliveries (receiver, sender): in range, and not lost."""
@@ -277,7 +294,7 @@ class Swarm:
         for k in range(len(table)):
             j = int(table.sender[k])
             cells = table.column("stream.cells").of(k).astype(np.int64)
-            assert np.array_equal(table.column("stream.sigma").of(k), plain[j].sigma[cells])
+            assert self.same(table.column("stream.sigma").of(k), plain[j].sigma[cells])
             to = table.column("stream.to").of(k).tolist()
             epochs = table.column("stream.to_link").of(k)[:, 0].tolist()
             assert dict(zip(to, epochs, strict=True)) == plain[j].to
@@ -286,8 +303,8 @@ class Swarm:
         for i in range(N):
             batch, row = self.where(i)
             assert batch.stream is not None
-            assert np.array_equal(batch.stream.mass[row], self.oracle.stream[i].mass), i
-            assert np.array_equal(batch.stream.sigma[row], self.oracle.stream[i].sigma), i
+            assert self.same(batch.stream.mass[row], self.oracle.stream[i].mass), i
+            assert self.same(batch.stream.sigma[row], self.oracle.stream[i].sigma), i
 
     def check_maps(self) -> None:
         for i in range(N):
@@ -300,8 +317,7 @@ class Swarm:
                 got, conf = maps[f"{f}-weighted"]
                 assert np.allclose(got, want, rtol=1e-11, atol=1e-12, equal_nan=True), (f, i)
                 assert np.allclose(conf, den, rtol=1e-11, atol=1e-12), (f, i)
-            assert np.array_equal(maps["stream"][0], self.oracle.stream[i].estimate(),
-                                  equal_nan=True)  # fmt: skip
+            assert self.same(maps["stream"][0], self.oracle.stream[i].estimate())
 
     def books_error(self) -> float:
         books, links = {}, {}
@@ -340,10 +356,17 @@ def test_the_batch_is_the_plain_sensor_under_loss_moving_links_and_crashes(seed:
             crashed += 1
         swarm.tick(t)
     assert crashed == 2
-    # links came and went, and the books balance without the crashed incarnations' share:
-    # a restart counts its mass anew, so only what was stranded on the forgotten links is off
+    # links came and went, and the books balance, the crashed incarnations' own readings lost
+    # (and given back, restored), nothing stranded
     died = sum(b.stream.counts["links_died"].sum() for b in swarm.batches if b.stream is not None)
     assert died > 0
+    books, links = {}, {}
+    for i in range(N):
+        batch, row = swarm.where(i)
+        assert batch.stream is not None
+        books[i], links[i] = batch.stream.books(row), batch.stream.link_books(row)
+    assert swarm_mass_error(books, links, swarm.crashed) < 1e-9
+    assert stranded_mass(books, links, swarm.crashed) == 0.0
 
 
 def _step_round(

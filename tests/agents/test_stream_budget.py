@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from coopsense.agents.stream_books import swarm_mass_error
+from coopsense.agents.stream_books import stranded_mass, swarm_mass_error
 from coopsense.agents.stream_budget import blocks_bytes, room
 from coopsense.agents.stream_rows import epoch_of
 from coopsense.protocol.frame_table import Column
@@ -135,7 +135,7 @@ def test_the_books_balance_with_cut_frames_loss_and_a_crash_restarted_from_a_che
     for r in range(400):
         tick = r // 5
         if r == 150:  # sensor 3 crashes a round after its checkpoint; it restarts from it
-            checkpoint = sensors[3].mass.copy()
+            checkpoint = sensors[3].rows.own[0].copy()
         if r == 151:
             crashed.append(crash_books(sensors[3]))
             reborn = One(n, CELLS, 3, frame_bytes=budget)
@@ -143,7 +143,7 @@ def test_the_books_balance_with_cut_frames_loss_and_a_crash_restarted_from_a_che
             reborn.restore(checkpoint)
             for s in sensors:
                 if s.me != 3:
-                    s.forget(3)
+                    s.undo(3)
             sensors[3] = reborn
         links = {i: [j for j in range(n) if j != i and rng.random() < 0.6] for i in range(n)}
         lost = {(i, j) for i in range(n) for j in range(n) if rng.random() < 0.25}
@@ -153,7 +153,9 @@ def test_the_books_balance_with_cut_frames_loss_and_a_crash_restarted_from_a_che
     links_books = {s.me: s.link_books() for s in sensors}
     assert cut > 100
     assert swarm_mass_error(books, links_books, crashed) < 1e-12
-    assert swarm_mass_error(books, links_books) > 1e-3  # the crash is in the books
+    # it read nothing after its checkpoint: all the crash took came back
+    assert swarm_mass_error(books, links_books) < 1e-12
+    assert stranded_mass(books, links_books, crashed) == 0.0  # undone: nothing left on links
 
 
 def test_room_counts_the_fixed_blocks_and_the_cut_reserve() -> None:

@@ -25,12 +25,19 @@ class One:
     """One sensor's filter: a batch of one row, seen as a sensor."""
 
     def __init__(
-        self, n: int, cells: int, me: int, tolerance: float = 0.0, frame_bytes: int | None = None
+        self,
+        n: int,
+        cells: int,
+        me: int,
+        tolerance: float = 0.0,
+        frame_bytes: int | None = None,
+        min_z: float = 0.0,
     ) -> None:
         self.me, self.n_cells = me, cells
         self.rows = StreamRows(
-            n, cells, np.array([me]), tolerance=tolerance, refresh=10**6, frame_bytes=frame_bytes
-        )
+            n, cells, np.array([me]), tolerance=tolerance, refresh=10**6,
+            frame_bytes=frame_bytes, min_z=min_z,
+        )  # fmt: skip
 
     @property
     def mass(self) -> np.ndarray:
@@ -72,8 +79,11 @@ class One:
     def restore(self, mass: np.ndarray) -> None:
         self.rows.restore(0, mass)
 
-    def forget(self, j: int) -> None:
-        self.rows.forget(0, j)
+    def undo(self, j: int) -> None:
+        self.rows.undo(0, j)
+
+    def reborn(self) -> None:
+        self.rows.reborn(0)
 
     def send(self, tick: int, round_: int, receivers: list[int]) -> RoundFrame:
         to = np.zeros((1, self.rows.n), dtype=bool)
@@ -267,106 +277,151 @@ def crash_books(s: One) -> tuple[int, dict[str, float], dict[str, Any]]:
     return (s.me, s.books(), s.link_books())
 
 
-def test_the_books_balance_over_a_crash_and_a_restart_once_the_crashed_mass_counts_lost() -> None:
-    sensors = swarm(3)
-    all_to_all = {0: [1, 2], 1: [0, 2], 2: [0, 1]}
-    exchange(sensors, 0, 1, all_to_all)
-    exchange(sensors, 0, 2, all_to_all, lost={(0, 2), (2, 1)})  # mass in flight both ways
-    exchange(sensors, 1, 1, {0: [1], 1: [0, 2], 2: [0, 1]})  # 0 drops 2: a link closing
+def own(i: int, cells: int = 2) -> np.ndarray:
+    """What `swarm` had sensor i read, as (m / V, 1 / V) per cell: from the readings, not the
+    filter."""
+    out = np.zeros((cells, 2))
+    out[0] = ((10.0 + i) / (0.5 + i), 1.0 / (0.5 + i))
+    return out
+
+
+def everyone(ids: list[int]) -> dict[int, list[int]]:
+    return {i: [j for j in ids if j != i] for i in ids}
+
+
+def books_of(sensors: list[One]) -> tuple[dict[int, dict[str, float]], dict[int, Any]]:
+    return {s.me: s.books() for s in sensors}, {s.me: s.link_books() for s in sensors}
+
+
+def test_a_crash_undone_by_every_survivor_leaves_them_their_own_readings_and_nothing_else() -> None:
+    sensors = swarm(4)
+    exchange(sensors, 0, 1, everyone([0, 1, 2, 3]))
+    exchange(sensors, 0, 2, everyone([0, 1, 2, 3]), lost={(0, 3), (3, 1)})  # in flight both ways
+    exchange(sensors, 1, 1, {**everyone([0, 1, 2, 3]), 0: [1, 2]})  # 0 drops 3: a link closing
     assert sensors[0].closing
-    assert sensors[2].closed  # 2 reports it ... and crashes before 0 hears the report
-    crashed = [crash_books(sensors[2])]
-    held = crashed[0][1]["held_z"]
-    # the swarm goes on for a while naming 2, which hears nothing: its mass is gone
-    alive = sensors[:2]
-    for r in (2, 3):
-        exchange(alive, 1, r, {0: [1], 1: [0, 2]})
-    # 2 restarts as a new incarnation, first tick 2: it takes no link born before
-    reborn = One(3, 2, 2)
-    reborn.since = epoch_of(2, 0)
-    reborn.inject(np.array([0]), np.array([14.0]), np.array([1.5]))
-    # 0 hears the new incarnation (its beacon, say) and forgets every link with the old one,
-    # before it credits anything of the new one's (as a node does); 1 has not heard it yet
-    # and still names it, on the old incarnation's link
-    alive[0].forget(2)
-    assert not alive[0].closing  # no taking back from the new one what the old one held
-    exchange([*alive, reborn], 2, 1, {0: [1], 1: [0, 2], 2: [0]}, lost={(2, 1)})
-    assert 1 not in reborn.into  # not taken: the link is the old incarnation's
-    assert 2 in alive[0].into
-    alive[1].forget(2)
-    sensors = [*alive, reborn]
-    for r in range(40):
-        exchange(sensors, 3 + r // 5, r % 5 + 1, all_to_all)
-    books = {s.me: s.books() for s in sensors}
-    links = {s.me: s.link_books() for s in sensors}
-    assert swarm_mass_error(books, links, crashed) < 1e-12
-    assert swarm_mass_error(books, links) > 1e-3  # without the crash, a hole in the books
-    injected = sum(b["injected_z"] for b in books.values()) + crashed[0][1]["injected_z"]
-    assert np.isclose(lost_mass(books, crashed), held / injected)
-    assert 0 < lost_mass(books, crashed) < 1
-    # what was in flight with the old incarnation was stranded when its links were forgotten
-    assert 0 < stranded_mass(books, links, crashed) < 1
-    assert stranded_mass({}, {s.me: s.link_books() for s in swarm(3)}) == 0.0
-
-
-def crash_and_restart(
-    sensors: list[One], k: int, tick: int, mass: np.ndarray | None
-) -> tuple[list[One], tuple[int, dict[str, float], dict[str, Any]]]:
-    """Sensor k crashes; a new incarnation starts at `tick`, from `mass` if given; the others
-    forget their links with the old one, as a node does on hearing the new incarnation."""
-    crashed = crash_books(sensors[k])
-    reborn = One(len(sensors), sensors[k].n_cells, k)
-    reborn.since = epoch_of(tick, 0)
-    if mass is not None:
-        reborn.restore(mass)
-    for s in sensors:
-        if s.me != k:
-            s.forget(k)
-    return [reborn if s.me == k else s for s in sensors], crashed
-
-
-def test_a_restart_from_a_checkpointed_mass_balances_the_books_counted_as_put_in() -> None:
-    sensors = swarm(3)
-    all_to_all = {0: [1, 2], 1: [0, 2], 2: [0, 1]}
-    for r in range(1, 4):
-        exchange(sensors, 0, r, all_to_all, lost={(0, 2)} if r == 2 else set())
-    checkpoint = sensors[2].mass.copy()
-    exchange(sensors, 0, 4, all_to_all)  # the crash comes a round after the checkpoint
-    sensors, crash = crash_and_restart(sensors, 2, 1, checkpoint)
-    crashed = [crash]
+    crashed = [crash_books(sensors[3])]
+    survivors = sensors[:3]
+    exchange(survivors, 1, 2, {**everyone([0, 1, 2]), 1: [0, 2, 3], 2: [0, 1, 3]})  # pushed 3 still
+    books, links = books_of(survivors)
+    assert swarm_mass_error(books, links, crashed) < 1e-12  # what is on links with 3: stranded
+    assert abs(stranded_mass(books, links, crashed)) > 0.01  # signed: they sent 3 more
+    for s in survivors:  # each learns that 3 is gone
+        s.undo(3)
     for r in range(30):
-        exchange(sensors, 1 + r // 5, r % 5 + 1, all_to_all)
-    books = {s.me: s.books() for s in sensors}
-    links = {s.me: s.link_books() for s in sensors}
+        exchange(survivors, 2 + r // 5, r % 5 + 1, everyone([0, 1, 2]))
+    readings = own(0) + own(1) + own(2)
+    assert np.allclose(total(survivors), readings, rtol=1e-12, atol=0)
+    books, links = books_of(survivors)
+    assert swarm_mass_error(books, links, crashed) < 1e-12
+    assert stranded_mass(books, links, crashed) == 0.0
+    taken = readings[:, 1].sum() + own(3)[:, 1].sum()
+    assert np.isclose(lost_mass(books, crashed), own(3)[0, 1] / taken)  # all it took: its own
+    for s in survivors:
+        assert np.isclose(s.estimate()[0][0], readings[0, 0] / readings[0, 1], rtol=1e-9)
+
+
+def test_a_restart_restores_its_own_readings_and_the_crash_takes_only_the_unsaved_ones() -> None:
+    sensors = swarm(3)
+    for r in range(1, 4):
+        exchange(sensors, 0, r, everyone([0, 1, 2]), lost={(0, 2)} if r == 2 else set())
+    checkpoint = sensors[2].rows.own[0].copy()
+    assert np.array_equal(checkpoint, own(2))  # its own readings, not the mass it holds
+    sensors[2].inject(np.array([1]), np.array([7.0]), np.array([0.25]))  # read after: unsaved
+    exchange(sensors, 0, 4, everyone([0, 1, 2]))
+    crashed = [crash_books(sensors[2])]
+    reborn = One(3, 2, 2)
+    reborn.since = epoch_of(1, 0)
+    reborn.restore(checkpoint)
+    for s in sensors[:2]:
+        s.undo(2)
+    sensors = [sensors[0], sensors[1], reborn]
+    for r in range(30):
+        exchange(sensors, 1 + r // 5, r % 5 + 1, everyone([0, 1, 2]))
+    assert np.allclose(total(sensors), own(0) + own(1) + own(2), rtol=1e-12, atol=0)
+    books, links = books_of(sensors)
     assert swarm_mass_error(books, links, crashed) < 1e-12
     books[2]["restored_z"] = 0.0
-    assert swarm_mass_error(books, links, crashed) > 1e-3  # the restored mass is in the books
-    put_in = 1 / 0.5 + 1 / 1.5 + 1 / 2.5 + checkpoint[:, 1].sum()  # readings, then restored
-    assert np.isclose(
-        restored_mass({s.me: s.books() for s in sensors}, crashed), checkpoint[:, 1].sum() / put_in
-    )
+    assert swarm_mass_error(books, links, crashed) > 1e-3  # the restored readings count
+    put_in = 1 / 0.5 + 1 / 1.5 + 1 / 2.5 + 4.0 + 1 / 2.5  # readings, then restored
+    books, _ = books_of(sensors)
+    assert np.isclose(restored_mass(books, crashed), (1 / 2.5) / put_in)
+    assert np.isclose(lost_mass(books, crashed), (1 / 2.5 + 4.0) / put_in)  # net: the unsaved 4
 
 
-def test_restarts_from_checkpoints_keep_the_information_that_lost_restarts_compound() -> None:
-    """Near consensus, every crash without a restored mass takes 1/N of every cell's
-    information; with the mass of a checkpoint taken at consensus, none, and the map stays."""
-    n, crashes = 4, 6
-    links = {i: [j for j in range(n) if j != i] for i in range(n)}
-    start = total(swarm(n))  # what the readings put in
-    expected = start[0, 0] / start[0, 1]
-    held: dict[bool, float] = {}
+def test_crashes_take_only_the_crashed_sensors_own_readings_and_do_not_compound() -> None:
+    """Without undos, near consensus every crash took 1/N of every cell's information, so k
+    crashes left (1 - 1/N)^k; now a crash takes its own readings only: none again once gone,
+    and nothing at all with its checkpoint restored."""
+    n = 4
     for restored in (False, True):
         sensors = swarm(n)
         for r in range(200):
-            exchange(sensors, r // 5, r % 5 + 1, links)
-        for c in range(crashes):
-            k, tick = c % n, 40 + 10 * c
-            mass = sensors[k].mass.copy() if restored else None
-            sensors, _ = crash_and_restart(sensors, k, tick, mass)
+            exchange(sensors, r // 5, r % 5 + 1, everyone(list(range(n))))
+        for c in range(6):
+            k, tick = c % 2, 40 + 10 * c
+            reborn = One(n, 2, k)
+            reborn.since = epoch_of(tick, 0)
+            if restored:
+                reborn.restore(sensors[k].rows.own[0].copy())
+            sensors[k] = reborn
+            for s in sensors:
+                if s.me != k:
+                    s.undo(k)
             for r in range(50):
-                exchange(sensors, tick + r // 5, r % 5 + 1, links)
-        held[restored] = float(total(sensors)[0, 1] / start[0, 1])
-        for s in sensors:
-            assert np.isclose(s.estimate()[0][0], expected, rtol=1e-9)
-    assert np.isclose(held[False], (1 - 1 / n) ** crashes, rtol=1e-6)
-    assert np.isclose(held[True], 1.0, rtol=1e-6)
+                exchange(sensors, tick + r // 5, r % 5 + 1, everyone(list(range(n))))
+        kept = own(0) + own(1) + own(2) + own(3) if restored else own(2) + own(3)
+        assert np.allclose(total(sensors), kept, rtol=1e-12, atol=0)
+        for s in sensors:  # y / z of what is left: the mean of the readings kept
+            assert np.isclose(s.estimate()[0][0], kept[0, 0] / kept[0, 1], rtol=1e-9)
+
+
+def test_a_false_departure_creates_and_destroys_nothing() -> None:
+    """2 pauses: 0 declares it gone and undoes it, 1 does not notice; 2 goes on as a new
+    incarnation from its own readings, and 1 undoes the old one on hearing the new."""
+    sensors = swarm(3)
+    for r in range(1, 8):
+        lost = {(1, 2)} if r == 3 else set()
+        exchange(sensors, r // 5, r % 5 + 1, everyone([0, 1, 2]), lost)
+    sensors[0].undo(2)
+    sensors[2].reborn()
+    assert np.array_equal(sensors[2].mass, own(2))
+    sensors[2].since = epoch_of(2, 0)
+    exchange(sensors[:2], 1, 3, {0: [1], 1: [0, 2]})  # 1 still pushes 2 on the old link
+    sensors[1].undo(2)  # it hears the new incarnation, before it takes any of its frames
+    for r in range(30):
+        exchange(sensors, 2 + r // 5, r % 5 + 1, everyone([0, 1, 2]))
+    readings = own(0) + own(1) + own(2)
+    assert np.allclose(total(sensors), readings, rtol=1e-12, atol=0)
+    books, links = books_of(sensors)
+    assert swarm_mass_error(books, links) < 1e-12
+
+
+def test_an_undo_can_leave_z_below_zero_where_the_estimate_stays_the_one_last_pushed() -> None:
+    """0 - 1 - 2 in a line, only 0 reads cell 1: 1 hands 2 some of what it credited from 0;
+    when 0 goes, 1 gives all of it back, so it holds less than nothing there, and 2 as much
+    above. Their sum is nothing, as it should be; each shows a value it once had."""
+    sensors = [One(3, 2, i, min_z=1e-6) for i in range(3)]
+    for i, s in enumerate(sensors):
+        s.inject(np.array([0]), np.array([1.0 + i]), np.array([1.0]))
+    sensors[0].inject(np.array([1]), np.array([5.0]), np.array([1.0]))
+    line = {0: [1], 1: [0, 2], 2: [1]}
+    for r in range(1, 6):
+        exchange(sensors, 0, r, line)
+    survivors = sensors[1:]
+    survivors[0].undo(0)
+    z = survivors[0].mass[1, 1]
+    assert z < 0
+    assert survivors[0].estimate()[0][1] == survivors[0].rows.last_pushed[0, 1] == 5.0
+    assert np.isclose(survivors[1].estimate()[0][1], 5.0)
+    sigma = survivors[0].sigma[1].copy()
+    exchange(survivors, 1, 1, {1: [2], 2: [1]})
+    assert np.array_equal(survivors[0].sigma[1], sigma)  # nothing pushed where z < 0
+    for r in range(2, 400):
+        exchange(survivors, r // 5, r % 5 + 1, {1: [2], 2: [1]})
+    assert np.allclose(total(survivors)[1], 0.0, atol=1e-12)
+    assert np.allclose(total(survivors)[0], [2.0 + 3.0, 2.0], rtol=1e-12)  # their own readings
+    for s in survivors:
+        assert abs(s.mass[1, 1]) < 1e-6
+        assert s.estimate()[0][1] == s.rows.last_pushed[0, 1]  # held: too little left to mean
+        assert np.isclose(s.estimate()[0][1], 5.0)  # anything; a value it had
+        assert np.isclose(s.estimate()[0][0], 2.5)

@@ -100,6 +100,23 @@ def test_a_restart_brings_back_a_killed_sensor_whose_token_is_there() -> None:
     assert kinds(model) == [("kill", [2], 0), ("restart", [2], 1), ("back", [2], 1)]
 
 
+def test_a_token_that_comes_before_its_restarts_tick_waits_for_that_tick() -> None:
+    """Its batch restarts it as soon as it hears the fault, ahead of the tick: the world takes
+    it back at the restart's tick, so a lockstep mission with restarts is reproducible."""
+    model = world()
+    model.on_token("sensor/2", alive=True, wall=0.0)
+    model.take(Fault(kind="kill", sensors=[2], at_tick=1))
+    assert run_tick(model) == [0, 1, 2, 3]
+    assert run_tick(model) == [0, 1, 3]
+    model.on_token("sensor/2", alive=False, wall=0.0)
+    model.take(Fault(kind="restart", sensors=[2], at_tick=4))
+    model.on_token("sensor/2", alive=True, wall=0.0)  # restarted at once
+    assert run_tick(model) == [0, 1, 3]  # tick 2
+    assert run_tick(model) == [0, 1, 3]
+    assert run_tick(model) == [0, 1, 2, 3]  # tick 4
+    assert ("back", [2], 4) in kinds(model)
+
+
 def test_a_restart_of_a_sensor_with_no_token_waits_for_its_token() -> None:
     model = world()
     model.on_token("sensor/2", alive=True, wall=0.0)

@@ -123,6 +123,31 @@ def test_lockstep_equals_the_reference_through_a_bounded_channel_a_budget_and_lo
 
 
 @pytest.mark.slow
+def test_lockstep_with_kills_and_restarts_at_ticks_equals_the_reference() -> None:
+    """The survivors undo the killed at the kill's tick, which every part knows; the world
+    takes a restarted sensor back at the restart's: bit for bit, as the reference does it."""
+    sc = small({"model": "bernoulli", "p": 0.2})
+    faults = [
+        Fault(kind="kill", sensors=[1], at_tick=12),
+        Fault(kind="kill", sensors=[6], at_tick=17),
+        Fault(kind="restart", sensors=[1], at_tick=29),
+    ]
+    run = run_emulated(sc, procs=2, swarm="tkills", faults=faults)
+    result = asyncio.run(asyncio.wait_for(run, 120))
+    logged = [(f["kind"], f["tick"]) for f in result.faults if f["kind"] in ("kill", "restart")]
+    assert logged == [("kill", 12), ("kill", 17), ("restart", 29)]  # it happened, at its tick
+    assert not result.alive[20, 1]
+    assert result.alive[30, 1]
+    assert not result.alive[-1, 6]
+    assert result.counted("undone") >= 2 * 6
+    ref = run_reference(sc, with_loss=True, metrics_every=0, faults=faults)
+    assert np.array_equal(result.trajectory, ref.trajectory)
+    for v in MAPS:
+        assert np.array_equal(result.maps[v], ref.maps[v], equal_nan=True), v
+    assert np.array_equal(result.centralized, ref.centralized, equal_nan=True)
+
+
+@pytest.mark.slow
 def test_a_sensor_takes_in_only_frames_the_radio_delivered_to_it() -> None:
     result = emulate(small(), 2)
     for i, counts in enumerate(result.sensor_counts):
