@@ -250,7 +250,9 @@ def _rmse(result: EmulatorResult) -> Verdict:
 
 def _worst_cell(result: EmulatorResult, sensor: int) -> str:
     """Where the worst surviving map is furthest from the centre's, to read a failure by:
-    its estimate and its z there, the survivors' summed z and the centre's."""
+    its estimate and its z there, the survivors' summed z and the centre's; and how many
+    undos were done, and frames dropped as of an incarnation undone (a live sensor undone by
+    mistake would show there)."""
     seen = np.flatnonzero(result.centralized_confidence > 0)
     est, z = result.maps[STREAM][sensor, seen], result.confidence[STREAM][sensor, seen]
     k = int(np.argmax(np.abs(np.nan_to_num(est) - result.centralized[seen])))
@@ -258,7 +260,9 @@ def _worst_cell(result: EmulatorResult, sensor: int) -> str:
     return (
         f"; worst: sensor {sensor}, at cell {int(seen[k])} {est[k]:.3g} against the centre's "
         f"{result.centralized[seen[k]]:.3g}, z {z[k]:.3g} there, {swarm_z:.3g} over the "
-        f"survivors, {result.centralized_confidence[seen[k]]:.3g} at the centre"
+        f"survivors, {result.centralized_confidence[seen[k]]:.3g} at the centre; undos "
+        f"{result.counted('undone')}, frames dropped as of an undone incarnation "
+        f"{result.counted('old-incarnation')}"
     )
 
 
