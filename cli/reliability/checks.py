@@ -27,10 +27,13 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from coopsense.agents.coverage import mission_ticks
 from coopsense.agents.fusion import STREAM
 from coopsense.broker_sim import metrics
+from coopsense.broker_sim.centralized import CentralizedFusion
 from coopsense.broker_sim.field import truth
 from coopsense.broker_sim.reference import run_reference
+from coopsense.broker_sim.sensing import Sensing
 from coopsense.cli.mission.flood import flood
 from coopsense.cli.mission.orchestrate import EmulatorResult, run_emulated, split_ids
 from coopsense.cli.mission.supervisor import MissionFailedError
@@ -111,6 +114,22 @@ def counted(result: EmulatorResult, prefix: str) -> int:
     return sum(v for c in result.sensor_counts for k, v in c.items() if k.startswith(prefix))
 
 
+def fusion_of(result: EmulatorResult, ids: Sequence[int]) -> FloatArray:
+    """The fusion centre's map over the readings of sensors `ids` only, made again from the
+    mission's record (each tick's positions, who was in the mission then) and the seeded
+    noise: what those sensors can know together (NaN where they read nothing)."""
+    sc = result.scenario
+    sensing, centre = Sensing(sc), CentralizedFusion(sc.grid.n_cells)
+    quiet_from = mission_ticks(sc) - sc.consensus.quiet_ticks
+    chosen = np.zeros(sc.sensors.count, dtype=bool)
+    chosen[list(ids)] = True
+    for t in range(result.ticks):
+        who = np.flatnonzero(chosen & result.alive[t])
+        got = sensing.read(result.trajectory[t][who], t, who, sensing=t < quiet_from)
+        centre.add(got.cell, got.value, got.variance)
+    return centre.estimate()
+
+
 # -- the checks ---------------------------------------------------------------------------
 
 
@@ -120,7 +139,10 @@ def kill_a_fifth() -> Check:
         "sensors 2 and 7 of 10 crash-stop at tick 60 of 150 (lockstep)",
         "survivors stay connected; the swarm sees each loss within 1 s, and every survivor "
         "is told of it (the token's going: it sends the killed nothing more); every survivor's "
-        "map RMSE at most 1.25x the fault-free run's (same seed)",
+        "map RMSE at most 1.25x the fault-free run's (same seed), and at most 1.05x that of the "
+        "fusion of the survivors' own readings, each map within 1e-4 of the field's range of "
+        "that fusion's (RMS, over the cells the survivors read): the killed took their own "
+        "readings, and only those",
     )
     sc = scenario(150, consensus={"quiet_ticks": 20})
     killed = [2, 7]
@@ -130,6 +152,13 @@ def kill_a_fifth() -> Check:
     seen = clean.centralized_confidence > 0
     base = metrics.map_rmse(clean.maps[STREAM][survivors], truth(sc), seen)
     ratio = stream_rmse(result, survivors) / base
+    kept, everyone = fusion_of(result, survivors), fusion_of(result, range(SENSORS))
+    read = ~np.isnan(kept)
+    true = truth(sc)
+    kept_rmse = float(metrics.map_rmse(kept, true, read))
+    theirs = metrics.map_rmse(result.maps[STREAM][survivors], true, read) / kept_rmse
+    off = np.sqrt(np.nanmean((result.maps[STREAM][survivors][:, read] - kept[read]) ** 2, axis=1))
+    spread = float(true.max() - true.min())
     kill_at = logged(result, "kill")[0]["wall"] if logged(result, "kill") else math.nan
     gone = {f["sensors"][0]: f["wall"] for f in logged(result, "gone")}
     noticed = max((gone.get(i, math.inf) - kill_at for i in killed), default=math.inf)
@@ -148,14 +177,18 @@ def kill_a_fifth() -> Check:
         ),
         "survivors' largest component": shape.largest_component,
         "worst survivor RMSE / fault-free": round(float(ratio.max()), 4),
+        "worst survivor RMSE / the survivors' readings' fusion": round(float(theirs.max()), 4),
+        "farthest map from that fusion / field range": f"{off.max() / spread:.1e}",
     }
     check.happened = (
-        result.alive_at_end == survivors
+        bool(np.allclose(everyone, result.centralized, rtol=1e-9, atol=0, equal_nan=True))
+        and result.alive_at_end == survivors
         and sorted(gone) == killed
         and frames[killed].max() < 0.5 * np.median(frames[survivors])
     )
     check.held = noticed <= 1.0 and shape.largest_component == 1.0 and ratio.max() <= RMSE_BOUND
     check.held &= told >= len(killed) * len(survivors)
+    check.held &= bool(theirs.max() <= 1.05 and off.max() <= 1e-4 * spread)
     return check
 
 
