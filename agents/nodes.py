@@ -34,7 +34,13 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from coopsense.agents.sensor_rows import FUSION_PARTS, Readings, Saved, SensorRows
+from coopsense.agents.sensor_rows import (
+    FUSION_PARTS,
+    Readings,
+    Saved,
+    SensorRows,
+    checkpoint_due,
+)
 from coopsense.protocol.frame_table import Column, FrameRef, FrameTable, gathered
 from coopsense.protocol.frames import Beacon, ControlMsg, RoundFrame, TickMsg, WireMessage
 from coopsense.protocol.messages import MapReply, f64
@@ -454,9 +460,8 @@ class SensorNodes:
         """Every `emulator.checkpoint_every` ticks, as the sensor completes one (before the
         next begins: its content is a tick's end, whenever the host writes it), its checkpoint
         (`checkpointed`)."""
-        every = self.scenario.emulator.checkpoint_every
         last = -1 if st.checkpointed is None else st.checkpointed[0]
-        if st.completed_tick // every > last // every:
+        if checkpoint_due(st.completed_tick, last, self.scenario.emulator.checkpoint_every):
             st.checkpointed = (st.completed_tick, self.checkpoint(st.sensor))
 
     def checkpoint(self, sensor: int) -> bytes:

@@ -57,6 +57,13 @@ class Saved:
 
 BoolArray = NDArray[np.bool_]
 
+
+def checkpoint_due(completed: int, last: int, every: int) -> bool:
+    """Whether a sensor that has just completed tick `completed`, its last checkpoint taken at
+    tick `last` (-1: none), takes one now: once in every `emulator.checkpoint_every` ticks."""
+    return completed // every > last // every
+
+
 LATE_BEACON_TICKS = 2  # real time: how old a late beacon may be and still place a neighbour
 _NONE = np.zeros(0, dtype=np.int64)
 

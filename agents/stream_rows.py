@@ -764,10 +764,15 @@ class StreamRows:
         """Information (z) credited on in-link `slot` so far: rho less the baseline."""
         return float(np.add.reduce(self._gained_on(slot)[:, 1]))
 
-    def _sent_on(self, slot: int) -> float:
-        """Information (z) sent on out-link `slot` so far: sigma less the baseline."""
+    def _sent_cells(self, slot: int) -> FloatArray:
+        """(y, z) per cell sent on out-link `slot` so far: sigma less the baseline."""
         row = int(self.outs.row[slot])
-        return float(np.add.reduce(self.sigma[row, :, 1] - self.outs.cells["baseline"][slot, :, 1]))
+        sent: FloatArray = self.sigma[row] - self.outs.cells["baseline"][slot]
+        return sent
+
+    def _sent_on(self, slot: int) -> float:
+        """Information (z) sent on out-link `slot` so far."""
+        return float(np.add.reduce(self._sent_cells(slot)[:, 1]))
 
     def _take_baselines(
         self, table: FrameTable, row: IntArray, f: IntArray, slot: IntArray
@@ -950,7 +955,7 @@ class StreamRows:
         net = np.zeros((self.c, 2)) if settled is None else settled.copy()
         out, into = int(self.out_slot[row, j]), int(self.in_slot[row, j])
         if out >= 0:
-            net -= self.sigma[row] - self.outs.cells["baseline"][out]
+            net -= self._sent_cells(out)
         if into >= 0:
             net += self._gained_on(into)
         return net

@@ -32,7 +32,7 @@ from numpy.typing import NDArray
 
 from coopsense.agents.coverage import CoveragePath, mission_ticks
 from coopsense.agents.fusion import STREAM
-from coopsense.agents.sensor_rows import Readings, Saved, SensorRows
+from coopsense.agents.sensor_rows import Readings, Saved, SensorRows, checkpoint_due
 from coopsense.broker_sim import metrics
 from coopsense.broker_sim.centralized import CentralizedFusion
 from coopsense.broker_sim.channel import carried, phase_bytes
@@ -214,7 +214,7 @@ class ReferenceSimulation:
         every = self.scenario.emulator.checkpoint_every
         for i in live.tolist():
             last = self.saved[i][0] if i in self.saved else -1
-            if t // every > last // every:
+            if checkpoint_due(t, last, every):
                 self.saved[i] = (t, self.rows.saved(i))
 
     def maps(self) -> dict[str, FloatArray]:
